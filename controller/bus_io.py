@@ -20,6 +20,7 @@ from rig.protocol import (
     CounterCheck,
     CounterMonitor,
     FrameFault,
+    FrameFaultKind,
     HpuStatus,
     Sync,
     TransducerSample,
@@ -59,6 +60,10 @@ class BusIO:
         self.send_errors = 0
         self.last_sync_counter: int | None = None  # the SYNC this cycle's samples answer
         self.ignored: Counter[str] = Counter()  # frames not for us (other nodes' traffic)
+        # frames that failed an end-to-end check (CRC, length, range, repeated counter),
+        # the safety layer's E2E count; frames of ids we do not know are other nodes'
+        # traffic, and stale samples are late, not corrupt: neither is an error here
+        self.e2e_errors = 0
 
     def read(self) -> Inbox:
         inbox = self.inbox
@@ -85,6 +90,8 @@ class BusIO:
         decoded = protocol.decode(frame)
         if isinstance(decoded, FrameFault):
             self.frame_faults[decoded.kind.value] += 1
+            if decoded.kind is not FrameFaultKind.UNKNOWN_ID:
+                self.e2e_errors += 1
             return
         if isinstance(decoded, TransducerSample):
             stream = decoded.axis.name
@@ -95,6 +102,7 @@ class BusIO:
                 return
             expected_sync = self.last_sync_counter
             if expected_sync is not None and decoded.sync_counter != expected_sync:
+                # late, not corrupt: a timing matter the watchdogs judge, not an E2E error
                 self.rejected[f"{stream}: stale sample (answers an older SYNC)"] += 1
                 return
             inbox.samples[decoded.axis] = decoded
@@ -111,6 +119,7 @@ class BusIO:
         check, lost = self.counters.check(stream, counter)
         if check is CounterCheck.REPEATED:
             self.rejected[f"{stream}: repeated counter"] += 1
+            self.e2e_errors += 1
             return False
         if check is CounterCheck.SKIPPED:
             self.lost_frames[stream] += lost

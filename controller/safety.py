@@ -39,7 +39,7 @@ Checks (run in ARMED and RUNNING, and in FAULT while a HOLD_STOP runs)
 -----------------------------------------------------------------------
 
 Every stream has a watchdog (time since its last valid frame against its timeout);
-E2E errors (bad CRC, repeated counters, stale samples, ...) are counted over a sliding
+E2E errors (bad CRC, wrong length or range, repeated counters) are counted over a sliding
 window; the following error is limited velocity-scaled as LinuxCNC does; strokes and
 angles are limited; a spool saturated for too long faults; any non-finite value
 faults; so do too many consecutive missed deadlines, a valve node in FAILSAFE/FAULT
@@ -268,11 +268,16 @@ class SafetyConfig:
 
     @classmethod
     def from_rig(cls, config: RigConfig, **overrides: object) -> SafetyConfig:
-        """Defaults with the rig's stroke limits and the trajectory's velocity limits."""
+        """The rig's [safety] section, its stroke limits and the trajectory's velocity
+        limits; `overrides` replace single fields (tests, scenarios)."""
+        section = {
+            f.name: getattr(config.safety, f.name) for f in dataclasses.fields(config.safety)
+        }
         base = cls(
             stroke_min_m=config.actuators.stroke_min_m,
             stroke_max_m=config.actuators.stroke_max_m,
             max_velocity_rad_s=tuple(config.controller.limits.velocity_rad_s),  # type: ignore[arg-type]
+            **section,
         )
         return dataclasses.replace(base, **overrides)  # type: ignore[arg-type]
 
@@ -310,7 +315,7 @@ class SafetyInputs(NamedTuple):
     """Supply pressure of this cycle's HPU_STATUS frame (ignored when hpu_state is None)."""
     e2e_errors: int
     """New E2E errors this cycle: bad CRC and other undecodable frames, repeated
-    counters, stale samples (not lost frames: the watchdogs see those)."""
+    counters (not lost or late frames: the watchdogs see those)."""
     estimate_valid: bool
     estimate_reason: str | None
     """The estimator's invalid_reason (None when valid)."""
@@ -707,8 +712,8 @@ class SafetySupervisor:
         cfg = self.config
         span = t_s - self._e2e_ring[self._e2e_next]
         return (
-            f"{cfg.e2e_error_limit + 1} E2E errors (bad CRC, repeated counters, stale"
-            f" samples) within {span * 1e3:.1f} ms (limit {cfg.e2e_error_limit}"
+            f"{cfg.e2e_error_limit + 1} E2E errors (bad CRC, length or range, repeated"
+            f" counters) within {span * 1e3:.1f} ms (limit {cfg.e2e_error_limit}"
             f" in {cfg.e2e_window_s * 1e3:.0f} ms)"
         )
 

@@ -1,44 +1,55 @@
-"""The controller block: one cycle is read -> estimate -> trajectory -> control -> write.
+"""The controller block: one cycle is read -> estimate -> trajectory -> control -> safety -> write.
 
 Time is passed in explicitly; the controller never reads a clock, so the same code
 runs on the wall clock (`rigctl run --hw/--sim`) and on simulated time (lockstep).
 It reaches the rig only through its `can.BusABC`.
 
-Lifecycle: `Controller(config, bus)` configures everything (nothing moves); the
-first cycles wait, spools at null, until both transducers have delivered valid
-samples (INIT); then it holds the measured pose (IDLE) until a program or target is
-given, and runs it (RUNNING). A fault (estimate invalid, trajectory error, NaN) puts
-the spools at null in the same cycle and latches FAULT. `deactivate()` sends the
-spools to null. The full safety state machine (arming, interlocks, reset) builds on
-this (issue 5).
+Lifecycle (the modes are `controller.safety.Mode`; its docstring has the whole table):
+`Controller(config, bus)` configures everything and nothing moves. INIT waits, spools
+at null, until both transducers deliver valid samples; IDLE keeps the spools at null
+too. `arm()` (refused, with every reason, unless the interlocks pass) holds the
+measured pose with the control law active (ARMED); `set_target()` / `run_program()`
+move (RUNNING) and the end of a program holds its last point (ARMED again).
+`disarm()` stops (jerk-limited if moving) and nulls the spools (IDLE). A failed check
+latches FAULT with its reaction: a jerk-limited stop to hold from the measured state,
+or spools at null in the same cycle. `estop()` nulls the spools at once, from any
+mode. `reset()` clears latched faults once their causes are gone. `deactivate()` sends
+the spools to null: the last frames a run sends.
+
+Commands are plain calls made between cycles on the loop's thread (the Zenoh service
+hands them over; nothing here is thread-safe, nothing needs to be).
 """
 
 from __future__ import annotations
 
-import enum
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import can
 
 from controller.bus_io import BusIO, command_frames, sync_frame
 from controller.control import ControlLawState, Reference, control
 from controller.estimator import Estimator
-from controller.trajectory import Fault, Segment, TrajectoryGenerator
+from controller.safety import (
+    Fault,
+    Mode,
+    Reaction,
+    SafetyConfig,
+    SafetyDecision,
+    SafetyInputs,
+    SafetySupervisor,
+)
+from controller.trajectory import ConeSweep, Segment, Target, TrajectoryGenerator
+from controller.trajectory import Fault as TrajectoryFault
 from controller.trajectory import Reference as TrajectoryReference
 from rig import protocol
 from rig.config import RigConfig
 from rig.hydraulics import hydraulic_params
 from rig.kinematics import actuator_lengths
 from rig.model import RigModel
-from rig.protocol import Axis, ValveMode, ValveState
+from rig.protocol import Axis, ValveMode
 
-
-class Mode(enum.Enum):
-    INIT = "init"  # waiting for valid sensors; spools at null
-    IDLE = "idle"  # holding the pose the sensors gave
-    RUNNING = "running"  # following a program or target
-    FAULT = "fault"  # latched; spools at null
+__all__ = ["Controller", "CycleRecord", "Fault", "Mode", "Reaction"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -58,67 +69,135 @@ class CycleRecord:
     spool: tuple[float, float]
     d_m: tuple[float, float]
     faults: tuple[str, ...]
+    """The latched faults, 'KIND: cause' each (empty when none)."""
 
 
-@dataclass
+_ZERO = (0.0, 0.0)
+_NO_SAT = (False, False)
+
+
 class Controller:
-    config: RigConfig
-    bus: can.BusABC
-    model: RigModel = field(init=False)
-    mode: Mode = field(init=False, default=Mode.INIT)
-    faults: list[str] = field(init=False, default_factory=list)
+    """The control loop's one block; see the module docstring for the lifecycle."""
 
-    def __post_init__(self) -> None:
-        cfg = self.config.controller
+    def __init__(
+        self, config: RigConfig, bus: can.BusABC, safety: SafetyConfig | None = None
+    ) -> None:
+        cfg = config.controller
+        self.config = config
+        self.bus = bus
         self.period_s = 1.0 / cfg.rate_hz
-        self.model = RigModel.from_config(self.config)
-        self.hydraulics = hydraulic_params(self.config)
-        self.io = BusIO(self.bus)
+        self.model = RigModel.from_config(config)
+        self.hydraulics = hydraulic_params(config)
+        self.io = BusIO(bus)
         self.estimator = Estimator(cfg.estimator, self.period_s)
         self.trajectory = TrajectoryGenerator(self.model, cfg, self.period_s)
         self.law = ControlLawState()
-        self._accel = (0.0, 0.0)  # the acceleration commanded last cycle, the KF's input
+        self.safety = SafetySupervisor(
+            safety if safety is not None else SafetyConfig.from_rig(config)
+        )
+        self.fault_history: list[Fault] = []
+        """Every fault latched during the run, in order (reset clears the latch, not this)."""
+        self._accel = _ZERO  # the acceleration commanded last cycle, the KF's input
         self._sync_counter = 0
         self._command_counter = 0
         self._seq = 0
-        self._pending_program: list | None = None
+        self._e2e_seen = 0
+        self._t_s = 0.0
+        self._faults_text: tuple[str, ...] = ()
         self.supply_pa = self.hydraulics.supply_pressure_pa
+        self.last_decision: SafetyDecision = self.safety.decision
 
-    # --- commands (from the command line, later from Zenoh) -------------------
+    # --- state ----------------------------------------------------------------------
 
-    def run_program(self, items: list) -> str | None:
-        """Queue a program; it starts once the sensors are valid. Returns a refusal
-        reason, or None when accepted."""
-        if self.mode in (Mode.IDLE, Mode.RUNNING):
-            refusal = self.trajectory.run_program(items)
-            if refusal is None:
-                self.mode = Mode.RUNNING
-            return None if refusal is None else str(refusal)
-        if self.mode is Mode.FAULT:
-            return "controller in FAULT: " + "; ".join(self.faults)
-        # not started yet: check it now from the centre, so that a refusal is said at
-        # once; it is planned again from the measured pose when the sensors are valid
-        self.trajectory.reset(0.0, 0.0)
-        refusal = self.trajectory.run_program(items)
+    @property
+    def mode(self) -> Mode:
+        return self.safety.mode
+
+    @property
+    def faults(self) -> tuple[str, ...]:
+        """The latched faults, 'KIND: cause' each."""
+        return self._faults_text
+
+    @property
+    def latched_faults(self) -> tuple[Fault, ...]:
+        return self.safety.latched_faults
+
+    # --- commands (between cycles, on the loop's thread) -----------------------------
+
+    def arm(self) -> str | None:
+        """IDLE -> ARMED, holding the measured pose; the refusal's reasons, or None."""
+        was = self.safety.mode
+        refusal = self.safety.arm(self._t_s)
+        if refusal is None and was is not self.safety.mode:
+            self._hold_here()
+        return refusal
+
+    def disarm(self) -> str | None:
+        return self.safety.disarm()
+
+    def estop(self) -> None:
+        """ESTOP from any mode: the spools go to null now, not at the next cycle."""
+        self.safety.estop(self._t_s)
+        self._accel = _ZERO
+        self._write(ValveMode.NULL, _ZERO)
+
+    def reset(self) -> str | None:
+        """Clear latched faults once every cause is gone; the refusal, or None."""
+        had = bool(self.safety.latched_faults)
+        refusal = self.safety.reset(self._t_s)
+        if refusal is None and had:
+            self._faults_text = ()
+            self._hold_here()
+        return refusal
+
+    def set_target(self, alpha_rad: float, beta_rad: float) -> str | None:
+        """Go to (alpha, beta) and hold there; needs ARMED (or RUNNING: replaces)."""
+        return self.run_program([Target(alpha_rad, beta_rad, 0.0)])
+
+    def run_program(self, items: list[Target | ConeSweep]) -> str | None:
+        """Run `items` from the current reference; the refusal, or None when started.
+
+        Checked whole before anything changes (workspace, path, limits); refused
+        unless ARMED or RUNNING and no stop is running.
+        """
+        refusal = self._motion_refusal()
         if refusal is not None:
-            return str(refusal)
-        self._pending_program = list(items)
-        return None
+            return refusal
+        rejected = self.trajectory.run_program(items)
+        if rejected is not None:
+            return str(rejected)
+        return self.safety.start_motion()
 
-    # --- the cycle ------------------------------------------------------------
+    def _motion_refusal(self) -> str | None:
+        safety = self.safety
+        if safety.stopping:
+            return "a stop is running; wait until the rig is at rest"
+        if safety.mode in (Mode.ARMED, Mode.RUNNING):
+            return None
+        if safety.mode in (Mode.FAULT, Mode.ESTOP):
+            return (
+                f"{safety.mode.name}: latched {'; '.join(self._faults_text)}; reset and arm first"
+            )
+        return f"not armed (mode {safety.mode.name}); arm first"
 
-    def cycle(self, t_s: float) -> CycleRecord:
-        inbox = self.io.read()
+    def _hold_here(self) -> None:
+        q = self.estimator.position
+        self.trajectory.reset(*q)
+        self.law.reset()
+
+    # --- the cycle ----------------------------------------------------------------
+
+    def cycle(self, t_s: float, missed_deadlines: int = 0) -> CycleRecord:
+        """One period at time t_s (s); `missed_deadlines`: periods skipped before it."""
+        self._t_s = t_s
+        io = self.io
+        inbox = io.read()
         # SYNC first, so that the samples it triggers have the whole cycle to arrive
         self._sync_counter = (self._sync_counter + 1) % protocol.SYNC_COUNTER_MODULUS
-        self.io.write([sync_frame(self._sync_counter)])
-        if inbox.hpu is not None:
-            self.supply_pa = inbox.hpu.supply_pressure_pa
-        if self.mode is Mode.RUNNING:
-            for valve, status in inbox.valve_status.items():
-                if status.state in (ValveState.FAILSAFE, ValveState.FAULT):
-                    # the node no longer follows our commands: stop commanding motion
-                    self._fault(f"valve node {valve} reports {status.state.name}")
+        io.write([sync_frame(self._sync_counter)])
+        hpu = inbox.hpu
+        if hpu is not None:
+            self.supply_pa = hpu.supply_pressure_pa
         alpha = inbox.samples.get(Axis.ALPHA)
         beta = inbox.samples.get(Axis.BETA)
         meas = (
@@ -127,77 +206,111 @@ class Controller:
         )
         # the samples answer the previous SYNC: fuse them at that instant, then predict
         # across the cycle with the acceleration that was commanded over it
-        self.estimator.update(*meas)
-        self.estimator.predict(*self._accel)
-        q_est = self.estimator.position
-        qd_est = self.estimator.velocity
+        estimator = self.estimator
+        estimator.update(*meas)
+        estimator.predict(*self._accel)
+        q_est = estimator.position
+        qd_est = estimator.velocity
+        valid = estimator.valid
 
-        ref = Reference(q_est[0], q_est[1], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        spools = (0.0, 0.0)
-        forces = (0.0, 0.0)
-        valve_mode = ValveMode.NULL
+        safety = self.safety
+        ref = None
         segment = ""
-        if self.mode is Mode.INIT and self.estimator.initialised and self.estimator.valid:
-            self.trajectory.reset(*q_est)
-            self.law.reset()
-            self.mode = Mode.IDLE
-            if self._pending_program is not None:
-                self.run_program(self._pending_program)
-                self._pending_program = None
-        if self.mode in (Mode.IDLE, Mode.RUNNING):
-            if not self.estimator.valid:
-                self._fault(f"estimate invalid: {self.estimator.invalid_reason}")
+        spools = forces = _ZERO
+        saturated = _NO_SAT
+        accel = _ZERO
+        trajectory_fault = None
+        non_finite = None
+        if safety.motion_allowed and valid:
+            step = self.trajectory.step()
+            if step.fault is not TrajectoryFault.NONE:
+                trajectory_fault = f"{step.fault.value} ({self.trajectory.fault_message})"
             else:
-                step = self.trajectory.step()
-                if step.fault is not Fault.NONE:
-                    self._fault(f"trajectory: {step.fault.value} ({self.trajectory.fault_message})")
+                ref = _as_reference(step)
+                segment = _segment_name(step)
+                out = control(
+                    self.model, self.hydraulics, self.config.controller, self.law,
+                    self.period_s, q_est[0], q_est[1], qd_est[0], qd_est[1], ref, self.supply_pa,
+                )  # fmt: skip
+                if all(math.isfinite(x) for x in out):
+                    spools = (out.spool_1, out.spool_2)
+                    forces = (out.force_1_n, out.force_2_n)
+                    saturated = (out.saturated_1, out.saturated_2)
+                    accel = (out.accel_alpha, out.accel_beta)
                 else:
-                    ref = _as_reference(step)
-                    segment = _segment_name(step)
-                    out = control(
-                        self.model,
-                        self.hydraulics,
-                        self.config.controller,
-                        self.law,
-                        self.period_s,
-                        q_est[0],
-                        q_est[1],
-                        qd_est[0],
-                        qd_est[1],
-                        ref,
-                        self.supply_pa,
-                    )
-                    if all(math.isfinite(x) for x in out):
-                        spools = (out.spool_1, out.spool_2)
-                        forces = (out.force_1_n, out.force_2_n)
-                        self._accel = (out.accel_alpha, out.accel_beta)
-                        valve_mode = ValveMode.ACTIVE
-                    else:
-                        self._fault("control law produced a non-finite value")
-        if valve_mode is ValveMode.NULL:
-            self._accel = (0.0, 0.0)
-        self._write(valve_mode, spools)
+                    non_finite = "control law output"
+                if step.done and safety.mode is Mode.RUNNING and not safety.stopping:
+                    safety.motion_done()
+        if ref is None:
+            q_ref, qd_ref = q_est, _ZERO
+        else:
+            q_ref, qd_ref = (ref.alpha, ref.beta), (ref.alpha_dot, ref.beta_dot)
         d = actuator_lengths(self.model, q_est[0], q_est[1])
+        valve = inbox.valve_status
+        v1 = valve.get(1)
+        v2 = valve.get(2)
+        e2e = io.e2e_errors
+        decision = safety.update(
+            t_s,
+            SafetyInputs(
+                alpha_sample=alpha is not None,
+                beta_sample=beta is not None,
+                valve_1=v1.state if v1 is not None else None,
+                valve_2=v2.state if v2 is not None else None,
+                hpu_state=hpu.state if hpu is not None else None,
+                supply_pressure_pa=hpu.supply_pressure_pa if hpu is not None else math.nan,
+                e2e_errors=e2e - self._e2e_seen,
+                estimate_valid=valid,
+                estimate_reason=None if valid else estimator.invalid_reason,
+                q_est=q_est,
+                qd_est=qd_est,
+                q_ref=q_ref,
+                qd_ref=qd_ref,
+                spool=spools,
+                saturated=saturated,
+                d_m=d,
+                missed_deadlines=missed_deadlines,
+                trajectory_fault=trajectory_fault,
+                non_finite=non_finite,
+            ),
+        )
+        self._e2e_seen = e2e
+        self.last_decision = decision
+        if decision.new_faults:
+            self.fault_history.extend(decision.new_faults)
+            self._faults_text = tuple(str(f) for f in safety.latched_faults)
+        if decision.reaction is Reaction.HOLD_STOP:
+            # from where the platform is: a following error's reference ran away from it
+            self.trajectory.stop(q_est, qd_est)
+        write_active = (
+            decision.motion_allowed
+            and decision.reaction is not Reaction.NULL_SPOOLS
+            and ref is not None
+            and non_finite is None
+        )
+        if write_active:
+            self._accel = accel
+            self._write(ValveMode.ACTIVE, spools)
+        else:
+            self._accel = _ZERO
+            spools = forces = _ZERO
+            self._write(ValveMode.NULL, _ZERO)
         self._seq += 1
         return CycleRecord(
             seq=self._seq,
             t_s=t_s,
-            mode=self.mode,
+            mode=decision.mode,
             segment=segment,
             q_meas=meas,
             q_est=q_est,
             qd_est=qd_est,
-            q_ref=(ref.alpha, ref.beta),
-            qd_ref=(ref.alpha_dot, ref.beta_dot),
+            q_ref=q_ref,
+            qd_ref=qd_ref,
             force_n=forces,
             spool=spools,
             d_m=d,
-            faults=tuple(self.faults),
+            faults=self._faults_text,
         )
-
-    def _fault(self, reason: str) -> None:
-        self.mode = Mode.FAULT
-        self.faults.append(reason)
 
     def _write(self, mode: ValveMode, spools: tuple[float, float]) -> None:
         self._command_counter = protocol.next_counter(self._command_counter)
@@ -209,7 +322,8 @@ class Controller:
 
     def deactivate(self) -> None:
         """Spools to null now: the last frames a run sends (shutdown, end of a run)."""
-        self._write(ValveMode.NULL, (0.0, 0.0))
+        self._accel = _ZERO
+        self._write(ValveMode.NULL, _ZERO)
 
 
 def _as_reference(step: TrajectoryReference) -> Reference:
@@ -221,6 +335,6 @@ def _as_reference(step: TrajectoryReference) -> Reference:
 
 def _segment_name(step: TrajectoryReference) -> str:
     """Per program item and phase, e.g. '4 cone_sweep', so summaries read per segment."""
-    if step.segment in (Segment.IDLE, Segment.HOLD, Segment.STOPPED):
+    if step.segment in (Segment.IDLE, Segment.HOLD, Segment.STOPPED, Segment.STOP):
         return step.segment.value
     return f"{step.program_index} {step.segment.value}"

@@ -367,13 +367,29 @@ class TrajectoryGenerator:
             return Refusal(RefusalKind.INVALID_ITEM, f"program: not a sequence of items ({exc})")
         return self._accept(program, label_single=None)
 
-    def stop(self) -> None:
-        """Brake to rest from the current reference state, jerk-limited (safety layer).
+    def stop(
+        self,
+        from_position: tuple[float, float] | None = None,
+        from_velocity: tuple[float, float] | None = None,
+    ) -> None:
+        """Brake to rest, jerk-limited (the safety layer's HOLD_STOP).
 
-        Ends any program and clears a latched fault; the reference comes to rest where
-        braking ends (ruckig's velocity interface: the shortest stop, no way back).
+        From the current reference state, or from the given measured state (rad,
+        rad/s; acceleration taken as the reference's, clipped to the limits): a stop
+        for a following error starts where the platform is, not where the reference
+        ran off to. Ends any program and clears a latched fault; the reference comes
+        to rest where braking ends (ruckig's velocity interface: the shortest stop).
         """
         inp = self._input
+        if from_position is not None and from_velocity is not None:
+            values = (*from_position, *from_velocity)
+            if all(math.isfinite(x) for x in values):
+                a_max = self._amax
+                acc = [max(-a_max[i], min(a_max[i], inp.current_acceleration[i])) for i in (0, 1)]
+                inp.current_position = list(from_position)
+                inp.current_velocity = list(from_velocity)
+                inp.current_acceleration = acc
+                self._ruckig.reset()
         inp.control_interface = ruckig.ControlInterface.Velocity
         inp.target_velocity = [0.0, 0.0]
         inp.target_acceleration = [0.0, 0.0]

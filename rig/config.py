@@ -328,6 +328,102 @@ class ControllerConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class SafetyLimitsConfig:
+    """The safety layer's watchdogs, limits and thresholds (controller.safety)."""
+
+    transducer_timeout_s: float = _positive("s")
+    valve_status_timeout_s: float = _positive("s")
+    hpu_status_timeout_s: float = _positive("s")
+    e2e_error_limit: int = _count_at_least(1)
+    e2e_window_s: float = _positive("s")
+    min_following_error_rad: float = _positive("rad")
+    max_following_error_rad: float = _positive("rad")
+    following_error_escalation_factor: float = field(
+        metadata=_spec("", lambda v: v >= 1.0, "a number >= 1")
+    )
+    stroke_margin_m: float = _nonnegative("m")
+    max_angle_rad: Vec2 = _positive_pair("rad")
+    saturation_time_s: float = _positive("s")
+    max_consecutive_missed_deadlines: int = _count_at_least(1)
+    arm_healthy_cycles: int = _count_at_least(1)
+    min_supply_pressure_pa: float = _positive("Pa")
+    hold_stop_timeout_s: float = _positive("s")
+    rest_velocity_rad_s: float = _positive("rad/s")
+
+    def cross_check(self, prefix: str) -> list[ConfigIssue]:
+        if self.max_following_error_rad < self.min_following_error_rad:
+            return [
+                ConfigIssue(
+                    f"{prefix}max_following_error_rad",
+                    self.max_following_error_rad,
+                    f"a number >= min_following_error_rad = {self.min_following_error_rad}",
+                )
+            ]
+        return []
+
+
+_RIG_ID_CHARS = "/*$?# "
+
+
+def _endpoints() -> Any:
+    return field(
+        metadata=_spec(
+            "zenoh endpoints",
+            lambda v: all(e.startswith(("tcp/", "udp/", "quic/", "tls/", "unixsock-stream/"))
+                          for e in v),
+            "a list of zenoh endpoints like 'tcp/127.0.0.1:7447'",
+        )
+    )  # fmt: skip
+
+
+@dataclass(frozen=True, slots=True)
+class ZenohSectionConfig:
+    """How the controller joins Zenoh (controller.zenoh_service; DESIGN.md contract)."""
+
+    rig_id: str = field(
+        metadata=_spec(
+            "", lambda v: bool(v) and not set(v) & set(_RIG_ID_CHARS),
+            "a non-empty key chunk without '/', '*', '$', '?', '#' or spaces",
+        )
+    )  # fmt: skip
+    listen: tuple[str, ...] = _endpoints()
+    connect: tuple[str, ...] = _endpoints()
+    state_decimation: int = _count_at_least(1)
+    status_period_s: float = _positive("s")
+    dictionary_file: str = field(metadata=_spec("path, '' = no authentication"))
+    user: str = field(metadata=_spec("'' = none"))
+    password: str = field(metadata=_spec("'' = none"))
+    operators: tuple[str, ...] = field(metadata=_spec("user names"))
+
+    def cross_check(self, prefix: str) -> list[ConfigIssue]:
+        if bool(self.user) != bool(self.password):
+            return [
+                ConfigIssue(
+                    f"{prefix}password", "(hidden)", "user and password both set or both ''"
+                )
+            ]
+        if self.operators and not self.dictionary_file:
+            return [
+                ConfigIssue(
+                    f"{prefix}operators",
+                    list(self.operators),
+                    "a dictionary_file too: operators are authenticated users",
+                )
+            ]
+        return []
+
+
+@dataclass(frozen=True, slots=True)
+class RecorderConfig:
+    """The flight recorder: the last cycles, dumped to a file when a fault latches."""
+
+    capacity_cycles: int = _count_at_least(1)
+    directory: str = field(
+        metadata=_spec("path, relative to the working directory", bool, "a non-empty path")
+    )
+
+
+@dataclass(frozen=True, slots=True)
 class RigConfig:
     """The whole configuration file."""
 
@@ -342,6 +438,9 @@ class RigConfig:
     hpu: HpuConfig
     plant: PlantConfig
     controller: ControllerConfig
+    safety: SafetyLimitsConfig
+    zenoh: ZenohSectionConfig
+    recorder: RecorderConfig
 
     def notes(self) -> list[str]:
         """Things that are legal but physically surprising, for the operator to see."""
@@ -459,7 +558,10 @@ def _kind_name(kind: Any) -> str:
     if kind is int:
         return "an integer"
     if typing.get_origin(kind) is tuple:
-        return f"a list of {len(typing.get_args(kind))} numbers"
+        args = typing.get_args(kind)
+        if args == (str, Ellipsis):
+            return "a list of strings"
+        return f"a list of {len(args)} numbers"
     if kind is str:
         return "a string"
     if kind is bool:
@@ -498,6 +600,10 @@ def _coerce(kind: Any, raw: Any) -> Any:
         return raw if isinstance(raw, int) and not isinstance(raw, bool) else None
     if typing.get_origin(kind) is tuple:
         args = typing.get_args(kind)
+        if args == (str, Ellipsis):
+            if isinstance(raw, list) and all(isinstance(x, str) and x for x in raw):
+                return tuple(raw)
+            return None
         if isinstance(raw, list) and len(raw) == len(args) and all(_is_number(x) for x in raw):
             return tuple(float(x) for x in raw)
         return None

@@ -21,6 +21,7 @@ from plant_sim.simulator import Simulator
 from rig.cli.bench_control import cone_errors, step_errors
 from rig.cli.run import run_lockstep
 from rig.config import DEFAULT_CONFIG_PATH, ControlLaw
+from tests.conftest import free_zenoh_endpoint
 
 SCENARIOS = DEFAULT_CONFIG_PATH.parent / "scenarios"
 
@@ -66,7 +67,8 @@ def dwell_program():
 def test_a_short_sensor_dropout_is_ridden_through(config):
     scenario = load_scenario(SCENARIOS / "sensor_dropout_short.toml", config.plant.mismatch)
     result = run_lockstep(config, dwell_program(), 3.0, scenario)
-    assert result.faults == () and result.final_mode == Mode.RUNNING.value
+    # the program ran to its end and holds its last point
+    assert result.faults == () and result.final_mode == Mode.ARMED.value
     assert result.counters["frames_lost"] == 3  # the counter gap shows the loss
     nominal = run_lockstep(config, dwell_program(), 3.0)
     # the estimator predicted through: three fewer alpha samples fused, nothing else
@@ -79,13 +81,14 @@ def test_a_long_sensor_dropout_faults_and_nulls_the_spools(config):
     scenario = load_scenario(SCENARIOS / "sensor_dropout_long.toml", config.plant.mismatch)
     result = run_lockstep(config, dwell_program(), 3.0, scenario)
     assert result.final_mode == Mode.FAULT.value
-    assert any("estimate invalid" in f and "beta" in f for f in result.faults)
+    assert len(result.faults) == 1
+    assert result.faults[0].startswith("SENSOR_TIMEOUT: TRANSDUCER_BETA")
     # from the cycle the fault latched, every command was a null spool
     faulted = [r for r in result.records if r.mode is Mode.FAULT]
     assert faulted and all(r.spool == (0.0, 0.0) for r in faulted)
-    # 20 ms of prediction allowed: it latched about 21 cycles after the frames stopped
+    # the watchdog's 15 ms: the last sample answered the SYNC of t = 2.000 s - 1 ms
     first = faulted[0].t_s
-    assert 2.0 + 0.018 < first < 2.0 + 0.024
+    assert 2.0 + 0.014 < first < 2.0 + 0.018
 
 
 def test_the_outlier_gate_rejects_an_injected_spike(config):
@@ -126,12 +129,14 @@ def test_an_out_of_workspace_target_is_refused_and_nothing_moves(config):
 
         run(0.3)
         assert controller.mode is Mode.IDLE
+        assert controller.arm() is None and controller.mode is Mode.ARMED
+        run(0.1)
         before = simulator.true_angles()
         refusal = controller.run_program([Target(0.0, 0.7, 0.0)])
         assert refusal is not None and "actuator 1" in refusal and "stroke maximum" in refusal
         run(0.5)
         after = simulator.true_angles()
-        assert controller.mode is Mode.IDLE and controller.faults == []
+        assert controller.mode is Mode.ARMED and controller.faults == ()
         assert max(abs(a - b) for a, b in zip(after, before, strict=True)) < 1e-4
         # and a program starting outside is refused before anything starts
     with pytest.raises(ValueError, match="program refused"):
@@ -150,7 +155,7 @@ def _first_target_held(out: str) -> float | None:
     return None if match is None else float(match.group(2))
 
 
-def test_real_time_run_against_the_simulator_reaches_the_first_target():
+def test_real_time_run_against_the_simulator_reaches_the_first_target(tmp_path):
     """`rigctl run --sim --duration 5`: the demo's first target is 5 deg on alpha.
 
     This is wall-clock real time on a shared 2-core VM, whose host at times takes half
@@ -162,7 +167,19 @@ def test_real_time_run_against_the_simulator_reaches_the_first_target():
     attempts = []
     for _ in range(3):
         result = subprocess.run(
-            [sys.executable, "-m", "rig.cli", "run", "--sim", "--duration", "5"],
+            [
+                sys.executable,
+                "-m",
+                "rig.cli",
+                "run",
+                "--sim",
+                "--duration",
+                "5",
+                "--zenoh-listen",
+                free_zenoh_endpoint(),
+                "--flight-dir",
+                str(tmp_path),
+            ],
             capture_output=True,
             text=True,
             timeout=120,

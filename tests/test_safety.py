@@ -328,7 +328,7 @@ def test_e2e_errors_counted_over_a_sliding_window():
     f = only(d)
     assert f.kind is FaultKind.E2E_ERRORS and f.reaction is Reaction.HOLD_STOP
     assert f.cause == (
-        "11 E2E errors (bad CRC, repeated counters, stale samples) within 5.0 ms"
+        "11 E2E errors (bad CRC, length or range, repeated counters) within 5.0 ms"
         " (limit 10 in 100 ms)"
     )
     assert d.reaction is Reaction.HOLD_STOP and d.stopping and d.motion_allowed
@@ -734,7 +734,7 @@ def test_arm_refused_without_the_hpu_or_its_pressure():
 def test_arm_refused_with_too_many_e2e_errors():
     b = _idle_bench()
     b.step(e2e_errors=12)
-    assert b.sup.arm(b.t).startswith("11 E2E errors (bad CRC, repeated counters, stale samples)")
+    assert b.sup.arm(b.t).startswith("11 E2E errors (bad CRC, length or range, repeated counters)")
     b.run(100)
     assert b.sup.arm(b.t) is None
 

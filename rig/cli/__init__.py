@@ -12,6 +12,7 @@ import json
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 from rig.config import DEFAULT_CONFIG_PATH, ConfigError, RigConfig, load_config
 
@@ -202,6 +203,19 @@ def cmd_bench_timing(args: argparse.Namespace, config: RigConfig) -> int:
     return EXIT_OK
 
 
+def cmd_bench_service(args: argparse.Namespace) -> int:
+    import tempfile
+
+    from rig.cli.bench_service import bench_service, print_runs
+
+    if _load_or_report(args.config) is None:
+        return EXIT_FAILURE
+    with tempfile.TemporaryDirectory(prefix="rig-bench-flight-") as flight:
+        runs = bench_service(args.seconds, args.config, args.stall, Path(flight))
+    print_runs(runs, args.seconds)
+    return EXIT_FAILURE if any(r.error for r in runs) else EXIT_OK
+
+
 def _parse_listen(spec: str) -> tuple[str, int]:
     host, sep, port = spec.rpartition(":")
     if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
@@ -278,6 +292,46 @@ def cmd_sim(args: argparse.Namespace, config: RigConfig) -> int:
     return EXIT_OK
 
 
+def _zenoh_config(args: argparse.Namespace, config: RigConfig) -> Any:
+    """The service's ZenohConfig: the [zenoh] section, then the command line's overrides."""
+    from controller.zenoh_service import ZenohConfig
+
+    z = config.zenoh
+    return ZenohConfig(
+        rig_id=args.rig_id or z.rig_id,
+        listen=tuple(args.zenoh_listen) if args.zenoh_listen else z.listen,
+        connect=tuple(args.zenoh_connect) if args.zenoh_connect else z.connect,
+        state_decimation=z.state_decimation,
+        status_period_s=z.status_period_s,
+        user=z.user or None,
+        password=z.password or None,
+        dictionary_file=z.dictionary_file or None,
+        operators=z.operators,
+        # commands are taken on the loop's thread: no Python callback thread competes
+        # with the loop for the GIL
+        command_callbacks=False,
+    )
+
+
+def _install_shutdown(stop: Any) -> None:
+    """First SIGINT/SIGTERM: stop (spools to null, close cleanly). A second: exit now."""
+    import os
+    import signal
+
+    def handler(signum: int, frame: Any) -> None:
+        if stop.is_set():
+            os.write(
+                2,
+                b"\nrigctl: second signal, exiting at once (the valve nodes go to"
+                b" fail-safe on their command timeout)\n",
+            )
+            os._exit(EXIT_FAILURE)
+        stop.set()
+
+    signal.signal(signal.SIGTERM, handler)
+    signal.signal(signal.SIGINT, handler)
+
+
 @with_config
 def cmd_run(args: argparse.Namespace, config: RigConfig) -> int:
     import re
@@ -295,6 +349,9 @@ def cmd_run(args: argparse.Namespace, config: RigConfig) -> int:
 
     scenario = None
     if args.scenario is not None:
+        if not args.sim:
+            print("rigctl: --scenario goes with --sim (faults of the simulator)", file=sys.stderr)
+            return EXIT_USAGE
         from plant_sim.scenario import load_scenario
 
         try:
@@ -305,12 +362,30 @@ def cmd_run(args: argparse.Namespace, config: RigConfig) -> int:
     if args.lockstep and not args.sim:
         print("rigctl: --lockstep goes with --sim (the simulator in this process)", file=sys.stderr)
         return EXIT_USAGE
+    program: list | None = None
+    if args.program is not None:
+        from rig.cli.client import load_program_file
+
+        loaded = load_program_file(args.program)
+        if isinstance(loaded, str):
+            print(f"rigctl: {loaded}", file=sys.stderr)
+            return EXIT_USAGE
+        program = loaded
+    if args.program is not None and not args.sim:
+        print(
+            "rigctl: --program starts motion by itself, so it goes with --sim only;"
+            " on hardware: rigctl arm, then rigctl program FILE",
+            file=sys.stderr,
+        )
+        return EXIT_USAGE
+    if args.sim and program is None and not args.no_demo:
+        program = demo_program()
     if args.sim and args.lockstep:
         duration = 20.0 if args.duration is None else args.duration
         period = 1.0 / config.controller.rate_hz
         every = round(0.5 / period)
 
-        def progress(record: object) -> None:
+        def progress(record: Any) -> None:
             if record.seq % every == 0:
                 print(
                     f"\r t {record.t_s:6.2f} s  {record.mode.value:<8} {record.segment[:28]:<28}",
@@ -318,9 +393,14 @@ def cmd_run(args: argparse.Namespace, config: RigConfig) -> int:
                     flush=True,
                 )
 
-        result = run_lockstep(
-            config, demo_program(), duration, scenario, keep_records=False, on_cycle=progress
-        )
+        try:
+            result = run_lockstep(
+                config, program or [], duration, scenario, keep_records=False,
+                on_cycle=progress, log=lambda line: print("\n" + line, flush=True),
+            )  # fmt: skip
+        except ValueError as exc:
+            print(f"\nrigctl: {exc}", file=sys.stderr)
+            return EXIT_USAGE
         print()
         print_summary(result)
         print(
@@ -329,9 +409,13 @@ def cmd_run(args: argparse.Namespace, config: RigConfig) -> int:
         )
         return EXIT_OK
 
+    try:
+        zenoh_config = _zenoh_config(args, config)
+    except ValueError as exc:
+        print(f"rigctl: invalid Zenoh settings: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    _install_shutdown(stop)
     sim_process = None
     if args.sim:
         command = [sys.executable, "-m", "rig.cli", "sim", "--listen", "127.0.0.1:0"]
@@ -348,15 +432,21 @@ def cmd_run(args: argparse.Namespace, config: RigConfig) -> int:
             return EXIT_FAILURE
         print(line.strip())
         channel = f"socketcand://127.0.0.1:{port}/can0"
-        program = demo_program()
     else:
         channel = args.hw
-        program = None  # on hardware nothing moves unless told to
+
+    def stop_simulator() -> None:
+        if sim_process is not None:
+            sim_process.send_signal(signal.SIGTERM)
+            try:
+                sim_process.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                sim_process.kill()
+
     try:
         bus = open_hardware_bus(channel)
     except Exception as exc:  # python-can raises many kinds; the operator needs one line
-        if sim_process is not None:
-            sim_process.kill()
+        stop_simulator()
         if ":" in channel:  # a python-can interface spec or a socketcand URL
             hint = "check the interface name, its driver and the channel"
         else:
@@ -366,26 +456,69 @@ def cmd_run(args: argparse.Namespace, config: RigConfig) -> int:
             )
         print(f"rigctl: cannot open CAN bus {channel!r}: {exc}; {hint}", file=sys.stderr)
         return EXIT_USAGE
+    import logging
+
+    import zenoh
+
+    from controller.recorder import FlightRecorder
+    from controller.zenoh_service import ZenohService
+
+    # python-can's socketcand client logs every partial TCP read as a warning; zenoh
+    # logs only errors unless RUST_LOG says otherwise
+    logging.getLogger("can.interfaces.socketcand").setLevel(logging.ERROR)
+    zenoh.init_log_from_env_or("error")
+    service = ZenohService(zenoh_config)
+    try:
+        service.open()
+    except Exception as exc:
+        bus.shutdown()
+        stop_simulator()
+        where = ", ".join(zenoh_config.listen) or "(no listen endpoint)"
+        print(
+            f"rigctl: cannot start Zenoh on {where}: {exc} (another controller on the same"
+            " port? choose one with --zenoh-listen tcp/127.0.0.1:PORT)",
+            file=sys.stderr,
+        )
+        return EXIT_USAGE
+    print(
+        f"zenoh: rig/{zenoh_config.rig_id}/** on {', '.join(zenoh_config.listen) or '-'}"
+        + (f", connected to {', '.join(zenoh_config.connect)}" if zenoh_config.connect else "")
+        + ("; commands need an operator login" if zenoh_config.operators else ""),
+        flush=True,
+    )
+    if args.sim:
+        print(
+            "simulation: arms by itself once the interlocks pass"
+            + (", then runs the demo program" if program and args.program is None else "")
+            + (f", then runs {args.program}" if args.program is not None else ""),
+            flush=True,
+        )
+    else:
+        print("hardware: spools at null until an operator arms (rigctl arm)", flush=True)
+    recorder = FlightRecorder(
+        config.recorder.capacity_cycles, directory=args.flight_dir or config.recorder.directory
+    )
     try:
         result, timing, report = run_realtime(
             config,
             bus,
-            program,
+            (program if program is not None else []) if args.sim else None,
             args.duration,
             stop,
             status=lambda line: print("\r" + line, end="", flush=True),
+            zenoh=service,
+            recorder=recorder,
         )
     finally:
         bus.shutdown()
-        if sim_process is not None:
-            sim_process.send_signal(signal.SIGTERM)
-            try:
-                sim_process.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                sim_process.kill()
+        service.close()
+        recorder.close(timeout=5.0)
+        stop_simulator()
     print()
     print(f"real time: {report.summary}")
     print_summary(result, timing.line())
+    for path in result.flight_records:
+        print(f"flight record: {path}")
     return EXIT_OK
 
 
@@ -433,6 +566,15 @@ def build_parser() -> argparse.ArgumentParser:
     timing.add_argument("--config", type=Path, default=DEFAULT_CONFIG_PATH)
     timing.add_argument("--seconds", type=float, default=30.0)
     timing.set_defaults(handler=cmd_bench_timing)
+    service = bench_sub.add_parser(
+        "service", help="missed deadlines with no, a live and a stalled Zenoh subscriber"
+    )
+    service.add_argument("--config", type=Path, default=DEFAULT_CONFIG_PATH)
+    service.add_argument("--seconds", type=float, default=10.0, help="per run (4 runs)")
+    service.add_argument(
+        "--stall", type=float, default=1.0, help="the stalled subscriber's sleep per sample, s"
+    )
+    service.set_defaults(handler=cmd_bench_service)
 
     run = sub.add_parser("run", help="run the controller (on hardware or the simulator)")
     target = run.add_mutually_exclusive_group(required=True)
@@ -452,6 +594,30 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     run.add_argument("--config", type=Path, default=DEFAULT_CONFIG_PATH)
     run.add_argument("--scenario", type=Path, default=None, help="fault scenario for --sim")
+    run.add_argument(
+        "--program",
+        type=Path,
+        default=None,
+        help="with --sim: run this program (JSON or TOML, as `rigctl program`) instead of the demo",
+    )
+    run.add_argument(
+        "--no-demo",
+        action="store_true",
+        help="with --sim: arm and hold, waiting for commands, instead of running the demo",
+    )
+    run.add_argument("--rig-id", default=None, help="Zenoh keys rig/<ID>/... (default: [zenoh])")
+    run.add_argument(
+        "--zenoh-listen",
+        action="append",
+        metavar="ENDPOINT",
+        help="listen here instead of [zenoh] listen (repeatable), e.g. tcp/127.0.0.1:7448",
+    )
+    run.add_argument(
+        "--zenoh-connect", action="append", metavar="ENDPOINT", help="connect to this peer/router"
+    )
+    run.add_argument(
+        "--flight-dir", default=None, help="where flight records go (default: [recorder])"
+    )
     run.set_defaults(handler=cmd_run)
 
     sim = sub.add_parser(
@@ -468,6 +634,10 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--scenario", type=Path, default=None, help="fault scenario (TOML)")
     sim.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     sim.set_defaults(handler=cmd_sim)
+
+    from rig.cli import client
+
+    client.register(sub)
     return parser
 
 

@@ -50,6 +50,8 @@ class RunResult:
     wall_s: float = 0.0
     simulated_s: float = 0.0
     counters: dict[str, int] = field(default_factory=dict)  # estimator and bus counts
+    log: list[str] = field(default_factory=list)  # the node's notices and fault lines
+    flight_records: list[str] = field(default_factory=list)  # files written on faults
 
     def add(self, record: Any, actual: tuple[float, float], keep: bool) -> None:
         self.cycles += 1
@@ -77,6 +79,83 @@ def demo_program() -> list:
     ]
 
 
+class Lockstep:
+    """Controller and simulator in one process on simulated time, over a virtual bus.
+
+    A context manager for tests and tools: `step()` runs one control period (the
+    controller's cycle, then the plant up to the next period), `run_for(s)` many;
+    between steps, commands are plain calls on `controller` (or `node`).
+    """
+
+    def __init__(
+        self,
+        config: RigConfig,
+        scenario: Any = None,
+        *,
+        recorder: Any = None,
+        autostart: Sequence | None = None,
+        log: Callable[[str], None] | None = None,
+        safety: Any = None,
+    ) -> None:
+        import can
+
+        from controller.node import ControllerNode
+        from controller.service import Controller
+        from plant_sim.endpoints import LockstepPlant
+        from plant_sim.scenario import NO_FAULTS
+        from plant_sim.simulator import Simulator
+
+        channel = f"lockstep-{uuid.uuid4().hex}"
+        self.period_s = 1.0 / config.controller.rate_hz
+        self.simulator = Simulator(config, scenario or NO_FAULTS)
+        self.plant = LockstepPlant(self.simulator, channel)
+        self.plant.__enter__()
+        self.bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+        self.controller = Controller(config, self.bus, safety)
+        self.log_lines: list[str] = []
+        self.node = ControllerNode(
+            self.controller,
+            recorder=recorder,
+            autostart=autostart,
+            log=log if log is not None else self.log_lines.append,
+        )
+        self.k = 0
+
+    @property
+    def t_s(self) -> float:
+        """The controller time of the next cycle, s."""
+        return self.k * self.period_s
+
+    def step(self) -> Any:
+        """One period: the controller's step at t = k * period, then the plant to the next."""
+        t = self.k * self.period_s
+        record = self.node.step(t, self.k)
+        self.k += 1
+        self.plant.step_to(self.k * self.period_s)
+        return record
+
+    def run_for(self, seconds: float, until: Callable[[Any], bool] | None = None) -> list[Any]:
+        """Steps for `seconds` (or until `until(record)` is true); the records."""
+        records = []
+        for _ in range(round(seconds / self.period_s)):
+            record = self.step()
+            records.append(record)
+            if until is not None and until(record):
+                break
+        return records
+
+    def close(self) -> None:
+        self.controller.deactivate()
+        self.bus.shutdown()
+        self.plant.__exit__(None, None, None)
+
+    def __enter__(self) -> Lockstep:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 def run_lockstep(
     config: RigConfig,
     program: Sequence,
@@ -84,55 +163,45 @@ def run_lockstep(
     scenario: Any = None,
     keep_records: bool = True,
     on_cycle: Callable[[Any], None] | None = None,
+    log: Callable[[str], None] | None = None,
 ) -> RunResult:
-    """Controller and simulator in one process on simulated time, over a virtual bus."""
-    import can
+    """The simulation demo on simulated time: armed automatically, then `program`.
 
-    from controller.service import Controller
-    from plant_sim.endpoints import LockstepPlant
-    from plant_sim.scenario import NO_FAULTS
-    from plant_sim.simulator import Simulator
+    Raises ValueError when the program is refused (checked before anything runs).
+    """
+    from controller.trajectory import TrajectoryGenerator
+    from rig.model import RigModel
 
-    channel = f"lockstep-{uuid.uuid4().hex}"
     period = 1.0 / config.controller.rate_hz
+    # refuse a bad program at once, not after the arming delay
+    check = TrajectoryGenerator(RigModel.from_config(config), config.controller, period)
+    refusal = check.run_program(list(program))
+    if refusal is not None:
+        raise ValueError(f"program refused: {refusal}")
     result = RunResult(error_source="truth")
-    simulator = Simulator(config, scenario or NO_FAULTS)
     start = time.perf_counter()
-    with (
-        LockstepPlant(simulator, channel) as plant,
-        can.Bus(interface="virtual", channel=channel, preserve_timestamps=True) as bus,
-    ):
-        controller = Controller(config, bus)
-        refusal = controller.run_program(list(program))
-        if refusal is not None:
-            raise ValueError(f"program refused: {refusal}")
-        for k in range(round(duration_s / period)):
-            t = k * period
+    with Lockstep(config, scenario, autostart=list(program), log=log) as lockstep:
+        simulator = lockstep.simulator
+        for _ in range(round(duration_s / period)):
             actual = simulator.true_angles()
-            record = controller.cycle(t)
+            record = lockstep.step()
             result.add(record, actual, keep_records)
             if on_cycle is not None:
                 on_cycle(record)
-            plant.step_to(t + period)
-        controller.deactivate()
-        result.faults = tuple(controller.faults)
+        controller = lockstep.controller
+        result.faults = tuple(str(f) for f in controller.fault_history)
         result.final_mode = controller.mode.value
         result.counters = _counters(controller)
+        result.log = list(lockstep.log_lines)
     result.wall_s = time.perf_counter() - start
     result.simulated_s = result.cycles * period
     return result
 
 
 def _counters(controller: Any) -> dict[str, int]:
-    est, io = controller.estimator, controller.io
-    return {
-        "fused": est.fused,
-        "outliers_rejected": est.rejected,
-        "predict_only_cycles": est.predict_only_cycles,
-        "bad_frames": sum(io.frame_faults.values()),
-        "frames_rejected": sum(io.rejected.values()),
-        "frames_lost": sum(io.lost_frames.values()),
-    }
+    from controller.node import controller_counters
+
+    return controller_counters(controller)
 
 
 def print_summary(result: RunResult, timing: Any = None, file: Any = None) -> None:
@@ -164,28 +233,59 @@ def run_realtime(
     stop: Any,
     status: Callable[[str], None] | None = None,
     keep_records: bool = False,
+    *,
+    zenoh: Any = None,
+    recorder: Any = None,
+    log: Callable[[str], None] | None = None,
+    null_frames_at_stop: int = 5,
 ) -> tuple[RunResult, Any, Any]:
     """The controller on the wall clock at its fixed rate, until duration or `stop`.
 
-    Returns the run's result, the loop's timing snapshot and the real-time setup report.
+    program: run as soon as arming is allowed (simulation only), or None (hardware:
+    the operator arms). zenoh: an open ZenohService, or None. recorder: a
+    FlightRecorder, or None. At the end (duration, `stop`, or an exception) the spools
+    go to null: `null_frames_at_stop` null commands, one per period, so that the valve
+    nodes see one even if a frame is lost. Returns the run's result, the loop's timing
+    snapshot and the real-time setup report.
     """
+    from controller.node import ControllerNode
     from controller.realtime import RateLoop, freeze_gc, restore, setup_realtime
     from controller.service import Controller
 
     result = RunResult(error_source="estimate")
     controller = Controller(config, bus)
-    if program:
-        refusal = controller.run_program(list(program))
-        if refusal is not None:
-            raise ValueError(f"program refused: {refusal}")
+    period = 1.0 / config.controller.rate_hz
 
+    def timing() -> dict[str, Any]:
+        snap = loop.stats.snapshot()
+        return {
+            "cycles": snap.cycles,
+            "missed": snap.misses,
+            "longest_miss_run": snap.longest_miss_run,
+            "lateness_p50_us": snap.lateness.p50_us,
+            "lateness_p99_us": snap.lateness.p99_us,
+            "compute_p50_us": snap.compute.p50_us,
+            "compute_p99_us": snap.compute.p99_us,
+            "compute_max_us": snap.compute.max_us,
+        }
+
+    node = ControllerNode(
+        controller,
+        zenoh=zenoh,
+        recorder=recorder,
+        autostart=program,
+        timing=timing,
+        log=log if log is not None else _stderr_line,
+    )
     # The status line is written from the loop's own thread, between cycles: a second
     # Python thread would share the GIL, and one descheduled while holding it stalls
     # the loop for a scheduler time slice.
     every = max(1, round(0.5 * config.controller.rate_hz))
+    clock_ns = time.monotonic_ns
 
     def cycle_and_report(t_s: float, k: int) -> None:
-        record = controller.cycle(t_s)
+        lateness_us = (clock_ns() - loop.deadline_ns(k)) * 1e-3
+        record = node.step(t_s, k, lateness_us)
         result.add(record, record.q_est, keep_records)
         if status is not None and k % every == every - 1:
             status(_status_line(record, loop.stats))
@@ -197,16 +297,23 @@ def run_realtime(
     loop = RateLoop.from_config(cycle_and_report, config.controller)
     start = time.perf_counter()
     try:
-        timing = loop.run(duration_s, stop)
+        snapshot = loop.run(duration_s, stop)
     finally:
-        controller.deactivate()
+        for _ in range(max(1, null_frames_at_stop)):
+            controller.deactivate()
+            time.sleep(period)
         restore(report)
     result.wall_s = time.perf_counter() - start
     result.simulated_s = result.wall_s
-    result.faults = tuple(controller.faults)
+    result.faults = tuple(str(f) for f in controller.fault_history)
     result.final_mode = controller.mode.value
     result.counters = _counters(controller)
-    return result, timing, report
+    result.flight_records = list(node.flight_records)
+    return result, snapshot, report
+
+
+def _stderr_line(line: str) -> None:
+    print("\n" + line, file=sys.stderr, flush=True)
 
 
 def _status_line(record: Any, timing: Any) -> str:

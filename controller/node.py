@@ -1,0 +1,233 @@
+"""The controller as a service: one `ControllerNode.step` per period, around the Controller.
+
+What a step does, in order, all on the loop's thread:
+
+1. `Controller.cycle(t, missed)`: read, estimate, trajectory, control, safety, write.
+2. The Zenoh face (optional): the state sample (decimated by config), the status on
+   change and at its period, then the commands received since the last step, each
+   applied to the Controller and answered (`apply_command`).
+3. The (optional) automatic start of `rigctl run --sim`: arm as soon as the interlocks
+   pass, then run the demo program. Only in simulation: on hardware arming is always
+   an operator's explicit command.
+4. The flight recorder (optional) takes the cycle; when a fault latched in it, the
+   last cycles are handed to the recorder's writer thread and the fault's log line
+   names the file.
+
+Nothing here blocks on the network or lets an exception escape into the loop.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+from controller.safety import Mode
+from controller.service import Controller, CycleRecord
+from rig import telemetry
+
+Log = Callable[[str], None]
+
+
+def _stderr(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
+def apply_command(controller: Controller, command: str, parsed: Any) -> str | None:
+    """Carry out one operator command on `controller`; the refusal, or None when done.
+
+    `parsed` is what `rig.telemetry`'s parsers made of the payload: None for arm,
+    disarm, estop and reset, a `Target` for target, a list of items for program.
+    """
+    if command == "arm":
+        return controller.arm()
+    if command == "disarm":
+        return controller.disarm()
+    if command == "estop":
+        controller.estop()
+        return None
+    if command == "reset":
+        return controller.reset()
+    if command == "target":
+        return controller.run_program([parsed])
+    if command == "program":
+        return controller.run_program(list(parsed))
+    return f"unknown command {command!r}"
+
+
+class ControllerNode:
+    """The loop body: a Controller with its Zenoh face, flight recorder and autostart.
+
+    zenoh: a started `controller.zenoh_service.ZenohService`, or None.
+    recorder: a `controller.recorder.FlightRecorder`, or None.
+    autostart: a program to arm for and run as soon as arming is allowed ([]: arm and
+    hold; simulation only: the caller decides), or None.
+    timing: returns the loop's timing figures for the status message (cheap enough at
+    the status period, not every cycle).
+    log: where fault lines and notices go (stderr by default).
+    """
+
+    def __init__(
+        self,
+        controller: Controller,
+        *,
+        zenoh: Any = None,
+        recorder: Any = None,
+        autostart: Sequence[Any] | None = None,
+        timing: Callable[[], Mapping[str, float]] | None = None,
+        log: Log = _stderr,
+        monotonic: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.controller = controller
+        self.zenoh = zenoh
+        self.recorder = recorder
+        self.timing = timing
+        self.log = log
+        self.monotonic = monotonic
+        self.rig_id = zenoh.keys.rig_id if zenoh is not None else telemetry.DEFAULT_RIG_ID
+        self._autostart = list(autostart) if autostart is not None else None
+        self._autostart_refusal: str | None = None
+        self._autostart_logged_s = -math.inf
+        self._last_k: int | None = None
+        self.flight_records: list[str] = []
+        """Paths of the flight records written in this run (one per fault cycle)."""
+        self.commands_applied = 0
+        self.commands_refused = 0
+        self.last_record: CycleRecord | None = None
+
+    # --- the step -------------------------------------------------------------------
+
+    def step(self, t_s: float, k: int, lateness_us: float = math.nan) -> CycleRecord:
+        """Deadline k at controller time t_s (s); lateness_us: wake time - deadline."""
+        started_ns = time.perf_counter_ns()
+        last_k = self._last_k
+        missed = k - last_k - 1 if last_k is not None else 0
+        self._last_k = k
+        controller = self.controller
+        record = controller.cycle(t_s, missed if missed > 0 else 0)
+        self.last_record = record
+        zenoh = self.zenoh
+        if zenoh is not None:
+            zenoh.publish_state(record)
+            self._publish_status(record)
+            for command in zenoh.pending_commands():
+                self._serve(command)
+        if self._autostart is not None:
+            self._try_autostart(t_s)
+        recorder = self.recorder
+        if recorder is not None:
+            compute_us = (time.perf_counter_ns() - started_ns) * 1e-3
+            recorder.record(record, lateness_us, compute_us)
+        decision = controller.last_decision
+        if decision.new_faults:
+            self._report_faults(t_s, decision.new_faults)
+        return record
+
+    # --- commands -----------------------------------------------------------------
+
+    def _serve(self, command: Any) -> None:
+        controller = self.controller
+        try:
+            refusal = apply_command(controller, command.command, command.parsed)
+        except Exception as exc:  # never into the loop; the operator gets the reason
+            refusal = f"internal error {type(exc).__name__}: {exc}"
+        mode = controller.mode.value
+        if refusal is None:
+            self.commands_applied += 1
+            command.reply_ok(command=command.command, mode=mode)
+            self.log(f"command {command.command}: ok (mode {mode})")
+        else:
+            self.commands_refused += 1
+            command.reply_error(refusal, command=command.command, mode=mode)
+            self.log(f"command {command.command} refused: {refusal}")
+        # a command may change the mode: say so now, not at the next period
+        self._publish_status(self.last_record, force=True)
+
+    def _try_autostart(self, t_s: float) -> None:
+        controller = self.controller
+        mode = controller.mode
+        if mode in (Mode.FAULT, Mode.ESTOP):
+            self.log("simulation autostart abandoned: " + "; ".join(controller.faults))
+            self._autostart = None
+            return
+        if mode is Mode.INIT:
+            return
+        refusal = controller.arm() if mode is Mode.IDLE else None
+        if refusal is None:
+            program, self._autostart = self._autostart, None
+            if not program:
+                self.log(f"simulation: armed automatically at t = {t_s:.3f} s, holding")
+                return
+            refusal = controller.run_program(program)
+            if refusal is not None:
+                self.log(f"simulation autostart: the demo program was refused: {refusal}")
+            else:
+                self.log(f"simulation: armed automatically at t = {t_s:.3f} s, program started")
+            return
+        # arming waits for the interlocks (e.g. 100 healthy cycles): say why, once a second
+        now = self.monotonic()
+        if refusal != self._autostart_refusal and now - self._autostart_logged_s > 1.0:
+            if t_s > 1.0:
+                self.log(f"simulation autostart: arming refused: {refusal}")
+            self._autostart_refusal = refusal
+            self._autostart_logged_s = now
+
+    # --- status and faults -------------------------------------------------------
+
+    def status_payload(self, record: CycleRecord | None) -> bytes:
+        controller = self.controller
+        timing = dict(self.timing()) if self.timing is not None else {}
+        counters = controller_counters(controller)
+        return telemetry.status_payload(
+            controller.mode,
+            controller.faults,
+            timing,
+            rig_id=self.rig_id,
+            seq=record.seq if record is not None else 0,
+            t=record.t_s if record is not None else 0.0,
+            stopping=controller.safety.stopping,
+            faults_since_start=[str(f) for f in controller.fault_history[-20:]],
+            counters=counters,
+            flight_records=self.flight_records[-5:],
+        )
+
+    def _publish_status(self, record: CycleRecord | None, force: bool = False) -> None:
+        zenoh = self.zenoh
+        controller = self.controller
+        key = (controller.mode, controller.faults, controller.safety.stopping)
+        if not (force or zenoh.status_wanted(key)):
+            return
+        zenoh.publish_status(self.status_payload(record), force=force, key=key)
+
+    def _report_faults(self, t_s: float, faults: tuple) -> None:
+        where = ""
+        recorder = self.recorder
+        if recorder is not None:
+            first = faults[0]
+            try:
+                path = recorder.dump_async(first.kind.value, t_s)
+                self.flight_records.append(str(path))
+                where = f"; flight record {path}"
+            except Exception as exc:  # a full disk must not take the loop down
+                where = f"; flight record not written ({type(exc).__name__}: {exc})"
+        for fault in faults:
+            self.log(
+                f"FAULT at t = {t_s:.3f} s: {fault} -> {fault.reaction.value}"
+                f" (mode {self.controller.mode.value}){where}"
+            )
+
+
+def controller_counters(controller: Controller) -> dict[str, int]:
+    """Estimator and bus counts, for the status message and the run's summary."""
+    est, io = controller.estimator, controller.io
+    return {
+        "fused": est.fused,
+        "outliers_rejected": est.rejected,
+        "predict_only_cycles": est.predict_only_cycles,
+        "bad_frames": sum(io.frame_faults.values()),
+        "frames_rejected": sum(io.rejected.values()),
+        "frames_lost": sum(io.lost_frames.values()),
+        "e2e_errors": io.e2e_errors,
+    }

@@ -1,0 +1,638 @@
+"""The operator's client commands: `rigctl arm|disarm|estop|reset|target|program|status`.
+
+Each command opens its own Zenoh session (a peer that listens nowhere, multicast
+scouting off, `controller.zenoh_service.session_config`), connects to
+`--zenoh-connect` (default tcp/127.0.0.1:7447, where `rigctl run` listens), waits up to
+`--timeout` for the connection, then up to `--timeout` for the reply: until the
+controller's queryable `rig/<id>/cmd/<name>` is known (its declaration follows the
+connection), then for the answer to one query on it (JSON, `application/json`, the
+payloads of `rig.telemetry`). It prints the controller's reply: `arm: ok (mode armed)`
+on stdout, or `rigctl: arm refused: <reason>` on stderr. `status` waits for one
+message on `rig/<id>/status` (`--watch`: every one, until Ctrl-C) and notes on stderr
+when no controller holds the liveliness token `rig/<id>/alive`. `--json` prints the
+raw JSON instead of the human lines.
+
+Exit status (every subcommand's help repeats it):
+
+    0  EXIT_OK             the controller replied ok (status: a status arrived)
+    1  EXIT_REFUSED        the controller refused (an error reply), or its reply was
+                           not a valid JSON reply
+    2  EXIT_USAGE          nothing was sent: a bad option, target, program file or
+                           endpoint
+    3  EXIT_NO_CONTROLLER  no controller answered within --timeout: nothing to connect
+                           to, wrong user/password, no controller with this rig id,
+                           a user the access control does not let command, or a
+                           controller that never replied
+    130                    interrupted (Ctrl-C) before a reply (`status --watch`: 0)
+
+A command is validated here before anything is sent, with the same parsers the
+controller uses (`rig.telemetry.parse_target` / `parse_program`), so a mistyped target
+or program file costs no round trip and never reaches the rig.
+
+Credentials for a service with Zenoh authentication: `--user` / `--password`, or the
+environment variables RIG_ZENOH_USER / RIG_ZENOH_PASSWORD (a password on the command
+line shows in `ps` and the shell history).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import os
+import queue
+import sys
+import textwrap
+import time
+import tomllib
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+from rig import telemetry
+
+EXIT_OK = 0
+EXIT_REFUSED = 1
+EXIT_USAGE = 2
+EXIT_NO_CONTROLLER = 3
+EXIT_INTERRUPTED = 130
+
+DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+COMMAND_TIMEOUT_S = 2.0
+STATUS_TIMEOUT_S = 3.0  # status comes at 1 Hz: room for one period plus connecting
+USER_ENV = "RIG_ZENOH_USER"
+PASSWORD_ENV = "RIG_ZENOH_PASSWORD"
+
+_POLL_S = 0.01
+
+EPILOG = """\
+exit status:
+  0  ok (status: a status arrived)
+  1  the controller refused (error reply), or its reply was not valid JSON
+  2  nothing sent: bad option, target, program file or endpoint
+  3  no controller answered within --timeout (not running, wrong --zenoh-connect,
+     --rig-id or user/password, a user that may not command, or no reply)
+  130  interrupted (Ctrl-C) before a reply (status --watch: 0)
+
+credentials: --user/--password or the environment variables RIG_ZENOH_USER and
+RIG_ZENOH_PASSWORD (preferred: a password on the command line shows in ps)."""
+
+PROGRAM_HELP = """\
+program file formats (angles in rad, rates in rad/s, times in s; the payload of
+rig/<id>/cmd/program, see rig/telemetry.py):
+
+  JSON (any name not ending in .toml): a list of items, or {"items": [...]}
+    [{"target": {"alpha": 0.1, "beta": 0.0}, "dwell_s": 2.0},
+     {"cone": {"theta": 0.1745, "phi_rate": 1.0, "turns": 2}}]
+
+  TOML (.toml): one [[items]] table per item, same fields
+    [[items]]
+    target = {alpha = 0.1, beta = 0.0}
+    dwell_s = 2.0
+
+    [[items]]
+    cone = {theta = 0.1745, phi_rate = 1.0, turns = 2}
+
+  target: alpha, beta (rad), dwell_s optional (s, default 0); cone: theta (rad),
+  phi_rate (rad/s, sign = direction), turns, phi_start optional (rad, default 0).
+  Errors name the item counting from 0: program[1].cone.turns is the second item.
+
+"""
+
+
+class _Fail(Exception):
+    """A one-line message for stderr and the exit status that goes with it."""
+
+    def __init__(self, code: int, message: str) -> None:
+        super().__init__(message)
+        self.code = code
+        self.message = message
+
+
+# --- the parser ---------------------------------------------------------------------
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add arm, disarm, estop, reset, target, program and status to rigctl's subparsers."""
+
+    def add(name: str, help: str, handler: Callable[[argparse.Namespace], int], **kw: Any):
+        description = kw.pop("description", help[0].upper() + help[1:] + ".")
+        parser = sub.add_parser(
+            name,
+            help=help,
+            description=textwrap.fill(description, 79),
+            epilog=kw.pop("epilog", EPILOG),
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+        _add_common(parser, kw.pop("timeout_s", COMMAND_TIMEOUT_S))
+        parser.set_defaults(handler=_guarded(handler))
+        return parser
+
+    add("arm", "arm the controller: hold the measured pose, ready to move", cmd_arm)
+    add("disarm", "disarm: stop (jerk-limited if moving), then spools at null", cmd_disarm)
+    add("estop", "emergency stop: spools at null at once, latched until reset", cmd_estop)
+    add("reset", "clear latched faults and e-stop, once every cause is gone", cmd_reset)
+    target = add(
+        "target",
+        "move to a target attitude (degrees here, sent in radians)",
+        cmd_target,
+        description=(
+            "Move to a target attitude. The angles are given in degrees and sent as"
+            ' {"alpha": rad, "beta": rad} on rig/<id>/cmd/target; each must be finite and'
+            f" within ±{math.degrees(telemetry.MAX_ANGLE_RAD):g} deg (the controller then"
+            " checks the workspace)."
+        ),
+    )
+    target.add_argument("--alpha-deg", type=float, required=True, metavar="A", help="alpha, deg")
+    target.add_argument("--beta-deg", type=float, required=True, metavar="B", help="beta, deg")
+    program = add(
+        "program",
+        "run a program of targets and cone sweeps from a JSON or TOML file",
+        cmd_program,
+        epilog=PROGRAM_HELP + EPILOG,
+    )
+    program.add_argument("file", type=Path, metavar="FILE", help="the program (.json or .toml)")
+    status = add(
+        "status",
+        "print the controller's status: mode, latched faults, timing",
+        cmd_status,
+        timeout_s=STATUS_TIMEOUT_S,
+        description=(
+            "Print the controller's status (rig/<id>/status, sent on change and at 1 Hz):"
+            " mode, latched faults, timing statistics; notes on stderr when no controller"
+            " holds the liveliness token rig/<id>/alive."
+        ),
+    )
+    status.add_argument(
+        "--watch", action="store_true", help="print every status until Ctrl-C (exit 0)"
+    )
+
+
+def _add_common(parser: argparse.ArgumentParser, timeout_s: float) -> None:
+    parser.add_argument(
+        "--rig-id",
+        default=telemetry.DEFAULT_RIG_ID,
+        metavar="ID",
+        help="the rig's id, keys rig/<ID>/... (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--zenoh-connect",
+        default=DEFAULT_CONNECT,
+        metavar="ENDPOINT",
+        help="the controller's Zenoh endpoint (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--timeout",
+        type=_seconds,
+        default=timeout_s,
+        metavar="S",
+        help="wait at most S s to connect, and S s for the reply (default: %(default)s)",
+    )
+    parser.add_argument("--user", default=None, help=f"Zenoh user (default: ${USER_ENV})")
+    parser.add_argument(
+        "--password", default=None, help=f"Zenoh password (default: ${PASSWORD_ENV})"
+    )
+    parser.add_argument(
+        "--json", action="store_true", help="print the raw JSON (reply, status) instead"
+    )
+
+
+def _seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
+    return value
+
+
+def _guarded(handler: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    """The handler with its failures as one line on stderr and an exit status."""
+
+    def run(args: argparse.Namespace) -> int:
+        import zenoh
+
+        try:
+            return handler(args)
+        except _Fail as exc:
+            print(f"rigctl: {exc.message}", file=sys.stderr)
+            return exc.code
+        except zenoh.ZError as exc:
+            print(f"rigctl: {args.command}: zenoh error: {_zenoh_message(exc)}", file=sys.stderr)
+            return EXIT_NO_CONTROLLER
+        except KeyboardInterrupt:
+            print(f"rigctl: {args.command}: interrupted", file=sys.stderr)
+            return EXIT_INTERRUPTED
+
+    return run
+
+
+def _zenoh_message(exc: BaseException) -> str:
+    """The readable part of a zenoh error (they carry Rust debug output and paths)."""
+    text = str(exc)
+    start = text.find('msg: "')
+    if start >= 0:
+        end = text.find('"', start + 6)
+        text = text[start + 6 : end if end > 0 else None]
+    cut = text.find(" at /")
+    return (text[:cut] if cut > 0 else text).strip() or type(exc).__name__
+
+
+# --- the session --------------------------------------------------------------------
+
+
+def _credentials(args: argparse.Namespace) -> tuple[str | None, str | None]:
+    user = args.user if args.user is not None else os.environ.get(USER_ENV) or None
+    password = args.password if args.password is not None else os.environ.get(PASSWORD_ENV)
+    if (user is None) != (password is None):
+        missing = "--password (or $" + PASSWORD_ENV if user else "--user (or $" + USER_ENV
+        raise _Fail(EXIT_USAGE, f"{args.command}: a user needs a password: give {missing})")
+    return user, password
+
+
+def _keys(args: argparse.Namespace) -> telemetry.Keys:
+    try:
+        return telemetry.keys(args.rig_id)
+    except ValueError as exc:
+        raise _Fail(EXIT_USAGE, f"{args.command}: --rig-id: {exc}") from None
+
+
+@contextlib.contextmanager
+def _connected(args: argparse.Namespace) -> Iterator[Any]:
+    """A zenoh.Session connected to --zenoh-connect within --timeout; always closed."""
+    import zenoh
+
+    from controller.zenoh_service import ZenohConfig, session_config
+
+    with contextlib.suppress(Exception):
+        zenoh.try_init_log_from_env()  # RUST_LOG=debug for a look inside; silent otherwise
+    user, password = _credentials(args)
+    endpoint = args.zenoh_connect
+    try:
+        cfg = ZenohConfig(
+            rig_id=args.rig_id,
+            mode="peer",
+            listen=(),
+            connect=(endpoint,),
+            user=user,
+            password=password,
+        )
+    except ValueError as exc:
+        raise _Fail(EXIT_USAGE, f"{args.command}: {exc}") from None
+    deadline = time.monotonic() + args.timeout
+    try:
+        conf = session_config(cfg)  # raises on a malformed endpoint
+        # A peer's open() otherwise waits for scouting and the first declarations, up
+        # to scouting/delay (500 ms) and often all of it; what a command needs, it waits
+        # for itself: the connection here, the controller's queryable in _queryable_known.
+        for condition in ("connect_scouted", "declares"):
+            with contextlib.suppress(zenoh.ZError):
+                conf.insert_json5(f"open/return_conditions/{condition}", "false")
+        session = zenoh.open(conf)
+    except zenoh.ZError as exc:
+        raise _Fail(
+            EXIT_USAGE, f"cannot open a Zenoh session to {endpoint}: {_zenoh_message(exc)}"
+        ) from None
+    try:
+        info = session.info
+        while not (list(info.peers_zid()) or list(info.routers_zid())):
+            if time.monotonic() >= deadline:
+                raise _Fail(
+                    EXIT_NO_CONTROLLER,
+                    f"no controller at {endpoint}: could not connect within {args.timeout:g} s"
+                    " (is rigctl run going? wrong --zenoh-connect, or wrong user/password?)",
+                )
+            time.sleep(_POLL_S)
+        yield session
+    finally:
+        with contextlib.suppress(Exception):
+            session.close()
+
+
+# --- commands -----------------------------------------------------------------------
+
+
+def cmd_arm(args: argparse.Namespace) -> int:
+    return _command(args, "arm", b"{}")
+
+
+def cmd_disarm(args: argparse.Namespace) -> int:
+    return _command(args, "disarm", b"{}")
+
+
+def cmd_estop(args: argparse.Namespace) -> int:
+    return _command(args, "estop", b"{}")
+
+
+def cmd_reset(args: argparse.Namespace) -> int:
+    return _command(args, "reset", b"{}")
+
+
+def cmd_target(args: argparse.Namespace) -> int:
+    alpha_deg, beta_deg = args.alpha_deg, args.beta_deg
+    # json.dumps writes NaN/Infinity literals, which parse_target refuses by name
+    payload = json.dumps({"alpha": math.radians(alpha_deg), "beta": math.radians(beta_deg)})
+    parsed = telemetry.parse_target(payload.encode())
+    if isinstance(parsed, telemetry.CommandError):
+        limit = math.degrees(telemetry.MAX_ANGLE_RAD)
+        raise _Fail(
+            EXIT_USAGE,
+            f"target not sent: {parsed.reason} (--alpha-deg {alpha_deg:g}, --beta-deg"
+            f" {beta_deg:g}: each finite and within ±{limit:g} deg)",
+        )
+    return _command(args, "target", payload.encode())
+
+
+def read_program_file(
+    path: Path,
+    *,
+    make_target: Callable[..., Any] = telemetry.TargetSpec,
+    make_cone: Callable[..., Any] = telemetry.ConeSpec,
+) -> tuple[bytes, list[Any]]:
+    """A program file (.toml: TOML, any other name: JSON) -> (JSON payload, parsed items).
+
+    The payload is what `rigctl program` sends on rig/<id>/cmd/program; the items are
+    built with the factories (as `rig.telemetry.parse_program`). Raises ValueError
+    naming the file and, for an invalid program, the field.
+    """
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ValueError(f"program file {path}: cannot read it: {exc.strerror or exc}") from None
+    if path.suffix.lower() == ".toml":
+        try:
+            data = tomllib.loads(raw.decode("utf-8"))
+        except UnicodeDecodeError as exc:
+            raise ValueError(f"program file {path}: not UTF-8 text ({exc})") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ValueError(f"program file {path}: not valid TOML: {exc}") from None
+        # TOML dates become strings, which parse_program then refuses by field name
+        payload = json.dumps(data, default=str).encode()
+    else:
+        payload = raw  # validated and sent as written
+    parsed = telemetry.parse_program(payload, make_target=make_target, make_cone=make_cone)
+    if isinstance(parsed, telemetry.CommandError):
+        raise ValueError(f"program file {path}: {_with_field(parsed.reason, parsed.field)}")
+    return payload, parsed
+
+
+def load_program_file(path: Path) -> list[Any] | str:
+    """A program file as `controller.trajectory` Target / ConeSweep items (for `rigctl run
+    --program`), or the reason it is refused, naming the file and the field."""
+    from controller.trajectory import ConeSweep, Target
+
+    try:
+        return read_program_file(Path(path), make_target=Target, make_cone=ConeSweep)[1]
+    except ValueError as exc:
+        return str(exc)
+
+
+def cmd_program(args: argparse.Namespace) -> int:
+    try:
+        payload, _ = read_program_file(args.file)
+    except ValueError as exc:
+        raise _Fail(EXIT_USAGE, f"program not sent: {exc}") from None
+    return _command(args, "program", payload)
+
+
+def _command(args: argparse.Namespace, name: str, payload: bytes) -> int:
+    """Send one command query; print its reply; the exit status."""
+    import zenoh
+
+    key = _keys(args).commands[name]
+    with _connected(args) as session:
+        deadline = time.monotonic() + args.timeout
+        if not _queryable_known(session, key, deadline):
+            raise _Fail(EXIT_NO_CONTROLLER, _no_reply(args, key))
+        replies = session.get(
+            key,
+            payload=payload,
+            encoding=zenoh.Encoding.APPLICATION_JSON,
+            timeout=max(deadline - time.monotonic(), _POLL_S),
+        )
+        for reply in replies:
+            if reply.ok is not None:
+                return _report(args, name, True, reply.ok.payload.to_bytes())
+            raw = reply.err.payload.to_bytes()
+            if raw == b"Timeout" and str(reply.err.encoding) != "application/json":
+                break  # zenoh's own error reply on a timeout, not the controller's
+            return _report(args, name, False, raw)
+    raise _Fail(EXIT_NO_CONTROLLER, _no_reply(args, key))
+
+
+def _no_reply(args: argparse.Namespace, key: str) -> str:
+    return (
+        f"no reply from {key} within {args.timeout:g} s (no controller running with rig id"
+        f" {args.rig_id!r}, or this user may not command)"
+    )
+
+
+def _queryable_known(session: Any, key: str, deadline: float) -> bool:
+    """Wait until this session knows a queryable on key; False if none by the deadline.
+
+    The controller's declarations arrive shortly after the connection: a query sent
+    before finds nobody and ends at once with no reply.
+    """
+    declare = getattr(session, "declare_querier", None)
+    if declare is None:  # zenoh < 1.1 has no matching status: query at once
+        return True
+    querier = declare(key)
+    try:
+        while not querier.matching_status.matching:
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.002)
+        return True
+    finally:
+        with contextlib.suppress(Exception):
+            querier.undeclare()
+
+
+def _report(args: argparse.Namespace, name: str, ok_reply: bool, raw: bytes) -> int:
+    """Print a controller's reply; EXIT_OK for {"ok": true} on an ok reply."""
+    try:
+        body = json.loads(raw)
+    except (UnicodeDecodeError, ValueError):
+        text = raw.decode("utf-8", "replace")
+        if ok_reply:
+            raise _Fail(EXIT_REFUSED, f"{name}: the reply is not JSON: {_clip(text)}") from None
+        raise _Fail(EXIT_REFUSED, f"{name} refused: {_clip(text)}") from None
+    if not isinstance(body, dict) or not isinstance(body.get("ok"), bool):
+        text = raw.decode("utf-8", "replace")
+        raise _Fail(EXIT_REFUSED, f"{name}: not a command reply: {_clip(text)}")
+    ok = ok_reply and body["ok"]
+    if args.json:
+        print(raw.decode("utf-8", "replace"))
+        return EXIT_OK if ok else EXIT_REFUSED
+    if ok:
+        extra = {k: v for k, v in body.items() if k not in ("v", "ok")}
+        print(f"{name}: ok" + (f" ({_fields(extra)})" if extra else ""))
+        return EXIT_OK
+    error = str(body.get("error") or "no reason given")
+    error = error.removeprefix(f"{name}: ")  # the service names the command too
+    print(f"rigctl: {name} refused: {_with_field(error, body.get('field'))}", file=sys.stderr)
+    return EXIT_REFUSED
+
+
+def _with_field(reason: str, field: object) -> str:
+    """The reason, and the field it is about unless the reason starts with it already."""
+    return f"{reason} (field {field})" if field and not reason.startswith(str(field)) else reason
+
+
+def _fields(values: dict[str, Any]) -> str:
+    return ", ".join(f"{k} {_value(v)}" for k, v in values.items())
+
+
+def _value(v: Any) -> str:
+    if isinstance(v, str):
+        return v
+    if isinstance(v, float):
+        return f"{v:g}"
+    return json.dumps(v, separators=(",", ":"))
+
+
+def _clip(text: str, limit: int = 200) -> str:
+    text = " ".join(text.split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+# --- status -------------------------------------------------------------------------
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    import threading
+
+    import zenoh
+
+    k = _keys(args)
+    with _connected(args) as session:
+        # The callbacks (zenoh's threads) only record what arrived; this thread prints.
+        # A liveliness subscriber with history learns of rig/<id>/alive as soon as the
+        # controller's declarations arrive (a liveliness get sent right after connecting
+        # may be too early), and later of its withdrawal.
+        events: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
+        alive = threading.Event()
+        put = zenoh.SampleKind.PUT
+
+        def on_token(sample: Any) -> None:
+            if sample.kind == put:
+                alive.set()
+            else:
+                alive.clear()
+            events.put(("alive", sample.kind == put))
+
+        entities = [
+            session.declare_subscriber(
+                k.status, lambda s: events.put(("status", s.payload.to_bytes()))
+            ),
+            session.liveliness().declare_subscriber(k.alive, on_token, history=True),
+        ]  # kept referenced: zenoh undeclares an entity whose Python object is freed
+        try:
+            return _status(args, k, events, alive)
+        finally:
+            for entity in entities:
+                with contextlib.suppress(Exception):
+                    entity.undeclare()
+
+
+def _status(args: argparse.Namespace, k: telemetry.Keys, events: Any, alive: Any) -> int:
+    """Wait for the first status and print it; with --watch, every later one too."""
+    deadline = time.monotonic() + args.timeout
+    try:
+        raw = _next_status(events, deadline)
+    except KeyboardInterrupt:
+        if args.watch:
+            return EXIT_OK
+        raise
+    if raw is None:
+        if alive.is_set():
+            raise _Fail(
+                EXIT_NO_CONTROLLER,
+                f"status: a controller holds {k.alive}, but no status came on {k.status}"
+                f" within {args.timeout:g} s",
+            )
+        raise _Fail(
+            EXIT_NO_CONTROLLER,
+            f"status: no controller with rig id {args.rig_id!r} at {args.zenoh_connect}:"
+            f" no liveliness token {k.alive} and no status within {args.timeout:g} s"
+            " (is rigctl run going? wrong --rig-id?)",
+        )
+    reported = alive.wait(0.1)  # the token's declaration may trail the first status
+    if not reported:
+        print(f"rigctl: status: note: no liveliness token {k.alive} seen", file=sys.stderr)
+    if not args.watch:
+        return _show_status(args, raw)
+    try:
+        _show_status(args, raw)
+        while True:
+            try:
+                kind, value = events.get(timeout=args.timeout)
+            except queue.Empty:
+                print(f"rigctl: status: none for {args.timeout:g} s", file=sys.stderr, flush=True)
+                continue
+            if kind == "status":
+                _show_status(args, value)
+            elif value != reported:
+                reported = value
+                change = "is back" if value else "is gone (liveliness token withdrawn)"
+                print(f"rigctl: status: the controller {change}", file=sys.stderr, flush=True)
+    except KeyboardInterrupt:
+        return EXIT_OK
+
+
+def _next_status(events: Any, deadline: float) -> bytes | None:
+    """The next status payload queued before the deadline (token events skipped)."""
+    while True:
+        try:
+            kind, value = events.get(timeout=max(deadline - time.monotonic(), _POLL_S))
+        except queue.Empty:
+            return None
+        if kind == "status":
+            return value
+        if time.monotonic() >= deadline:
+            return None
+
+
+def _show_status(args: argparse.Namespace, raw: bytes) -> int:
+    """Print one status message; EXIT_REFUSED (and a line on stderr) if it is not JSON."""
+    if args.json:
+        print(raw.decode("utf-8", "replace"), flush=True)
+        return EXIT_OK
+    try:
+        body = json.loads(raw)
+        if not isinstance(body, dict):
+            raise ValueError("not an object")
+    except (UnicodeDecodeError, ValueError):
+        text = _clip(raw.decode("utf-8", "replace"))
+        print(f"rigctl: status: not a JSON status message: {text}", file=sys.stderr, flush=True)
+        return EXIT_REFUSED
+    print(format_status(body, args.rig_id, clock=args.watch), flush=True)
+    return EXIT_OK
+
+
+def format_status(body: dict[str, Any], rig_id: str, clock: bool = False) -> str:
+    """A status message (`rig.telemetry.status_payload`) as a few readable lines."""
+    body = dict(body)
+    body.pop("v", None)
+    rig = body.pop("rig_id", rig_id)
+    mode = body.pop("mode", "?")
+    faults = body.pop("faults", [])
+    timing = body.pop("timing", {})
+    when = time.strftime("%H:%M:%S ") if clock else ""
+    lines = [f"{when}rig {rig}: mode {mode}"]
+    if isinstance(faults, list) and faults:
+        lines.append(f"  latched faults ({len(faults)}):")
+        lines += [f"    {f}" for f in faults]
+    elif isinstance(faults, list):
+        lines.append("  latched faults: none")
+    else:
+        lines.append(f"  latched faults: {_value(faults)}")
+    if isinstance(timing, dict) and timing:
+        lines.append(f"  timing: {_fields(timing)}")
+    elif timing:
+        lines.append(f"  timing: {_value(timing)}")
+    if body:
+        lines.append(f"  {_fields(body)}")
+    return "\n".join(lines)

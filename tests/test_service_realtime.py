@@ -1,0 +1,205 @@
+"""`rigctl run --sim` as a service, in real time, observed and commanded from another
+Zenoh session (issue 5): state samples with increasing seq, a target sent by a get and
+reached, a malformed target refused with nothing changed, and with authentication
+configured a wrong password cannot command.
+
+Wall-clock runs on a shared machine: a run that fails safe on missed deadlines (the
+host at times takes half the CPU away) is retried once, and its output is in the
+failure message. Timing is benchmarked (`rigctl bench service`), never asserted.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from controller.zenoh_service import ZenohConfig, session_config
+from rig.config import DEFAULT_CONFIG_PATH
+from tests.conftest import free_zenoh_endpoint
+
+zenoh.init_log_from_env_or("error")
+
+TARGET = (0.05, -0.03)  # rad: 2.9 and -1.7 deg, well inside the workspace
+
+
+def _start(endpoint: str, tmp_path: Path, *extra: str, config: Path | None = None):
+    command = [sys.executable, "-m", "rig.cli", "run", "--sim", "--duration", "8"]
+    command += ["--zenoh-listen", endpoint, "--flight-dir", str(tmp_path / "flight")]
+    if config is not None:
+        command += ["--config", str(config)]
+    return subprocess.Popen(
+        [*command, *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+
+
+def _session(endpoint: str, **kw) -> zenoh.Session:
+    return zenoh.open(session_config(ZenohConfig(listen=(), connect=(endpoint,), **kw)))
+
+
+def _wait_connected(session: zenoh.Session, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if list(session.info.peers_zid()):
+            return True
+        time.sleep(0.02)
+    return False
+
+
+def _get(session: zenoh.Session, key: str, payload: bytes, timeout_s: float = 2.0):
+    """[(ok, body)] of every reply (an empty list when nobody answered)."""
+    out = []
+    for reply in session.get(key, payload=payload, timeout=timeout_s):
+        if reply.ok is not None:
+            out.append((True, json.loads(reply.ok.payload.to_bytes())))
+        else:
+            out.append((False, json.loads(reply.err.payload.to_bytes())))
+    return out
+
+
+def _finish(process: subprocess.Popen) -> tuple[int, str, str]:
+    try:
+        out, err = process.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        out, err = process.communicate()
+    return process.returncode, out, err
+
+
+def _one_run(tmp_path: Path) -> tuple[str | None, str]:
+    """One service run; (None, output) when every check held, else (what failed, output)."""
+    endpoint = free_zenoh_endpoint()
+    process = _start(endpoint, tmp_path)
+    samples: list[dict] = []
+    failure = None
+    session = _session(endpoint)
+    try:
+        if not _wait_connected(session, 15.0):
+            failure = "no connection to the controller's Zenoh endpoint"
+        else:
+            sub = session.declare_subscriber(
+                "rig/tvc/state", lambda s: samples.append(json.loads(s.payload.to_bytes()))
+            )
+            failure = _exercise(session, samples)
+            sub.undeclare()
+    finally:
+        session.close()
+    code, out, err = _finish(process)
+    if failure is None and code != 0:
+        failure = f"exit status {code}"
+    return failure, f"stdout:\n{out[-3000:]}\nstderr:\n{err[-3000:]}"
+
+
+def _wait(predicate, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+def _exercise(session: zenoh.Session, samples: list[dict]) -> str | None:
+    # the simulation arms itself and starts the demo program
+    if not _wait(lambda: samples and samples[-1]["mode"] in ("armed", "running"), 6.0):
+        return f"never armed; last mode {samples[-1]['mode'] if samples else None}"
+    seqs = [s["seq"] for s in samples]
+    if not all(b > a for a, b in itertools.pairwise(seqs)):
+        return "state seq not increasing"
+    for sample in samples[-5:]:
+        assert sample["v"] == 1 and len(sample["q_est"]) == 2 and len(sample["d"]) == 2
+
+    replies = _get(session, "rig/tvc/cmd/target", json.dumps(
+        {"alpha": TARGET[0], "beta": TARGET[1]}).encode())  # fmt: skip
+    if len(replies) != 1 or not replies[0][0]:
+        return f"target not accepted: {replies}"
+
+    def at_target() -> bool:
+        s = samples[-1]
+        err = math.hypot(s["q_est"][0] - TARGET[0], s["q_est"][1] - TARGET[1])
+        return s["mode"] == "armed" and err < 1e-3 and max(map(abs, s["qd_est"])) < 0.01
+
+    if not _wait(at_target, 3.0):
+        return f"target not reached: last sample {samples[-1]}"
+
+    # a malformed target and an unreachable one: error replies naming the problem
+    before = len(samples)
+    bad = _get(session, "rig/tvc/cmd/target", b'{"alpha": "up", "beta": 0.0}')
+    if len(bad) != 1 or bad[0][0] or "alpha" not in bad[0][1]["error"]:
+        return f"malformed target not refused by name: {bad}"
+    far = _get(session, "rig/tvc/cmd/target", b'{"alpha": 0.0, "beta": 0.7}')
+    if len(far) != 1 or far[0][0] or "stroke" not in far[0][1]["error"]:
+        return f"out-of-workspace target not refused: {far}"
+    time.sleep(0.3)
+    after = samples[before:]
+    if not after:
+        return "no state samples after the refused targets"
+    moved = max(math.hypot(s["q_ref"][0] - TARGET[0], s["q_ref"][1] - TARGET[1]) for s in after)
+    if moved > 1e-9 or any(s["mode"] != "armed" for s in after):
+        return f"a refused target changed the motion: reference moved {moved} rad"
+    return None
+
+
+def test_service_publishes_state_takes_a_target_and_refuses_bad_ones(tmp_path):
+    outcomes = []
+    for attempt in range(2):
+        failure, output = _one_run(tmp_path / str(attempt))
+        if failure is None:
+            return
+        outcomes.append(f"run {attempt + 1}: {failure}\n{output}")
+    pytest.fail("\n\n".join(outcomes))
+
+
+def _auth_config(tmp_path: Path) -> Path:
+    credentials = tmp_path / "credentials.txt"
+    credentials.write_text("operator:s3cret\nviewer:look\n")
+    credentials.chmod(0o600)
+    text = DEFAULT_CONFIG_PATH.read_text()
+    text = text.replace('dictionary_file = ""', f'dictionary_file = "{credentials}"')
+    text = text.replace("operators = []", 'operators = ["operator"]')
+    assert str(credentials) in text and '"operator"' in text
+    path = tmp_path / "rig.toml"
+    path.write_text(text)
+    return path
+
+
+def test_with_authentication_a_wrong_password_cannot_command(tmp_path):
+    endpoint = free_zenoh_endpoint()
+    process = _start(endpoint, tmp_path, "--no-demo", config=_auth_config(tmp_path))
+    sessions = {}
+    results: dict[str, object] = {}
+    try:
+        for who, user, password in (
+            ("operator", "operator", "s3cret"),
+            ("wrong", "operator", "guess"),
+            ("viewer", "viewer", "look"),
+        ):
+            sessions[who] = _session(endpoint, user=user, password=password)
+        results["operator connected"] = _wait_connected(sessions["operator"], 15.0)
+        results["wrong connected"] = _wait_connected(sessions["wrong"], 0.5)
+        statuses: list[dict] = []
+        sessions["viewer"].declare_subscriber(
+            "rig/tvc/status", lambda s: statuses.append(json.loads(s.payload.to_bytes()))
+        )
+        results["viewer sees status"] = _wait(lambda: bool(statuses), 4.0)
+        # disarm is harmless in any mode: only whether a reply comes back matters
+        for who in ("wrong", "viewer", "operator"):
+            results[f"{who} replies"] = _get(sessions[who], "rig/tvc/cmd/disarm", b"{}", 1.5)
+    finally:
+        for session in sessions.values():
+            session.close()
+    code, out, err = _finish(process)
+    detail = f"{results}\nstdout:\n{out[-2000:]}\nstderr:\n{err[-2000:]}"
+    assert code == 0, detail
+    assert results["operator connected"] and not results["wrong connected"], detail
+    assert results["wrong replies"] == [] and results["viewer replies"] == [], detail
+    assert results["viewer sees status"], detail
+    replies = results["operator replies"]
+    assert len(replies) == 1 and replies[0][0] and replies[0][1]["command"] == "disarm", detail
