@@ -11,7 +11,38 @@ The numerics are pure functions of explicit parameters (``transition``,
 ``control_matrix``, ``process_noise``, ``measurement_matrix``); :class:`Estimator` is
 a thin wrapper around filterpy's :class:`~filterpy.kalman.KalmanFilter` that adds what
 the loop needs: initialisation from the first sample of each axis, a per-axis
-innovation gate, predict-only cycles through dropouts and a validity flag.
+innovation gate, re-acquisition of an axis after a step in its measurement,
+predict-only cycles through dropouts and a validity flag.
+
+Gate and re-acquisition, per axis (see :meth:`Estimator.update`):
+
+- a sample whose innovation exceeds ``gate_sigma`` is rejected: a spike of one or two
+  samples never reaches the estimate;
+- ``reacquire_samples`` (3) consecutive rejected samples that agree with each other
+  (each earlier innovation within the gate of the newest one, allowing for the
+  filter's rate uncertainty and the acceleration noise over the gap) and whose step is
+  at most ``max_step_rad`` are a step in the measurement: the axis is re-acquired on
+  the newest of them, as on a first sample but keeping its rate (angle = the sample,
+  variance R, angle-rate covariance 0). Without this, a true step (the platform moved
+  while its transducer was frozen and the transducer is released: ~1.2 mrad after
+  config/scenarios/sensor_faults.toml's frozen_sensor event) was refused until the
+  predicted covariance had grown enough (4 samples for 1.2 mrad, 10 for 3 mrad, and
+  beyond ~8 mrad past ``max_prediction_s``: invalid), then fused with that inflated
+  covariance, whose angle-rate correlation turned the step into a false rate
+  (0.23 rad/s for 1.2 mrad at rest);
+- the rate is never taken from the rejected samples: a transducer frozen while the
+  platform moves gives innovations that lie on a line of slope -rate, and a line fit
+  would re-acquire it as a platform at rest and then fuse the frozen value for ever;
+  with the rate kept, a transducer frozen at 1 rad/s keeps being rejected and goes
+  invalid, as without re-acquisition (one frozen below ~0.3 rad/s is not rejected at
+  all: the filter takes it for a platform coming to rest, with or without this);
+- a larger jump, samples that do not agree with each other, or a second step within
+  ``reacquire_holdoff_s`` of the axis's last re-acquisition stay rejected, and the
+  axis goes invalid after ``max_prediction_s`` as for a dropout (its reason then counts
+  the samples rejected since the last fused one). The hold-off keeps a sustained
+  disagreement between model and measurements (the loop oscillating far beyond
+  ``acceleration_std_rad_s2``, say) from being re-acquired over and over while the
+  estimate stays valid.
 
 filterpy quirks handled here:
 
@@ -33,6 +64,9 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 
 from rig.config import EstimatorConfig
+
+UNCONTROLLED_ACCELERATION_STD_RAD_S2 = 300.0
+"""Process noise while the platform is not under control (spools just nulled)."""
 
 __all__ = [
     "ALPHA",
@@ -117,11 +151,12 @@ def _inverse_small(s: np.ndarray) -> np.ndarray:
 class UpdateResult(NamedTuple):
     """What one :meth:`Estimator.update` did with each axis's sample.
 
-    ``*_fused``: the sample went into the estimate (an initialising sample counts as
-    fused). ``*_rejected``: a sample was there but the gate refused it (or it was not
-    finite). ``*_distance``: Mahalanobis distance |y| / sqrt(S) of the innovation,
-    NaN when no sample was gated (no sample, or the axis's first sample), inf for a
-    non-finite sample.
+    ``*_fused``: the sample went into the estimate (an initialising or re-acquiring
+    sample counts as fused). ``*_rejected``: a sample was there but the gate refused it
+    (or it was not finite). ``*_distance``: Mahalanobis distance |y| / sqrt(S) of the
+    innovation, NaN when no sample was gated (no sample, or the axis's first sample),
+    inf for a non-finite sample. ``*_reacquired``: the sample completed a step and the
+    axis was re-acquired on it (then also fused, with its distance above the gate).
     """
 
     alpha_fused: bool
@@ -130,6 +165,8 @@ class UpdateResult(NamedTuple):
     beta_rejected: bool
     alpha_distance: float
     beta_distance: float
+    alpha_reacquired: bool = False
+    beta_reacquired: bool = False
 
 
 class Estimator:
@@ -149,6 +186,17 @@ class Estimator:
     initial_velocity_std_rad_s:
         Standard deviation of the rate when an axis is initialised from its first
         sample (the rate is unknown then; 3 rad/s covers the rig falling freely).
+    reacquire_samples:
+        Consecutive rejected samples of one axis, agreeing with each other, that
+        re-acquire it (at least 3: a spike of one or two samples is always rejected).
+        A step is fused ``reacquire_samples - 1`` periods after it arrives.
+    max_step_rad:
+        The largest step re-acquired (rad). 10 mrad is the safety layer's standstill
+        following-error limit: a bigger jump is not believed to be motion (a transducer
+        stuck far off), it stays rejected and the axis goes invalid.
+    reacquire_holdoff_s:
+        Shortest time between two re-acquisitions of one axis (s); longer than
+        ``max_prediction_s``, so that rejections that go on are not re-acquired forever.
     """
 
     def __init__(
@@ -157,6 +205,9 @@ class Estimator:
         period_s: float,
         *,
         initial_velocity_std_rad_s: float = 3.0,
+        reacquire_samples: int = 3,
+        max_step_rad: float = 0.01,
+        reacquire_holdoff_s: float = 0.1,
     ) -> None:
         if not (math.isfinite(period_s) and period_s > 0.0):
             raise ValueError(f"period_s = {period_s!r}: expected a positive number (s)")
@@ -164,6 +215,22 @@ class Estimator:
             raise ValueError(
                 f"initial_velocity_std_rad_s = {initial_velocity_std_rad_s!r}: "
                 "expected a positive number (rad/s)"
+            )
+        if isinstance(reacquire_samples, bool) or not (
+            isinstance(reacquire_samples, int) and reacquire_samples >= 3
+        ):
+            raise ValueError(
+                f"reacquire_samples = {reacquire_samples!r}: expected an integer >= 3 "
+                "(a spike of one or two samples must stay rejected)"
+            )
+        if not (math.isfinite(max_step_rad) and max_step_rad > 0.0):
+            raise ValueError(f"max_step_rad = {max_step_rad!r}: expected a positive number (rad)")
+        if not (
+            math.isfinite(reacquire_holdoff_s) and reacquire_holdoff_s > config.max_prediction_s
+        ):
+            raise ValueError(
+                f"reacquire_holdoff_s = {reacquire_holdoff_s!r}: expected a time (s) longer "
+                f"than max_prediction_s = {config.max_prediction_s!r}"
             )
         self._config = config
         self._period_s = float(period_s)
@@ -177,6 +244,10 @@ class Estimator:
         kf.F = transition(self._period_s)
         kf.B = control_matrix(self._period_s)  # never None: filterpy would ignore u
         kf.Q = process_noise(self._period_s, config.acceleration_std_rad_s2)
+        # spools just nulled in motion: the actuators lock hydraulically and the platform
+        # rings on the oil springs (~50 Hz, 4 mrad after 1.5 rad/s: ~400 rad/s^2), an
+        # acceleration no command describes: the filter must follow the samples then
+        self._q_uncontrolled = process_noise(self._period_s, UNCONTROLLED_ACCELERATION_STD_RAD_S2)
         kf.R = np.eye(2) * self._r
         kf.H = measurement_matrix(True, True)
         kf.inv = _inverse_small
@@ -191,12 +262,35 @@ class Estimator:
         self._z2 = np.zeros((2, 1))
         self._u = np.zeros((2, 1))
 
+        # re-acquisition: of the last n rejected innovations y_j (j = n - 1 the newest),
+        # y_j - y_newest = (rate error) t_j + noise, with t_j = (j - (n - 1)) dt and a
+        # noise variance of 2 R plus the unmodelled acceleration's displacement over
+        # k = n - 1 - j periods of piecewise-constant white acceleration,
+        # sigma_a^2 dt^4 (k^3 / 3 - k / 12). The rate error's share, P_vv t_j^2, is
+        # added in each check from the live covariance; the rest is fixed.
+        n = reacquire_samples
+        dt = self._period_s
+        accel_var = (config.acceleration_std_rad_s2 * dt * dt) ** 2
+        g2 = self._gate * self._gate
+        base, t2 = [], []
+        for j in range(n - 1):
+            k = n - 1 - j
+            base.append(g2 * (2.0 * self._r + accel_var * (k**3 / 3.0 - k / 12.0)))
+            t2.append(g2 * (k * dt) ** 2)
+        self._agree_base = tuple(base)  # gate^2 x (noise + acceleration) variance
+        self._agree_t2 = tuple(t2)  # gate^2 x t_j^2
+        self._reacquire_n = n
+        self._holdoff_cycles = math.ceil(reacquire_holdoff_s / dt - 1e-9)
+        self._max_step = float(max_step_rad)
+        # per axis: ring of the innovations of the current run of rejected samples
+        self._run_y = ([0.0] * n, [0.0] * n)
+
         self.reset()
 
     # ------------------------------------------------------------------ cycle
 
     def reset(self) -> None:
-        """Forget everything: uninitialised, prior state, counters and ages at zero."""
+        """Forget everything: uninitialised, prior state, counters, ages and runs at zero."""
         kf = self._kf
         kf.x = np.zeros((4, 1))
         kf.P = np.diag(
@@ -213,21 +307,36 @@ class Estimator:
         kf.P_post = kf.P.copy()
         self._initialised = [False, False]
         self._since_fused = [0, 0]  # cycles since each axis's last fused sample
+        self._run_len = [0, 0]  # consecutive rejected samples of each axis, just before now
+        self._rejected_since_fused = [0, 0]
+        # cycles since each axis's last re-acquisition (none yet: as if long ago)
+        self._since_reacquired = [self._holdoff_cycles, self._holdoff_cycles]
         self._fused = 0
         self._rejected = 0
+        self._reacquired = 0
         self._predict_only = 0
 
-    def predict(self, accel_cmd_alpha: float, accel_cmd_beta: float) -> None:
+    def predict(
+        self, accel_cmd_alpha: float, accel_cmd_beta: float, uncontrolled: bool = False
+    ) -> None:
         """Advance the estimate by one period with u = the commanded accelerations.
 
         A non-finite command is taken as 0 (it must not poison the state; the loop's
-        own checks report it).
+        own checks report it). uncontrolled: the acceleration is not what was
+        commanded (just after the spools were nulled in motion): the process noise is
+        `UNCONTROLLED_ACCELERATION_STD_RAD_S2`, so the samples, not the model, lead.
         """
         u = self._u
         u[0, 0] = accel_cmd_alpha if math.isfinite(accel_cmd_alpha) else 0.0
         u[1, 0] = accel_cmd_beta if math.isfinite(accel_cmd_beta) else 0.0
-        self._kf.predict(u=u)
+        if uncontrolled:
+            self._kf.predict(u=u, Q=self._q_uncontrolled)
+        else:
+            self._kf.predict(u=u)
         since = self._since_fused
+        since[0] += 1
+        since[1] += 1
+        since = self._since_reacquired
         since[0] += 1
         since[1] += 1
 
@@ -241,32 +350,60 @@ class Estimator:
         of one axis, P[angle, angle] + R); d > ``gate_sigma`` rejects the sample
         (counted, not fused). The accepted samples are fused in one filterpy update.
         Both ``None`` (or nothing accepted) makes a predict-only cycle.
+
+        A rejected sample that ends a run of ``reacquire_samples`` consecutive rejected
+        samples of its axis (no gap, no non-finite sample, nothing accepted between)
+        re-acquires the axis when its innovation y is at most ``max_step_rad``, the
+        axis's last re-acquisition is ``reacquire_holdoff_s`` or more ago, and every
+        earlier innovation y_j of the run agrees with it: (y_j - y)^2 <= gate^2 (2 R +
+        P_vv t_j^2 + acceleration noise over t_j), t_j its age. The angle becomes the
+        sample, its variance R and its covariance with the rate 0; the rate and its
+        variance are kept. That sample counts as fused and re-acquired, the run's earlier
+        samples stay counted as rejected.
         """
         kf = self._kf
         x = kf.x
         p = kf.P
         fused = [False, False]
         rejected = [False, False]
+        reacquired = [False, False]
         dist = [math.nan, math.nan]
         accept = [False, False]
+        run_len = self._run_len
         for axis, z in ((ALPHA, alpha_rad), (BETA, beta_rad)):
             if z is None:
+                run_len[axis] = 0
                 continue
             if not math.isfinite(z):
                 rejected[axis] = True
                 dist[axis] = math.inf
+                run_len[axis] = 0
                 continue
             k = _POS[axis]
             if not self._initialised[axis]:
                 self._initialise_axis(axis, z)
                 fused[axis] = True
                 continue
-            d = abs(z - x[k, 0]) / math.sqrt(p[k, k] + self._r)
+            y = z - x[k, 0]
+            d = abs(y) / math.sqrt(p[k, k] + self._r)
             dist[axis] = d
-            if d > self._gate:
-                rejected[axis] = True
-            else:
+            if d <= self._gate:
                 accept[axis] = True
+                run_len[axis] = 0
+                continue
+            ring = self._run_y[axis]
+            n = run_len[axis]
+            ring[n % self._reacquire_n] = y
+            run_len[axis] = n + 1
+            if (
+                n + 1 >= self._reacquire_n
+                and self._since_reacquired[axis] >= self._holdoff_cycles
+                and self._reacquire(axis, n + 1)
+            ):
+                reacquired[axis] = fused[axis] = True
+                run_len[axis] = 0
+            else:
+                rejected[axis] = True
 
         if accept[ALPHA] and accept[BETA]:
             z2 = self._z2
@@ -281,16 +418,51 @@ class Estimator:
             fused[axis] = True
 
         since = self._since_fused
+        refused = self._rejected_since_fused
         n_fused = 0
         for axis in (ALPHA, BETA):
             if fused[axis]:
                 since[axis] = 0
+                refused[axis] = 0
                 n_fused += 1
+            elif rejected[axis]:
+                refused[axis] += 1
+            if reacquired[axis]:
+                self._since_reacquired[axis] = 0
         self._fused += n_fused
         self._rejected += rejected[ALPHA] + rejected[BETA]
+        self._reacquired += reacquired[ALPHA] + reacquired[BETA]
         if n_fused == 0:
             self._predict_only += 1
-        return UpdateResult(fused[0], fused[1], rejected[0], rejected[1], dist[0], dist[1])
+        return UpdateResult(
+            fused[0], fused[1], rejected[0], rejected[1], dist[0], dist[1],
+            reacquired[0], reacquired[1],
+        )  # fmt: skip
+
+    def _reacquire(self, axis: int, run_len: int) -> bool:
+        """Re-acquire ``axis`` on its newest sample if its last rejected samples agree
+        with each other and the step is small enough; False (nothing changed) otherwise.
+        """
+        n = self._reacquire_n
+        ring = self._run_y[axis]
+        newest = ring[(run_len - 1) % n]
+        if abs(newest) > self._max_step:
+            return False
+        k, v = _POS[axis], _VEL[axis]
+        p = self._kf.P
+        p_vv = p[v, v]
+        first = run_len - n  # ring index of the oldest of the last n
+        base, t2 = self._agree_base, self._agree_t2
+        for j in range(n - 1):
+            e = ring[(first + j) % n] - newest
+            if e * e > base[j] + t2[j] * p_vv:
+                return False
+        x = self._kf.x
+        x[k, 0] += newest  # = the sample: the prior plus its innovation
+        p[k, :] = 0.0
+        p[:, k] = 0.0
+        p[k, k] = self._r
+        return True
 
     def _initialise_axis(self, axis: int, angle: float) -> None:
         kf = self._kf
@@ -343,9 +515,11 @@ class Estimator:
                 reasons.append(f"{name}: no measurement yet")
             elif self._since_fused[axis] > self._max_cycles:
                 age = self._since_fused[axis] * self._period_s
+                refused = self._rejected_since_fused[axis]
+                why = f", {refused} samples rejected" if refused else ""
                 reasons.append(
                     f"{name}: no fused measurement for {age:.3f} s "
-                    f"(limit {self._config.max_prediction_s:g} s)"
+                    f"(limit {self._config.max_prediction_s:g} s{why})"
                 )
         return "; ".join(reasons) if reasons else None
 
@@ -379,8 +553,15 @@ class Estimator:
 
     @property
     def rejected(self) -> int:
-        """Samples refused by the gate (or not finite) so far, both axes together."""
+        """Samples refused by the gate (or not finite) so far, both axes together (the
+        first ``reacquire_samples - 1`` samples of a re-acquired step included)."""
         return self._rejected
+
+    @property
+    def reacquired(self) -> int:
+        """Steps re-acquired so far, both axes together (see :meth:`update`): each is a
+        run of ``reacquire_samples`` rejected samples whose last one was fused."""
+        return self._reacquired
 
     @property
     def predict_only_cycles(self) -> int:

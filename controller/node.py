@@ -114,7 +114,9 @@ class ControllerNode:
             self._publish_status(record)
             for command in zenoh.pending_commands():
                 self._serve(command)
-        if self._autostart is not None:
+        if self._autostart is not None and k % 10 == 0:
+            # every 10th cycle: a refused arm() formats its reasons, and arming waits
+            # for 100 healthy cycles anyway
             self._try_autostart(t_s)
         recorder = self.recorder
         if recorder is not None:
@@ -226,6 +228,7 @@ def controller_counters(controller: Controller) -> dict[str, int]:
         "fused": est.fused,
         "outliers_rejected": est.rejected,
         "predict_only_cycles": est.predict_only_cycles,
+        "reacquired": est.reacquired,
         "bad_frames": sum(io.frame_faults.values()),
         "frames_rejected": sum(io.rejected.values()),
         "frames_lost": sum(io.lost_frames.values()),

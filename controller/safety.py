@@ -132,6 +132,10 @@ Pair = tuple[float, float]
 # A time compared with a timeout may carry rounding from k / rate_hz: a sample exactly
 # one timeout old is still fresh.
 _TIME_EPS_S = 1e-9
+# armed outside a limit: how far beyond the pose the widened limits lie (the hold's
+# noise and the first cycles of a move back in stay well inside these)
+_RECOVERY_STROKE_TOL_M = 0.5e-3
+_RECOVERY_ANGLE_TOL_RAD = 5.0e-3
 
 STREAMS = ("TRANSDUCER_ALPHA", "TRANSDUCER_BETA", "VALVE_STATUS_1", "VALVE_STATUS_2", "HPU_STATUS")
 """The supervised frame streams, in the order of `SafetySupervisor`'s watchdogs."""
@@ -398,6 +402,11 @@ class SafetySupervisor:
         cfg = self.config
         self._stroke_lo = cfg.stroke_min_m + cfg.stroke_margin_m
         self._stroke_hi = cfg.stroke_max_m - cfg.stroke_margin_m
+        # Recovery from a limit: armed at rest outside a limit, the limits widen to the
+        # pose (plus a tolerance) and follow the platform back in, never out. None:
+        # the normal limits. [d1 low, d1 high, d2 low, d2 high] m, [|alpha|, |beta|] rad
+        self._stroke_band: list[float] | None = None
+        self._angle_band: list[float] | None = None
         self._fe_min = cfg.min_following_error_rad
         self._fe_gain0 = cfg.max_following_error_rad / cfg.max_velocity_rad_s[0]
         self._fe_gain1 = cfg.max_following_error_rad / cfg.max_velocity_rad_s[1]
@@ -594,14 +603,21 @@ class SafetySupervisor:
                 found.append((k, _non_finite_text(x)))
                 return  # the value checks below would only repeat it
         d, q = x.d_m, x.q_est
-        lo, hi = self._stroke_lo, self._stroke_hi
+        band = self._stroke_band
+        if band is None:
+            lo, hi = self._stroke_lo, self._stroke_hi
+            outside = not (lo <= d[0] <= hi and lo <= d[1] <= hi)
+        else:
+            outside = not (band[0] <= d[0] <= band[1] and band[2] <= d[1] <= band[3])
         k = FaultKind.STROKE_LIMIT
-        if (free or k not in latched) and not (lo <= d[0] <= hi and lo <= d[1] <= hi):
-            found.append((k, self._stroke_text(d)))
-        a0, a1 = cfg.max_angle_rad
+        if (free or k not in latched) and outside:
+            found.append((k, self._stroke_text(d, band)))
+        a0, a1 = cfg.max_angle_rad if self._angle_band is None else self._angle_band
         k = FaultKind.ANGLE_LIMIT
         if (free or k not in latched) and not (abs(q[0]) <= a0 and abs(q[1]) <= a1):
-            found.append((k, self._angle_text(q)))
+            found.append((k, self._angle_text(q, self._angle_band)))
+        if band is not None or self._angle_band is not None:
+            self._follow_back_in(d, q)
         k = FaultKind.FOLLOWING_ERROR
         if free or k not in latched:
             # inline following_error_limit (LinuxCNC's FERROR / MIN_FERROR) for speed
@@ -717,15 +733,48 @@ class SafetySupervisor:
             f" in {cfg.e2e_window_s * 1e3:.0f} ms)"
         )
 
-    def _stroke_text(self, d: Pair) -> str | None:
+    def _follow_back_in(self, d: Pair, q: Pair) -> None:
+        """Narrow the recovery limits as the platform moves back inside (never out)."""
+        band = self._stroke_band
+        if band is not None:
+            tol = _RECOVERY_STROKE_TOL_M
+            lo, hi = self._stroke_lo, self._stroke_hi
+            for i in (0, 1):
+                band[2 * i] = min(lo, max(band[2 * i], d[i] - tol))
+                band[2 * i + 1] = max(hi, min(band[2 * i + 1], d[i] + tol))
+            if band == [lo, hi, lo, hi]:
+                self._stroke_band = None
+        angles = self._angle_band
+        if angles is not None:
+            lim = self.config.max_angle_rad
+            for i in (0, 1):
+                angles[i] = max(lim[i], min(angles[i], abs(q[i]) + _RECOVERY_ANGLE_TOL_RAD))
+            if angles == list(lim):
+                self._angle_band = None
+
+    @property
+    def recovering(self) -> bool:
+        """Armed outside a limit after a limit fault: only the way back in is allowed."""
+        return self._stroke_band is not None or self._angle_band is not None
+
+    def _stroke_text(self, d: Pair, band: list[float] | None = None) -> str | None:
         cfg = self.config
         low = cfg.stroke_min_m + cfg.stroke_margin_m
         high = cfg.stroke_max_m - cfg.stroke_margin_m
-        if low <= d[0] <= high and low <= d[1] <= high:
+        if band is not None:
+            lows, highs = (band[0], band[2]), (band[1], band[3])
+        else:
+            lows, highs = (low, low), (high, high)
+        if lows[0] <= d[0] <= highs[0] and lows[1] <= d[1] <= highs[1]:
             return None
         parts = []
         for i in (0, 1):
-            if d[i] < low:
+            if band is not None and not lows[i] <= d[i] <= highs[i]:
+                parts.append(
+                    f"actuator {i + 1} length {d[i] * 1e3:.2f} mm moved farther out than"
+                    f" the recovery allows ({lows[i] * 1e3:.2f} to {highs[i] * 1e3:.2f} mm)"
+                )
+            elif d[i] < low:
                 parts.append(
                     f"actuator {i + 1} length {d[i] * 1e3:.2f} mm below the stroke minimum"
                     f" {cfg.stroke_min_m * 1e3:.1f} mm + margin {cfg.stroke_margin_m * 1e3:.1f} mm"
@@ -737,8 +786,8 @@ class SafetySupervisor:
                 )
         return "; ".join(parts)
 
-    def _angle_text(self, q: Pair) -> str | None:
-        lim = self.config.max_angle_rad
+    def _angle_text(self, q: Pair, band: list[float] | None = None) -> str | None:
+        lim = self.config.max_angle_rad if band is None else band
         if abs(q[0]) <= lim[0] and abs(q[1]) <= lim[1]:
             return None
         return "; ".join(
@@ -798,8 +847,10 @@ class SafetySupervisor:
         Refused unless both transducers are fresh and the estimate valid, both valve
         heartbeats fresh and READY or ACTIVE, the HPU fresh and RUNNING above the
         minimum supply pressure, the last `arm_healthy_cycles` cycles without a missed
-        deadline, the E2E error count within its limit, the pose inside the stroke and
-        angle limits, and no fault latched. Already ARMED or RUNNING: None.
+        deadline, the E2E error count within its limit, and no fault latched. Outside a
+        stroke or angle limit (where a limit fault's null spools left it) it arms only
+        at rest, and then in recovery: the limits widen to the pose and follow the
+        platform back in, never out. Already ARMED or RUNNING: None.
         """
         mode = self._mode
         if mode in (Mode.ARMED, Mode.RUNNING) and not self._stopping:
@@ -838,15 +889,28 @@ class SafetySupervisor:
             )
         if self._e2e_exceeded(t_s):
             reasons.append(self._e2e_text(t_s))
-        for text in (self._stroke_text(x.d_m), self._angle_text(x.q_est)):
-            if text:
-                reasons.append(text)
+        outside = self._stroke_text(x.d_m) or self._angle_text(x.q_est)
+        if outside and not self._at_rest(x):
+            reasons.append(f"{outside}, and moving: {self._motion_text(x)}")
         if mode is Mode.INIT and not reasons:
             reasons.append("still in INIT (sensors not yet valid)")
         if reasons:
             return "; ".join(reasons)
         self._mode = Mode.ARMED
         self._sat_since[0] = self._sat_since[1] = math.nan
+        self._stroke_band = self._angle_band = None
+        if outside:
+            # at rest outside a limit (after a limit fault): the limits widen to the
+            # pose and follow the platform back in; a target takes it inside
+            tol = _RECOVERY_STROKE_TOL_M
+            d = x.d_m
+            lo, hi = self._stroke_lo, self._stroke_hi
+            self._stroke_band = [
+                min(lo, d[0] - tol), max(hi, d[0] + tol), min(lo, d[1] - tol), max(hi, d[1] + tol)
+            ]  # fmt: skip
+            lim = cfg.max_angle_rad
+            q = x.q_est
+            self._angle_band = [max(lim[i], abs(q[i]) + _RECOVERY_ANGLE_TOL_RAD) for i in (0, 1)]
         return None
 
     def disarm(self) -> str | None:
@@ -950,11 +1014,15 @@ class SafetySupervisor:
             return f"estimate invalid: {x.estimate_reason or 'no reason given'}"
         if kind is FaultKind.TRAJECTORY_FAULT:
             return None if x.trajectory_fault is None else f"trajectory: {x.trajectory_fault}"
-        if kind is FaultKind.STROKE_LIMIT:
-            return self._stroke_text(x.d_m)
-        if kind is FaultKind.ANGLE_LIMIT:
-            return self._angle_text(x.q_est)
-        if kind in (FaultKind.FOLLOWING_ERROR, FaultKind.SATURATION, FaultKind.STOP_FAILED):
+        if kind in (
+            FaultKind.FOLLOWING_ERROR,
+            FaultKind.SATURATION,
+            FaultKind.STOP_FAILED,
+            FaultKind.STROKE_LIMIT,
+            FaultKind.ANGLE_LIMIT,
+        ):
+            # limits: at rest the platform stays where the null spools locked it, maybe
+            # beyond a limit; arming there allows only the way back in (see arm())
             # re-arming holds the pose where it is: the cause is gone once at rest
             v = self.config.rest_velocity_rad_s
             qd = x.qd_est

@@ -74,6 +74,7 @@ class CycleRecord:
 
 _ZERO = (0.0, 0.0)
 _NO_SAT = (False, False)
+_SETTLE_SPREAD_RAD = 0.3e-3  # ringing after a null below this: the model holds again
 
 
 class Controller:
@@ -106,6 +107,15 @@ class Controller:
         self._faults_text: tuple[str, ...] = ()
         self.supply_pa = self.hydraulics.supply_pressure_pa
         self.last_decision: SafetyDecision = self.safety.decision
+        self._was_active = False
+        self._uncontrolled_cycles = 0
+        # after a null in motion the platform rings on its oil springs for up to a few
+        # hundred ms: the estimator follows the samples for at least 50 ms, until the
+        # last 20 ms of samples lie within 0.3 mrad, at most 1 s
+        self._lock_min_cycles = max(1, round(0.05 / self.period_s))
+        self._lock_max_cycles = max(1, round(1.0 / self.period_s))
+        self._settle_ring = [math.nan] * (2 * max(2, round(0.02 / self.period_s)))
+        self._settle_next = 0
 
     # --- state ----------------------------------------------------------------------
 
@@ -138,7 +148,8 @@ class Controller:
     def estop(self) -> None:
         """ESTOP from any mode: the spools go to null now, not at the next cycle."""
         self.safety.estop(self._t_s)
-        self._accel = _ZERO
+        self._faults_text = tuple(str(f) for f in self.safety.latched_faults)
+        self._null_after_active()
         self._write(ValveMode.NULL, _ZERO)
 
     def reset(self) -> str | None:
@@ -208,7 +219,11 @@ class Controller:
         # across the cycle with the acceleration that was commanded over it
         estimator = self.estimator
         estimator.update(*meas)
-        estimator.predict(*self._accel)
+        uncontrolled = self._uncontrolled_cycles > 0
+        estimator.predict(*self._accel, uncontrolled=uncontrolled)
+        if uncontrolled:
+            self._uncontrolled_cycles -= 1
+            self._watch_settling(meas)
         q_est = estimator.position
         qd_est = estimator.velocity
         valid = estimator.valid
@@ -291,8 +306,9 @@ class Controller:
         if write_active:
             self._accel = accel
             self._write(ValveMode.ACTIVE, spools)
+            self._was_active = True
         else:
-            self._accel = _ZERO
+            self._null_after_active()
             spools = forces = _ZERO
             self._write(ValveMode.NULL, _ZERO)
         self._seq += 1
@@ -312,6 +328,36 @@ class Controller:
             faults=self._faults_text,
         )
 
+    def _null_after_active(self) -> None:
+        """Spools go to null: if they were active, the platform brakes on its locked
+        oil and rings on it, an acceleration the estimator cannot be told: it follows
+        the samples (`Estimator.predict(uncontrolled=True)`) until the ringing settled."""
+        self._accel = _ZERO
+        if self._was_active:
+            self._was_active = False
+            self._uncontrolled_cycles = self._lock_max_cycles
+            self._settle_ring[:] = [math.nan] * len(self._settle_ring)
+
+    def _watch_settling(self, meas: tuple[float | None, float | None]) -> None:
+        """Settled: the last SETTLE_WINDOW samples of each axis within SETTLE_SPREAD_RAD
+        (and at least the first `_lock_min_cycles` cycles past)."""
+        ring = self._settle_ring
+        n = len(ring) // 2
+        i = self._settle_next
+        self._settle_next = (i + 1) % n
+        a, b = meas
+        ring[i] = a if a is not None else math.nan
+        ring[n + i] = b if b is not None else math.nan
+        if self._lock_max_cycles - self._uncontrolled_cycles < self._lock_min_cycles:
+            return
+        alphas, betas = ring[:n], ring[n:]
+        if any(x != x for x in ring):  # a NaN: a missing sample, or not yet filled
+            return
+        if max(alphas) - min(alphas) < _SETTLE_SPREAD_RAD and (
+            max(betas) - min(betas) < _SETTLE_SPREAD_RAD
+        ):
+            self._uncontrolled_cycles = 0
+
     def _write(self, mode: ValveMode, spools: tuple[float, float]) -> None:
         self._command_counter = protocol.next_counter(self._command_counter)
         # the next read expects the samples that answer this cycle's SYNC
@@ -322,7 +368,7 @@ class Controller:
 
     def deactivate(self) -> None:
         """Spools to null now: the last frames a run sends (shutdown, end of a run)."""
-        self._accel = _ZERO
+        self._null_after_active()
         self._write(ValveMode.NULL, _ZERO)
 
 

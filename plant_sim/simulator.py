@@ -159,6 +159,7 @@ class _ValveNode:
     spool_command: float = 0.0
     last_command_s: float = -math.inf
     last_counter: int | None = None
+    last_mode: ValveMode | None = None  # of the last command taken (shown at shutdown)
     silence: _Windows = field(default_factory=_Windows)
     rejected: Counter = field(default_factory=Counter)
 
@@ -177,6 +178,7 @@ class _ValveNode:
             self.rejected["active command while in failsafe"] += 1
             return
         self.last_command_s = t_s
+        self.last_mode = command.mode
         if command.mode is ValveMode.NULL:
             self.state, self.spool_command = ValveState.READY, 0.0
         else:
@@ -307,9 +309,9 @@ class Simulator:
         t = self.t_s if t_s is None else t_s
         hp = self.params.actuator_1
         loss = self._supply_loss
-        if loss is None or t < loss.at_s:
+        if loss is None or t < loss.at_s - _EPS_S:
             return hp.supply_pressure_pa
-        fraction = min((t - loss.at_s) / loss.ramp_s, 1.0)
+        fraction = min(max(t - loss.at_s, 0.0) / loss.ramp_s, 1.0)
         return hp.supply_pressure_pa + fraction * (hp.tank_pressure_pa - hp.supply_pressure_pa)
 
     def next_frame_due_s(self) -> float:
@@ -394,7 +396,7 @@ class Simulator:
     def _status(self, message: PlantMessage, t_s: float) -> Callable[[int], protocol.Decoded]:
         s = self.state
         if message is PlantMessage.HPU_STATUS:
-            running = self._supply_loss is None or t_s < self._supply_loss.at_s
+            running = self._supply_loss is None or t_s < self._supply_loss.at_s - _EPS_S
             state = HpuState.RUNNING if running else HpuState.FAULT
             supply = self.supply_pressure_pa(t_s)
             tank = self.params.actuator_1.tank_pressure_pa

@@ -196,3 +196,50 @@ def test_check_config_command(tmp_path: Path, capsys):
     assert main(["check-config", str(bad)]) == 1
     err = capsys.readouterr().err
     assert str(bad) in err and "platform.mass_kg = -2.195: expected a positive number (kg)" in err
+
+
+# --- the service's sections: [safety], [zenoh], [recorder] ----------------------------
+
+
+def test_zenoh_endpoints_are_a_list_of_endpoints():
+    errors = errors_of(
+        edited(r'^listen = \["tcp/127.0.0.1:7447"\]', 'listen = "tcp/127.0.0.1:7447"')
+    )
+    assert errors == [
+        "zenoh.listen = 'tcp/127.0.0.1:7447': expected a list of zenoh endpoints like"
+        " 'tcp/127.0.0.1:7447' (zenoh endpoints), got a string"
+    ]
+    errors = errors_of(edited(r'^listen = \["tcp/127.0.0.1:7447"\]', 'listen = ["127.0.0.1:7447"]'))
+    assert len(errors) == 1 and errors[0].startswith("zenoh.listen = ['127.0.0.1:7447']: expected")
+
+
+def test_rig_id_must_be_one_key_chunk():
+    errors = errors_of(edited(r'^rig_id = "tvc"', 'rig_id = "tvc/2"'))
+    assert len(errors) == 1 and errors[0].startswith("zenoh.rig_id = 'tvc/2': expected a non-empty")
+
+
+def test_operators_need_a_dictionary_file():
+    errors = errors_of(edited(r"^operators = \[\]", 'operators = ["operator"]'))
+    assert errors == [
+        "zenoh.operators = ['operator']: expected a dictionary_file too:"
+        " operators are authenticated users"
+    ]
+
+
+def test_safety_limits_are_checked():
+    errors = errors_of(edited(r"^e2e_error_limit = 20", "e2e_error_limit = 0"))
+    assert errors == ["safety.e2e_error_limit = 0: expected an integer >= 1"]
+    errors = errors_of(
+        edited(r"^max_following_error_rad = 0.06", "max_following_error_rad = 0.001")
+    )
+    assert errors == [
+        "safety.max_following_error_rad = 0.001: expected a number >= min_following_error_rad = 0.01"
+    ]
+
+
+def test_the_safety_section_reaches_the_supervisor(config: RigConfig):
+    from controller.safety import SafetyConfig
+
+    cfg = SafetyConfig.from_rig(config)
+    assert cfg.transducer_timeout_s == config.safety.transducer_timeout_s == 0.015
+    assert cfg.e2e_error_limit == 20 and cfg.stroke_max_m == config.actuators.stroke_max_m

@@ -407,3 +407,250 @@ def test_reset_forgets_everything(cfg: EstimatorConfig) -> None:
     est.update(-0.25, 0.35)  # initialises again, no blend with the old state
     assert est.position == (-0.25, 0.35)
     assert est.velocity == (0.0, 0.0)
+
+
+# ------------------------------------------------------------------- re-acquisition
+
+LSB_RAD = 2.0 * math.pi / 65536  # the transducers' 16 bits over one turn
+
+
+def quantised(angle: float) -> float:
+    return round(angle / LSB_RAD) * LSB_RAD
+
+
+def settled(cfg: EstimatorConfig, **kwargs: float) -> Estimator:
+    """An estimator that has fused 200 noise-free samples of both axes at rest at 0 (its
+    rate no longer has the 3 rad/s uncertainty of a first sample)."""
+    est = Estimator(cfg, DT, **kwargs)
+    est.update(0.0, 0.0)
+    for _ in range(199):
+        est.predict(0.0, 0.0)
+        est.update(0.0, 0.0)
+    return est
+
+
+def test_a_step_in_the_measurement_is_reacquired_on_its_third_sample(
+    cfg: EstimatorConfig,
+) -> None:
+    """A persistent 1.5 mrad offset on alpha (25 sigma of the innovation) while the axes
+    move: its first two samples are rejected like a spike, the third re-acquires alpha,
+    and the estimate is back on the (offset) measurement with the rate undisturbed.
+
+    The gate alone (before re-acquisition) refused 6 samples of this step, then fused
+    it with the grown covariance: a rate error of 0.25 rad/s (measured, same seed)."""
+    rng = np.random.default_rng(21)
+    sd = cfg.measurement_std_rad
+    step, at = 1.5e-3, 500
+    est = Estimator(cfg, DT)
+    for i in range(1000):
+        t = i * DT
+        a, ad, _, b, _, _ = truth(t)
+        offset = step if i >= at else 0.0
+        r = est.update(a + offset + sd * rng.standard_normal(), b + sd * rng.standard_normal())
+        assert r.beta_fused and not r.beta_rejected and not r.beta_reacquired
+        if i in (at, at + 1):
+            assert r.alpha_rejected and not r.alpha_fused and not r.alpha_reacquired
+            assert r.alpha_distance > cfg.gate_sigma
+        elif i == at + 2:
+            assert r.alpha_reacquired and r.alpha_fused and not r.alpha_rejected
+            assert r.alpha_distance > cfg.gate_sigma
+            # re-initialised on the sample: within the sample's own noise of the truth
+            assert abs(est.position[0] - (a + step)) < 4.0 * sd
+        else:
+            assert r.alpha_fused and not (r.alpha_rejected or r.alpha_reacquired), i
+        assert est.valid, (i, est.invalid_reason)
+        if i >= at:
+            # the rate is kept through the step, not kicked by it
+            assert abs(est.velocity[0] - ad) < 0.08, i
+        if i >= at + 20:  # converged on the new measurement
+            assert abs(est.position[0] - (a + step)) < 4.0 * sd, i
+        _, _, add, _, _, bdd = truth(t + 0.5 * DT)
+        est.predict(add, bdd)
+    assert est.rejected == 2
+    assert est.reacquired == 1
+    assert est.predict_only_cycles == 0
+
+
+def test_a_frozen_then_released_transducer_is_reacquired(cfg: EstimatorConfig) -> None:
+    """The lockstep's frozen_sensor event replayed as measurements (16-bit counts, noise):
+    alpha holds at 3 deg, its transducer freezes for 100 ms while the platform creeps
+    up 1.1 mrad (the controller runs open loop on the frozen count), then is released.
+
+    The frozen counts look like a platform at rest and are fused (the gate cannot tell);
+    the release is a 1.1 mrad step (12 sigma): re-acquired on its third sample, the
+    estimate on the platform from then on, valid throughout. (The gate alone: 4 samples
+    refused, then a 0.20 rad/s rate kick; measured, same seed.)"""
+    rng = np.random.default_rng(8)
+    sd = 5.0e-5  # the simulator's transducer noise
+    hold = math.radians(3.0)
+    freeze, release = 300, 400
+    creep = 0.011  # rad/s, the platform under the frozen transducer (lockstep: 1.07 mrad)
+    est = Estimator(cfg, DT)
+    frozen = None
+    reacquired_at = None
+    for i in range(600):
+        true = hold + creep * DT * min(max(i - freeze, 0), release - freeze)
+        z = quantised(true + sd * rng.standard_normal())
+        if freeze <= i < release:
+            frozen = z if frozen is None else frozen
+            z = frozen
+        r = est.update(z, -0.03)
+        assert est.valid, (i, est.invalid_reason)
+        if freeze <= i < release:
+            assert r.alpha_fused  # the frozen counts are fused: nothing here can tell
+        if r.alpha_reacquired:
+            assert reacquired_at is None
+            reacquired_at = i
+        if i >= release + 10:
+            assert abs(est.position[0] - true) < 2.0 * LSB_RAD, i
+            assert abs(est.velocity[0]) < 0.08, i
+        est.predict(0.0, 0.0)
+    assert true - frozen > 1.0e-3  # the release is a step of more than 1 mrad
+    assert reacquired_at == release + 2
+    assert est.rejected == 2 and est.reacquired == 1
+
+
+@pytest.mark.parametrize("amplitude", [1.5e-3, 0.05], ids=["1.5mrad", "50mrad"])
+@pytest.mark.parametrize("count", [1, 2])
+def test_a_spike_of_one_or_two_samples_is_still_rejected(
+    cfg: EstimatorConfig, count: int, amplitude: float
+) -> None:
+    rng = np.random.default_rng(13)
+    sd = cfg.measurement_std_rad
+    est = Estimator(cfg, DT)
+    at = 400
+    for i in range(700):
+        t = i * DT
+        a, _, _, b, _, _ = truth(t)
+        spike = amplitude if at <= i < at + count else 0.0
+        r = est.update(a + spike + sd * rng.standard_normal(), b + sd * rng.standard_normal())
+        if spike:
+            assert r.alpha_rejected and not r.alpha_fused and not r.alpha_reacquired
+        else:
+            assert r.alpha_fused and not r.alpha_rejected, i
+        # predicted through the spike: never pulled towards it
+        assert abs(est.position[0] - a) < 4.0 * sd, i
+        assert est.valid
+        _, _, add, _, _, bdd = truth(t + 0.5 * DT)
+        est.predict(add, bdd)
+    assert est.rejected == count
+    assert est.reacquired == 0
+
+
+def test_samples_that_disagree_with_each_other_are_not_reacquired(
+    cfg: EstimatorConfig,
+) -> None:
+    """Far-off samples scattered +-1.5 mrad about 20 mrad (noise, not a step; the step
+    bound widened so that only their disagreement stops them): rejected every cycle,
+    never re-acquired, invalid after max_prediction_s with the rejections named."""
+    est = settled(cfg, max_step_rad=0.05)
+    for k in range(1, 31):
+        est.predict(0.0, 0.0)
+        r = est.update(20e-3 + (1.5e-3 if k % 2 else -1.5e-3), 0.0)
+        assert r.alpha_rejected and not r.alpha_reacquired, k
+        assert est.valid == (k <= 20), k
+    assert est.reacquired == 0 and est.rejected == 30
+    reason = est.invalid_reason
+    assert reason is not None and reason.startswith("alpha: no fused measurement for 0.030 s")
+    assert "30 samples rejected" in reason
+
+
+def test_a_step_larger_than_max_step_stays_rejected(cfg: EstimatorConfig) -> None:
+    """A jump of 20 mrad (beyond max_step_rad, 10 mrad) is a sensor fault, not motion."""
+    est = settled(cfg)
+    for _ in range(21):
+        est.predict(0.0, 0.0)
+        r = est.update(0.0, 0.02)
+        assert r.beta_rejected and not r.beta_fused and not r.beta_reacquired
+    assert not est.valid and est.reacquired == 0
+    # the same jump with a larger max_step_rad is re-acquired on its third sample
+    wide = settled(cfg, max_step_rad=0.05)
+    flags = []
+    for _ in range(5):
+        wide.predict(0.0, 0.0)
+        flags.append(wide.update(0.0, 0.02).beta_reacquired)
+    assert flags == [False, False, True, False, False]
+    assert wide.position[1] == 0.02 and wide.valid
+
+
+def test_a_transducer_frozen_while_moving_is_not_reacquired(cfg: EstimatorConfig) -> None:
+    """Frozen at 1 rad/s, the innovations grow by 1 mrad a sample: they do not agree with
+    each other (and the rate is never taken from them, so the frozen value is never
+    taken for a platform at rest): rejected until invalid, as without re-acquisition."""
+    rng = np.random.default_rng(17)
+    sd = cfg.measurement_std_rad
+    rate = 1.0
+    est = Estimator(cfg, DT)
+    frozen = None
+    for i in range(300):
+        z = rate * i * DT + sd * rng.standard_normal()
+        if i >= 200:
+            frozen = z if frozen is None else frozen
+            z = frozen
+        est.update(z, 0.0)
+        est.predict(0.0, 0.0)
+    assert est.reacquired == 0
+    assert not est.valid and est.invalid_reason is not None
+    assert est.invalid_reason.startswith("alpha:")
+    assert est.velocity[0] == pytest.approx(rate, abs=0.05)  # still the rate before
+
+
+def test_a_second_step_within_the_holdoff_is_not_reacquired(cfg: EstimatorConfig) -> None:
+    """Two 3 mrad steps 30 ms apart: the first is re-acquired on its third sample; the
+    second, inside the 100 ms hold-off, is left to the gate, which takes it only once
+    the predicted covariance has grown (10 samples for 3 mrad); one after the hold-off
+    is re-acquired again."""
+    est = settled(cfg)
+    log = []
+    for i in range(1, 200):
+        est.predict(0.0, 0.0)
+        z = 3e-3 * ((i >= 10) + (i >= 40) + (i >= 150))
+        r = est.update(z, 0.0)
+        log.append("R" if r.alpha_reacquired else "F" if r.alpha_fused else "x")
+    text = "".join(log)
+    assert text.count("R") == 2 and est.reacquired == 2
+    assert text[9:13] == "xxRF"  # the step at 10 (index 9) re-acquired on its third sample
+    first_fused = text.index("F", 39)  # the step at 40 (index 39), inside the hold-off
+    assert first_fused - 39 == 10 and text[39:first_fused] == "x" * 10
+    assert text[149:153] == "xxRF"  # the step at 150, after the hold-off
+    assert est.valid
+
+
+def test_reacquisition_parameters_are_checked(cfg: EstimatorConfig) -> None:
+    for bad in (2, 0, 3.0, True):
+        with pytest.raises(ValueError, match="reacquire_samples"):
+            Estimator(cfg, DT, reacquire_samples=bad)
+    for bad in (0.0, -1e-3, math.nan, math.inf):
+        with pytest.raises(ValueError, match="max_step_rad"):
+            Estimator(cfg, DT, max_step_rad=bad)
+    with pytest.raises(ValueError, match="reacquire_holdoff_s"):
+        Estimator(cfg, DT, reacquire_holdoff_s=cfg.max_prediction_s)
+    # more samples: a step waits for them (and a 3-sample excursion is a spike)
+    est = settled(cfg, reacquire_samples=5)
+    flags = []
+    for _ in range(6):
+        est.predict(0.0, 0.0)
+        flags.append(est.update(1.5e-3, 0.0).alpha_reacquired)
+    assert flags == [False, False, False, False, True, False]
+
+
+def test_reset_forgets_runs_and_reacquisitions(cfg: EstimatorConfig) -> None:
+    est = settled(cfg)
+    for _ in range(3):
+        est.predict(0.0, 0.0)
+        est.update(2e-3, 0.0)
+    assert est.reacquired == 1
+    for _ in range(2):  # a new run of two, then reset: it must not carry over
+        est.predict(0.0, 0.0)
+        est.update(-2e-3, 0.0)
+    est.reset()
+    assert est.reacquired == 0 and est.rejected == 0
+    est.update(0.0, 0.0)
+    for _ in range(199):
+        est.predict(0.0, 0.0)
+        est.update(0.0, 0.0)
+    flags = []
+    for _ in range(3):  # no hold-off left from before, no run of two either
+        est.predict(0.0, 0.0)
+        flags.append(est.update(2e-3, 0.0).alpha_reacquired)
+    assert flags == [False, False, True]

@@ -628,16 +628,43 @@ def test_reset_refused_while_supply_is_low():
     assert b.sup.reset(b.t) is None
 
 
-def test_reset_refused_outside_the_stroke_then_accepted():
+def test_a_limit_fault_resets_at_rest_and_arms_in_recovery():
+    """Null spools lock the platform where the limit check failed, maybe beyond the
+    margin; reset needs it at rest, and arming there allows only the way back in."""
+    b = armed()
+    b.step(d_m=(0.25, 0.2965), qd_est=(0.3, 0.0))
+    assert b.sup.mode is Mode.FAULT
+    assert b.sup.latched_faults[0].cause == (
+        "actuator 2 length 296.50 mm above the stroke maximum 298.0 mm - margin 2.0 mm"
+    )
+    b.step(d_m=(0.25, 0.2965), qd_est=(0.3, 0.0))
+    assert b.sup.reset(b.t).startswith("cause persists: STROKE_LIMIT: still moving")
+    b.run(150, d_m=(0.25, 0.2965))  # at rest where it locked, and timing healthy again
+    assert b.sup.reset(b.t) is None and b.sup.mode is Mode.IDLE
+    # arming out there while moving is refused; at rest it arms in recovery
+    b.step(d_m=(0.25, 0.2965), qd_est=(0.3, 0.0))
+    assert "and moving" in b.sup.arm(b.t)
+    b.step(d_m=(0.25, 0.2965))
+    assert b.sup.arm(b.t) is None and b.sup.recovering
+    b.step(d_m=(0.25, 0.2966))  # within the recovery's 0.5 mm
+    assert b.sup.mode is Mode.ARMED
+    for d2 in (0.2964, 0.2962):  # back in, not yet inside 296 mm: the limit follows
+        b.step(d_m=(0.25, d2))
+    assert b.sup.recovering and b.sup.mode is Mode.ARMED
+    b.step(d_m=(0.25, 0.2969))  # out again, 0.7 mm past where it came back to
+    assert b.sup.mode is Mode.FAULT
+    assert "farther out than the recovery allows" in b.sup.latched_faults[0].cause
+
+
+def test_recovery_ends_inside_the_limits():
     b = armed()
     b.step(d_m=(0.25, 0.2965))
-    b.step(d_m=(0.25, 0.2965))
-    assert b.sup.reset(b.t) == (
-        "cause persists: STROKE_LIMIT: actuator 2 length 296.50 mm above the stroke maximum"
-        " 298.0 mm - margin 2.0 mm"
-    )
-    b.step()
-    assert b.sup.reset(b.t) is None
+    b.run(150, d_m=(0.25, 0.2965))
+    assert b.sup.reset(b.t) is None and b.sup.arm(b.t) is None and b.sup.recovering
+    b.step(d_m=(0.25, 0.2900))
+    assert not b.sup.recovering and b.sup.mode is Mode.ARMED
+    b.step(d_m=(0.25, 0.2965))  # the normal limit again
+    assert b.sup.mode is Mode.FAULT
 
 
 def test_reset_refused_during_a_stop_and_while_moving():
@@ -739,12 +766,16 @@ def test_arm_refused_with_too_many_e2e_errors():
     assert b.sup.arm(b.t) is None
 
 
-def test_arm_refused_outside_the_workspace():
+def test_arm_outside_the_workspace_only_at_rest_and_in_recovery():
     b = _idle_bench()
-    b.step(d_m=(0.25, 0.297))
+    b.step(d_m=(0.25, 0.297), qd_est=(0.2, 0.0))
     assert b.sup.arm(b.t) == (
-        "actuator 2 length 297.00 mm above the stroke maximum 298.0 mm - margin 2.0 mm"
+        "actuator 2 length 297.00 mm above the stroke maximum 298.0 mm - margin 2.0 mm,"
+        " and moving: alpha_dot +0.200 rad/s, beta_dot +0.000 rad/s, reference +0.000,"
+        " +0.000 rad/s (rest: below 0.05 rad/s)"
     )
+    b.step(d_m=(0.25, 0.297))
+    assert b.sup.arm(b.t) is None and b.sup.recovering
 
 
 def test_arm_refused_with_a_latched_fault_and_lists_every_reason():

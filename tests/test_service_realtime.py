@@ -13,6 +13,8 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import re
+import signal
 import subprocess
 import sys
 import time
@@ -203,3 +205,45 @@ def test_with_authentication_a_wrong_password_cannot_command(tmp_path):
     assert results["viewer sees status"], detail
     replies = results["operator replies"]
     assert len(replies) == 1 and replies[0][0] and replies[0][1]["command"] == "disarm", detail
+
+
+def _running_service(tmp_path: Path) -> tuple[subprocess.Popen, str]:
+    """`rigctl run --sim` with no duration, once its state says it is running."""
+    endpoint = free_zenoh_endpoint()
+    command = [sys.executable, "-m", "rig.cli", "run", "--sim", "--zenoh-listen", endpoint]
+    command += ["--flight-dir", str(tmp_path / "flight")]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    modes: list[str] = []
+    session = _session(endpoint)
+    try:
+        if _wait_connected(session, 15.0):
+            session.declare_subscriber(
+                "rig/tvc/state", lambda s: modes.append(json.loads(s.payload.to_bytes())["mode"])
+            )
+            _wait(lambda: bool(modes) and modes[-1] == "running", 8.0)
+    finally:
+        session.close()
+    return process, modes[-1] if modes else "no state"
+
+
+def test_sigterm_nulls_the_spools_closes_and_exits_0(tmp_path):
+    process, mode = _running_service(tmp_path)
+    process.send_signal(signal.SIGTERM)
+    code, out, err = _finish(process)
+    detail = f"mode before: {mode}\nstdout:\n{out[-2000:]}\nstderr:\n{err[-2000:]}"
+    assert mode == "running", detail
+    assert code == 0, detail
+    # the simulator's valve nodes took null as the controller's last command
+    assert re.search(r"last commands: valve 1 NULL at t = [\d.]+ s, valve 2 NULL", out), detail
+    assert "real time:" in out and "timing:" in out, detail
+
+
+def test_a_second_signal_exits_at_once(tmp_path):
+    process, mode = _running_service(tmp_path)
+    process.send_signal(signal.SIGINT)
+    process.send_signal(signal.SIGINT)
+    started = time.monotonic()
+    code, out, err = _finish(process)
+    detail = f"mode before: {mode}\nstdout:\n{out[-2000:]}\nstderr:\n{err[-2000:]}"
+    assert code == 1 and "second signal, exiting at once" in err, detail
+    assert time.monotonic() - started < 5.0, detail

@@ -8,6 +8,7 @@ controller or the simulator at module level (DESIGN.md, layout and boundaries).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from collections.abc import Callable, Sequence
@@ -284,9 +285,15 @@ def cmd_sim(args: argparse.Namespace, config: RigConfig) -> int:
             wait_for_frames=server.poll,
         )
         stats = server.stats()
+    last = ", ".join(
+        f"valve {node.valve} {node.last_mode.name if node.last_mode else 'none'}"
+        f" at t = {node.last_command_s:.3f} s"
+        for node in simulator.valves.values()
+    )
     print(
         f"plant simulator stopped at t = {simulator.t_s:.3f} s:"
-        f" {stats.frames_in} frames in, {stats.frames_out} out, {stats.frames_dropped} dropped",
+        f" {stats.frames_in} frames in, {stats.frames_out} out, {stats.frames_dropped} dropped;"
+        f" last commands: {last}",
         flush=True,
     )
     return EXIT_OK
@@ -313,13 +320,17 @@ def _zenoh_config(args: argparse.Namespace, config: RigConfig) -> Any:
     )
 
 
-def _install_shutdown(stop: Any) -> None:
-    """First SIGINT/SIGTERM: stop (spools to null, close cleanly). A second: exit now."""
+def _install_shutdown(stop: Any, children: list[Any]) -> None:
+    """First SIGINT/SIGTERM: stop (spools to null, close cleanly). A second: exit now,
+    killing the child processes in `children` (the simulator) on the way out."""
     import os
     import signal
 
     def handler(signum: int, frame: Any) -> None:
         if stop.is_set():
+            for child in children:
+                with contextlib.suppress(Exception):
+                    child.kill()
             os.write(
                 2,
                 b"\nrigctl: second signal, exiting at once (the valve nodes go to"
@@ -415,7 +426,8 @@ def cmd_run(args: argparse.Namespace, config: RigConfig) -> int:
         print(f"rigctl: invalid Zenoh settings: {exc}", file=sys.stderr)
         return EXIT_USAGE
     stop = threading.Event()
-    _install_shutdown(stop)
+    children: list[Any] = []
+    _install_shutdown(stop, children)
     sim_process = None
     if args.sim:
         command = [sys.executable, "-m", "rig.cli", "sim", "--listen", "127.0.0.1:0"]
@@ -423,6 +435,7 @@ def cmd_run(args: argparse.Namespace, config: RigConfig) -> int:
         if args.scenario is not None:
             command += ["--scenario", str(args.scenario)]
         sim_process = subprocess.Popen(command, stdout=subprocess.PIPE, text=True)
+        children.append(sim_process)
         line = sim_process.stdout.readline() if sim_process.stdout else ""
         found = re.search(r"listening on \S+:(\d+) ", line)
         port = found.group(1) if found else ""
@@ -439,9 +452,13 @@ def cmd_run(args: argparse.Namespace, config: RigConfig) -> int:
         if sim_process is not None:
             sim_process.send_signal(signal.SIGTERM)
             try:
-                sim_process.wait(timeout=10)
+                rest, _ = sim_process.communicate(timeout=10)
             except subprocess.TimeoutExpired:
                 sim_process.kill()
+                rest, _ = sim_process.communicate()
+            final = [line for line in (rest or "").splitlines() if line.strip()]
+            if final:
+                print("\n" + final[-1], flush=True)
 
     try:
         bus = open_hardware_bus(channel)

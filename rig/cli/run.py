@@ -96,6 +96,7 @@ class Lockstep:
         autostart: Sequence | None = None,
         log: Callable[[str], None] | None = None,
         safety: Any = None,
+        zenoh: Any = None,
     ) -> None:
         import can
 
@@ -115,6 +116,7 @@ class Lockstep:
         self.log_lines: list[str] = []
         self.node = ControllerNode(
             self.controller,
+            zenoh=zenoh,
             recorder=recorder,
             autostart=autostart,
             log=log if log is not None else self.log_lines.append,
