@@ -241,6 +241,9 @@ def test_sigterm_nulls_the_spools_closes_and_exits_0(tmp_path):
 def test_a_second_signal_exits_at_once(tmp_path):
     process, mode = _running_service(tmp_path)
     process.send_signal(signal.SIGINT)
+    # Python runs one handler for signals that arrive before it looks: give the first
+    # its turn (the shutdown after it takes far longer: nulls, Zenoh, the simulator)
+    time.sleep(0.05)
     process.send_signal(signal.SIGINT)
     started = time.monotonic()
     code, out, err = _finish(process)

@@ -258,6 +258,17 @@ def cmd_sim(args: argparse.Namespace, config: RigConfig) -> int:
     gc.freeze()
     # the server's I/O thread and the plant's loop share the GIL: hand it over often
     sys.setswitchinterval(1e-4)
+    # The simulator stands in for the hardware, whose nodes answer a SYNC within their
+    # latency whatever the host does: one priority step under the controller's, best
+    # effort (it sleeps between frames, so it never holds a core for long)
+    import dataclasses
+
+    from controller.realtime import setup_realtime
+
+    wanted = config.controller.realtime
+    rt = setup_realtime(
+        dataclasses.replace(wanted, priority=max(0, wanted.priority - 1), lock_memory=False)
+    )
     try:
         server = SocketcandServer(host, port, threaded=False)
     except (OSError, ValueError) as exc:
@@ -273,7 +284,7 @@ def cmd_sim(args: argparse.Namespace, config: RigConfig) -> int:
     with server:
         print(
             f"plant simulator listening on {server.host}:{server.port}"
-            f" (socketcand, any channel name; scenario: {scenario.name})",
+            f" (socketcand, any channel name; scenario: {scenario.name}; {rt.summary})",
             flush=True,
         )
         serve_realtime(

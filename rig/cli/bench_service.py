@@ -38,6 +38,7 @@ class ServiceRun:
     samples_received: int = 0
     final_mode: str = ""
     error: str = ""
+    faults: tuple[str, ...] = ()
 
     @property
     def missed_percent(self) -> float:
@@ -100,6 +101,9 @@ def run_case(
     result.compute_p50_us, result.compute_p99_us = float(found.group(8)), float(found.group(9))
     mode = re.search(r"final mode (\w+)", out)
     result.final_mode = mode.group(1) if mode else "?"
+    result.faults = tuple(
+        line.removeprefix("fault: ") for line in out.splitlines() if line.startswith("fault: ")
+    )
     return result
 
 
@@ -134,6 +138,9 @@ def print_runs(runs: list[ServiceRun], seconds: float) -> None:
             f" {r.lateness_p99_us:>7.0f}us {r.compute_p50_us:>6.0f}us {r.compute_p99_us:>6.0f}us"
             f" {r.samples_received:>8}  {r.final_mode}"
         )
+    for r in runs:
+        for fault in r.faults:
+            print(f"  {r.case}: fault {fault}")
     base = [r for r in runs if r.case.startswith("baseline") and not r.error]
     if len(base) == 2:
         noise = abs(base[0].missed_percent - base[1].missed_percent)
