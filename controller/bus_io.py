@@ -36,12 +36,16 @@ class Inbox:
     """What one cycle's read brought."""
 
     samples: dict[Axis, TransducerSample] = field(default_factory=dict)  # valid, fresh
+    late: dict[Axis, TransducerSample] = field(default_factory=dict)
+    """Valid samples one SYNC late (the answer to the SYNC before last), for axes with
+    no fresh sample: usable, one period older (the reader shifts them by rate * period)."""
     valve_status: dict[int, ValveStatus] = field(default_factory=dict)
     hpu: HpuStatus | None = None
     frames: int = 0
 
     def clear(self) -> None:
         self.samples.clear()
+        self.late.clear()
         self.valve_status.clear()
         self.hpu = None
         self.frames = 0
@@ -64,6 +68,7 @@ class BusIO:
         # the safety layer's E2E count; frames of ids we do not know are other nodes'
         # traffic, and stale samples are late, not corrupt: neither is an error here
         self.e2e_errors = 0
+        self.late_samples = 0  # one SYNC late, used (Inbox.late)
 
     def read(self) -> Inbox:
         inbox = self.inbox
@@ -102,10 +107,18 @@ class BusIO:
                 return
             expected_sync = self.last_sync_counter
             if expected_sync is not None and decoded.sync_counter != expected_sync:
-                # late, not corrupt: a timing matter the watchdogs judge, not an E2E error
+                # late, not corrupt: a timing matter, not an E2E error. One SYNC late
+                # (the host was slow to deliver it) it is still a measurement, one
+                # period older; older than that it is dropped
+                previous = (expected_sync - 1) % protocol.SYNC_COUNTER_MODULUS
+                if decoded.sync_counter == previous and decoded.axis not in inbox.samples:
+                    inbox.late[decoded.axis] = decoded
+                    self.late_samples += 1
+                    return
                 self.rejected[f"{stream}: stale sample (answers an older SYNC)"] += 1
                 return
             inbox.samples[decoded.axis] = decoded
+            inbox.late.pop(decoded.axis, None)
         elif isinstance(decoded, ValveStatus):
             if self._counter_ok(f"VALVE_STATUS_{decoded.valve}", decoded.counter):
                 inbox.valve_status[decoded.valve] = decoded

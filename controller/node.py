@@ -232,5 +232,6 @@ def controller_counters(controller: Controller) -> dict[str, int]:
         "bad_frames": sum(io.frame_faults.values()),
         "frames_rejected": sum(io.rejected.values()),
         "frames_lost": sum(io.lost_frames.values()),
+        "late_samples_used": io.late_samples,
         "e2e_errors": io.e2e_errors,
     }

@@ -75,6 +75,8 @@ class CycleRecord:
 _ZERO = (0.0, 0.0)
 _NO_SAT = (False, False)
 _SETTLE_SPREAD_RAD = 0.3e-3  # ringing after a null below this: the model holds again
+# beyond this many skipped periods the safety layer has faulted (20 in a row) anyway
+_MAX_CATCH_UP_PERIODS = 100
 
 
 class Controller:
@@ -209,17 +211,33 @@ class Controller:
         hpu = inbox.hpu
         if hpu is not None:
             self.supply_pa = hpu.supply_pressure_pa
-        alpha = inbox.samples.get(Axis.ALPHA)
-        beta = inbox.samples.get(Axis.BETA)
-        meas = (
-            alpha.angle_rad if alpha is not None else None,
-            beta.angle_rad if beta is not None else None,
-        )
+        samples = inbox.samples
+        alpha = samples.get(Axis.ALPHA)
+        beta = samples.get(Axis.BETA)
+        estimator = self.estimator
+        meas_alpha = alpha.angle_rad if alpha is not None else None
+        meas_beta = beta.angle_rad if beta is not None else None
+        late = inbox.late
+        if late:
+            # one SYNC late: taken a period earlier; carried forward at the estimated
+            # rate (the error, acceleration * period^2, is under the sensor's noise)
+            rate = estimator.velocity
+            if alpha is None and Axis.ALPHA in late:
+                alpha = late[Axis.ALPHA]
+                meas_alpha = alpha.angle_rad + rate[0] * self.period_s
+            if beta is None and Axis.BETA in late:
+                beta = late[Axis.BETA]
+                meas_beta = beta.angle_rad + rate[1] * self.period_s
+        meas = (meas_alpha, meas_beta)
         # the samples answer the previous SYNC: fuse them at that instant, then predict
         # across the cycle with the acceleration that was commanded over it
-        estimator = self.estimator
         estimator.update(*meas)
         uncontrolled = self._uncontrolled_cycles > 0
+        # to the instant of this cycle's SYNC, which the next samples answer: one period,
+        # plus every deadline the loop skipped since the last cycle (the samples fused
+        # above were taken at the last cycle's SYNC)
+        for _ in range(min(missed_deadlines, _MAX_CATCH_UP_PERIODS)):
+            estimator.predict(*self._accel, uncontrolled=uncontrolled)
         estimator.predict(*self._accel, uncontrolled=uncontrolled)
         if uncontrolled:
             self._uncontrolled_cycles -= 1
@@ -237,6 +255,10 @@ class Controller:
         trajectory_fault = None
         non_finite = None
         if safety.motion_allowed and valid:
+            # the reference keeps wall time too: the platform moved on while the loop
+            # was late (the estimate above was carried over the same periods)
+            for _ in range(min(missed_deadlines, _MAX_CATCH_UP_PERIODS)):
+                self.trajectory.step()
             step = self.trajectory.step()
             if step.fault is not TrajectoryFault.NONE:
                 trajectory_fault = f"{step.fault.value} ({self.trajectory.fault_message})"

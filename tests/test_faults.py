@@ -927,7 +927,9 @@ def test_a_stalled_loop_faults_on_missed_deadlines(config, bench_factory):
     commands; the late cycle is at 0.325 s, 25 deadlines after 0.299 s). In that cycle
     DEADLINE_MISSES (25 >= 20 in a row) latches, and so does VALVE_FAILSAFE: the valve
     nodes, without a command for 20 ms, went to fail-safe and their heartbeats, read in
-    the same cycle, say so. NULL_SPOOLS in that cycle."""
+    the same cycle, say so; and ESTIMATE_INVALID: the estimate, carried over the 25
+    skipped periods, has gone 25 ms without a sample (limit 20). NULL_SPOOLS in that
+    cycle."""
     bench = bench_factory()
     bench.start(hold_program())
     bench.run_to(FAULT_AT_S)
@@ -938,7 +940,11 @@ def test_a_stalled_loop_faults_on_missed_deadlines(config, bench_factory):
     bench.run_to(stalled_to + 0.02)
     assert late.t == pytest.approx(stalled_to, abs=1e-9)
     faults = bench.controller.fault_history
-    assert {f.kind for f in faults} == {FaultKind.DEADLINE_MISSES, FaultKind.VALVE_FAILSAFE}
+    assert {f.kind for f in faults} == {
+        FaultKind.DEADLINE_MISSES,
+        FaultKind.VALVE_FAILSAFE,
+        FaultKind.ESTIMATE_INVALID,
+    }
     assert all(f.t_s == late.t and f.reaction is Reaction.NULL_SPOOLS for f in faults)
     by_kind = {f.kind: f.cause for f in faults}
     assert by_kind[FaultKind.DEADLINE_MISSES] == "25 consecutive missed deadlines (limit 20)"

@@ -184,8 +184,9 @@ def test_state_samples_increasing_seq_valid_json(service, client) -> None:
     sub = _subscribe_until_flowing(service, client, service.keys.state, sink)
     try:
         start = len(sink.samples)
-        for seq in range(1, 101):
+        for seq in range(1, 101):  # at the loop's pace: a burst would meet DROP
             assert service.publish_state(_record(seq))
+            time.sleep(0.001)
         deadline = time.monotonic() + 2.0
         while len(sink.samples) < start + 100 and time.monotonic() < deadline:
             time.sleep(0.01)
