@@ -80,7 +80,9 @@ class BusIO:
         while empty_reads < 2:
             try:
                 frame = self.bus.recv(timeout=0.0)
-            except can.CanError:
+            except (can.CanError, OSError, ValueError):
+                # a socket error (socketcand daemon gone) is the bus failing too: counted;
+                # the watchdogs see the silence and fault
                 self.frame_faults["bus error"] += 1
                 break
             if frame is None:
@@ -142,7 +144,7 @@ class BusIO:
         for frame in frames:
             try:
                 self.bus.send(frame, timeout=0.0)
-            except can.CanError:
+            except (can.CanError, OSError, ValueError):
                 self.send_errors += 1
 
 

@@ -18,8 +18,12 @@ Nothing here blocks on the network or lets an exception escape into the loop.
 
 from __future__ import annotations
 
+import collections
+import contextlib
 import math
+import queue
 import sys
+import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -57,6 +61,47 @@ def apply_command(controller: Controller, command: str, parsed: Any) -> str | No
     return f"unknown command {command!r}"
 
 
+class ProgramChecker:
+    """Checks targets and programs off the loop, with its own trajectory generator.
+
+    A whole-program check costs ~1 ms per target and more per cone (ruckig plans and
+    samples every path): far more than a period, so the loop hands it here. The thread
+    is started with the node (starting one at a command would cost the loop a GIL
+    hand-off); results come back through a deque the loop drains.
+    """
+
+    def __init__(self, controller: Controller) -> None:
+        from controller.trajectory import TrajectoryGenerator
+
+        self._generator = TrajectoryGenerator(
+            controller.model, controller.config.controller, controller.period_s
+        )
+        self._jobs: queue.SimpleQueue[tuple | None] = queue.SimpleQueue()
+        self.results: collections.deque[tuple] = collections.deque()
+        self._thread = threading.Thread(target=self._run, name="program-checker", daemon=True)
+        self._thread.start()
+
+    def submit(self, command: Any, items: list, start: tuple) -> None:
+        self._jobs.put((command, items, start))
+
+    def _run(self) -> None:
+        while True:
+            job = self._jobs.get()
+            if job is None:
+                return
+            command, items, start = job
+            try:
+                refusal = self._generator.check_program(items, start)
+                reason = None if refusal is None else str(refusal)
+            except Exception as exc:  # reported to the operator, never raised
+                reason = f"internal error checking the program: {type(exc).__name__}: {exc}"
+            self.results.append((command, items, start, reason))
+
+    def close(self) -> None:
+        self._jobs.put(None)
+        self._thread.join(timeout=2.0)
+
+
 class ControllerNode:
     """The loop body: a Controller with its Zenoh face, flight recorder and autostart.
 
@@ -79,8 +124,11 @@ class ControllerNode:
         timing: Callable[[], Mapping[str, float]] | None = None,
         log: Log = _stderr,
         monotonic: Callable[[], float] = time.monotonic,
+        check_in_thread: bool = False,
     ) -> None:
         self.controller = controller
+        # real time: targets and programs are checked by a thread; lockstep: at once
+        self.checker = ProgramChecker(controller) if check_in_thread and zenoh else None
         self.zenoh = zenoh
         self.recorder = recorder
         self.timing = timing
@@ -99,8 +147,26 @@ class ControllerNode:
 
     # --- the step -------------------------------------------------------------------
 
-    def step(self, t_s: float, k: int, lateness_us: float = math.nan) -> CycleRecord:
-        """Deadline k at controller time t_s (s); lateness_us: wake time - deadline."""
+    def step(self, t_s: float, k: int, lateness_us: float = math.nan) -> CycleRecord | None:
+        """Deadline k at controller time t_s (s); lateness_us: wake time - deadline.
+
+        Never raises: an exception (a bug) nulls the spools and latches INTERNAL_ERROR,
+        with a flight record; the service keeps answering. None when that happened.
+        """
+        try:
+            return self._step(t_s, k, lateness_us)
+        except Exception as exc:
+            controller = self.controller
+            # the bus itself may have failed: then the valve nodes' timeout nulls them
+            with contextlib.suppress(Exception):
+                controller.deactivate()
+            cause = f"{type(exc).__name__}: {exc}"
+            fault = controller.internal_fault(cause)
+            if fault is not None:
+                self._report_faults(t_s, (fault,))
+            return None
+
+    def _step(self, t_s: float, k: int, lateness_us: float) -> CycleRecord:
         started_ns = time.perf_counter_ns()
         last_k = self._last_k
         missed = k - last_k - 1 if last_k is not None else 0
@@ -112,8 +178,16 @@ class ControllerNode:
         if zenoh is not None:
             zenoh.publish_state(record)
             self._publish_status(record)
-            for command in zenoh.pending_commands():
-                self._serve(command)
+            pending = zenoh.pending_commands()
+            if pending:
+                # an e-stop first, whatever came before it in the same cycle
+                pending.sort(key=lambda c: c.command != "estop")
+                for command in pending:
+                    self._serve(command)
+            checker = self.checker
+            if checker is not None:
+                while checker.results:
+                    self._finish_check(*checker.results.popleft())
         if self._autostart is not None and k % 10 == 0:
             # every 10th cycle: a refused arm() formats its reasons, and arming waits
             # for 100 healthy cycles anyway
@@ -131,15 +205,39 @@ class ControllerNode:
 
     def _serve(self, command: Any) -> None:
         controller = self.controller
-        try:
-            refusal = apply_command(controller, command.command, command.parsed)
-        except Exception as exc:  # never into the loop; the operator gets the reason
-            refusal = f"internal error {type(exc).__name__}: {exc}"
+        name = command.command
+        if self.checker is not None and name in ("target", "program"):
+            refusal = controller.motion_refusal()
+            if refusal is None:
+                items = [command.parsed] if name == "target" else list(command.parsed)
+                self.checker.submit(command, items, controller.trajectory.current_state())
+                return  # answered when the check is done (_finish_check)
+        else:
+            try:
+                refusal = apply_command(controller, name, command.parsed)
+            except Exception as exc:  # never into the loop; the operator gets the reason
+                refusal = f"internal error {type(exc).__name__}: {exc}"
+        self._answer(command, refusal)
+
+    def _finish_check(self, command: Any, items: list, start: tuple, refusal: str | None) -> None:
+        if refusal is None:
+            try:
+                refusal = self.controller.start_checked_program(items, start)
+            except Exception as exc:
+                refusal = f"internal error {type(exc).__name__}: {exc}"
+        self._answer(command, refusal)
+
+    def _answer(self, command: Any, refusal: str | None) -> None:
+        controller = self.controller
+        note = getattr(command, "note", None)
         mode = controller.mode.value
         if refusal is None:
             self.commands_applied += 1
-            command.reply_ok(command=command.command, mode=mode)
-            self.log(f"command {command.command}: ok (mode {mode})")
+            if note:
+                command.reply_ok(command=command.command, mode=mode, warning=note)
+            else:
+                command.reply_ok(command=command.command, mode=mode)
+            self.log(f"command {command.command}: ok (mode {mode})" + (f"; {note}" if note else ""))
         else:
             self.commands_refused += 1
             command.reply_error(refusal, command=command.command, mode=mode)
@@ -177,6 +275,10 @@ class ControllerNode:
             self._autostart_logged_s = now
 
     # --- status and faults -------------------------------------------------------
+
+    def close(self) -> None:
+        if self.checker is not None:
+            self.checker.close()
 
     def status_payload(self, record: CycleRecord | None) -> bytes:
         controller = self.controller

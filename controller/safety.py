@@ -177,6 +177,7 @@ class FaultKind(enum.Enum):
     TRAJECTORY_FAULT = "trajectory_fault"
     STOP_FAILED = "stop_failed"  # a HOLD_STOP that did not converge: escalation
     ESTOP = "estop"
+    INTERNAL_ERROR = "internal_error"  # the cycle raised (a bug): nothing it computed holds
 
 
 REACTION: dict[FaultKind, Reaction] = {
@@ -196,6 +197,7 @@ REACTION: dict[FaultKind, Reaction] = {
     FaultKind.TRAJECTORY_FAULT: Reaction.HOLD_STOP,
     FaultKind.STOP_FAILED: Reaction.NULL_SPOOLS,
     FaultKind.ESTOP: Reaction.NULL_SPOOLS,
+    FaultKind.INTERNAL_ERROR: Reaction.NULL_SPOOLS,
 }
 """The reaction each kind calls for (the module docstring gives the reasons)."""
 
@@ -943,6 +945,17 @@ class SafetySupervisor:
         self._stopping = False
         self._stop_to_idle = False
 
+    def internal_fault(self, t_s: float, cause: str) -> Fault:
+        """The cycle raised: latch INTERNAL_ERROR (NULL_SPOOLS, the caller has nulled
+        them); FAULT unless in ESTOP. Reset releases it (nothing to re-check)."""
+        fault = Fault(FaultKind.INTERNAL_ERROR, cause, t_s, Reaction.NULL_SPOOLS)
+        self._latched[FaultKind.INTERNAL_ERROR] = fault
+        if self._mode is not Mode.ESTOP:
+            self._mode = Mode.FAULT
+        self._stopping = False
+        self._stop_to_idle = False
+        return fault
+
     def reset(self, t_s: float) -> str | None:
         """FAULT/ESTOP -> IDLE (or INIT when the sensors are not valid): clears every
         latched fault once no cause persists; otherwise refused naming each persisting
@@ -1029,7 +1042,7 @@ class SafetySupervisor:
             if abs(qd[0]) <= v and abs(qd[1]) <= v:
                 return None
             return "still moving: " + self._motion_text(x)
-        return None  # ESTOP: released by reset itself
+        return None  # ESTOP, INTERNAL_ERROR: released by reset itself
 
 
 def _has_non_finite(x: SafetyInputs) -> bool:

@@ -77,6 +77,8 @@ _NO_SAT = (False, False)
 _SETTLE_SPREAD_RAD = 0.3e-3  # ringing after a null below this: the model holds again
 # beyond this many skipped periods the safety layer has faulted (20 in a row) anyway
 _MAX_CATCH_UP_PERIODS = 100
+# a reference state unchanged since a program was checked (rad, rad/s, rad/s^2): at rest
+_SAME_STATE_TOL = 1e-9
 
 
 class Controller:
@@ -154,6 +156,15 @@ class Controller:
         self._null_after_active()
         self._write(ValveMode.NULL, _ZERO)
 
+    def internal_fault(self, cause: str) -> Fault:
+        """The cycle raised (a bug): latch INTERNAL_ERROR; the caller nulls the spools."""
+        fault = self.safety.internal_fault(self._t_s, cause)
+        self.fault_history.append(fault)
+        self._faults_text = tuple(str(f) for f in self.safety.latched_faults)
+        self._was_active = False
+        self._accel = _ZERO
+        return fault
+
     def reset(self) -> str | None:
         """Clear latched faults once every cause is gone; the refusal, or None."""
         had = bool(self.safety.latched_faults)
@@ -180,6 +191,29 @@ class Controller:
         if rejected is not None:
             return str(rejected)
         return self.safety.start_motion()
+
+    def start_checked_program(
+        self, items: list[Target | ConeSweep], checked_from: tuple
+    ) -> str | None:
+        """Run `items`, already accepted by `TrajectoryGenerator.check_program` from the
+        reference state `checked_from` (off the loop). If the reference has moved since
+        (a program was running), it is checked again here, from where it is now."""
+        refusal = self._motion_refusal()
+        if refusal is not None:
+            return refusal
+        now = self.trajectory.current_state()
+        pairs = zip(now, checked_from, strict=True)
+        same = all(
+            abs(a - b) <= _SAME_STATE_TOL for p, q in pairs for a, b in zip(p, q, strict=True)
+        )
+        if not same:
+            return self.run_program(items)
+        self.trajectory.start_checked(items)
+        return self.safety.start_motion()
+
+    def motion_refusal(self) -> str | None:
+        """Why a target or program would be refused now by mode (None: it may be checked)."""
+        return self._motion_refusal()
 
     def _motion_refusal(self) -> str | None:
         safety = self.safety
@@ -263,17 +297,9 @@ class Controller:
             if step.fault is not TrajectoryFault.NONE:
                 trajectory_fault = f"{step.fault.value} ({self.trajectory.fault_message})"
             else:
-                ref = _as_reference(step)
-                segment = _segment_name(step)
-                out = control(
-                    self.model, self.hydraulics, self.config.controller, self.law,
-                    self.period_s, q_est[0], q_est[1], qd_est[0], qd_est[1], ref, self.supply_pa,
-                )  # fmt: skip
-                if all(math.isfinite(x) for x in out):
-                    spools = (out.spool_1, out.spool_2)
-                    forces = (out.force_1_n, out.force_2_n)
-                    saturated = (out.saturated_1, out.saturated_2)
-                    accel = (out.accel_alpha, out.accel_beta)
+                ref, segment, out = self._follow(step, q_est, qd_est)
+                if out is not None:
+                    spools, forces, saturated, accel = out
                 else:
                     non_finite = "control law output"
                 if step.done and safety.mode is Mode.RUNNING and not safety.stopping:
@@ -319,6 +345,17 @@ class Controller:
         if decision.reaction is Reaction.HOLD_STOP:
             # from where the platform is: a following error's reference ran away from it
             self.trajectory.stop(q_est, qd_est)
+            if ref is None and non_finite is None:
+                # the fault came from the trajectory itself: its stop takes over in this
+                # very cycle, so the valves never see a null between motion and braking
+                step = self.trajectory.step()
+                if step.fault is TrajectoryFault.NONE:
+                    ref, segment, out = self._follow(step, q_est, qd_est)
+                    if out is not None:
+                        spools, forces, saturated, accel = out
+                        q_ref, qd_ref = (ref.alpha, ref.beta), (ref.alpha_dot, ref.beta_dot)
+                    else:
+                        ref = None
         write_active = (
             decision.motion_allowed
             and decision.reaction is not Reaction.NULL_SPOOLS
@@ -379,6 +416,27 @@ class Controller:
             max(betas) - min(betas) < _SETTLE_SPREAD_RAD
         ):
             self._uncontrolled_cycles = 0
+
+    def _follow(self, step: TrajectoryReference, q_est: tuple, qd_est: tuple) -> tuple:
+        """The control law on one reference step: (ref, segment, (spools, forces,
+        saturated, accel) or None when an output is not finite)."""
+        ref = _as_reference(step)
+        out = control(
+            self.model, self.hydraulics, self.config.controller, self.law,
+            self.period_s, q_est[0], q_est[1], qd_est[0], qd_est[1], ref, self.supply_pa,
+        )  # fmt: skip
+        if not all(math.isfinite(x) for x in out):
+            return ref, _segment_name(step), None
+        return (
+            ref,
+            _segment_name(step),
+            (
+                (out.spool_1, out.spool_2),
+                (out.force_1_n, out.force_2_n),
+                (out.saturated_1, out.saturated_2),
+                (out.accel_alpha, out.accel_beta),
+            ),
+        )
 
     def _write(self, mode: ValveMode, spools: tuple[float, float]) -> None:
         self._command_counter = protocol.next_counter(self._command_counter)

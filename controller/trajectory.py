@@ -542,15 +542,37 @@ class TrajectoryGenerator:
 
     # --- acceptance checks (off the cycle's hot path) --------------------------------
 
-    def _accept(self, program: tuple, label_single: str | None) -> Refusal | None:
-        if not program:
-            return Refusal(RefusalKind.EMPTY_PROGRAM, "program: no items")
+    def current_state(self) -> tuple[Pair, Pair, Pair]:
+        """The reference's (position, velocity, acceleration) now: where a program starts."""
         inp = self._input
-        start = (
+        return (
             tuple(inp.current_position),
             tuple(inp.current_velocity),
             tuple(inp.current_acceleration),
-        )
+        )  # type: ignore[return-value]
+
+    def check_program(
+        self, items: Iterable[ProgramItem], start: tuple[Pair, Pair, Pair]
+    ) -> Refusal | None:
+        """Check `items` as run_program would, from the explicit reference state `start`,
+        changing nothing that runs. Costs ~1 ms a target (more for cones): a checker
+        thread with its own generator calls it, off the control loop."""
+        try:
+            program = tuple(items)
+        except TypeError as exc:
+            return Refusal(RefusalKind.INVALID_ITEM, f"program: not a sequence of items ({exc})")
+        return self._check_all(program, None, start)
+
+    def start_checked(self, items: Iterable[ProgramItem]) -> None:
+        """Run a program that check_program accepted from the current state (no check)."""
+        self._program = tuple(items)
+        self._fault = Fault.NONE
+        self._fault_message = ""
+        self._enter(0)
+
+    def _check_all(self, program: tuple, label_single: str | None, start) -> Refusal | None:
+        if not program:
+            return Refusal(RefusalKind.EMPTY_PROGRAM, "program: no items")
         for i, item in enumerate(program):
             label = label_single or f"item {i} ({type(item).__name__})"
             if isinstance(item, Target):
@@ -566,6 +588,12 @@ class TrajectoryGenerator:
             if refusal is not None:
                 return refusal
             start = (end, (0.0, 0.0), (0.0, 0.0))
+        return None
+
+    def _accept(self, program: tuple, label_single: str | None) -> Refusal | None:
+        refusal = self._check_all(program, label_single, self.current_state())
+        if refusal is not None:
+            return refusal
         self._program = program
         self._fault = Fault.NONE
         self._fault_message = ""

@@ -260,6 +260,8 @@ class PendingCommand:
     key: str
     received_ns: int
     replied: bool = False
+    note: str | None = None
+    """A warning for the reply (an e-stop taken despite a malformed payload)."""
 
     def reply_ok(self, **fields: Any) -> bool:
         """{"v": 1, "ok": true, **fields}."""
@@ -491,16 +493,24 @@ class ZenohService:
                     query, key, f"query on {asked!r} refused: name one command, e.g. {key!r}"
                 )
                 return
-            if len(self._inbox) >= MAX_PENDING_COMMANDS:
+            estop = name == "estop"
+            if len(self._inbox) >= MAX_PENDING_COMMANDS and not estop:
                 self._refuse(query, key, f"{name}: busy, {MAX_PENDING_COMMANDS} commands pending")
                 return
             zbytes = query.payload
             data = zbytes.to_bytes() if zbytes is not None else b""
             parsed = PARSERS[name](data)
+            note = None
             if isinstance(parsed, CommandError):
-                self._refuse(query, key, f"{name}: {parsed.reason}", parsed.field)
-                return
-            self._inbox.append(PendingCommand(name, parsed, query, key, time.monotonic_ns()))
+                if not estop:
+                    self._refuse(query, key, f"{name}: {parsed.reason}", parsed.field)
+                    return
+                # an e-stop is never refused: stop first, say what was wrong after
+                note = f"payload ignored: {parsed.reason}"
+                parsed = None
+            self._inbox.append(
+                PendingCommand(name, parsed, query, key, time.monotonic_ns(), note=note)
+            )
         except Exception as exc:  # a callback must not raise into zenoh
             self._refuse(query, key, f"{name}: internal error {type(exc).__name__}: {exc}")
 

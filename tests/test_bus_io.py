@@ -54,3 +54,24 @@ def test_a_fresh_sample_wins_over_a_late_one(buses):
     inbox = io.read()
     assert inbox.samples[Axis.BETA].angle_rad == pytest.approx(0.03, abs=1e-4)
     assert Axis.BETA not in inbox.late
+
+
+class _BrokenBus(can.BusABC):
+    """A bus whose socket died (socketcand daemon gone): send and recv raise OSError."""
+
+    def __init__(self) -> None:
+        super().__init__(channel="broken")
+
+    def send(self, msg, timeout=None):
+        raise BrokenPipeError(32, "Broken pipe")
+
+    def _recv_internal(self, timeout):
+        raise ConnectionResetError(104, "Connection reset by peer")
+
+
+def test_a_dead_socket_is_counted_never_raised():
+    io = BusIO(_BrokenBus())
+    inbox = io.read()
+    assert inbox.frames == 0 and io.frame_faults["bus error"] == 1
+    io.write([sample(Axis.ALPHA, 0.0, 0, 0)])
+    assert io.send_errors == 1

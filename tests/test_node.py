@@ -168,3 +168,96 @@ def test_a_fault_writes_a_flight_record_named_in_its_line(config, tmp_path):
         assert sidecar["reason"] == "supply_lost"
     finally:
         recorder.close(timeout=5.0)
+
+
+def test_a_trajectory_fault_brakes_in_the_same_cycle_without_a_null(config):
+    """TRAJECTORY_FAULT's reaction is HOLD_STOP: the stop's reference replaces the
+    faulted one in the very cycle, so the valves go from motion to braking with no
+    null between (a null would lock the platform hard, then the stop would drive)."""
+    from controller.safety import FaultKind, Reaction
+    from controller.trajectory import Fault as TrajectoryFault
+
+    with Lockstep(config, autostart=[]) as ls:
+        ls.run_for(0.15)
+        assert ls.controller.set_target(math.radians(10.0), 0.0) is None
+        ls.run_for(0.06)  # moving fast
+        assert ls.controller.estimator.velocity[0] > 1.0
+        ls.controller.trajectory._set_fault(TrajectoryFault.ERROR, "injected for the test")
+        records = ls.run_for(0.6)
+        faults = ls.controller.fault_history
+        assert [(f.kind, f.reaction) for f in faults] == [
+            (FaultKind.TRAJECTORY_FAULT, Reaction.HOLD_STOP)
+        ]
+        latch = next(i for i, r in enumerate(records) if r.mode is Mode.FAULT)
+        assert records[latch].segment == "stop" and records[latch].spool != (0.0, 0.0)
+        nulled = next(i for i, r in enumerate(records) if r.spool == (0.0, 0.0))
+        assert nulled > latch + 10  # braked under control, then null at rest
+        assert abs(records[nulled].qd_est[0]) < 0.05
+
+
+def test_an_exception_in_the_cycle_nulls_latches_and_the_service_goes_on(config, monkeypatch):
+    import controller.service as service
+
+    with Lockstep(config, autostart=[]) as ls:
+        ls.run_for(0.15)
+        assert ls.controller.set_target(math.radians(5.0), 0.0) is None
+        ls.run_for(0.05)
+
+        def broken(*args, **kwargs):
+            raise ZeroDivisionError("injected for the test")
+
+        monkeypatch.setattr(service, "control", broken)
+        assert ls.step() is None  # the node caught it
+        assert ls.controller.mode is Mode.FAULT
+        assert ls.controller.faults == ("INTERNAL_ERROR: ZeroDivisionError: injected for the test",)
+        assert ls.simulator.valves[1].last_mode.name == "NULL"
+        line = [x for x in ls.log_lines if x.startswith("FAULT")][-1]
+        assert "INTERNAL_ERROR" in line and "null_spools" in line
+        monkeypatch.undo()
+        records = ls.run_for(0.3)
+        assert all(r.spool == (0.0, 0.0) for r in records)
+        assert ls.controller.reset() is None and ls.controller.mode is Mode.IDLE
+
+
+def test_a_long_program_is_checked_off_the_loop(config, tmp_path):
+    """A program's whole check costs up to ~1 ms a target: with the checker thread it
+    is planned by the checker's own generator, never on the loop, and then runs."""
+    from controller.node import ControllerNode
+
+    endpoint = free_zenoh_endpoint()
+    service = ZenohService(ZenohConfig(listen=(endpoint,), command_callbacks=False))
+    service.open()
+    client = Client(endpoint)
+    try:
+        with Lockstep(config, autostart=[]) as ls:
+            ls.node = ControllerNode(ls.controller, zenoh=service, check_in_thread=True)
+            ls.run_for(0.15)
+            assert ls.controller.mode is Mode.IDLE and ls.controller.arm() is None
+            items = [
+                {"target": {"alpha": 0.02 * (i % 3), "beta": -0.01 * (i % 2)}, "dwell_s": 0.0}
+                for i in range(200)
+            ]
+            checks = {"loop": 0, "checker": 0}
+
+            def counting(generator, who):
+                original = generator._check_all
+
+                def wrapper(*args):
+                    checks[who] += 1
+                    return original(*args)
+
+                generator._check_all = wrapper
+
+            counting(ls.controller.trajectory, "loop")
+            counting(ls.node.checker._generator, "checker")
+            box = client.ask("program", json.dumps(items).encode())
+            replies = serve_until_answered(ls, box)
+            assert replies[0][0], replies
+            # checked once, by the checker's own generator; the loop's never planned it
+            assert checks == {"loop": 0, "checker": 1}
+            assert ls.controller.mode is Mode.RUNNING
+            assert len(ls.controller.trajectory.program) == 200
+            ls.node.close()
+    finally:
+        client.close()
+        service.close()

@@ -394,9 +394,22 @@ def test_flood_is_refused_busy_and_close_answers_pending(endpoint: str) -> None:
         svc.open()
         session = zenoh.open(session_config(_client_config(endpoint)))
         assert _wait_connected(session)
-        handlers = [_get(session, "rig/tvc/cmd/estop") for _ in range(MAX_PENDING_COMMANDS + 3)]
+        handlers = [_get(session, "rig/tvc/cmd/disarm") for _ in range(MAX_PENDING_COMMANDS + 3)]
         busy = [_replies(h) for h in handlers[MAX_PENDING_COMMANDS:]]
         assert all(not r[0][0] and "busy" in r[0][1]["error"] for r in busy)
+        # an e-stop is never refused busy, nor for its payload: it is queued, with a note
+        stop = _get(session, "rig/tvc/cmd/estop", b'{"reason": "smoke"}')
+        deadline = time.monotonic() + GET_TIMEOUT_S
+        while len(svc._inbox) <= MAX_PENDING_COMMANDS and time.monotonic() < deadline:
+            time.sleep(0.005)
+        queued = svc.pending_commands()
+        assert len(queued) == MAX_PENDING_COMMANDS + 1 and queued[-1].command == "estop"
+        assert queued[-1].parsed is None and "payload ignored" in queued[-1].note
+        assert "reason" in queued[-1].note
+        for command in queued[1:]:
+            command.reply_ok()
+        assert _replies(stop) == [(True, {"v": 1, "ok": True})]
+        svc._inbox.appendleft(queued[0])
         svc.close()  # the loop never answered: close does, with an error
         first = _replies(handlers[0])
         assert first == [(False, {"v": 1, "ok": False, "error": "controller shutting down"})]

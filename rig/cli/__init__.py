@@ -445,7 +445,11 @@ def cmd_run(args: argparse.Namespace, config: RigConfig) -> int:
         command += ["--config", str(args.config)]
         if args.scenario is not None:
             command += ["--scenario", str(args.scenario)]
-        sim_process = subprocess.Popen(command, stdout=subprocess.PIPE, text=True)
+        # its own session: the terminal's Ctrl-C is the controller's to handle (nulls
+        # first), the simulator is stopped after, by SIGTERM
+        sim_process = subprocess.Popen(
+            command, stdout=subprocess.PIPE, text=True, start_new_session=True
+        )
         children.append(sim_process)
         line = sim_process.stdout.readline() if sim_process.stdout else ""
         found = re.search(r"listening on \S+:(\d+) ", line)

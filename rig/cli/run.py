@@ -278,6 +278,7 @@ def run_realtime(
         autostart=program,
         timing=timing,
         log=log if log is not None else _stderr_line,
+        check_in_thread=True,
     )
     # The status line is written from the loop's own thread, between cycles: a second
     # Python thread would share the GIL, and one descheduled while holding it stalls
@@ -288,6 +289,8 @@ def run_realtime(
     def cycle_and_report(t_s: float, k: int) -> None:
         lateness_us = (clock_ns() - loop.deadline_ns(k)) * 1e-3
         record = node.step(t_s, k, lateness_us)
+        if record is None:  # the cycle raised: nulled and latched, the fault line says why
+            return
         result.add(record, record.q_est, keep_records)
         if status is not None and k % every == every - 1:
             status(_status_line(record, loop.stats))
@@ -302,8 +305,12 @@ def run_realtime(
         snapshot = loop.run(duration_s, stop)
     finally:
         for _ in range(max(1, null_frames_at_stop)):
-            controller.deactivate()
+            try:
+                controller.deactivate()
+            except Exception:  # a dead bus: the valve nodes' own timeout nulls them
+                break
             time.sleep(period)
+        node.close()
         restore(report)
     result.wall_s = time.perf_counter() - start
     result.simulated_s = result.wall_s
