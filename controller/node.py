@@ -128,7 +128,7 @@ class ControllerNode:
     ) -> None:
         self.controller = controller
         # real time: targets and programs are checked by a thread; lockstep: at once
-        self.checker = ProgramChecker(controller) if check_in_thread and zenoh else None
+        self.checker = ProgramChecker(controller) if check_in_thread else None
         self.zenoh = zenoh
         self.recorder = recorder
         self.timing = timing
@@ -184,10 +184,10 @@ class ControllerNode:
                 pending.sort(key=lambda c: c.command != "estop")
                 for command in pending:
                     self._serve(command)
-            checker = self.checker
-            if checker is not None:
-                while checker.results:
-                    self._finish_check(*checker.results.popleft())
+        checker = self.checker
+        if checker is not None:
+            while checker.results:
+                self._finish_check(*checker.results.popleft())
         if self._autostart is not None and k % 10 == 0:
             # every 10th cycle: a refused arm() formats its reasons, and arming waits
             # for 100 healthy cycles anyway
@@ -229,6 +229,12 @@ class ControllerNode:
 
     def _answer(self, command: Any, refusal: str | None) -> None:
         controller = self.controller
+        if command is None:  # the simulation's own program (autostart)
+            if refusal is None:
+                self.log("simulation: program started")
+            else:
+                self.log(f"simulation autostart: the program was refused: {refusal}")
+            return
         note = getattr(command, "note", None)
         mode = controller.mode.value
         if refusal is None:
@@ -259,6 +265,10 @@ class ControllerNode:
             program, self._autostart = self._autostart, None
             if not program:
                 self.log(f"simulation: armed automatically at t = {t_s:.3f} s, holding")
+                return
+            if self.checker is not None:  # checked off the loop, started when done
+                self.checker.submit(None, program, controller.trajectory.current_state())
+                self.log(f"simulation: armed automatically at t = {t_s:.3f} s")
                 return
             refusal = controller.run_program(program)
             if refusal is not None:

@@ -530,6 +530,9 @@ def cmd_run(args: argparse.Namespace, config: RigConfig) -> int:
     recorder = FlightRecorder(
         config.recorder.capacity_cycles, directory=args.flight_dir or config.recorder.directory
     )
+    from rig.cli.run import LineWriter
+
+    out = LineWriter()
     try:
         result, timing, report = run_realtime(
             config,
@@ -537,11 +540,13 @@ def cmd_run(args: argparse.Namespace, config: RigConfig) -> int:
             (program if program is not None else []) if args.sim else None,
             args.duration,
             stop,
-            status=lambda line: print("\r" + line, end="", flush=True),
+            status=out.status,
             zenoh=service,
             recorder=recorder,
+            log=out.log,
         )
     finally:
+        out.close()
         bus.shutdown()
         service.close()
         recorder.close(timeout=5.0)

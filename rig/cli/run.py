@@ -325,6 +325,59 @@ def _stderr_line(line: str) -> None:
     print("\n" + line, file=sys.stderr, flush=True)
 
 
+class LineWriter:
+    """Terminal output for the loop that never blocks it: lines go to a bounded queue
+    that a thread writes out. A pipe nobody drains or a terminal paused with Ctrl-S
+    blocks that thread, not the loop; past `max_pending` lines, new ones are dropped
+    and counted (and the count is written once the output flows again).
+
+    The thread sleeps in the queue or in write() (both release the GIL) and wakes
+    twice a second for the status line: it costs the loop nothing measurable.
+    """
+
+    def __init__(self, max_pending: int = 200) -> None:
+        import queue
+        import threading
+
+        self._queue: queue.SimpleQueue[tuple[Any, str] | None] = queue.SimpleQueue()
+        self._max = max_pending
+        self.dropped = 0
+        self._thread = threading.Thread(target=self._run, name="line-writer", daemon=True)
+        self._thread.start()
+
+    def write(self, stream: Any, text: str) -> None:
+        if self._queue.qsize() >= self._max:
+            self.dropped += 1
+            return
+        self._queue.put((stream, text))
+
+    def status(self, line: str) -> None:
+        self.write(sys.stdout, "\r" + line)
+
+    def log(self, line: str) -> None:
+        self.write(sys.stderr, "\n" + line + "\n")
+
+    def _run(self) -> None:
+        reported = 0
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            stream, text = item
+            try:
+                if self.dropped != reported:
+                    stream.write(f"\n({self.dropped - reported} lines dropped: output blocked)\n")
+                    reported = self.dropped
+                stream.write(text)
+                stream.flush()
+            except (OSError, ValueError):
+                pass  # a closed terminal must not end the run
+
+    def close(self, timeout_s: float = 2.0) -> None:
+        self._queue.put(None)
+        self._thread.join(timeout=timeout_s)
+
+
 def _status_line(record: Any, timing: Any) -> str:
     err = math.hypot(record.q_est[0] - record.q_ref[0], record.q_est[1] - record.q_ref[1])
     alpha, beta = (math.degrees(x) for x in record.q_est)
