@@ -2,38 +2,38 @@
 
 from __future__ import annotations
 
-import threading
+import os
 import time
 
 from rig.cli.run import LineWriter
 
 
-class _PausedTerminal:
-    """A stream whose write blocks until released (a terminal after Ctrl-S)."""
-
-    def __init__(self) -> None:
-        self.released = threading.Event()
-        self.text: list[str] = []
-
-    def write(self, text: str) -> None:
-        self.released.wait()
-        self.text.append(text)
-
-    def flush(self) -> None:
-        pass
-
-
-def test_a_blocked_terminal_drops_lines_and_never_blocks_the_writer():
-    terminal = _PausedTerminal()
-    out = LineWriter(max_pending=50)
-    started = time.perf_counter()
-    for i in range(300):
-        out.write(terminal, f"line {i}\n")
-    elapsed = time.perf_counter() - started
-    assert elapsed < 1.0  # 300 calls returned although nothing could be written
-    assert out.dropped >= 300 - 51
-    terminal.released.set()
-    out.close()
-    written = "".join(terminal.text)
-    assert "line 0\n" in written and "lines dropped: output blocked" in written
-    assert "line 299\n" not in written  # dropped, and counted instead
+def test_a_pipe_nobody_reads_drops_lines_and_never_blocks():
+    read_fd, write_fd = os.pipe()
+    stream = os.fdopen(write_fd, "w")
+    out = LineWriter()
+    try:
+        line = "x" * 1000 + "\n"
+        started = time.perf_counter()
+        for _ in range(200):  # 200 kB into a 64 kB pipe nobody reads
+            out.write(stream, line)
+        assert time.perf_counter() - started < 1.0  # returned although the pipe is full
+        assert out.dropped > 100
+        drained = b""
+        while True:  # the reader comes back
+            os.set_blocking(read_fd, False)
+            try:
+                chunk = os.read(read_fd, 1 << 16)
+            except BlockingIOError:
+                break
+            drained += chunk
+        out.write(stream, "after\n")
+        tail = os.read(read_fd, 1 << 16).decode()
+        assert tail.startswith("\n(") and "lines dropped: output blocked" in tail
+        assert tail.endswith("after\n")
+        # the stream itself was left blocking (its own open file description)
+        assert os.get_blocking(write_fd)
+    finally:
+        out.close()
+        stream.close()
+        os.close(read_fd)

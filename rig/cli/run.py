@@ -6,6 +6,7 @@ This module assembles controller and simulator; it imports them inside functions
 
 from __future__ import annotations
 
+import contextlib
 import math
 import sys
 import time
@@ -326,30 +327,62 @@ def _stderr_line(line: str) -> None:
 
 
 class LineWriter:
-    """Terminal output for the loop that never blocks it: lines go to a bounded queue
-    that a thread writes out. A pipe nobody drains or a terminal paused with Ctrl-S
-    blocks that thread, not the loop; past `max_pending` lines, new ones are dropped
-    and counted (and the count is written once the output flows again).
+    """Terminal output for the loop that never blocks it, with no thread.
 
-    The thread sleeps in the queue or in write() (both release the GIL) and wakes
-    twice a second for the status line: it costs the loop nothing measurable.
+    Each stream gets its own non-blocking open file description (opened anew through
+    /proc/self/fd, so the shell's terminal stays as it was): a terminal paused with
+    Ctrl-S or a pipe nobody reads makes a write fail at once (EAGAIN) instead of
+    stalling the loop; such lines are dropped, counted, and the count is written once
+    the output flows again. A second Python thread was not an option: descheduled
+    while holding the GIL, it stalls the loop (README, "The controller").
     """
 
-    def __init__(self, max_pending: int = 200) -> None:
-        import queue
-        import threading
-
-        self._queue: queue.SimpleQueue[tuple[Any, str] | None] = queue.SimpleQueue()
-        self._max = max_pending
+    def __init__(self) -> None:
         self.dropped = 0
-        self._thread = threading.Thread(target=self._run, name="line-writer", daemon=True)
-        self._thread.start()
+        self._reported = 0
+        self._fds: dict[int, int] = {}
+
+    def _fd(self, stream: Any) -> int | None:
+        import os
+
+        try:
+            fileno = stream.fileno()
+        except (AttributeError, OSError, ValueError):
+            return None
+        fd = self._fds.get(fileno)
+        if fd is None:
+            try:
+                fd = os.open(f"/proc/self/fd/{fileno}", os.O_WRONLY | os.O_NONBLOCK | os.O_APPEND)
+            except OSError:
+                fd = -1  # no /proc, or not reopenable: plain blocking writes
+            self._fds[fileno] = fd
+        return fd
 
     def write(self, stream: Any, text: str) -> None:
-        if self._queue.qsize() >= self._max:
+        import os
+
+        fd = self._fd(stream)
+        if fd is None or fd < 0:
+            try:
+                stream.write(text)
+                stream.flush()
+            except (OSError, ValueError):
+                self.dropped += 1
+            return
+        if self.dropped != self._reported:
+            text = f"\n({self.dropped - self._reported} lines dropped: output blocked)\n{text}"
+        data = text.encode(errors="replace")
+        try:
+            written = os.write(fd, data)
+        except BlockingIOError:
             self.dropped += 1
             return
-        self._queue.put((stream, text))
+        except OSError:
+            self.dropped += 1
+            return
+        self._reported = self.dropped
+        if written < len(data):
+            self.dropped += 1  # the rest of the line did not fit: dropped with it
 
     def status(self, line: str) -> None:
         self.write(sys.stdout, "\r" + line)
@@ -357,25 +390,14 @@ class LineWriter:
     def log(self, line: str) -> None:
         self.write(sys.stderr, "\n" + line + "\n")
 
-    def _run(self) -> None:
-        reported = 0
-        while True:
-            item = self._queue.get()
-            if item is None:
-                return
-            stream, text = item
-            try:
-                if self.dropped != reported:
-                    stream.write(f"\n({self.dropped - reported} lines dropped: output blocked)\n")
-                    reported = self.dropped
-                stream.write(text)
-                stream.flush()
-            except (OSError, ValueError):
-                pass  # a closed terminal must not end the run
+    def close(self) -> None:
+        import os
 
-    def close(self, timeout_s: float = 2.0) -> None:
-        self._queue.put(None)
-        self._thread.join(timeout=timeout_s)
+        for fd in self._fds.values():
+            if fd >= 0:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+        self._fds.clear()
 
 
 def _status_line(record: Any, timing: Any) -> str:
