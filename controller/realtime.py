@@ -677,9 +677,11 @@ class RateLoop:
                     now = clock()
             next_deadline = t0 + ((k + 1) * num) // den
             if now >= next_deadline:
-                # Too late for deadline k: skip to the first deadline after now.
+                # Too late for deadline k: skip to the first deadline after now. Only
+                # deadlines of the run count as missed, not those past its end.
                 j = -(-(now - t0 + 1) * den // num)
-                stats.record_missed(j - k)
+                last = j if end_ns is None else min(j, -(-(end_ns - t0) * den // num))
+                stats.record_missed(max(last - k, 0))
                 k = j
                 deadline = t0 + (k * num) // den
                 continue

@@ -415,3 +415,22 @@ def test_measure_loop_restores_the_scheduler(config, process_state):
     # long gc.collect() at the end of warm-up takes, i.e. on the size of the heap of the
     # whole test session, so only that it ran is checked
     assert snap.cycles >= 1
+
+
+def test_a_stall_across_the_end_counts_only_the_run_s_deadlines():
+    """10 deadlines in 10 ms; cycle 5 stalls 20 ms: deadlines 6..9 are missed, not the
+    ones after the end (before the fix: 20 counted, cycles + misses = 26 > 10)."""
+    now = [0]
+
+    def clock() -> int:
+        return now[0]
+
+    def sleep(seconds: float) -> None:
+        now[0] += max(1, round(seconds * 1e9))
+
+    def cycle(t_s: float, k: int) -> None:
+        now[0] += 20_000_000 if k == 5 else 100_000
+
+    loop = RateLoop(cycle, 1000.0, clock_ns=clock, sleep=sleep, spin=False)
+    snap = loop.run(duration_s=0.01)
+    assert snap.cycles == 6 and snap.misses == 4

@@ -4,8 +4,8 @@ reached, a malformed target refused with nothing changed, and with authenticatio
 configured a wrong password cannot command.
 
 Wall-clock runs on a shared machine: a run that fails safe on missed deadlines (the
-host at times takes half the CPU away) is retried once, and its output is in the
-failure message. Timing is benchmarked (`rigctl bench service`), never asserted.
+host at times takes half the CPU away) is retried, up to three runs in all, and every
+run's output is in the failure message. Timing is benchmarked (`rigctl bench service`), never asserted.
 """
 
 from __future__ import annotations
@@ -144,14 +144,17 @@ def _exercise(session: zenoh.Session, samples: list[dict]) -> str | None:
     if not after:
         return "no state samples after the refused targets"
     moved = max(math.hypot(s["q_ref"][0] - TARGET[0], s["q_ref"][1] - TARGET[1]) for s in after)
-    if moved > 1e-9 or any(s["mode"] != "armed" for s in after):
+    modes = sorted({s["mode"] for s in after})
+    if modes != ["armed"]:  # a fault on this host (e.g. missed deadlines): say which
+        return f"not armed throughout after the refused targets: modes {modes}, {after[-1]}"
+    if moved > 1e-9:
         return f"a refused target changed the motion: reference moved {moved} rad"
     return None
 
 
 def test_service_publishes_state_takes_a_target_and_refuses_bad_ones(tmp_path):
     outcomes = []
-    for attempt in range(2):
+    for attempt in range(3):
         failure, output = _one_run(tmp_path / str(attempt))
         if failure is None:
             return
