@@ -112,6 +112,7 @@ class Controller:
         self.supply_pa = self.hydraulics.supply_pressure_pa
         self.last_decision: SafetyDecision = self.safety.decision
         self._was_active = False
+        self._sync_gap_periods = 1
         self._uncontrolled_cycles = 0
         # after a null in motion the platform rings on its oil springs for up to a few
         # hundred ms: the estimator follows the samples for at least 50 ms, until the
@@ -256,12 +257,13 @@ class Controller:
             # one SYNC late: taken a period earlier; carried forward at the estimated
             # rate (the error, acceleration * period^2, is under the sensor's noise)
             rate = estimator.velocity
+            age_s = self._sync_gap_periods * self.period_s  # between the last two SYNCs
             if alpha is None and Axis.ALPHA in late:
                 alpha = late[Axis.ALPHA]
-                meas_alpha = alpha.angle_rad + rate[0] * self.period_s
+                meas_alpha = alpha.angle_rad + rate[0] * age_s
             if beta is None and Axis.BETA in late:
                 beta = late[Axis.BETA]
-                meas_beta = beta.angle_rad + rate[1] * self.period_s
+                meas_beta = beta.angle_rad + rate[1] * age_s
         meas = (meas_alpha, meas_beta)
         # the samples answer the previous SYNC: fuse them at that instant, then predict
         # across the cycle with the acceleration that was commanded over it
@@ -371,6 +373,9 @@ class Controller:
             spools = forces = _ZERO
             self._write(ValveMode.NULL, _ZERO)
         self._seq += 1
+        # periods between this cycle's SYNC and the previous one: a late sample next
+        # cycle answers the previous one, this much older than an on-time sample
+        self._sync_gap_periods = 1 + min(missed_deadlines, _MAX_CATCH_UP_PERIODS)
         return CycleRecord(
             seq=self._seq,
             t_s=t_s,

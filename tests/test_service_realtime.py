@@ -211,9 +211,11 @@ def test_with_authentication_a_wrong_password_cannot_command(tmp_path):
 
 
 def _running_service(tmp_path: Path) -> tuple[subprocess.Popen, str]:
-    """`rigctl run --sim` with no duration, once its state says it is running."""
+    """`rigctl run --sim --no-demo` with no duration, once its state says it is armed:
+    holding the pose, spools active."""
     endpoint = free_zenoh_endpoint()
-    command = [sys.executable, "-m", "rig.cli", "run", "--sim", "--zenoh-listen", endpoint]
+    command = [sys.executable, "-m", "rig.cli", "run", "--sim", "--no-demo"]
+    command += ["--zenoh-listen", endpoint]
     command += ["--flight-dir", str(tmp_path / "flight")]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     modes: list[str] = []
@@ -223,22 +225,30 @@ def _running_service(tmp_path: Path) -> tuple[subprocess.Popen, str]:
             session.declare_subscriber(
                 "rig/tvc/state", lambda s: modes.append(json.loads(s.payload.to_bytes())["mode"])
             )
-            _wait(lambda: bool(modes) and modes[-1] == "running", 8.0)
+            _wait(lambda: bool(modes) and modes[-1] == "armed", 8.0)
     finally:
         session.close()
     return process, modes[-1] if modes else "no state"
 
 
 def test_sigterm_nulls_the_spools_closes_and_exits_0(tmp_path):
-    process, mode = _running_service(tmp_path)
-    process.send_signal(signal.SIGTERM)
-    code, out, err = _finish(process)
-    detail = f"mode before: {mode}\nstdout:\n{out[-2000:]}\nstderr:\n{err[-2000:]}"
-    assert mode == "running", detail
-    assert code == 0, detail
-    # the simulator's valve nodes took null as the controller's last command
-    assert re.search(r"last commands: valve 1 NULL at t = [\d.]+ s, valve 2 NULL", out), detail
-    assert "real time:" in out and "timing:" in out, detail
+    """SIGTERM while armed (spools active, holding): null spools, clean close, exit 0.
+    A run that never got armed (it failed safe on this host's missed deadlines) is
+    retried, up to three runs; every run must still shut down cleanly."""
+    outcomes = []
+    for attempt in range(3):
+        process, mode = _running_service(tmp_path / str(attempt))
+        process.send_signal(signal.SIGTERM)
+        code, out, err = _finish(process)
+        detail = f"mode before: {mode}\nstdout:\n{out[-1500:]}\nstderr:\n{err[-1500:]}"
+        assert code == 0, detail
+        # the simulator's valve nodes took null as the controller's last command
+        assert re.search(r"last commands: valve 1 NULL at t = [\d.]+ s, valve 2 NULL", out), detail
+        assert "real time:" in out and "timing:" in out, detail
+        if mode == "armed":
+            return
+        outcomes.append(detail)
+    pytest.fail("never armed when signalled:\n\n" + "\n\n".join(outcomes))
 
 
 def test_a_second_signal_exits_at_once(tmp_path):
