@@ -57,6 +57,7 @@ import collections
 import contextlib
 import json
 import math
+import socket
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -205,6 +206,27 @@ def session_config(cfg: ZenohConfig) -> zenoh.Config:
     if cfg.operators or cfg.operator_interfaces:
         put("access_control", acl_config(cfg.rig_id, cfg.operators, cfg.operator_interfaces))
     return conf
+
+
+def free_loopback_endpoint() -> str:
+    """A zenoh TCP endpoint on a loopback port that was free a moment ago (tests,
+    benchmarks: each run its own port, never the shipped 7447)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def wait_connected(session: zenoh.Session, timeout_s: float, poll_s: float = 0.01) -> bool:
+    """Whether `session` has a peer or router within timeout_s (s); polls, never raises
+    beyond zenoh's own errors."""
+    deadline = time.monotonic() + timeout_s
+    info = session.info
+    while True:
+        if list(info.peers_zid()) or list(info.routers_zid()):
+            return True
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(poll_s)
 
 
 # --- commands ---------------------------------------------------------------------

@@ -37,12 +37,3 @@ def random_workspace_states(
                 )
             )
     return states
-
-
-def free_zenoh_endpoint() -> str:
-    """A zenoh TCP endpoint on a loopback port that was free a moment ago."""
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"

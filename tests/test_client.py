@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import socket
 import threading
 import time
 from collections.abc import Iterator
@@ -21,7 +20,12 @@ import pytest
 import zenoh
 
 from controller.trajectory import ConeSweep, Target
-from controller.zenoh_service import ZenohConfig, ZenohService, session_config
+from controller.zenoh_service import (
+    ZenohConfig,
+    ZenohService,
+    free_loopback_endpoint,
+    session_config,
+)
 from rig import telemetry
 from rig.cli import client
 
@@ -31,12 +35,6 @@ TIMEOUT = "1.0"
 SHORT_TIMEOUT_S = 0.5
 RESET_REFUSAL = "cause persists: valve 1 in FAILSAFE"
 FAULT = "following_error: alpha 0.07 rad > 0.06 rad"
-
-
-def _free_endpoint() -> str:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
 def rigctl(*argv: str) -> int:
@@ -102,7 +100,7 @@ def no_credentials_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None
 
 @pytest.fixture
 def endpoint() -> str:
-    return _free_endpoint()
+    return free_loopback_endpoint()
 
 
 def _serve(endpoint: str, answer: bool = True, **config) -> Iterator[Responder]:

@@ -15,13 +15,13 @@ import pytest
 
 from controller.service import Controller, Mode
 from controller.trajectory import Target
+from controller.zenoh_service import free_loopback_endpoint
 from plant_sim.endpoints import LockstepPlant
 from plant_sim.scenario import load_scenario, parse_scenario
 from plant_sim.simulator import Simulator
 from rig.cli.bench_control import cone_errors, step_errors
 from rig.cli.run import run_lockstep
 from rig.config import DEFAULT_CONFIG_PATH, ControlLaw
-from tests.conftest import free_zenoh_endpoint
 
 SCENARIOS = DEFAULT_CONFIG_PATH.parent / "scenarios"
 
@@ -176,7 +176,7 @@ def test_real_time_run_against_the_simulator_reaches_the_first_target(tmp_path):
                 "--duration",
                 "5",
                 "--zenoh-listen",
-                free_zenoh_endpoint(),
+                free_loopback_endpoint(),
                 "--flight-dir",
                 str(tmp_path),
             ],

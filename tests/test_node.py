@@ -20,10 +20,15 @@ import zenoh
 
 from controller.recorder import FlightRecorder, read_flight_csv
 from controller.safety import Mode
-from controller.zenoh_service import ZenohConfig, ZenohService, session_config
+from controller.zenoh_service import (
+    ZenohConfig,
+    ZenohService,
+    free_loopback_endpoint,
+    session_config,
+    wait_connected,
+)
 from plant_sim.scenario import parse_scenario
 from rig.cli.run import Lockstep
-from tests.conftest import free_zenoh_endpoint
 
 zenoh.init_log_from_env_or("error")
 
@@ -33,9 +38,7 @@ class Client:
 
     def __init__(self, endpoint: str) -> None:
         self.session = zenoh.open(session_config(ZenohConfig(listen=(), connect=(endpoint,))))
-        deadline = time.monotonic() + 5.0
-        while not list(self.session.info.peers_zid()) and time.monotonic() < deadline:
-            time.sleep(0.01)
+        wait_connected(self.session, 5.0)
 
     def ask(self, name: str, payload: bytes = b"{}") -> dict:
         box: dict = {}
@@ -69,7 +72,7 @@ def serve_until_answered(ls: Lockstep, box: dict, max_cycles: int = 20000) -> li
 
 @pytest.fixture
 def rig(config, tmp_path: Path) -> Iterator[tuple[Lockstep, Client]]:
-    endpoint = free_zenoh_endpoint()
+    endpoint = free_loopback_endpoint()
     service = ZenohService(ZenohConfig(listen=(endpoint,), command_callbacks=False))
     service.open()
     recorder = FlightRecorder(2000, directory=tmp_path)
@@ -224,7 +227,7 @@ def test_a_long_program_is_checked_off_the_loop(config, tmp_path):
     is planned by the checker's own generator, never on the loop, and then runs."""
     from controller.node import ControllerNode
 
-    endpoint = free_zenoh_endpoint()
+    endpoint = free_loopback_endpoint()
     service = ZenohService(ZenohConfig(listen=(endpoint,), command_callbacks=False))
     service.open()
     client = Client(endpoint)

@@ -23,9 +23,13 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from controller.zenoh_service import ZenohConfig, session_config
+from controller.zenoh_service import (
+    ZenohConfig,
+    free_loopback_endpoint,
+    session_config,
+    wait_connected,
+)
 from rig.config import DEFAULT_CONFIG_PATH
-from tests.conftest import free_zenoh_endpoint
 
 zenoh.init_log_from_env_or("error")
 
@@ -44,15 +48,6 @@ def _start(endpoint: str, tmp_path: Path, *extra: str, config: Path | None = Non
 
 def _session(endpoint: str, **kw) -> zenoh.Session:
     return zenoh.open(session_config(ZenohConfig(listen=(), connect=(endpoint,), **kw)))
-
-
-def _wait_connected(session: zenoh.Session, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if list(session.info.peers_zid()):
-            return True
-        time.sleep(0.02)
-    return False
 
 
 def _get(session: zenoh.Session, key: str, payload: bytes, timeout_s: float = 2.0):
@@ -77,13 +72,13 @@ def _finish(process: subprocess.Popen) -> tuple[int, str, str]:
 
 def _one_run(tmp_path: Path) -> tuple[str | None, str]:
     """One service run; (None, output) when every check held, else (what failed, output)."""
-    endpoint = free_zenoh_endpoint()
+    endpoint = free_loopback_endpoint()
     process = _start(endpoint, tmp_path)
     samples: list[dict] = []
     failure = None
     session = _session(endpoint)
     try:
-        if not _wait_connected(session, 15.0):
+        if not wait_connected(session, 15.0):
             failure = "no connection to the controller's Zenoh endpoint"
         else:
             sub = session.declare_subscriber(
@@ -176,7 +171,7 @@ def _auth_config(tmp_path: Path) -> Path:
 
 
 def test_with_authentication_a_wrong_password_cannot_command(tmp_path):
-    endpoint = free_zenoh_endpoint()
+    endpoint = free_loopback_endpoint()
     process = _start(endpoint, tmp_path, "--no-demo", config=_auth_config(tmp_path))
     sessions = {}
     results: dict[str, object] = {}
@@ -187,8 +182,8 @@ def test_with_authentication_a_wrong_password_cannot_command(tmp_path):
             ("viewer", "viewer", "look"),
         ):
             sessions[who] = _session(endpoint, user=user, password=password)
-        results["operator connected"] = _wait_connected(sessions["operator"], 15.0)
-        results["wrong connected"] = _wait_connected(sessions["wrong"], 0.5)
+        results["operator connected"] = wait_connected(sessions["operator"], 15.0)
+        results["wrong connected"] = wait_connected(sessions["wrong"], 0.5)
         statuses: list[dict] = []
         sessions["viewer"].declare_subscriber(
             "rig/tvc/status", lambda s: statuses.append(json.loads(s.payload.to_bytes()))
@@ -213,7 +208,7 @@ def test_with_authentication_a_wrong_password_cannot_command(tmp_path):
 def _running_service(tmp_path: Path) -> tuple[subprocess.Popen, str]:
     """`rigctl run --sim --no-demo` with no duration, once its state says it is armed:
     holding the pose, spools active."""
-    endpoint = free_zenoh_endpoint()
+    endpoint = free_loopback_endpoint()
     command = [sys.executable, "-m", "rig.cli", "run", "--sim", "--no-demo"]
     command += ["--zenoh-listen", endpoint]
     command += ["--flight-dir", str(tmp_path / "flight")]
@@ -221,7 +216,7 @@ def _running_service(tmp_path: Path) -> tuple[subprocess.Popen, str]:
     modes: list[str] = []
     session = _session(endpoint)
     try:
-        if _wait_connected(session, 15.0):
+        if wait_connected(session, 15.0):
             session.declare_subscriber(
                 "rig/tvc/state", lambda s: modes.append(json.loads(s.payload.to_bytes())["mode"])
             )

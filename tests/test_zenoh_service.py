@@ -7,7 +7,6 @@ client session connects. Timing figures are printed, bounds are loose (shared ma
 from __future__ import annotations
 
 import json
-import socket
 import threading
 import time
 from collections.abc import Iterator
@@ -23,19 +22,15 @@ from controller.zenoh_service import (
     ZenohConfig,
     ZenohService,
     acl_config,
+    free_loopback_endpoint,
     session_config,
+    wait_connected,
 )
 from rig import telemetry
 
 zenoh.init_log_from_env_or("error")
 
 GET_TIMEOUT_S = 2.0
-
-
-def _free_endpoint() -> str:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
 def _record(seq: int, **changes) -> CycleRecord:
@@ -54,17 +49,12 @@ def _client_config(endpoint: str, **kw) -> ZenohConfig:
 
 
 def _wait_connected(session: zenoh.Session, timeout_s: float = 3.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if list(session.info.peers_zid()) or list(session.info.routers_zid()):
-            return True
-        time.sleep(0.01)
-    return False
+    return wait_connected(session, timeout_s)
 
 
 @pytest.fixture
 def endpoint() -> str:
-    return _free_endpoint()
+    return free_loopback_endpoint()
 
 
 @pytest.fixture

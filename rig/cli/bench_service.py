@@ -12,7 +12,6 @@ control DROP, so a stalled subscriber should cost samples, not deadlines.
 from __future__ import annotations
 
 import re
-import socket
 import subprocess
 import sys
 import threading
@@ -46,12 +45,6 @@ class ServiceRun:
         return 100.0 * self.missed / total if total else float("nan")
 
 
-def _free_endpoint() -> str:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
-
-
 def run_case(
     case: str, seconds: float, config: Path, subscriber_sleep_s: float | None, flight_dir: Path
 ) -> ServiceRun:
@@ -59,9 +52,9 @@ def run_case(
     > 0: a callback that sleeps this long on every sample (a stalled consumer)."""
     import zenoh
 
-    from controller.zenoh_service import ZenohConfig, session_config
+    from controller.zenoh_service import ZenohConfig, free_loopback_endpoint, session_config
 
-    endpoint = _free_endpoint()
+    endpoint = free_loopback_endpoint()
     command = [
         sys.executable, "-m", "rig.cli", "run", "--sim", "--duration", str(seconds),
         "--config", str(config), "--zenoh-listen", endpoint, "--flight-dir", str(flight_dir),

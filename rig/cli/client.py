@@ -264,7 +264,7 @@ def _connected(args: argparse.Namespace) -> Iterator[Any]:
     """A zenoh.Session connected to --zenoh-connect within --timeout; always closed."""
     import zenoh
 
-    from controller.zenoh_service import ZenohConfig, session_config
+    from controller.zenoh_service import ZenohConfig, session_config, wait_connected
 
     with contextlib.suppress(Exception):
         zenoh.try_init_log_from_env()  # RUST_LOG=debug for a look inside; silent otherwise
@@ -296,15 +296,12 @@ def _connected(args: argparse.Namespace) -> Iterator[Any]:
             EXIT_USAGE, f"cannot open a Zenoh session to {endpoint}: {_zenoh_message(exc)}"
         ) from None
     try:
-        info = session.info
-        while not (list(info.peers_zid()) or list(info.routers_zid())):
-            if time.monotonic() >= deadline:
-                raise _Fail(
-                    EXIT_NO_CONTROLLER,
-                    f"no controller at {endpoint}: could not connect within {args.timeout:g} s"
-                    " (is rigctl run going? wrong --zenoh-connect, or wrong user/password?)",
-                )
-            time.sleep(_POLL_S)
+        if not wait_connected(session, deadline - time.monotonic(), _POLL_S):
+            raise _Fail(
+                EXIT_NO_CONTROLLER,
+                f"no controller at {endpoint}: could not connect within {args.timeout:g} s"
+                " (is rigctl run going? wrong --zenoh-connect, or wrong user/password?)",
+            )
         yield session
     finally:
         with contextlib.suppress(Exception):
