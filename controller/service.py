@@ -185,7 +185,7 @@ class Controller:
         Checked whole before anything changes (workspace, path, limits); refused
         unless ARMED or RUNNING and no stop is running.
         """
-        refusal = self._motion_refusal()
+        refusal = self.motion_refusal()
         if refusal is not None:
             return refusal
         rejected = self.trajectory.run_program(items)
@@ -199,7 +199,7 @@ class Controller:
         """Run `items`, already accepted by `TrajectoryGenerator.check_program` from the
         reference state `checked_from` (off the loop). If the reference has moved since
         (a program was running), it is checked again here, from where it is now."""
-        refusal = self._motion_refusal()
+        refusal = self.motion_refusal()
         if refusal is not None:
             return refusal
         now = self.trajectory.current_state()
@@ -214,9 +214,6 @@ class Controller:
 
     def motion_refusal(self) -> str | None:
         """Why a target or program would be refused now by mode (None: it may be checked)."""
-        return self._motion_refusal()
-
-    def _motion_refusal(self) -> str | None:
         safety = self.safety
         if safety.stopping:
             return "a stop is running; wait until the rig is at rest"

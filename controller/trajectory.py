@@ -592,13 +592,9 @@ class TrajectoryGenerator:
 
     def _accept(self, program: tuple, label_single: str | None) -> Refusal | None:
         refusal = self._check_all(program, label_single, self.current_state())
-        if refusal is not None:
-            return refusal
-        self._program = program
-        self._fault = Fault.NONE
-        self._fault_message = ""
-        self._enter(0)
-        return None
+        if refusal is None:
+            self.start_checked(program)
+        return refusal
 
     def _check_target(self, i: int, item: Target, label: str, start) -> tuple:
         values = (item.alpha_rad, item.beta_rad, item.dwell_s)

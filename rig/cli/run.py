@@ -172,6 +172,7 @@ def run_lockstep(
 
     Raises ValueError when the program is refused (checked before anything runs).
     """
+    from controller.node import controller_counters
     from controller.trajectory import TrajectoryGenerator
     from rig.model import RigModel
 
@@ -194,17 +195,11 @@ def run_lockstep(
         controller = lockstep.controller
         result.faults = tuple(str(f) for f in controller.fault_history)
         result.final_mode = controller.mode.value
-        result.counters = _counters(controller)
+        result.counters = controller_counters(controller)
         result.log = list(lockstep.log_lines)
     result.wall_s = time.perf_counter() - start
     result.simulated_s = result.cycles * period
     return result
-
-
-def _counters(controller: Any) -> dict[str, int]:
-    from controller.node import controller_counters
-
-    return controller_counters(controller)
 
 
 def print_summary(result: RunResult, timing: Any = None, file: Any = None) -> None:
@@ -251,7 +246,7 @@ def run_realtime(
     nodes see one even if a frame is lost. Returns the run's result, the loop's timing
     snapshot and the real-time setup report.
     """
-    from controller.node import ControllerNode
+    from controller.node import ControllerNode, controller_counters
     from controller.realtime import RateLoop, freeze_gc, restore, setup_realtime
     from controller.service import Controller
 
@@ -317,7 +312,7 @@ def run_realtime(
     result.simulated_s = result.wall_s
     result.faults = tuple(str(f) for f in controller.fault_history)
     result.final_mode = controller.mode.value
-    result.counters = _counters(controller)
+    result.counters = controller_counters(controller)
     result.flight_records = list(node.flight_records)
     return result, snapshot, report
 
@@ -374,10 +369,7 @@ class LineWriter:
         data = text.encode(errors="replace")
         try:
             written = os.write(fd, data)
-        except BlockingIOError:
-            self.dropped += 1
-            return
-        except OSError:
+        except OSError:  # BlockingIOError (EAGAIN) when the reader is not reading
             self.dropped += 1
             return
         self._reported = self.dropped
