@@ -459,6 +459,44 @@ def test_sigint_during_start_up_ends_the_run_and_its_simulator(tmp_path):
     assert gone, f"simulator {pid} left running"
 
 
+@pytest.mark.parametrize("moment", ["imports", "zenoh up"])
+def test_sigint_at_any_moment_of_the_start_ends_it_quietly(tmp_path, moment):
+    """Ctrl-C while the command line is still being imported (0.3 s after the start:
+    no handler of the run's installed yet on this host, or just installed) or once the
+    run's own start-up is under way (its `zenoh:` line, the loop not started): exit 0
+    within GONE_S, no traceback, and a line that says the start was stopped. Run
+    through the installed `rigctl` script, whose entry point is rig.rigctl (as a
+    user's Ctrl-C reaches it)."""
+    rigctl = Path(sys.executable).parent / "rigctl"
+    assert rigctl.exists(), f"{rigctl}: the test runs in the venv rigctl is installed in"
+    command = [str(rigctl), *_command(tmp_path)[3:]]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        lines = _Lines(process)
+        if moment == "imports":
+            time.sleep(0.3)
+        else:
+            assert lines.until(r"^zenoh: ", START_S), lines.text[-2000:]
+        process.send_signal(signal.SIGINT)
+        sent = time.monotonic()
+        code = process.wait(timeout=30)
+        took = time.monotonic() - sent
+        lines.rest(5.0)
+    finally:
+        _kill(process)
+        _end_simulators_of(tmp_path)
+    print(f"SIGINT at {moment}: exit {code} after {took:.2f} s")
+    assert code == 0, lines.text[-2000:]
+    assert took < GONE_S, f"{took:.1f} s from SIGINT to exit"
+    assert "Traceback" not in lines.text, lines.text[-2000:]
+    assert re.search(
+        r"^rigctl: (interrupted \(Ctrl-C\) before run started|SIGINT during start-up)",
+        lines.text,
+        re.M,
+    ), lines.text[-2000:]
+    assert not [pid for pid in _simulators_of(tmp_path) if not _gone(pid)]
+
+
 # --- the start-up's and the stop's own rules (in this process) --------------------------
 
 

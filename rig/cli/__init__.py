@@ -287,6 +287,7 @@ def cmd_sim(args: argparse.Namespace, config: RigConfig) -> int:
             if args.parent_fd is not None:  # started by `rigctl run --sim`: end with it
                 exit_with_parent(args.parent_fd)
             from controller.realtime import setup_realtime
+            from plant_sim.compiled import prepare as prepare_compiled_physics
             from plant_sim.endpoints import serve_realtime
             from plant_sim.scenario import NO_FAULTS, load_scenario
             from plant_sim.simulator import Simulator
@@ -300,8 +301,10 @@ def cmd_sim(args: argparse.Namespace, config: RigConfig) -> int:
                     print(f"rigctl: invalid scenario {exc}", file=sys.stderr)
                     return EXIT_FAILURE
             host, port = args.listen
+            # before anyone connects: compiled (saying so: it takes long) or loaded
+            prepare_compiled_physics(lambda line: print(line, flush=True))
             simulator = Simulator(config, scenario)
-            simulator.advance_to(0.0)  # compile the physics before anyone connects
+            simulator.advance_to(0.0)
             # numba leaves a large heap behind; a full collection of it takes tens of ms,
             # which the nodes cannot afford in real time. Frozen, it is never scanned again.
             gc.collect()
@@ -513,6 +516,9 @@ def cmd_run(args: argparse.Namespace, config: RigConfig) -> int:
                 else:
                     print(line.rstrip(), flush=True)
 
+        from plant_sim.compiled import prepare as prepare_compiled_physics
+
+        prepare_compiled_physics(lambda line: print(line, flush=True))  # says if it compiles
         try:
             result = run_lockstep(
                 config, program or [], duration, scenario, keep_records=False,
@@ -599,7 +605,9 @@ def _run_realtime(
                 children.append(sim)
                 stack.callback(_stop_simulator, sim, stop)  # registered before it exists
                 try:
-                    port = sim.start()
+                    sim.spawn()
+                    run.import_controller()  # meanwhile: the two start-ups overlap
+                    port = sim.wait_ready(on_line=print)
                 except run.SimulatorStartError as exc:
                     print(f"rigctl: the simulator did not start: {exc}", file=sys.stderr)
                     return EXIT_FAILURE

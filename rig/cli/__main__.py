@@ -1,6 +1,6 @@
 import sys
 
-from rig.cli import main
+from rig.rigctl import main
 
 # a guard, not only style: a "spawn" child process (controller.program_checker's worker)
 # imports the main module again, and must not run rigctl a second time

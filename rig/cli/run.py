@@ -423,6 +423,19 @@ def _status_line(record: Any, timing: Any) -> str:
     )
 
 
+def import_controller() -> None:
+    """Imports what the real-time run needs, ahead of it: 1-2 s on a 2-core host (filterpy
+    alone pulls in scipy.stats), spent while `rigctl run --sim`'s simulator starts in its
+    own process instead of after it."""
+    import zenoh  # noqa: F401
+
+    import controller.node
+    import controller.realtime
+    import controller.recorder
+    import controller.service
+    import controller.zenoh_service  # noqa: F401
+
+
 def open_hardware_bus(channel: str) -> Any:
     """A python-can bus from `can0`, `socketcand://HOST:PORT/CHANNEL` or `INTERFACE:CHANNEL`.
 
@@ -521,11 +534,10 @@ class SimulatorProcess:
     def pid(self) -> int | None:
         return self.process.pid if self.process is not None else None
 
-    def start(self, timeout_s: float = SIMULATOR_START_TIMEOUT_S) -> int:
-        """Starts it and waits for its first line; the port it listens on. Raises
-        SimulatorStartError (it is then stopped)."""
+    def spawn(self) -> None:
+        """Starts the process; `wait_ready` then waits for it to listen. (In between,
+        this process may do its own start-up while the simulator does its own.)"""
         import os
-        import re
         import subprocess
 
         read_end, self._lifeline = os.pipe()  # both not inherited: only read_end is passed
@@ -540,14 +552,44 @@ class SimulatorProcess:
             )
         finally:
             os.close(read_end)
-        line = self._read_line(time.monotonic() + timeout_s)
+
+    def wait_ready(
+        self,
+        timeout_s: float = SIMULATOR_START_TIMEOUT_S,
+        on_line: Callable[[str], None] | None = None,
+    ) -> int:
+        """Waits for its `listening on` line, handing every line before it (what the
+        simulator says while it starts, e.g. that it compiles) to `on_line`; the port it
+        listens on. Raises SimulatorStartError (it is then stopped)."""
+        import re
+
+        deadline = time.monotonic() + timeout_s
+        said = ""
+        while True:
+            line = self._read_line(deadline)
+            found = re.search(r"listening on \S+:(\d+) ", line)
+            if found is not None or not line.strip():
+                break
+            said = line.strip()
+            if on_line is not None:
+                on_line(line.rstrip())
         self.banner = line.strip()
-        found = re.search(r"listening on \S+:(\d+) ", line)
         if found is None:
             self.stop(1.0)
-            said = line.strip() or "nothing"
-            raise SimulatorStartError(f"it printed {said!r} (exit status {self.process.poll()})")
+            last = f"its last line {said!r}" if said else "nothing"
+            raise SimulatorStartError(
+                f"it printed {last} and did not listen (exit status {self.process.poll()})"
+            )
         return int(found.group(1))
+
+    def start(
+        self,
+        timeout_s: float = SIMULATOR_START_TIMEOUT_S,
+        on_line: Callable[[str], None] | None = None,
+    ) -> int:
+        """`spawn`, then `wait_ready`: the port it listens on."""
+        self.spawn()
+        return self.wait_ready(timeout_s, on_line)
 
     def terminate(self) -> None:
         """SIGTERM, once: it stops serving within a period and prints its summary."""

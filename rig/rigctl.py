@@ -1,0 +1,33 @@
+"""The `rigctl` command's entry point: `rig.cli.main`, with Ctrl-C during its start.
+
+Importing the command line and loading the config take up to a second or two on a
+busy host, before any command has installed its own signal handlers (`rigctl run`:
+nulls first, then close). A Ctrl-C in that window used to end in a KeyboardInterrupt
+traceback; here it ends the command at once and quietly, with the status the command
+gives a Ctrl-C: 0 for `run` and `sim` (Ctrl-C is how they are stopped), 130 for the
+others (interrupted before they did anything, so not done).
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, the shell's convention
+STOPPED_BY_CTRL_C = ("run", "sim")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    arguments = list(sys.argv[1:] if argv is None else argv)
+    try:
+        from rig.cli import main as run_command
+
+        return run_command(arguments)
+    except KeyboardInterrupt:
+        command = next((a for a in arguments if not a.startswith("-")), "")
+        done = command in STOPPED_BY_CTRL_C
+        sys.stderr.write(
+            f"rigctl: interrupted (Ctrl-C) before {command or 'the command'} started"
+            + (": nothing was running\n" if done else ": nothing was done\n")
+        )
+        return 0 if done else EXIT_INTERRUPTED
