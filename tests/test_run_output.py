@@ -559,12 +559,17 @@ def test_a_socketcand_port_nobody_listens_on_is_one_line_and_exit_2(tmp_path):
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]  # free, and nothing listens on it
+    started = time.monotonic()
     done = subprocess.run(
         [sys.executable, "-m", "rig.cli", "run", "--hw", f"socketcand://127.0.0.1:{port}/can0",
          "--zenoh-listen", free_loopback_endpoint()],
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
+    took = time.monotonic() - started
     output = (done.stdout + done.stderr).splitlines()
+    # the whole command, its Python start-up included (the refusal itself is at once:
+    # tests/test_socketcand_client.py); python-can's own client retried for 10 s
+    print(f"refused socketcand connection: exit {done.returncode} after {took:.2f} s")
     assert done.returncode == 2, output[:20]
     # python-can's own client retried for 10 s, logging each of ~150,000 attempts
     assert len(output) == 1, f"{len(output)} lines: {output[:5]}"

@@ -616,18 +616,14 @@ def _run_realtime(
             else:
                 channel = args.hw
             try:
-                bus = run.open_hardware_bus(channel)
-            except Exception as exc:  # python-can raises many kinds; one line for the operator
+                bus = run.open_hardware_bus(channel, say=lambda line: print(f"rigctl: {line}"))
+            except run.BusOpenError as exc:
                 if channel.startswith("socketcand://"):
                     hint = "check that a socketcand server listens there, and the channel"
                 elif ":" in channel:  # a python-can interface spec
                     hint = "check the interface name, its driver and the channel"
                 else:
-                    hint = (
-                        f"check that the SocketCAN interface exists and is up: ip -details"
-                        f" link show {channel}; ip link set {channel} up type can bitrate"
-                        " 1000000"
-                    )
+                    hint = socketcan_hint(channel, exc, config.bus.bitrate_bit_s)
                 print(f"rigctl: cannot open CAN bus {channel!r}: {exc}; {hint}", file=sys.stderr)
                 return EXIT_USAGE
             # (bus is read when the stack unwinds: the LoggedBus, with --can-log)
@@ -735,6 +731,27 @@ def _run_realtime(
         if can_log is not None:
             _print_can_log(can_log.path, can_log)
         return _run_exit(result)
+
+
+def socketcan_hint(channel: str, exc: BaseException, bitrate_bit_s: float) -> str:
+    """What to check when SocketCAN interface `channel` did not open: a virtual one
+    (vcanN) has no bitrate; a real one is set to the config's `[bus] bitrate_bit_s`
+    (every node on the bus runs at it) before it is brought up."""
+    import errno
+
+    cause = exc.__cause__ if exc.__cause__ is not None else exc
+    if getattr(cause, "errno", None) == errno.EAFNOSUPPORT:
+        return "this kernel has no SocketCAN (sudo modprobe can_raw; vcan for a virtual bus)"
+    if channel.startswith("vcan"):
+        return (
+            f"check that the virtual interface exists and is up: sudo modprobe vcan;"
+            f" sudo ip link add dev {channel} type vcan; sudo ip link set up {channel}"
+        )
+    return (
+        f"check that the interface exists and is up: ip -details link show {channel};"
+        f" sudo ip link set {channel} type can bitrate {bitrate_bit_s:.0f};"
+        f" sudo ip link set up {channel}"
+    )
 
 
 def _stop_simulator(sim: Any, stop: Any) -> None:

@@ -131,37 +131,27 @@ def bench_lockstep_speed(config: RigConfig, seconds: float) -> dict[str, float]:
 def bench_timing(config: RigConfig, seconds: float) -> dict[str, Any]:
     """The full loop against the real-time simulator process, and an empty loop with the
     same scheduler setup, both for `seconds`."""
-    import re
-    import signal
-    import subprocess
     import sys
     import threading
 
     from controller.realtime import empty_cycle, measure_loop
-    from rig.cli.run import demo_program, open_hardware_bus, run_realtime
+    from rig.cli.run import SimulatorProcess, demo_program, open_hardware_bus, run_realtime
 
     empty = measure_loop(
         empty_cycle, config.controller.rate_hz, seconds, config.controller.realtime
     )
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "rig.cli", "sim", "--listen", "127.0.0.1:0"],
-        stdout=subprocess.PIPE,
-        text=True,
-    )
+    sim = SimulatorProcess([sys.executable, "-m", "rig.cli", "sim", "--listen", "127.0.0.1:0"])
     try:
-        line = proc.stdout.readline() if proc.stdout else ""
-        match = re.search(r":(\d+) ", line)
-        if match is None:
-            raise RuntimeError(f"simulator did not start: {line!r}")
-        bus = open_hardware_bus(f"socketcand://127.0.0.1:{match.group(1)}/can0")
+        # what it says while it starts (compiling, the first time) is said here too
+        port = sim.start(on_line=print)
+        bus = open_hardware_bus(f"socketcand://127.0.0.1:{port}/can0")
         program = demo_program() * max(1, math.ceil(seconds / 7.0))
         try:
             result, full, report = run_realtime(config, bus, program, seconds, threading.Event())
         finally:
             bus.shutdown()
     finally:
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(timeout=10)
+        sim.stop(10.0)
     return {"empty": empty, "full": full, "report": report.summary, "faults": result.faults}
 
 
