@@ -1,5 +1,5 @@
 """`rigctl can-info` (rig/cli/can_info.py): the bus's contract as the DBC, the
-configuration and the safety layer have it."""
+configuration and the safety layer have it, and the README's tables as it prints them."""
 
 from __future__ import annotations
 
@@ -101,6 +101,13 @@ def test_signals_leave_out_only_the_e2e_fields_and_merge_equal_ones():
     assert spool.messages == ("VALVE_CMD_1", "VALVE_CMD_2") and spool.accepted == "[-1, 1]"
     (temperature,) = [r for r in rows if r.name == "oil_temperature"]
     assert (temperature.where, temperature.scale) == ("byte 6", "1 degC, offset -40")
+
+
+def test_the_readme_shows_the_tables_as_printed(capsys: pytest.CaptureFixture[str]):
+    assert _rigctl() == can_info.EXIT_OK
+    printed = capsys.readouterr().out
+    assert printed.strip() == can_info.markdown(CONFIG)
+    assert printed.strip() in (ROOT / "README.md").read_text()
 
 
 def test_an_invalid_config_is_one_line_and_exit_1(

@@ -164,3 +164,41 @@ def test_the_repository_carries_its_own_design_and_points_nowhere_outside():
         cwd=ROOT, capture_output=True, text=True, check=False,
     )  # fmt: skip
     assert found.stdout == "", found.stdout
+
+
+# --- the README for a newcomer --------------------------------------------------------
+
+
+def _github_anchor(heading: str) -> str:
+    """The anchor GitHub gives a heading: lower case, punctuation dropped (letters,
+    digits, `_`, `-` and spaces kept), each space a hyphen."""
+    import re
+
+    return re.sub(r"[^\w\- ]", "", heading.strip().lower()).replace(" ", "-")
+
+
+def test_readme_contents_link_every_section_in_order():
+    """The contents near the top link each `##` section by its GitHub anchor, in the
+    order of the sections, and nothing else."""
+    import re
+
+    text = _readme()
+    sections = [line[3:] for line in text.splitlines() if line.startswith("## ")]
+    contents = text.split("**Contents**", 1)[1].split("\n## ", 1)[0]
+    linked = re.findall(r"\]\(#([^)]+)\)", contents)
+    assert linked == [_github_anchor(s) for s in sections]
+    assert text.index("**Contents**") < text.index("\n## ")  # before the first section
+    assert _github_anchor("Bus logs and replay: `--can-log`, `rigctl replay`") == (
+        "bus-logs-and-replay---can-log-rigctl-replay"
+    )
+
+
+def test_readme_bus_budget_is_the_one_rig_busload_prints():
+    import subprocess
+    import sys
+
+    printed = subprocess.run(
+        [sys.executable, "-m", "rig.busload"], cwd=ROOT, capture_output=True, text=True, check=True
+    ).stdout
+    classic = printed.split("\n\n", 1)[0].strip()
+    assert classic in _readme()
