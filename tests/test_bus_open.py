@@ -7,8 +7,8 @@ operator's terminal raw; what matters comes once, in the project's words.
 - an interface that opens after logging a note (python-can's pcan: "uptime library not
   available ...") says the note once, prefixed `python-can:`, however often it was logged;
 - nothing of it is printed by python-can's logger itself (the root logger sees nothing);
-- the hint after a SocketCAN failure fits the interface: no bitrate for vcan, the
-  config's bitrate for a real one, the kernel module when SocketCAN is missing.
+- the hint after a SocketCAN failure names the kernel module when the kernel has no
+  SocketCAN (the rest of the hint: tests/test_can_info.py).
 
 The interfaces here are stand-ins registered in python-can's BACKENDS table: the
 mechanism is python-can's own (an interface name in a config string).
@@ -23,7 +23,7 @@ from typing import Any
 import can
 import pytest
 
-from rig.cli import socketcan_hint
+from rig.cli.can_info import open_hint
 from rig.cli.run import BusOpenError, open_hardware_bus
 
 LOG = logging.getLogger("can.standin")
@@ -125,13 +125,9 @@ def _failure(code: int) -> BusOpenError:
     return error
 
 
-def test_the_socketcan_hint_fits_the_interface():
-    real = socketcan_hint("can0", _failure(errno.ENODEV), 1.0e6)
-    assert "sudo ip link set can0 type can bitrate 1000000" in real
-    assert "sudo ip link set up can0" in real
-    assert "bitrate 500000" in socketcan_hint("can1", _failure(errno.ENODEV), 5.0e5)
-    virtual = socketcan_hint("vcan0", _failure(errno.ENODEV), 1.0e6)
-    assert "type vcan" in virtual and "bitrate" not in virtual
-    assert "modprobe vcan" in virtual
-    missing = socketcan_hint("can0", _failure(errno.EAFNOSUPPORT), 1.0e6)
+def test_a_kernel_without_socketcan_is_named_in_the_hint():
+    """python-can's socketcan bus fails with EAFNOSUPPORT (errno 97) where the kernel has
+    no CAN at all: no interface set-up can help then, and the hint says so."""
+    missing = open_hint("can0", 1.0e6, _failure(errno.EAFNOSUPPORT))
     assert "no SocketCAN" in missing and "modprobe can_raw" in missing
+    assert "bitrate" in open_hint("can0", 1.0e6, _failure(errno.ENODEV))

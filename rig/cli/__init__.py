@@ -618,12 +618,9 @@ def _run_realtime(
             try:
                 bus = run.open_hardware_bus(channel, say=lambda line: print(f"rigctl: {line}"))
             except run.BusOpenError as exc:
-                if channel.startswith("socketcand://"):
-                    hint = "check that a socketcand server listens there, and the channel"
-                elif ":" in channel:  # a python-can interface spec
-                    hint = "check the interface name, its driver and the channel"
-                else:
-                    hint = socketcan_hint(channel, exc, config.bus.bitrate_bit_s)
+                from rig.cli.can_info import open_hint
+
+                hint = open_hint(channel, config.bus.bitrate_bit_s, exc)
                 print(f"rigctl: cannot open CAN bus {channel!r}: {exc}; {hint}", file=sys.stderr)
                 return EXIT_USAGE
             # (bus is read when the stack unwinds: the LoggedBus, with --can-log)
@@ -731,27 +728,6 @@ def _run_realtime(
         if can_log is not None:
             _print_can_log(can_log.path, can_log)
         return _run_exit(result)
-
-
-def socketcan_hint(channel: str, exc: BaseException, bitrate_bit_s: float) -> str:
-    """What to check when SocketCAN interface `channel` did not open: a virtual one
-    (vcanN) has no bitrate; a real one is set to the config's `[bus] bitrate_bit_s`
-    (every node on the bus runs at it) before it is brought up."""
-    import errno
-
-    cause = exc.__cause__ if exc.__cause__ is not None else exc
-    if getattr(cause, "errno", None) == errno.EAFNOSUPPORT:
-        return "this kernel has no SocketCAN (sudo modprobe can_raw; vcan for a virtual bus)"
-    if channel.startswith("vcan"):
-        return (
-            f"check that the virtual interface exists and is up: sudo modprobe vcan;"
-            f" sudo ip link add dev {channel} type vcan; sudo ip link set up {channel}"
-        )
-    return (
-        f"check that the interface exists and is up: ip -details link show {channel};"
-        f" sudo ip link set {channel} type can bitrate {bitrate_bit_s:.0f};"
-        f" sudo ip link set up {channel}"
-    )
 
 
 def _stop_simulator(sim: Any, stop: Any) -> None:
@@ -940,7 +916,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--parent-fd", type=int, default=None, help=argparse.SUPPRESS)
     sim.set_defaults(handler=cmd_sim)
 
-    from rig.cli import client, monitor, plot, record, replay
+    from rig.cli import can_info, client, monitor, plot, record, replay
+
+    can_info.register(sub)
 
     client.register(sub)
     monitor.register(sub)

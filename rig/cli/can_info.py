@@ -276,15 +276,24 @@ def markdown(config: RigConfig) -> str:
     return "\n".join(lines)
 
 
-def open_hint(channel: str, bitrate_bit_s: float) -> str:
+def open_hint(channel: str, bitrate_bit_s: float, error: BaseException | None = None) -> str:
     """What to check when `rigctl run --hw CHANNEL` cannot open its bus: the second half
     of its one-line error. A SocketCAN interface named vcan* is a virtual one, which is
     created and has no bit rate (`ip link set vcan0 type can bitrate ...` fails on it);
-    a real one is given the bus's bit rate ([bus] bitrate_bit_s) and brought up."""
+    a real one is given the bus's bit rate ([bus] bitrate_bit_s) and brought up. An
+    `error` (or its cause) with errno EAFNOSUPPORT: the kernel has no SocketCAN at all."""
+    import errno
+
     if channel.startswith("socketcand://"):
         return "check that a socketcand server listens there, and the channel"
     if ":" in channel:  # a python-can interface spec
         return "check the interface name, its driver and the channel"
+    causes = [error, getattr(error, "__cause__", None)]
+    if any(getattr(c, "errno", None) == errno.EAFNOSUPPORT for c in causes):
+        return (
+            "this kernel has no SocketCAN (modprobe can_raw; for a virtual bus, vcan:"
+            " see the README's Hardware bring-up)"
+        )
     if channel.startswith("vcan"):
         return (
             f"check that the virtual interface exists and is up: ip -details link show"
