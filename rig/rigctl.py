@@ -5,11 +5,14 @@ busy host, before any command has installed its own signal handlers (`rigctl run
 nulls first, then close). A Ctrl-C in that window used to end in a KeyboardInterrupt
 traceback; here it ends the command at once and quietly, with the status the command
 gives a Ctrl-C: 0 for `run` and `sim` (Ctrl-C is how they are stopped), 130 for the
-others (interrupted before they did anything, so not done).
+others (interrupted before they did anything, so not done). And a reader that goes
+away (`rigctl can-info | head`) ends any command quietly, with exit 0, as a filter.
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
 import sys
 from collections.abc import Sequence
 
@@ -22,7 +25,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         from rig.cli import main as run_command
 
-        return run_command(arguments)
+        status = run_command(arguments)
+        sys.stdout.flush()  # here, where a reader gone away is caught below
+        return status
+    except BrokenPipeError:
+        # the reader went away (`rigctl can-info | head`): end quietly, as a filter does;
+        # stdout is pointed at /dev/null so that the interpreter's last flush of it does
+        # not complain in turn
+        with contextlib.suppress(OSError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except KeyboardInterrupt:
         command = next((a for a in arguments if not a.startswith("-")), "")
         done = command in STOPPED_BY_CTRL_C

@@ -87,3 +87,21 @@ def test_a_closed_pipe_ends_a_client_quietly():
     assert done.stdout == "status line\n"
     assert done.stderr == ""
     assert done.returncode == 0
+
+
+def test_a_closed_pipe_ends_any_command_quietly():
+    """`rigctl can-info | head -1` through the installed script (entry point rig.rigctl):
+    exit 0 and nothing on stderr (it was a BrokenPipeError traceback)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    rigctl = Path(sys.executable).parent / "rigctl"
+    assert rigctl.exists(), f"{rigctl}: the test runs in the venv rigctl is installed in"
+    done = subprocess.run(
+        ["bash", "-o", "pipefail", "-c", f"{rigctl} can-info | head -1"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert done.stdout.startswith("| node |"), done.stdout
+    assert done.stderr == "", done.stderr
+    assert done.returncode == 0
