@@ -38,9 +38,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from rig import shipped
+
 Vec3 = tuple[float, float, float]
 
-DEFAULT_CONFIG_PATH = Path(__file__).resolve().parent.parent / "config" / "rig.toml"
+DEFAULT_CONFIG_PATH: Path = shipped.CONFIG
+"""What a command reads without --config: the clone's config/rig.toml, or the installed copy."""
 
 
 class IssueKind(enum.Enum):

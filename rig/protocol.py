@@ -53,7 +53,9 @@ import can
 import cantools
 import crccheck
 
-DBC_PATH = Path(__file__).resolve().parent.parent / "config" / "rig.dbc"
+from rig import shipped
+
+DBC_PATH: Path = shipped.DBC
 
 COUNTER_MODULUS = 16
 """Alive counters of the protected frames are 4 bits: 0..15, wrapping."""

@@ -9,7 +9,7 @@ import subprocess
 import sys
 from importlib.metadata import version
 
-from rig.config import DEFAULT_CONFIG_PATH
+from rig.shipped import SCENARIOS
 
 RIGCTL = [sys.executable, "-m", "rig.cli"]
 
@@ -57,7 +57,7 @@ def test_lockstep_output_to_a_file_is_a_line_per_status_and_the_summary_whole(tm
 def test_a_run_that_ends_in_a_fault_exits_1_and_says_so_last():
     """config/scenarios/pressure_faults.toml: PRESSURE_TIMEOUT at 2.016 s latches; the
     run goes on to its end in FAULT."""
-    scenario = DEFAULT_CONFIG_PATH.parent / "scenarios" / "pressure_faults.toml"
+    scenario = SCENARIOS / "pressure_faults.toml"
     done = rigctl("run", "--sim", "--lockstep", "--duration", "2.5", "--scenario", str(scenario))
     assert done.returncode == 1, done.stdout[-2000:] + done.stderr[-2000:]
     last = done.stdout.strip().splitlines()[-1]

@@ -21,9 +21,8 @@ from plant_sim.scenario import load_scenario, parse_scenario
 from plant_sim.simulator import Simulator
 from rig.cli.bench_control import cone_errors, step_errors
 from rig.cli.run import run_lockstep
-from rig.config import DEFAULT_CONFIG_PATH, ControlLaw
-
-SCENARIOS = DEFAULT_CONFIG_PATH.parent / "scenarios"
+from rig.config import ControlLaw
+from rig.shipped import SCENARIOS
 
 
 def rms(values):

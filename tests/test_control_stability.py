@@ -37,7 +37,7 @@ from rig.cli.bench_robustness import (
     run_cells,
 )
 from rig.cli.run import Lockstep, run_lockstep
-from rig.config import DEFAULT_CONFIG_PATH
+from rig.shipped import SCENARIOS
 
 HOLD = Target(math.radians(3.0), math.radians(-2.0), 5.0)
 DURATION_S = 1.5  # armed at ~0.1 s, at rest at the target by ~0.3 s, disturbed at 0.5 s
@@ -133,9 +133,7 @@ def test_lost_chamber_pressures_end_in_a_stop_without_them(config):
     """config/scenarios/pressure_faults.toml: valve 1's pressures report ERROR from 2 s:
     after [safety] pressure_timeout_s PRESSURE_TIMEOUT stops the rig with the law running
     without pressure feedback, and nothing else faults."""
-    scenario = load_scenario(
-        DEFAULT_CONFIG_PATH.parent / "scenarios" / "pressure_faults.toml", config.plant.mismatch
-    )
+    scenario = load_scenario(SCENARIOS / "pressure_faults.toml", config.plant.mismatch)
     result = run_lockstep(config, [HOLD], 3.0, scenario)
     assert len(result.faults) == 1 and result.faults[0].startswith("PRESSURE_TIMEOUT: ")
     assert result.final_mode == "fault"

@@ -47,12 +47,12 @@ from plant_sim.scenario import Scenario, load_scenario, parse_scenario
 from rig import protocol
 from rig.cli.bench_robustness import previous_law
 from rig.cli.run import Lockstep
-from rig.config import DEFAULT_CONFIG_PATH, RigConfig
+from rig.config import RigConfig
 from rig.kinematics import actuator_lengths
 from rig.model import RigModel
 from rig.protocol import HpuState, HpuStatus, ValveCommand, ValveMode, ValveState
+from rig.shipped import SCENARIOS
 
-SCENARIOS = DEFAULT_CONFIG_PATH.parent / "scenarios"
 PERIOD_S = 1e-3
 ARM_AT_S = 0.1  # arm_healthy_cycles = 100 cycles after start
 FAULT_AT_S = 0.3  # the faults written here: the target is held, the cone swept by then

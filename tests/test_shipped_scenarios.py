@@ -2,15 +2,12 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from plant_sim.scenario import load_scenario
-from rig import protocol
+from rig.shipped import SCENARIOS
 
 
 def test_every_shipped_scenario_loads(config):
-    folder = Path(protocol.DBC_PATH).parent / "scenarios"
-    files = sorted(folder.glob("*.toml"))
+    files = sorted(SCENARIOS.glob("*.toml"))
     assert len(files) >= 5
     kinds = set()
     for path in files:

@@ -17,6 +17,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from rig import shipped
 from rig.config import DEFAULT_CONFIG_PATH, ConfigError, RigConfig, load_config
 
 if TYPE_CHECKING:
@@ -804,7 +805,7 @@ def build_parser() -> argparse.ArgumentParser:
     tracking.add_argument(
         "--scenario",
         type=Path,
-        default=DEFAULT_CONFIG_PATH.parent / "scenarios" / "mismatch.toml",
+        default=shipped.SCENARIOS / "mismatch.toml",
         help="plant mismatch (default: +10%% load mass, +20%% friction, -10%% bulk modulus)",
     )
     tracking.set_defaults(handler=cmd_bench_tracking)

@@ -125,7 +125,8 @@ def replay(
     from controller.service import Controller
     from controller.trajectory import CheckedProgram, ConeSweep, Target
     from rig import canlog, telemetry
-    from rig.config import load_config
+    from rig.config import DEFAULT_CONFIG_PATH, load_config
+    from rig.shipped import shown
 
     log = canlog.read_can_log(log_path)
     journal_file = Path(journal) if journal is not None else canlog.journal_path(log_path)
@@ -142,7 +143,8 @@ def replay(
                 result.notes.append(note)
         else:
             config = load_config()
-            result.notes.append("no journal: the default configuration (config/rig.toml)")
+            default = shown(DEFAULT_CONFIG_PATH)
+            result.notes.append(f"no journal: the default configuration ({default})")
     if not events:
         result.notes.append(
             "no journal: no operator commands, and the cycles' deadlines come from the"
@@ -360,10 +362,11 @@ def journal_config(mapping: Any, source: str) -> tuple[Any, str | None]:
         config_to_mapping,
         load_config,
     )
+    from rig.shipped import shown
 
     if not isinstance(mapping, Mapping):
         return config_from_mapping(mapping, source), None  # it says what is wrong
-    shipped_name = f"{DEFAULT_CONFIG_PATH.parent.name}/{DEFAULT_CONFIG_PATH.name}"
+    shipped_name = shown(DEFAULT_CONFIG_PATH)
     try:
         shipped = config_to_mapping(load_config())
     except ConfigError:
