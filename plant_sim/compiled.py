@@ -115,9 +115,10 @@ def _dependency_key(source: str, filenames: set[str]) -> str:
     import numba
 
     digest = hashlib.sha256(source.encode())
-    for filename in sorted(filenames):
-        digest.update(filename.encode())
-        digest.update(Path(filename).read_bytes())
+    # the files' contents, not their paths: the same code installed elsewhere (a wheel
+    # beside a clone) is the same compiled code
+    for content in sorted(hashlib.sha256(Path(f).read_bytes()).hexdigest() for f in filenames):
+        digest.update(content.encode())
     for version in (numba.__version__, np.__version__, sys.version, platform.machine()):
         digest.update(version.encode())
     return digest.hexdigest()[:20]

@@ -99,6 +99,13 @@ def test_a_changed_source_file_is_a_new_directory(tmp_path):
     callee.write_text("def f(x):\n    return 3.0 * x\n")
     assert _dependency_key("generated source", {str(callee)}) != before
     assert _dependency_key("other generated source", {str(callee)}) != before
+    # the same contents elsewhere (an installed copy) are the same code
+    elsewhere = tmp_path / "site-packages" / "hydraulics.py"
+    elsewhere.parent.mkdir()
+    elsewhere.write_text(callee.read_text())
+    assert _dependency_key("generated source", {str(elsewhere)}) == _dependency_key(
+        "generated source", {str(callee)}
+    )
 
 
 def test_the_cache_directory_follows_the_environment(monkeypatch, tmp_path):
