@@ -10,23 +10,30 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import math
 import sys
+import textwrap
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from rig import shipped
+from rig.cli.usage import (
+    COUNT,
+    EXIT_FAILURE,
+    EXIT_OK,
+    EXIT_USAGE,
+    SECONDS,
+    WIDTH,
+    ExitStatus,
+    Number,
+    add_command,
+)
 from rig.config import DEFAULT_CONFIG_PATH, ConfigError, RigConfig, load_config
 
 if TYPE_CHECKING:
     from rig.cli.run import StopFlag
     from rig.console import LineWriter
-
-EXIT_OK = 0
-EXIT_FAILURE = 1
-EXIT_USAGE = 2
 
 
 def _load_or_report(path: Path) -> RigConfig | None:
@@ -201,9 +208,6 @@ def cmd_bench_tracking(args: argparse.Namespace, config: RigConfig) -> int:
 def cmd_bench_robustness(args: argparse.Namespace, config: RigConfig) -> int:
     from rig.cli.bench_robustness import print_robustness, robustness
 
-    if args.interior < 0 or args.jobs < 1 or args.turns < 2:
-        print("rigctl: --interior >= 0, --jobs >= 1 and --turns >= 2 are needed", file=sys.stderr)
-        return EXIT_USAGE
     figures = robustness(
         config, args.interior, args.seed, args.jobs, args.turns, not args.no_baseline
     )
@@ -773,77 +777,431 @@ def _print_can_log(path: Any, writer: Any = None) -> None:
         )
 
 
+# --- the command line ----------------------------------------------------------------
+
+CONFIG_HELP = "the rig's configuration (TOML)"
+
+CHECK_CONFIG_EXITS = ExitStatus(
+    (
+        (EXIT_OK, "the configuration is valid and this machine gives it what it needs"),
+        (
+            EXIT_FAILURE,
+            "it is not: every error printed with its key, its value and what was expected",
+        ),
+        (EXIT_USAGE, "bad usage"),
+    )
+)
+PAPER_EXITS = ExitStatus(
+    (
+        (EXIT_OK, "the tables, the summary and the figures were written into --out"),
+        (EXIT_FAILURE, "the configuration is invalid"),
+        (EXIT_USAGE, "bad usage"),
+    )
+)
+BENCH_EXITS = ExitStatus(
+    (
+        (EXIT_OK, "the figures were printed"),
+        (EXIT_FAILURE, "the configuration is invalid"),
+        (EXIT_USAGE, "bad usage: a bad option or value"),
+    )
+)
+BENCH_TRACKING_EXITS = ExitStatus(
+    (
+        BENCH_EXITS.codes[0],
+        (EXIT_FAILURE, "the configuration or the scenario is invalid"),
+        BENCH_EXITS.codes[2],
+    )
+)
+BENCH_SERVICE_EXITS = ExitStatus(
+    (
+        (EXIT_OK, "every run completed and the figures were printed"),
+        (EXIT_FAILURE, "the configuration is invalid, or a run failed (said beside its figures)"),
+        (EXIT_USAGE, "bad usage: a bad option or value"),
+    )
+)
+BENCH_GROUP_EXITS = ExitStatus(
+    (
+        BENCH_EXITS.codes[0],
+        (
+            EXIT_FAILURE,
+            "the configuration (tracking: or the scenario) is invalid; service: or a run failed",
+        ),
+        (EXIT_USAGE, "bad usage: no benchmark named, a bad option or value"),
+    )
+)
+RUN_EXITS = ExitStatus(
+    (
+        (
+            EXIT_OK,
+            "the run ended cleanly: its --duration reached, or Ctrl-C or SIGTERM (at any"
+            " moment, the start-up included)",
+        ),
+        (
+            EXIT_FAILURE,
+            "the run ended with a latched fault or e-stop (the summary's last line says"
+            " so); or it could not run: an invalid configuration or scenario, what this"
+            " machine lacks for it (see rigctl check-config), a simulator that did not"
+            " start, an unexpected error (said); or a second Ctrl-C or SIGTERM (exit at"
+            " once)",
+        ),
+        (
+            EXIT_USAGE,
+            "bad usage, nothing run: a bad option or value, options that do not go"
+            " together (--lockstep, --scenario and --program go with --sim), a"
+            " --program file that cannot be used, a CAN bus that cannot be opened, Zenoh"
+            " endpoints that cannot be used or are taken, a --can-log FILE that cannot be"
+            " written",
+        ),
+    )
+)
+SIM_EXITS = ExitStatus(
+    (
+        (EXIT_OK, "stopped: its --duration reached, or SIGTERM or Ctrl-C (also in its start)"),
+        (EXIT_FAILURE, "the configuration or the scenario is invalid"),
+        (EXIT_USAGE, "bad usage: a bad option or value, or HOST:PORT cannot be listened on"),
+    )
+)
+RIGCTL_EXITS = ExitStatus(
+    (
+        (EXIT_OK, "--help or --version; for a command, what its --help says"),
+        (
+            EXIT_FAILURE,
+            "a command failed, as its --help says (an unexpected error, with a traceback,"
+            " is 1 too)",
+        ),
+        (EXIT_USAGE, "bad usage, for every command: a bad option or value, nothing done"),
+    )
+)
+
+COMMAND_GROUPS = (
+    ("run the rig", ("run", "sim")),
+    ("command a running controller", ("arm", "disarm", "estop", "reset", "target", "program")),
+    ("watch it", ("status", "monitor", "record")),
+    ("offline", ("plot", "replay", "check-config", "paper", "bench")),
+)
+"""The commands as `rigctl --help` introduces them (each named once: a test holds this
+to the parser's commands)."""
+
+
+def _description() -> str:
+    from rig.cli.client import DEFAULT_CONNECT
+
+    groups = "; ".join(f"{what}: {', '.join(names)}" for what, names in COMMAND_GROUPS)
+    return textwrap.fill(
+        "Controller, simulator and tools of the TVC test rig. `rigctl run --sim` runs the"
+        " controller against the plant simulator, serving telemetry and commands on"
+        f" Zenoh (by default {DEFAULT_CONNECT}), where the client commands find it."
+        f" Commands by task: {groups}. `rigctl COMMAND --help` says what each does, what"
+        " it needs, its options and its exit statuses.",
+        WIDTH,
+        break_on_hyphens=False,
+    )
+
+
+def _add_config(parser: argparse.ArgumentParser, what: str = CONFIG_HELP) -> None:
+    parser.add_argument(
+        "--config",
+        type=Path,
+        default=DEFAULT_CONFIG_PATH,
+        metavar="FILE",
+        help=f"{what} (default: %(default)s)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="rigctl", description="Controller, simulator and tools of the TVC test rig."
+        prog="rigctl",
+        description=_description(),
+        epilog=RIGCTL_EXITS.epilog(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"rigctl {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_offline(sub)
+    _add_bench(sub)
+    _add_run(sub)
+    _add_sim(sub)
 
-    check = sub.add_parser("check-config", help="validate a rig configuration file")
-    check.add_argument("file", nargs="?", type=Path, default=DEFAULT_CONFIG_PATH)
+    from rig.cli import can_info, client, monitor, plot, record, replay
+
+    can_info.register(sub)
+    client.register(sub)
+    monitor.register(sub)
+    record.register(sub)
+    plot.register(sub)
+    replay.register(sub)
+    return parser
+
+
+def _add_offline(sub: argparse._SubParsersAction) -> None:
+    check = add_command(
+        sub,
+        "check-config",
+        help="validate a rig configuration file",
+        description=(
+            "Validate a rig configuration file (TOML): every key, its type and range,"
+            " and the checks across keys; and what it needs of this machine (the Zenoh"
+            " credentials and TLS files it names, the memory the flight recorder"
+            " preallocates). Prints the actuator lengths at the centre and notes on legal"
+            " but surprising values, or every error with its key, value and what was"
+            " expected. Needs nothing else: no controller, no bus."
+        ),
+        exits=CHECK_CONFIG_EXITS,
+    )
+    check.add_argument(
+        "file",
+        nargs="?",
+        type=Path,
+        default=DEFAULT_CONFIG_PATH,
+        metavar="FILE",
+        help="the configuration to check (default: %(default)s)",
+    )
     check.set_defaults(handler=cmd_check_config)
 
-    paper = sub.add_parser("paper", help="reproduce the seed paper's two simulations")
-    paper.add_argument("--out", type=Path, required=True, help="output folder")
-    paper.add_argument("--config", type=Path, default=DEFAULT_CONFIG_PATH)
+    paper = add_command(
+        sub,
+        "paper",
+        help="reproduce the seed paper's two simulations",
+        description=(
+            "Reproduce the seed paper's two simulations with the configured model: the"
+            " direct dynamics under constant actuator forces, up to the first stroke limit"
+            " (sim1.csv), and the moments along a cone swept at a constant rate"
+            " (sim2.csv); with summary.json and the figures, all written into --out, and"
+            " what they show printed. Runs offline, in seconds."
+        ),
+        exits=PAPER_EXITS,
+    )
+    paper.add_argument(
+        "--out", type=Path, required=True, metavar="DIR", help="the folder to write into"
+    )
+    _add_config(paper, f"{CONFIG_HELP}: the model and the [paper] inputs")
     paper.set_defaults(handler=cmd_paper)
 
-    bench = sub.add_parser("bench", help="benchmarks that print timing figures")
+
+def _add_bench(sub: argparse._SubParsersAction) -> None:
+    bench = add_command(
+        sub,
+        "bench",
+        help="benchmarks that print timing figures",
+        description=(
+            "Benchmarks that print figures measured on this machine, each beside a"
+            " baseline measured in the same run (never asserted: machines are shared)."
+            " model, plant, tracking, robustness and lockstep run in this process"
+            " (lockstep: simulated time); timing and service run the loop in real time"
+            " against the simulator in its own process, for as long as they say."
+        ),
+        exits=BENCH_GROUP_EXITS,
+    )
     bench_sub = bench.add_subparsers(dest="bench", required=True, metavar="WHAT")
-    model = bench_sub.add_parser("model", help="cost per call of kinematics and dynamics")
-    model.add_argument("--config", type=Path, default=DEFAULT_CONFIG_PATH)
-    model.add_argument("--calls", type=int, default=1000, help="calls per batch")
-    model.add_argument("--batches", type=int, default=200)
+
+    model = add_command(
+        bench_sub,
+        "model",
+        help="cost per call of kinematics and dynamics",
+        description=(
+            "The cost per call of the model functions the controller calls every cycle"
+            " (kinematics, dynamics, workspace), in microseconds, with an empty call of"
+            " the same arity as the baseline: each figure is the mean of a batch, the"
+            " percentiles are over the batches. Runs in this process."
+        ),
+        exits=BENCH_EXITS,
+    )
+    _add_config(model)
+    model.add_argument(
+        "--calls",
+        type=COUNT,
+        default=1000,
+        metavar="N",
+        help="calls per batch (default: %(default)s)",
+    )
+    model.add_argument(
+        "--batches", type=COUNT, default=200, metavar="B", help="batches (default: %(default)s)"
+    )
     model.add_argument("--json", action="store_true", help="also print the figures as JSON")
     model.set_defaults(handler=cmd_bench_model)
-    plant = bench_sub.add_parser("plant", help="real-time factor of the plant simulator")
-    plant.add_argument("--config", type=Path, default=DEFAULT_CONFIG_PATH)
-    plant.add_argument("--seconds", type=float, default=5.0, help="simulated seconds")
+
+    plant = add_command(
+        bench_sub,
+        "plant",
+        help="real-time factor of the plant simulator",
+        description=(
+            "The plant simulator's real-time factor in lockstep, open loop (1 kHz SYNC"
+            " and controller commands): the whole plant (physics, nodes, CAN encoding),"
+            " the physics alone, and the plant behind a python-can virtual bus. Runs in"
+            " this process; the physics is compiled first, outside the timed runs."
+        ),
+        exits=BENCH_EXITS,
+    )
+    _add_config(plant)
+    plant.add_argument(
+        "--seconds",
+        type=SECONDS,
+        default=5.0,
+        metavar="S",
+        help="simulated seconds (default: %(default)s)",
+    )
     plant.set_defaults(handler=cmd_bench_plant)
-    tracking = bench_sub.add_parser("tracking", help="tracking error in lockstep, CT vs PD")
-    tracking.add_argument("--config", type=Path, default=DEFAULT_CONFIG_PATH)
+
+    tracking = add_command(
+        bench_sub,
+        "tracking",
+        help="tracking error in lockstep, CT vs PD",
+        description=(
+            "Tracking error (true angle minus reference, mrad) of the configured control"
+            " law, the law before it and PD, on a 15 deg cone at 1 Hz and on 10 deg"
+            " steps, in lockstep against a plant unlike the controller's model (--scenario),"
+            " sensor noise on. Deterministic: simulated time, seeded noise."
+        ),
+        exits=BENCH_TRACKING_EXITS,
+    )
+    _add_config(tracking)
     tracking.add_argument(
         "--scenario",
         type=Path,
         default=shipped.SCENARIOS / "mismatch.toml",
-        help="plant mismatch (default: +10%% load mass, +20%% friction, -10%% bulk modulus)",
+        metavar="FILE",
+        help="the plant's mismatch (default: %(default)s: +10%% load mass, +20%% friction,"
+        " -10%% bulk modulus)",
     )
     tracking.set_defaults(handler=cmd_bench_tracking)
-    robust = bench_sub.add_parser(
-        "robustness", help="the control law over the plant envelope, the previous law beside it"
+
+    robust = add_command(
+        bench_sub,
+        "robustness",
+        help="the control law over the plant envelope, the previous law beside it",
+        description=(
+            "The configured control law over the plant envelope (friction, bulk modulus,"
+            " load mass, valve gain and null bias, transducer delay): the nominal plant,"
+            " the envelope's corners and --interior seeded cells inside, each run in"
+            " lockstep (the demo program, a cone, a disturbed hold), with the previous"
+            " law beside it; a table per cell and a last line saying how many cells hold."
+            " Takes minutes; --jobs processes."
+        ),
+        exits=BENCH_EXITS,
     )
-    robust.add_argument("--config", type=Path, default=DEFAULT_CONFIG_PATH)
-    robust.add_argument("--interior", type=int, default=8, help="seeded cells inside (default 8)")
-    robust.add_argument("--seed", type=int, default=1, help="of the cells inside (default 1)")
-    robust.add_argument("--jobs", type=int, default=2, help="processes (default 2)")
-    robust.add_argument("--turns", type=float, default=3.0, help="cone turns (default 3)")
+    _add_config(robust)
+    robust.add_argument(
+        "--interior",
+        type=Number("a whole number", at_least=0, whole=True),
+        default=8,
+        metavar="N",
+        help="seeded cells inside the envelope (default: %(default)s)",
+    )
+    robust.add_argument(
+        "--seed", type=int, default=1, help="of the cells inside (default: %(default)s)"
+    )
+    robust.add_argument(
+        "--jobs", type=COUNT, default=2, metavar="J", help="processes (default: %(default)s)"
+    )
+    robust.add_argument(
+        "--turns",
+        type=Number("a number of turns", at_least=2.0),
+        default=3.0,
+        metavar="T",
+        help="cone turns, measured after the first (default: %(default)s)",
+    )
     robust.add_argument(
         "--no-baseline", action="store_true", help="skip the previous law (half the time)"
     )
     robust.set_defaults(handler=cmd_bench_robustness)
-    lockstep = bench_sub.add_parser("lockstep", help="real-time factor of the closed loop")
-    lockstep.add_argument("--config", type=Path, default=DEFAULT_CONFIG_PATH)
-    lockstep.add_argument("--seconds", type=float, default=5.0)
-    lockstep.set_defaults(handler=cmd_bench_lockstep)
-    timing = bench_sub.add_parser("timing", help="loop timing against the real-time simulator")
-    timing.add_argument("--config", type=Path, default=DEFAULT_CONFIG_PATH)
-    timing.add_argument("--seconds", type=float, default=30.0)
-    timing.set_defaults(handler=cmd_bench_timing)
-    service = bench_sub.add_parser(
-        "service", help="missed deadlines with no, a live and a stalled Zenoh subscriber"
+
+    lockstep = add_command(
+        bench_sub,
+        "lockstep",
+        help="real-time factor of the closed loop",
+        description=(
+            "The real-time factor of the controller and the plant together in lockstep"
+            " over a python-can virtual bus, running the demo program, beside the plant"
+            " alone and the plant behind the same bus, measured in the same run. Runs in"
+            " this process."
+        ),
+        exits=BENCH_EXITS,
     )
-    service.add_argument("--config", type=Path, default=DEFAULT_CONFIG_PATH)
-    service.add_argument("--seconds", type=float, default=10.0, help="per run (4 runs)")
+    _add_config(lockstep)
+    lockstep.add_argument(
+        "--seconds",
+        type=SECONDS,
+        default=5.0,
+        metavar="S",
+        help="simulated seconds (default: %(default)s)",
+    )
+    lockstep.set_defaults(handler=cmd_bench_lockstep)
+
+    timing = add_command(
+        bench_sub,
+        "timing",
+        help="loop timing against the real-time simulator",
+        description=(
+            "Loop timing in real time: an empty loop with the controller's scheduler"
+            " setup, then the full loop against the plant simulator (rigctl sim, started"
+            " here on loopback), each for --seconds: lateness and compute percentiles and"
+            " missed deadlines. Takes twice --seconds and the simulator's start."
+        ),
+        exits=BENCH_EXITS,
+    )
+    _add_config(timing)
+    timing.add_argument(
+        "--seconds",
+        type=SECONDS,
+        default=30.0,
+        metavar="S",
+        help="wall-clock seconds of each loop (default: %(default)s)",
+    )
+    timing.set_defaults(handler=cmd_bench_timing)
+
+    service = add_command(
+        bench_sub,
+        "service",
+        help="missed deadlines with no, a live and a stalled Zenoh subscriber",
+        description=(
+            "Does a slow Zenoh subscriber cost the loop time? Runs rigctl run --sim (real"
+            " time, its own process) for --seconds each: twice with no subscriber (the"
+            " baseline and the machine's noise), with a live subscriber to rig/<id>/state"
+            " and with a stalled one, and with --can-log once more logging the bus;"
+            " prints each run's missed deadlines and lateness, and the samples the"
+            " subscriber got. Uses loopback ports of its own."
+        ),
+        exits=BENCH_SERVICE_EXITS,
+    )
+    _add_config(service)
     service.add_argument(
-        "--stall", type=float, default=1.0, help="the stalled subscriber's sleep per sample, s"
+        "--seconds",
+        type=SECONDS,
+        default=10.0,
+        metavar="S",
+        help="of each run, 4 runs (default: %(default)s)",
+    )
+    service.add_argument(
+        "--stall",
+        type=SECONDS,
+        default=1.0,
+        metavar="S",
+        help="the stalled subscriber's sleep per sample (default: %(default)s)",
     )
     service.add_argument(
         "--can-log", action="store_true", help="one more run, logging the bus to a .blf file"
     )
     service.set_defaults(handler=cmd_bench_service)
 
-    run = sub.add_parser("run", help="run the controller (on hardware or the simulator)")
+
+def _add_run(sub: argparse._SubParsersAction) -> None:
+    run = add_command(
+        sub,
+        "run",
+        help="run the controller (on hardware or the simulator)",
+        description=(
+            "Run the controller: its 1 kHz loop on a CAN bus, its telemetry and its"
+            " command queryables on Zenoh (rig/<id>/...; --zenoh-listen), a flight record"
+            " written on every fault (--flight-dir). --sim: against the plant simulator,"
+            " started here as its own process (rigctl sim on a loopback port); it arms by"
+            " itself and runs the demo program (or --program, or holds with --no-demo)."
+            " --hw CHANNEL: on a real bus, spools at null until an operator arms (rigctl"
+            " arm). --sim --lockstep: the simulator in this process on simulated time,"
+            " deterministic, without Zenoh. A status line every 0.5 s, a summary at the"
+            " end; runs until --duration, Ctrl-C or SIGTERM."
+        ),
+        exits=RUN_EXITS,
+    )
     target = run.add_mutually_exclusive_group(required=True)
     target.add_argument(
         "--hw",
@@ -859,14 +1217,25 @@ def build_parser() -> argparse.ArgumentParser:
         help="with --sim: simulator in this process, on simulated time (deterministic)",
     )
     run.add_argument(
-        "--duration", type=_positive_seconds, default=None, help="stop after S seconds (S > 0)"
+        "--duration",
+        type=SECONDS,
+        default=None,
+        metavar="S",
+        help="stop after S seconds (default: until Ctrl-C or SIGTERM; --lockstep: 20)",
     )
-    run.add_argument("--config", type=Path, default=DEFAULT_CONFIG_PATH)
-    run.add_argument("--scenario", type=Path, default=None, help="fault scenario for --sim")
+    _add_config(run, f"{CONFIG_HELP}: model, controller, safety limits, [zenoh], [recorder]")
+    run.add_argument(
+        "--scenario",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="with --sim: the simulator's fault scenario (TOML; default: none)",
+    )
     run.add_argument(
         "--program",
         type=Path,
         default=None,
+        metavar="FILE",
         help="with --sim: run this program (JSON or TOML, as `rigctl program`) instead of the demo",
     )
     run.add_argument(
@@ -874,7 +1243,9 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="with --sim: arm and hold, waiting for commands, instead of running the demo",
     )
-    run.add_argument("--rig-id", default=None, help="Zenoh keys rig/<ID>/... (default: [zenoh])")
+    run.add_argument(
+        "--rig-id", default=None, metavar="ID", help="Zenoh keys rig/<ID>/... (default: [zenoh])"
+    )
     run.add_argument(
         "--zenoh-listen",
         action="append",
@@ -882,10 +1253,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="listen here instead of [zenoh] listen (repeatable), e.g. tcp/127.0.0.1:7448",
     )
     run.add_argument(
-        "--zenoh-connect", action="append", metavar="ENDPOINT", help="connect to this peer/router"
+        "--zenoh-connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="connect to this peer or router instead of [zenoh] connect (repeatable)",
     )
     run.add_argument(
-        "--flight-dir", default=None, help="where flight records go (default: [recorder])"
+        "--flight-dir",
+        default=None,
+        metavar="DIR",
+        help="where flight records go (default: [recorder] directory)",
     )
     run.add_argument(
         "--can-log",
@@ -897,8 +1274,21 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.set_defaults(handler=cmd_run)
 
-    sim = sub.add_parser(
-        "sim", help="the plant simulator alone, serving the socketcand protocol in real time"
+
+def _add_sim(sub: argparse._SubParsersAction) -> None:
+    sim = add_command(
+        sub,
+        "sim",
+        help="the plant simulator alone, serving the socketcand protocol in real time",
+        description=(
+            "The plant simulator alone, in real time: the rig's two actuators, their"
+            " transducers, valve and HPU nodes on a CAN bus served by the socketcand"
+            " protocol on --listen (any channel name), for a controller to connect to"
+            " (rigctl run --hw socketcand://HOST:PORT/can0). Prints a line when it"
+            " listens (with the port, when 0 picked one) and one when it stops; runs"
+            " until --duration, SIGTERM or Ctrl-C. rigctl run --sim starts it by itself."
+        ),
+        exits=SIM_EXITS,
     )
     sim.add_argument(
         "--listen",
@@ -907,37 +1297,25 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="HOST:PORT",
         help="loopback address to serve on (port 0 picks a free port)",
     )
-    sim.add_argument("--config", type=Path, default=DEFAULT_CONFIG_PATH)
-    sim.add_argument("--scenario", type=Path, default=None, help="fault scenario (TOML)")
+    _add_config(sim, f"{CONFIG_HELP}: the plant and its nodes")
     sim.add_argument(
-        "--duration", type=_positive_seconds, default=None, help="stop after S seconds (S > 0)"
+        "--scenario",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="fault scenario (TOML; default: none)",
+    )
+    sim.add_argument(
+        "--duration",
+        type=SECONDS,
+        default=None,
+        metavar="S",
+        help="stop after S seconds (default: until SIGTERM or Ctrl-C)",
     )
     # rigctl run --sim's lifeline (rig.cli.run.SimulatorProcess): the read end of a pipe
     # whose EOF means the run is gone
     sim.add_argument("--parent-fd", type=int, default=None, help=argparse.SUPPRESS)
     sim.set_defaults(handler=cmd_sim)
-
-    from rig.cli import can_info, client, monitor, plot, record, replay
-
-    can_info.register(sub)
-
-    client.register(sub)
-    monitor.register(sub)
-    record.register(sub)
-    plot.register(sub)
-    replay.register(sub)
-    return parser
-
-
-def _positive_seconds(text: str) -> float:
-    """An argparse type: a finite number of seconds above zero, else a one-line error."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
-    if not (math.isfinite(value) and value > 0.0):
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a number of seconds above 0")
-    return value
 
 
 def _version() -> str:
