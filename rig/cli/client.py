@@ -19,18 +19,7 @@ on the subscription to `rig/<id>/status`, which comes on change and at 1 Hz
 liveliness token `rig/<id>/alive`. `--json` prints the raw JSON instead of the human
 lines.
 
-Exit status (every subcommand's help repeats it):
-
-    0  EXIT_OK             the controller replied ok (status: a status arrived)
-    1  EXIT_REFUSED        the controller refused (an error reply), or its reply was
-                           not a valid JSON reply
-    2  EXIT_USAGE          nothing was sent: a bad option, target, program file or
-                           endpoint
-    3  EXIT_NO_CONTROLLER  no controller answered within --timeout: nothing to connect
-                           to, wrong user/password, no controller with this rig id,
-                           a user the access control does not let command, or a
-                           controller that never replied
-    130                    interrupted (Ctrl-C) before a reply (`status --watch`: 0)
+Exit status: `EXIT_STATUS` below, which every subcommand's --help prints.
 
 A command is validated here before anything is sent, with the same parsers the
 controller uses (`rig.telemetry.parse_target` / `parse_program`), so a mistyped target
@@ -52,7 +41,6 @@ import math
 import os
 import queue
 import sys
-import textwrap
 import time
 import tomllib
 from collections.abc import Callable, Iterator
@@ -60,13 +48,19 @@ from pathlib import Path
 from typing import Any
 
 from rig import telemetry
+from rig.cli.usage import (
+    EXIT_FAILURE,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_USAGE,
+    SECONDS,
+    ExitStatus,
+    add_command,
+)
 from rig.config import TLS_PROTOCOLS, endpoint_protocol
 
-EXIT_OK = 0
-EXIT_REFUSED = 1
-EXIT_USAGE = 2
+EXIT_REFUSED = EXIT_FAILURE  # the controller said no, or its reply could not be read
 EXIT_NO_CONTROLLER = 3
-EXIT_INTERRUPTED = 130
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 COMMAND_TIMEOUT_S = 2.0
@@ -78,7 +72,7 @@ STATUS_TIMEOUT_S = 3.0  # status comes at 1 Hz: room for one period plus connect
 USER_ENV = "RIG_ZENOH_USER"
 PASSWORD_ENV = "RIG_ZENOH_PASSWORD"
 TLS_ROOT_CA_ENV = "RIG_ZENOH_TLS_ROOT_CA"
-EXIT_CONFIG = 1  # an invalid or missing --config, as every rigctl command says it
+EXIT_CONFIG = EXIT_FAILURE  # an invalid or missing --config, as for every rigctl command
 RIG_ID_ENV = "RIG_ID"
 CONNECT_ENV = "RIG_ZENOH_CONNECT"
 OLDER_CONTROLLER_GRACE_S = 0.2
@@ -88,19 +82,45 @@ for an older one without a status queryable."""
 
 _POLL_S = 0.01
 
-EPILOG = """\
-exit status:
-  0  ok (status: a status arrived)
-  1  the controller refused (error reply), or its reply was not valid JSON
-  2  nothing sent: bad option, target, program file or endpoint
-  3  no controller answered within --timeout (not running, wrong --zenoh-connect,
-     --rig-id, user/password or --tls-root-ca, a user that may not command, or no
-     reply)
-  130  interrupted (Ctrl-C) before a reply (status --watch: 0)
+EXIT_STATUS = ExitStatus(
+    (
+        (
+            EXIT_OK,
+            "the controller replied ok (status: a status arrived; status --watch: also"
+            " Ctrl-C); also when the reader of the output went away (a closed pipe)",
+        ),
+        (
+            EXIT_REFUSED,
+            "the controller refused (an error reply, its reason on stderr), or its reply"
+            " was not valid JSON; or --config is invalid, or the output could not be"
+            " written",
+        ),
+        (
+            EXIT_USAGE,
+            "nothing sent: a bad option, target, program file, endpoint or rig id, or a"
+            " user without a password",
+        ),
+        (
+            EXIT_NO_CONTROLLER,
+            "no controller answered within --timeout (not running, wrong --zenoh-connect,"
+            " --rig-id, user/password or --tls-root-ca, a user that may not command, or no"
+            " reply)",
+        ),
+        (EXIT_INTERRUPTED, "interrupted (Ctrl-C) before a reply"),
+    )
+)
+"""What a client command's exit status means (`_guarded` and the commands return them)."""
 
-credentials: --user/--password or the environment variables RIG_ZENOH_USER and
-RIG_ZENOH_PASSWORD (preferred: a password on the command line shows in ps).
-tls/ endpoints: --tls-root-ca FILE or RIG_ZENOH_TLS_ROOT_CA, the CA's PEM certificate."""
+CREDENTIALS = f"""\
+credentials: --user/--password or the environment variables {USER_ENV} and
+{PASSWORD_ENV} (preferred: a password on the command line shows in ps).
+tls/ endpoints: --tls-root-ca FILE or {TLS_ROOT_CA_ENV}, the CA's PEM certificate."""
+
+NEEDS_CONTROLLER = (
+    " Needs a running controller (rigctl run) on Zenoh: --zenoh-connect, --rig-id and the"
+    " credentials say where and as whom (defaults: the environment, then --config's"
+    " [zenoh] section)."
+)
 
 PROGRAM_HELP = """\
 program file formats (angles in rad, rates in rad/s, times in s; the payload of
@@ -140,41 +160,80 @@ class _Fail(Exception):
 def register(sub: argparse._SubParsersAction) -> None:
     """Add arm, disarm, estop, reset, target, program and status to rigctl's subparsers."""
 
-    def add(name: str, help: str, handler: Callable[[argparse.Namespace], int], **kw: Any):
-        description = kw.pop("description", help[0].upper() + help[1:] + ".")
-        parser = sub.add_parser(
+    def add(
+        name: str,
+        help: str,
+        handler: Callable[[argparse.Namespace], int],
+        description: str,
+        notes: str = CREDENTIALS,
+        timeout_s: float = COMMAND_TIMEOUT_S,
+    ) -> argparse.ArgumentParser:
+        parser = add_command(
+            sub,
             name,
             help=help,
-            description=textwrap.fill(description, 79),
-            epilog=kw.pop("epilog", EPILOG),
-            formatter_class=argparse.RawDescriptionHelpFormatter,
+            description=description + NEEDS_CONTROLLER,
+            exits=EXIT_STATUS,
+            notes=notes,
         )
-        _add_common(parser, kw.pop("timeout_s", COMMAND_TIMEOUT_S))
+        _add_common(parser, timeout_s)
         parser.set_defaults(handler=_guarded(handler))
         return parser
 
-    add("arm", "arm the controller: hold the measured pose, ready to move", cmd_arm)
-    add("disarm", "disarm: stop (jerk-limited if moving), then spools at null", cmd_disarm)
-    add("estop", "emergency stop: spools at null at once, latched until reset", cmd_estop)
-    add("reset", "clear latched faults and e-stop, once every cause is gone", cmd_reset)
+    add(
+        "arm",
+        "arm the controller: hold the measured pose, ready to move",
+        cmd_arm,
+        "Arm the controller (rig/<id>/cmd/arm): from idle it holds the measured pose with"
+        " the spools active, ready for a target or a program; refused, with every reason,"
+        " unless the interlocks pass (fresh transducers and a valid estimate, both valves"
+        " ready, the HPU's supply pressure, deadlines kept, the pose within its limits,"
+        " nothing latched).",
+    )
+    add(
+        "disarm",
+        "disarm: stop (jerk-limited if moving), then spools at null",
+        cmd_disarm,
+        "Disarm the controller (rig/<id>/cmd/disarm): a jerk-limited stop if it is"
+        " moving, then idle with the spools at null; harmless in any mode.",
+    )
+    add(
+        "estop",
+        "emergency stop: spools at null at once, latched until reset",
+        cmd_estop,
+        "Emergency stop (rig/<id>/cmd/estop): both spools at null in the same cycle,"
+        " latched until rigctl reset; never refused.",
+    )
+    add(
+        "reset",
+        "clear latched faults and e-stop, once every cause is gone",
+        cmd_reset,
+        "Clear the latched faults and the e-stop (rig/<id>/cmd/reset), back to idle;"
+        " refused, naming it, while a cause persists.",
+    )
     target = add(
         "target",
         "move to a target attitude (degrees here, sent in radians)",
         cmd_target,
-        description=(
-            "Move to a target attitude. The angles are given in degrees and sent as"
-            ' {"alpha": rad, "beta": rad} on rig/<id>/cmd/target; each must be finite and'
-            f" within ±{math.degrees(telemetry.MAX_ANGLE_RAD):g} deg (the controller then"
-            " checks the workspace)."
-        ),
+        "Move to a target attitude and hold it. The angles are given in degrees and sent"
+        ' as {"alpha": rad, "beta": rad} on rig/<id>/cmd/target; each must be finite and'
+        f" within ±{math.degrees(telemetry.MAX_ANGLE_RAD):g} deg, checked before anything"
+        " is sent (the controller then checks the workspace; accepted only when armed).",
     )
-    target.add_argument("--alpha-deg", type=float, required=True, metavar="A", help="alpha, deg")
-    target.add_argument("--beta-deg", type=float, required=True, metavar="B", help="beta, deg")
+    target.add_argument(
+        "--alpha-deg", type=float, required=True, metavar="A", help="alpha, deg (required)"
+    )
+    target.add_argument(
+        "--beta-deg", type=float, required=True, metavar="B", help="beta, deg (required)"
+    )
     program = add(
         "program",
         "run a program of targets and cone sweeps from a JSON or TOML file",
         cmd_program,
-        epilog=PROGRAM_HELP + EPILOG,
+        "Run a program of targets and cone sweeps from a JSON or TOML file (formats"
+        " below), checked here before it is sent on rig/<id>/cmd/program; answered once"
+        " the controller has checked and started it (accepted only when armed).",
+        notes=PROGRAM_HELP + CREDENTIALS,
         timeout_s=PROGRAM_TIMEOUT_S,
     )
     program.add_argument("file", type=Path, metavar="FILE", help="the program (.json or .toml)")
@@ -182,14 +241,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "status",
         "print the controller's status: mode, latched faults, timing",
         cmd_status,
+        "Print the controller's status: mode, latched faults, timing statistics. It is"
+        " asked of the controller's queryable rig/<id>/status (answered at once), else"
+        " (an older controller, or no status yet) waited for on the subscription to"
+        " rig/<id>/status (on change and at 1 Hz); notes on stderr when no controller"
+        " holds the liveliness token rig/<id>/alive.",
         timeout_s=STATUS_TIMEOUT_S,
-        description=(
-            "Print the controller's status: mode, latched faults, timing statistics. It is"
-            " asked of the controller's queryable rig/<id>/status (answered at once), else"
-            " (an older controller, or no status yet) waited for on the subscription to"
-            " rig/<id>/status (on change and at 1 Hz); notes on stderr when no controller"
-            " holds the liveliness token rig/<id>/alive."
-        ),
     )
     status.add_argument(
         "--watch", action="store_true", help="print every status until Ctrl-C (exit 0)"
@@ -229,7 +286,7 @@ def _add_common(
     parser.set_defaults(client_defaults=True)
     parser.add_argument(
         "--timeout",
-        type=_seconds,
+        type=SECONDS,
         default=timeout_s,
         metavar="S",
         help=f"{timeout_help} (default: %(default)s)",
@@ -246,16 +303,6 @@ def _add_common(
         f" checked against (default: ${TLS_ROOT_CA_ENV}; none: the public web PKI)",
     )
     parser.add_argument("--json", action="store_true", help=json_help)
-
-
-def _seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value > 0.0):
-        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
-    return value
 
 
 def _guarded(handler: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:

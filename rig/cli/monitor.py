@@ -25,7 +25,6 @@ import json
 import math
 import os
 import sys
-import textwrap
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping
@@ -35,6 +34,8 @@ from typing import Any
 from rig import telemetry
 from rig.cli import with_config
 from rig.cli.client import (
+    CREDENTIALS,
+    EXIT_CONFIG,
     EXIT_NO_CONTROLLER,
     EXIT_OK,
     EXIT_USAGE,
@@ -47,6 +48,7 @@ from rig.cli.client import (
     _tls_root_ca,
     _zenoh_message,
 )
+from rig.cli.usage import EXIT_INTERRUPTED, ExitStatus, Number, add_command
 from rig.config import RigConfig
 
 REFRESH_HZ = 10.0
@@ -55,21 +57,25 @@ STATUS_STALE_PERIODS = 2.5  # status comes every status_period_s: stale after 2.
 RATE_WINDOW_S = 1.0
 NOTE_FOR_S = 10.0  # "back", "restarted" notes stay in the header this long
 
-EPILOG = """\
-exit status:
-  0  q or Ctrl-C (--once: a frame was printed)
-  1  the --config file is invalid
-  2  bad option or endpoint
-  3  --once: no state or status from a controller within --timeout
-  130  --once: interrupted (Ctrl-C) before a frame
+EXIT_STATUS = ExitStatus(
+    (
+        (EXIT_OK, "q or Ctrl-C (--once: a frame was printed)"),
+        (EXIT_CONFIG, "--config is invalid, or the output could not be written"),
+        (EXIT_USAGE, "bad option, endpoint or rig id"),
+        (
+            EXIT_NO_CONTROLLER,
+            "--once: no state or status from a controller within --timeout; or zenoh failed",
+        ),
+        (EXIT_INTERRUPTED, "--once: interrupted (Ctrl-C) before a frame"),
+    )
+)
 
-The monitor waits for a controller when none is there, and follows it through a
-restart on the same endpoint. Without a terminal (a pipe, a file) it prints a plain
-frame every --interval seconds instead of redrawing one; --json prints one JSON
-object per frame (state, status, link) instead.
+NOTES = f"""\
+Without a terminal (a pipe, a file) the monitor prints a plain frame every
+--interval seconds instead of redrawing one; --json prints one JSON object per
+frame (state, status, link) instead.
 
-credentials: --user/--password or the environment variables RIG_ZENOH_USER and
-RIG_ZENOH_PASSWORD (preferred: a password on the command line shows in ps)."""
+{CREDENTIALS}"""
 
 _MODE_STYLES = {
     "fault": "bold white on red",
@@ -995,20 +1001,21 @@ def open_link(
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add `monitor` to rigctl's subparsers."""
-    parser = sub.add_parser(
+    parser = add_command(
+        sub,
         "monitor",
         help="live view of a running controller: mode, angles, actuators, timing, link",
-        description=textwrap.fill(
+        description=(
             "A live terminal view of a running controller (rig/<id>/state, status and"
             " alive): mode and latched faults; alpha and beta measured, estimated and"
             " referenced, the tracking error; actuator forces, spools and lengths against"
             " the stroke limits (from --config); loop timing; the link's sample rate, seq"
-            " gaps, ages and liveliness. Waits for a controller when none is there yet and"
-            " follows it through a restart. q or Ctrl-C quits.",
-            79,
+            " gaps, ages and liveliness. Needs a controller (rigctl run) on Zenoh at"
+            " --zenoh-connect: waits for one when none is there yet and follows it"
+            " through a restart. q or Ctrl-C quits."
         ),
-        epilog=EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        exits=EXIT_STATUS,
+        notes=NOTES,
     )
     _add_common(
         parser,
@@ -1021,14 +1028,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     parser.add_argument(
         "--interval",
-        type=_interval,
+        type=FRAME_INTERVAL,
         default=1.0,
         metavar="S",
         help="without a terminal, or with --json: a frame every S s (default: %(default)s)",
     )
     parser.add_argument(
         "--refresh",
-        type=_rate,
+        type=REFRESH_RATE,
         default=REFRESH_HZ,
         metavar="HZ",
         help="redraws per second in a terminal (default: %(default)g; each costs a few ms of CPU)",
@@ -1036,24 +1043,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     parser.set_defaults(handler=_guarded(with_config(cmd_monitor)))
 
 
-def _rate(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and 0.1 <= value <= 50.0):
-        raise argparse.ArgumentTypeError(f"expected a rate from 0.1 to 50 Hz, got {text!r}")
-    return value
-
-
-def _interval(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value >= 0.05):
-        raise argparse.ArgumentTypeError(f"expected a number of seconds >= 0.05, got {text!r}")
-    return value
+REFRESH_RATE = Number("a rate in Hz", at_least=0.1, at_most=50.0)
+FRAME_INTERVAL = Number("a number of seconds", at_least=0.05)
 
 
 def cmd_monitor(args: argparse.Namespace, config: RigConfig) -> int:

@@ -32,7 +32,6 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import textwrap
 import warnings
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -41,6 +40,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from rig.cli.usage import EXIT_OK, EXIT_USAGE, ExitStatus, Number, add_command
 from rig.config import DEFAULT_CONFIG_PATH
 
 if TYPE_CHECKING:
@@ -50,8 +50,16 @@ if TYPE_CHECKING:
     from rig.config import RigConfig
     from rig.recording import Message, Recording, StateSamples
 
-EXIT_OK = 0
-EXIT_USAGE = 2
+EXIT_STATUS = ExitStatus(
+    (
+        (EXIT_OK, "figures written (their paths printed)"),
+        (
+            EXIT_USAGE,
+            "nothing written: FILE missing, not MCAP or without state samples; a bad option"
+            " or configuration; DIR cannot be created or written",
+        ),
+    )
+)
 DEFAULT_DPI = 100
 MAX_LINE_POINTS = 40_000  # per line: beyond this, min/max per bucket (spikes kept)
 
@@ -82,23 +90,19 @@ FIGURE_NAMES = tuple(FIGURE_SIZES)
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add `plot` to rigctl's subparsers."""
-    parser = sub.add_parser(
+    parser = add_command(
+        sub,
         "plot",
         help="PNG figures of a recording (rigctl record): angles, errors, forces, timing",
-        description=textwrap.fill(
+        description=(
             "Write PNG figures of a recording made by rigctl record: angles against the"
             " reference (deg), tracking error (mrad), forces (N), spools, actuator lengths"
             " against the stroke limits (mm), a timing histogram (us) and a timeline of"
             " modes and faults, against the controller time t (s). A recording that spans"
-            " a controller restart gets one set of figures per run.",
-            79,
+            " a controller restart gets one set of figures per run. Runs offline: needs"
+            " the recording and the rig's configuration, no controller."
         ),
-        epilog=(
-            "exit status:\n  0  figures written (their paths printed)\n  2  FILE missing, not"
-            " MCAP or without state samples; a bad option or configuration;\n     DIR not"
-            " writable"
-        ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        exits=EXIT_STATUS,
     )
     parser.add_argument("file", type=Path, metavar="FILE", help="the recording (.mcap)")
     parser.add_argument(
@@ -106,7 +110,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     parser.add_argument(
         "--dpi",
-        type=_dpi,
+        type=Number("a whole number", at_least=20, at_most=600, whole=True),
         default=DEFAULT_DPI,
         metavar="N",
         help="pixels per inch (default: %(default)s: 1000 px wide figures)",
@@ -116,19 +120,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=Path,
         default=DEFAULT_CONFIG_PATH,
         metavar="FILE",
-        help="rig configuration for the stroke limits and the period (default: config/rig.toml)",
+        help="rig configuration for the stroke limits and the period (default: %(default)s)",
     )
     parser.set_defaults(handler=cmd_plot)
-
-
-def _dpi(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if not 20 <= value <= 600:
-        raise argparse.ArgumentTypeError(f"expected a whole number from 20 to 600, got {text!r}")
-    return value
 
 
 def cmd_plot(args: argparse.Namespace) -> int:

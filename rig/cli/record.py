@@ -40,7 +40,6 @@ import os
 import queue
 import signal
 import sys
-import textwrap
 import threading
 import time
 from dataclasses import dataclass, field
@@ -50,26 +49,48 @@ from typing import IO, Any
 from rig import telemetry
 from rig.cli.client import (
     COMMAND_TIMEOUT_S,
+    CREDENTIALS,
+    EXIT_CONFIG,
     EXIT_NO_CONTROLLER,
     EXIT_OK,
     EXIT_USAGE,
-    PASSWORD_ENV,
-    USER_ENV,
     _add_common,
     _credentials,
     _Fail,
     _guarded,
     _keys,
-    _seconds,
     _zenoh_message,
 )
+from rig.cli.usage import EXIT_FAILURE, SECONDS, ExitStatus, add_command
 
-EXIT_WRITE_FAILED = 1  # the file (or the report) could not be written to the end
+EXIT_WRITE_FAILED = EXIT_FAILURE  # the file (or the report) could not be written to the end
 PROGRESS_TTY_S = 0.5  # one line rewritten in place
 PROGRESS_LOG_S = 3.0  # a line each time, when stderr is a file or a pipe
 BATCH = 2000  # samples written between two looks at the clock and the stop flag
 
-EPILOG = f"""\
+EXIT_STATUS = ExitStatus(
+    (
+        (EXIT_OK, "recorded (at least one state sample); with --recover: recovered some"),
+        (
+            EXIT_WRITE_FAILED,
+            "writing FILE failed part way (a full disk): FILE holds what was written before"
+            " it, without its summary (see --recover); or the report could not be printed;"
+            " or --config is invalid",
+        ),
+        (
+            EXIT_USAGE,
+            "nothing recorded: a bad option, or FILE cannot be written or exists (see"
+            " --force); with --recover: BROKEN cannot be read, or is not MCAP",
+        ),
+        (
+            EXIT_NO_CONTROLLER,
+            "no state sample arrived (no controller, wrong --rig-id or --zenoh-connect, or"
+            " wrong user/password), or none was in BROKEN; FILE is still a valid recording",
+        ),
+    )
+)
+
+NOTES = f"""\
 the file (MCAP: open it in Foxglove, or read it with rig.recording):
   one channel per key: rig/<id>/state (schema rig.State), rig/<id>/status
   (rig.Status), rig/<id>/alive (rig.Alive: {{"alive": true|false}} as the
@@ -82,35 +103,24 @@ refuses it): rigctl record --recover BROKEN.mcap --out FIXED.mcap reads BROKEN
 up to the cut and writes what it holds, complete; every chunk is flushed when
 complete (64 KB, or 1 s old), so a kill loses at most the chunk being filled
 
-exit status:
-  0  recorded (at least one state sample); with --recover: recovered some
-  1  writing FILE failed part way (a full disk): FILE holds what was written
-     before it, without its summary (see --recover); or the report could not
-     be printed
-  2  nothing recorded: a bad option, or FILE cannot be written or exists
-     (see --force); with --recover: BROKEN cannot be read, or is not MCAP
-  3  no state sample arrived (no controller, wrong --rig-id or --zenoh-connect,
-     or wrong user/password), or none was in BROKEN; FILE is still a valid
-     recording
-
-credentials: --user/--password or the environment variables {USER_ENV} and
-{PASSWORD_ENV} (preferred: a password on the command line shows in ps)."""
+{CREDENTIALS}"""
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add `record` to rigctl's subparsers."""
-    parser = sub.add_parser(
+    parser = add_command(
+        sub,
         "record",
         help="record the rig's telemetry (state, status, liveliness) into an MCAP file",
-        description=textwrap.fill(
+        description=(
             "Record what the controller publishes under rig/<id>/ (state every cycle,"
             " status, the liveliness token) into an MCAP file, until --duration, Ctrl-C"
-            " or SIGTERM; a progress line on stderr, a report at the end. With no"
-            " controller running it waits for one (and says so).",
-            79,
+            " or SIGTERM; a progress line on stderr, a report at the end. Needs a"
+            " controller (rigctl run) on Zenoh at --zenoh-connect: with none running it"
+            " waits for one (and says so)."
         ),
-        epilog=EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        exits=EXIT_STATUS,
+        notes=NOTES,
     )
     _add_common(
         parser,
@@ -124,7 +134,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     parser.add_argument(
         "--duration",
-        type=_seconds,
+        type=SECONDS,
         default=None,
         metavar="S",
         help="stop after S s (default: until Ctrl-C or SIGTERM)",
@@ -224,7 +234,7 @@ def record(
     problem = apply_client_defaults(args)  # (done already when called through rigctl)
     if problem is not None:
         print(f"rigctl: {problem}", file=err if err is not None else sys.stderr)
-        return 1  # an invalid config, as every rigctl command says it
+        return EXIT_CONFIG  # an invalid config, as every rigctl command says it
     err = err if err is not None else sys.stderr
     keys = _keys(args)
     path: Path = args.out

@@ -17,9 +17,7 @@ many frames were lost after which cycle. A read that failed in the run (the jour
 journal of an older version, whose configuration lacks keys added since, gets them
 from the shipped configuration (config/rig.toml), and a note names them.
 
-Exit status: 0 reproduced (or, with --config, replayed under another configuration:
-differences are then the point, and reported), 1 the replay diverged from the log,
-or the log is not whole (cut, or frames lost), 2 a file that cannot be read.
+Exit status: `EXIT_STATUS` below, which its --help prints.
 """
 
 from __future__ import annotations
@@ -36,9 +34,24 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-EXIT_OK = 0
-EXIT_DIVERGED = 1
-EXIT_USAGE = 2
+from rig.cli.usage import EXIT_FAILURE, EXIT_OK, EXIT_USAGE, ExitStatus, add_command
+
+EXIT_DIVERGED = EXIT_FAILURE
+EXIT_STATUS = ExitStatus(
+    (
+        (
+            EXIT_OK,
+            "reproduced; or, with --config, replayed under another configuration (the"
+            " differences are then the point, and reported)",
+        ),
+        (
+            EXIT_DIVERGED,
+            "the replay diverged from the log (the first differences printed), or the log"
+            " is not whole (cut, or frames lost)",
+        ),
+        (EXIT_USAGE, "a file that cannot be read (the log, its journal, --config), a bad option"),
+    )
+)
 _SHOWN_DIFFERENCES = 5
 
 
@@ -474,7 +487,8 @@ def _compare_faults(result: ReplayResult) -> None:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add `replay` to rigctl's subparsers."""
-    parser = sub.add_parser(
+    parser = add_command(
+        sub,
         "replay",
         help="feed a CAN log (rigctl run --can-log) through the controller offline",
         description=(
@@ -482,20 +496,26 @@ def register(sub: argparse._SubParsersAction) -> None:
             " each cycle's frames go to a fresh controller at the cycle's own deadline,"
             " with the journal's commands (FILE.journal.jsonl) between the same cycles."
             " Its decisions repeat the run's: the faults, at the same cycles, and the"
-            " valve commands, compared with the log bit for bit. Exit 0 reproduced, 1"
-            " diverged (the first differences are printed), 2 unreadable input."
+            " valve commands, compared with the log bit for bit. Runs offline: needs the"
+            " log (and its journal), no bus and no controller."
         ),
+        exits=EXIT_STATUS,
     )
     parser.add_argument("file", type=Path, metavar="FILE", help="the CAN log")
     parser.add_argument(
-        "--journal", type=Path, default=None, help="the journal (default: FILE.journal.jsonl)"
+        "--journal",
+        type=Path,
+        default=None,
+        metavar="JOURNAL",
+        help="the journal (default: FILE.journal.jsonl)",
     )
     parser.add_argument(
         "--config",
         type=Path,
         default=None,
+        metavar="FILE",
         help="replay under this configuration instead of the run's (a what-if: differences"
-        " are reported, exit 0)",
+        " are reported, exit 0; default: the run's, from the journal)",
     )
     parser.add_argument(
         "--mcap",
