@@ -38,10 +38,20 @@ zenoh.init_log_from_env_or("error")
 DROP = zenoh.CongestionControl.DROP
 
 TARGET = (0.05, -0.03)  # rad: 2.9 and -1.7 deg, well inside the workspace
+UP_S = 120.0
+"""Deadline for a controller to come up (its Zenoh listener, then its loop's first
+status): a deadline, not a wait. Its start (the simulator compiled first) took 25-35 s
+on a loaded 2-core host (issue 13); 15 s was too short there."""
 
 
-def _start(endpoint: str, tmp_path: Path, *extra: str, config: Path | None = None):
-    command = [sys.executable, "-m", "rig.cli", "run", "--sim", "--duration", "8"]
+def _start(
+    endpoint: str,
+    tmp_path: Path,
+    *extra: str,
+    config: Path | None = None,
+    duration_s: float = 8.0,
+):
+    command = [sys.executable, "-m", "rig.cli", "run", "--sim", "--duration", f"{duration_s:g}"]
     command += ["--zenoh-listen", endpoint, "--flight-dir", str(tmp_path / "flight")]
     command += ["--config", str(config if config is not None else tolerant_config(tmp_path))]
     return subprocess.Popen(
@@ -174,30 +184,48 @@ def _auth_config(tmp_path: Path) -> Path:
 
 
 def test_with_authentication_a_wrong_password_cannot_command(tmp_path):
+    """With Zenoh authentication and operators = ["operator"]: a session with a wrong
+    password never connects and gets no reply to a command; the viewer (a valid user
+    without the command right) sees the status but gets no reply either; the operator's
+    disarm is answered ok.
+
+    Every check waits for what it needs instead of a fixed time, whatever a loaded host
+    makes of the start: the operator's connection (the controller's listener is up),
+    then the viewer's first status (its loop runs and takes commands). Only then is the
+    wrong password tried, against a listener that is there, so that its refusal is the
+    authentication's and not a controller still starting (it was opened with the
+    others and given 0.5 s, while the start could take 25 s or more: it then passed for
+    the wrong reason, and the operator failed instead). The run is long enough for any
+    host and ended by SIGTERM once the checks are done (an 8 s run could end under
+    them)."""
     endpoint = free_loopback_endpoint()
-    process = _start(endpoint, tmp_path, "--no-demo", config=_auth_config(tmp_path))
+    process = _start(
+        endpoint, tmp_path, "--no-demo", config=_auth_config(tmp_path), duration_s=UP_S + 60.0
+    )
     sessions = {}
     results: dict[str, object] = {}
     try:
-        for who, user, password in (
-            ("operator", "operator", "s3cret"),
-            ("wrong", "operator", "guess"),
-            ("viewer", "viewer", "look"),
-        ):
-            sessions[who] = _session(endpoint, user=user, password=password)
-        results["operator connected"] = wait_connected(sessions["operator"], 15.0)
-        results["wrong connected"] = wait_connected(sessions["wrong"], 0.5)
+        sessions["operator"] = _session(endpoint, user="operator", password="s3cret")
+        sessions["viewer"] = _session(endpoint, user="viewer", password="look")
+        results["operator connected"] = wait_connected(sessions["operator"], UP_S)
         statuses: list[dict] = []
         sessions["viewer"].declare_subscriber(
             "rig/tvc/status", lambda s: statuses.append(json.loads(s.payload.to_bytes()))
         )
-        results["viewer sees status"] = _wait(lambda: bool(statuses), 4.0)
-        # disarm is harmless in any mode: only whether a reply comes back matters
-        for who in ("wrong", "viewer", "operator"):
+        results["viewer sees status"] = _wait(lambda: bool(statuses), UP_S)
+        sessions["wrong"] = _session(endpoint, user="operator", password="guess")
+        # the listener is up: the right password connects at once here, the wrong never
+        results["wrong connected"] = wait_connected(sessions["wrong"], 2.0)
+        # disarm is harmless in any mode: only whether a reply comes back matters; no
+        # reply is waited for its whole timeout, a reply ends the wait when it comes
+        for who in ("wrong", "viewer"):
             results[f"{who} replies"] = _get(sessions[who], "rig/tvc/cmd/disarm", b"{}", 1.5)
+        results["operator replies"] = _get(sessions["operator"], "rig/tvc/cmd/disarm", b"{}", 10.0)
     finally:
         for session in sessions.values():
             session.close()
+        if process.poll() is None:
+            process.send_signal(signal.SIGTERM)
     code, out, err = _finish(process)
     detail = f"{results}\nstdout:\n{out[-2000:]}\nstderr:\n{err[-2000:]}"
     # 1: the run ended with a fault latched (a starved host can fault it)
