@@ -21,6 +21,7 @@ from rig import shipped
 from rig.cli.usage import (
     COUNT,
     EXIT_FAILURE,
+    EXIT_INTERRUPTED,
     EXIT_OK,
     EXIT_USAGE,
     SECONDS,
@@ -863,21 +864,29 @@ SIM_EXITS = ExitStatus(
 )
 RIGCTL_EXITS = ExitStatus(
     (
-        (EXIT_OK, "--help or --version; for a command, what its --help says"),
+        (
+            EXIT_OK,
+            "--help or --version; for a command, what its --help says; also when the reader"
+            " of its output went away (a closed pipe: quietly, as a filter)",
+        ),
         (
             EXIT_FAILURE,
             "a command failed, as its --help says (an unexpected error, with a traceback,"
             " is 1 too)",
         ),
         (EXIT_USAGE, "bad usage, for every command: a bad option or value, nothing done"),
+        (
+            EXIT_INTERRUPTED,
+            "Ctrl-C before the command started, nothing done (run and sim: 0, as a Ctrl-C"
+            " ends them)",
+        ),
     )
 )
-
 COMMAND_GROUPS = (
     ("run the rig", ("run", "sim")),
     ("command a running controller", ("arm", "disarm", "estop", "reset", "target", "program")),
     ("watch it", ("status", "monitor", "record")),
-    ("offline", ("plot", "replay", "check-config", "paper", "bench")),
+    ("offline", ("plot", "replay", "check-config", "can-info", "paper", "bench")),
 )
 """The commands as `rigctl --help` introduces them (each named once: a test holds this
 to the parser's commands)."""

@@ -24,16 +24,22 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
-import textwrap
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from rig.cli.usage import EXIT_FAILURE, EXIT_OK, EXIT_USAGE, ExitStatus, add_command
 from rig.config import DEFAULT_CONFIG_PATH, ConfigError, RigConfig, SamplingMode, load_config
 
-EXIT_OK = 0
-EXIT_CONFIG = 1
+EXIT_CONFIG = EXIT_FAILURE
+EXIT_STATUS = ExitStatus(
+    (
+        (EXIT_OK, "the tables were printed (also when their reader went away: a closed pipe)"),
+        (EXIT_CONFIG, "the --config file is invalid"),
+        (EXIT_USAGE, "bad usage"),
+    )
+)
 
 WATCHDOGS: Mapping[str, tuple[str, str]] = {
     "TRANSDUCER_ALPHA": ("transducer_timeout_s", "SENSOR_TIMEOUT"),
@@ -318,25 +324,24 @@ def cmd_can_info(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add `can-info` to rigctl's subparsers."""
-    parser = sub.add_parser(
+    parser = add_command(
+        sub,
         "can-info",
         help="what each CAN node must send and accept (from config/rig.dbc), as Markdown",
-        description=textwrap.fill(
+        description=(
             "Print the rig's CAN messages as two Markdown tables: each message's id, length,"
             " sender and receivers, how often it is sent, its E2E data ids and the watchdog"
             " its receiver keeps; then every payload signal's place, type, scale, accepted"
             " range and named values. From config/rig.dbc, with the rates and timeouts of"
-            " --config.",
-            79,
+            " --config. Runs offline: needs no bus and no controller."
         ),
-        epilog="exit status:\n  0  printed\n  1  an invalid --config",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        exits=EXIT_STATUS,
     )
     parser.add_argument(
         "--config",
         type=Path,
         default=DEFAULT_CONFIG_PATH,
         metavar="FILE",
-        help="rates and timeouts from this rig config (default: config/rig.toml)",
+        help="rates and timeouts from this rig config (default: %(default)s)",
     )
     parser.set_defaults(handler=cmd_can_info)
