@@ -244,6 +244,21 @@ def cmd_bench_timing(args: argparse.Namespace, config: RigConfig) -> int:
     return EXIT_OK
 
 
+def cmd_bench_startup(args: argparse.Namespace) -> int:
+    from rig.cli.bench_startup import default_rigctl, print_trials, trial
+
+    rigctl = args.rigctl or default_rigctl()
+    if rigctl is None or not rigctl.is_file():
+        print(f"rigctl: bench startup: no rigctl script at {rigctl or 'PATH'}", file=sys.stderr)
+        return EXIT_USAGE
+    trials = []
+    for k in range(args.trials):
+        print(f"  trial {k + 1} of {args.trials} ...", flush=True)
+        trials.append(trial(rigctl, args.cold))
+    print_trials(rigctl, trials, args.cold)
+    return EXIT_OK
+
+
 def cmd_bench_service(args: argparse.Namespace) -> int:
     import tempfile
 
@@ -820,6 +835,12 @@ BENCH_SERVICE_EXITS = ExitStatus(
         (EXIT_USAGE, "bad usage: a bad option or value"),
     )
 )
+BENCH_STARTUP_EXITS = ExitStatus(
+    (
+        BENCH_EXITS.codes[0],
+        (EXIT_USAGE, "bad usage: a bad option or value, or no rigctl script to time"),
+    )
+)
 BENCH_GROUP_EXITS = ExitStatus(
     (
         BENCH_EXITS.codes[0],
@@ -924,7 +945,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=RIGCTL_EXITS.epilog(),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--version", action="version", version=f"rigctl {_version()}")
+    parser.add_argument("--version", action=_VersionAction)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_offline(sub)
     _add_bench(sub)
@@ -1192,6 +1213,39 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     )
     service.set_defaults(handler=cmd_bench_service)
 
+    startup = add_command(
+        bench_sub,
+        "startup",
+        help="how long rigctl run --sim and rigctl status take to answer",
+        description=(
+            "Start-up as a user meets it, each command its own process: per trial, the"
+            " interpreter alone (python -c pass, the baseline in the same run), then"
+            " rigctl run --sim on a loopback port of its own (its first line, the"
+            " simulator listening, its first status line, SIGINT to exit) and rigctl"
+            " status against it three times. --cold gives each run an empty"
+            " compiled-code cache (a first run: the plant compiles); --rigctl times"
+            " another install's rigctl (an older checkout's venv: before and after side"
+            " by side). Prints p50 and max per figure."
+        ),
+        exits=BENCH_STARTUP_EXITS,
+    )
+    startup.add_argument(
+        "--trials", type=COUNT, default=3, metavar="N", help="runs timed (default: %(default)s)"
+    )
+    startup.add_argument(
+        "--cold",
+        action="store_true",
+        help="an empty compiled-code cache (RIG_CACHE_DIR) for each run: first runs",
+    )
+    startup.add_argument(
+        "--rigctl",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="the rigctl script to time (default: the one on PATH)",
+    )
+    startup.set_defaults(handler=cmd_bench_startup)
+
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
     run = add_command(
@@ -1325,6 +1379,20 @@ def _add_sim(sub: argparse._SubParsersAction) -> None:
     # whose EOF means the run is gone
     sim.add_argument("--parent-fd", type=int, default=None, help=argparse.SUPPRESS)
     sim.set_defaults(handler=cmd_sim)
+
+
+class _VersionAction(argparse.Action):
+    """`--version`, looked up only when asked for: importlib.metadata costs ~25-200 ms,
+    which every client command would pay at start-up (argparse's own "version" action
+    takes the text when the parser is built)."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str, **kwargs: Any) -> None:
+        kwargs.setdefault("help", "print rigctl's version and exit")
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
+
+    def __call__(self, parser: argparse.ArgumentParser, *args: Any) -> None:
+        print(f"rigctl {_version()}")
+        parser.exit()
 
 
 def _version() -> str:

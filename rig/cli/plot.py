@@ -38,12 +38,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
 from rig.cli.usage import EXIT_OK, EXIT_USAGE, ExitStatus, Number, add_command
 from rig.config import DEFAULT_CONFIG_PATH
 
 if TYPE_CHECKING:
+    import numpy as np  # at run time imported where used: not on every rigctl's start
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
@@ -288,6 +287,8 @@ def _shade_legend(ax: Axes, run: _Run) -> list[Any]:
 def _decimate(t: np.ndarray, y: np.ndarray, limit: int = MAX_LINE_POINTS):
     """t, y with at most ~limit points: the min and max of each bucket, in time order,
     so that spikes survive (plain striding would drop them)."""
+    import numpy as np
+
     n = len(t)
     if n <= limit:
         return t, y
@@ -314,6 +315,8 @@ def _plot(ax: Axes, t: np.ndarray, y: np.ndarray, **kw: Any) -> None:
 
 
 def _finish_time_axes(ax: Axes, run: _Run) -> None:
+    import numpy as np
+
     ax.grid(True, alpha=0.3)
     t = run.state.t
     finite = t[np.isfinite(t)]
@@ -322,6 +325,8 @@ def _finish_time_axes(ax: Axes, run: _Run) -> None:
 
 
 def _fig_angles(run: _Run) -> Figure:
+    import numpy as np
+
     s = run.state
     fig = _new_figure("angles")
     axes = fig.subplots(2, 1, sharex=True)
@@ -344,6 +349,8 @@ def _fig_angles(run: _Run) -> Figure:
 
 
 def _fig_tracking(run: _Run) -> Figure:
+    import numpy as np
+
     s = run.state
     fig = _new_figure("tracking")
     ax = fig.subplots()
@@ -398,6 +405,8 @@ def _fig_forces(run: _Run) -> Figure:
 
 
 def _fig_spools(run: _Run) -> Figure:
+    import numpy as np
+
     fig, ax = _fig_pair(
         "spools",
         run,
@@ -454,6 +463,7 @@ def _fig_strokes(run: _Run) -> Figure:
 
 
 def _fig_timing(run: _Run) -> Figure:
+    import numpy as np
     from matplotlib.ticker import NullFormatter
 
     s = run.state
@@ -556,6 +566,7 @@ def fault_onsets(run_state: StateSamples, status: Sequence[Message]) -> list[tup
 
 
 def _fig_modes(run: _Run) -> Figure:
+    import numpy as np
     from matplotlib.patches import Patch
 
     s = run.state
