@@ -56,6 +56,7 @@ trajectory generator's: the loop replies with its refusal.
 
 from __future__ import annotations
 
+import enum
 import json
 import math
 import re
@@ -122,6 +123,136 @@ def keys(rig_id: str = DEFAULT_RIG_ID) -> Keys:
     )
 
 
+# --- the state sample's fields ----------------------------------------------------
+
+AXES = ("alpha", "beta")
+"""The elements of an angle pair, in order."""
+ACTUATORS = ("1", "2")
+"""The elements of a per-actuator pair, in order."""
+MODES = ("init", "idle", "armed", "running", "fault", "estop")
+"""The controller's modes as the samples name them (`controller.safety.Mode`'s values)."""
+
+
+class FieldKind(enum.Enum):
+    """What a state field holds, in JSON."""
+
+    INTEGER = "integer"
+    NUMBER = "number"
+    STRING = "string"
+    STRINGS = "strings"  # a list of strings
+    PAIR = "pair"  # two numbers: [alpha, beta] or per actuator [1, 2]
+
+
+@dataclass(frozen=True, slots=True)
+class StateField:
+    """One field of the state sample: the definition the payload (`state_payload`), its
+    JSON Schema (`rig.recording.state_schema`) and the flight record's columns
+    (`controller.recorder`) follow.
+
+    attribute: the `controller.service.CycleRecord` attribute it comes from (None: not
+    from the record: the schema version, or the cycle's timing, given beside it).
+    null: when it is (a pair: when an element is) null, or None when it never is; JSON
+    has no NaN, so a number that is not finite is sent as null.
+    """
+
+    name: str
+    kind: FieldKind
+    meaning: str
+    unit: str = ""
+    attribute: str | None = None
+    elements: tuple[str, ...] = ()
+    null: str | None = None
+    required: bool = True
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        """Its name as flat columns: a pair's elements each `<name>_<element>`
+        (`q_meas_alpha`, `force_1`), any other field its name."""
+        if self.kind is FieldKind.PAIR:
+            return tuple(f"{self.name}_{element}" for element in self.elements)
+        return (self.name,)
+
+    @property
+    def description(self) -> str:
+        """Meaning, elements, unit and when it is null, in one line."""
+        text = self.meaning
+        if self.elements:
+            text += f" [{', '.join(self.elements)}]"
+        if self.unit:
+            text += f", {self.unit}"
+        if self.null is not None:
+            text += f"; null {self.null}"
+        return text
+
+
+_NOT_FINITE = "when not finite"
+STATE_FIELDS: tuple[StateField, ...] = (
+    StateField("v", FieldKind.INTEGER, f"schema version ({SCHEMA_VERSION})"),
+    StateField(
+        "seq", FieldKind.INTEGER, "cycle counter, from 1 at the controller's start, increasing",
+        attribute="seq",
+    ),
+    # never null: the loop's time is k / rate (a null t is a broken sample)
+    StateField("t", FieldKind.NUMBER, "controller time", "s", attribute="t_s"),
+    StateField("mode", FieldKind.STRING, "mode: " + ", ".join(MODES), attribute="mode"),
+    StateField(
+        "segment", FieldKind.STRING,
+        'program item and phase, e.g. "4 cone_sweep", or idle, hold, stop',
+        attribute="segment", required=False,
+    ),
+    StateField(
+        "q_meas", FieldKind.PAIR, "this cycle's measured angles", "rad", "q_meas", AXES,
+        "when no valid sample arrived",
+    ),
+    StateField(
+        "q_est", FieldKind.PAIR, "estimated angles (Kalman filter)", "rad", "q_est", AXES,
+        _NOT_FINITE,
+    ),
+    StateField(
+        "qd_est", FieldKind.PAIR, "estimated angular rates", "rad/s", "qd_est", AXES, _NOT_FINITE
+    ),
+    StateField(
+        "q_ref", FieldKind.PAIR, "reference angles (the estimate when none is followed)",
+        "rad", "q_ref", AXES, _NOT_FINITE,
+    ),
+    StateField(
+        "qd_ref", FieldKind.PAIR, "reference angular rates", "rad/s", "qd_ref", AXES, _NOT_FINITE
+    ),
+    StateField(
+        "force", FieldKind.PAIR, "demanded actuator forces", "N", "force_n", ACTUATORS,
+        _NOT_FINITE,
+    ),
+    StateField(
+        "spool", FieldKind.PAIR,
+        "spool commands, fraction of full opening in [-1, 1] (0 when null)", "",
+        "spool", ACTUATORS, _NOT_FINITE,
+    ),
+    StateField(
+        "d", FieldKind.PAIR, "actuator lengths at the estimate", "m", "d_m", ACTUATORS,
+        _NOT_FINITE,
+    ),
+    StateField("faults", FieldKind.STRINGS, 'the latched faults, "KIND: cause" each',
+               attribute="faults"),
+    StateField(
+        "late_us", FieldKind.NUMBER, "this cycle's wake-up after its deadline", "us",
+        null="when not measured (no wall-clock deadline: lockstep, replay)", required=False,
+    ),
+    StateField(
+        "compute_us", FieldKind.NUMBER, "this cycle's read -> write in the controller", "us",
+        null="when not measured", required=False,
+    ),
+)  # fmt: skip
+"""The state sample's fields, in the order `state_payload` writes them."""
+
+PAIR_FIELDS = tuple(f.name for f in STATE_FIELDS if f.kind is FieldKind.PAIR)
+"""State fields that are pairs: [alpha, beta] or per actuator [1, 2]."""
+
+
+def mode_name(mode: object) -> str:
+    """A mode as the samples name it: an Enum's value (`running`), or the text given."""
+    return str(getattr(mode, "value", mode))
+
+
 # --- state and status payloads -----------------------------------------------------
 
 # Built by %-formatting one precomputed template, numbers with a fixed number of
@@ -151,7 +282,7 @@ def _json_string(value: object) -> str:
     if cached is None:
         if len(_JSON_STRINGS) >= _CACHE_LIMIT:
             _JSON_STRINGS.clear()
-        cached = json.dumps(str(getattr(value, "value", value)))
+        cached = json.dumps(mode_name(value))
         _JSON_STRINGS[value] = cached
     return cached
 
@@ -231,7 +362,7 @@ def status_payload(
     """
     body: dict[str, Any] = {
         "v": SCHEMA_VERSION,
-        "mode": str(getattr(mode, "value", mode)),
+        "mode": mode_name(mode),
         "faults": [str(x) for x in faults],
         "timing": dict(timing) if timing is not None else {},
     }

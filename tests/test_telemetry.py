@@ -52,6 +52,36 @@ def test_state_payload_fields_and_units() -> None:
     assert required | {"force", "spool", "d", "faults", "v", "segment"} | timing == set(msg)
 
 
+def test_the_state_definition_is_what_the_payload_writes() -> None:
+    """STATE_FIELDS (the schema and the flight record derive from it) names the
+    payload's fields in its order, each read from the CycleRecord attribute it says,
+    pairs with their two element names; MODES are the controller's modes."""
+    record = _record(q_meas=(None, -0.05))
+    msg = json.loads(telemetry.state_payload(record, 1.5, 2.5))
+    assert list(msg) == [f.name for f in telemetry.STATE_FIELDS]
+    for spec in telemetry.STATE_FIELDS:
+        if spec.attribute is None:
+            continue
+        value = getattr(record, spec.attribute)
+        if spec.kind is telemetry.FieldKind.PAIR:
+            assert len(spec.elements) == 2, spec.name
+            want = [None if x is None else pytest.approx(x, rel=1e-9) for x in value]
+        elif spec.kind is telemetry.FieldKind.STRINGS:
+            want = list(value)
+        elif spec.kind is telemetry.FieldKind.STRING:
+            want = telemetry.mode_name(value)
+        else:
+            want = pytest.approx(value, rel=1e-12)
+        assert msg[spec.name] == want, spec.name
+    assert telemetry.PAIR_FIELDS == ("q_meas", "q_est", "qd_est", "q_ref", "qd_ref", "force",
+                                     "spool", "d")  # fmt: skip
+    columns = [c for f in telemetry.STATE_FIELDS for c in f.columns]
+    assert columns[5:9] == ["q_meas_alpha", "q_meas_beta", "q_est_alpha", "q_est_beta"]
+    assert "force_1" in columns and "d_2" in columns and len(set(columns)) == len(columns)
+    assert tuple(m.value for m in Mode) == telemetry.MODES
+    assert (msg["late_us"], msg["compute_us"]) == (1.5, 2.5)
+
+
 def test_state_payload_carries_the_cycle_timing() -> None:
     msg = json.loads(telemetry.state_payload(_record(), late_us=12.5, compute_us=410.25))
     assert (msg["late_us"], msg["compute_us"]) == (12.5, 410.25)
