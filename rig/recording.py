@@ -19,11 +19,16 @@ the state's `seq` mod 2^32 on the state channel, a running count (from 1) on the
 others. Payloads are written byte for byte as received. A metadata record `rig` holds
 the rig id, the endpoint, the start time and the software versions. Chunks are zstd.
 
-The schemas give every field exactly one "type", and every object its "properties":
-Foxglove's jsonschema reader (mcap-support `parseJsonSchema`) refuses a field typed
-`["number", "null"]` and an object without "properties", and then shows nothing of the
-channel. JSON has no NaN, so any number may be null (not measured, no valid sample, or
-not finite): the schemas say so in their descriptions instead.
+Every message is valid against its channel's schema (JSON Schema draft 2020-12), and
+Foxglove reads the schemas too. Its jsonschema reader (mcap-support `parseJsonSchema`)
+reads an object's "properties", each with one "type" (it refuses a field typed
+`["number", "null"]`, and then shows nothing of the channel), and an array's element
+type from "items". JSON has no NaN, so a number that is not finite, not measured, or
+has no valid sample is sent as null; the schemas say which: a pair's elements are
+typed (number or null) in "prefixItems" ("items", which then applies to no element,
+says "number" for Foxglove), and a scalar that may be null is under
+"patternProperties" by its exact name, where Foxglove does not look. The state's
+schema is derived from the sample's definition, `rig.telemetry.STATE_FIELDS`.
 
 Sequence numbers: `SeqCounter` / `count_seq` count the seqs missing between samples of
 one controller run (gaps) and tell a restart (seq going back, to 1 or near it) apart
@@ -63,7 +68,7 @@ STATUS_SCHEMA_NAME = "rig.Status"
 ALIVE_SCHEMA_NAME = "rig.Alive"
 OTHER_SCHEMA_NAME = "rig.Message"
 METADATA_NAME = "rig"
-MODES = ("init", "idle", "armed", "running", "fault", "estop")
+MODES = telemetry.MODES
 # what a killed recorder can lose: the open chunk. 64 KB is ~0.2 s of 1 kHz state
 # (~340 bytes a sample); zstd compresses it as well as 256 KB chunks (ratio ~4)
 CHUNK_SIZE = 64 * 1024
@@ -71,10 +76,15 @@ MAX_CHUNK_AGE_S = 1.0  # a chunk that fills slowly (status, liveliness) ends at 
 RECOVERY_METADATA_NAME = "rig.recovery"
 SEQUENCE_MODULUS = 2**32  # MCAP's sequence field is a uint32
 
-PAIR_FIELDS = ("q_meas", "q_est", "qd_est", "q_ref", "qd_ref", "force", "spool", "d")
+PAIR_FIELDS = telemetry.PAIR_FIELDS
 """State fields that are pairs: [alpha, beta] or per actuator [1, 2]."""
 
 _NULL_NOTE = "; null when not finite"
+_NULLABLE_COMMENT = (
+    "Fields that may be null are under patternProperties (each its exact name): there"
+    " JSON Schema validates them as a type or null, and Foxglove's reader, which reads"
+    " properties only and refuses a field with a list of types, passes them over."
+)
 
 
 # --- schemas ------------------------------------------------------------------------
@@ -88,9 +98,21 @@ def _integer(description: str) -> dict[str, Any]:
     return {"type": "integer", "description": description}
 
 
-def _pair(description: str) -> dict[str, Any]:
+def _nullable(schema: dict[str, Any]) -> dict[str, Any]:
+    """`schema` (of one type) that also takes null: `_object` puts it where Foxglove's
+    reader does not look (see _NULLABLE_COMMENT)."""
+    return {**schema, "type": [schema["type"], "null"]}
+
+
+def _pair(description: str, nullable: bool = True) -> dict[str, Any]:
+    """Two numbers. Their types are in prefixItems (a number, or null too when
+    nullable): what JSON Schema validates them by. "items" applies to elements past
+    those two, of which there are none (maxItems); it is there for Foxglove's reader,
+    which takes an array's element type from it and knows no prefixItems."""
+    element = {"type": ["number", "null"]} if nullable else {"type": "number"}
     return {
         "type": "array",
+        "prefixItems": [element, element],
         "items": {"type": "number"},
         "minItems": 2,
         "maxItems": 2,
@@ -110,67 +132,61 @@ def _object(
     *,
     root: bool = False,
 ) -> dict[str, Any]:
+    """An object's schema; a property of more than one type (`_nullable`) goes to
+    patternProperties, under its exact name (see _NULLABLE_COMMENT)."""
     schema: dict[str, Any] = {}
     if root:
         schema["$schema"] = SCHEMA_DIALECT
         schema["$id"] = f"urn:rig:schema:{title}:v{telemetry.SCHEMA_VERSION}"
+    typed = {name: sub for name, sub in properties.items() if isinstance(sub["type"], str)}
+    nullable = {name: sub for name, sub in properties.items() if name not in typed}
     schema.update(
         title=title,
         description=description,
         type="object",
-        properties=dict(properties),
+        properties=typed,
         # extended, never renamed (docs/design.md): a newer controller's extra fields are fine
         additionalProperties=True,
     )
+    if nullable:
+        schema["$comment"] = _NULLABLE_COMMENT
+        schema["patternProperties"] = {
+            f"^{re.escape(name)}$": sub for name, sub in nullable.items()
+        }
     required = list(required)
     if required:
         schema["required"] = required
     return schema
 
 
+_JSON_TYPES = {
+    telemetry.FieldKind.INTEGER: "integer",
+    telemetry.FieldKind.NUMBER: "number",
+    telemetry.FieldKind.STRING: "string",
+}
+
+
+def _state_field_schema(spec: telemetry.StateField) -> dict[str, Any]:
+    nullable = spec.null is not None
+    if spec.kind is telemetry.FieldKind.PAIR:
+        return _pair(spec.description, nullable)
+    if spec.kind is telemetry.FieldKind.STRINGS:
+        schema = _strings(spec.description)
+    else:
+        schema = {"type": _JSON_TYPES[spec.kind], "description": spec.description}
+    return _nullable(schema) if nullable else schema
+
+
 def state_schema() -> dict[str, Any]:
-    """JSON Schema of a state sample (`rig.telemetry.state_payload`), units in descriptions."""
+    """JSON Schema of a state sample, from its definition (`rig.telemetry.STATE_FIELDS`:
+    what `state_payload` writes), units in the descriptions."""
     return _object(
         STATE_SCHEMA_NAME,
         "One control cycle of the TVC rig's controller, SI units; pairs are [alpha, beta]"
-        " or per actuator [1, 2]. Any number may be null (JSON has no NaN): not measured,"
-        " no valid sample, or not finite.",
-        {
-            "v": _integer(f"schema version ({telemetry.SCHEMA_VERSION})"),
-            "seq": _integer("cycle counter, from 1 at the controller's start, increasing"),
-            "t": _number("controller time, s"),
-            "mode": {"type": "string", "description": "mode: " + ", ".join(MODES)},
-            "segment": {
-                "type": "string",
-                "description": 'program item and phase, e.g. "4 cone_sweep", or idle, hold, stop',
-            },
-            "q_meas": _pair(
-                "this cycle's measured angles [alpha, beta], rad; an element is null when"
-                " no valid sample arrived"
-            ),
-            "q_est": _pair("estimated angles [alpha, beta] (Kalman filter), rad" + _NULL_NOTE),
-            "qd_est": _pair("estimated angular rates [alpha, beta], rad/s" + _NULL_NOTE),
-            "q_ref": _pair(
-                "reference angles [alpha, beta], rad (the estimate when none is followed)"
-                + _NULL_NOTE
-            ),
-            "qd_ref": _pair("reference angular rates [alpha, beta], rad/s" + _NULL_NOTE),
-            "force": _pair("demanded actuator forces [1, 2], N" + _NULL_NOTE),
-            "spool": _pair(
-                "spool commands [1, 2], fraction of full opening in [-1, 1] (0 when null)"
-                + _NULL_NOTE
-            ),
-            "d": _pair("actuator lengths [1, 2] at the estimate, m" + _NULL_NOTE),
-            "faults": _strings('the latched faults, "KIND: cause" each'),
-            "late_us": _number(
-                "this cycle's wake-up after its deadline, us; null when not measured"
-                " (lockstep, replay)"
-            ),
-            "compute_us": _number(
-                "this cycle's read -> write in the controller, us; null when not measured"
-            ),
-        },
-        ("v", "seq", "t", "mode", *PAIR_FIELDS, "faults"),
+        " or per actuator [1, 2]. JSON has no NaN: each field's description says when it"
+        " is null.",
+        {spec.name: _state_field_schema(spec) for spec in telemetry.STATE_FIELDS},
+        (spec.name for spec in telemetry.STATE_FIELDS if spec.required),
         root=True,
     )
 
@@ -184,11 +200,17 @@ def status_schema() -> dict[str, Any]:
             "cycles": _integer("cycles run"),
             "missed": _integer("deadlines missed"),
             "longest_miss_run": _integer("most deadlines missed in a row"),
-            "lateness_p50_us": _number("median wake-up lateness, us"),
-            "lateness_p99_us": _number("99th percentile wake-up lateness, us"),
-            "compute_p50_us": _number("median cycle compute time, us"),
-            "compute_p99_us": _number("99th percentile cycle compute time, us"),
-            "compute_max_us": _number("longest cycle compute time, us"),
+            # null before the first cycle, or when not finite
+            **{
+                name: _nullable(_number(text + _NULL_NOTE))
+                for name, text in (
+                    ("lateness_p50_us", "median wake-up lateness, us"),
+                    ("lateness_p99_us", "99th percentile wake-up lateness, us"),
+                    ("compute_p50_us", "median cycle compute time, us"),
+                    ("compute_p99_us", "99th percentile cycle compute time, us"),
+                    ("compute_max_us", "longest cycle compute time, us"),
+                )
+            },
         },
     )
     counters = _object(
@@ -217,7 +239,9 @@ def status_schema() -> dict[str, Any]:
         "the CAN link as the last cycle found it",
         {
             "link": {"type": "string", "description": "up, or lost"},
-            "link_error": {"type": "string", "description": "the failed read's error, or null"},
+            "link_error": _nullable(
+                {"type": "string", "description": "the failed read's error; null while up"}
+            ),
         },
     )
     failed = _object(
@@ -245,7 +269,9 @@ def status_schema() -> dict[str, Any]:
                     "frames": _integer("frames written"),
                     "lost": _integer("frames lost to write errors"),
                     "errors": _integer("write errors said so far"),
-                    "first_error": {"type": "string", "description": "the first, or null"},
+                    "first_error": _nullable(
+                        {"type": "string", "description": "the first; null when none"}
+                    ),
                 },
             ),
         },
@@ -253,7 +279,8 @@ def status_schema() -> dict[str, Any]:
     return _object(
         STATUS_SCHEMA_NAME,
         "The TVC rig controller's status: on change of mode, faults or stop, after every"
-        " command, and every status period. Any number may be null (not finite).",
+        " command, and every status period. JSON has no NaN: the figures that may not be"
+        " finite (the timing's) are null then, and the texts that may be absent null too.",
         {
             "v": _integer(f"schema version ({telemetry.SCHEMA_VERSION})"),
             "mode": {"type": "string", "description": "mode: " + ", ".join(MODES)},

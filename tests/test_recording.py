@@ -9,6 +9,7 @@ must be in the file: nothing here depends on timing.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import io
 import json
@@ -24,6 +25,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from types import SimpleNamespace
 
+import jsonschema
 import pytest
 import zenoh
 from mcap.reader import make_reader
@@ -90,46 +92,39 @@ def test_seq_counter_matches_count_seq_as_it_goes():
 # --- schemas ------------------------------------------------------------------------
 
 
+_FOXGLOVE_TYPES = ("object", "array", "string", "number", "integer", "boolean")
+
+
 def _check_schema(schema: dict, where: str = "schema") -> None:
-    """What Foxglove's jsonschema reader needs, and a well-formed JSON Schema: one type
-    per field, properties on every object, items on every array."""
-    assert isinstance(schema.get("type"), str), f"{where}: one type string"
+    """What Foxglove's jsonschema reader (mcap-support parseJsonSchema) needs, as it
+    reads a schema: an object's "properties", each of one type string it knows; an
+    array's element type from "items". And what a reader needs: a description of every
+    field, required fields that exist (in properties, or in patternProperties by their
+    exact names: the fields that may be null, which Foxglove does not read)."""
+    assert schema.get("type") in _FOXGLOVE_TYPES, f"{where}: one type string"
     if schema["type"] == "object":
-        assert isinstance(schema.get("properties"), dict), f"{where}: properties"
+        properties = schema.get("properties")
+        assert isinstance(properties, dict), f"{where}: properties"
+        nullable = {
+            pattern.removeprefix("^").removesuffix("$"): sub
+            for pattern, sub in schema.get("patternProperties", {}).items()
+        }
+        assert not set(nullable) & set(properties), f"{where}: a field in both"
         for name in schema.get("required", []):
-            assert name in schema["properties"], f"{where}: required {name} not a property"
-        for name, sub in schema["properties"].items():
+            assert name in properties or name in nullable, f"{where}: required {name} not a field"
+        for name, sub in properties.items():
             assert sub.get("description"), f"{where}.{name}: a description"
             _check_schema(sub, f"{where}.{name}")
+        for name, sub in nullable.items():
+            assert re.fullmatch(r"\w+", name), f"{where}: pattern of {name}: its exact name"
+            assert sub.get("description") and "null" in sub["type"], f"{where}.{name}"
     elif schema["type"] == "array":
         _check_schema(schema["items"], f"{where}[]")
 
 
-def _conforms(value, schema: dict, where: str = "message") -> None:
-    """A message against its schema: types, required fields, pair lengths; null is
-    allowed for numbers (the schemas say any number may be null)."""
-    kind = schema["type"]
-    if value is None:
-        assert kind in ("number", "integer"), f"{where}: null for a {kind}"
-        return
-    expected = {
-        "object": dict, "array": list, "string": str, "boolean": bool,
-        "number": (int, float), "integer": int,
-    }[kind]  # fmt: skip
-    assert isinstance(value, expected), f"{where}: {value!r} is not a {kind}"
-    if kind in ("number", "integer"):
-        assert not isinstance(value, bool), f"{where}: bool for a {kind}"
-    if kind == "object":
-        for name in schema.get("required", []):
-            assert name in value, f"{where}: missing {name}"
-        for name, sub in schema["properties"].items():
-            if name in value:
-                _conforms(value[name], sub, f"{where}.{name}")
-    if kind == "array":
-        if "minItems" in schema:
-            assert schema["minItems"] <= len(value) <= schema["maxItems"], where
-        for i, item in enumerate(value):
-            _conforms(item, schema["items"], f"{where}[{i}]")
+def _validate(value, schema: dict) -> None:
+    """A message against its schema, by a JSON Schema validator (jsonschema)."""
+    jsonschema.Draft202012Validator(schema).validate(value)
 
 
 SCHEMAS = {
@@ -147,17 +142,28 @@ def test_schemas_are_json_schema_documents(name):
     assert schema["title"] == name and schema["type"] == "object"
     json.loads(json.dumps(schema))  # plain JSON
     _check_schema(schema, name)
-    jsonschema = pytest.importorskip("jsonschema")  # not a dependency; checked if present
     jsonschema.Draft202012Validator.check_schema(schema)
 
 
 def test_state_schema_has_units_and_every_payload_field():
+    """Every field of the payload is in the schema: those that are never null where
+    Foxglove reads them (properties), the two timing scalars that may be null under
+    patternProperties; the pairs' elements number or null."""
     schema = recording.state_schema()
-    assert set(STATE_FIELDS) <= set(schema["properties"])
+    nullable = {p.strip("^$"): sub for p, sub in schema["patternProperties"].items()}
+    fields = {**schema["properties"], **nullable}
+    assert set(STATE_FIELDS) <= set(fields)
+    assert set(nullable) == {"late_us", "compute_us"}
+    assert {"t", "seq", "mode", *telemetry.PAIR_FIELDS} <= set(schema["properties"])
     units = {"t": ", s", "q_est": "rad", "qd_est": "rad/s", "force": "N", "d": ", m",
              "late_us": "us", "compute_us": "us", "spool": "[-1, 1]"}  # fmt: skip
     for name, unit in units.items():
-        assert unit in schema["properties"][name]["description"], name
+        assert unit in fields[name]["description"], name
+    for name in telemetry.PAIR_FIELDS:
+        pair = schema["properties"][name]
+        assert pair["prefixItems"] == [{"type": ["number", "null"]}] * 2, name
+        assert pair["items"] == {"type": "number"} and pair["maxItems"] == 2, name
+        assert "null" in pair["description"], name
 
 
 def _record(seq: int, t: float, **kw) -> SimpleNamespace:
@@ -171,18 +177,39 @@ def _record(seq: int, t: float, **kw) -> SimpleNamespace:
 
 
 def test_real_payloads_conform_to_their_schemas():
+    """Every null a payload can hold (a missing sample, a number not finite, timing not
+    measured) is valid; a null where none can be, or a pair of three, is not."""
     state = recording.state_schema()
     for payload in (
         telemetry.state_payload(_record(1, 0.001), 12.5, 410.0),
         telemetry.state_payload(_record(2, 0.002, q_est=(math.nan, 0.0), faults=("X: y",))),
-    ):
-        _conforms(json.loads(payload), state)
+        telemetry.state_payload(
+            _record(3, 0.003, q_meas=(None, None), force_n=(math.inf, -math.inf),
+                    spool=(math.nan, math.nan), d_m=(math.nan, 0.2)), math.nan, math.inf,
+        ),
+    ):  # fmt: skip
+        body = json.loads(payload)
+        _validate(body, state)
+    assert body["q_meas"] == [None, None] and body["late_us"] is None
+    for broken in ({**body, "seq": None}, {**body, "t": None}, {**body, "mode": None},
+                   {**body, "q_est": [1.0, 2.0, 3.0]}, {**body, "late_us": "12"}):  # fmt: skip
+        with pytest.raises(jsonschema.ValidationError):
+            _validate(broken, state)
     status = telemetry.status_payload(
         "fault", ("SENSOR_TIMEOUT: beta",), {"cycles": 10, "lateness_p99_us": math.inf},
         rig_id="tvc", seq=10, t=0.01, stopping=False, faults_since_start=["a"],
         counters={"fused": 3}, flight_records=[],
     )  # fmt: skip
-    _conforms(json.loads(status), recording.status_schema())
+    _validate(json.loads(status), recording.status_schema())
+    # the link up (no error), the CAN log's first error not there: null, valid
+    status = telemetry.status_payload(
+        "running", (), {"cycles": 0, "lateness_p50_us": math.nan}, t=0.0,
+        bus={"link": "up", "link_error": None},
+        evidence={"flight_records_failed": [],
+                  "can_log": {"path": "x.blf", "frames": 0, "lost": 0, "errors": 0,
+                              "first_error": None}},
+    )  # fmt: skip
+    _validate(json.loads(status), recording.status_schema())
 
 
 # --- the file, without a network ----------------------------------------------------
@@ -224,7 +251,7 @@ def test_writer_file_reads_back_with_the_mcap_reader(tmp_path):
     assert [m.sequence for _, m in state] == [1, 2, 3, 5, 1]  # seq mod 2^32
     assert all(m.log_time == m.publish_time for _, _, m in messages)
     for schema, message in state:
-        _conforms(json.loads(message.data), json.loads(schema.data))
+        _validate(json.loads(message.data), json.loads(schema.data))
     alive = [json.loads(m.data) for _, c, m in messages if c.topic == "rig/tvc/alive"]
     assert alive == [{"alive": True}, {"alive": False}]
     assert metadata["rig"]["rig_id"] == "tvc" and metadata["rig"]["endpoint"] == "test"
@@ -332,49 +359,81 @@ def _read_state(path: Path) -> tuple[list[int], list[dict], dict]:
     return seqs, bodies, schemas
 
 
-def test_record_in_a_thread_keeps_every_sample(controller, tmp_path):
-    ls, service, endpoint = controller
-    path = tmp_path / "run.mcap"
+@contextlib.contextmanager
+def _recorder_thread(path: Path, endpoint: str) -> Iterator[SimpleNamespace]:
+    """`rigctl record` (record.record) in a thread of this process, subscribed when
+    this yields; stopped (its file closed) on the way out: then `.rc` is its exit
+    status, `.out` / `.err` what it printed, `.live` its counts."""
     args = build_parser().parse_args(
         ["record", "--out", str(path), "--zenoh-connect", endpoint, "--timeout", "10"]
     )
     stop = threading.Event()
-    live = record_cli.Live()
-    out, err = io.StringIO(), io.StringIO()
-    box: dict = {}
-    thread = threading.Thread(
-        target=lambda: box.setdefault("rc", record_cli.record(args, stop, out=out, err=err,
-                                                              live=live)),
-        daemon=True,
-    )  # fmt: skip
+    run = SimpleNamespace(live=record_cli.Live(), out=io.StringIO(), err=io.StringIO(), rc=None)
+
+    def target() -> None:
+        run.rc = record_cli.record(args, stop, out=run.out, err=run.err, live=run.live)
+
+    thread = threading.Thread(target=target, daemon=True)
     thread.start()
     try:
-        _wait(live.subscribed.is_set, "the recorder to subscribe")
-        _wait_matched(service)
-        cycles = 600
-        _step_paced(ls, cycles)
-        _wait(
-            lambda: live.counts.get("rig/tvc/state", 0) >= cycles,
-            "every sample written",
-            detail=lambda: f"(written {live.counts}, published {service.put_stats})",
-        )
+        _wait(run.live.subscribed.is_set, "the recorder to subscribe")
+        yield run
     finally:
         stop.set()
         thread.join(WAIT_S)
-    assert box.get("rc") == 0, err.getvalue()
+
+
+def test_record_in_a_thread_keeps_every_sample(controller, tmp_path):
+    ls, service, endpoint = controller
+    path = tmp_path / "run.mcap"
+    cycles = 600
+    with _recorder_thread(path, endpoint) as run:
+        _wait_matched(service)
+        _step_paced(ls, cycles)
+        _wait(
+            lambda: run.live.counts.get("rig/tvc/state", 0) >= cycles,
+            "every sample written",
+            detail=lambda: f"(written {run.live.counts}, published {service.put_stats})",
+        )
+    assert run.rc == 0, run.err.getvalue()
     seqs, bodies, schemas = _read_state(path)
     assert seqs == list(range(1, cycles + 1))
     for body in bodies:
         assert set(STATE_FIELDS) <= set(body)
-        _conforms(body, schemas["rig.State"])
+        _validate(body, schemas["rig.State"])
     modes = {b["mode"] for b in bodies}
     assert "armed" in modes  # autostart arms and holds
     assert {"rig.State", "rig.Alive"} <= set(schemas)
-    report = out.getvalue()
+    report = run.out.getvalue()
     assert f"{cycles} state samples" in report and "none missing" in report
     rec = read_recording(path)
     assert rec.alive and rec.alive[0].alive
     assert rec.seq.samples == cycles and rec.seq.missing == 0 and rec.seq.restarts == 0
+
+
+def test_recorded_messages_are_valid_against_their_own_schemas(controller, tmp_path):
+    """A controller recorded over Zenoh on loopback: every state and status message in
+    the file is valid (jsonschema) against the schema stored with it, its nulls
+    included (lockstep measures no lateness)."""
+    ls, service, endpoint = controller
+    path = tmp_path / "valid.mcap"
+    cycles = 400
+    with _recorder_thread(path, endpoint) as run:
+        _wait_matched(service)
+        _step_paced(ls, cycles)
+        _wait(lambda: run.live.counts.get("rig/tvc/state", 0) >= cycles, "every sample written")
+    assert run.rc == 0, run.err.getvalue()
+    validated: dict[str, int] = {}
+    nulls = 0
+    with path.open("rb") as stream:
+        for schema, _, message in make_reader(stream).iter_messages():
+            body = json.loads(message.data)
+            _validate(body, json.loads(schema.data))
+            validated[schema.name] = validated.get(schema.name, 0) + 1
+            if schema.name == "rig.State":
+                nulls += json.dumps(body).count("null")
+    assert validated["rig.State"] == cycles and validated.get("rig.Status", 0) >= 1, validated
+    assert nulls >= cycles  # late_us at least, in every one
 
 
 def _start_record(path: Path, endpoint: str, timeout_s: str):
