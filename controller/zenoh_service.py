@@ -349,7 +349,8 @@ def acl_config(rig_id: str, operators=(), operator_interfaces=()) -> dict[str, A
 
 
 def session_config(cfg: ZenohConfig, serve: bool = False) -> zenoh.Config:
-    """The zenoh.Config for cfg: mode, endpoints, scouting OFF, auth, TLS, ACL.
+    """The zenoh.Config for cfg: mode, endpoints, scouting OFF, auth, TLS, ACL, and
+    for the controller's own session (serve) timestamps on what it publishes.
 
     serve: the controller's own session (ZenohService), which always has the access
     control of `acl_config` (so has any session given operators). A client's has
@@ -395,6 +396,11 @@ def session_config(cfg: ZenohConfig, serve: bool = False) -> zenoh.Config:
             put(f"transport/link/tls/{zenoh_key}", path)
     if serve or cfg.operators or cfg.operator_interfaces:
         put("access_control", acl_config(cfg.rig_id, cfg.operators, cfg.operator_interfaces))
+    if serve:
+        # every sample the controller publishes carries its clock's time at the put (a
+        # Zenoh HLC timestamp, stamped by zenoh's Rust side: nothing in the cycle's
+        # Python); a recorder makes it the message's publish time (rig.recording)
+        put("timestamping/enabled", True)
     return conf
 
 

@@ -13,11 +13,17 @@ schema encoding `jsonschema` (JSON Schema draft 2020-12, units in the descriptio
                                    token appeared / was withdrawn
     rig/<id>/...      rig.Message  anything else under the prefix: any JSON object
 
-Messages: `log_time` = `publish_time` = the recorder's receive time (ns since the
-epoch, `time.time_ns()`; the controller's own clock is the state's `t`); `sequence` =
-the state's `seq` mod 2^32 on the state channel, a running count (from 1) on the
-others. Payloads are written byte for byte as received. A metadata record `rig` holds
-the rig id, the endpoint, the start time and the software versions. Chunks are zstd.
+Messages: `log_time` = the recorder's receive time (ns since the epoch,
+`time.time_ns()`); `publish_time` = when the controller published the sample: the
+Zenoh timestamp its session puts on every sample it sends (`timestamping` is on in
+the controller's session: `controller.zenoh_service.session_config`), the time of its
+clock at the put, ns since the epoch; a sample without one (an older controller) gets
+its receive time. On one host publish_time <= log_time; across hosts their difference
+is the latency plus the offset of the two clocks. The controller's own cycle clock is
+the state's `t`. `sequence` = the state's `seq` mod 2^32 on the state channel, a
+running count (from 1) on the others. Payloads are written byte for byte as received.
+A metadata record `rig` holds the rig id, the endpoint, the start time and the
+software versions. Chunks are zstd.
 
 Every message is valid against its channel's schema (JSON Schema draft 2020-12), and
 Foxglove reads the schemas too. Its jsonschema reader (mcap-support `parseJsonSchema`)
@@ -456,7 +462,8 @@ _SEQ_RE = re.compile(rb'"seq":\s*(\d+)')
 class RecordingWriter:
     """Writes one recording (see the module doc) to a binary stream.
 
-    `write(key, payload, receive_ns)` for every Zenoh sample, `write_alive(alive,
+    `write(key, payload, receive_ns, publish_ns)` for every Zenoh sample (publish_ns:
+    its Zenoh timestamp, or None: then its receive time), `write_alive(alive,
     receive_ns)` for every liveliness event, `flush_if_due(now_ns)` now and then while
     nothing arrives, `close()` at the end (writes the summary; the stream is closed too
     when the writer opened it). Payloads that are not JSON objects are not written
@@ -518,8 +525,12 @@ class RecordingWriter:
             stream.close()
             raise
 
-    def write(self, key: str, payload: bytes, receive_ns: int) -> bool:
-        """One sample received on key (a Zenoh key expression); False if not written."""
+    def write(
+        self, key: str, payload: bytes, receive_ns: int, publish_ns: int | None = None
+    ) -> bool:
+        """One sample received on key (a Zenoh key expression) at receive_ns, published
+        at publish_ns (its Zenoh timestamp; None: not known, its receive time); False
+        if not written."""
         keys = self.keys
         if key == keys.state:
             seq = _state_seq(payload)
@@ -538,7 +549,7 @@ class RecordingWriter:
             else:
                 channel = self._channel(key, OTHER_SCHEMA_NAME, other_schema)
             sequence = (self.counts.get(key, 0) + 1) % SEQUENCE_MODULUS
-        self._add(channel, receive_ns, payload, sequence)
+        self._add(channel, receive_ns, payload, sequence, publish_ns)
         self.counts[key] = self.counts.get(key, 0) + 1
         return True
 
@@ -586,10 +597,17 @@ class RecordingWriter:
             with contextlib.suppress(Exception):
                 self._stream.close()
 
-    def _add(self, channel: int, receive_ns: int, data: bytes, sequence: int) -> None:
+    def _add(
+        self, channel: int, receive_ns: int, data: bytes, sequence: int,
+        publish_ns: int | None = None,
+    ) -> None:  # fmt: skip
         self._chunk_done()  # registering a channel may have ended the chunk
         self._writer.add_message(
-            channel, log_time=receive_ns, data=data, publish_time=receive_ns, sequence=sequence
+            channel,
+            log_time=receive_ns,
+            data=data,
+            publish_time=receive_ns if publish_ns is None else publish_ns,
+            sequence=sequence,
         )
         if not self._open_chunk:
             self._chunk_opened_ns = receive_ns

@@ -221,7 +221,7 @@ def test_writer_file_reads_back_with_the_mcap_reader(tmp_path):
     writer.write_alive(True, 1_000)
     for k, seq in enumerate([1, 2, 3, 5, 2**32 + 1]):
         payload = telemetry.state_payload(_record(seq, seq * 1e-3), 5.0, 300.0)
-        assert writer.write("rig/tvc/state", payload, 2_000 + k)
+        assert writer.write("rig/tvc/state", payload, 2_000 + k, publish_ns=1_500 + k)
     assert writer.write("rig/tvc/status", telemetry.status_payload("running"), 3_000)
     assert writer.write("rig/tvc/extra/thing", b'{"a": [1, 2]}', 3_001)
     assert not writer.write("rig/tvc/extra/thing", b"\x00not json", 3_002)
@@ -249,7 +249,10 @@ def test_writer_file_reads_back_with_the_mcap_reader(tmp_path):
         _check_schema(json.loads(schema.data), schema.name)
     state = [(s, m) for s, c, m in messages if c.topic == "rig/tvc/state"]
     assert [m.sequence for _, m in state] == [1, 2, 3, 5, 1]  # seq mod 2^32
-    assert all(m.log_time == m.publish_time for _, _, m in messages)
+    # the state's publish times as given (the controller's Zenoh timestamps); the
+    # others had none: their receive time
+    assert [m.publish_time for _, m in state] == [1_500 + k for k in range(5)]
+    assert all(m.log_time == m.publish_time for _, c, m in messages if c.topic != "rig/tvc/state")
     for schema, message in state:
         _validate(json.loads(message.data), json.loads(schema.data))
     alive = [json.loads(m.data) for _, c, m in messages if c.topic == "rig/tvc/alive"]
@@ -353,7 +356,9 @@ def _read_state(path: Path) -> tuple[list[int], list[dict], dict]:
             body = json.loads(message.data)
             seqs.append(body["seq"])
             bodies.append(body)
-            assert message.sequence == body["seq"] and message.log_time == message.publish_time
+            assert message.sequence == body["seq"]
+            # published by the controller (its Zenoh timestamp), then received
+            assert message.publish_time < message.log_time
         schemas = {summary.schemas[c.schema_id].name: json.loads(
             summary.schemas[c.schema_id].data) for c in summary.channels.values()}  # fmt: skip
     return seqs, bodies, schemas
@@ -411,16 +416,23 @@ def test_record_in_a_thread_keeps_every_sample(controller, tmp_path):
     assert rec.seq.samples == cycles and rec.seq.missing == 0 and rec.seq.restarts == 0
 
 
-def test_recorded_messages_are_valid_against_their_own_schemas(controller, tmp_path):
+def test_recorded_messages_are_valid_and_published_at_the_controllers_time(controller, tmp_path):
     """A controller recorded over Zenoh on loopback: every state and status message in
     the file is valid (jsonschema) against the schema stored with it, its nulls
-    included (lockstep measures no lateness)."""
+    included (lockstep measures no lateness); each state message's publish_time is
+    the controller's Zenoh timestamp: within the wall-clock bounds of the cycle that
+    published it, and before its log_time, the recorder's receipt."""
     ls, service, endpoint = controller
-    path = tmp_path / "valid.mcap"
+    path = tmp_path / "stamped.mcap"
     cycles = 400
+    bounds: dict[int, tuple[int, int]] = {}
     with _recorder_thread(path, endpoint) as run:
         _wait_matched(service)
-        _step_paced(ls, cycles)
+        for _ in range(cycles):
+            before = time.time_ns()
+            record = ls.step()
+            bounds[record.seq] = (before, time.time_ns())
+            time.sleep(0.0005)
         _wait(lambda: run.live.counts.get("rig/tvc/state", 0) >= cycles, "every sample written")
     assert run.rc == 0, run.err.getvalue()
     validated: dict[str, int] = {}
@@ -430,8 +442,12 @@ def test_recorded_messages_are_valid_against_their_own_schemas(controller, tmp_p
             body = json.loads(message.data)
             _validate(body, json.loads(schema.data))
             validated[schema.name] = validated.get(schema.name, 0) + 1
-            if schema.name == "rig.State":
-                nulls += json.dumps(body).count("null")
+            if schema.name != "rig.State":
+                continue
+            nulls += json.dumps(body).count("null")
+            before, after = bounds[body["seq"]]
+            assert before <= message.publish_time <= after, body["seq"]
+            assert message.publish_time < message.log_time
     assert validated["rig.State"] == cycles and validated.get("rig.Status", 0) >= 1, validated
     assert nulls >= cycles  # late_us at least, in every one
 

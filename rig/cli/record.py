@@ -5,9 +5,10 @@ session connected to `--zenoh-connect` (multicast scouting off, as every client)
 writes every sample as it arrives into FILE, in the format of `rig.recording` (one
 channel per key, JSON with a JSON Schema per channel: Foxglove opens it as it is).
 
-The Zenoh callbacks (zenoh's threads) only put (key, payload bytes, receive time) on a
-queue; this thread takes them off and writes, so a slow disk or a chunk being
-compressed never holds up the reception. With nothing to connect to, it records anyway
+The Zenoh callbacks (zenoh's threads) only put (key, payload bytes, receive time, the
+sample's Zenoh timestamp: the controller's publish time) on a queue; this thread
+takes them off and writes, so a slow disk or a chunk being compressed never holds up
+the reception. With nothing to connect to, it records anyway
 and waits: Zenoh keeps trying the endpoint, and reconnects after a controller restart.
 
 Ends at --duration, Ctrl-C or SIGTERM, the same way: unsubscribe, write what is still
@@ -74,7 +75,8 @@ the file (MCAP: open it in Foxglove, or read it with rig.recording):
   one channel per key: rig/<id>/state (schema rig.State), rig/<id>/status
   (rig.Status), rig/<id>/alive (rig.Alive: {{"alive": true|false}} as the
   liveliness token comes and goes), any other key under rig/<id>/ (rig.Message);
-  JSON messages, a JSON Schema per channel; log time = receive time; sequence =
+  JSON messages, a JSON Schema per channel; log time = receive time; publish
+  time = the controller's Zenoh timestamp (its clock at the put); sequence =
   the state's seq
 
 recovering a recording whose recorder was killed (no summary: mcap's reader
@@ -432,7 +434,9 @@ class _Recorder:
         self.session = session
         self.stop = stop
         self.live = live
-        self.items: queue.SimpleQueue[tuple[str | None, Any, int]] = queue.SimpleQueue()
+        # (key or None for a liveliness event, payload or alive, receive ns, Zenoh
+        # timestamp or None)
+        self.items: queue.SimpleQueue[tuple[str | None, Any, int, Any]] = queue.SimpleQueue()
         self.progress = _Progress(err)
         self.alive = False
         self.alive_seen = False
@@ -451,13 +455,16 @@ class _Recorder:
         put = zenoh.SampleKind.PUT
         now_ns = time.time_ns
 
-        # zenoh's threads: take the bytes and the time, nothing else
+        # zenoh's threads: take the bytes, the time and the sample's Zenoh timestamp
+        # (converted by this thread), nothing else
         def on_sample(sample: Any) -> None:
             if sample.kind == put:
-                items.put((str(sample.key_expr), sample.payload.to_bytes(), now_ns()))
+                items.put(
+                    (str(sample.key_expr), sample.payload.to_bytes(), now_ns(), sample.timestamp)
+                )
 
         def on_token(sample: Any) -> None:
-            items.put((None, sample.kind == put, now_ns()))
+            items.put((None, sample.kind == put, now_ns(), None))
 
         keys = self.keys
         entities = [
@@ -539,10 +546,11 @@ class _Recorder:
             self._handle(item)
             n += 1
 
-    def _handle(self, item: tuple[str | None, Any, int]) -> None:
-        key, value, receive_ns = item
+    def _handle(self, item: tuple[str | None, Any, int, Any]) -> None:
+        key, value, receive_ns, stamp = item
         if key is not None:
-            self._writing(self.writer.write, key, value, receive_ns)
+            publish_ns = timestamp_ns(stamp) if stamp is not None else None
+            self._writing(self.writer.write, key, value, receive_ns, publish_ns)
             return
         alive = bool(value)
         self._writing(self.writer.write_alive, alive, receive_ns)
@@ -728,3 +736,13 @@ class _Progress:
         with contextlib.suppress(OSError, ValueError):
             self.stream.write(text)
             self.stream.flush()
+
+
+def timestamp_ns(stamp: Any) -> int | None:
+    """A Zenoh timestamp (`zenoh.Timestamp`: the publisher's clock at the put, an NTP64
+    time since the Unix epoch) as ns since the epoch; None if it cannot be read (then
+    the sample's publish time is its receive time)."""
+    try:
+        return int(stamp.get_time_as_ntp64().as_nanos())
+    except Exception:  # a zenoh without NTP64.as_nanos, or not a timestamp
+        return None
