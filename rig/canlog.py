@@ -59,6 +59,7 @@ from typing import Any
 import can
 
 from rig import protocol
+from rig.config import redact_secrets
 from rig.handoff import take_all
 
 LOG_SUFFIXES = (".blf", ".asc", ".log")
@@ -72,7 +73,6 @@ _FLUSH_PERIOD_S = 0.1
 # traffic in memory, lost if the process dies; 16 KB is ~60 ms (and each batch ends
 # its container anyway: see CanLogWriter._flush_frames)
 _BLF_CONTAINER_BYTES = 16 * 1024
-_REDACTED = "(redacted)"
 _ERRORS_KEPT = 10
 _INF = float("inf")
 
@@ -605,12 +605,9 @@ class ReplayBus(can.BusABC):
 def _redacted(header: dict[str, Any]) -> dict[str, Any]:
     """The header without secrets: the journal is copied off the rig and passed on."""
     config = header.get("config")
-    if not isinstance(config, dict) or not isinstance(config.get("zenoh"), dict):
+    if not isinstance(config, dict):
         return header
-    zenoh = dict(config["zenoh"])
-    if zenoh.get("password"):
-        zenoh["password"] = _REDACTED
-    return {**header, "config": {**config, "zenoh": zenoh}}
+    return {**header, "config": redact_secrets(config)}
 
 
 def same_frame(a: can.Message, b: can.Message) -> bool:

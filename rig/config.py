@@ -26,7 +26,9 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import enum
+import hashlib
 import ipaddress
+import json
 import math
 import os
 import re
@@ -908,6 +910,35 @@ def config_to_mapping(config: RigConfig) -> dict[str, Any]:
         return value
 
     return plain(dataclasses.asdict(config))
+
+
+REDACTED = "(redacted)"
+"""What a secret of the configuration is written as where it is copied off the rig."""
+
+
+def redact_secrets(mapping: Mapping[str, Any]) -> dict[str, Any]:
+    """A configuration's tables (`config_to_mapping`) with its secrets (the Zenoh
+    password, when one is set) as REDACTED: a copy, for files passed on (the replay
+    journal) and the config hash. Tables it does not recognise are left as they are."""
+    zenoh = mapping.get("zenoh")
+    if not isinstance(zenoh, Mapping) or not zenoh.get("password"):
+        return dict(mapping)
+    return {**mapping, "zenoh": {**zenoh, "password": REDACTED}}
+
+
+def config_hash(config: RigConfig | Mapping[str, Any]) -> str:
+    """The configuration's identity: the SHA-256 (hex) of its canonical JSON, the
+    tables of `config_to_mapping` with the secrets redacted (`redact_secrets`: a hash
+    of a password helps to guess it), keys sorted, no spaces.
+
+    The same configuration hashes alike wherever it is loaded from (a file, a journal's
+    header); a change of any value changes it. A RigConfig or its tables (a journal's
+    `config`, already redacted) give the same hash."""
+    mapping = config_to_mapping(config) if isinstance(config, RigConfig) else config
+    text = json.dumps(
+        redact_secrets(mapping), sort_keys=True, separators=(",", ":"), allow_nan=False
+    )
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
 def load_config(path: str | Path = DEFAULT_CONFIG_PATH) -> RigConfig:

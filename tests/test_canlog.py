@@ -25,6 +25,7 @@ from plant_sim.scenario import parse_scenario
 from rig import canlog, protocol
 from rig.cli.replay import replay
 from rig.cli.run import Lockstep
+from rig.config import config_hash
 
 # a dropout long enough to trip the 15 ms watchdog, early in the run (armed at 0.1 s)
 DROPOUT = """
@@ -86,6 +87,8 @@ def test_the_log_holds_the_traffic_in_python_cans_format(config, tmp_path) -> No
     header = canlog.read_journal(canlog.journal_path(path))[0]
     assert header["journal"] == canlog.JOURNAL_VERSION and header["run"] == "lockstep"
     assert header["rate_hz"] == config.controller.rate_hz
+    # the configuration named as flight records name it: its own copy hashes to it
+    assert header["config_hash"] == config_hash(config) == config_hash(header["config"])
 
 
 def test_operator_commands_between_cycles_are_replayed(config, tmp_path) -> None:

@@ -264,6 +264,38 @@ def test_config_to_mapping_reads_back_equal(config) -> None:
     assert config_from_mapping(json.loads(text), "journal") == config
 
 
+def test_config_hash_names_a_configuration_and_keeps_its_secret(config) -> None:
+    """The hash flight records and journals carry: SHA-256 hex of the canonical
+    tables; the same for the same configuration however written out (key order, a
+    journal's copy), another for any changed value; the password never part of it."""
+    import hashlib
+    import json
+
+    from rig.config import REDACTED, config_from_mapping, config_hash, config_to_mapping
+
+    digest = config_hash(config)
+    assert re.fullmatch(r"[0-9a-f]{64}", digest)
+    assert config_hash(parse_config(SHIPPED)) == digest  # loaded again
+    mapping = config_to_mapping(config)
+    shuffled = json.loads(json.dumps(dict(reversed(list(mapping.items())))))
+    assert config_hash(shuffled) == digest  # key order, a copy through JSON
+    canonical = json.dumps(mapping, sort_keys=True, separators=(",", ":"))
+    assert digest == hashlib.sha256(canonical.encode()).hexdigest()  # no password set
+    changed = parse_config(edited(r"^rate_hz = 1000", "rate_hz = 999"))
+    assert config_hash(changed) != digest
+
+    def with_password(password: str) -> RigConfig:
+        zenoh = {**mapping["zenoh"], "user": "op", "password": password}
+        return config_from_mapping({**mapping, "zenoh": zenoh}, "test")
+
+    one, other = with_password("s3cret"), with_password("another")
+    assert config_hash(one) == config_hash(other) != digest  # a password is set: said
+    assert config_to_mapping(one)["zenoh"]["password"] == "s3cret"  # the config keeps it
+    redacted = {**config_to_mapping(one), "zenoh": {**config_to_mapping(one)["zenoh"],
+                                                    "password": REDACTED}}  # fmt: skip
+    assert config_hash(redacted) == config_hash(one)  # as a journal's header has it
+
+
 # --- keys added for issue 11 (bus errors, foreign commanders, commands, TLS) -----------
 
 

@@ -31,6 +31,7 @@ from controller.zenoh_service import (
 )
 from plant_sim.scenario import parse_scenario
 from rig.cli.run import Lockstep
+from rig.config import config_hash
 
 zenoh.init_log_from_env_or("error")
 # a reply to us never holds up the controller (see rigctl's own queries)
@@ -175,6 +176,8 @@ def test_a_fault_writes_a_flight_record_named_in_its_line(config, tmp_path):
         assert rows["mode"][-1] == "FAULT" and rows["mode"][-2] == "ARMED"
         sidecar = json.loads(path.with_suffix(".json").read_text())
         assert sidecar["reason"] == "supply_lost"
+        # the configuration that ran, named (Lockstep gives the recorder its hash)
+        assert sidecar["config_hash"] == config_hash(config)
     finally:
         recorder.close(timeout=5.0)
 

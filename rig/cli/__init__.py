@@ -628,6 +628,7 @@ def _run_realtime(
 
             from controller.recorder import FlightRecorder
             from controller.zenoh_service import ZenohService
+            from rig.config import config_hash
 
             # zenoh logs only errors unless RUST_LOG says otherwise
             zenoh.init_log_from_env_or("error")
@@ -660,6 +661,7 @@ def _run_realtime(
             recorder = FlightRecorder(
                 config.recorder.capacity_cycles,
                 directory=args.flight_dir or config.recorder.directory,
+                config_hash=config_hash(config),
             )
             stack.callback(_close_recorder, recorder, stop)
             can_log = None

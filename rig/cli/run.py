@@ -87,7 +87,9 @@ class Lockstep:
 
     A context manager for tests and tools: `step()` runs one control period (the
     controller's cycle, then the plant up to the next period), `run_for(s)` many;
-    between steps, commands are plain calls on `controller` (or `node`).
+    between steps, commands are plain calls on `controller` (or `node`). recorder: a
+    `controller.recorder.FlightRecorder`, or None; one without a config hash gets this
+    configuration's (`rig.config.config_hash`), as `rigctl run` gives its own.
     """
 
     def __init__(
@@ -128,6 +130,10 @@ class Lockstep:
             self.can_log = CanLogWriter(can_log, header, clock=lambda: self.k * self.period_s)
             self.bus = LoggedBus(self.bus, self.can_log)
         self.controller = Controller(config, self.bus, safety)
+        if recorder is not None and recorder.config_hash is None:
+            from rig.config import config_hash
+
+            recorder.config_hash = config_hash(config)  # its records say what ran
         self.log_lines: list[str] = []
         self.node = ControllerNode(
             self.controller,
@@ -393,10 +399,11 @@ def run_realtime(
 def journal_header(config: RigConfig, run: str, **fields: Any) -> dict[str, Any]:
     """The first line of a CAN log's replay journal (`rig.canlog`): what the controller
     was, so that a replay builds the same one. run: "sim", "hw" or "lockstep" (whose
-    cycle times are k * period_s; the wall-clock loop's are k / rate_hz)."""
+    cycle times are k * period_s; the wall-clock loop's are k / rate_hz). config_hash:
+    `rig.config.config_hash`, as the run's flight records carry it."""
     import datetime
 
-    from rig.config import config_to_mapping
+    from rig.config import config_hash, config_to_mapping
 
     return {
         "run": run,
@@ -404,6 +411,7 @@ def journal_header(config: RigConfig, run: str, **fields: Any) -> dict[str, Any]
         "rate_hz": config.controller.rate_hz,
         "t_of_k": "k * period_s" if run == "lockstep" else "k / rate_hz",
         **fields,
+        "config_hash": config_hash(config),
         "config": config_to_mapping(config),
     }
 
