@@ -11,10 +11,14 @@ codes follow the enum's order and are stable between runs).
 
 `dump(reason, t_s)` writes the buffer's rows in chronological order to
 `<directory>/flight-<UTC>-seq<last seq>-<reason>.csv` (plain CSV, one header line of
-column names with their units, values as the shortest repr that reads back to the
-same float, `nan` for a missing measurement) and a JSON sidecar with the same stem
-(reason, fault time, config hash, software version, mode and segment names, the
-latched faults, the columns with units and meanings). The CSV is written under a
+column names, `nan` for a missing measurement) and a JSON sidecar with the same stem
+(reason, fault time `t`, config hash, software version, mode and segment names, the
+latched faults, the columns with units and meanings). The columns are the telemetry's
+state sample's (`rig.telemetry.STATE_FIELDS`): `seq`, `t`, `mode` (its value, as the
+sample says it: `init` ... `estop`), `segment`, the pairs flattened (`q_meas_alpha`,
+`q_meas_beta`, ..., `force_1`, `force_2`, `spool_1`, `spool_2`, `d_1`, `d_2`),
+`late_us`, `compute_us`; and the record's own `mode_code` and `n_faults` (the number of
+latched faults, which the sample lists). The CSV is written under a
 `.part` name and renamed when complete, so a file named `*.csv` is always whole.
 
 Off the critical path: `dump_async(reason, t_s)` copies the buffer into a spare
@@ -68,43 +72,55 @@ from typing import Any
 import numpy as np
 
 from rig.handoff import take_all
+from rig.telemetry import STATE_FIELDS, FieldKind, mode_name
 
 logger = logging.getLogger(__name__)
 
 _NAN = math.nan
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+"""2: the columns and mode names of the telemetry's state sample (t, q_meas_alpha, ...,
+late_us; modes by value, init ... estop); 1 had its own (t_s, alpha_meas_rad, ...,
+lateness_us; INIT ... ESTOP)."""
 
-#: the CSV's float format, but for t_s (written exactly, as repr): 12 significant
+#: the CSV's float format, but for t (written exactly, as repr): 12 significant
 #: digits (relative 5e-13, far below any sensor's resolution) cost half of repr's time
 FLOAT_FORMAT = "%.12g"
 
+# The columns are the state sample's (rig.telemetry.STATE_FIELDS: its names, pairs
+# flattened as q_meas_alpha, force_1, ...), in its order; what a row of numbers holds
+# otherwise is the record's own: the schema version is the sidecar's format_version,
+# the mode and segment texts are codes into the sidecar's names, the faults a count.
+_NOT_RECORDED = ("v",)
+_OWN_COLUMNS = {
+    "mode": ("mode_code", "i1", "controller mode, code into mode_names"),
+    "segment": ("segment_code", "<i2", "trajectory segment, code into segment_names (-1: other)"),
+    "faults": ("n_faults", "<i4", "number of latched faults"),
+}
+_DTYPES = {FieldKind.INTEGER: "<i8", FieldKind.NUMBER: "<f8", FieldKind.PAIR: "<f8"}
+
+
+def _buffer_columns() -> tuple[tuple[str, str, str, str], ...]:
+    """(name, numpy dtype, unit, meaning) of each number a row holds, in order."""
+    columns = []
+    for spec in STATE_FIELDS:
+        if spec.name in _NOT_RECORDED:
+            continue
+        if spec.name in _OWN_COLUMNS:
+            name, dtype, meaning = _OWN_COLUMNS[spec.name]
+            columns.append((name, dtype, "", meaning))
+            continue
+        nan = f" (nan {spec.null})" if spec.null is not None else ""
+        for column, element in zip(spec.columns, spec.elements or ("",), strict=True):
+            meaning = f"{spec.meaning}, {element}" if element else spec.meaning
+            columns.append((column, _DTYPES[spec.kind], spec.unit, meaning + nan))
+    return tuple(columns)
+
+
 # (name, numpy dtype, unit, meaning): the buffer's layout and the CSV's numeric columns
-_COLUMNS: tuple[tuple[str, str, str, str], ...] = (
-    ("seq", "<i8", "", "cycle counter"),
-    ("t_s", "<f8", "s", "controller time of the cycle"),
-    ("mode_code", "i1", "", "controller mode, code into mode_names"),
-    ("segment_code", "<i2", "", "trajectory segment, code into segment_names (-1: other)"),
-    ("alpha_meas_rad", "<f8", "rad", "measured alpha (nan: no valid sample this cycle)"),
-    ("beta_meas_rad", "<f8", "rad", "measured beta (nan: no valid sample this cycle)"),
-    ("alpha_est_rad", "<f8", "rad", "estimated alpha"),
-    ("beta_est_rad", "<f8", "rad", "estimated beta"),
-    ("alpha_dot_est_rad_s", "<f8", "rad/s", "estimated alpha rate"),
-    ("beta_dot_est_rad_s", "<f8", "rad/s", "estimated beta rate"),
-    ("alpha_ref_rad", "<f8", "rad", "reference alpha"),
-    ("beta_ref_rad", "<f8", "rad", "reference beta"),
-    ("alpha_dot_ref_rad_s", "<f8", "rad/s", "reference alpha rate"),
-    ("beta_dot_ref_rad_s", "<f8", "rad/s", "reference beta rate"),
-    ("force_1_n", "<f8", "N", "commanded force, actuator 1"),
-    ("force_2_n", "<f8", "N", "commanded force, actuator 2"),
-    ("spool_1", "<f8", "1", "valve 1 spool command, fraction of full opening"),
-    ("spool_2", "<f8", "1", "valve 2 spool command, fraction of full opening"),
-    ("d_1_m", "<f8", "m", "actuator 1 length from the estimate"),
-    ("d_2_m", "<f8", "m", "actuator 2 length from the estimate"),
-    ("lateness_us", "<f8", "us", "wake time minus deadline (nan: not given)"),
-    ("compute_us", "<f8", "us", "compute time of the cycle (nan: not given)"),
-    ("n_faults", "<i4", "", "number of latched faults"),
-)
+_COLUMNS = _buffer_columns()
+# the rows are written out by position (DumpJob._write_rows): these four first
+assert [name for name, _, _, _ in _COLUMNS[:4]] == ["seq", "t", "mode_code", "segment_code"]
 
 _DTYPE = np.dtype([(name, dt) for name, dt, _, _ in _COLUMNS])  # packed, no padding
 _STRUCT_CODES = {"<i8": "q", "<f8": "d", "i1": "b", "<i2": "h", "<i4": "i"}
@@ -114,12 +130,15 @@ assert _STRUCT.size == _DTYPE.itemsize
 #: CSV column order: the buffer's, with the mode and segment names beside their codes
 CSV_COLUMNS: tuple[str, ...] = (
     "seq",
-    "t_s",
+    "t",
     "mode",
     "mode_code",
     "segment",
     *(name for name, _, _, _ in _COLUMNS[4:]),
 )
+# a CSV line: seq, t (exactly), mode, mode_code, segment, then the buffer's numbers
+_NUMBER_FORMATS = tuple("%d" if np.dtype(d).kind == "i" else FLOAT_FORMAT for _, d, *_ in _COLUMNS)
+_ROW_FORMAT = ",".join(["%d", "%r", "%s", "%d", "%s", *_NUMBER_FORMATS[4:]]) + "\n"
 
 _MAX_SEGMENTS = 1024  # distinct segment names kept; later ones are coded -1 ("other")
 _OTHER_SEGMENT = "(other)"
@@ -235,9 +254,7 @@ class DumpJob:
         self._pending = snapshot.ordered_slices()
         self._mode_text: list[str] = []
         self._segment_text: list[str] = []
-        # seq, t_s, mode, mode_code, segment, floats..., n_faults
-        n_floats = len(_COLUMNS) - 5
-        self._fmt = "%d,%r,%s,%d,%s" + ("," + FLOAT_FORMAT) * n_floats + ",%d\n"
+        self._fmt = _ROW_FORMAT
 
     def wait(self, timeout: float | None = None) -> bool:
         """Wait until the job is done (written or failed); True if it is."""
@@ -443,9 +460,9 @@ class FlightRecorder:
                 spool[1],
                 d[0],
                 d[1],
+                len(faults),
                 lateness_us,
                 compute_us,
-                len(faults),
             )
         except Exception:
             self._record_slow(rec, mode_code, segment_code, lateness_us, compute_us)
@@ -472,15 +489,25 @@ class FlightRecorder:
             n_faults = len(faults)
         except Exception:
             n_faults = -1
-        values = [
-            _as_int(getattr(rec, "seq", -1)),
-            _as_float(getattr(rec, "t_s", None)),
-            mode_code,
-            segment_code,
-        ]
-        for name in ("q_meas", "q_est", "qd_est", "q_ref", "qd_ref", "force_n", "spool", "d_m"):
-            values.extend(pair(name))
-        values.extend((_as_float(lateness_us), _as_float(compute_us), n_faults))
+        given = {
+            "mode": mode_code,
+            "segment": segment_code,
+            "faults": n_faults,
+            "late_us": _as_float(lateness_us),
+            "compute_us": _as_float(compute_us),
+        }
+        values: list[Any] = []
+        for spec in STATE_FIELDS:  # the buffer's order (_buffer_columns)
+            if spec.name in _NOT_RECORDED:
+                continue
+            if spec.name in given:
+                values.append(given[spec.name])
+            elif spec.kind is FieldKind.PAIR:
+                values.extend(pair(spec.attribute))
+            elif spec.kind is FieldKind.INTEGER:
+                values.append(_as_int(getattr(rec, spec.attribute, -1)))
+            else:
+                values.append(_as_float(getattr(rec, spec.attribute, None)))
         try:
             self._pack_into(self._view, self._head * self._itemsize, *values)
         except Exception:  # an int out of range: keep the slot, marked as unreadable
@@ -494,7 +521,7 @@ class FlightRecorder:
         for member in members:
             if member not in self._mode_codes and len(self._mode_names) < 127:
                 self._mode_codes[member] = len(self._mode_names)
-                self._mode_names.append(str(getattr(member, "name", member)))
+                self._mode_names.append(mode_name(member))
         return self._mode_codes.get(mode, -1)
 
     def _register_segment(self, segment: Any) -> int:
@@ -681,7 +708,7 @@ def _sidecar(meta: dict[str, Any], path: Path, snap: _Snapshot) -> dict[str, Any
         "format_version": FORMAT_VERSION,
         "csv": path.name,
         "reason": str(meta["reason"]),
-        "t_s": t_value,
+        "t": t_value,
         "wall_time_utc": _dt.datetime.fromtimestamp(meta["wall_s"], _dt.UTC).isoformat(),
         "last_seq": snap.last_seq(),
         "rows": snap.count,

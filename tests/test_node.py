@@ -173,7 +173,7 @@ def test_a_fault_writes_a_flight_record_named_in_its_line(config, tmp_path):
         assert recorder.join(timeout=10.0)
         rows = read_flight_csv(path)
         assert len(rows) == 200  # the last 200 cycles, the fault's the last one
-        assert rows["mode"][-1] == "FAULT" and rows["mode"][-2] == "ARMED"
+        assert rows["mode"][-1] == "fault" and rows["mode"][-2] == "armed"
         sidecar = json.loads(path.with_suffix(".json").read_text())
         assert sidecar["reason"] == "supply_lost"
         # the configuration that ran, named (Lockstep gives the recorder its hash)

@@ -20,6 +20,8 @@ from controller.recorder import (
     sanitize_reason,
 )
 from controller.service import CycleRecord, Mode
+from rig import telemetry
+from rig.telemetry import FieldKind
 
 
 def make_record(
@@ -56,9 +58,9 @@ def test_wrap_around_keeps_the_last_n_in_order(recorder: FlightRecorder) -> None
     snap = recorder.snapshot()
     assert len(recorder) == 100
     assert snap["seq"].tolist() == list(range(151, 251))
-    np.testing.assert_array_equal(snap["lateness_us"], np.arange(151, 251, dtype=float))
-    np.testing.assert_array_equal(snap["t_s"], np.arange(151, 251) * 1e-3)
-    assert set(snap) >= {"alpha_meas_rad", "force_2_n", "d_1_m", "n_faults", "mode_code"}
+    np.testing.assert_array_equal(snap["late_us"], np.arange(151, 251, dtype=float))
+    np.testing.assert_array_equal(snap["t"], np.arange(151, 251) * 1e-3)
+    assert set(snap) >= {"q_meas_alpha", "force_2", "d_1", "n_faults", "mode_code"}
 
 
 def test_partial_buffer_and_missing_measurements(recorder: FlightRecorder) -> None:
@@ -66,26 +68,25 @@ def test_partial_buffer_and_missing_measurements(recorder: FlightRecorder) -> No
         recorder.record(make_record(seq))
     snap = recorder.snapshot()
     assert snap["seq"].tolist() == list(range(1, 11))
-    assert math.isnan(snap["alpha_meas_rad"][4])  # seq 5: no alpha sample
-    assert math.isnan(snap["beta_meas_rad"][6])  # seq 7: no beta sample
-    assert snap["alpha_meas_rad"][0] == 0.1 + 1e-3
+    assert math.isnan(snap["q_meas_alpha"][4])  # seq 5: no alpha sample
+    assert math.isnan(snap["q_meas_beta"][6])  # seq 7: no beta sample
+    assert snap["q_meas_alpha"][0] == 0.1 + 1e-3
     assert np.isnan(snap["compute_us"]).all()  # timing not given
 
 
 def _expected(seq: int) -> dict[str, float]:
+    """Every number the record gives, by the state sample's column names (from its
+    definition, not a list of our own): missing samples as NaN."""
     r = make_record(seq)
-    nan = math.nan
-    return {
-        "alpha_meas_rad": nan if r.q_meas[0] is None else r.q_meas[0],
-        "beta_meas_rad": nan if r.q_meas[1] is None else r.q_meas[1],
-        "alpha_est_rad": r.q_est[0],
-        "beta_dot_est_rad_s": r.qd_est[1],
-        "alpha_ref_rad": r.q_ref[0],
-        "beta_dot_ref_rad_s": r.qd_ref[1],
-        "force_1_n": r.force_n[0],
-        "spool_2": r.spool[1],
-        "d_1_m": r.d_m[0],
-    }
+    out = {}
+    for spec in telemetry.STATE_FIELDS:
+        if spec.attribute is None or spec.kind not in (FieldKind.NUMBER, FieldKind.PAIR):
+            continue
+        value = getattr(r, spec.attribute)
+        values = value if spec.kind is FieldKind.PAIR else (value,)
+        for column, x in zip(spec.columns, values, strict=True):
+            out[column] = math.nan if x is None else x
+    return out
 
 
 def test_dump_writes_a_readable_csv_and_sidecar(recorder: FlightRecorder) -> None:
@@ -104,30 +105,84 @@ def test_dump_writes_a_readable_csv_and_sidecar(recorder: FlightRecorder) -> Non
     assert tuple(rows[0].keys()) == CSV_COLUMNS
     assert len(rows) == 100
     assert [int(r["seq"]) for r in rows] == list(range(31, 131))
-    assert rows[-1]["mode"] == "FAULT" and rows[0]["mode"] == "RUNNING"
+    assert rows[-1]["mode"] == "fault" and rows[0]["mode"] == "running"
     assert rows[-1]["n_faults"] == "1" and rows[0]["segment"] == "1 cone_sweep"
 
     data = read_flight_csv(path)
     assert len(data) == 100
     np.testing.assert_array_equal(data["seq"], np.arange(31, 131))
-    np.testing.assert_array_equal(data["t_s"], np.arange(31, 131) * 1e-3)  # exact
+    np.testing.assert_array_equal(data["t"], np.arange(31, 131) * 1e-3)  # exact
+    assert len(_expected(1)) == 17  # t and the 8 pairs' 16 elements
     for name in _expected(1):
         want = np.array([_expected(s)[name] for s in range(31, 131)])
         np.testing.assert_allclose(data[name], want, rtol=1e-11, atol=0, equal_nan=True)
-    assert np.isnan(data["alpha_meas_rad"][data["seq"] % 5 == 0]).all()
-    np.testing.assert_array_equal(data["lateness_us"], 5.0)
+    assert np.isnan(data["q_meas_alpha"][data["seq"] % 5 == 0]).all()
+    np.testing.assert_array_equal(data["late_us"], 5.0)
 
     side = json.loads(path.with_suffix(".json").read_text())
     assert side["reason"] == "valve node 1 reports FAILSAFE!"
     assert side["csv"] == path.name and side["rows"] == 100 and side["last_seq"] == 130
     assert side["config_hash"] == "abc123" and side["software_version"] == "9.9"
-    assert side["t_s"] == pytest.approx(0.130)
+    assert side["format_version"] == 2 and side["t"] == pytest.approx(0.130)
     assert side["faults"] == ["valve node 1 reports FAILSAFE"]
     names = side["mode_names"]
-    assert names[str(int(data["mode_code"][-1]))] == "FAULT"
-    assert set(names.values()) == {m.name for m in Mode}
+    assert names[str(int(data["mode_code"][-1]))] == "fault"
+    assert set(names.values()) == {m.value for m in Mode} == set(telemetry.MODES)
     units = {c["name"]: c["unit"] for c in side["columns"]}
-    assert units["alpha_meas_rad"] == "rad" and units["force_1_n"] == "N"
+    assert units["q_meas_alpha"] == "rad" and units["force_1"] == "N"
+    assert [c["name"] for c in side["columns"]] == list(CSV_COLUMNS)
+
+
+def test_a_flight_record_row_is_the_telemetry_sample_by_name(recorder: FlightRecorder):
+    """The CSV's names and values are the state sample's (`state_payload`, as Zenoh and
+    MCAP carry it), pairs flattened; only the record's own columns are extra."""
+    records = [make_record(seq, faults=("X: y",) * (seq % 3)) for seq in range(1, 36)]
+    for r in records:
+        recorder.record(r, r.seq * 0.5, 100.0 + r.seq)
+    path = recorder.dump("compare", 0.035)
+    with path.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    flat = []
+    for r in records:
+        sample = json.loads(telemetry.state_payload(r, r.seq * 0.5, 100.0 + r.seq))
+        row = {}
+        for name, value in sample.items():
+            if name in telemetry.PAIR_FIELDS:
+                spec = next(f for f in telemetry.STATE_FIELDS if f.name == name)
+                row.update(zip(spec.columns, value, strict=True))
+            else:
+                row[name] = value
+        flat.append(row)
+    own = {"mode_code", "n_faults"}
+    assert set(CSV_COLUMNS) - own == set(flat[0]) - {"v", "faults"}
+    for row, sample in zip(rows, flat, strict=True):
+        assert row["mode"] == sample["mode"] and row["segment"] == sample["segment"]
+        assert int(row["n_faults"]) == len(sample["faults"])
+        for name in set(CSV_COLUMNS) - own - {"mode", "segment"}:
+            want = sample[name]
+            assert float(row[name]) == pytest.approx(
+                math.nan if want is None else want, rel=1e-9, nan_ok=True
+            ), name
+
+
+def test_the_slow_path_packs_the_same_row(tmp_path: Path) -> None:
+    """A record with an odd field takes `_record_slow`, which packs by the definition;
+    for a record that is not odd at all it must give the fast path's row exactly."""
+    fast = FlightRecorder(3, directory=tmp_path / "a")
+    slow = FlightRecorder(3, directory=tmp_path / "b")
+    try:
+        record = make_record(5)  # q_meas alpha missing
+        fast.record(record, 1.5, 2.5)
+        fields = {f: getattr(record, f) for f in record.__dataclass_fields__}
+        odd = CycleRecord(**{**fields, "seq": 5.0})  # a float seq: struct's 'q' refuses it
+        slow.record(odd, 1.5, 2.5)
+        a, b = fast.snapshot(), slow.snapshot()
+        assert list(a) == list(b)
+        for name in a:
+            np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+    finally:
+        fast.close(5.0)
+        slow.close(5.0)
 
 
 def test_dump_of_an_empty_buffer(recorder: FlightRecorder) -> None:
@@ -175,7 +230,7 @@ def test_odd_records_do_not_raise(recorder: FlightRecorder) -> None:
     recorder.record(bad)
     snap = recorder.snapshot()
     assert snap["seq"].tolist() == [1]
-    assert np.isnan(snap["alpha_est_rad"][0]) and snap["force_1_n"][0] == good.force_n[0]
+    assert np.isnan(snap["q_est_alpha"][0]) and snap["force_1"][0] == good.force_n[0]
 
 
 def test_dump_async_returns_fast_and_the_file_is_complete_after_join(tmp_path: Path) -> None:
