@@ -113,14 +113,11 @@ class StateSample:
             t=_float(body.get("t")),
             mode=str(body.get("mode", "?")),
             segment=str(body.get("segment", "")),
-            **{name: _pair(body.get(name)) for name in _PAIRS},
+            **{name: _pair(body.get(name)) for name in telemetry.PAIR_FIELDS},
             faults=_strings(body.get("faults")),
             late_us=_float(body.get("late_us")),
             compute_us=_float(body.get("compute_us")),
         )
-
-
-_PAIRS = ("q_meas", "q_est", "qd_est", "q_ref", "qd_ref", "force", "spool", "d")
 
 
 @dataclass(frozen=True, slots=True)
