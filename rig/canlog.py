@@ -5,9 +5,10 @@ reader that cuts a log back into control cycles.
 A run with `--can-log run.blf` writes two files:
 
 - `run.blf`: the raw bus traffic, every frame the controller read (Rx) and sent (Tx),
-  in the order it read and sent them, written by python-can's own writer for the
-  extension (`.blf` Vector binary, `.asc` Vector ASCII, `.log` can-utils candump), so
-  CANalyzer, candump/canplayer, asammdf or python-can read it as well;
+  each with its own time (a received frame the bus's timestamp, a sent one the time
+  of the send), in time order, written by python-can's own writer for the extension
+  (`.blf` Vector binary, `.asc` Vector ASCII, `.log` can-utils candump), so CANalyzer,
+  candump/canplayer, asammdf or python-can read it as well;
 - `run.blf.journal.jsonl`: what the bus cannot show: the configuration the controller
   ran with, the deadline of every cycle that did not follow its predecessor (missed
   deadlines), every command applied between cycles (arm, target, program, e-stop, ...)
@@ -21,14 +22,32 @@ frames are compared with the log's, bit for bit.
 
 Cycles in a log: the controller sends one SYNC per cycle (after reading its inputs),
 so the inputs of cycle n are the frames that are not the controller's own (SYNC,
-valve commands) between the (n-1)-th and the n-th SYNC, and its outputs are its own
-frames from the n-th SYNC to the next. That holds for a passive logger on the rig's
-bus too (direction flags are not needed), only less exactly: there a frame that
-arrived between the controller's read and its SYNC lands one cycle early.
+valve commands) the controller read between its (n-1)-th and its n-th SYNC, and its
+outputs are its own frames from the n-th SYNC to the next: the cycles are cut in the
+order the controller read and sent the frames. In time order a frame that arrived
+between the controller's read and its SYNC (stamped before the SYNC, read in the next
+cycle) comes before the SYNC; the journal says where the two orders differ (its
+`order` events: `{"order": [[position in the log, the frame's place in the order the
+controller read and sent them], ...]}` for each frame written ahead of one read or
+sent before it; every other frame came in its turn), and `read_can_log` puts the
+frames back in the controller's order. A passive logger's log on the rig's bus (no
+journal, direction flags not needed) is cut in its own order: there such a frame
+lands one cycle early.
 
 The writer runs in its own thread: the loop only appends (timestamp, frame,
 direction) to a deque (no copy, no formatting); python-can's writers format and
-compress in batches off the loop.
+compress in batches off the loop. The thread writes the frames in time order: each
+drain (~0.1 s) it sorts what came (a stable sort: frames of one time in the order
+they came), writes the frames stamped REORDER_WINDOW_S or more before the latest
+stamp so far, and holds the rest for the next drain (which writes them whatever came
+since: a bus gone quiet keeps nothing back), so a run that dies loses at most the
+last ~0.15 s. A frame that comes later than that (more than the window behind a
+frame already written: the loop stalled between a read and its sends, or two clocks
+that disagree) or stamped more than the window ahead of the log's clock (a driver's
+bad timestamp, which would hold up every frame after it) is written at the latest
+time before it instead, so that the times in the file never go back; it is counted
+(`retimed`) and journaled with its own time: `{"retimed": [[position, its own
+timestamp], ...]}`.
 
 Evidence kept, or its loss known: a frame stamped NaN or inf (a driver's bad
 timestamp) is logged with the clock's time and counted (`restamped`), never dropped.
@@ -46,9 +65,11 @@ and `ReplayBus` fails the same read again.
 
 from __future__ import annotations
 
+import bisect
 import collections
 import contextlib
 import json
+import operator
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -69,12 +90,18 @@ JOURNAL_VERSION = 1
 CONTROLLER_IDS = frozenset({protocol.SYNC_ID, *protocol.VALVE_CMD_IDS.values()})
 """Frames only the controller sends: what separates one cycle's inputs from the next."""
 _FLUSH_PERIOD_S = 0.1
+REORDER_WINDOW_S = 0.05
+"""How far a frame's timestamp may lag the latest one handed over before it and still
+be written in time order: a received frame is handed over when the loop reads it,
+after the frames the loop sent since it arrived (3.5 ms at most over a 3 s real-time
+run on the shared 2-core host; a stall between a read and the sends is more)."""
 # BLF compresses in containers: python-can's 128 KB would hold ~0.5 s of this bus's
 # traffic in memory, lost if the process dies; 16 KB is ~60 ms (and each batch ends
 # its container anyway: see CanLogWriter._flush_frames)
 _BLF_CONTAINER_BYTES = 16 * 1024
 _ERRORS_KEPT = 10
 _INF = float("inf")
+_STAMP = operator.itemgetter(0)
 
 
 class CanLogError(ValueError):
@@ -117,12 +144,20 @@ class CanLogWriter:
     python-can's writer and the journal are closed (flushed, BLF's last block
     compressed).
 
+    The frames are written in time order, each with its own timestamp (see the module
+    docstring: a frame within REORDER_WINDOW_S of the newest is held until the next
+    drain; the journal's `order` events say where the file's order differs from the
+    order they were handed over in).
+
     clock: the time (s) a frame stamped NaN or inf is logged with; the time base of
-    the log (time.time on hardware and socketcand, simulated time in lockstep).
+    the log (time.time on hardware and socketcand, simulated time in lockstep), which
+    the frames' timestamps must share.
 
     Counts (written by the log's thread, read by anyone): `frames` written to the log
     (handed to python-can's writer and flushed to the file without an error), `lost`
-    (in a batch whose write or flush failed), `restamped` (logged with `clock()`),
+    (in a batch whose write or flush failed), `restamped` (stamped NaN or inf: logged
+    with `clock()`; counted by the caller's thread), `retimed` (logged at another time
+    than their own to keep the file in time order: journaled with theirs),
     `journal_lost` (journal lines not written). `take_errors()` gives the loop each
     failure once, when it happens.
     """
@@ -151,6 +186,15 @@ class CanLogWriter:
         self.frames = 0
         self.lost = 0
         self.restamped = 0  # counted by the loop's thread (in frame())
+        self.retimed = 0
+        # the time order, kept by the log's thread: frames held for the next drain
+        # (stamp, place in the order handed over, frame, is_rx), in time order
+        self._held: list[tuple[float, int, can.Message, bool]] = []
+        self._handed = 0  # frames handed over so far
+        self._newest = -_INF  # the latest stamp handed over
+        self._last_written = -_INF  # the stamp of the last frame written
+        self._next_turn = 0  # the first place in the handed-over order not written
+        self._ahead: set[int] = set()  # places written before that one
         self.events = 0
         self.journal_lost = 0
         self.errors: list[str] = []  # the first few failures, as take_errors gave them
@@ -183,29 +227,103 @@ class CanLogWriter:
     def _run(self) -> None:
         while not self._stop.wait(_FLUSH_PERIOD_S):
             self._drain()
-        self._drain()
+        self._drain(final=True)
 
-    def _drain(self) -> None:
+    def _drain(self, final: bool = False) -> None:
         queue = self._queue
         lines = []
-        frames = []
+        handed = []
+        turn = self._handed
+        newest = self._newest
+        now = self._now()
         while queue:
             timestamp, item, is_rx = queue.popleft()
             if timestamp is not None:
-                frames.append((timestamp, item, is_rx))
+                if timestamp > now + REORDER_WINDOW_S:
+                    now = self._now()  # again: the frame may be newer than the drain
+                if timestamp > now + REORDER_WINDOW_S:
+                    # a driver's bad timestamp: written where it came, at the newest
+                    # time before it (the clock's if none), its own journaled
+                    place = newest if newest > -_INF else now
+                    handed.append((place, turn, item, is_rx, timestamp))
+                else:
+                    handed.append((timestamp, turn, item, is_rx, None))
+                    newest = max(newest, timestamp)
+                turn += 1
                 continue
             try:
                 lines.append(json.dumps(item, separators=(",", ":"), allow_nan=False))
             except (TypeError, ValueError) as exc:  # a caller's bug: said, not raised
                 self.journal_lost += 1
                 self._report("journal", f"{self.journal.name}: an event not written ({exc})")
-        # the journal first: small, and a replay needs every line of it; the frames
+        self._handed = turn
+        self._newest = newest
+        frames, retimed, order = self._in_time_order(handed, final)
+        # the journal first: small, and a replay needs every line of it (this batch's
+        # order too, should the run die before the frames are in the file); the frames
         # then, and what they lost, if anything, journaled at once
+        if order:
+            lines.append(json.dumps({"order": order}, separators=(",", ":")))
+        if retimed:
+            lines.append(json.dumps({"retimed": retimed}, separators=(",", ":")))
         self._write_journal(lines)
         if frames:
             lost = self._write_frames(frames)
             if lost is not None:
                 self._write_journal([json.dumps(lost, separators=(",", ":"))])
+
+    def _now(self) -> float:
+        """The log's clock; +inf if it raises (the caller's clock: the log's thread
+        must go on whatever it does, and then no frame is ahead of it)."""
+        try:
+            return self.clock()
+        except Exception:
+            return _INF
+
+    def _in_time_order(
+        self, handed: list[tuple], final: bool
+    ) -> tuple[list[tuple[float, can.Message, bool]], list[list[float]], list[list[int]]]:
+        """This drain's batch of frames: those held since the last drain and those
+        handed over now (`handed`: stamp, place handed over, frame, is_rx, own stamp
+        if it was ahead of the clock) stamped REORDER_WINDOW_S or more before the
+        newest (all when final), in time order, as (timestamp written, frame, is_rx);
+        the [position, own timestamp] of each frame written at another time than its
+        own; the [position, place handed over] of each frame written ahead of one
+        handed over before it."""
+        held = self._held
+        handed.sort(key=_STAMP)  # stable: one stamp's frames in the order they came
+        cut = len(handed) if final else bisect.bisect_right(
+            handed, self._newest - REORDER_WINDOW_S, key=_STAMP
+        )  # fmt: skip
+        batch = held + handed[:cut]
+        if held:
+            batch.sort(key=_STAMP)  # the held ones came first: first among equal stamps
+        self._held = handed[cut:]
+        frames: list[tuple[float, can.Message, bool]] = []
+        retimed: list[list[float]] = []
+        order: list[list[int]] = []
+        position = self.frames  # where the batch starts in the file
+        last = self._last_written
+        for stamp, turn, item, is_rx, own in batch:
+            if turn == self._next_turn:
+                self._next_turn = turn + 1
+                while self._next_turn in self._ahead:
+                    self._ahead.remove(self._next_turn)
+                    self._next_turn += 1
+            else:  # written ahead of a frame handed over before it
+                self._ahead.add(turn)
+                order.append([position, turn])
+            if stamp < last:  # too late for the time order: the time of the one before
+                own = stamp if own is None else own
+                stamp = last
+            if own is not None:
+                retimed.append([position, own])
+            last = stamp
+            frames.append((stamp, item, is_rx))
+            position += 1
+        self._last_written = last
+        self.retimed += len(retimed)
+        return frames, retimed, order
 
     def _write_frames(self, frames: list[tuple]) -> dict[str, Any] | None:
         """One batch into the log and flushed to the file; the lost event if it failed."""
@@ -298,9 +416,10 @@ class CanLogWriter:
         # the last line says the log was closed: without it, the run died
         self.event(
             {"end": "closed", "frames": self.frames, "lost": self.lost,
-             "restamped": self.restamped, "journal_lost": self.journal_lost}
+             "restamped": self.restamped, "retimed": self.retimed,
+             "journal_lost": self.journal_lost}
         )  # fmt: skip
-        self._drain()
+        self._drain(final=True)
         with contextlib.suppress(Exception):
             self._writer.stop()
         with contextlib.suppress(Exception):
@@ -377,7 +496,8 @@ class LoggedCycle:
     inputs: list[can.Message] = field(default_factory=list)
     outputs: list[can.Message] = field(default_factory=list)  # from its SYNC on
     sync_frame: int = 0
-    """Where its SYNC is in the log: the number of frames before it."""
+    """Where its SYNC is in the controller's order: the number of frames it read and
+    sent before it (in the log's own order when there is no journal to say)."""
 
 
 @dataclass(slots=True)
@@ -391,16 +511,34 @@ class CanLog:
     """Why the log ends early (a cut file), or None."""
     prelude: list[can.Message] = field(default_factory=list)
     """The controller's frames before its first SYNC (a command before the first cycle)."""
+    positions: list[int] | None = None
+    """Where the controller's n-th frame is in the file (None: the file's own order)."""
 
     def cycles_before(self, frames: int) -> int:
-        """How many cycles are whole in the first `frames` frames of the log (a hole in
-        the log after them): those whose next cycle's SYNC is among them (its outputs
-        and the next cycle's inputs all precede that SYNC)."""
-        return max(sum(1 for c in self.cycles if c.sync_frame < frames) - 1, 0)
+        """How many cycles are whole in the first `frames` frames of the file (a hole in
+        the log after them): those whose next cycle's SYNC is among them, and every
+        frame the controller read or sent before it (its outputs and the next cycle's
+        inputs), in the file's time order or not."""
+        whole = frames  # the first `whole` frames in the controller's order are all there
+        if self.positions is not None:
+            whole = next((n for n, p in enumerate(self.positions) if p >= frames), frames)
+        return max(sum(1 for c in self.cycles if c.sync_frame < whole) - 1, 0)
 
 
-def read_can_log(path: str | Path) -> CanLog:
-    """Read a log written by python-can (by extension) and cut it into cycles.
+def read_order(events: Sequence[Mapping[str, Any]]) -> dict[int, int]:
+    """The journal's `order` events as {position in the file: place in the order the
+    controller read and sent its frames}, for `read_can_log`."""
+    order: dict[int, int] = {}
+    for event in events:
+        if "order" in event:
+            order.update((int(position), int(turn)) for position, turn in event["order"])
+    return order
+
+
+def read_can_log(path: str | Path, order: Mapping[int, int] | None = None) -> CanLog:
+    """Read a log written by python-can (by extension) and cut it into cycles, in the
+    order the controller read and sent its frames: `order` (`read_order` of the log's
+    journal) says where that is not the file's; without it, the file's own order.
 
     Raises CanLogError naming the file and what is wrong with it.
     """
@@ -420,6 +558,9 @@ def read_can_log(path: str | Path) -> CanLog:
         raise CanLogError(
             f"{str(path)!r}: not a readable {path.suffix} CAN log ({type(exc).__name__}: {exc})"
         ) from None
+    positions = None
+    if order:
+        messages, positions = handed_order(messages, order)
     # the controller's own log marks its frames Tx: then a SYNC or valve command marked
     # Rx is another node's (a second master, a tool), an input; a passive logger marks
     # everything Rx, and then the ids alone tell
@@ -449,7 +590,33 @@ def read_can_log(path: str | Path) -> CanLog:
             f"{str(path)!r}: {frames} frames but no SYNC (id 0x{protocol.SYNC_ID:03X}):"
             " not a log of the controller's bus"
         )
-    return CanLog(path, frames, cycles, cut, prelude)
+    return CanLog(path, frames, cycles, cut, prelude, positions)
+
+
+def handed_order(
+    messages: list[can.Message], order: Mapping[int, int]
+) -> tuple[list[can.Message], list[int]]:
+    """The file's messages in the controller's order, and the file position of each.
+
+    A frame `order` names has its place; every other frame takes the next place no
+    named frame has, in file order (the writer names exactly the frames written ahead
+    of one handed over before them: the others came in their turn). Places of frames
+    not in the file (a cut log, a batch lost) are skipped; a position named twice (past
+    a lost batch) does not raise, and whatever it gives lies past the hole, where a
+    replay does not go."""
+    named = set(order.values())
+    places = []
+    free = 0
+    for position in range(len(messages)):
+        place = order.get(position)
+        if place is None:
+            while free in named:
+                free += 1
+            place = free
+            free += 1
+        places.append(place)
+    positions = sorted(range(len(messages)), key=lambda p: (places[p], p))
+    return [messages[p] for p in positions], positions
 
 
 def _read_all(path: Path) -> tuple[list[can.Message], str | None]:
@@ -519,10 +686,17 @@ _EVENT_FIELDS: dict[str, dict[str, type | tuple[type, ...]]] = {
     "cycle": {"cycle": int, "k": int, "t": (int, float)},
     "cmd": {"after": int, "cmd": str},
     "fault": {"after": int, "fault": str, "t": (int, float)},
+    "order": {"order": list},
+    "retimed": {"retimed": list},
+}
+# the pairs of a list-valued event: [position, place] / [position, own timestamp]
+_PAIR_KINDS: dict[str, tuple[type | tuple[type, ...], str]] = {
+    "order": (int, "[position, place] pairs of integers"),
+    "retimed": ((int, float), "[position, timestamp] pairs of numbers"),
 }
 # fields a journal of an earlier version lacks: checked when present
 _OPTIONAL_FIELDS: dict[str, dict[str, type]] = {
-    "end": {"lost": int, "restamped": int, "journal_lost": int},
+    "end": {"lost": int, "restamped": int, "retimed": int, "journal_lost": int},
 }
 _COMMAND_FIELDS: dict[str, dict[str, type]] = {
     "program": {"items": list},
@@ -547,6 +721,15 @@ def _journal_problem(event: object) -> str | None:
         value = event.get(name)
         if not isinstance(value, kind_of) or isinstance(value, bool):
             return f"{name!r}: expected {getattr(kind_of, '__name__', 'a number')}, got {value!r}"
+    if kind in _PAIR_KINDS:
+        second, expected = _PAIR_KINDS[kind]
+        for pair in event[kind]:
+            if not (
+                isinstance(pair, list) and len(pair) == 2
+                and type(pair[0]) is int and pair[0] >= 0
+                and isinstance(pair[1], second) and not isinstance(pair[1], bool)
+            ):  # fmt: skip
+                return f"{kind!r}: expected {expected}, got {pair!r}"
     return None
 
 

@@ -11,9 +11,12 @@ cycles irregular.
 
 from __future__ import annotations
 
+import itertools
 import json
+import random
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import can
@@ -227,19 +230,48 @@ def test_cli_refuses_bad_log_paths_before_anything_runs(tmp_path) -> None:
     assert out.returncode == 2 and "none.asc" in out.stderr and "no such file" in out.stderr
 
 
+# rigctl's main, its flight recorder writing a record of the last cycles when it is
+# closed (at the end of the run), whether the run faulted or not
+DUMP_AT_CLOSE = """\
+import sys
+import controller.recorder
+
+class FlightRecorder(controller.recorder.FlightRecorder):
+    def close(self, timeout=None):
+        if not self._closed:
+            self.dump("end of the test run", 0.0)
+        return super().close(timeout)
+
+controller.recorder.FlightRecorder = FlightRecorder  # cmd_run imports it when it gets there
+from rig.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
 def test_a_real_time_run_replays_exactly(tmp_path) -> None:
     """On the wall clock: missed deadlines (this host has many), the checker thread
     starting the demo when its check is done, the nulls at shutdown. Whatever the run
-    did, however late, the replay repeats it (a run that faulted on a stall too)."""
+    did, however late, the replay repeats it (a run that faulted on a stall too). The
+    log, read by python-can, is in time order (frames the loop read after its sends
+    but that arrived before them included: the journal's order events put them back
+    for the replay); a flight record of the run names the configuration by the hash
+    the journal's header carries."""
     path = tmp_path / "rt.blf"
     run = subprocess.run(
-        [*RIGCTL, "run", "--sim", "--duration", "2", "--zenoh-listen", free_loopback_endpoint(),
-         "--can-log", str(path)],
+        [sys.executable, "-c", DUMP_AT_CLOSE, "run", "--sim", "--duration", "2",
+         "--zenoh-listen", free_loopback_endpoint(), "--can-log", str(path),
+         "--flight-dir", str(tmp_path / "flight")],
         capture_output=True, text=True, timeout=120, cwd=tmp_path,
     )  # fmt: skip
     # 1: the run ended with a fault latched (a stall here can fault it; replayed alike)
     assert run.returncode == (1 if "\nrun ended in " in run.stdout else 0), run.stderr[-2000:]
     assert f"CAN log: {path}" in run.stdout
+    stamps = [frame.timestamp for frame in can.LogReader(str(path))]
+    assert len(stamps) > 3000 and _non_decreasing(stamps)
+    header = canlog.read_journal(canlog.journal_path(path))[0]
+    sidecars = [json.loads(p.read_text()) for p in (tmp_path / "flight").glob("*.json")]
+    assert sidecars and {s["config_hash"] for s in sidecars} == {header["config_hash"]}
+    assert header["config_hash"] == config_hash(header["config"])
     out = subprocess.run(
         [*RIGCTL, "replay", str(path), "--json"], capture_output=True, text=True, timeout=120
     )
@@ -448,9 +480,138 @@ def test_a_run_that_did_not_close_its_log_is_not_called_reproduced(config, tmp_p
     lines = journal.read_text().splitlines()
     frames = canlog.read_can_log(path).frames
     assert json.loads(lines[-1]) == {
-        "end": "closed", "frames": frames, "lost": 0, "restamped": 0, "journal_lost": 0
+        "end": "closed", "frames": frames, "lost": 0, "restamped": 0, "retimed": 0,
+        "journal_lost": 0,
     }  # fmt: skip
     journal.write_text("\n".join(lines[:-1]) + "\n")
     result = replay(path)
     assert result.difference_count == 0 and result.truncated and not result.reproduced
     assert "no end line" in result.beyond_log[0]
+
+
+# --- time order ------------------------------------------------------------------------
+
+
+def _numbered(n: int) -> can.Message:
+    """A frame that says which it is (its first four bytes)."""
+    return can.Message(arbitration_id=0x300, data=n.to_bytes(4, "little"), is_extended_id=False)
+
+
+def _number(frame: can.Message) -> int:
+    return int.from_bytes(bytes(frame.data[:4]), "little")
+
+
+def _wait_written(writer: canlog.CanLogWriter, frames: int) -> None:
+    deadline = time.monotonic() + 30.0
+    while writer.frames < frames:
+        assert time.monotonic() < deadline, f"{writer.frames} of {frames} frames written"
+        time.sleep(0.01)
+
+
+def _non_decreasing(stamps: list[float]) -> bool:
+    return all(a <= b for a, b in itertools.pairwise(stamps))
+
+
+@pytest.mark.parametrize("suffix", [".blf", ".asc", ".log"])
+def test_frames_handed_over_out_of_time_order_are_written_in_it(tmp_path, suffix) -> None:
+    """As a real-time run hands them over: each cycle the loop reads what arrived since
+    its last read (stamped on arrival: some before its last sends) and then sends
+    (stamped at the send); now and then the sends are 20 ms late. The file, read by
+    python-can, is in time order with every frame at its own time; the journal's order
+    events give back the order they were handed over in, exactly; and the frames of
+    the last 50 ms are written while the log is open, nothing newer coming."""
+    path = tmp_path / f"order{suffix}"
+    writer = canlog.CanLogWriter(path, {"run": "test"})
+    rng = random.Random(13)
+    handed: list[tuple[float, int]] = []  # (stamp, number) in the order handed over
+    arrivals: list[float] = []
+    t0 = time.time() - 60.0  # the log's clock's time base (and not ahead of it)
+    read = t0
+    for cycle in range(300):
+        send = read + 0.0004 + (0.02 if cycle % 97 == 50 else rng.uniform(0, 0.0006))
+        # frames answering this cycle's SYNC, some arriving before the sends are out
+        arrivals += [read + rng.uniform(0.0001, 0.0011) for _ in range(3)]
+        next_read = max(read + 0.001, send + 0.0001)
+        for stamp in sorted(a for a in arrivals if a <= read):
+            handed.append((stamp, len(handed)))
+            writer.frame(stamp, _numbered(len(handed) - 1), True)
+        arrivals = [a for a in arrivals if a > read]
+        for k in range(3):
+            handed.append((send + k * 1e-5, len(handed)))
+            writer.frame(send + k * 1e-5, _numbered(len(handed) - 1), False)
+        read = next_read
+    _wait_written(writer, len(handed))  # held ones too, with nothing newer coming
+    writer.close()
+    assert (writer.frames, writer.retimed, writer.error_count) == (len(handed), 0, 0)
+    frames = list(can.LogReader(str(path)))
+    assert len(frames) == len(handed)
+    stamps = [f.timestamp for f in frames]
+    assert _non_decreasing(stamps)
+    assert not _non_decreasing([stamp for stamp, _ in handed])  # they came out of order
+    own = dict((n, stamp) for stamp, n in handed)
+    offset = frames[0].timestamp - own[_number(frames[0])]  # BLF: its start, to the ms
+    tolerance = 1.1e-5 if suffix == ".blf" else 1.1e-6  # BLF keeps 10 us
+    for frame in frames:
+        assert frame.timestamp - offset == pytest.approx(own[_number(frame)], abs=tolerance)
+    events = canlog.read_journal(canlog.journal_path(path))
+    order = canlog.read_order(events)
+    assert order and not any("retimed" in e and "end" not in e for e in events)
+    back, positions = canlog.handed_order(frames, order)
+    assert [_number(f) for f in back] == list(range(len(handed)))
+    assert sorted(positions) == list(range(len(frames)))
+
+
+def test_a_frame_too_late_or_ahead_of_the_clock_is_retimed_and_its_time_journaled(tmp_path):
+    """One frame handed over after frames 0.1 s newer were written (beyond the 50 ms
+    window), one stamped far ahead of the log's clock: each is written at the time of
+    the frame before it, so that the file's times never go back; both are counted and
+    journaled with their own times; the frames after them keep theirs."""
+    now = [0.0]
+    path = tmp_path / "late.log"
+    writer = canlog.CanLogWriter(path, {"run": "test"}, clock=lambda: now[0])
+    stamps = [i * 0.002 for i in range(101)]  # 0 .. 0.2 s
+    for n, stamp in enumerate(stamps):
+        writer.frame(stamp, _numbered(n), True)
+    now[0] = 0.2
+    _wait_written(writer, len(stamps))
+    writer.frame(0.1, _numbered(101), True)  # 0.1 s behind what is written
+    writer.frame(5e8, _numbered(102), True)  # a driver's bad timestamp
+    for n in range(103, 110):
+        writer.frame(0.2 + (n - 102) * 0.002, _numbered(n), True)
+    now[0] = 0.25
+    writer.close()
+    assert writer.retimed == 2 and writer.frames == 110
+    frames = list(can.LogReader(str(path)))
+    assert [_number(f) for f in frames] == list(range(110))  # in the order they came
+    got = [f.timestamp for f in frames]
+    assert _non_decreasing(got)
+    assert got[101] == got[102] == pytest.approx(0.2)  # the time of the frame before
+    assert got[103:] == pytest.approx([0.2 + k * 0.002 for k in range(1, 8)])
+    events = canlog.read_journal(canlog.journal_path(path))
+    retimed = [pair for e in events if "retimed" in e and "end" not in e for pair in e["retimed"]]
+    assert retimed == [[101, 0.1], [102, 5e8]]
+    assert events[-1]["retimed"] == 2
+
+
+def test_a_replay_puts_frames_back_in_the_order_the_controller_read_them(config, tmp_path):
+    """A lockstep run whose sent frames are stamped 0.6 period after the cycle's start
+    (as the wall clock stamps them after the cycle's compute): a node's answer stamped
+    before that, read in the next cycle, sits before the SYNC in the time-ordered log.
+    With the journal's order events the replay cuts the cycles as the controller read
+    them and repeats the run exactly; without them, it does not."""
+    path = tmp_path / "shifted.asc"
+    with Lockstep(config, autostart=[Target(0.05, -0.03, 0.0)], can_log=path) as ls:
+        ls.bus._clock = lambda: (ls.k + 0.6) * ls.period_s  # the LoggedBus's send times
+        ls.run_for(0.6)
+    frames = list(can.LogReader(str(path)))
+    assert _non_decreasing([f.timestamp for f in frames])
+    events = canlog.read_journal(canlog.journal_path(path))
+    order = canlog.read_order(events)
+    assert len(order) > 100  # frames written ahead of sends made before they were read
+    result = replay(path)
+    assert result.reproduced, result.differences
+    assert result.cycles == 600 and result.frames_compared == 3 * 600 + 2
+    journal = canlog.journal_path(path)
+    lines = [line for line in journal.read_text().splitlines() if '"order":' not in line]
+    journal.write_text("\n".join(lines) + "\n")
+    assert not replay(path).reproduced

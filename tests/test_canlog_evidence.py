@@ -118,7 +118,8 @@ def test_a_failing_file_is_reported_at_once_and_the_lost_frames_journaled(tmp_pa
     assert {e["after_frames"] for e in holes} == {100}  # nothing written in between
     assert all("No space left on device" in e["error"] for e in holes)
     assert events[-1] == {
-        "end": "closed", "frames": 110, "lost": 40, "restamped": 0, "journal_lost": 0
+        "end": "closed", "frames": 110, "lost": 40, "restamped": 0, "retimed": 0,
+        "journal_lost": 0,
     }  # fmt: skip
     assert len(list(can.LogReader(str(path)))) == 110
 
@@ -151,12 +152,15 @@ def test_frames_stamped_nan_or_inf_are_written_with_the_clocks_time(tmp_path, su
     writer.close()
     assert (writer.frames, writer.lost, writer.restamped) == (6, 0, 3)
     frames = list(can.LogReader(str(path)))
-    assert [f.data[0] for f in frames] == list(range(6))
+    # in time order: the clock's 12.5 s after the others; the journal has their order
+    assert [f.data[0] for f in frames] == [0, 2, 5, 1, 3, 4]
     # BLF keeps its start time to the millisecond
-    want = [0.001, 12.5, 0.003, 12.5, 12.5, 0.006]
+    want = [0.001, 0.003, 0.006, 12.5, 12.5, 12.5]
     assert [f.timestamp for f in frames] == pytest.approx(want, abs=1.1e-3)
-    end = canlog.read_journal(canlog.journal_path(path))[-1]
-    assert end["restamped"] == 3 and end["lost"] == 0
+    events = canlog.read_journal(canlog.journal_path(path))
+    handed, _ = canlog.handed_order(frames, canlog.read_order(events))
+    assert [f.data[0] for f in handed] == list(range(6))
+    assert events[-1]["restamped"] == 3 and events[-1]["lost"] == 0
 
 
 def test_a_blf_batch_is_in_the_file_before_the_log_is_closed(tmp_path) -> None:
@@ -185,6 +189,11 @@ def test_a_blf_batch_is_in_the_file_before_the_log_is_closed(tmp_path) -> None:
         ('{"recv_failed": 3}', "'error': expected str, got None"),
         ('{"recv_failed": true, "error": "x"}', "'recv_failed': expected int, got True"),
         ('{"end": "closed", "frames": 3, "lost": "2"}', "'lost': expected int, got '2'"),
+        ('{"order": 3}', "'order': expected list, got 3"),
+        ('{"order": [[4, 2], [5, "1"]]}', r"'order': expected \[position, place\] pairs"),
+        ('{"order": [[-1, 2]]}', r"'order': expected \[position, place\] pairs"),
+        ('{"retimed": [[7]]}', r"'retimed': expected \[position, timestamp\] pairs"),
+        ('{"retimed": [[7, true]]}', r"'retimed': expected \[position, timestamp\] pairs"),
     ],
 )
 def test_the_new_journal_events_are_checked(tmp_path, line, problem) -> None:
@@ -201,6 +210,8 @@ def test_the_new_journal_events_are_read(tmp_path) -> None:
         {"journal": canlog.JOURNAL_VERSION, "can_log": "j.log"},
         {"recv_failed": 7, "error": "socketcand: connection closed"},
         {"lost": 12, "after_frames": 40, "error": "OSError: No space left on device"},
+        {"order": [[6, 9], [7, 10]]},
+        {"retimed": [[101, 0.1], [102, 500000000]]},
         {"end": "closed", "frames": 3},  # an end line of an older version
     ]
     journal.write_text("".join(json.dumps(e) + "\n" for e in lines))

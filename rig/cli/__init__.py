@@ -765,6 +765,12 @@ def _print_can_log(path: Any, writer: Any = None) -> None:
         return
     if writer.restamped:
         print(f"CAN log: {writer.restamped} frames stamped NaN or inf, logged at the clock's time")
+    if writer.retimed:
+        print(
+            f"CAN log: {writer.retimed} frames too late for the time order (or stamped ahead"
+            " of the clock), logged at the time of the frame before them; the journal has"
+            " their own"
+        )
     if writer.error_count:
         print(
             f"CAN log: {writer.error_count} write failures, {writer.lost} frames and"

@@ -127,11 +127,12 @@ def replay(
     from rig import canlog, telemetry
     from rig.config import load_config
 
-    log = canlog.read_can_log(log_path)
     journal_file = Path(journal) if journal is not None else canlog.journal_path(log_path)
     events: list[dict[str, Any]] = []
     if journal is not None or journal_file.is_file():
         events = canlog.read_journal(journal_file)
+    # cut in the order the controller read and sent the frames (the file's is time)
+    log = canlog.read_can_log(log_path, canlog.read_order(events))
     result = ReplayResult(str(log_path), str(journal_file) if events else None)
     result.frames_in = log.frames
     header = events[0] if events else {}
@@ -165,8 +166,8 @@ def replay(
             " the log may end before the run did"
         )
     for event in events[1:]:
-        if "end" in event:
-            continue
+        if "end" in event or "order" in event or "retimed" in event:
+            continue  # the order is read_can_log's; retimed frames only changed times
         where = int(event.get("cycle", event.get("after", 0)))
         result.journal_cycles = max(result.journal_cycles, where)
         if where > last_cycle and len(result.beyond_log) < _SHOWN_DIFFERENCES:

@@ -121,6 +121,7 @@ class Lockstep:
         self.plant = LockstepPlant(self.simulator, channel)
         self.plant.__enter__()
         self.bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+        self.k = 0  # before the log's clock (which reads it) is running
         self.can_log = None
         if can_log is not None:  # frames on simulated time: rx as the plant stamped them
             from rig.canlog import CanLogWriter, LoggedBus
@@ -143,7 +144,6 @@ class Lockstep:
             log=log if log is not None else self.log_lines.append,
             journal=self.can_log.event if self.can_log is not None else None,
         )
-        self.k = 0
 
     @property
     def t_s(self) -> float:
