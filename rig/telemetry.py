@@ -15,7 +15,9 @@ version (`SCHEMA_VERSION`). JSON has no NaN or infinity: a non-finite number in 
 state sample is sent as `null` (a finite sample costs no check beyond one sum).
 
 State sample (`state_payload`), SI units, pairs are `[alpha, beta]` or per actuator
-`[1, 2]`::
+`[1, 2]`; its fields are defined once, in `STATE_FIELDS`, which the recordings' JSON
+Schema (`rig.recording.state_schema`) and the flight record's columns
+(`controller.recorder`) follow::
 
     {"v": 1, "seq": 1234, "t": 1.234, "mode": "running", "segment": "0 move",
      "q_meas": [0.1, -0.05],        # rad, null for a missing sample
