@@ -650,6 +650,7 @@ def _run_realtime(
 
             from controller.recorder import FlightRecorder
             from controller.zenoh_service import ZenohService
+            from rig.config import config_hash
 
             # zenoh logs only errors unless RUST_LOG says otherwise
             zenoh.init_log_from_env_or("error")
@@ -682,6 +683,7 @@ def _run_realtime(
             recorder = FlightRecorder(
                 config.recorder.capacity_cycles,
                 directory=args.flight_dir or config.recorder.directory,
+                config_hash=config_hash(config),
             )
             stack.callback(_close_recorder, recorder, stop)
             can_log = None
@@ -785,6 +787,12 @@ def _print_can_log(path: Any, writer: Any = None) -> None:
         return
     if writer.restamped:
         print(f"CAN log: {writer.restamped} frames stamped NaN or inf, logged at the clock's time")
+    if writer.retimed:
+        print(
+            f"CAN log: {writer.retimed} frames too late for the time order (or stamped ahead"
+            " of the clock), logged at the time of the frame before them; the journal has"
+            " their own"
+        )
     if writer.error_count:
         print(
             f"CAN log: {writer.error_count} write failures, {writer.lost} frames and"
