@@ -16,7 +16,7 @@ schema encoding `jsonschema` (JSON Schema draft 2020-12, units in the descriptio
 Messages: `log_time` = the recorder's receive time (ns since the epoch,
 `time.time_ns()`); `publish_time` = when the controller published the sample: the
 Zenoh timestamp its session puts on every sample it sends (`timestamping` is on in
-the controller's session: `controller.zenoh_service.session_config`), the time of its
+the controller's session: `rig.zenoh_session.session_config`), the time of its
 clock at the put, ns since the epoch; a sample without one (an older controller) gets
 its receive time. On one host publish_time <= log_time; across hosts their difference
 is the latency plus the offset of the two clocks. The controller's own cycle clock is

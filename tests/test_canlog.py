@@ -23,12 +23,12 @@ import can
 import pytest
 
 from controller.trajectory import Target
-from controller.zenoh_service import free_loopback_endpoint
 from plant_sim.scenario import parse_scenario
 from rig import canlog, protocol
 from rig.cli.replay import replay
 from rig.cli.run import Lockstep
 from rig.config import config_hash
+from rig.zenoh_session import free_loopback_endpoint
 
 # a dropout long enough to trip the 15 ms watchdog, early in the run (armed at 0.1 s)
 DROPOUT = """

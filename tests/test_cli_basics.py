@@ -105,3 +105,30 @@ def test_a_closed_pipe_ends_any_command_quietly():
     assert done.stdout.startswith("| node |"), done.stdout
     assert done.stderr == "", done.stderr
     assert done.returncode == 0
+
+
+def test_a_client_command_imports_nothing_heavy():
+    """`rigctl status` (here against a port where no controller listens, so it ends on
+    its own --timeout) imports no controller module and none of numpy, scipy,
+    filterpy, numba, ruckig, matplotlib, rich, cantools or python-can: together they
+    cost 1-2 s of start-up (issue 13 measured 1.5-2.9 s per client command), which a
+    client must not pay. Read from the interpreter's own import log (-X importtime)."""
+    import subprocess
+    import sys
+
+    from rig.zenoh_session import free_loopback_endpoint
+
+    command = [sys.executable, "-X", "importtime", "-m", "rig.cli", "status"]
+    command += ["--zenoh-connect", free_loopback_endpoint(), "--timeout", "0.3"]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 3, done.stderr[-2000:]  # no controller: as documented
+    imported = {
+        line.rsplit("|", 1)[1].strip()
+        for line in done.stderr.splitlines()
+        if line.startswith("import time:") and "|" in line
+    }
+    assert "zenoh" in {name.split(".")[0] for name in imported}, "the log was not read"
+    heavy = {"controller", "numpy", "scipy", "filterpy", "numba", "ruckig", "matplotlib"}
+    heavy |= {"rich", "cantools", "can"}
+    found = sorted(name for name in imported if name.split(".")[0] in heavy)
+    assert not found, f"imported by rigctl status: {found[:20]}"

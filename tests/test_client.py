@@ -20,15 +20,10 @@ import pytest
 import zenoh
 
 from controller.trajectory import ConeSweep, Target
-from controller.zenoh_service import (
-    ANONYMOUS,
-    ZenohConfig,
-    ZenohService,
-    free_loopback_endpoint,
-    session_config,
-)
+from controller.zenoh_service import ANONYMOUS, ZenohService
 from rig import telemetry
 from rig.cli import client
+from rig.zenoh_session import ZenohConfig, free_loopback_endpoint, session_config
 from tests import tls_certs
 
 zenoh.init_log_from_env_or("error")

@@ -15,7 +15,6 @@ import pytest
 
 from controller.service import Controller, Mode
 from controller.trajectory import Target
-from controller.zenoh_service import free_loopback_endpoint
 from plant_sim.endpoints import LockstepPlant
 from plant_sim.scenario import load_scenario, parse_scenario
 from plant_sim.simulator import Simulator
@@ -23,6 +22,7 @@ from rig.cli.bench_control import cone_errors, step_errors
 from rig.cli.run import run_lockstep
 from rig.config import ControlLaw
 from rig.shipped import SCENARIOS
+from rig.zenoh_session import free_loopback_endpoint
 
 
 def rms(values):

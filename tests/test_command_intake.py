@@ -20,17 +20,15 @@ import zenoh
 
 import controller.zenoh_service as zs
 from controller.trajectory import Target
-from controller.zenoh_service import (
-    ANONYMOUS,
-    SessionRateLimiter,
+from controller.zenoh_service import ANONYMOUS, SessionRateLimiter, ZenohService
+from rig.ratelimit import Bucket, take_token
+from rig.zenoh_session import (
     ZenohConfig,
-    ZenohService,
     free_loopback_endpoint,
     query_source_info,
     session_config,
     wait_connected,
 )
-from rig.ratelimit import Bucket, take_token
 
 zenoh.init_log_from_env_or("error")
 

@@ -25,8 +25,8 @@ from pathlib import Path
 
 import pytest
 
-from controller.zenoh_service import free_loopback_endpoint
 from rig import shipped
+from rig.zenoh_session import free_loopback_endpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 CODE = ("rig", "controller", "plant_sim")  # the packages' folders in the clone

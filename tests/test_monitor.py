@@ -27,9 +27,10 @@ import pytest
 import zenoh
 from rich.console import Console
 
-from controller.zenoh_service import ZenohConfig, ZenohService, free_loopback_endpoint
+from controller.zenoh_service import ZenohService
 from rig.cli import main
 from rig.cli.monitor import Limits, Link, MonitorFeed, MonitorView, open_link, render, view_json
+from rig.zenoh_session import ZenohConfig, free_loopback_endpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 ENDPOINT = "tcp/127.0.0.1:7447"

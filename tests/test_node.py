@@ -22,16 +22,11 @@ import zenoh
 from controller.recorder import FlightRecorder, read_flight_csv
 from controller.safety import Mode
 from controller.trajectory import ConeSweep
-from controller.zenoh_service import (
-    ZenohConfig,
-    ZenohService,
-    free_loopback_endpoint,
-    session_config,
-    wait_connected,
-)
+from controller.zenoh_service import ZenohService
 from plant_sim.scenario import parse_scenario
 from rig.cli.run import Lockstep
 from rig.config import config_hash
+from rig.zenoh_session import ZenohConfig, free_loopback_endpoint, session_config, wait_connected
 
 zenoh.init_log_from_env_or("error")
 # a reply to us never holds up the controller (see rigctl's own queries)

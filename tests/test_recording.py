@@ -30,12 +30,13 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
-from controller.zenoh_service import ZenohConfig, ZenohService, free_loopback_endpoint
+from controller.zenoh_service import ZenohService
 from rig import recording, telemetry
 from rig.cli import build_parser
 from rig.cli import record as record_cli
 from rig.cli.run import Lockstep
 from rig.recording import RecordingWriter, count_seq, read_recording
+from rig.zenoh_session import ZenohConfig, free_loopback_endpoint
 
 zenoh.init_log_from_env_or("error")
 

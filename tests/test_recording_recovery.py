@@ -25,11 +25,11 @@ from types import SimpleNamespace
 import pytest
 from mcap.reader import NonSeekingReader, make_reader
 
-from controller.zenoh_service import free_loopback_endpoint
 from rig import recording, telemetry
 from rig.cli import build_parser, main
 from rig.cli import record as record_cli
 from rig.recording import RecordingWriter, read_recording, recover_recording
+from rig.zenoh_session import free_loopback_endpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 RIGCTL = [sys.executable, "-m", "rig.cli"]

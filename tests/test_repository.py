@@ -118,9 +118,9 @@ def test_readme_exit_codes_are_the_commands():
 
 
 def test_readme_roles_are_the_access_control():
-    """The roles table against controller.zenoh_service.acl_config: what each role's
+    """The roles table against rig.zenoh_session.acl_config: what each role's
     row says it may do is what the rules allow, message for message."""
-    from controller.zenoh_service import acl_config
+    from rig.zenoh_session import acl_config
 
     acl = acl_config("tvc", operators=("operator",))
     rules = {rule["id"]: rule for rule in acl["rules"]}

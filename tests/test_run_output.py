@@ -34,12 +34,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from controller.zenoh_service import (
-    ZenohConfig,
-    free_loopback_endpoint,
-    session_config,
-    wait_connected,
-)
+from rig.zenoh_session import ZenohConfig, free_loopback_endpoint, session_config, wait_connected
 from tests.host_tolerant import tolerant_config
 
 zenoh.init_log_from_env_or("error")

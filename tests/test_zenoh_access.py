@@ -24,15 +24,15 @@ import pytest
 import zenoh
 
 import controller.zenoh_service as zs
-from controller.zenoh_service import (
+from controller.zenoh_service import ZenohService
+from rig import telemetry
+from rig.zenoh_session import (
     ZenohConfig,
-    ZenohService,
     free_loopback_endpoint,
     query_source_info,
     session_config,
     wait_connected,
 )
-from rig import telemetry
 from tests import tls_certs
 from tests.test_zenoh_service import _record
 

@@ -20,16 +20,15 @@ import zenoh
 
 from controller.service import CycleRecord, Mode
 from controller.trajectory import ConeSweep, Target
-from controller.zenoh_service import (
-    MAX_PENDING_COMMANDS,
+from controller.zenoh_service import MAX_PENDING_COMMANDS, ZenohService
+from rig import telemetry
+from rig.zenoh_session import (
     ZenohConfig,
-    ZenohService,
     acl_config,
     free_loopback_endpoint,
     session_config,
     wait_connected,
 )
-from rig import telemetry
 
 zenoh.init_log_from_env_or("error")
 

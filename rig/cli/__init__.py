@@ -386,7 +386,7 @@ def _zenoh_config(args: argparse.Namespace, config: RigConfig) -> Any:
     loopback needs authentication): raises ValueError naming what is wrong."""
     import dataclasses
 
-    from controller.zenoh_service import ZenohConfig
+    from rig.zenoh_session import ZenohConfig
 
     z = config.zenoh
     if args.zenoh_listen or args.zenoh_connect:

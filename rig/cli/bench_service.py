@@ -61,7 +61,7 @@ def run_case(
     extra_args: more `rigctl run` arguments (e.g. --can-log FILE)."""
     import zenoh
 
-    from controller.zenoh_service import ZenohConfig, free_loopback_endpoint, session_config
+    from rig.zenoh_session import ZenohConfig, free_loopback_endpoint, session_config
 
     endpoint = free_loopback_endpoint()
     command = [

@@ -1,7 +1,7 @@
 """The operator's client commands: `rigctl arm|disarm|estop|reset|target|program|status`.
 
 Each command opens its own Zenoh session (a peer that listens nowhere, multicast
-scouting off, `controller.zenoh_service.session_config`), connects to
+scouting off, `rig.zenoh_session.session_config`), connects to
 `--zenoh-connect` (default tcp/127.0.0.1:7447, where `rigctl run` listens), waits up to
 `--timeout` for the connection, then up to `--timeout` for the reply: until the
 controller's queryable `rig/<id>/cmd/<name>` is known (its declaration follows the
@@ -447,7 +447,7 @@ def open_watching_session(
     CA file, zenoh.ZError if zenoh refuses."""
     import zenoh
 
-    from controller.zenoh_service import ZenohConfig, session_config
+    from rig.zenoh_session import ZenohConfig, session_config
 
     with contextlib.suppress(Exception):
         zenoh.try_init_log_from_env()  # RUST_LOG=debug for a look inside; silent otherwise
@@ -482,7 +482,7 @@ def _connected(args: argparse.Namespace) -> Iterator[Any]:
     """A zenoh.Session connected to --zenoh-connect within --timeout; always closed."""
     import zenoh
 
-    from controller.zenoh_service import ZenohConfig, session_config, wait_connected
+    from rig.zenoh_session import ZenohConfig, session_config, wait_connected
 
     with contextlib.suppress(Exception):
         zenoh.try_init_log_from_env()  # RUST_LOG=debug for a look inside; silent otherwise
@@ -656,7 +656,7 @@ def _query_options(session: Any) -> dict[str, Any]:
     """
     import zenoh
 
-    from controller.zenoh_service import query_source_info
+    from rig.zenoh_session import query_source_info
 
     options: dict[str, Any] = {
         "encoding": zenoh.Encoding.APPLICATION_JSON,
