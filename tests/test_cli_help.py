@@ -198,3 +198,36 @@ def test_a_bad_number_is_refused_by_rigctl_itself():
         "rigctl bench robustness: error: argument --jobs: expected a whole number >= 1, got '0'"
     )
     assert done.stdout == ""
+
+
+def _subparsers(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+    return next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices
+
+
+CLIENT_ARGVS = [
+    ["status"],
+    ["status", "--watch", "--json", "--timeout", "2"],
+    ["target", "--alpha-deg", "5", "--beta-deg", "-2", "--rig-id", "bench"],
+    ["program", "prog.json", "--zenoh-connect", "tcp/127.0.0.1:7450"],
+    ["arm"], ["disarm"], ["estop"], ["reset", "--timeout", "0.5"],
+]  # fmt: skip
+
+
+def _comparable(args: argparse.Namespace) -> dict:
+    # the handlers are closures made per parser: compared by the function they wrap
+    seen = vars(args).copy()
+    handler = seen.pop("handler")
+    return {**seen, "handler": getattr(handler, "__wrapped__", handler).__qualname__}
+
+
+@pytest.mark.parametrize("argv", CLIENT_ARGVS, ids=lambda a: " ".join(a))
+def test_the_clients_own_parser_parses_as_the_whole_one(argv):
+    """`rigctl status` builds only the client commands' parser (its start-up): it reads
+    every client command line as the whole parser does, and says the same help."""
+    from rig.cli import build_parser
+    from rig.cli.client import COMMANDS
+
+    whole, own = build_parser(), build_parser(clients_only=True)
+    assert _comparable(own.parse_args(argv)) == _comparable(whole.parse_args(argv))
+    assert set(_subparsers(own)) == set(COMMANDS)
+    assert _subparsers(own)[argv[0]].format_help() == _subparsers(whole)[argv[0]].format_help()

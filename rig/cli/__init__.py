@@ -946,7 +946,11 @@ def _add_config(parser: argparse.ArgumentParser, what: str = CONFIG_HELP) -> Non
     )
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(clients_only: bool = False) -> argparse.ArgumentParser:
+    """rigctl's parser; `clients_only`: with only the client commands
+    (`rig.cli.client.COMMANDS`), parsed the same way: `main` builds that one for them,
+    so that a client's start-up neither imports nor builds every other command (the
+    whole parser costs ~0.15 s, a third of what a client command may take)."""
     parser = argparse.ArgumentParser(
         prog="rigctl",
         description=_description(),
@@ -955,6 +959,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action=_VersionAction)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    if clients_only:
+        from rig.cli import client
+
+        client.register(sub)
+        return parser
     _add_offline(sub)
     _add_bench(sub)
     _add_run(sub)
@@ -1426,7 +1435,11 @@ def _run_exit(result: Any) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    from rig.cli.client import COMMANDS as CLIENT_COMMANDS
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    clients_only = bool(argv) and argv[0] in CLIENT_COMMANDS
+    args = build_parser(clients_only).parse_args(argv)
     return args.handler(args)
 
 

@@ -157,8 +157,12 @@ class _Fail(Exception):
 # --- the parser ---------------------------------------------------------------------
 
 
+COMMANDS = ("arm", "disarm", "estop", "reset", "target", "program", "status")
+"""The commands `register` adds (rigctl's main builds only these for one of them)."""
+
+
 def register(sub: argparse._SubParsersAction) -> None:
-    """Add arm, disarm, estop, reset, target, program and status to rigctl's subparsers."""
+    """Add the client commands (`COMMANDS`) to rigctl's subparsers."""
 
     def add(
         name: str,
@@ -307,7 +311,9 @@ def _add_common(
 
 def _guarded(handler: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
     """The handler with its failures as one line on stderr and an exit status."""
+    import functools
 
+    @functools.wraps(handler)
     def run(args: argparse.Namespace) -> int:
         import zenoh
 
