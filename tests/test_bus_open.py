@@ -129,5 +129,7 @@ def test_a_kernel_without_socketcan_is_named_in_the_hint():
     """python-can's socketcan bus fails with EAFNOSUPPORT (errno 97) where the kernel has
     no CAN at all: no interface set-up can help then, and the hint says so."""
     missing = open_hint("can0", 1.0e6, _failure(errno.EAFNOSUPPORT))
-    assert "no SocketCAN" in missing and "modprobe can_raw" in missing
+    assert missing.startswith("this kernel has no SocketCAN: modprobe can_raw, then check")
+    assert missing.endswith(open_hint("can0", 1.0e6))  # the interface's set-up follows
+    assert "type vcan" in open_hint("vcan0", 1.0e6, _failure(errno.EAFNOSUPPORT))
     assert "bitrate" in open_hint("can0", 1.0e6, _failure(errno.ENODEV))

@@ -296,9 +296,9 @@ def open_hint(channel: str, bitrate_bit_s: float, error: BaseException | None = 
         return "check the interface name, its driver and the channel"
     causes = [error, getattr(error, "__cause__", None)]
     if any(getattr(c, "errno", None) == errno.EAFNOSUPPORT for c in causes):
-        return (
-            "this kernel has no SocketCAN (modprobe can_raw; for a virtual bus, vcan:"
-            " see the README's Hardware bring-up)"
+        # then the interface's own set-up, which is still needed once the module loads
+        return "this kernel has no SocketCAN: modprobe can_raw, then " + open_hint(
+            channel, bitrate_bit_s
         )
     if channel.startswith("vcan"):
         return (
