@@ -36,6 +36,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
+from controller.ports import CanLogPort, CommandPort, FlightRecorderPort, TelemetryPort
 from controller.program_checker import CheckJob, CheckResult, ProgramChecker, parse_motion
 from controller.safety import Mode
 from controller.service import REFERENCE_MOVED, Controller, CycleRecord
@@ -101,8 +102,8 @@ class ControllerNode:
         self,
         controller: Controller,
         *,
-        zenoh: Any = None,
-        recorder: Any = None,
+        zenoh: TelemetryPort | None = None,
+        recorder: FlightRecorderPort | None = None,
         autostart: Sequence[Any] | None = None,
         timing: Callable[[], Mapping[str, float]] | None = None,
         log: Log = _stderr,
@@ -110,7 +111,7 @@ class ControllerNode:
         check_off_loop: bool = False,
         journal: Journal | None = None,
         commands_per_cycle: int = 4,
-        can_log: Any = None,
+        can_log: CanLogPort | None = None,
     ) -> None:
         if type(commands_per_cycle) is not int or commands_per_cycle < 1:
             raise ValueError(f"commands_per_cycle = {commands_per_cycle!r}: expected an int >= 1")
@@ -217,7 +218,7 @@ class ControllerNode:
 
     # --- commands -----------------------------------------------------------------
 
-    def _serve(self, command: Any) -> None:
+    def _serve(self, command: CommandPort) -> None:
         controller = self.controller
         name = command.command
         if self.checker is not None and name in ("target", "program"):
@@ -242,7 +243,9 @@ class ControllerNode:
             refusal = self.apply(name, parsed)
         self._answer(command, refusal)
 
-    def _submit_check(self, command: Any, items: tuple, payload: bytes | None = None) -> None:
+    def _submit_check(
+        self, command: CommandPort | None, items: tuple, payload: bytes | None = None
+    ) -> None:
         """Hand a new program (its items, or its payload unparsed) to the checker."""
         order = self._programs_sent
         self._programs_sent += 1
@@ -250,7 +253,7 @@ class ControllerNode:
 
     def _check_again(
         self,
-        command: Any,
+        command: CommandPort | None,  # None: the simulation's own program (autostart)
         items: tuple,
         order: int,
         epoch: int,
@@ -380,7 +383,9 @@ class ControllerNode:
         lead = 2 * max(taken, job.lead_steps)
         self._check_again(job.command, result.items, job.order, job.epoch, job.attempt + 1, lead)
 
-    def _answer(self, command: Any, refusal: str | None, field: str | None = None) -> None:
+    def _answer(
+        self, command: CommandPort | None, refusal: str | None, field: str | None = None
+    ) -> None:
         controller = self.controller
         if command is None:  # the simulation's own program (autostart)
             if refusal is None:
