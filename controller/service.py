@@ -40,8 +40,7 @@ from controller.safety import (
     SafetyInputs,
     SafetySupervisor,
 )
-from controller.trajectory import ConeSweep, Segment, Target, TrajectoryGenerator
-from controller.trajectory import Fault as TrajectoryFault
+from controller.trajectory import ConeSweep, Segment, Target, TrajectoryFault, TrajectoryGenerator
 from controller.trajectory import Reference as TrajectoryReference
 from rig import protocol
 from rig.config import ControlLaw, RigConfig

@@ -91,6 +91,7 @@ from rig.kinematics import (
     workspace_violation,
 )
 from rig.model import RigModel
+from rig.protocol import Axis
 
 Pair = tuple[float, float]
 
@@ -373,7 +374,7 @@ def _is_done(segment: Segment) -> bool:
     return segment is Segment.HOLD or segment is Segment.IDLE or segment is Segment.STOPPED
 
 
-class Fault(enum.Enum):
+class TrajectoryFault(enum.Enum):
     """Why step() could not produce a new reference (it then repeats the last good one)."""
 
     NONE = "none"
@@ -390,11 +391,11 @@ class Fault(enum.Enum):
 
 
 _FAULT_OF_RESULT = {
-    ruckig.Result.ErrorInvalidInput: Fault.INVALID_INPUT,
-    ruckig.Result.ErrorPositionalLimits: Fault.POSITIONAL_LIMITS,
-    ruckig.Result.ErrorExecutionTimeCalculation: Fault.EXECUTION_TIME,
-    ruckig.Result.ErrorSynchronizationCalculation: Fault.SYNCHRONIZATION,
-    ruckig.Result.Error: Fault.ERROR,
+    ruckig.Result.ErrorInvalidInput: TrajectoryFault.INVALID_INPUT,
+    ruckig.Result.ErrorPositionalLimits: TrajectoryFault.POSITIONAL_LIMITS,
+    ruckig.Result.ErrorExecutionTimeCalculation: TrajectoryFault.EXECUTION_TIME,
+    ruckig.Result.ErrorSynchronizationCalculation: TrajectoryFault.SYNCHRONIZATION,
+    ruckig.Result.Error: TrajectoryFault.ERROR,
 }
 
 
@@ -412,11 +413,6 @@ class RefusalKind(enum.Enum):
 class StrokeLimit(enum.Enum):
     MIN = "min"
     MAX = "max"
-
-
-class Axis(enum.Enum):
-    ALPHA = 0
-    BETA = 1
 
 
 @dataclass(frozen=True, slots=True)
@@ -452,7 +448,8 @@ class Reference:
     t_s: time of this sample since reset(), s. q_ref rad, qd_ref rad/s, qdd_ref rad/s^2,
     jerk_ref rad/s^3 (finite difference of qdd_ref over the period). program_index: the
     program item being run, -1 outside a program. done: no motion pending (idle, program
-    finished, or stopped). fault: Fault.NONE, or why this sample repeats the last good one.
+    finished, or stopped). fault: TrajectoryFault.NONE, or why this sample repeats the last
+    good one.
     """
 
     t_s: float
@@ -463,7 +460,7 @@ class Reference:
     segment: Segment
     program_index: int
     done: bool
-    fault: Fault = Fault.NONE
+    fault: TrajectoryFault = TrajectoryFault.NONE
 
 
 @dataclass(frozen=True, slots=True)
@@ -488,7 +485,7 @@ class TrajectorySnapshot:
     program: tuple[ProgramItem, ...]
     index: int
     segment: Segment
-    fault: Fault
+    fault: TrajectoryFault
     fault_message: str
     dwell_left: int
     cone: ConeSweep | None
@@ -505,7 +502,7 @@ class TrajectorySnapshot:
     def settled(self) -> bool:
         """Nothing moves without a new command: at rest (idle, held, stopped) or held
         at the last good state by a fault."""
-        return _is_done(self.segment) or self.fault is not Fault.NONE
+        return _is_done(self.segment) or self.fault is not TrajectoryFault.NONE
 
 
 # --- the generator ----------------------------------------------------------------
@@ -568,7 +565,7 @@ class TrajectoryGenerator:
         self._program: tuple[ProgramItem, ...] = ()
         self._index = -1
         self._segment = Segment.IDLE
-        self._fault = Fault.NONE
+        self._fault = TrajectoryFault.NONE
         self._fault_message = ""
         self._dwell_left = 0
         self._cone: ConeSweep | None = None
@@ -629,7 +626,7 @@ class TrajectoryGenerator:
         return _is_done(self._segment)
 
     @property
-    def fault(self) -> Fault:
+    def fault(self) -> TrajectoryFault:
         return self._fault
 
     @property
@@ -772,7 +769,7 @@ class TrajectoryGenerator:
         self._needs = ()
         self._index = -1
         self._segment = Segment.IDLE
-        self._fault = Fault.NONE
+        self._fault = TrajectoryFault.NONE
         self._fault_message = ""
         self._cycle = 0
         self._prev_acc = [0.0, 0.0]
@@ -838,7 +835,7 @@ class TrajectoryGenerator:
         self._needs = ()
         self._index = -1
         self._segment = Segment.STOP
-        self._fault = Fault.NONE
+        self._fault = TrajectoryFault.NONE
         self._fault_message = ""
 
     # --- the cycle ------------------------------------------------------------------
@@ -849,7 +846,7 @@ class TrajectoryGenerator:
         While a program with needs runs, the supply is held against the rest of it
         first (one comparison): below what it needs, FORCE_INFEASIBLE."""
         self._cycle += 1
-        if self._fault is not Fault.NONE:
+        if self._fault is not TrajectoryFault.NONE:
             return self._held()
         needs = self._needs
         if needs and self._index >= 0 and not self._supply_pa >= needs[self._index].supply_pa:
@@ -861,7 +858,7 @@ class TrajectoryGenerator:
             result = self._ruckig.update(self._input, self._output)
             if result != ruckig.Result.Working and result != ruckig.Result.Finished:
                 return self._set_fault(
-                    _FAULT_OF_RESULT.get(result, Fault.ERROR), f"ruckig returned {result}"
+                    _FAULT_OF_RESULT.get(result, TrajectoryFault.ERROR), f"ruckig returned {result}"
                 )
             out = self._output
             out.pass_to_input(self._input)
@@ -889,7 +886,11 @@ class TrajectoryGenerator:
                 _is_done(self._segment),
             )
         except Exception as exc:  # the cycle never lets an exception escape
-            kind = Fault.INVALID_INPUT if isinstance(exc, ruckig.RuckigError) else Fault.EXCEPTION
+            kind = (
+                TrajectoryFault.INVALID_INPUT
+                if isinstance(exc, ruckig.RuckigError)
+                else TrajectoryFault.EXCEPTION
+            )
             return self._set_fault(kind, f"{type(exc).__name__}: {exc}".strip())
         self._last = ref
         return ref
@@ -976,12 +977,12 @@ class TrajectoryGenerator:
         running = self._index
         which = "" if need.item_index == running else f", ahead of item {running} running"
         return self._set_fault(
-            Fault.FORCE_INFEASIBLE,
+            TrajectoryFault.FORCE_INFEASIBLE,
             f"{need.label}{which}: the supply fell below what the rest of the program needs:"
             f" {need.describe(capacity, self._supply_pa, self._supply_measured)}",
         )
 
-    def _set_fault(self, fault: Fault, message: str) -> Reference:
+    def _set_fault(self, fault: TrajectoryFault, message: str) -> Reference:
         self._fault = fault
         self._fault_message = message
         return self._held()
@@ -1056,7 +1057,7 @@ class TrajectoryGenerator:
             self._program, self._needs = items.items, items.needs
         else:
             self._program, self._needs = tuple(items), ()
-        self._fault = Fault.NONE
+        self._fault = TrajectoryFault.NONE
         self._fault_message = ""
         self._enter(0)
 

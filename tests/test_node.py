@@ -182,7 +182,7 @@ def test_a_trajectory_fault_brakes_in_the_same_cycle_without_a_null(config):
     faulted one in the very cycle, so the valves go from motion to braking with no
     null between (a null would lock the platform hard, then the stop would drive)."""
     from controller.safety import FaultKind, Reaction
-    from controller.trajectory import Fault as TrajectoryFault
+    from controller.trajectory import TrajectoryFault
 
     with Lockstep(config, autostart=[]) as ls:
         ls.run_for(0.15)

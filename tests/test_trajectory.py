@@ -9,14 +9,13 @@ import math
 import pytest
 
 from controller.trajectory import (
-    Axis,
     ConeSweep,
-    Fault,
     Reference,
     RefusalKind,
     Segment,
     StrokeLimit,
     Target,
+    TrajectoryFault,
     TrajectoryGenerator,
 )
 from rig.config import ControllerConfig, RigConfig
@@ -26,6 +25,7 @@ from rig.kinematics import (
     theta_phi_from_alpha_beta,
 )
 from rig.model import RigModel
+from rig.protocol import Axis
 
 DT = 1e-3
 REL = 1e-9  # float slack on the limits
@@ -52,7 +52,7 @@ def run_until_done(gen: TrajectoryGenerator, max_steps: int = 100_000) -> list[R
     for _ in range(max_steps):
         ref = gen.step()
         refs.append(ref)
-        assert ref.fault is Fault.NONE
+        assert ref.fault is TrajectoryFault.NONE
         if ref.done:
             return refs
     raise AssertionError("the program did not finish")
@@ -427,20 +427,23 @@ def test_a_ruckig_error_becomes_a_fault_without_raising(
     # inject invalid limits into the live ruckig input (fault injection, private)
     gen._input.max_jerk = [-1.0, 1000.0]
     faulted = gen.step()
-    assert faulted.fault is Fault.INVALID_INPUT and gen.fault is Fault.INVALID_INPUT
+    assert (
+        faulted.fault is TrajectoryFault.INVALID_INPUT
+        and gen.fault is TrajectoryFault.INVALID_INPUT
+    )
     assert "jerk" in gen.fault_message
     assert faulted.q_ref == good.q_ref and faulted.qd_ref == good.qd_ref
     assert faulted.qdd_ref == good.qdd_ref and faulted.jerk_ref == (0.0, 0.0)
     assert not faulted.done and faulted.t_s == pytest.approx(good.t_s + DT)
     for _ in range(10):  # latched: the last good state, every cycle
         again = gen.step()
-        assert again.fault is Fault.INVALID_INPUT and again.q_ref == good.q_ref
+        assert again.fault is TrajectoryFault.INVALID_INPUT and again.q_ref == good.q_ref
     # a new target is checked with the configured limits (a separate ruckig input):
     # accepted, but the broken live input faults again at the next step, without raising
-    assert gen.set_target(0.0, 0.0) is None and gen.fault is Fault.NONE
-    assert gen.step().fault is Fault.INVALID_INPUT
+    assert gen.set_target(0.0, 0.0) is None and gen.fault is TrajectoryFault.NONE
+    assert gen.step().fault is TrajectoryFault.INVALID_INPUT
     gen.stop()
-    assert gen.step().fault is Fault.INVALID_INPUT
+    assert gen.step().fault is TrajectoryFault.INVALID_INPUT
     assert gen.reference.q_ref == good.q_ref
     # repaired, stop() brakes from the last good state
     gen._input.max_jerk = list(cfg.limits.jerk_rad_s3)
@@ -575,24 +578,27 @@ def test_a_supply_drop_during_a_program_is_a_force_fault(
     needs = gen.needs
     assert needs[1].supply_pa < needs[0].supply_pa  # the big move is behind item 1
     while gen.program_index == 0:
-        assert gen.step().fault is Fault.NONE
+        assert gen.step().fault is TrajectoryFault.NONE
     gen.set_supply(0.5 * (needs[0].supply_pa + needs[1].supply_pa))  # enough for the rest
     for _ in range(10):
-        assert gen.step().fault is Fault.NONE
+        assert gen.step().fault is TrajectoryFault.NONE
     gen.set_supply(needs[1].supply_pa * 0.99)
     ref = gen.step()
-    assert ref.fault is Fault.FORCE_INFEASIBLE and gen.fault is Fault.FORCE_INFEASIBLE
+    assert (
+        ref.fault is TrajectoryFault.FORCE_INFEASIBLE
+        and gen.fault is TrajectoryFault.FORCE_INFEASIBLE
+    )
     message = gen.fault_message
     print(message)
     assert message.startswith(f"{needs[1].label}")
     assert "the supply fell below what the rest of the program needs: actuator" in message
-    assert gen.step().fault is Fault.FORCE_INFEASIBLE  # latched
+    assert gen.step().fault is TrajectoryFault.FORCE_INFEASIBLE  # latched
     gen.stop()
-    assert gen.fault is Fault.NONE and gen.needs == ()
+    assert gen.fault is TrajectoryFault.NONE and gen.needs == ()
     gen2 = make_hydraulic(model, cfg, hydraulics)
     assert gen2.run_program(program) is None
     gen2.set_supply(math.nan)
-    assert gen2.step().fault is Fault.FORCE_INFEASIBLE
+    assert gen2.step().fault is TrajectoryFault.FORCE_INFEASIBLE
 
 
 def test_check_program_off_the_loop_hands_back_the_needs(
