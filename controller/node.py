@@ -41,10 +41,11 @@ from controller.program_checker import CheckJob, CheckResult, ProgramChecker, pa
 from controller.safety import Mode
 from controller.service import REFERENCE_MOVED, Controller, CycleRecord
 from rig import telemetry
+from rig.journal import Call, CycleMark, Event, FaultLatched
 from rig.telemetry import RawMotion
 
 Log = Callable[[str], None]
-Journal = Callable[[dict[str, Any]], None]
+Journal = Callable[[Event], None]
 
 
 def _stderr(line: str) -> None:
@@ -183,7 +184,7 @@ class ControllerNode:
         if self.journal is not None and (missed != 0 or last_k is None or self.cycles % 1000 == 0):
             # the deadline and time of a cycle that does not follow the one before (and
             # of every 1000th: a log cut short is then found to be, to the second)
-            self.journal({"cycle": self.cycles, "k": k, "t": t_s})
+            self.journal(CycleMark(self.cycles, k, t_s))
         controller = self.controller
         record = controller.cycle(t_s, missed if missed > 0 else 0)
         cycle_us = (time.perf_counter_ns() - started_ns) * 1e-3
@@ -309,7 +310,7 @@ class ControllerNode:
 
     def _journal_call(self, name: str, refusal: str | None, **fields: Any) -> None:
         if self.journal is not None:
-            self.journal({"after": self.cycles, "cmd": name, **fields, "refusal": refusal})
+            self.journal(Call(self.cycles, name, refusal, fields))
 
     def _take_check(self, result: CheckResult) -> None:
         """A check came back: refused, started now, or waiting for its step."""
@@ -523,9 +524,10 @@ class ControllerNode:
         if self.journal is not None:
             for fault in faults:
                 self.journal(
-                    {"after": self.cycles, "t": t_s, "fault": str(fault),
-                     "kind": fault.kind.value, "reaction": fault.reaction.value}
-                )  # fmt: skip
+                    FaultLatched(
+                        self.cycles, t_s, str(fault), fault.kind.value, fault.reaction.value
+                    )
+                )
         where = ""
         recorder = self.recorder
         if recorder is not None:

@@ -79,14 +79,14 @@ from typing import Any
 
 import can
 
-from rig import protocol
+from rig import journal, protocol
 from rig.config import redact_secrets
 from rig.handoff import take_all
+from rig.journal import JOURNAL_VERSION, Event
 
 LOG_SUFFIXES = (".blf", ".asc", ".log")
 """python-can writes and reads these, with direction flags (.log: candump -L format)."""
 JOURNAL_SUFFIX = ".journal.jsonl"
-JOURNAL_VERSION = 1
 CONTROLLER_IDS = frozenset({protocol.SYNC_ID, *protocol.VALVE_CMD_IDS.values()})
 """Frames only the controller sends: what separates one cycle's inputs from the next."""
 _FLUSH_PERIOD_S = 0.1
@@ -202,7 +202,7 @@ class CanLogWriter:
         self._new_errors: collections.deque[str] = collections.deque()
         self._failing: dict[str, str | None] = {"log": None, "journal": None}
         self._stop = threading.Event()
-        self.event({"journal": JOURNAL_VERSION, "can_log": self.path.name, **_redacted(header)})
+        self.event(journal.Header(self.path.name, _redacted(header)))
         self._thread = threading.Thread(target=self._run, name="can-log", daemon=True)
         self._thread.start()
 
@@ -213,8 +213,8 @@ class CanLogWriter:
             self.restamped += 1
         self._queue.append((timestamp_s, frame, is_rx))
 
-    def event(self, event: dict[str, Any]) -> None:
-        """One journal line; the dict is the caller's to give away (not mutated after)."""
+    def event(self, event: Event) -> None:
+        """One journal line (`rig.journal`), encoded and written by the log's thread."""
         self._queue.append((None, event, None))
 
     def take_errors(self) -> list[str]:
@@ -252,7 +252,7 @@ class CanLogWriter:
                 turn += 1
                 continue
             try:
-                lines.append(json.dumps(item, separators=(",", ":"), allow_nan=False))
+                lines.append(_line(journal.encode(item)))
             except (TypeError, ValueError) as exc:  # a caller's bug: said, not raised
                 self.journal_lost += 1
                 self._report("journal", f"{self.journal.name}: an event not written ({exc})")
@@ -263,14 +263,14 @@ class CanLogWriter:
         # order too, should the run die before the frames are in the file); the frames
         # then, and what they lost, if anything, journaled at once
         if order:
-            lines.append(json.dumps({"order": order}, separators=(",", ":")))
+            lines.append(_line(journal.encode(journal.Order(tuple(map(tuple, order))))))
         if retimed:
-            lines.append(json.dumps({"retimed": retimed}, separators=(",", ":")))
+            lines.append(_line(journal.encode(journal.Retimed(tuple(map(tuple, retimed))))))
         self._write_journal(lines)
         if frames:
             lost = self._write_frames(frames)
             if lost is not None:
-                self._write_journal([json.dumps(lost, separators=(",", ":"))])
+                self._write_journal([_line(journal.encode(lost))])
 
     def _now(self) -> float:
         """The log's clock; +inf if it raises (the caller's clock: the log's thread
@@ -364,7 +364,7 @@ class CanLogWriter:
             f" ({self.lost} in all): {error}",
             error,
         )
-        return {"lost": len(frames), "after_frames": self.frames, "error": error}
+        return journal.Lost(len(frames), self.frames, error)
 
     def _write_journal(self, lines: list[str]) -> None:
         if not lines:
@@ -415,9 +415,8 @@ class CanLogWriter:
         self._thread.join()  # it drained everything on its way out
         # the last line says the log was closed: without it, the run died
         self.event(
-            {"end": "closed", "frames": self.frames, "lost": self.lost,
-             "restamped": self.restamped, "retimed": self.retimed,
-             "journal_lost": self.journal_lost}
+            journal.End("closed", self.frames, self.lost, self.restamped, self.retimed,
+                        self.journal_lost)
         )  # fmt: skip
         self._drain(final=True)
         with contextlib.suppress(Exception):
@@ -458,7 +457,7 @@ class LoggedBus(can.BusABC):
             # logged all the same, and the failure journaled: a replay then sends it
             # too (the controller's counters are all a failed send changes) and cuts
             # the cycles at the same SYNCs
-            self._log.event({"send_failed": self._tx_count, "error": f"{type(exc).__name__}"})
+            self._log.event(journal.SendFailed(self._tx_count, type(exc).__name__))
             raise
         finally:
             self._tx_count += 1
@@ -471,7 +470,7 @@ class LoggedBus(can.BusABC):
             # the controller takes it for a lost link (BUS_LINK_LOST, this text its
             # cause); the replay raises it again after as many sends
             error = protocol.link_error_text(exc)
-            self._log.event({"recv_failed": self._tx_count, "error": error})
+            self._log.event(journal.RecvFailed(self._tx_count, error))
             raise
         if msg is not None:
             self._log.frame(msg.timestamp or self._clock(), msg, True)
@@ -525,13 +524,13 @@ class CanLog:
         return max(sum(1 for c in self.cycles if c.sync_frame < whole) - 1, 0)
 
 
-def read_order(events: Sequence[Mapping[str, Any]]) -> dict[int, int]:
-    """The journal's `order` events as {position in the file: place in the order the
+def read_order(events: Sequence[Event]) -> dict[int, int]:
+    """The journal's `Order` events as {position in the file: place in the order the
     controller read and sent its frames}, for `read_can_log`."""
     order: dict[int, int] = {}
     for event in events:
-        if "order" in event:
-            order.update((int(position), int(turn)) for position, turn in event["order"])
+        if isinstance(event, journal.Order):
+            order.update(event.order)
     return order
 
 
@@ -640,8 +639,9 @@ def _read_all(path: Path) -> tuple[list[can.Message], str | None]:
             messages.append(msg)
 
 
-def read_journal(path: str | Path) -> list[dict[str, Any]]:
-    """The journal's events, header first; CanLogError naming the line if broken.
+def read_journal(path: str | Path) -> list[Event]:
+    """The journal's events (`rig.journal`), its `Header` first; CanLogError naming the
+    line if one is broken (`rig.journal.problem`).
 
     A last line cut short (the run died while writing it) is dropped, not an error.
     """
@@ -653,7 +653,7 @@ def read_journal(path: str | Path) -> list[dict[str, Any]]:
     except UnicodeDecodeError as exc:
         raise CanLogError(f"{str(path)!r}: not a UTF-8 text journal ({exc.reason})") from None
     lines = text.split("\n")
-    events = []
+    events: list[Event] = []
     for number, line in enumerate(lines, 1):
         if not line.strip():
             continue
@@ -663,74 +663,29 @@ def read_journal(path: str | Path) -> list[dict[str, Any]]:
             if number == len(lines) and not text.endswith("\n"):
                 break  # cut short by the end of the run
             raise CanLogError(f"{str(path)!r} line {number}: not JSON ({exc})") from None
-        if not events and not isinstance(event, dict):
-            raise CanLogError(f"{str(path)!r} line {number}: expected the journal's header object")
-        problem = _journal_problem(event) if events else None
+        if not events:
+            if not isinstance(event, dict) or event.get("journal") != JOURNAL_VERSION:
+                raise CanLogError(
+                    f"{str(path)!r}: not a journal of version {JOURNAL_VERSION}"
+                    f" (first line {lines[0][:80]!r})"
+                )
+            events.append(journal.decode_header(event))
+            continue
+        problem = journal.problem(event)
         if problem is not None:
             raise CanLogError(f"{str(path)!r} line {number}: {problem}: {line[:120]!r}")
-        events.append(event)
-    if not events or events[0].get("journal") != JOURNAL_VERSION:
+        events.append(journal.decode(event))
+    if not events:
         raise CanLogError(
-            f"{str(path)!r}: not a journal of version {JOURNAL_VERSION}"
-            f" (first line {lines[0][:80]!r})"
+            f"{str(path)!r}: not a journal of version {JOURNAL_VERSION} (first line"
+            f" {lines[0][:80]!r})"
         )
     return events
 
 
-# the kinds in the order they are told apart (the end line has a "lost" field too)
-_EVENT_FIELDS: dict[str, dict[str, type | tuple[type, ...]]] = {
-    "send_failed": {"send_failed": int},
-    "recv_failed": {"recv_failed": int, "error": str},
-    "end": {"end": str, "frames": int},
-    "lost": {"lost": int, "after_frames": int, "error": str},
-    "cycle": {"cycle": int, "k": int, "t": (int, float)},
-    "cmd": {"after": int, "cmd": str},
-    "fault": {"after": int, "fault": str, "t": (int, float)},
-    "order": {"order": list},
-    "retimed": {"retimed": list},
-}
-# the pairs of a list-valued event: [position, place] / [position, own timestamp]
-_PAIR_KINDS: dict[str, tuple[type | tuple[type, ...], str]] = {
-    "order": (int, "[position, place] pairs of integers"),
-    "retimed": ((int, float), "[position, timestamp] pairs of numbers"),
-}
-# fields a journal of an earlier version lacks: checked when present
-_OPTIONAL_FIELDS: dict[str, dict[str, type]] = {
-    "end": {"lost": int, "restamped": int, "retimed": int, "journal_lost": int},
-}
-_COMMAND_FIELDS: dict[str, dict[str, type]] = {
-    "program": {"items": list},
-    "start_checked": {"items": list, "start": list},
-    "internal_fault": {"cause": str},
-}
-
-
-def _journal_problem(event: object) -> str | None:
-    """Why a journal line after the header is not an event replay can use, or None."""
-    if not isinstance(event, dict):
-        return "expected a JSON object"
-    kind = next((k for k in _EVENT_FIELDS if k in event), None)
-    if kind is None:
-        return f"expected one of the fields {', '.join(_EVENT_FIELDS)}"
-    fields = dict(_EVENT_FIELDS[kind])
-    if kind == "cmd":
-        fields.update(_COMMAND_FIELDS.get(str(event.get("cmd")), {}))
-    optional = _OPTIONAL_FIELDS.get(kind, {})
-    fields.update((name, kind_of) for name, kind_of in optional.items() if name in event)
-    for name, kind_of in fields.items():
-        value = event.get(name)
-        if not isinstance(value, kind_of) or isinstance(value, bool):
-            return f"{name!r}: expected {getattr(kind_of, '__name__', 'a number')}, got {value!r}"
-    if kind in _PAIR_KINDS:
-        second, expected = _PAIR_KINDS[kind]
-        for pair in event[kind]:
-            if not (
-                isinstance(pair, list) and len(pair) == 2
-                and type(pair[0]) is int and pair[0] >= 0
-                and isinstance(pair[1], second) and not isinstance(pair[1], bool)
-            ):  # fmt: skip
-                return f"{kind!r}: expected {expected}, got {pair!r}"
-    return None
+def _line(obj: dict[str, Any]) -> str:
+    """A journal line's text (NaN or infinity refused: JSON has neither)."""
+    return json.dumps(obj, separators=(",", ":"), allow_nan=False)
 
 
 class ReplayBus(can.BusABC):

@@ -28,6 +28,7 @@ from rig import canlog, protocol
 from rig.cli.replay import replay
 from rig.cli.run import Lockstep
 from rig.config import config_hash
+from rig.journal import Call, End, Header, Retimed, SendFailed
 from rig.zenoh_session import free_loopback_endpoint
 
 # a dropout long enough to trip the 15 ms watchdog, early in the run (armed at 0.1 s)
@@ -88,10 +89,11 @@ def test_the_log_holds_the_traffic_in_python_cans_format(config, tmp_path) -> No
     # simulated time: the n-th SYNC at (n - 1) ms
     assert [round(s.timestamp, 6) for s in syncs[:3]] == [0.0, 0.001, 0.002]
     header = canlog.read_journal(canlog.journal_path(path))[0]
-    assert header["journal"] == canlog.JOURNAL_VERSION and header["run"] == "lockstep"
-    assert header["rate_hz"] == config.controller.rate_hz
+    assert isinstance(header, Header) and header.version == canlog.JOURNAL_VERSION
+    assert header.get("run") == "lockstep"
+    assert header.get("rate_hz") == config.controller.rate_hz
     # the configuration named as flight records name it: its own copy hashes to it
-    assert header["config_hash"] == config_hash(config) == config_hash(header["config"])
+    assert header.get("config_hash") == config_hash(config) == config_hash(header.get("config"))
 
 
 def test_operator_commands_between_cycles_are_replayed(config, tmp_path) -> None:
@@ -111,7 +113,7 @@ def test_operator_commands_between_cycles_are_replayed(config, tmp_path) -> None
         assert ls.node.apply("arm", None) is None
         ls.run_for(0.05)
     events = canlog.read_journal(canlog.journal_path(path))
-    names = [e["cmd"] for e in events if "cmd" in e]
+    names = [e.cmd for e in events if isinstance(e, Call)]
     assert names[-6:] == ["program", "estop", "program", "reset", "arm", "deactivate"]
     result = replay(path)
     assert result.reproduced, result.differences
@@ -270,8 +272,8 @@ def test_a_real_time_run_replays_exactly(tmp_path) -> None:
     assert len(stamps) > 3000 and _non_decreasing(stamps)
     header = canlog.read_journal(canlog.journal_path(path))[0]
     sidecars = [json.loads(p.read_text()) for p in (tmp_path / "flight").glob("*.json")]
-    assert sidecars and {s["config_hash"] for s in sidecars} == {header["config_hash"]}
-    assert header["config_hash"] == config_hash(header["config"])
+    assert sidecars and {s["config_hash"] for s in sidecars} == {header.get("config_hash")}
+    assert header.get("config_hash") == config_hash(header.get("config"))
     out = subprocess.run(
         [*RIGCTL, "replay", str(path), "--json"], capture_output=True, text=True, timeout=120
     )
@@ -280,7 +282,8 @@ def test_a_real_time_run_replays_exactly(tmp_path) -> None:
     assert body["reproduced"] and body["difference_count"] == 0
     assert body["cycles"] > 500 and body["frames_compared"] >= 3 * body["cycles"]
     assert body["run_faults"] == body["replay_faults"]
-    commands = [e["cmd"] for e in canlog.read_journal(canlog.journal_path(path)) if "cmd" in e]
+    events = canlog.read_journal(canlog.journal_path(path))
+    commands = [e.cmd for e in events if isinstance(e, Call)]
     assert commands.count("deactivate") == 5  # the nulls at shutdown, journaled too
 
 
@@ -412,8 +415,9 @@ def test_a_failed_send_is_journaled_and_failed_again_in_the_replay(config, tmp_p
         inner.send = send
         ls.run_for(0.3)
         assert ls.controller.io.send_errors == 2
-    failures = [e for e in canlog.read_journal(canlog.journal_path(path)) if "send_failed" in e]
-    assert [e["send_failed"] for e in failures] == [399, 400]
+    events = canlog.read_journal(canlog.journal_path(path))
+    failures = [e for e in events if isinstance(e, SendFailed)]
+    assert [e.send_failed for e in failures] == [399, 400]
     result = replay(path)
     assert result.reproduced, result.differences
 
@@ -555,7 +559,7 @@ def test_frames_handed_over_out_of_time_order_are_written_in_it(tmp_path, suffix
         assert frame.timestamp - offset == pytest.approx(own[_number(frame)], abs=tolerance)
     events = canlog.read_journal(canlog.journal_path(path))
     order = canlog.read_order(events)
-    assert order and not any("retimed" in e and "end" not in e for e in events)
+    assert order and not any(isinstance(e, Retimed) for e in events)
     back, positions = canlog.handed_order(frames, order)
     assert [_number(f) for f in back] == list(range(len(handed)))
     assert sorted(positions) == list(range(len(frames)))
@@ -588,9 +592,9 @@ def test_a_frame_too_late_or_ahead_of_the_clock_is_retimed_and_its_time_journale
     assert got[101] == got[102] == pytest.approx(0.2)  # the time of the frame before
     assert got[103:] == pytest.approx([0.2 + k * 0.002 for k in range(1, 8)])
     events = canlog.read_journal(canlog.journal_path(path))
-    retimed = [pair for e in events if "retimed" in e and "end" not in e for pair in e["retimed"]]
-    assert retimed == [[101, 0.1], [102, 5e8]]
-    assert events[-1]["retimed"] == 2
+    retimed = [pair for e in events if isinstance(e, Retimed) for pair in e.retimed]
+    assert retimed == [(101, 0.1), (102, 5e8)]
+    assert isinstance(events[-1], End) and events[-1].retimed == 2
 
 
 def test_a_replay_puts_frames_back_in_the_order_the_controller_read_them(config, tmp_path):

@@ -28,6 +28,7 @@ from rig import canlog, protocol
 from rig.cli.replay import fill_missing_keys, replay
 from rig.cli.run import Lockstep
 from rig.config import ConfigError, config_to_mapping, load_config
+from rig.journal import Call, End, Header, Lost, Order, RecvFailed, Retimed, encode
 
 RIGCTL = [sys.executable, "-m", "rig.cli"]
 WAIT_S = 30.0  # bounds on waiting for the log's thread; no timing is asserted
@@ -113,14 +114,11 @@ def test_a_failing_file_is_reported_at_once_and_the_lost_frames_journaled(tmp_pa
         writer.close()
     assert writer.take_errors() == []
     events = canlog.read_journal(canlog.journal_path(path))
-    holes = [e for e in events if "lost" in e and "end" not in e]
-    assert sum(e["lost"] for e in holes) == 40
-    assert {e["after_frames"] for e in holes} == {100}  # nothing written in between
-    assert all("No space left on device" in e["error"] for e in holes)
-    assert events[-1] == {
-        "end": "closed", "frames": 110, "lost": 40, "restamped": 0, "retimed": 0,
-        "journal_lost": 0,
-    }  # fmt: skip
+    holes = [e for e in events if isinstance(e, Lost)]
+    assert sum(e.lost for e in holes) == 40
+    assert {e.after_frames for e in holes} == {100}  # nothing written in between
+    assert all("No space left on device" in e.error for e in holes)
+    assert events[-1] == End("closed", frames=110, lost=40, restamped=0, retimed=0)
     assert len(list(can.LogReader(str(path)))) == 110
 
 
@@ -131,7 +129,7 @@ def test_a_failing_journal_is_reported_and_counted(tmp_path) -> None:
     try:
         _wait_for(lambda: writer.events == 1, "the header written")
         journal.failing = True
-        writer.event({"after": 1, "cmd": "arm", "refusal": None})
+        writer.event(Call(after=1, cmd="arm", refusal=None))
         errors: list[str] = []
         _wait_for(lambda: errors.extend(writer.take_errors()) or errors, "the error")
         assert "j.asc.journal.jsonl" in errors[0] and "1 lines lost" in errors[0]
@@ -139,7 +137,7 @@ def test_a_failing_journal_is_reported_and_counted(tmp_path) -> None:
         journal.failing = False
     finally:
         writer.close()
-    assert canlog.read_journal(canlog.journal_path(tmp_path / "j.asc"))[-1]["journal_lost"] == 1
+    assert canlog.read_journal(canlog.journal_path(tmp_path / "j.asc"))[-1].journal_lost == 1
 
 
 @pytest.mark.parametrize("suffix", [".blf", ".asc", ".log"])
@@ -160,7 +158,7 @@ def test_frames_stamped_nan_or_inf_are_written_with_the_clocks_time(tmp_path, su
     events = canlog.read_journal(canlog.journal_path(path))
     handed, _ = canlog.handed_order(frames, canlog.read_order(events))
     assert [f.data[0] for f in handed] == list(range(6))
-    assert events[-1]["restamped"] == 3 and events[-1]["lost"] == 0
+    assert events[-1].restamped == 3 and events[-1].lost == 0
 
 
 def test_a_blf_batch_is_in_the_file_before_the_log_is_closed(tmp_path) -> None:
@@ -215,7 +213,17 @@ def test_the_new_journal_events_are_read(tmp_path) -> None:
         {"end": "closed", "frames": 3},  # an end line of an older version
     ]
     journal.write_text("".join(json.dumps(e) + "\n" for e in lines))
-    assert canlog.read_journal(journal) == lines
+    assert canlog.read_journal(journal) == [
+        Header("j.log"),
+        RecvFailed(7, "socketcand: connection closed"),
+        Lost(12, 40, "OSError: No space left on device"),
+        Order(((6, 9), (7, 10))),
+        Retimed(((101, 0.1), (102, 500000000.0))),
+        End("closed", 3),
+    ]
+    # and written back, each is its line again (the header's version included)
+    events = canlog.read_journal(journal)
+    assert [encode(e) for e in events][:5] == lines[:5]
 
 
 # --- link failures ----------------------------------------------------------------------
@@ -241,8 +249,8 @@ def test_a_failed_read_is_journaled_and_raised_on(tmp_path) -> None:
         bus.shutdown()
         log.close()
     events = canlog.read_journal(canlog.journal_path(tmp_path / "recv.log"))
-    failed = [e for e in events if "recv_failed" in e]
-    assert failed == [{"recv_failed": 2, "error": protocol.link_error_text(cause)}]
+    failed = [e for e in events if isinstance(e, RecvFailed)]
+    assert failed == [RecvFailed(2, protocol.link_error_text(cause))]
 
 
 def test_the_replay_bus_fails_a_read_after_as_many_sends_once() -> None:
@@ -286,8 +294,9 @@ def test_a_lost_link_replays_as_the_same_fault(config, tmp_path) -> None:
         ls.run_for(0.3)
         kinds = [f.kind.name for f in ls.controller.fault_history]
     assert "BUS_LINK_LOST" in kinds
-    failed = [e for e in canlog.read_journal(canlog.journal_path(path)) if "recv_failed" in e]
-    assert [e["error"] for e in failed] == ["socketcand: connection reset by peer"]
+    events = canlog.read_journal(canlog.journal_path(path))
+    failed = [e for e in events if isinstance(e, RecvFailed)]
+    assert [e.error for e in failed] == ["socketcand: connection reset by peer"]
     result = replay(path)
     assert result.reproduced, result.differences
     link = [f for f in result.replay_faults if f.text.startswith("BUS_LINK_LOST")]
@@ -320,10 +329,10 @@ def _run_with_a_hole(config, path: Path) -> dict[str, Any]:
         assert log.take_errors() and log.lost > 0
         file.failing = False
         ls.run_for(0.2)
-    holes = [e for e in canlog.read_journal(canlog.journal_path(path)) if "after_frames" in e]
+    holes = [e for e in canlog.read_journal(canlog.journal_path(path)) if isinstance(e, Lost)]
     # one batch or more, failed one after the other: nothing written in between
-    assert holes and {e["after_frames"] for e in holes} == {holes[0]["after_frames"]}
-    return {**holes[0], "lost": sum(e["lost"] for e in holes)}
+    assert holes and {e.after_frames for e in holes} == {holes[0].after_frames}
+    return {**encode(holes[0]), "lost": sum(e.lost for e in holes)}
 
 
 def test_a_replay_over_lost_frames_is_not_reproduced(config, tmp_path) -> None:

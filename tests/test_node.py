@@ -26,6 +26,7 @@ from controller.zenoh_service import ZenohService
 from plant_sim.scenario import parse_scenario
 from rig.cli.run import Lockstep
 from rig.config import config_hash
+from rig.journal import Call, Event
 from rig.zenoh_session import ZenohConfig, free_loopback_endpoint, session_config, wait_connected
 
 zenoh.init_log_from_env_or("error")
@@ -292,7 +293,7 @@ def test_a_1000_item_program_sent_while_moving_is_taken_over_at_its_step(config)
     service = ZenohService(ZenohConfig(listen=(endpoint,), command_callbacks=True))
     service.open()
     client = Client(endpoint)
-    journal: list[dict] = []
+    journal: list[Event] = []
     try:
         with Lockstep(config, autostart=[]) as ls:
             ls.node = ControllerNode(
@@ -330,10 +331,10 @@ def test_a_1000_item_program_sent_while_moving_is_taken_over_at_its_step(config)
             # checked in the checker's process, never in this one (the loop's)
             assert on_the_loop == [] and ls.node.checker.pid != os.getpid()
             assert len(ls.controller.trajectory.program) == 1000
-            started = [e for e in journal if e.get("cmd") == "start_checked"]
-            assert len(started) == 1 and started[0]["refusal"] is None
+            started = [e for e in journal if isinstance(e, Call) and e.cmd == "start_checked"]
+            assert len(started) == 1 and started[0].refusal is None
             (state,) = taken_over
-            checked_from = started[0]["start"]
+            checked_from = started[0].details["start"]
             assert abs(state[1][0]) + abs(state[1][1]) > 0.5  # still moving then
             for now, planned in zip(state, checked_from, strict=True):
                 assert max(abs(a - b) for a, b in zip(now, planned, strict=True)) < 1e-9
@@ -585,16 +586,16 @@ def test_a_program_sent_during_a_move_takes_over_from_the_state_it_was_checked_f
         original(items)
 
     controller.trajectory.start_checked = start_checked
-    journal: list[dict] = []
+    journal: list[Event] = []
     ls.node.journal = journal.append
     program = _Asked("program", [Target(-0.1, 0.05, 0.0)])
     inbox.waiting.append(program)
     _until(ls, lambda: program.answers != [])
     assert program.answers[0][0], program.answers
     (state,) = taken_over
-    (event,) = [e for e in journal if e.get("cmd") == "start_checked"]
+    (event,) = [e for e in journal if isinstance(e, Call) and e.cmd == "start_checked"]
     assert abs(state[1][0]) > 0.1  # still moving when it took over
-    for now, planned in zip(state, event["start"], strict=True):
+    for now, planned in zip(state, event.details["start"], strict=True):
         assert max(abs(a - b) for a, b in zip(now, planned, strict=True)) < 1e-9
 
 

@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from rig import journal as ev
 from rig.cli.usage import EXIT_FAILURE, EXIT_OK, EXIT_USAGE, ExitStatus, add_command
 
 EXIT_DIVERGED = EXIT_FAILURE
@@ -142,17 +143,17 @@ def replay(
     from rig.shipped import shown
 
     journal_file = Path(journal) if journal is not None else canlog.journal_path(log_path)
-    events: list[dict[str, Any]] = []
+    events: list[ev.Event] = []
     if journal is not None or journal_file.is_file():
         events = canlog.read_journal(journal_file)
     # cut in the order the controller read and sent the frames (the file's is time)
     log = canlog.read_can_log(log_path, canlog.read_order(events))
     result = ReplayResult(str(log_path), str(journal_file) if events else None)
     result.frames_in = log.frames
-    header = events[0] if events else {}
+    header = events[0] if events and isinstance(events[0], ev.Header) else ev.Header("")
     if config is None:
-        if "config" in header:
-            config, note = journal_config(header["config"], f"{journal_file} (config)")
+        if "config" in header.fields:
+            config, note = journal_config(header.fields["config"], f"{journal_file} (config)")
             if note is not None:
                 result.notes.append(note)
         else:
@@ -169,54 +170,60 @@ def replay(
     lockstep_time = header.get("t_of_k") == "k * period_s"
 
     marks: dict[int, int] = {}
-    calls: dict[int, list[dict[str, Any]]] = {}
+    calls: dict[int, list[ev.Call]] = {}
     failing: set[int] = set()
     recv_failures: dict[int, list[str]] = {}
     last_cycle = len(log.cycles)
     if log.cut is not None:
         result.notes.append(f"the log is cut short: {log.cut}; replayed up to there")
-    if events and not any("end" in e for e in events):
+    if events and not any(isinstance(e, ev.End) for e in events):
         result.beyond_log.append(
             "the journal has no end line: the run did not close its log (it died?), so"
             " the log may end before the run did"
         )
     for event in events[1:]:
-        if "end" in event or "order" in event or "retimed" in event:
+        if isinstance(event, ev.End | ev.Order | ev.Retimed | ev.Header):
             continue  # the order is read_can_log's; retimed frames only changed times
-        where = int(event.get("cycle", event.get("after", 0)))
+        where, what = 0, ""  # the cycle it belongs to (the bus's failures, losses: none)
+        match event:
+            case ev.CycleMark():
+                where, what = event.cycle, "a missed deadline"
+            case ev.Call():
+                where, what = event.after, event.cmd
+            case ev.FaultLatched():
+                where, what = event.after, event.fault
         result.journal_cycles = max(result.journal_cycles, where)
         if where > last_cycle and len(result.beyond_log) < _SHOWN_DIFFERENCES:
-            what = event.get("cmd") or event.get("fault") or "a missed deadline"
             result.beyond_log.append(f"cycle {where}: {what}")
-        if "send_failed" in event:
-            failing.add(int(event["send_failed"]))
-        elif "recv_failed" in event:
-            recv_failures.setdefault(int(event["recv_failed"]), []).append(str(event["error"]))
-        elif "lost" in event:
-            pass  # holes: _holes below
-        elif "cycle" in event:
-            marks[int(event["cycle"])] = int(event["k"])
-        elif "cmd" in event:
-            calls.setdefault(int(event["after"]), []).append(event)
-        elif "fault" in event:
-            result.live_faults.append(
-                FaultEvent(int(event["after"]), float(event["t"]), str(event["fault"]),
-                           str(event.get("reaction", "")))
-            )  # fmt: skip
+        match event:
+            case ev.SendFailed():
+                failing.add(event.send_failed)
+            case ev.RecvFailed():
+                recv_failures.setdefault(event.recv_failed, []).append(event.error)
+            case ev.Lost():
+                pass  # holes: _holes below
+            case ev.CycleMark():
+                marks[event.cycle] = event.k
+            case ev.Call():
+                calls.setdefault(event.after, []).append(event)
+            case ev.FaultLatched():
+                result.live_faults.append(
+                    FaultEvent(event.after, event.t, event.fault, event.reaction)
+                )
 
     replayed = _holes(result, log, events)
     bus = canlog.ReplayBus(frozenset(failing), recv_failures)
     controller = Controller(config, bus)
     raised_after: set[int] = set()  # cycles of the replay that raised (a bug)
 
-    def journal_of_replay(event: dict[str, Any]) -> None:
-        if "fault" in event:
-            fault = FaultEvent(event["after"], event["t"], event["fault"], event["reaction"])
+    def journal_of_replay(event: ev.Event) -> None:
+        if isinstance(event, ev.FaultLatched):
+            fault = FaultEvent(event.after, event.t, event.fault, event.reaction)
             result.replay_faults.append(fault)
             if on_fault is not None:
                 on_fault(fault)
-        elif event.get("cmd") == "internal_fault":
-            raised_after.add(event["after"])
+        elif isinstance(event, ev.Call) and event.cmd == "internal_fault":
+            raised_after.add(event.after)
 
     node = ControllerNode(controller, log=lambda line: None, journal=journal_of_replay)
     writer = None
@@ -237,25 +244,26 @@ def replay(
             raise canlog.CanLogError(f"--mcap {str(recording)!r}: {exc.strerror or exc}") from None
         state_key = telemetry.keys(rig_id).state
 
-    def items(event: dict[str, Any]) -> list:
+    def items(event: ev.Call) -> list:
         parsed = telemetry.parse_program(
-            json.dumps(event["items"]).encode(), make_target=Target, make_cone=ConeSweep
+            json.dumps(event.details["items"]).encode(), make_target=Target, make_cone=ConeSweep
         )
         if isinstance(parsed, telemetry.CommandError):
             raise ValueError(f"journal program not readable: {parsed}")
         return parsed
 
-    def apply(event: dict[str, Any], cycle: int) -> None:
-        name = event["cmd"]
+    def apply(event: ev.Call, cycle: int) -> None:
+        name = event.cmd
         result.commands += 1
         if name == "program":
             refusal = node.apply("program", items(event))
         elif name == "start_checked":
             try:
-                start = tuple(tuple(float(x) for x in part) for part in event["start"])
+                start = tuple(tuple(float(x) for x in part) for part in event.details["start"])
             except (TypeError, ValueError):
                 raise ValueError(
-                    f"journal start_checked after cycle {cycle}: bad start state {event['start']!r}"
+                    f"journal start_checked after cycle {cycle}: bad start state"
+                    f" {event.details['start']!r}"
                 ) from None
             # the checker's needs (the lowest supply each item stays feasible at) are
             # not journaled: derived again, the same pure check the run's checker made
@@ -274,7 +282,7 @@ def replay(
             if cycle not in raised_after:
                 with contextlib.suppress(Exception):
                     controller.deactivate()
-                fault = controller.internal_fault(str(event.get("cause")))
+                fault = controller.internal_fault(str(event.details.get("cause")))
                 again = FaultEvent(cycle, fault.t_s, str(fault), fault.reaction.value)
                 result.replay_faults.append(again)
                 if on_fault is not None:
@@ -282,10 +290,10 @@ def replay(
             refusal = None
         else:
             refusal = node.apply(name, None)
-        if refusal != event.get("refusal"):
+        if refusal != event.refusal:
             result.differ(
                 cycle,
-                f"command {name}: the run answered {_answer(event.get('refusal'))},"
+                f"command {name}: the run answered {_answer(event.refusal)},"
                 f" the replay {_answer(refusal)}",
             )
 
@@ -398,26 +406,26 @@ def journal_config(mapping: Any, source: str) -> tuple[Any, str | None]:
     )
 
 
-def _holes(result: ReplayResult, log: Any, events: list[dict[str, Any]]) -> int:
-    """What the log lost (the journal's lost events, its end line's counts), into
+def _holes(result: ReplayResult, log: Any, events: list[ev.Event]) -> int:
+    """What the log lost (the journal's Lost events, its End line's counts), into
     `result`; how many of the log's cycles can be replayed: up to the first hole."""
     cycles = len(log.cycles)
-    holes = [e for e in events[1:] if "lost" in e and "end" not in e]
-    end = next((e for e in reversed(events) if "end" in e), None)
-    lost = sum(int(e["lost"]) for e in holes)
+    holes = [e for e in events[1:] if isinstance(e, ev.Lost)]
+    end = next((e for e in reversed(events) if isinstance(e, ev.End)), None)
+    lost = sum(e.lost for e in holes)
     if end is not None:
-        lost = max(lost, int(end.get("lost", 0)))
-        result.journal_lost = int(end.get("journal_lost", 0))
+        lost = max(lost, end.lost)
+        result.journal_lost = end.journal_lost
         # fewer frames in the log than the run wrote (and flushed): gone since (a copy
         # cut short?); frames of a batch counted lost may be in the log all the same,
         # so more frames than written is no proof of anything
-        missing = int(end["frames"]) - log.frames
+        missing = end.frames - log.frames
         if missing > 0:
             lost += missing
     if holes:
-        first = min(holes, key=lambda e: int(e["after_frames"]))
-        result.lost_error = str(first["error"])
-        cycles = log.cycles_before(int(first["after_frames"]))
+        first = min(holes, key=lambda e: e.after_frames)
+        result.lost_error = first.error
+        cycles = log.cycles_before(first.after_frames)
         result.lost_after_cycle = cycles
     elif lost and (log.cut is not None or result.truncated):
         result.lost_after_cycle = cycles  # gone from the end: the log's last cycle
