@@ -350,7 +350,7 @@ def test_a_loop_logging_every_cycle_into_a_stuck_stderr_keeps_its_deadlines(devn
     through the writer: 100 kB, more than the 64 kB pipe holds) into a stderr pipe the
     test never reads; the loop must run its whole second. It runs in a thread so that a
     regression fails the test instead of hanging it."""
-    from controller.realtime import RateLoop
+    from controller.rate_loop import RateLoop
 
     read_fd, write_fd = os.pipe()
     out = LineWriter(devnull, write_fd)

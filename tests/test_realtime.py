@@ -15,17 +15,11 @@ import threading
 import numpy as np
 import pytest
 
-from controller import realtime
-from controller.realtime import (
-    LogHistogram,
-    Outcome,
-    RateLoop,
-    TimingStats,
-    empty_cycle,
-    measure_loop,
-    restore,
-    setup_realtime,
-)
+from controller import os_realtime, rate_loop
+from controller.os_realtime import Outcome, restore, setup_realtime
+from controller.rate_loop import RateLoop
+from controller.timing import LogHistogram, TimingStats
+from rig.cli.bench_control import empty_cycle, measure_loop
 
 MS = 1_000_000  # ns
 
@@ -225,7 +219,7 @@ def test_spin_sleeps_to_the_margin_then_spins_to_the_deadline():
 
 
 def test_no_spin_by_default_under_normal_scheduling():
-    if realtime.under_sched_fifo():
+    if os_realtime.under_sched_fifo():
         pytest.skip("the test process runs under SCHED_FIFO")
     fake = FakeTime()
     loop = RateLoop(Recorder(fake), 1000.0, clock_ns=fake.clock_ns, sleep=fake.sleep)
@@ -266,7 +260,7 @@ def test_warm_up_freezes_gc_and_restarts_the_statistics(monkeypatch):
     fake = FakeTime()
     frozen_after: list[int] = []
     cycle = Recorder(fake, compute_ns=lambda k: 5 * MS if k == 0 else 0)
-    monkeypatch.setattr(realtime, "freeze_gc", lambda: frozen_after.append(len(cycle.calls)))
+    monkeypatch.setattr(rate_loop, "freeze_gc", lambda: frozen_after.append(len(cycle.calls)))
     loop = _loop(
         fake,
         cycle,
@@ -348,17 +342,17 @@ def test_setup_realtime_reports_every_item_and_restores(config, process_state):
         ]
         assert all(item.outcome in tuple(Outcome) and item.detail for item in report.items)
         assert report.summary.startswith("realtime: ") and "\n" not in report.summary
-        assert report.fifo == realtime.under_sched_fifo()
+        assert report.fifo == os_realtime.under_sched_fifo()
         if report.affinity.outcome is Outcome.GRANTED:
             assert os.sched_getaffinity(0) == {0}
         if report.switch_interval.outcome is Outcome.GRANTED:
             assert sys.getswitchinterval() == pytest.approx(wanted.switch_interval_s)
         json.dumps(report.as_dict())
-        realtime.freeze_gc()
+        os_realtime.freeze_gc()
         assert not gc.isenabled()
     finally:
         restore(report)
-    assert not realtime.under_sched_fifo()
+    assert not os_realtime.under_sched_fifo()
     assert gc.isenabled()
 
 
@@ -381,7 +375,7 @@ def test_setup_realtime_never_raises_on_refusals(config, process_state, monkeypa
 
     monkeypatch.setattr(os, "sched_setscheduler", refuse)
     monkeypatch.delattr(os, "sched_setaffinity")
-    monkeypatch.setattr(realtime, "_libc", lambda: (_ for _ in ()).throw(OSError(2, "no libc")))
+    monkeypatch.setattr(os_realtime, "_libc", lambda: (_ for _ in ()).throw(OSError(2, "no libc")))
     monkeypatch.setattr(sys, "setswitchinterval", lambda s: refuse())
     wanted = dataclasses.replace(config.controller.realtime, priority=80, cpu=1)
     with caplog.at_level(logging.WARNING):

@@ -504,7 +504,7 @@ def test_a_start_interrupted_while_taking_real_time_still_nulls_and_closes(monke
 
     import can
 
-    import controller.realtime
+    import controller.os_realtime
     from rig import protocol
     from rig.cli.run import StartupInterrupted, StopFlag, run_realtime
     from rig.config import DEFAULT_CONFIG_PATH, load_config
@@ -512,7 +512,7 @@ def test_a_start_interrupted_while_taking_real_time_still_nulls_and_closes(monke
     def interrupted(config):  # what the SIGINT handler raises, arriving just then
         raise StartupInterrupted("SIGINT")
 
-    monkeypatch.setattr(controller.realtime, "setup_realtime", interrupted)
+    monkeypatch.setattr(controller.os_realtime, "setup_realtime", interrupted)
     config = load_config(DEFAULT_CONFIG_PATH)
     channel = f"interrupted-{uuid.uuid4().hex}"
     bus = can.Bus(interface="virtual", channel=channel)

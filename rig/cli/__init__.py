@@ -307,7 +307,7 @@ def cmd_sim(args: argparse.Namespace, config: RigConfig) -> int:
         try:
             if args.parent_fd is not None:  # started by `rigctl run --sim`: end with it
                 exit_with_parent(args.parent_fd)
-            from controller.realtime import setup_realtime
+            from controller.os_realtime import setup_realtime
             from plant_sim.compiled import prepare as prepare_compiled_physics
             from plant_sim.endpoints import serve_realtime
             from plant_sim.scenario import NO_FAULTS, load_scenario

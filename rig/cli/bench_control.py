@@ -1,4 +1,5 @@
-"""Benchmarks of the closed loop: tracking (lockstep), lockstep speed, real-time timing.
+"""Benchmarks of the closed loop: tracking (lockstep), lockstep speed, real-time timing
+(`measure_loop`: a cycle in the rate loop under the real-time setup; `empty_cycle`, none).
 
 Figures are printed, never asserted (tests assert the deterministic tracking figures
 with a margin). Each compares against a baseline measured in the same run.
@@ -9,9 +10,13 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from rig.config import ControlLaw, RigConfig
+from rig.config import ControlLaw, RealtimeConfig, RigConfig
+
+if TYPE_CHECKING:  # at run time imported where used: rig/cli imports the parts inside functions
+    from controller.rate_loop import Cycle
+    from controller.timing import TimingSnapshot
 
 CONE_THETA_DEG = 15.0
 CONE_RATE_RAD_S = 2.0 * math.pi  # 1 Hz
@@ -128,13 +133,51 @@ def bench_lockstep_speed(config: RigConfig, seconds: float) -> dict[str, float]:
     }
 
 
+def empty_cycle(t_s: float, k: int) -> None:
+    """No work: the baseline of the loop's own cost and the machine's wake-up jitter."""
+
+
+def measure_loop(
+    cycle: Cycle,
+    rate_hz: float,
+    duration_s: float,
+    realtime_config: RealtimeConfig,
+    *,
+    warm_up_cycles: int = 100,
+    freeze_gc_first: bool = True,
+) -> TimingSnapshot:
+    """Run `cycle` in a `RateLoop` for `duration_s` in the calling thread, under
+    `setup_realtime(realtime_config)` (restored afterwards), and return the timing of
+    the cycles after the first `warm_up_cycles`.
+
+    The gc is frozen before the first deadline, as `rigctl run` does: collecting a
+    large heap takes tens of milliseconds, which must not land inside the loop."""
+    from controller.os_realtime import freeze_gc, restore, setup_realtime
+    from controller.rate_loop import RateLoop
+
+    report = setup_realtime(realtime_config)
+    try:
+        if freeze_gc_first:
+            freeze_gc()
+        loop = RateLoop(
+            cycle,
+            rate_hz,
+            spin_margin_s=realtime_config.spin_margin_s,
+            warm_up_cycles=warm_up_cycles,
+            reset_stats_after_warm_up=warm_up_cycles > 0,
+        )
+        duration = duration_s + warm_up_cycles / rate_hz
+        return loop.run(duration_s=duration)
+    finally:
+        restore(report)
+
+
 def bench_timing(config: RigConfig, seconds: float) -> dict[str, Any]:
     """The full loop against the real-time simulator process, and an empty loop with the
     same scheduler setup, both for `seconds`."""
     import sys
     import threading
 
-    from controller.realtime import empty_cycle, measure_loop
     from rig.cli.run import SimulatorProcess, demo_program, open_hardware_bus, run_realtime
 
     empty = measure_loop(

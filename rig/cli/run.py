@@ -311,7 +311,8 @@ def run_realtime(
     abandoning the start-up, which until then may still raise out of here).
     """
     from controller.node import ControllerNode, controller_counters
-    from controller.realtime import RateLoop, freeze_gc, restore, setup_realtime
+    from controller.os_realtime import freeze_gc, restore, setup_realtime
+    from controller.rate_loop import RateLoop
     from controller.service import Controller
 
     result = RunResult(error_source="estimate")
@@ -438,7 +439,8 @@ def import_controller() -> None:
     import zenoh  # noqa: F401
 
     import controller.node
-    import controller.realtime
+    import controller.os_realtime
+    import controller.rate_loop
     import controller.recorder
     import controller.service
     import controller.zenoh_service  # noqa: F401
