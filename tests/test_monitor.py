@@ -1,4 +1,5 @@
-"""`rigctl monitor` (rig.cli.monitor) and the example subscriber (tools/subscriber.py).
+"""`rigctl monitor` (rig/cli/monitor.py, with its feed, link and render modules) and the
+example subscriber (tools/subscriber.py).
 
 The view is a pure function of a snapshot, rendered to text here; the holder's counts
 are driven with synthetic samples on a fake clock; the Zenoh side and the command line
@@ -29,7 +30,9 @@ from rich.console import Console
 
 from controller.zenoh_service import ZenohService
 from rig.cli import main
-from rig.cli.monitor import Limits, Link, MonitorFeed, MonitorView, open_link, render, view_json
+from rig.cli.monitor_feed import MonitorFeed, MonitorView
+from rig.cli.monitor_link import Link, open_link
+from rig.cli.monitor_render import Limits, render, view_json
 from rig.zenoh_session import ZenohConfig, free_loopback_endpoint
 
 ROOT = Path(__file__).resolve().parent.parent
