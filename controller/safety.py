@@ -268,62 +268,69 @@ REACTION: dict[FaultKind, Reaction] = {
 """The reaction each kind calls for (the module docstring gives the reasons)."""
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, kw_only=True)
 class SafetyConfig:
-    """Limits and timeouts of the safety layer (SI units, named in each field)."""
+    """Limits and timeouts of the safety layer (SI units, named in each field).
+
+    No field has a default: every value comes from the configuration file, through
+    `from_rig` (config/rig.toml's [safety] says why each value is what it is), so that
+    the supervisor never runs, nor is tested, with limits the rig does not use. Tests
+    replace single fields with `from_rig(config, name=value)`.
+    """
 
     # watchdogs: time since the stream's last valid frame
-    transducer_timeout_s: float = 5.0e-3  # samples every 1 ms; 3 lost frames ride through
-    valve_status_timeout_s: float = 50.0e-3  # heartbeat every 10 ms: 5 periods
-    hpu_status_timeout_s: float = 50.0e-3  # every 10 ms
+    transducer_timeout_s: float
+    valve_status_timeout_s: float
+    hpu_status_timeout_s: float
     # E2E errors: a fault when more than `e2e_error_limit` fall within `e2e_window_s`
-    e2e_error_limit: int = 10
-    e2e_window_s: float = 0.1
+    e2e_error_limit: int
+    e2e_window_s: float
     # bus errors (error frames, malformed frames or lines, failed sends): a fault when
     # more than `bus_error_limit` fall within `bus_error_window_s`
-    bus_error_limit: int = 20
-    bus_error_window_s: float = 0.1
+    bus_error_limit: int
+    bus_error_window_s: float
     # FOREIGN_COMMANDER: reset (and arming) refused until no foreign frame for this long
-    foreign_frame_hold_s: float = 1.0
+    foreign_frame_hold_s: float
     # following error, per axis, as LinuxCNC's FERROR / MIN_FERROR (see
     # `following_error_limit`): the limit is max_following_error_rad at
     # max_velocity_rad_s, scaled down with the reference speed, never below
     # min_following_error_rad
-    min_following_error_rad: float = 0.01
-    max_following_error_rad: float = 0.06
-    max_velocity_rad_s: Pair = (3.0, 3.0)  # the trajectory's limits ([controller.limits])
-    following_error_escalation_factor: float = 2.0  # during its HOLD_STOP
-    # strokes: fault outside [stroke_min_m + margin, stroke_max_m - margin]; targets keep
-    # `workspace_margin_m` (5 mm) inside, so 2 mm leaves 3 mm for overshoot
-    stroke_min_m: float = 0.198
-    stroke_max_m: float = 0.298
-    stroke_margin_m: float = 2.0e-3
-    # angles: |alpha|, |beta| at most this (the stroke workspace ends near 0.48 rad)
-    max_angle_rad: Pair = (0.6, 0.6)
+    min_following_error_rad: float
+    max_following_error_rad: float
+    max_velocity_rad_s: Pair  # the trajectory's limits ([controller.limits])
+    following_error_escalation_factor: float  # during its HOLD_STOP
+    # strokes: fault outside [stroke_min_m + margin, stroke_max_m - margin] (the strokes
+    # of [actuators]); targets keep [controller] workspace_margin_m inside, more than
+    # this margin, which leaves the difference for overshoot
+    stroke_min_m: float
+    stroke_max_m: float
+    stroke_margin_m: float
+    # angles: |alpha|, |beta| at most this
+    max_angle_rad: Pair
     # a spool saturated (the law asked for more than full opening) longer than this
-    saturation_time_s: float = 0.05
-    # consecutive missed deadlines: 20, as libfranka / the Franka controller
-    max_consecutive_missed_deadlines: int = 20
+    saturation_time_s: float
+    # consecutive missed deadlines
+    max_consecutive_missed_deadlines: int
     # arming needs this many cycles in a row without a missed deadline
-    arm_healthy_cycles: int = 100
+    arm_healthy_cycles: int
     # supply pressure below this (or the HPU not RUNNING) is loss of supply
-    min_supply_pressure_pa: float = 4.0e6
+    min_supply_pressure_pa: float
     # HOLD_STOP: rest is |qd_est| <= rest_velocity_rad_s and |qd_ref| <= that / 10
-    hold_stop_timeout_s: float = 0.5
-    rest_velocity_rad_s: float = 0.05
+    hold_stop_timeout_s: float
+    rest_velocity_rad_s: float
     # chamber pressures (VALVE_PRESSURE_1/2, sampled on every SYNC), watched while the
-    # law uses them: 15 periods, as the transducers'
-    pressure_timeout_s: float = 15.0e-3
+    # law uses them
+    pressure_timeout_s: float
     # OSCILLATION: the tracking error (sample - reference), band-passed to
     # oscillation_band_hz, in alternating half-waves of at least
     # oscillation_amplitude_rad for at least oscillation_time_s (and at least
-    # controller.oscillation.MIN_HALF_WAVES of them); the figures behind the defaults
-    # are in controller/oscillation.py's docstring
-    oscillation_amplitude_rad: float = 0.3e-3
-    oscillation_time_s: float = 0.05
-    oscillation_band_hz: Pair = (35.0, 200.0)
+    # controller.oscillation.MIN_HALF_WAVES of them); the figures behind the rig's
+    # values are in controller/oscillation.py's docstring
+    oscillation_amplitude_rad: float
+    oscillation_time_s: float
+    oscillation_band_hz: Pair
     # the control loop's rate ([controller] rate_hz): the band lies below its Nyquist rate
-    loop_rate_hz: float = 1000.0
+    loop_rate_hz: float
 
     def __post_init__(self) -> None:
         positive = (
@@ -538,8 +545,8 @@ class _EventWindow:
 class SafetySupervisor:
     """The safety state machine. Holds only what the checks need between cycles."""
 
-    def __init__(self, config: SafetyConfig | None = None) -> None:
-        self.config = config if config is not None else SafetyConfig()
+    def __init__(self, config: SafetyConfig) -> None:
+        self.config = config
         self._mode = Mode.INIT
         self._last_seen = [-math.inf] * len(STREAMS)
         self._valve_state: list[ValveState | None] = [None, None]

@@ -8,6 +8,7 @@ kind, cause text and reaction of the fault it raises.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 import re
@@ -31,13 +32,22 @@ from rig.model import RigModel
 from rig.protocol import HpuState, ValveState
 
 PERIOD_S = 1e-3
-MODEL = RigModel.from_config(load_config())
+RIG = load_config()
+MODEL = RigModel.from_config(RIG)
+LIMITS = SafetyConfig.from_rig(RIG)
+"""The limits the rig runs with; a test that needs another passes
+`SafetyConfig.from_rig(RIG, name=value)`."""
+TIMEOUT_CYCLES = round(LIMITS.transducer_timeout_s / PERIOD_S)
+"""Cycles a transducer may miss and still be fresh: its age then equals the timeout."""
+TIMEOUT_MS = LIMITS.transducer_timeout_s * 1e3
+E2E_FAULT = LIMITS.e2e_error_limit + 1
+"""E2E errors in one cycle that are one more than the limit: a fault in that cycle."""
 
 
 class Bench:
     """One supervisor and a nominal rig around it; `step(**overrides)` runs one cycle."""
 
-    def __init__(self, config: SafetyConfig | None = None, seed: int = 1) -> None:
+    def __init__(self, config: SafetyConfig = LIMITS, seed: int = 1) -> None:
         self.sup = SafetySupervisor(config)
         self.k = 0
         self.rng = random.Random(seed)
@@ -107,7 +117,7 @@ class Bench:
         raise AssertionError(f"no fault within {limit} cycles (mode {self.sup.mode})")
 
 
-def armed(config: SafetyConfig | None = None, *, running: bool = True) -> Bench:
+def armed(config: SafetyConfig = LIMITS, *, running: bool = True) -> Bench:
     b = Bench(config)
     b.run(150)
     assert b.sup.mode is Mode.IDLE
@@ -241,7 +251,7 @@ def test_the_same_tracking_error_at_80_hz_is_an_oscillation():
     """The 1.5 mrad error of the run above, at 80 Hz (0.5 rad a cycle) instead: under
     the following-error floor, but a limit cycle: OSCILLATION, named with its axis,
     amplitude and frequency, within the configured time plus one half-wave."""
-    cfg = SafetyConfig()
+    cfg = LIMITS
     b = armed(cfg)
     b.motion = cone()
     rng = random.Random(7)
@@ -305,7 +315,7 @@ def test_an_oscillation_at_the_hold_stops_then_nulls_once_the_reference_rests():
     assert f.kind is FaultKind.OSCILLATION and f.reaction is Reaction.HOLD_STOP
     assert f.cause.startswith("alpha 2.0 mrad at 48 Hz for ")
     assert "beta" not in f.cause.split(" (")[0]  # beta holds still
-    time_cycles = round(SafetyConfig().oscillation_time_s / PERIOD_S)
+    time_cycles = round(LIMITS.oscillation_time_s / PERIOD_S)
     assert time_cycles <= b.k - k0 <= time_cycles + 11 + 2  # + a half-wave at 48 Hz
     d = _oscillating_hold(b)
     assert d.reaction is Reaction.NULL_SPOOLS and not d.stopping and not d.motion_allowed
@@ -373,7 +383,7 @@ def test_no_oscillation_check_while_idle_and_it_restarts_on_arming():
         if d.new_faults:
             break
     assert only(d).kind is FaultKind.OSCILLATION
-    assert b.k - k0 >= round(SafetyConfig().oscillation_time_s / PERIOD_S)  # what ran
+    assert b.k - k0 >= round(LIMITS.oscillation_time_s / PERIOD_S)  # what ran
     # before arming did not count
 
 
@@ -390,16 +400,21 @@ def test_a_sensor_step_and_a_spike_at_the_hold_are_not_oscillations():
 # --- one test per check -------------------------------------------------------------
 
 
-def test_sensor_timeout_after_5_ms_short_dropout_ridden_through():
+def test_sensor_timeout_after_the_timeout_a_shorter_dropout_ridden_through():
+    """A dropout one frame shorter than [safety] transducer_timeout_s rides through; a
+    longer one faults in the first cycle whose sample is older than the timeout."""
     b = armed()
-    assert not any(d.new_faults for d in b.run(3, alpha_sample=False))  # 3 frames lost
+    lost = TIMEOUT_CYCLES - 1
+    assert not any(d.new_faults for d in b.run(lost, alpha_sample=False))
     b.run(10)
     last = b.k - 1  # the last beta sample
-    k, d = b.run_until_fault(20, beta_sample=False)
-    assert k == last + 6  # age 6 ms > 5 ms; at 5 ms still fresh
+    k, d = b.run_until_fault(TIMEOUT_CYCLES + 10, beta_sample=False)
+    assert k == last + TIMEOUT_CYCLES + 1  # older than the timeout; at it still fresh
     f = only(d)
     assert f.kind is FaultKind.SENSOR_TIMEOUT and f.reaction is Reaction.NULL_SPOOLS
-    assert f.cause == "TRANSDUCER_BETA: no valid frame for 6.0 ms (timeout 5.0 ms)"
+    assert f.cause == (
+        f"TRANSDUCER_BETA: no valid frame for {TIMEOUT_MS + 1:.1f} ms (timeout {TIMEOUT_MS:.1f} ms)"
+    )
     assert f.t_s == pytest.approx(k * PERIOD_S)
     assert d.reaction is Reaction.NULL_SPOOLS and not d.motion_allowed and d.mode is Mode.FAULT
 
@@ -528,23 +543,30 @@ def test_supply_lost_when_the_hpu_stops():
 
 
 def test_e2e_errors_counted_over_a_sliding_window():
+    """Up to [safety] e2e_error_limit errors within e2e_window_s are counted, not a
+    fault, however fast they come; the next one within the window faults in its cycle."""
+    limit, window_ms = LIMITS.e2e_error_limit, LIMITS.e2e_window_s * 1e3
+    assert window_ms / 20 <= limit  # one every 20 ms (below) stays within the limit
     b = armed()
-    # 10 errors in 10 ms (the bad_crc scenario): counted, no fault
-    assert not any(d.new_faults for d in b.run(10, e2e_errors=1))
+    # the limit's count, one a cycle (as the bad_crc scenario): counted, no fault
+    assert not any(d.new_faults for d in b.run(limit, e2e_errors=1))
     b.run(100)
-    # one every 20 ms for a second: never more than 5 in 100 ms
+    # one every 20 ms for a second: never more than window / 20 ms within the window
     for i in range(1000):
         assert not b.step(e2e_errors=1 if i % 20 == 0 else 0).new_faults
     b.run(100)
-    assert not any(d.new_faults for d in b.run(5, e2e_errors=2))  # 10 within 5 ms
+    pairs, single = divmod(limit, 2)  # the limit's count in half as many cycles
+    assert not any(d.new_faults for d in b.run(pairs, e2e_errors=2))
+    assert not any(d.new_faults for d in b.run(single, e2e_errors=1))
     k0 = b.k
     k, d = b.run_until_fault(3, e2e_errors=1)
-    assert k == k0  # the 11th error faults in its own cycle
+    assert k == k0  # the one beyond the limit faults in its own cycle
     f = only(d)
     assert f.kind is FaultKind.E2E_ERRORS and f.reaction is Reaction.HOLD_STOP
+    span_ms = (pairs + single) * PERIOD_S * 1e3  # from the first of them to this cycle
     assert f.cause == (
-        "11 E2E errors (bad CRC, length or range, repeated counters) within 5.0 ms"
-        " (limit 10 in 100 ms)"
+        f"{limit + 1} E2E errors (bad CRC, length or range, repeated counters) within"
+        f" {span_ms:.1f} ms (limit {limit} in {window_ms:.0f} ms)"
     )
     assert d.reaction is Reaction.HOLD_STOP and d.stopping and d.motion_allowed
 
@@ -668,8 +690,8 @@ def test_trajectory_fault_holds_stop():
 def test_hold_stop_downgraded_when_a_sensor_is_lost_in_the_same_cycle():
     b = armed()
     b.run(10)
-    b.run(5, beta_sample=False)
-    d = b.step(beta_sample=False, e2e_errors=11)
+    b.run(TIMEOUT_CYCLES, beta_sample=False)
+    d = b.step(beta_sample=False, e2e_errors=E2E_FAULT)
     kinds = {f.kind for f in d.new_faults}
     assert kinds == {FaultKind.SENSOR_TIMEOUT, FaultKind.E2E_ERRORS}
     assert all(f.reaction is Reaction.NULL_SPOOLS for f in d.new_faults)
@@ -735,7 +757,7 @@ def test_hold_stop_escalates_when_the_following_error_grows():
 
 def test_a_second_fault_during_a_hold_stop_escalates():
     b = armed()
-    d = b.step(e2e_errors=11)
+    d = b.step(e2e_errors=E2E_FAULT)
     assert only(d).reaction is Reaction.HOLD_STOP
     d = b.step(trajectory_fault="error")  # itself a HOLD_STOP kind
     f = only(d)
@@ -762,7 +784,7 @@ def _bench_in(mode: str) -> Bench:
         b.step(estimate_valid=False, estimate_reason="x")
     elif mode == "FAULT stopping":
         b = armed()
-        b.step(e2e_errors=11)
+        b.step(e2e_errors=E2E_FAULT)
         assert b.sup.stopping
     elif mode == "ARMED disarming":
         b = armed()
@@ -815,12 +837,12 @@ def test_estop_released_by_reset():
 def test_reset_refused_while_a_sensor_is_lost_then_accepted():
     b = armed()
     b.run(10)
-    b.run_until_fault(20, beta_sample=False)
+    b.run_until_fault(TIMEOUT_CYCLES + 10, beta_sample=False)
     b.run(10, beta_sample=False)
     reason = b.sup.reset(b.t)
-    assert reason == (
-        "cause persists: SENSOR_TIMEOUT: TRANSDUCER_BETA: no valid frame for 17.0 ms"
-        " (timeout 5.0 ms)"
+    assert reason == (  # the fault at timeout + 1 ms, 10 cycles more, now one later
+        "cause persists: SENSOR_TIMEOUT: TRANSDUCER_BETA: no valid frame for"
+        f" {TIMEOUT_MS + 12:.1f} ms (timeout {TIMEOUT_MS:.1f} ms)"
     )
     assert b.sup.mode is Mode.FAULT
     b.run(3)
@@ -931,9 +953,12 @@ def _idle_bench() -> Bench:
 
 def test_arm_refused_when_a_transducer_is_stale():
     b = _idle_bench()
-    b.run(7, alpha_sample=False)
+    b.run(TIMEOUT_CYCLES + 2, alpha_sample=False)
     assert b.sup.mode is Mode.INIT
-    assert b.sup.arm(b.t) == "TRANSDUCER_ALPHA: no valid frame for 8.0 ms (timeout 5.0 ms)"
+    assert b.sup.arm(b.t) == (
+        f"TRANSDUCER_ALPHA: no valid frame for {TIMEOUT_MS + 3:.1f} ms"
+        f" (timeout {TIMEOUT_MS:.1f} ms)"
+    )
 
 
 def test_arm_refused_when_the_estimate_is_invalid():
@@ -975,8 +1000,10 @@ def test_arm_refused_without_the_hpu_or_its_pressure():
 
 def test_arm_refused_with_too_many_e2e_errors():
     b = _idle_bench()
-    b.step(e2e_errors=12)
-    assert b.sup.arm(b.t).startswith("11 E2E errors (bad CRC, length or range, repeated counters)")
+    b.step(e2e_errors=E2E_FAULT + 1)
+    assert b.sup.arm(b.t).startswith(
+        f"{E2E_FAULT} E2E errors (bad CRC, length or range, repeated counters)"
+    )
     b.run(100)
     assert b.sup.arm(b.t) is None
 
@@ -1005,15 +1032,22 @@ def test_arm_refused_with_a_latched_fault_and_lists_every_reason():
     assert b.sup.arm(b.t) == "VALVE_STATUS_2: never received; HPU_STATUS: never received"
 
 
-def test_the_new_defaults_are_the_shipped_configs():
-    """SafetyConfig's defaults for the chamber pressures and the oscillation check are
-    config/rig.toml's [safety] (and the loop's rate its [controller] rate_hz)."""
-    shipped = SafetyConfig.from_rig(load_config())
-    default = SafetyConfig()
-    for name in ("pressure_timeout_s", "oscillation_amplitude_rad", "oscillation_time_s"):
-        assert getattr(default, name) == getattr(shipped, name), name
-    assert tuple(default.oscillation_band_hz) == tuple(shipped.oscillation_band_hz)
-    assert default.loop_rate_hz == shipped.loop_rate_hz
+def test_the_limits_are_the_config_files_and_nothing_else():
+    """SafetyConfig has no values of its own: built without the file it is refused,
+    and from_rig takes every field from config/rig.toml ([safety], the strokes of
+    [actuators], the velocity limits of [controller.limits], [controller] rate_hz)."""
+    with pytest.raises(TypeError, match="transducer_timeout_s"):
+        SafetyConfig()  # type: ignore[call-arg]
+    section = {f.name: getattr(RIG.safety, f.name) for f in dataclasses.fields(RIG.safety)}
+    derived = {
+        "stroke_min_m": RIG.actuators.stroke_min_m,
+        "stroke_max_m": RIG.actuators.stroke_max_m,
+        "max_velocity_rad_s": RIG.controller.limits.velocity_rad_s,
+        "loop_rate_hz": RIG.controller.rate_hz,
+    }
+    assert {f.name: getattr(LIMITS, f.name) for f in dataclasses.fields(LIMITS)} == (
+        section | derived
+    )
 
 
 @pytest.mark.parametrize(
@@ -1028,7 +1062,7 @@ def test_the_new_defaults_are_the_shipped_configs():
 )
 def test_bad_oscillation_and_pressure_settings_are_named(field, value, message):
     with pytest.raises(ValueError, match=f"SafetyConfig.{field} = .*{message}"):
-        SafetyConfig(**{field: value})
+        dataclasses.replace(LIMITS, **{field: value})
 
 
 def test_arm_is_idempotent_and_from_rig_config():
@@ -1038,4 +1072,4 @@ def test_arm_is_idempotent_and_from_rig_config():
     assert cfg.stroke_min_m == 0.198 and cfg.stroke_max_m == 0.298
     assert cfg.max_velocity_rad_s == (3.0, 3.0) and cfg.transducer_timeout_s == 0.004
     with pytest.raises(ValueError, match="transducer_timeout_s"):
-        SafetyConfig(transducer_timeout_s=0.0)
+        SafetyConfig.from_rig(RIG, transducer_timeout_s=0.0)
