@@ -65,7 +65,7 @@ class ConfigIssue:
 
     def __str__(self) -> str:
         if self.kind is IssueKind.MISSING:
-            return f"{self.key}: missing; expected {self.expected}"
+            return f"{self.key}: missing (required, no default); expected {self.expected}"
         if self.kind is IssueKind.UNKNOWN:
             return f"{self.key} = {_show(self.value)}: unknown key; expected {self.expected}"
         return f"{self.key} = {_show(self.value)}: expected {self.expected}"

@@ -62,12 +62,14 @@ def test_config_is_frozen(config: RigConfig):
 
 def test_missing_key():
     errors = errors_of(edited(r"^mass_kg = 2\.195.*$", ""))
-    assert errors == ["platform.mass_kg: missing; expected a positive number (kg)"]
+    assert errors == [
+        "platform.mass_kg: missing (required, no default); expected a positive number (kg)"
+    ]
 
 
 def test_missing_section():
     text = edited(r"^\[environment\]\ngravity_m_s2 = .*$", "")
-    assert errors_of(text) == ["environment: missing; expected a table"]
+    assert errors_of(text) == ["environment: missing (required, no default); expected a table"]
 
 
 def test_wrong_type():
@@ -409,12 +411,14 @@ def test_hardening_keys_are_validated(pattern, replacement, expected):
 
 def test_the_commands_section_is_required():
     text = edited(r"^\[commands\][^\[]*", "")
-    assert errors_of(text) == ["commands: missing; expected a table"]
+    assert errors_of(text) == ["commands: missing (required, no default); expected a table"]
 
 
 def test_a_new_key_left_out_is_named():
     errors = errors_of(edited(r"^foreign_frame_hold_s = .*$", ""))
-    assert errors == ["safety.foreign_frame_hold_s: missing; expected a positive number (s)"]
+    assert errors == [
+        "safety.foreign_frame_hold_s: missing (required, no default); expected a positive number (s)"
+    ]
 
 
 # --- refusals across keys -------------------------------------------------------------
