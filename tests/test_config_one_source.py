@@ -49,23 +49,23 @@ REVIEWED: dict[str, str] = {
     " factor 1.0 and no bias are what 'nominal' means, not [plant.mismatch]'s values",
     "plant_sim.scenario.Mismatch": "a scenario's extra sensor offsets, added to"
     " [transducers]' own: 0.0 is 'none extra'",
-    "rig.cli.monitor.MonitorView": "samples: a count of samples received, not paper.simulation2",
+    "rig.cli.monitor_feed.MonitorView": "samples: a count of samples received, not paper.simulation2",
     "rig.recording.SeqReport": "samples: a count of samples read, not paper.simulation2",
     "controller.bus_io.Inbox": "samples: this cycle's transducer frames, not a setting",
-    "controller.realtime._Saved": "switch_interval_s: the OS value saved to restore it",
+    "controller.os_realtime._Saved": "switch_interval_s: the OS value saved to restore it",
 }
 PENDING: dict[str, str] = {
     # name: why its defaults are still there (each equal to the file's value meanwhile)
     "rig.zenoh_session.ZenohConfig": "the session setup of the service and of every"
     " client; clients do not read config/rig.toml, and the service's fields (state"
     " decimation, status period, command intake limits) need a type of their own first",
-    "rig.cli.monitor.Limits": "the monitor's display limits (Limits.from_config exists);"
-    " rig/cli/monitor.py is being split, its tests build Limits() meanwhile",
+    "rig.cli.monitor_render.Limits": "the monitor's display limits (Limits.from_config exists);"
+    " its tests build Limits() and should build it from the config",
 }
 
 _SECTION_OF = {  # the file's section each pending type mirrors, where names are ambiguous
     "rig.zenoh_session.ZenohConfig": ("zenoh", "commands"),
-    "rig.cli.monitor.Limits": ("actuators", "safety", "controller"),
+    "rig.cli.monitor_render.Limits": ("actuators", "safety", "controller"),
 }
 
 
