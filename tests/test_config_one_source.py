@@ -57,15 +57,12 @@ REVIEWED: dict[str, str] = {
 PENDING: dict[str, str] = {
     # name: why its defaults are still there (each equal to the file's value meanwhile)
     "rig.zenoh_session.ZenohConfig": "the session setup of the service and of every"
-    " client; clients do not read config/rig.toml, and the service's fields (state"
+    " client (clients take only the [zenoh] section), and the service's fields (state"
     " decimation, status period, command intake limits) need a type of their own first",
-    "rig.cli.monitor_render.Limits": "the monitor's display limits (Limits.from_config exists);"
-    " its tests build Limits() and should build it from the config",
 }
 
 _SECTION_OF = {  # the file's section each pending type mirrors, where names are ambiguous
     "rig.zenoh_session.ZenohConfig": ("zenoh", "commands"),
-    "rig.cli.monitor_render.Limits": ("actuators", "safety", "controller"),
 }
 
 

@@ -33,6 +33,7 @@ from rig.cli import main
 from rig.cli.monitor_feed import MonitorFeed, MonitorView
 from rig.cli.monitor_link import Link, open_link
 from rig.cli.monitor_render import Limits, render, view_json
+from rig.config import load_config
 from rig.zenoh_session import ZenohConfig, free_loopback_endpoint
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -52,6 +53,9 @@ class Clock:
 
     def __call__(self) -> float:
         return self.t
+
+
+CONFIG = load_config()  # the rig's own limits: the config file is their one source
 
 
 def make_feed(clock: Clock) -> MonitorFeed:
@@ -87,7 +91,7 @@ def status(**fields: object) -> bytes:
 
 def text_of(view: MonitorView, now_s: float, limits: Limits | None = None) -> str:
     console = Console(record=True, width=120, file=io.StringIO())
-    console.print(render(view, now_s, limits or Limits()))
+    console.print(render(view, now_s, limits or Limits.from_config(CONFIG)))
     return console.export_text()
 
 
@@ -173,7 +177,7 @@ def test_stroke_within_the_safety_margin_is_red():
     feed = make_feed(clock)
     feed.on_state(state(1, d=[0.2480, 0.2965]))  # d2 1.5 mm from its end: margin 2 mm
     console = Console(record=True, width=120, file=io.StringIO(), color_system="truecolor")
-    console.print(render(feed.snapshot(), clock.t, Limits()))
+    console.print(render(feed.snapshot(), clock.t, Limits.from_config(CONFIG)))
     row = next(line for line in console.export_text(clear=False).splitlines() if "d2" in line)
     assert "296.50" in row and " 1.5 " in row  # the length, and mm to the end
     html = console.export_html(inline_styles=True)

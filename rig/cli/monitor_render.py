@@ -36,12 +36,13 @@ _MODE_STYLES = {
 
 @dataclass(frozen=True, slots=True)
 class Limits:
-    """What the view compares against, from the rig's config (m, s)."""
+    """What the view compares against, from the rig's config (m, s): `from_config`; the
+    config file is the one source of these values (no defaults of their own)."""
 
-    stroke_min_m: float = 0.198
-    stroke_max_m: float = 0.298
-    stroke_margin_m: float = 2.0e-3  # [safety]: a fault within this of either end
-    workspace_margin_m: float = 5.0e-3  # [controller]: targets keep this far inside
+    stroke_min_m: float  # [actuators]
+    stroke_max_m: float
+    stroke_margin_m: float  # [safety]: a fault within this of either end
+    workspace_margin_m: float  # [controller]: targets keep this far inside
     stale_after_s: float = STALE_AFTER_S
     status_stale_after_s: float = STATUS_STALE_PERIODS * 1.0
 
