@@ -687,7 +687,6 @@ class RigConfig:
     load: LoadConfig
     actuators: ActuatorsConfig
     environment: EnvironmentConfig
-    paper: PaperConfig
     hydraulics: HydraulicsConfig
     transducers: TransducersConfig
     valve_nodes: ValveNodesConfig
@@ -699,6 +698,9 @@ class RigConfig:
     zenoh: ZenohSectionConfig
     commands: CommandsConfig
     recorder: RecorderConfig
+    # the seed paper's simulation inputs: `rigctl paper` needs them, running the rig
+    # does not (an optional section: absent, None; there is no value to compete with)
+    paper: PaperConfig | None = field(default=None, metadata={"optional_section": True})
 
     @staticmethod
     def check_across(sections: Mapping[str, Any], prefix: str) -> list[ConfigIssue]:
@@ -912,7 +914,8 @@ def config_to_mapping(config: RigConfig) -> dict[str, Any]:
             return [plain(v) for v in value]
         return value
 
-    return plain(dataclasses.asdict(config))
+    tables = plain(dataclasses.asdict(config))
+    return {name: table for name, table in tables.items() if table is not None}
 
 
 REDACTED = "(redacted)"
@@ -1027,9 +1030,14 @@ def _build(cls: type, data: Any, prefix: str, issues: list[ConfigIssue]) -> Any:
     for name, spec in fields.items():
         key = f"{prefix}{name}"
         kind = hints[name]
-        if name not in data:
+        if name not in data or (spec.metadata.get("optional_section") and data[name] is None):
+            if spec.metadata.get("optional_section"):
+                values[name] = None  # an optional section left out
+                continue
             issues.append(ConfigIssue(key, None, _describe(kind, spec), IssueKind.MISSING))
             continue
+        if spec.metadata.get("optional_section"):
+            kind = next(a for a in typing.get_args(kind) if a is not type(None))
         values[name] = _convert(kind, spec, data[name], key, issues)
     check_across = getattr(cls, "check_across", None)
     if check_across is not None:  # over the valid parts, even when others are not

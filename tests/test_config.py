@@ -647,3 +647,58 @@ def test_a_cross_section_check_skips_a_section_that_is_itself_wrong():
     # tank above supply: [hydraulics] says so; the minimum is not judged against it
     text = edited(r"^tank_pressure_pa = 2\.0e5", "tank_pressure_pa = 8.0e6")
     assert [i.key for i in issues_of(text)] == ["hydraulics.supply_pressure_pa"]
+
+
+def _without_paper(tmp_path):
+    import tomllib
+
+    from rig.shipped import CONFIG as SHIPPED
+
+    text = SHIPPED.read_text()
+    tables = tomllib.loads(text)
+    assert "paper" in tables
+    # the file without its [paper.*] tables: everything before the first, and after
+    lines, keep = [], True
+    for line in text.splitlines():
+        if line.startswith("["):
+            keep = not line.startswith("[paper")
+        if keep:
+            lines.append(line)
+    path = tmp_path / "no_paper.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_the_paper_section_is_optional_for_the_rig(tmp_path):
+    """A config without [paper] (the seed paper's simulation inputs) is a rig's config:
+    it loads, its tables round-trip, a lockstep run runs on it; `rigctl paper` refuses
+    it in one line naming the section (exit 1)."""
+    import subprocess
+    import sys
+
+    from rig.cli.run import demo_program, run_lockstep
+    from rig.config import config_from_mapping, config_to_mapping
+
+    path = _without_paper(tmp_path)
+    config = load_config(path)
+    assert config.paper is None
+    mapping = config_to_mapping(config)
+    assert "paper" not in mapping and config_from_mapping(mapping) == config
+    result = run_lockstep(config, demo_program()[:1], 0.3, keep_records=False)
+    assert result.cycles == 300 and not result.faults
+    done = subprocess.run(
+        [sys.executable, "-m", "rig.cli", "paper", "--config", str(path), "--out", str(tmp_path)],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert done.returncode == 1, done.stderr
+    assert done.stderr.splitlines() == [
+        f"rigctl: paper: {path} has no [paper] section (the two simulations' inputs:"
+        " [paper.simulation1] and [paper.simulation2], as config/rig.toml has them)"
+    ]
+
+
+def test_a_paper_section_that_is_not_a_table_is_named(tmp_path):
+    path = _without_paper(tmp_path)
+    path.write_text('paper = "yes"\n' + path.read_text())
+    with pytest.raises(ConfigError, match=r"paper"):
+        load_config(path)

@@ -98,9 +98,17 @@ def _project_dataclasses() -> Iterator[tuple[str, type]]:
 
 def test_the_config_schema_has_no_defaults():
     """No dataclass of the file's schema (RigConfig and every section in it) has a
-    default: every key is read from the file, or the file is refused."""
+    default: every key is read from the file, or the file is refused. The one kind of
+    exception: an optional section (metadata `optional_section`, default None: left
+    out, it is not used; `[paper]`, which only `rigctl paper` reads), which has no
+    value to compete with."""
     for cls in set(_schema(RigConfig)):
-        with_default = [f.name for f in dataclasses.fields(cls) if _default(f) is not _MISSING]
+        with_default = [
+            f.name
+            for f in dataclasses.fields(cls)
+            if _default(f) is not _MISSING
+            and not (f.metadata.get("optional_section") and _default(f) is None)
+        ]
         assert not with_default, f"{cls.__name__}: defaults for {with_default}"
 
 

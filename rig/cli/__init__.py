@@ -96,6 +96,14 @@ def cmd_paper(args: argparse.Namespace, config: RigConfig) -> int:
     from rig.paper import simulate_cone, simulate_direct_dynamics, write_outputs
     from rig.paper_figures import write_figures
 
+    if config.paper is None:
+        print(
+            f"rigctl: paper: {args.config} has no [paper] section (the two simulations'"
+            " inputs: [paper.simulation1] and [paper.simulation2], as config/rig.toml has"
+            " them)",
+            file=sys.stderr,
+        )
+        return EXIT_FAILURE
     model = RigModel.from_config(config)
     sim1 = simulate_direct_dynamics(model, config.paper.simulation1)
     sim2 = simulate_cone(model, config.paper.simulation2)
