@@ -14,7 +14,8 @@ from collections.abc import Iterator
 
 import pytest
 
-from rig.cli import COMMAND_GROUPS, RUN_EXITS, build_parser
+from rig.cli import COMMAND_GROUPS, build_parser
+from rig.cli.run_command import RUN_EXITS
 from rig.cli.usage import EXIT_OK, EXIT_STATUS_HEADING, EXIT_USAGE, ExitStatus, Number
 
 HIDDEN = {("sim", "--parent-fd")}

@@ -32,7 +32,6 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 from rig import telemetry
-from rig.cli import with_config
 from rig.cli.client import (
     CREDENTIALS,
     EXIT_CONFIG,
@@ -48,6 +47,7 @@ from rig.cli.client import (
     _tls_root_ca,
     _zenoh_message,
 )
+from rig.cli.common import with_config
 from rig.cli.monitor_feed import MonitorFeed, MonitorView
 from rig.cli.monitor_link import Link, open_link
 from rig.cli.monitor_render import Limits, render, view_json

@@ -1,0 +1,458 @@
+"""`rigctl bench ...`: the benchmarks' commands (their work is in rig/cli/bench_*.py,
+rig/bench.py and plant_sim/bench.py; each prints figures, never asserts them)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from rig import shipped
+from rig.cli.common import add_config, load_or_report, with_config
+from rig.cli.usage import (
+    COUNT,
+    EXIT_FAILURE,
+    EXIT_OK,
+    EXIT_USAGE,
+    SECONDS,
+    ExitStatus,
+    Number,
+    add_command,
+)
+from rig.config import RigConfig
+
+if TYPE_CHECKING:
+    pass
+
+
+@with_config
+def cmd_bench_model(args: argparse.Namespace, config: RigConfig) -> int:
+    from rich.console import Console
+    from rich.table import Table
+
+    from rig.bench import bench_model
+    from rig.model import RigModel
+
+    figures = bench_model(RigModel.from_config(config), args.calls, args.batches)
+    table = Table(
+        title=f"rig model, microseconds per call ({args.batches} batches of {args.calls} calls)"
+    )
+    for column in ("function", "p50", "p99", "min", "max"):
+        table.add_column(column, justify="left" if column == "function" else "right")
+    for f in figures:
+        table.add_row(f.name, *(f"{v:.2f}" for v in (f.p50_us, f.p99_us, f.min_us, f.max_us)))
+    Console().print(table)
+    both = next(f for f in figures if f.name == "forward + inverse")
+    print(f"forward + inverse: p50 {both.p50_us:.2f} us per call (target < 20 us)")
+    if args.json:
+        print(json.dumps([f.__dict__ for f in figures]))
+    return EXIT_OK
+
+
+@with_config
+def cmd_bench_plant(args: argparse.Namespace, config: RigConfig) -> int:
+    from plant_sim.bench import bench_plant
+
+    b = bench_plant(config, args.seconds)
+    print(
+        f"plant in lockstep, open loop, {b.simulated_s:g} s simulated"
+        f" ({b.frames} frames sent, 1 kHz SYNC and commands):"
+    )
+    print(
+        f"  whole plant (physics, nodes, CAN encoding): {b.plant_wall_s * 1e3:8.1f} ms wall"
+        f"  -> {b.plant_rtf:6.1f}x real time (target >= 50x);"
+        f" per 1 ms step p50 {b.step_p50_us:.1f} us, p99 {b.step_p99_us:.1f} us"
+    )
+    print(
+        f"  baseline, physics alone (same commands):    {b.physics_wall_s * 1e3:8.1f} ms wall"
+        f"  -> {b.physics_rtf:6.1f}x real time"
+    )
+    print(
+        f"  plant behind a python-can virtual bus:      {b.lockstep_wall_s * 1e3:8.1f} ms wall"
+        f"  -> {b.lockstep_rtf:6.1f}x real time"
+    )
+    return EXIT_OK
+
+
+@with_config
+def cmd_bench_tracking(args: argparse.Namespace, config: RigConfig) -> int:
+    from plant_sim.scenario import load_scenario
+    from rig.cli.bench_control import CONE_THETA_DEG, bench_tracking
+
+    scenario = load_scenario(args.scenario, config.plant.mismatch)
+    rows = bench_tracking(config, scenario)
+    print(
+        f"tracking in lockstep, plant '{scenario.name}' ({scenario.description}), sensor noise on;"
+        " error = true angle - reference, mrad:"
+    )
+    print(
+        f"  {'law':<18}{f'{CONE_THETA_DEG:g} deg cone at 1 Hz, after turn 1':>36}"
+        f"{'10 deg steps':>26}"
+    )
+    print(f"  {'':<18}{'RMS':>18}{'max':>18}{'RMS':>13}{'max':>13}")
+    for r in rows:
+        print(
+            f"  {r.law:<18}{r.cone_rms_mrad:18.4f}{r.cone_max_mrad:18.4f}"
+            f"{r.steps_rms_mrad:13.4f}{r.steps_max_mrad:13.4f}"
+            + (f"   faults: {'; '.join(r.faults)}" if r.faults else "")
+        )
+    ct, pd = rows[0], rows[-1]
+    print(
+        f"  cone RMS {ct.cone_rms_mrad:.3f} mrad (target <= 1); PD baseline / {ct.law}:"
+        f" cone {pd.cone_rms_mrad / ct.cone_rms_mrad:.0f}x, steps"
+        f" {pd.steps_rms_mrad / ct.steps_rms_mrad:.0f}x (target >= 5x)"
+    )
+    return EXIT_OK
+
+
+@with_config
+def cmd_bench_robustness(args: argparse.Namespace, config: RigConfig) -> int:
+    from rig.cli.bench_robustness import print_robustness, robustness
+
+    figures = robustness(
+        config, args.interior, args.seed, args.jobs, args.turns, not args.no_baseline
+    )
+    print_robustness(figures)
+    return EXIT_OK
+
+
+@with_config
+def cmd_bench_lockstep(args: argparse.Namespace, config: RigConfig) -> int:
+    from rig.cli.bench_control import bench_lockstep_speed
+
+    f = bench_lockstep_speed(config, args.seconds)
+    print(
+        f"lockstep, controller + plant over a python-can virtual bus, demo program,"
+        f" {args.seconds:g} s simulated:"
+    )
+    print(
+        f"  closed loop: {f['closed_loop_rtf']:.1f}x real time"
+        f" ({f['closed_loop_cycle_us']:.0f} us per 1 ms cycle; target >= 10x)"
+    )
+    print(
+        f"  baselines in the same run: plant alone {f['plant_alone_rtf']:.1f}x,"
+        f" plant behind the virtual bus {f['plant_on_virtual_bus_rtf']:.1f}x"
+    )
+    return EXIT_OK
+
+
+@with_config
+def cmd_bench_timing(args: argparse.Namespace, config: RigConfig) -> int:
+    from rig.cli.bench_control import bench_timing, print_timing
+
+    print_timing(bench_timing(config, args.seconds), args.seconds)
+    return EXIT_OK
+
+
+def cmd_bench_startup(args: argparse.Namespace) -> int:
+    from rig.cli.bench_startup import default_rigctl, print_trials, trial
+
+    rigctl = args.rigctl or default_rigctl()
+    if rigctl is None or not rigctl.is_file():
+        print(f"rigctl: bench startup: no rigctl script at {rigctl or 'PATH'}", file=sys.stderr)
+        return EXIT_USAGE
+    trials = []
+    for k in range(args.trials):
+        print(f"  trial {k + 1} of {args.trials} ...", flush=True)
+        trials.append(trial(rigctl, args.cold))
+    print_trials(rigctl, trials, args.cold)
+    return EXIT_OK
+
+
+def cmd_bench_service(args: argparse.Namespace) -> int:
+    import tempfile
+
+    from rig.cli.bench_service import bench_service, print_runs
+
+    if load_or_report(args.config) is None:
+        return EXIT_FAILURE
+    with tempfile.TemporaryDirectory(prefix="rig-bench-flight-") as flight:
+        runs = bench_service(
+            args.seconds, args.config, args.stall, Path(flight), can_log=args.can_log
+        )
+    print_runs(runs, args.seconds)
+    return EXIT_FAILURE if any(r.error for r in runs) else EXIT_OK
+
+
+BENCH_EXITS = ExitStatus(
+    (
+        (EXIT_OK, "the figures were printed"),
+        (EXIT_FAILURE, "the configuration is invalid"),
+        (EXIT_USAGE, "bad usage: a bad option or value"),
+    )
+)
+
+BENCH_TRACKING_EXITS = ExitStatus(
+    (
+        BENCH_EXITS.codes[0],
+        (EXIT_FAILURE, "the configuration or the scenario is invalid"),
+        BENCH_EXITS.codes[2],
+    )
+)
+
+BENCH_SERVICE_EXITS = ExitStatus(
+    (
+        (EXIT_OK, "every run completed and the figures were printed"),
+        (EXIT_FAILURE, "the configuration is invalid, or a run failed (said beside its figures)"),
+        (EXIT_USAGE, "bad usage: a bad option or value"),
+    )
+)
+
+BENCH_STARTUP_EXITS = ExitStatus(
+    (
+        BENCH_EXITS.codes[0],
+        (EXIT_USAGE, "bad usage: a bad option or value, or no rigctl script to time"),
+    )
+)
+
+BENCH_GROUP_EXITS = ExitStatus(
+    (
+        BENCH_EXITS.codes[0],
+        (
+            EXIT_FAILURE,
+            "the configuration (tracking: or the scenario) is invalid; service: or a run failed",
+        ),
+        (EXIT_USAGE, "bad usage: no benchmark named, a bad option or value"),
+    )
+)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    bench = add_command(
+        sub,
+        "bench",
+        help="benchmarks that print timing figures",
+        description=(
+            "Benchmarks that print figures measured on this machine, each beside a"
+            " baseline measured in the same run (never asserted: machines are shared)."
+            " model, plant, tracking, robustness and lockstep run in this process"
+            " (lockstep: simulated time); timing and service run the loop in real time"
+            " against the simulator in its own process, for as long as they say."
+        ),
+        exits=BENCH_GROUP_EXITS,
+    )
+    bench_sub = bench.add_subparsers(dest="bench", required=True, metavar="WHAT")
+
+    model = add_command(
+        bench_sub,
+        "model",
+        help="cost per call of kinematics and dynamics",
+        description=(
+            "The cost per call of the model functions the controller calls every cycle"
+            " (kinematics, dynamics, workspace), in microseconds, with an empty call of"
+            " the same arity as the baseline: each figure is the mean of a batch, the"
+            " percentiles are over the batches. Runs in this process."
+        ),
+        exits=BENCH_EXITS,
+    )
+    add_config(model)
+    model.add_argument(
+        "--calls",
+        type=COUNT,
+        default=1000,
+        metavar="N",
+        help="calls per batch (default: %(default)s)",
+    )
+    model.add_argument(
+        "--batches", type=COUNT, default=200, metavar="B", help="batches (default: %(default)s)"
+    )
+    model.add_argument("--json", action="store_true", help="also print the figures as JSON")
+    model.set_defaults(handler=cmd_bench_model)
+
+    plant = add_command(
+        bench_sub,
+        "plant",
+        help="real-time factor of the plant simulator",
+        description=(
+            "The plant simulator's real-time factor in lockstep, open loop (1 kHz SYNC"
+            " and controller commands): the whole plant (physics, nodes, CAN encoding),"
+            " the physics alone, and the plant behind a python-can virtual bus. Runs in"
+            " this process; the physics is compiled first, outside the timed runs."
+        ),
+        exits=BENCH_EXITS,
+    )
+    add_config(plant)
+    plant.add_argument(
+        "--seconds",
+        type=SECONDS,
+        default=5.0,
+        metavar="S",
+        help="simulated seconds (default: %(default)s)",
+    )
+    plant.set_defaults(handler=cmd_bench_plant)
+
+    tracking = add_command(
+        bench_sub,
+        "tracking",
+        help="tracking error in lockstep, CT vs PD",
+        description=(
+            "Tracking error (true angle minus reference, mrad) of the configured control"
+            " law, the law before it and PD, on a 15 deg cone at 1 Hz and on 10 deg"
+            " steps, in lockstep against a plant unlike the controller's model (--scenario),"
+            " sensor noise on. Deterministic: simulated time, seeded noise."
+        ),
+        exits=BENCH_TRACKING_EXITS,
+    )
+    add_config(tracking)
+    tracking.add_argument(
+        "--scenario",
+        type=Path,
+        default=shipped.SCENARIOS / "mismatch.toml",
+        metavar="FILE",
+        help="the plant's mismatch (default: %(default)s: +10%% load mass, +20%% friction,"
+        " -10%% bulk modulus)",
+    )
+    tracking.set_defaults(handler=cmd_bench_tracking)
+
+    robust = add_command(
+        bench_sub,
+        "robustness",
+        help="the control law over the plant envelope, the previous law beside it",
+        description=(
+            "The configured control law over the plant envelope (friction, bulk modulus,"
+            " load mass, valve gain and null bias, transducer delay): the nominal plant,"
+            " the envelope's corners and --interior seeded cells inside, each run in"
+            " lockstep (the demo program, a cone, a disturbed hold), with the previous"
+            " law beside it; a table per cell and a last line saying how many cells hold."
+            " Takes minutes; --jobs processes."
+        ),
+        exits=BENCH_EXITS,
+    )
+    add_config(robust)
+    robust.add_argument(
+        "--interior",
+        type=Number("a whole number", at_least=0, whole=True),
+        default=8,
+        metavar="N",
+        help="seeded cells inside the envelope (default: %(default)s)",
+    )
+    robust.add_argument(
+        "--seed", type=int, default=1, help="of the cells inside (default: %(default)s)"
+    )
+    robust.add_argument(
+        "--jobs", type=COUNT, default=2, metavar="J", help="processes (default: %(default)s)"
+    )
+    robust.add_argument(
+        "--turns",
+        type=Number("a number of turns", at_least=2.0),
+        default=3.0,
+        metavar="T",
+        help="cone turns, measured after the first (default: %(default)s)",
+    )
+    robust.add_argument(
+        "--no-baseline", action="store_true", help="skip the previous law (half the time)"
+    )
+    robust.set_defaults(handler=cmd_bench_robustness)
+
+    lockstep = add_command(
+        bench_sub,
+        "lockstep",
+        help="real-time factor of the closed loop",
+        description=(
+            "The real-time factor of the controller and the plant together in lockstep"
+            " over a python-can virtual bus, running the demo program, beside the plant"
+            " alone and the plant behind the same bus, measured in the same run. Runs in"
+            " this process."
+        ),
+        exits=BENCH_EXITS,
+    )
+    add_config(lockstep)
+    lockstep.add_argument(
+        "--seconds",
+        type=SECONDS,
+        default=5.0,
+        metavar="S",
+        help="simulated seconds (default: %(default)s)",
+    )
+    lockstep.set_defaults(handler=cmd_bench_lockstep)
+
+    timing = add_command(
+        bench_sub,
+        "timing",
+        help="loop timing against the real-time simulator",
+        description=(
+            "Loop timing in real time: an empty loop with the controller's scheduler"
+            " setup, then the full loop against the plant simulator (rigctl sim, started"
+            " here on loopback), each for --seconds: lateness and compute percentiles and"
+            " missed deadlines. Takes twice --seconds and the simulator's start."
+        ),
+        exits=BENCH_EXITS,
+    )
+    add_config(timing)
+    timing.add_argument(
+        "--seconds",
+        type=SECONDS,
+        default=30.0,
+        metavar="S",
+        help="wall-clock seconds of each loop (default: %(default)s)",
+    )
+    timing.set_defaults(handler=cmd_bench_timing)
+
+    service = add_command(
+        bench_sub,
+        "service",
+        help="missed deadlines with no, a live and a stalled Zenoh subscriber",
+        description=(
+            "Does a slow Zenoh subscriber cost the loop time? Runs rigctl run --sim (real"
+            " time, its own process) for --seconds each: twice with no subscriber (the"
+            " baseline and the machine's noise), with a live subscriber to rig/<id>/state"
+            " and with a stalled one, and with --can-log once more logging the bus;"
+            " prints each run's missed deadlines and lateness, and the samples the"
+            " subscriber got. Uses loopback ports of its own."
+        ),
+        exits=BENCH_SERVICE_EXITS,
+    )
+    add_config(service)
+    service.add_argument(
+        "--seconds",
+        type=SECONDS,
+        default=10.0,
+        metavar="S",
+        help="of each run, 4 runs (default: %(default)s)",
+    )
+    service.add_argument(
+        "--stall",
+        type=SECONDS,
+        default=1.0,
+        metavar="S",
+        help="the stalled subscriber's sleep per sample (default: %(default)s)",
+    )
+    service.add_argument(
+        "--can-log", action="store_true", help="one more run, logging the bus to a .blf file"
+    )
+    service.set_defaults(handler=cmd_bench_service)
+
+    startup = add_command(
+        bench_sub,
+        "startup",
+        help="how long rigctl run --sim and rigctl status take to answer",
+        description=(
+            "Start-up as a user meets it, each command its own process: per trial, the"
+            " interpreter alone (python -c pass, the baseline in the same run), then"
+            " rigctl run --sim on a loopback port of its own (its first line, the"
+            " simulator listening, its first status line, SIGINT to exit) and rigctl"
+            " status against it three times. --cold gives each run an empty"
+            " compiled-code cache (a first run: the plant compiles); --rigctl times"
+            " another install's rigctl (an older checkout's venv: before and after side"
+            " by side). Prints p50 and max per figure."
+        ),
+        exits=BENCH_STARTUP_EXITS,
+    )
+    startup.add_argument(
+        "--trials", type=COUNT, default=3, metavar="N", help="runs timed (default: %(default)s)"
+    )
+    startup.add_argument(
+        "--cold",
+        action="store_true",
+        help="an empty compiled-code cache (RIG_CACHE_DIR) for each run: first runs",
+    )
+    startup.add_argument(
+        "--rigctl",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="the rigctl script to time (default: the one on PATH)",
+    )
+    startup.set_defaults(handler=cmd_bench_startup)

@@ -1,0 +1,180 @@
+"""`rigctl sim`: the plant simulator as a socketcand server, in real time."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from rig.cli.common import CONFIG_HELP, add_config, with_config
+from rig.cli.usage import (
+    EXIT_FAILURE,
+    EXIT_OK,
+    EXIT_USAGE,
+    SECONDS,
+    ExitStatus,
+    add_command,
+)
+from rig.config import ConfigError, RigConfig
+
+if TYPE_CHECKING:
+    pass
+
+
+def _parse_listen(spec: str) -> tuple[str, int]:
+    host, sep, port = spec.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT (e.g. 127.0.0.1:29536), got {spec!r}")
+    return host.strip("[]"), int(port)
+
+
+@with_config
+def cmd_sim(args: argparse.Namespace, config: RigConfig) -> int:
+    import dataclasses
+    import gc
+    import os
+    import signal
+
+    from rig.cli.run import StartupInterrupted, StopFlag, exit_with_parent
+    from rig.console import console_session
+
+    stop = StopFlag()  # set from the signal handler: no lock (StopFlag says why)
+    serving = False
+
+    def on_signal(signum: int, frame: Any) -> None:
+        stop.set()
+        if not serving:  # the start (compiling the physics) takes seconds: abandon it now
+            raise StartupInterrupted(signal.Signals(signum).name)
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    # its output never blocks it either (its stdout is the run's pipe, its stderr the
+    # run's): a stuck reader must not stall the plant the controller is sampling
+    with console_session():
+        try:
+            if args.parent_fd is not None:  # started by `rigctl run --sim`: end with it
+                exit_with_parent(args.parent_fd)
+            from controller.os_realtime import setup_realtime
+            from plant_sim.compiled import prepare as prepare_compiled_physics
+            from plant_sim.endpoints import serve_realtime
+            from plant_sim.scenario import NO_FAULTS, load_scenario
+            from plant_sim.simulator import Simulator
+            from plant_sim.socketcand import SocketcandServer
+
+            scenario = NO_FAULTS
+            if args.scenario is not None:
+                try:
+                    scenario = load_scenario(args.scenario, config.plant.mismatch)
+                except ConfigError as exc:
+                    print(f"rigctl: invalid scenario {exc}", file=sys.stderr)
+                    return EXIT_FAILURE
+            host, port = args.listen
+            # before anyone connects: compiled (saying so: it takes long) or loaded
+            prepare_compiled_physics(lambda line: print(line, flush=True))
+            simulator = Simulator(config, scenario)
+            simulator.advance_to(0.0)
+            # numba leaves a large heap behind; a full collection of it takes tens of ms,
+            # which the nodes cannot afford in real time. Frozen, it is never scanned again.
+            gc.collect()
+            gc.freeze()
+            # the server's I/O thread and the plant's loop share the GIL: hand it over often
+            sys.setswitchinterval(1e-4)
+            # The simulator stands in for the hardware, whose nodes answer a SYNC within
+            # their latency whatever the host does: one priority step under the
+            # controller's, best effort (it sleeps between frames, never holds a core long)
+            wanted = config.controller.realtime
+            rt = setup_realtime(
+                dataclasses.replace(wanted, priority=max(0, wanted.priority - 1), lock_memory=False)
+            )
+            try:
+                server = SocketcandServer(host, port, threaded=False)
+            except (OSError, ValueError) as exc:
+                print(f"rigctl: cannot listen on {host}:{port}: {exc}", file=sys.stderr)
+                return EXIT_USAGE
+            with server:
+                print(
+                    f"plant simulator listening on {server.host}:{server.port}"
+                    f" (socketcand, any channel name; scenario: {scenario.name};"
+                    f" pid {os.getpid()}; {rt.summary})",
+                    flush=True,
+                )
+                serving = True  # from here a signal sets `stop`: serving ends within a period
+                if not stop.is_set():
+                    serve_realtime(
+                        simulator,
+                        server.receive_pending,
+                        server.send_many,
+                        stop,
+                        duration_s=args.duration,
+                        wait_for_frames=server.poll,
+                    )
+                stats = server.stats()
+        except StartupInterrupted:
+            return EXIT_OK
+        finally:
+            serving = True  # the way out is short: a signal on it only sets `stop`
+        last = ", ".join(
+            f"valve {node.valve} {node.last_mode.name if node.last_mode else 'none'}"
+            f" at t = {node.last_command_s:.3f} s"
+            for node in simulator.valves.values()
+        )
+        print(
+            f"plant simulator stopped at t = {simulator.t_s:.3f} s:"
+            f" {stats.frames_in} frames in, {stats.frames_out} out,"
+            f" {stats.frames_dropped} dropped; last commands: {last}",
+            flush=True,
+        )
+    return EXIT_OK
+
+
+SIM_EXITS = ExitStatus(
+    (
+        (EXIT_OK, "stopped: its --duration reached, or SIGTERM or Ctrl-C (also in its start)"),
+        (EXIT_FAILURE, "the configuration or the scenario is invalid"),
+        (EXIT_USAGE, "bad usage: a bad option or value, or HOST:PORT cannot be listened on"),
+    )
+)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    sim = add_command(
+        sub,
+        "sim",
+        help="the plant simulator alone, serving the socketcand protocol in real time",
+        description=(
+            "The plant simulator alone, in real time: the rig's two actuators, their"
+            " transducers, valve and HPU nodes on a CAN bus served by the socketcand"
+            " protocol on --listen (any channel name), for a controller to connect to"
+            " (rigctl run --hw socketcand://HOST:PORT/can0). Prints a line when it"
+            " listens (with the port, when 0 picked one) and one when it stops; runs"
+            " until --duration, SIGTERM or Ctrl-C. rigctl run --sim starts it by itself."
+        ),
+        exits=SIM_EXITS,
+    )
+    sim.add_argument(
+        "--listen",
+        type=_parse_listen,
+        required=True,
+        metavar="HOST:PORT",
+        help="loopback address to serve on (port 0 picks a free port)",
+    )
+    add_config(sim, f"{CONFIG_HELP}: the plant and its nodes")
+    sim.add_argument(
+        "--scenario",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="fault scenario (TOML; default: none)",
+    )
+    sim.add_argument(
+        "--duration",
+        type=SECONDS,
+        default=None,
+        metavar="S",
+        help="stop after S seconds (default: until SIGTERM or Ctrl-C)",
+    )
+    # rigctl run --sim's lifeline (rig.cli.run.SimulatorProcess): the read end of a pipe
+    # whose EOF means the run is gone
+    sim.add_argument("--parent-fd", type=int, default=None, help=argparse.SUPPRESS)
+    sim.set_defaults(handler=cmd_sim)
