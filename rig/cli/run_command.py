@@ -8,6 +8,7 @@ import contextlib
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -121,9 +122,31 @@ def _install_shutdown(stop: Any, out: Any, children: list[Any]) -> Callable[[], 
     return loop_starting
 
 
-@with_config
-def cmd_run(args: argparse.Namespace, config: RigConfig) -> int:
-    from rig.cli.run import demo_program, print_summary, run_lockstep
+@dataclass(frozen=True)
+class RunSpec:
+    """What one `rigctl run` runs, checked: built from its command line by `run_spec`,
+    then run in lockstep (`_run_in_lockstep`) or in real time (`_run_realtime`, which
+    assembles the simulator process, the bus, Zenoh, the flight recorder and the CAN
+    log from it and tears them down in one ExitStack)."""
+
+    config: RigConfig
+    config_source: Path  # what --config named (the simulator process reads it too)
+    sim: bool  # the built-in simulator (True) or hardware at `channel`
+    channel: str | None  # --hw: a SocketCAN interface, socketcand:// URL or python-can spec
+    lockstep: bool  # simulated time, one process (with sim only)
+    scenario_path: Path | None  # the simulator's faults (--scenario), with sim only
+    scenario: Any  # its plant_sim.scenario.Scenario, loaded (None: no faults)
+    program: tuple[Any, ...] | None  # what the simulation runs by itself (None: nothing)
+    program_path: Path | None  # where that program came from (--program), None: the demo
+    duration_s: float | None  # None: until Ctrl-C (lockstep: 20 s)
+    zenoh: Any  # the service's rig.zenoh_session.ZenohConfig (None in lockstep)
+    flight_dir: str  # where flight records go
+    can_log: Path | None  # --can-log FILE
+
+
+def run_spec(args: argparse.Namespace, config: RigConfig) -> RunSpec | int:
+    """The run `args` asks for, or the exit status after saying in one line why not."""
+    from rig.cli.run import demo_program
 
     if not args.lockstep and unusable_here(config, args.config):
         return EXIT_FAILURE
@@ -169,50 +192,37 @@ def cmd_run(args: argparse.Namespace, config: RigConfig) -> int:
         except CanLogError as exc:
             print(f"rigctl: {exc}", file=sys.stderr)
             return EXIT_USAGE
-    if args.sim and args.lockstep:
-        duration = 20.0 if args.duration is None else args.duration
-        period = 1.0 / config.controller.rate_hz
-        every = round(0.5 / period)
-        # redrawn in place on a terminal; in a file or a pipe, a line each
-        terminal = sys.stdout.isatty()
-
-        def progress(record: Any) -> None:
-            if record.seq % every == 0:
-                line = f" t {record.t_s:6.2f} s  {record.mode.value:<8} {record.segment[:28]:<28}"
-                if terminal:
-                    print("\r" + line, end="", flush=True)
-                else:
-                    print(line.rstrip(), flush=True)
-
-        from plant_sim.compiled import prepare as prepare_compiled_physics
-
-        prepare_compiled_physics(lambda line: print(line, flush=True))  # says if it compiles
+    zenoh_config = None
+    if not args.lockstep:
         try:
-            result = run_lockstep(
-                config, program or [], duration, scenario, keep_records=False,
-                on_cycle=progress,
-                log=lambda line: print(("\n" if terminal else "") + line, flush=True),
-                can_log=args.can_log,
-            )  # fmt: skip
+            zenoh_config = _zenoh_config(args, config)
         except ValueError as exc:
-            print(f"\nrigctl: {exc}", file=sys.stderr)
+            print(f"rigctl: invalid Zenoh settings: {exc}", file=sys.stderr)
             return EXIT_USAGE
-        if terminal:
-            print()
-        print_summary(result)
-        print(
-            f"lockstep: {result.simulated_s:.2f} s simulated in {result.wall_s:.2f} s wall"
-            f" ({result.simulated_s / result.wall_s:.1f}x real time)"
-        )
-        if args.can_log is not None:
-            _print_can_log(args.can_log, result.can_log)
-        return _run_exit(result)
+    return RunSpec(
+        config=config,
+        config_source=args.config,
+        sim=args.sim,
+        channel=None if args.sim else args.hw,
+        lockstep=args.lockstep,
+        scenario_path=args.scenario,
+        scenario=scenario,
+        program=tuple(program) if program is not None else None,
+        program_path=args.program,
+        duration_s=args.duration,
+        zenoh=zenoh_config,
+        flight_dir=args.flight_dir or config.recorder.directory,
+        can_log=args.can_log,
+    )
 
-    try:
-        zenoh_config = _zenoh_config(args, config)
-    except ValueError as exc:
-        print(f"rigctl: invalid Zenoh settings: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+
+@with_config
+def cmd_run(args: argparse.Namespace, config: RigConfig) -> int:
+    spec = run_spec(args, config)
+    if isinstance(spec, int):
+        return spec
+    if spec.lockstep:
+        return _run_in_lockstep(spec)
     from rig.cli import run
     from rig.console import console_session
 
@@ -223,7 +233,7 @@ def cmd_run(args: argparse.Namespace, config: RigConfig) -> int:
     # the run within a second whatever its output is connected to.
     with console_session() as out:
         try:
-            return _run_realtime(args, config, program, zenoh_config, stop, out)
+            return _run_realtime(spec, stop, out)
         except Exception:
             # Said here, inside the session: past it, stderr is the real one again,
             # blocking, and a pipe nobody reads would hang the process in the
@@ -237,20 +247,60 @@ def cmd_run(args: argparse.Namespace, config: RigConfig) -> int:
             return EXIT_FAILURE
 
 
-def _run_realtime(
-    args: argparse.Namespace,
-    config: RigConfig,
-    program: list | None,
-    zenoh_config: Any,
-    stop: StopFlag,
-    out: LineWriter,
-) -> int:
-    """cmd_run's real-time part (`--sim` or `--hw`), inside its console session (`out`,
+def _run_in_lockstep(spec: RunSpec) -> int:
+    """The run in simulated time, in this process: its progress, its summary; the exit
+    status."""
+    from rig.cli.run import print_summary, run_lockstep
+
+    config = spec.config
+    duration = 20.0 if spec.duration_s is None else spec.duration_s
+    period = 1.0 / config.controller.rate_hz
+    every = round(0.5 / period)
+    # redrawn in place on a terminal; in a file or a pipe, a line each
+    terminal = sys.stdout.isatty()
+
+    def progress(record: Any) -> None:
+        if record.seq % every == 0:
+            line = f" t {record.t_s:6.2f} s  {record.mode.value:<8} {record.segment[:28]:<28}"
+            if terminal:
+                print("\r" + line, end="", flush=True)
+            else:
+                print(line.rstrip(), flush=True)
+
+    from plant_sim.compiled import prepare as prepare_compiled_physics
+
+    prepare_compiled_physics(lambda line: print(line, flush=True))  # says if it compiles
+    try:
+        result = run_lockstep(
+            config, list(spec.program or ()), duration, spec.scenario, keep_records=False,
+            on_cycle=progress,
+            log=lambda line: print(("\n" if terminal else "") + line, flush=True),
+            can_log=spec.can_log,
+        )  # fmt: skip
+    except ValueError as exc:
+        print(f"\nrigctl: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    if terminal:
+        print()
+    print_summary(result)
+    print(
+        f"lockstep: {result.simulated_s:.2f} s simulated in {result.wall_s:.2f} s wall"
+        f" ({result.simulated_s / result.wall_s:.1f}x real time)"
+    )
+    if spec.can_log is not None:
+        _print_can_log(spec.can_log, result.can_log)
+    return _run_exit(result)
+
+
+def _run_realtime(spec: RunSpec, stop: StopFlag, out: LineWriter) -> int:
+    """The run in real time (`--sim` or `--hw`), inside its console session (`out`,
     the LineWriter): start-up, the loop, the teardown, the summary; the exit status."""
     import re
 
     from rig.cli import run
     from rig.cli.run import print_summary
+
+    config, zenoh_config, program = spec.config, spec.zenoh, spec.program
 
     children: list[Any] = []
     loop_starting = _install_shutdown(stop, out, children)
@@ -264,11 +314,11 @@ def _run_realtime(
     try:
         with contextlib.ExitStack() as stack:
             sim = None
-            if args.sim:
+            if spec.sim:
                 command = [sys.executable, "-m", "rig.cli", "sim", "--listen", "127.0.0.1:0"]
-                command += ["--config", str(args.config)]
-                if args.scenario is not None:
-                    command += ["--scenario", str(args.scenario)]
+                command += ["--config", str(spec.config_source)]
+                if spec.scenario_path is not None:
+                    command += ["--scenario", str(spec.scenario_path)]
                 sim = run.SimulatorProcess(command)
                 children.append(sim)
                 stack.callback(_stop_simulator, sim, stop)  # registered before it exists
@@ -282,7 +332,7 @@ def _run_realtime(
                 print(sim.banner)
                 channel = f"socketcand://127.0.0.1:{port}/can0"
             else:
-                channel = args.hw
+                channel = spec.channel
             try:
                 bus = run.open_hardware_bus(channel, say=lambda line: print(f"rigctl: {line}"))
             except run.BusOpenError as exc:
@@ -319,33 +369,37 @@ def _run_realtime(
                 + (f", connected to {', '.join(connect)}" if connect else "")
                 + ("; commands need an operator login" if zenoh_config.operators else "")
             )
-            if args.sim:
+            if spec.sim:
                 print(
                     "simulation: arms by itself once the interlocks pass"
-                    + (", then runs the demo program" if program and args.program is None else "")
-                    + (f", then runs {args.program}" if args.program is not None else "")
+                    + (
+                        ", then runs the demo program"
+                        if program and spec.program_path is None
+                        else ""
+                    )
+                    + (f", then runs {spec.program_path}" if spec.program_path is not None else "")
                 )
             else:
                 print("hardware: spools at null until an operator arms (rigctl arm)")
             recorder = FlightRecorder(
                 config.recorder.capacity_cycles,
-                directory=args.flight_dir or config.recorder.directory,
+                directory=spec.flight_dir,
                 config_hash=config_hash(config),
             )
             stack.callback(_close_recorder, recorder, stop)
             can_log = None
-            if args.can_log is not None:
+            if spec.can_log is not None:
                 from rig.canlog import CanLogError, CanLogWriter, LoggedBus
 
                 header = run.journal_header(
-                    config, "sim" if args.sim else "hw", channel=channel,
-                    rig_id=zenoh_config.rig_id, config_source=str(args.config),
-                    scenario=str(args.scenario or "") or None,
+                    config, "sim" if spec.sim else "hw", channel=channel,
+                    rig_id=zenoh_config.rig_id, config_source=str(spec.config_source),
+                    scenario=str(spec.scenario_path or "") or None,
                 )  # fmt: skip
                 # one channel name in the log: the SocketCAN interface's, else can0
                 log_channel = channel if re.fullmatch(r"[A-Za-z]+\d{1,3}", channel) else "can0"
                 try:
-                    can_log = CanLogWriter(args.can_log, header, channel=log_channel)
+                    can_log = CanLogWriter(spec.can_log, header, channel=log_channel)
                 except CanLogError as exc:
                     print(f"rigctl: {exc}", file=sys.stderr)
                     return EXIT_USAGE
@@ -363,8 +417,8 @@ def _run_realtime(
             result, timing, report = run.run_realtime(
                 config,
                 bus,
-                (program if program is not None else []) if args.sim else None,
-                args.duration,
+                list(program or ()) if spec.sim else None,
+                spec.duration_s,
                 stop,
                 status=out.status,
                 zenoh=service,
