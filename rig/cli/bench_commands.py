@@ -32,7 +32,7 @@ def cmd_bench_model(args: argparse.Namespace, config: RigConfig) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    from rig.bench import bench_model
+    from rig.cli.bench_model import bench_model
     from rig.model import RigModel
 
     figures = bench_model(RigModel.from_config(config), args.calls, args.batches)
@@ -53,7 +53,7 @@ def cmd_bench_model(args: argparse.Namespace, config: RigConfig) -> int:
 
 @with_config
 def cmd_bench_plant(args: argparse.Namespace, config: RigConfig) -> int:
-    from plant_sim.bench import bench_plant
+    from rig.cli.bench_plant import bench_plant
 
     b = bench_plant(config, args.seconds)
     print(

@@ -119,7 +119,7 @@ def bench_tracking(config: RigConfig, scenario: Any) -> list[Tracking]:
 def bench_lockstep_speed(config: RigConfig, seconds: float) -> dict[str, float]:
     """Real-time factor of controller + plant in lockstep, with the plant alone (same
     bus, open loop) as the baseline measured in the same run."""
-    from plant_sim.bench import bench_plant
+    from rig.cli.bench_plant import bench_plant
     from rig.cli.run import demo_program, run_lockstep
 
     run_lockstep(config, demo_program(), 0.05)  # compile outside the timed runs

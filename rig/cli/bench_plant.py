@@ -21,8 +21,6 @@ from dataclasses import dataclass
 
 import can
 
-from plant_sim.endpoints import LockstepPlant
-from plant_sim.simulator import Simulator
 from rig import protocol
 from rig.config import RigConfig
 from rig.protocol import Sync, ValveCommand, ValveMode
@@ -74,6 +72,9 @@ def _controller_frames(cycles: int) -> list[list[can.Message]]:
 
 
 def bench_plant(config: RigConfig, seconds: float = 5.0) -> PlantBench:
+    from plant_sim.endpoints import LockstepPlant  # the roof's rule: floors below, in functions
+    from plant_sim.simulator import Simulator
+
     cycles = round(seconds / PERIOD_S)
     inputs = _controller_frames(cycles)
     warm = Simulator(config)  # compiles the physics outside the timed runs
