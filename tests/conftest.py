@@ -1,14 +1,166 @@
+"""Shared fixtures, and the rule that sorts the tests into unit, lockstep and real time.
+
+Three kinds of test, told apart by markers (registered in pyproject.toml):
+
+- `realtime`: the test runs on the wall clock, so its outcome can depend on timing. It
+  starts a process (`rigctl run --sim`, `rigctl sim`, `rigctl record`, even `rigctl
+  --help`: a child runs outside the test's control and is waited for with a wall-clock
+  timeout), binds or connects a network socket (socketcand, a loopback link), opens a
+  Zenoh session, or sleeps.
+- `lockstep`: a closed loop in simulated time: the controller against the plant
+  simulator over the lockstep plant (`plant_sim.endpoints.LockstepPlant`, which the
+  `Lockstep` harness and `run_lockstep` open). Seeded and exact, like a unit test.
+- unit: the rest (no marker): one block in-process, no clock.
+
+`python3 -m pytest -m "not realtime"` runs the deterministic suite alone (unit and
+lockstep); `-m realtime` the wall-clock tests; `-m lockstep` the closed loops.
+
+The rule is checked, not listed, so a new test cannot be forgotten. While a test runs
+(its setup, with the fixtures it uses even when they were set up for an earlier test,
+and its call), the hooks below watch the doors the wall clock comes in by, on the main
+thread: a process started (`subprocess.Popen`, `os.fork`, `os.posix_spawn` audit
+events; `multiprocessing` processes), a socket bound or connected (`socket.bind`,
+`socket.connect` audit events), a Zenoh session opened (`zenoh.open`) and a sleep
+(`time.sleep`); and the door of a closed loop: a `LockstepPlant` made. Then:
+
+- a test that opened a wall-clock door and is not marked `realtime` fails;
+- a test that made a lockstep plant and is marked neither `lockstep` nor `realtime` fails;
+- a test marked `lockstep` that made no lockstep plant, or marked `realtime` that opened
+  no wall-clock door, fails too: the markers say what a test does, no more.
+
+Only passing tests are judged (a failure or a skip says enough). The watchers count and
+call through: behaviour is unchanged.
+"""
+
 from __future__ import annotations
 
+import collections
+import functools
+import multiprocessing.process
 import random
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterable
+from typing import Any
 
 import pytest
+import zenoh
 
+from plant_sim.endpoints import LockstepPlant
 from rig.config import RigConfig, load_config
 from rig.kinematics import in_workspace
 from rig.model import RigModel
 
+# --- the doors (see the module docstring) ----------------------------------------------
 
+WALL_CLOCK_DOORS = frozenset({"process", "socket", "zenoh", "sleep"})
+LOCKSTEP_DOOR = "lockstep plant"
+_AUDITED = {
+    "subprocess.Popen": "process",
+    "os.fork": "process",
+    "os.posix_spawn": "process",
+    "socket.bind": "socket",
+    "socket.connect": "socket",
+}
+_MAIN_THREAD = threading.main_thread().ident
+# times each door was opened on the main thread; a test's doors are those whose count
+# grew while it ran (helper threads left by earlier tests do not count against later ones)
+_opened: collections.Counter[str] = collections.Counter()
+
+
+def _open(door: str) -> None:
+    if threading.get_ident() == _MAIN_THREAD:
+        _opened[door] += 1
+
+
+def _audit(event: str, args: tuple) -> None:
+    door = _AUDITED.get(event)
+    if door is not None:
+        _open(door)
+
+
+def _watched(door: str, function: Callable) -> Callable:
+    @functools.wraps(function)
+    def watched(*args: Any, **kwargs: Any) -> Any:
+        _open(door)
+        return function(*args, **kwargs)
+
+    return watched
+
+
+# audit hooks see the C-level calls, whoever makes them; the rest is wrapped where
+# it is looked up (before the test modules import anything that binds `time.sleep`)
+sys.addaudithook(_audit)
+time.sleep = _watched("sleep", time.sleep)
+multiprocessing.process.BaseProcess.start = _watched(
+    "process", multiprocessing.process.BaseProcess.start
+)
+zenoh.open = _watched("zenoh", zenoh.open)
+LockstepPlant.__init__ = _watched(LOCKSTEP_DOOR, LockstepPlant.__init__)
+
+_since_setup = pytest.StashKey[collections.Counter[str]]()
+_fixture_doors: dict[Any, frozenset[str]] = {}
+
+
+def _grown(before: collections.Counter[str]) -> frozenset[str]:
+    return frozenset(door for door, n in _opened.items() if n > before[door])
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_fixture_setup(fixturedef: Any, request: pytest.FixtureRequest) -> Any:
+    """Notes the doors a fixture opens, for every test that uses it (a module-scoped
+    run is set up once, for the first of its tests)."""
+    before = _opened.copy()
+    try:
+        return (yield)
+    finally:
+        doors = _grown(before)
+        if doors:
+            _fixture_doors[fixturedef] = _fixture_doors.get(fixturedef, frozenset()) | doors
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_setup(item: pytest.Item) -> Any:
+    item.stash[_since_setup] = _opened.copy()
+    return (yield)
+
+
+def _fixture_doors_of(item: pytest.Item) -> Iterable[frozenset[str]]:
+    info = getattr(item, "_fixtureinfo", None)
+    for defs in info.name2fixturedefs.values() if info is not None else ():
+        for fixturedef in defs:
+            yield _fixture_doors.get(fixturedef, frozenset())
+
+
+def _verdict(item: pytest.Item, doors: frozenset[str]) -> str | None:
+    """Why the test's markers do not say what it did (None: they do)."""
+    marked = {mark.name for mark in item.iter_markers()}
+    wall = sorted(doors & WALL_CLOCK_DOORS)
+    lockstep = LOCKSTEP_DOOR in doors
+    if wall and "realtime" not in marked:
+        return f"it runs on the wall clock ({', '.join(wall)}) but is not marked realtime"
+    if lockstep and not marked & {"lockstep", "realtime"}:
+        return "it runs a closed loop (a lockstep plant) but is not marked lockstep"
+    if "lockstep" in marked and not lockstep:
+        return "it is marked lockstep but runs no closed loop (no lockstep plant)"
+    if "realtime" in marked and not wall:
+        return "it is marked realtime but opens none of the wall clock's doors"
+    return None
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_call(item: pytest.Item) -> Any:
+    """Judges a passing test's markers by the doors it opened (the module docstring)."""
+    result = yield
+    doors = _grown(item.stash[_since_setup]).union(*_fixture_doors_of(item))
+    why = _verdict(item, doors)
+    if why is not None:
+        pytest.fail(f"{item.nodeid}: {why} (the rule: tests/conftest.py)", pytrace=False)
+    return result
+
+
+# --- fixtures ----------------------------------------------------------------------------
 @pytest.fixture(scope="session")
 def config() -> RigConfig:
     return load_config()

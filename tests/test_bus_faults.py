@@ -31,6 +31,8 @@ from tests.test_faults import (
     since,
 )
 
+pytestmark = pytest.mark.lockstep  # every test here: a closed loop (tests/conftest.py)
+
 # what rig.socketcand hands on for a line it cannot parse: a CAN form error
 FORM_ERROR = can.Message(
     is_error_frame=True, arbitration_id=0x008, is_extended_id=True,

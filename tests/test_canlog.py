@@ -54,6 +54,7 @@ def _record(config, path: Path, seconds: float = 0.6, autostart=None, scenario=D
 
 
 @pytest.mark.parametrize("suffix", [".blf", ".asc", ".log"])
+@pytest.mark.lockstep
 def test_a_logged_fault_is_reproduced_at_the_same_cycle(config, tmp_path, suffix) -> None:
     """Armed at cycle 101, moving to a target; the dropout starts at 0.4 s and the
     watchdog latches SENSOR_TIMEOUT 16 ms later (cycle 417): the replay repeats it."""
@@ -74,6 +75,7 @@ def test_a_logged_fault_is_reproduced_at_the_same_cycle(config, tmp_path, suffix
     assert result.final_mode == "fault"
 
 
+@pytest.mark.lockstep
 def test_the_log_holds_the_traffic_in_python_cans_format(config, tmp_path) -> None:
     path = tmp_path / "run.asc"
     _record(config, path, seconds=0.05, scenario=None)
@@ -96,6 +98,7 @@ def test_the_log_holds_the_traffic_in_python_cans_format(config, tmp_path) -> No
     assert header.get("config_hash") == config_hash(config) == config_hash(header.get("config"))
 
 
+@pytest.mark.lockstep
 def test_operator_commands_between_cycles_are_replayed(config, tmp_path) -> None:
     """Target, e-stop (null frames between cycles), reset, arm, a refused target:
     all journaled with their answers, all repeated."""
@@ -123,6 +126,7 @@ def test_operator_commands_between_cycles_are_replayed(config, tmp_path) -> None
     assert result.replay_faults == result.live_faults
 
 
+@pytest.mark.lockstep
 def test_a_missing_command_is_a_divergence_at_its_cycle(config, tmp_path) -> None:
     path = tmp_path / "run.blf"
     _record(config, path)
@@ -144,6 +148,7 @@ def test_a_missing_command_is_a_divergence_at_its_cycle(config, tmp_path) -> Non
     assert f"cycle {after + 1}: frame 2 sent: the log has VALVE_CMD_1" in result.differences[1]
 
 
+@pytest.mark.lockstep
 def test_a_changed_sample_is_a_divergence(config, tmp_path) -> None:
     path = tmp_path / "run.log"
     _record(config, path, seconds=0.3, scenario=None)
@@ -169,6 +174,7 @@ def _fields(obj) -> dict:
     return {name: getattr(obj, name) for name in obj.__dataclass_fields__}
 
 
+@pytest.mark.lockstep
 def test_without_a_journal_cycles_come_from_the_sync_timestamps(config, tmp_path) -> None:
     """A log with no journal (say, a logger's own): no commands, so a run in which no
     one armed repeats exactly, with the missed deadlines read off the SYNC gaps."""
@@ -206,6 +212,7 @@ def test_bad_files_are_refused_naming_the_problem(tmp_path) -> None:
         canlog.check_log_path(tmp_path / "nowhere" / "run.blf")
 
 
+@pytest.mark.lockstep
 def test_a_broken_journal_names_its_line_and_a_cut_last_line_is_dropped(config, tmp_path):
     path = tmp_path / "run.blf"
     _record(config, path, seconds=0.2, scenario=None)
@@ -220,6 +227,7 @@ def test_a_broken_journal_names_its_line_and_a_cut_last_line_is_dropped(config, 
         replay(path)
 
 
+@pytest.mark.realtime
 def test_cli_refuses_bad_log_paths_before_anything_runs(tmp_path) -> None:
     out = subprocess.run(
         [*RIGCTL, "run", "--sim", "--lockstep", "--can-log", str(tmp_path / "x" / "run.blf")],
@@ -250,6 +258,7 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
+@pytest.mark.realtime
 def test_a_real_time_run_replays_exactly(tmp_path) -> None:
     """On the wall clock: missed deadlines (this host has many), the checker thread
     starting the demo when its check is done, the nulls at shutdown. Whatever the run
@@ -287,6 +296,7 @@ def test_a_real_time_run_replays_exactly(tmp_path) -> None:
     assert commands.count("deactivate") == 5  # the nulls at shutdown, journaled too
 
 
+@pytest.mark.lockstep
 def test_a_journal_event_with_a_wrong_field_is_named(config, tmp_path) -> None:
     path = tmp_path / "run.blf"
     _record(config, path, seconds=0.2, scenario=None)
@@ -302,6 +312,7 @@ def test_a_journal_event_with_a_wrong_field_is_named(config, tmp_path) -> None:
         replay(path)
 
 
+@pytest.mark.lockstep
 def test_a_replay_writes_its_cycles_as_a_recording_for_plot(config, tmp_path) -> None:
     """`rigctl replay FILE --mcap OUT`: the replayed cycles in rigctl record's format,
     stamped with the log's SYNC times: every cycle there, the fault where it latched."""
@@ -327,6 +338,7 @@ def test_a_replay_writes_its_cycles_as_a_recording_for_plot(config, tmp_path) ->
 # --- what the review found (each was a false verdict or a crash before) -------------
 
 
+@pytest.mark.realtime
 def test_a_cut_log_is_replayed_up_to_the_cut_and_never_called_reproduced(config, tmp_path):
     """The post-mortem case: the run died, its log is shorter than its journal."""
     path = tmp_path / "run.log"
@@ -359,6 +371,7 @@ def test_every_frame_is_logged_on_one_channel_whatever_the_bus_calls_itself(tmp_
     assert len(frames) == 50 and {f.channel for f in frames} == {0}
 
 
+@pytest.mark.lockstep
 def test_an_exception_outside_the_controller_replays_as_the_same_fault(config, tmp_path):
     """A publisher that raised once in the run: the node latched INTERNAL_ERROR; the
     replay has no publisher, applies the journaled fault, and agrees."""
@@ -397,6 +410,7 @@ def test_an_exception_outside_the_controller_replays_as_the_same_fault(config, t
     assert [f.text for f in result.replay_faults] == [f.text for f in result.live_faults]
 
 
+@pytest.mark.lockstep
 def test_a_failed_send_is_journaled_and_failed_again_in_the_replay(config, tmp_path):
     """A SYNC the bus refused (ENOBUFS on a short SocketCAN queue): logged all the same,
     its failure journaled, so the replay cuts its cycles at the same SYNCs."""
@@ -422,6 +436,7 @@ def test_a_failed_send_is_journaled_and_failed_again_in_the_replay(config, tmp_p
     assert result.reproduced, result.differences
 
 
+@pytest.mark.lockstep
 def test_commands_before_the_first_cycle_are_replayed(config, tmp_path) -> None:
     path = tmp_path / "early.log"
     with Lockstep(config, autostart=None, can_log=path) as ls:
@@ -447,6 +462,7 @@ def test_error_frames_are_inputs_and_a_frame_from_another_master_is_not_ours(tmp
     assert inputs[1].arbitration_id == protocol.SYNC_ID and inputs[1].is_rx
 
 
+@pytest.mark.lockstep
 def test_the_journal_keeps_no_password(config, tmp_path) -> None:
     import dataclasses
 
@@ -461,6 +477,7 @@ def test_the_journal_keeps_no_password(config, tmp_path) -> None:
     assert replay(path).reproduced
 
 
+@pytest.mark.realtime
 def test_replay_mcap_never_overwrites_and_run_never_reuses_a_log(config, tmp_path):
     path = tmp_path / "run.log"
     _record(config, path, seconds=0.05, scenario=None)
@@ -475,6 +492,7 @@ def test_replay_mcap_never_overwrites_and_run_never_reuses_a_log(config, tmp_pat
         canlog.check_log_path(path)
 
 
+@pytest.mark.lockstep
 def test_a_run_that_did_not_close_its_log_is_not_called_reproduced(config, tmp_path):
     """No end line in the journal: the run died; the log may have lost its last
     frames (BLF keeps up to one 16 KB container in memory), so no full verdict."""
@@ -517,6 +535,7 @@ def _non_decreasing(stamps: list[float]) -> bool:
 
 
 @pytest.mark.parametrize("suffix", [".blf", ".asc", ".log"])
+@pytest.mark.realtime
 def test_frames_handed_over_out_of_time_order_are_written_in_it(tmp_path, suffix) -> None:
     """As a real-time run hands them over: each cycle the loop reads what arrived since
     its last read (stamped on arrival: some before its last sends) and then sends
@@ -565,6 +584,7 @@ def test_frames_handed_over_out_of_time_order_are_written_in_it(tmp_path, suffix
     assert sorted(positions) == list(range(len(frames)))
 
 
+@pytest.mark.realtime
 def test_a_frame_too_late_or_ahead_of_the_clock_is_retimed_and_its_time_journaled(tmp_path):
     """One frame handed over after frames 0.1 s newer were written (beyond the 50 ms
     window), one stamped far ahead of the log's clock: each is written at the time of
@@ -597,6 +617,7 @@ def test_a_frame_too_late_or_ahead_of_the_clock_is_retimed_and_its_time_journale
     assert isinstance(events[-1], End) and events[-1].retimed == 2
 
 
+@pytest.mark.lockstep
 def test_a_replay_puts_frames_back_in_the_order_the_controller_read_them(config, tmp_path):
     """A lockstep run whose sent frames are stamped 0.6 period after the cycle's start
     (as the wall clock stamps them after the cycle's compute): a node's answer stamped

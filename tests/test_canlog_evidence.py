@@ -79,6 +79,7 @@ def _sync(n: int) -> can.Message:
 # --- the writer -----------------------------------------------------------------------
 
 
+@pytest.mark.realtime
 def test_a_failing_file_is_reported_at_once_and_the_lost_frames_journaled(tmp_path) -> None:
     path = tmp_path / "full.log"
     writer = canlog.CanLogWriter(path, {"run": "test"})
@@ -122,6 +123,7 @@ def test_a_failing_file_is_reported_at_once_and_the_lost_frames_journaled(tmp_pa
     assert len(list(can.LogReader(str(path)))) == 110
 
 
+@pytest.mark.realtime
 def test_a_failing_journal_is_reported_and_counted(tmp_path) -> None:
     writer = canlog.CanLogWriter(tmp_path / "j.asc", {"run": "test"})
     journal = FailingFile(writer._journal)
@@ -161,6 +163,7 @@ def test_frames_stamped_nan_or_inf_are_written_with_the_clocks_time(tmp_path, su
     assert events[-1].restamped == 3 and events[-1].lost == 0
 
 
+@pytest.mark.realtime
 def test_a_blf_batch_is_in_the_file_before_the_log_is_closed(tmp_path) -> None:
     """Each batch ends its BLF container: what was counted written can be read while
     the run goes on (a run that dies keeps it)."""
@@ -275,6 +278,7 @@ def test_the_replay_bus_fails_a_read_after_as_many_sends_once() -> None:
     bus.shutdown()
 
 
+@pytest.mark.lockstep
 def test_a_lost_link_replays_as_the_same_fault(config, tmp_path) -> None:
     """A read that failed in the run (the socketcand daemon went away for a moment):
     BUS_LINK_LOST latched with its cause; the replay fails the same read and agrees."""
@@ -335,6 +339,7 @@ def _run_with_a_hole(config, path: Path) -> dict[str, Any]:
     return {**encode(holes[0]), "lost": sum(e.lost for e in holes)}
 
 
+@pytest.mark.realtime
 def test_a_replay_over_lost_frames_is_not_reproduced(config, tmp_path) -> None:
     path = tmp_path / "hole.log"
     hole = _run_with_a_hole(config, path)
@@ -362,6 +367,7 @@ def test_a_replay_over_lost_frames_is_not_reproduced(config, tmp_path) -> None:
     assert body["lost_after_cycle"] == whole_cycles
 
 
+@pytest.mark.lockstep
 def test_a_log_with_fewer_frames_than_written_is_not_reproduced(config, tmp_path) -> None:
     """The run closed its log whole; frames went missing after it (a copy cut short,
     a line taken out): the end line's count says so."""
@@ -412,6 +418,7 @@ def _rewrite_header(path: Path, change) -> None:
     journal.write_text("\n".join(lines) + "\n")
 
 
+@pytest.mark.lockstep
 def test_a_journal_of_an_older_version_is_replayed_with_a_note(config, tmp_path) -> None:
     path = tmp_path / "old.log"
     with Lockstep(config, autostart=[], can_log=path) as ls:

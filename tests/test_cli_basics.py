@@ -9,7 +9,11 @@ import subprocess
 import sys
 from importlib.metadata import version
 
+import pytest
+
 from rig.shipped import SCENARIOS
+
+pytestmark = pytest.mark.realtime  # every test here runs on the wall clock (tests/conftest.py)
 
 RIGCTL = [sys.executable, "-m", "rig.cli"]
 

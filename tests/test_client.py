@@ -133,6 +133,7 @@ def _opts(endpoint: str, timeout: str = TIMEOUT) -> tuple[str, ...]:
 # --- commands ---------------------------------------------------------------------
 
 
+@pytest.mark.realtime
 def test_arm_ok(controller, endpoint, capsys) -> None:
     assert rigctl("arm", *_opts(endpoint)) == client.EXIT_OK
     out, err = capsys.readouterr()
@@ -140,6 +141,7 @@ def test_arm_ok(controller, endpoint, capsys) -> None:
     assert controller.received == [("arm", None)]
 
 
+@pytest.mark.realtime
 def test_json_prints_the_raw_reply(controller, endpoint, capsys) -> None:
     assert rigctl("estop", *_opts(endpoint), "--json") == client.EXIT_OK
     assert json.loads(capsys.readouterr().out) == {"v": 1, "ok": True, "mode": "running"}
@@ -148,6 +150,7 @@ def test_json_prints_the_raw_reply(controller, endpoint, capsys) -> None:
     assert body == {"v": 1, "ok": False, "error": RESET_REFUSAL}
 
 
+@pytest.mark.realtime
 def test_reset_refused(controller, endpoint, capsys) -> None:
     assert rigctl("reset", *_opts(endpoint)) == client.EXIT_REFUSED
     out, err = capsys.readouterr()
@@ -155,12 +158,14 @@ def test_reset_refused(controller, endpoint, capsys) -> None:
     assert err == f"rigctl: reset refused: {RESET_REFUSAL}\n"
 
 
+@pytest.mark.realtime
 def test_reply_not_json(controller, endpoint, capsys) -> None:
     assert rigctl("disarm", *_opts(endpoint)) == client.EXIT_REFUSED
     err = capsys.readouterr().err
     assert "disarm: the reply is not JSON: disarmed, sort of" in err
 
 
+@pytest.mark.realtime
 def test_target_in_degrees_arrives_in_radians(controller, endpoint, capsys) -> None:
     code = rigctl("target", "--alpha-deg", "5", "--beta-deg", "-3.5", *_opts(endpoint))
     assert code == client.EXIT_OK
@@ -172,6 +177,7 @@ def test_target_in_degrees_arrives_in_radians(controller, endpoint, capsys) -> N
     ("alpha", "words"),
     [("nan", ["alpha = NaN", "not a finite number"]), ("200", ["alpha = 3.49", "outside"])],
 )
+@pytest.mark.realtime
 def test_bad_target_not_sent(controller, endpoint, capsys, alpha, words) -> None:
     assert rigctl("target", "--alpha-deg", alpha, "--beta-deg", "0", *_opts(endpoint)) == 2
     err = capsys.readouterr().err
@@ -210,6 +216,7 @@ beta = -0.05
 
 
 @pytest.mark.parametrize(("name", "text"), [("p.json", PROGRAM_JSON), ("p.toml", PROGRAM_TOML)])
+@pytest.mark.realtime
 def test_program_from_a_file(controller, endpoint, capsys, tmp_path: Path, name, text) -> None:
     path = tmp_path / name
     path.write_text(text)
@@ -238,6 +245,7 @@ def test_program_from_a_file(controller, endpoint, capsys, tmp_path: Path, name,
         ("absent.json", None, ["cannot read it", "No such file"]),
     ],
 )  # fmt: skip
+@pytest.mark.realtime
 def test_bad_program_file_not_sent(
     controller, endpoint, capsys, tmp_path: Path, name, text, words
 ) -> None:
@@ -254,6 +262,7 @@ def test_bad_program_file_not_sent(
     assert controller.received == []
 
 
+@pytest.mark.realtime
 def test_no_controller_at_the_endpoint(endpoint, capsys) -> None:
     t0 = time.monotonic()
     assert rigctl("arm", *_opts(endpoint, str(SHORT_TIMEOUT_S))) == client.EXIT_NO_CONTROLLER
@@ -267,6 +276,7 @@ def test_no_controller_at_the_endpoint(endpoint, capsys) -> None:
     assert elapsed < SHORT_TIMEOUT_S + 2.0
 
 
+@pytest.mark.realtime
 def test_controller_that_never_replies(endpoint, capsys) -> None:
     for _ in _serve(endpoint, answer=False):
         t0 = time.monotonic()
@@ -281,12 +291,14 @@ def test_controller_that_never_replies(endpoint, capsys) -> None:
         assert SHORT_TIMEOUT_S <= elapsed < SHORT_TIMEOUT_S + 2.0
 
 
+@pytest.mark.realtime
 def test_other_rig_id_gets_no_reply(controller, endpoint, capsys) -> None:
     assert rigctl("arm", "--rig-id", "other", *_opts(endpoint, "0.5")) == 3
     assert "no reply from rig/other/cmd/arm" in capsys.readouterr().err
     assert controller.received == []
 
 
+@pytest.mark.realtime
 def test_usage_errors(endpoint, capsys) -> None:
     assert rigctl("arm", "--user", "operator", *_opts(endpoint)) == client.EXIT_USAGE
     assert "a user needs a password" in capsys.readouterr().err
@@ -300,6 +312,7 @@ def test_usage_errors(endpoint, capsys) -> None:
         rigctl("arm", "--timeout", "0")
 
 
+@pytest.mark.realtime
 def test_credentials_and_access_control(endpoint, capsys, tmp_path, monkeypatch) -> None:
     creds = tmp_path / "credentials.txt"
     creds.write_text("operator:s3cret\nviewer:look\n")
@@ -324,6 +337,7 @@ def test_credentials_and_access_control(endpoint, capsys, tmp_path, monkeypatch)
 # --- status -----------------------------------------------------------------------
 
 
+@pytest.mark.realtime
 def test_status_summary(controller, endpoint, capsys) -> None:
     assert rigctl("status", *_opts(endpoint)) == client.EXIT_OK
     out, err = capsys.readouterr()
@@ -336,6 +350,7 @@ def test_status_summary(controller, endpoint, capsys) -> None:
     assert err == ""
 
 
+@pytest.mark.realtime
 def test_status_json(controller, endpoint, capsys) -> None:
     assert rigctl("status", *_opts(endpoint), "--json") == client.EXIT_OK
     body = json.loads(capsys.readouterr().out)
@@ -343,6 +358,7 @@ def test_status_json(controller, endpoint, capsys) -> None:
     assert body["faults"] == [FAULT]
 
 
+@pytest.mark.realtime
 def test_status_watch_until_ctrl_c(controller, endpoint, capsys, monkeypatch) -> None:
     shown = []
     show = client._show_status
@@ -358,6 +374,7 @@ def test_status_watch_until_ctrl_c(controller, endpoint, capsys, monkeypatch) ->
     assert shown == [0, 0, 0] and out.count(": mode armed\n") == 3
 
 
+@pytest.mark.realtime
 def test_status_without_a_controller(endpoint, capsys) -> None:
     assert rigctl("status", *_opts(endpoint, "0.5")) == client.EXIT_NO_CONTROLLER
     assert "could not connect within 0.5 s" in capsys.readouterr().err
@@ -413,6 +430,7 @@ def test_watch_reports_the_controller_leaving_and_returning(capsys) -> None:
     ]
 
 
+@pytest.mark.realtime
 def test_every_command_counts_for_its_own_session(controller, endpoint, capsys) -> None:
     """rigctl sends its session's id as the query's source info: 25 commands in a row,
     more than one session's burst (20), each from a new session, none refused busy."""
@@ -425,6 +443,7 @@ def test_every_command_counts_for_its_own_session(controller, endpoint, capsys) 
 # --- status from the queryable, and without it --------------------------------------
 
 
+@pytest.mark.realtime
 def test_status_is_asked_for_not_waited_for(endpoint, capsys) -> None:
     """The status was published once, before rigctl connected, and never since: only
     the queryable can have answered."""
@@ -466,6 +485,7 @@ class OlderController:
         self.session.close()
 
 
+@pytest.mark.realtime
 def test_status_of_an_older_controller_comes_on_the_subscription(endpoint, capsys) -> None:
     older = OlderController(endpoint)
     try:
@@ -476,6 +496,7 @@ def test_status_of_an_older_controller_comes_on_the_subscription(endpoint, capsy
         older.close()
 
 
+@pytest.mark.realtime
 def test_status_before_the_first_one_waits_for_it(endpoint, capsys) -> None:
     """A controller that has published nothing yet answers "no status yet": rigctl
     then waits on the subscription for the first one."""
@@ -501,6 +522,7 @@ def tls(tmp_path_factory: pytest.TempPathFactory) -> tls_certs.TlsFiles:
     return tls_certs.make_tls_files_or_fail(tmp_path_factory.mktemp("tls"))
 
 
+@pytest.mark.realtime
 def test_commands_over_tls(tls, tmp_path, capsys, monkeypatch) -> None:
     creds = tmp_path / "credentials.txt"
     creds.write_text("operator:s3cret\nviewer:look\n")
@@ -543,6 +565,7 @@ def test_commands_over_tls(tls, tmp_path, capsys, monkeypatch) -> None:
 
 
 @pytest.mark.parametrize("command", ["monitor", "record"])
+@pytest.mark.realtime
 def test_the_watching_tools_read_tls_root_ca_too(command, endpoint, tmp_path, capsys) -> None:
     """`rigctl monitor` and `rigctl record` pass --tls-root-ca to their session: one
     that cannot be read is a usage error naming it (nothing is opened)."""
@@ -559,6 +582,7 @@ def test_the_watching_tools_read_tls_root_ca_too(command, endpoint, tmp_path, ca
     assert err.count("\n") == 1 and not (tmp_path / "r.mcap").exists()
 
 
+@pytest.mark.realtime
 def test_monitor_and_record_over_tls(tls, tmp_path, capsys) -> None:
     """A viewer watches a TLS controller with the CA's certificate: `monitor --once`
     shows its state and status, `record` records them; without the CA, nothing."""
@@ -626,6 +650,7 @@ class _SpySession:
         return getattr(self._session, name)
 
 
+@pytest.mark.realtime
 def test_every_query_is_sent_with_congestion_control_drop(
     controller, endpoint, capsys, monkeypatch
 ) -> None:

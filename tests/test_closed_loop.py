@@ -38,6 +38,7 @@ def with_law(config, law):
     return dataclasses.replace(config, controller=dataclasses.replace(config.controller, law=law))
 
 
+@pytest.mark.lockstep
 def test_cone_tracking_with_a_mismatched_plant(config, mismatch):
     """15 deg cone at 1 Hz, plant +10 % load, +20 % friction, -10 % bulk modulus,
     sensor noise on: the benchmark reaches 0.078 mrad RMS; asserted with margin."""
@@ -50,6 +51,7 @@ def test_cone_tracking_with_a_mismatched_plant(config, mismatch):
     assert rms(baseline) > 5 * rms(errors)
 
 
+@pytest.mark.lockstep
 def test_step_tracking_with_a_mismatched_plant(config, mismatch):
     errors, faults = step_errors(config, mismatch)
     assert not faults
@@ -63,6 +65,7 @@ def dwell_program():
     return [Target(math.radians(3.0), math.radians(-2.0), 2.5)]
 
 
+@pytest.mark.lockstep
 def test_a_short_sensor_dropout_is_ridden_through(config):
     scenario = load_scenario(SCENARIOS / "sensor_dropout_short.toml", config.plant.mismatch)
     result = run_lockstep(config, dwell_program(), 3.0, scenario)
@@ -76,6 +79,7 @@ def test_a_short_sensor_dropout_is_ridden_through(config):
     assert around and max(s.max_abs for s in around) < 0.5e-3
 
 
+@pytest.mark.lockstep
 def test_a_long_sensor_dropout_faults_and_nulls_the_spools(config):
     scenario = load_scenario(SCENARIOS / "sensor_dropout_long.toml", config.plant.mismatch)
     result = run_lockstep(config, dwell_program(), 3.0, scenario)
@@ -90,6 +94,7 @@ def test_a_long_sensor_dropout_faults_and_nulls_the_spools(config):
     assert 2.0 + 0.014 < first < 2.0 + 0.018
 
 
+@pytest.mark.lockstep
 def test_the_outlier_gate_rejects_an_injected_spike(config):
     spike = parse_scenario(
         """
@@ -108,6 +113,7 @@ def test_the_outlier_gate_rejects_an_injected_spike(config):
     assert max(s.max_abs for s in result.segments.values() if "dwell" in s.name) < 0.5e-3
 
 
+@pytest.mark.lockstep
 def test_an_out_of_workspace_target_is_refused_and_nothing_moves(config):
     channel = f"test-{uuid.uuid4().hex}"
     simulator = Simulator(config)
@@ -142,6 +148,7 @@ def test_an_out_of_workspace_target_is_refused_and_nothing_moves(config):
         run_lockstep(config, [Target(0.0, 0.7, 0.0)], 0.1)
 
 
+@pytest.mark.lockstep
 def test_lockstep_runs_are_deterministic(config):
     a = run_lockstep(config, dwell_program(), 0.5)
     b = run_lockstep(config, dwell_program(), 0.5)
@@ -154,6 +161,7 @@ def _first_target_held(out: str) -> float | None:
     return None if match is None else float(match.group(2))
 
 
+@pytest.mark.realtime
 def test_real_time_run_against_the_simulator_reaches_the_first_target(tmp_path):
     """`rigctl run --sim --duration 5`: the demo's first target is 5 deg on alpha.
 
@@ -196,6 +204,7 @@ def test_real_time_run_against_the_simulator_reaches_the_first_target(tmp_path):
     pytest.fail(f"no run held the first target within 2 mrad: {attempts}")
 
 
+@pytest.mark.realtime
 def test_a_missing_can_interface_is_one_line_and_exit_2():
     result = subprocess.run(
         [sys.executable, "-m", "rig.cli", "run", "--hw", "rigtest0"],

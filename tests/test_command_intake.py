@@ -161,6 +161,7 @@ def _until(condition, timeout_s: float = TIMEOUT_S) -> bool:
     return True
 
 
+@pytest.mark.realtime
 def test_one_session_over_its_burst_is_refused_busy_the_others_are_not(endpoint, sessions) -> None:
     with _serving(endpoint, rate_per_session_hz=1.0, burst_per_session=5) as service:
         loop = Loop(service)
@@ -201,6 +202,7 @@ def test_one_session_over_its_burst_is_refused_busy_the_others_are_not(endpoint,
             loop.close()
 
 
+@pytest.mark.realtime
 def test_an_oversized_payload_is_refused_unread_but_an_estop_is_taken(
     endpoint, sessions, monkeypatch
 ) -> None:
@@ -244,6 +246,7 @@ def test_an_oversized_payload_is_refused_unread_but_an_estop_is_taken(
         assert [_replies(h)[0][0] for h in stops] == [True, True]
 
 
+@pytest.mark.realtime
 def test_a_program_over_max_program_items_is_refused_naming_the_limit(
     endpoint, sessions, monkeypatch
 ) -> None:
@@ -270,6 +273,7 @@ def test_a_program_over_max_program_items_is_refused_naming_the_limit(
         assert _replies(handler)[0][0]
 
 
+@pytest.mark.realtime
 def test_take_commands_every_estop_first_then_a_budget_oldest_first(endpoint, sessions) -> None:
     with _serving(endpoint) as service:
         client = _session(endpoint)
@@ -303,6 +307,7 @@ def test_take_commands_every_estop_first_then_a_budget_oldest_first(endpoint, se
         assert service.take_commands(-1) == [] and service.pending_commands() == []
 
 
+@pytest.mark.realtime
 def test_take_commands_polled_takes_only_its_budget_from_zenoh(endpoint, sessions) -> None:
     with _serving(endpoint, command_callbacks=False) as service:
         client = _session(endpoint)
@@ -331,6 +336,7 @@ def test_take_commands_polled_takes_only_its_budget_from_zenoh(endpoint, session
         assert all(_replies(h)[0][0] for h in handlers)
 
 
+@pytest.mark.realtime
 def test_a_parser_that_raises_costs_an_error_reply_not_the_callback(
     endpoint, sessions, monkeypatch
 ) -> None:

@@ -59,6 +59,7 @@ def _advance_in_a_process(cache: str) -> dict:
     return json.loads(done.stdout.splitlines()[-1])
 
 
+@pytest.mark.realtime
 def test_a_second_process_loads_what_the_first_compiled(tmp_path):
     first = _advance_in_a_process(str(tmp_path / "cache"))
     second = _advance_in_a_process(str(tmp_path / "cache"))
@@ -83,6 +84,7 @@ def test_a_second_process_loads_what_the_first_compiled(tmp_path):
     np.testing.assert_allclose(loaded, state, rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.realtime
 def test_off_compiles_in_memory_and_caches_nothing(tmp_path):
     result = _advance_in_a_process("off")
     assert result["compiled"] is True and result["directory"] is None
@@ -130,6 +132,7 @@ SAYS_THEN_LISTENS = (
 )
 
 
+@pytest.mark.realtime
 def test_the_run_gets_the_simulators_start_up_lines_before_its_port():
     sim = SimulatorProcess([sys.executable, "-c", SAYS_THEN_LISTENS, "--"])
     said: list[str] = []
@@ -143,6 +146,7 @@ def test_the_run_gets_the_simulators_start_up_lines_before_its_port():
     assert sim.banner.startswith("plant simulator listening on")
 
 
+@pytest.mark.realtime
 def test_a_simulator_that_ends_before_listening_is_an_error_naming_its_last_words():
     sim = SimulatorProcess([sys.executable, "-c", "print('plant physics: compiling ...')", "--"])
     with pytest.raises(

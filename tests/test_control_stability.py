@@ -71,6 +71,7 @@ def hold_tail_pp(config, offset_rad):
         (0.01, 0.0),  # oscillated from noise alone under the previous law
     ],
 )
+@pytest.mark.lockstep
 def test_hold_settles_after_a_disturbance(config, friction, offset_rad):
     cfg = with_friction(config, friction)
     pp, result = hold_tail_pp(cfg, offset_rad)
@@ -78,6 +79,7 @@ def test_hold_settles_after_a_disturbance(config, friction, offset_rad):
     assert pp < SETTLED_PP_RAD, f"true alpha {pp * 1e3:.3f} mrad peak-to-peak at the end"
 
 
+@pytest.mark.lockstep
 def test_the_demo_holds_a_sensor_step_in_its_final_hold(config):
     """The demo program (12 s), a 1.5 mrad offset step on alpha at 9 s in its final hold
     at (0, 0): it ended in ESTIMATE_INVALID at 9.44 s under the previous law."""
@@ -95,6 +97,7 @@ def corner_results(config):
 
 
 @pytest.mark.parametrize("index", range(len(CORNERS)), ids=[p.label() for p in CORNERS])
+@pytest.mark.realtime  # seeded lockstep cells, run in two worker processes
 def test_every_corner_of_the_envelope_holds(corner_results, index):
     r = corner_results[index]
     assert r.plant == CORNERS[index]
@@ -103,6 +106,7 @@ def test_every_corner_of_the_envelope_holds(corner_results, index):
     assert all(pp < SETTLED_PP_RAD * 1e3 for pp in r.hold_pp_mrad), r
 
 
+@pytest.mark.lockstep
 def test_a_forced_limit_cycle_ends_in_oscillation_with_a_stop(config):
     """The previous law (no pressure feedback, no low-pass) on a plant with 1 % of the
     seal friction limit-cycles at the hold from noise alone (~48 Hz): the safety layer
@@ -129,6 +133,7 @@ def test_a_forced_limit_cycle_ends_in_oscillation_with_a_stop(config):
     assert after[-1].spool == (0.0, 0.0) and after[-1].segment == ""
 
 
+@pytest.mark.lockstep
 def test_lost_chamber_pressures_end_in_a_stop_without_them(config):
     """config/scenarios/pressure_faults.toml: valve 1's pressures report ERROR from 2 s:
     after [safety] pressure_timeout_s PRESSURE_TIMEOUT stops the rig with the law running

@@ -53,6 +53,8 @@ from rig.model import RigModel
 from rig.protocol import HpuState, HpuStatus, ValveCommand, ValveMode, ValveState
 from rig.shipped import SCENARIOS
 
+pytestmark = pytest.mark.lockstep  # every test here: a closed loop (tests/conftest.py)
+
 PERIOD_S = 1e-3
 ARM_AT_S = 0.1  # arm_healthy_cycles = 100 cycles after start
 FAULT_AT_S = 0.3  # the faults written here: the target is held, the cone swept by then

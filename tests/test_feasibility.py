@@ -24,6 +24,8 @@ from rig.config import ControlLaw, RigConfig
 from rig.kinematics import actuator_lengths
 from rig.model import RigModel
 
+pytestmark = pytest.mark.lockstep  # every test here: a closed loop (tests/conftest.py)
+
 ARM_AT_S = 0.1  # arm_healthy_cycles = 100 cycles after start
 
 

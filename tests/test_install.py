@@ -28,6 +28,8 @@ import pytest
 from rig import shipped
 from rig.zenoh_session import free_loopback_endpoint
 
+pytestmark = pytest.mark.realtime  # every test here runs on the wall clock (tests/conftest.py)
+
 ROOT = Path(__file__).resolve().parent.parent
 CODE = ("rig", "controller", "plant_sim")  # the packages' folders in the clone
 

@@ -148,6 +148,7 @@ def test_a_pipe_gets_every_status_line_on_a_line_of_its_own(devnull):
         os.close(read_fd)
 
 
+@pytest.mark.realtime
 def test_a_terminal_redraws_the_status_line_and_logs_below_it():
     master, slave = os.openpty()
     tty.setraw(slave)  # no "\n" -> "\r\n" translation: the bytes as written

@@ -31,6 +31,8 @@ from rig.zenoh_session import ZenohConfig, free_loopback_endpoint, session_confi
 from tests.fake_socketcand import InjectingProxy
 from tests.host_tolerant import tolerant_config
 
+pytestmark = pytest.mark.realtime  # every test here runs on the wall clock (tests/conftest.py)
+
 zenoh.init_log_from_env_or("error")
 # a reply to us never holds up the controller (see rigctl's own queries)
 DROP = zenoh.CongestionControl.DROP

@@ -289,6 +289,7 @@ def test_feed_counts_bad_payloads_and_survives_odd_fields():
 # --- against a controller ------------------------------------------------------------
 
 
+@pytest.mark.realtime
 def test_monitor_waits_sees_a_controller_and_follows_its_restart(config):
     endpoint = free_loopback_endpoint()
     feed = MonitorFeed("tvc", endpoint)
@@ -329,6 +330,7 @@ def run_rigctl(*args: str, timeout: float = 20.0) -> subprocess.CompletedProcess
     )  # fmt: skip
 
 
+@pytest.mark.realtime
 def test_rigctl_monitor_once_prints_a_frame(rig):
     _, endpoint = rig
     common = ("monitor", "--once", "--zenoh-connect", endpoint, "--timeout", "10")
@@ -349,6 +351,7 @@ def test_rigctl_monitor_once_prints_a_frame(rig):
     assert body["status"]["rig_id"] == "tvc"
 
 
+@pytest.mark.realtime
 def test_rigctl_monitor_once_without_a_controller_exits_3():
     result = run_rigctl(
         "monitor", "--once", "--zenoh-connect", free_loopback_endpoint(), "--timeout", "0.5"
@@ -359,6 +362,7 @@ def test_rigctl_monitor_once_without_a_controller_exits_3():
     assert "Traceback" not in result.stderr
 
 
+@pytest.mark.realtime
 def test_rigctl_monitor_once_with_another_rig_id_says_so(rig, capsys):
     _, endpoint = rig
     args = ["monitor", "--once", "--zenoh-connect", endpoint, "--rig-id", "other"]
@@ -403,6 +407,7 @@ def test_view_json_is_one_line():
 # --- tools/subscriber.py ---------------------------------------------------------------
 
 
+@pytest.mark.realtime
 def test_example_subscriber_prints_state_lines(rig):
     _, endpoint = rig
     process = subprocess.Popen(
@@ -419,6 +424,7 @@ def test_example_subscriber_prints_state_lines(rig):
     assert process.returncode == 0 and "Traceback" not in err, err
 
 
+@pytest.mark.realtime
 def test_example_subscriber_bad_argument():
     result = subprocess.run(
         [sys.executable, str(ROOT / "tools" / "subscriber.py"), ENDPOINT, "zero"],

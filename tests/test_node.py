@@ -90,6 +90,7 @@ def rig(config, tmp_path: Path) -> Iterator[tuple[Lockstep, Client]]:
         recorder.close(timeout=5.0)
 
 
+@pytest.mark.realtime
 def test_arm_target_and_refusals_over_zenoh(rig):
     ls, client = rig
     ls.run_for(0.05)
@@ -126,6 +127,7 @@ def test_arm_target_and_refusals_over_zenoh(rig):
     assert ls.controller.mode is Mode.ARMED and ls.controller.faults == ()
 
 
+@pytest.mark.realtime
 def test_estop_over_zenoh_nulls_at_once_and_reset_releases_it(rig):
     ls, client = rig
     ls.run_for(0.15)
@@ -148,6 +150,7 @@ def test_estop_over_zenoh_nulls_at_once_and_reset_releases_it(rig):
     assert not ok and "arm first" in body["error"]
 
 
+@pytest.mark.lockstep
 def test_a_fault_writes_a_flight_record_named_in_its_line(config, tmp_path):
     scenario = parse_scenario(
         """
@@ -178,6 +181,7 @@ def test_a_fault_writes_a_flight_record_named_in_its_line(config, tmp_path):
         recorder.close(timeout=5.0)
 
 
+@pytest.mark.lockstep
 def test_a_trajectory_fault_brakes_in_the_same_cycle_without_a_null(config):
     """TRAJECTORY_FAULT's reaction is HOLD_STOP: the stop's reference replaces the
     faulted one in the very cycle, so the valves go from motion to braking with no
@@ -203,6 +207,7 @@ def test_a_trajectory_fault_brakes_in_the_same_cycle_without_a_null(config):
         assert abs(records[nulled].qd_est[0]) < 0.05
 
 
+@pytest.mark.lockstep
 def test_an_exception_in_the_cycle_nulls_latches_and_the_service_goes_on(config, monkeypatch):
     import controller.service as service
 
@@ -227,6 +232,7 @@ def test_an_exception_in_the_cycle_nulls_latches_and_the_service_goes_on(config,
         assert ls.controller.reset() is None and ls.controller.mode is Mode.IDLE
 
 
+@pytest.mark.realtime
 def test_a_long_program_is_checked_off_the_loop(config, tmp_path):
     """A program's whole check costs up to ~1 ms a target: with the checker thread it
     is planned by the checker's own generator, never on the loop, and then runs."""
@@ -281,6 +287,7 @@ def _paced(ls: Lockstep, box: dict, max_cycles: int = 30000) -> list:
     raise AssertionError("no reply")
 
 
+@pytest.mark.realtime
 def test_a_1000_item_program_sent_while_moving_is_taken_over_at_its_step(config):
     """A 1000-target program sent over Zenoh while a cone is swept (the reference moving
     at ~1 rad/s): parsed on zenoh's thread, checked in the checker's process from the
@@ -359,6 +366,7 @@ def _within(condition, timeout_s: float = 5.0) -> bool:
     return True
 
 
+@pytest.mark.realtime
 def test_the_estop_goes_first_and_the_others_wait_their_turn(config):
     """Six targets and then an e-stop arrive while the loop is not stepping: the next
     step applies the e-stop first (the spools null in that step), then two of the
@@ -404,6 +412,7 @@ def test_the_estop_goes_first_and_the_others_wait_their_turn(config):
         service.close()
 
 
+@pytest.mark.lockstep
 def test_a_flight_record_that_cannot_be_written_is_said_and_never_listed(config, tmp_path):
     """Supply lost at 0.4 s with the flight directory read-only: the FAULT line names the
     record being written; within 0.1 s of the recorder's failure a line says it was NOT
@@ -504,6 +513,7 @@ def checked(config):
         ls.node.close()
 
 
+@pytest.mark.realtime
 def test_a_program_sent_before_a_disarm_never_starts_after_the_next_arm(checked):
     """A program sent while a move runs, then a disarm (a stop, then idle) before its
     check comes back, then arm again: the program is refused, never started, although
@@ -526,6 +536,7 @@ def test_a_program_sent_before_a_disarm_never_starts_after_the_next_arm(checked)
     assert ls.controller.trajectory.program == ()  # held where it was armed
 
 
+@pytest.mark.realtime
 def test_a_program_waiting_for_its_step_is_refused_at_once_by_an_estop(checked):
     """A program checked ahead while the reference moves waits for its step; an e-stop
     meanwhile answers it at once (refused), without waiting for that step."""
@@ -543,6 +554,7 @@ def test_a_program_waiting_for_its_step_is_refused_at_once_by_an_estop(checked):
     assert not ok and "motion stopped" in body["error"]
 
 
+@pytest.mark.realtime
 def test_an_older_program_never_replaces_a_newer_one(checked):
     """Programs take over in the order they were sent: the check of the first may come
     back after the second started (a long check), and is then refused, superseded."""
@@ -567,6 +579,7 @@ def test_an_older_program_never_replaces_a_newer_one(checked):
     assert not ok and body["error"] == "superseded by a program sent after it"
 
 
+@pytest.mark.realtime
 def test_a_program_sent_during_a_move_takes_over_from_the_state_it_was_checked_from(checked):
     """The reference in the middle of a state-to-state move (where a copy's fresh ruckig
     plan may differ from the loop's): the program starts only from the very state it
@@ -599,6 +612,7 @@ def test_a_program_sent_during_a_move_takes_over_from_the_state_it_was_checked_f
         assert max(abs(a - b) for a, b in zip(now, planned, strict=True)) < 1e-9
 
 
+@pytest.mark.realtime
 def test_rigctl_runs_path_parses_targets_and_programs_in_the_checkers_process(config):
     """As `rigctl run` has it, but with nothing parsed on zenoh's thread
     (ZenohConfig.parse_motion_up_to_bytes 0; `rigctl run` keeps payloads up to 4 KiB

@@ -284,6 +284,7 @@ def test_from_config_takes_rate_and_spin_margin(config):
 # --------------------------------------------------------------------------- real clock
 
 
+@pytest.mark.realtime
 def test_real_time_smoke_run_at_1_khz():
     loop = RateLoop(empty_cycle, 1000.0)
     snap = loop.run(duration_s=0.3)
@@ -403,6 +404,7 @@ def test_setup_realtime_reports_a_cpu_that_does_not_exist(config, process_state)
         restore(report)
 
 
+@pytest.mark.realtime
 def test_measure_loop_restores_the_scheduler(config, process_state):
     snap = measure_loop(empty_cycle, 1000.0, 0.1, config.controller.realtime, warm_up_cycles=10)
     # what this test is about is the restoring below; how many cycles ran depends on how

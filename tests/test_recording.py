@@ -389,6 +389,7 @@ def _recorder_thread(path: Path, endpoint: str) -> Iterator[SimpleNamespace]:
         thread.join(WAIT_S)
 
 
+@pytest.mark.realtime
 def test_record_in_a_thread_keeps_every_sample(controller, tmp_path):
     ls, service, endpoint = controller
     path = tmp_path / "run.mcap"
@@ -417,6 +418,7 @@ def test_record_in_a_thread_keeps_every_sample(controller, tmp_path):
     assert rec.seq.samples == cycles and rec.seq.missing == 0 and rec.seq.restarts == 0
 
 
+@pytest.mark.realtime
 def test_recorded_messages_are_valid_and_published_at_the_controllers_time(controller, tmp_path):
     """A controller recorded over Zenoh on loopback: every state and status message in
     the file is valid (jsonschema) against the schema stored with it, its nulls
@@ -467,6 +469,7 @@ def _start_record(path: Path, endpoint: str, timeout_s: str):
     return proc, lines, reader
 
 
+@pytest.mark.realtime
 def test_rigctl_record_end_to_end_ctrl_c(controller, tmp_path):
     ls, service, endpoint = controller
     path = tmp_path / "cli.mcap"
@@ -496,6 +499,7 @@ def test_rigctl_record_end_to_end_ctrl_c(controller, tmp_path):
     assert {"rig.State", "rig.Alive"} <= set(schemas)
 
 
+@pytest.mark.realtime
 def test_record_with_no_controller_waits_and_exits_3(tmp_path):
     path = tmp_path / "none.mcap"
     endpoint = free_loopback_endpoint()  # nobody listens there
@@ -517,6 +521,7 @@ def test_record_with_no_controller_waits_and_exits_3(tmp_path):
     assert not rec.truncated and len(rec.state) == 0
 
 
+@pytest.mark.realtime
 def test_record_refuses_paths_before_subscribing(tmp_path, capsys):
     from rig.cli import main
 
@@ -562,6 +567,7 @@ class _DiskFillsUp:
         return getattr(self.real, name)
 
 
+@pytest.mark.realtime
 def test_a_write_that_fails_mid_recording_is_exit_1_and_the_file_recoverable(
     controller, tmp_path, monkeypatch
 ):

@@ -131,6 +131,7 @@ def _flushed_count_reaching(proc: subprocess.Popen, wanted: int, timeout_s: floa
     return said
 
 
+@pytest.mark.realtime
 def test_a_recording_killed_mid_write_is_recovered_whole(tmp_path) -> None:
     broken = tmp_path / "killed.mcap"
     proc = subprocess.Popen(
@@ -277,6 +278,7 @@ class _Unwritable(io.StringIO):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
 
+@pytest.mark.realtime
 def test_a_report_that_cannot_be_printed_is_exit_1(tmp_path) -> None:
     path = tmp_path / "r.mcap"
     args = build_parser().parse_args(
@@ -290,6 +292,7 @@ def test_a_report_that_cannot_be_printed_is_exit_1(tmp_path) -> None:
     assert not read_recording(path).truncated  # the recording itself is whole
 
 
+@pytest.mark.realtime
 def test_a_file_that_cannot_be_written_at_all_is_exit_2(capsys) -> None:
     """/dev/full: the disk is full from the first byte; nothing recorded."""
     argv = ["record", "--out", "/dev/full", "--force", "--duration", "0.2",

@@ -5,6 +5,8 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -153,6 +155,7 @@ def test_readme_roles_are_the_access_control():
     assert allowed("ingress", "operator users") == {("query", "rig/tvc/cmd/**")}
 
 
+@pytest.mark.realtime
 def test_the_repository_carries_its_own_design_and_points_nowhere_outside():
     import subprocess
 
@@ -193,6 +196,7 @@ def test_readme_contents_link_every_section_in_order():
     )
 
 
+@pytest.mark.realtime
 def test_readme_bus_budget_is_the_one_rig_busload_prints():
     import subprocess
     import sys

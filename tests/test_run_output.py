@@ -211,6 +211,7 @@ def _faulting_run(tmp_path: Path, run) -> None:
     pytest.fail("\n\n".join(outcomes))
 
 
+@pytest.mark.realtime
 def test_redirected_to_a_file_the_output_holds_every_fault_line_and_the_summary(tmp_path):
     def run(command: list[str]) -> tuple[int, str]:
         path = tmp_path / f"run-{time.monotonic_ns()}.txt"
@@ -221,6 +222,7 @@ def test_redirected_to_a_file_the_output_holds_every_fault_line_and_the_summary(
     _faulting_run(tmp_path, run)
 
 
+@pytest.mark.realtime
 def test_through_a_pipe_every_line_is_whole_and_on_its_own(tmp_path):
     def run(command: list[str]) -> tuple[int, str]:
         done = subprocess.run(
@@ -246,6 +248,7 @@ def _stuck_pipe() -> tuple[int, int]:
     return read_fd, write_fd
 
 
+@pytest.mark.realtime
 def test_with_its_output_stuck_the_loop_serves_and_sigint_ends_the_run(tmp_path):
     endpoint = free_loopback_endpoint()
     read_fd, write_fd = _stuck_pipe()
@@ -334,6 +337,7 @@ def _run_to_its_end(command: list[str], tmp_path: Path, timeout: float = 60.0) -
     return code, lines.text, pid, gone
 
 
+@pytest.mark.realtime
 def test_sigkill_of_the_run_ends_its_simulator(tmp_path):
     process = subprocess.Popen(
         _command(tmp_path, "--no-demo"), stdout=subprocess.PIPE, stderr=subprocess.STDOUT
@@ -351,6 +355,7 @@ def test_sigkill_of_the_run_ends_its_simulator(tmp_path):
         _end_simulators_of(tmp_path)
 
 
+@pytest.mark.realtime
 def test_a_start_up_that_fails_after_the_simulator_started_stops_it(tmp_path):
     # a Zenoh listen endpoint already in use: cmd_run fails after spawning the simulator
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as taken:
@@ -376,6 +381,7 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
+@pytest.mark.realtime
 def test_a_crash_after_the_simulator_started_stops_it(tmp_path):
     # an exception nobody handles, between the start of the simulator, the bus and Zenoh
     # and the loop: the traceback, exit 1, and no simulator left (cmd_run's ExitStack)
@@ -408,6 +414,7 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
+@pytest.mark.realtime
 def test_a_crash_with_its_output_stuck_exits_1_and_stops_the_simulator(tmp_path):
     # the traceback of a crash was written to the real stderr, blocking, once the
     # console session had restored it: into a pipe nobody reads, it never returned
@@ -438,6 +445,7 @@ def test_a_crash_with_its_output_stuck_exits_1_and_stops_the_simulator(tmp_path)
     assert not left, f"simulator {left} left running"
 
 
+@pytest.mark.realtime
 def test_sigint_during_start_up_ends_the_run_and_its_simulator(tmp_path):
     process = subprocess.Popen(_command(tmp_path), stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
@@ -455,6 +463,7 @@ def test_sigint_during_start_up_ends_the_run_and_its_simulator(tmp_path):
 
 
 @pytest.mark.parametrize("moment", ["imports", "zenoh up"])
+@pytest.mark.realtime
 def test_sigint_at_any_moment_of_the_start_ends_it_quietly(tmp_path, moment):
     """Ctrl-C while the command line is still being imported (0.3 s after the start:
     no handler of the run's installed yet on this host, or just installed) or once the
@@ -495,6 +504,7 @@ def test_sigint_at_any_moment_of_the_start_ends_it_quietly(tmp_path, moment):
 # --- the start-up's and the stop's own rules (in this process) --------------------------
 
 
+@pytest.mark.realtime
 def test_a_start_interrupted_while_taking_real_time_still_nulls_and_closes(monkeypatch):
     """A signal between the node's construction and the real-time setup (here: during
     the setup) abandons the start: the node is closed all the same (its program
@@ -550,6 +560,7 @@ def test_the_teardown_steps_share_one_deadline_after_a_signal():
 # --- library noise ------------------------------------------------------------------
 
 
+@pytest.mark.realtime
 def test_a_socketcand_port_nobody_listens_on_is_one_line_and_exit_2(tmp_path):
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
         probe.bind(("127.0.0.1", 0))

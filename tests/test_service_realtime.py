@@ -28,6 +28,8 @@ import zenoh
 from rig.zenoh_session import ZenohConfig, free_loopback_endpoint, session_config, wait_connected
 from tests.host_tolerant import tolerant_config, tolerant_text
 
+pytestmark = pytest.mark.realtime  # every test here runs on the wall clock (tests/conftest.py)
+
 zenoh.init_log_from_env_or("error")
 # a reply to us never holds up the controller (see rigctl's own queries)
 DROP = zenoh.CongestionControl.DROP

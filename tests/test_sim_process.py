@@ -18,6 +18,8 @@ import pytest
 from rig import protocol
 from rig.protocol import Sync, ValveCommand, ValveMode
 
+pytestmark = pytest.mark.realtime  # every test here runs on the wall clock (tests/conftest.py)
+
 STARTUP_TIMEOUT_S = 60.0  # the first run compiles the plant's physics
 SIM = [sys.executable, "-m", "rig.cli", "sim"]
 

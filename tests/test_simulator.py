@@ -533,6 +533,7 @@ def test_same_seed_same_frames_other_seed_other_noise(config: RigConfig) -> None
 # --- lockstep on a python-can virtual bus -----------------------------------------------
 
 
+@pytest.mark.lockstep
 def test_lockstep_plant_on_a_virtual_bus(config: RigConfig) -> None:
     channel = "test_simulator-lockstep"
     sim = new_sim(config)

@@ -86,6 +86,7 @@ def same_frame(a: can.Message, b: can.Message) -> bool:
     )
 
 
+@pytest.mark.realtime
 def test_python_can_client_frame_reaches_plant(server: SocketcandServer, make_bus) -> None:
     bus = make_bus()
     before = time.time()
@@ -103,6 +104,7 @@ def test_python_can_client_frame_reaches_plant(server: SocketcandServer, make_bu
     assert server.stats().frames_in == 2
 
 
+@pytest.mark.realtime
 def test_plant_frames_reach_python_can_client_exactly_in_order(
     server: SocketcandServer, make_bus
 ) -> None:
@@ -135,6 +137,7 @@ def test_plant_frames_reach_python_can_client_exactly_in_order(
     assert server.stats().frames_out == len(sent)
 
 
+@pytest.mark.realtime
 def test_error_frame_reaches_client_as_error_frame(server: SocketcandServer, make_bus) -> None:
     bus = make_bus()
     assert server.wait_for_clients(1, timeout=2.0)
@@ -143,6 +146,7 @@ def test_error_frame_reaches_client_as_error_frame(server: SocketcandServer, mak
     assert msg is not None and msg.is_error_frame and msg.arbitration_id == 0x004
 
 
+@pytest.mark.realtime
 def test_two_clients_share_the_bus(server: SocketcandServer, make_bus) -> None:
     bus_a, bus_b = make_bus(), make_bus("vcan1")
     assert server.wait_for_clients(2, timeout=2.0)
@@ -162,6 +166,7 @@ def test_two_clients_share_the_bus(server: SocketcandServer, make_bus) -> None:
     assert from_b.channel == "vcan1"  # the name that client opened
 
 
+@pytest.mark.realtime
 def test_garbage_and_abrupt_disconnects_do_not_hurt_other_clients(
     server: SocketcandServer, make_bus
 ) -> None:
@@ -215,6 +220,7 @@ def test_garbage_and_abrupt_disconnects_do_not_hurt_other_clients(
     assert stats.commands_rejected >= 15
 
 
+@pytest.mark.realtime
 def test_stalled_client_does_not_block_send(server: SocketcandServer, make_bus) -> None:
     stalled = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     stalled.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # fill up quickly
@@ -257,6 +263,7 @@ def test_stalled_client_does_not_block_send(server: SocketcandServer, make_bus) 
     stalled.close()
 
 
+@pytest.mark.realtime
 def test_handshake_echo_other_channel_and_bcm_mode(server: SocketcandServer) -> None:
     sock = socket.create_connection((HOST, server.port), timeout=2.0)
     assert recv_until(sock, b"< hi >") == b"< hi >"
@@ -288,6 +295,7 @@ def test_handshake_echo_other_channel_and_bcm_mode(server: SocketcandServer) -> 
     sock.close()
 
 
+@pytest.mark.realtime
 def test_close_disconnects_clients_and_is_idempotent() -> None:
     srv = SocketcandServer(HOST, 0, join_delay=JOIN_DELAY)
     sock = raw_client(srv)
@@ -301,6 +309,7 @@ def test_close_disconnects_clients_and_is_idempotent() -> None:
     sock.close()
 
 
+@pytest.mark.realtime
 def test_inbound_queue_is_bounded() -> None:
     with SocketcandServer(HOST, 0, inbound_limit=10) as srv:
         sock = raw_client(srv, rawmode=False)
@@ -313,6 +322,7 @@ def test_inbound_queue_is_bounded() -> None:
         sock.close()
 
 
+@pytest.mark.realtime
 def test_frames_the_protocol_cannot_carry_are_refused(server: SocketcandServer) -> None:
     with pytest.raises(ValueError, match="FD"):
         server.send(can.Message(arbitration_id=1, data=bytes(12), is_fd=True))
@@ -331,6 +341,7 @@ def test_non_loopback_bind_refused(host: str) -> None:
         SocketcandServer(host, 0)
 
 
+@pytest.mark.realtime
 def test_loopback_names_accepted() -> None:
     with SocketcandServer("localhost", 0) as srv:
         assert srv.host == "127.0.0.1" and srv.port > 0

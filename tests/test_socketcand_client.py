@@ -302,6 +302,7 @@ MALFORMED = {
 
 @pytest.mark.parametrize("writes", ["one write", "two writes"])
 @pytest.mark.parametrize("bad", MALFORMED.values(), ids=MALFORMED.keys())
+@pytest.mark.realtime
 def test_malformed_line_is_one_error_frame_then_the_next_line_reads(
     fake: FakeSocketcand, make_bus, bad: bytes, writes: str
 ) -> None:
@@ -325,6 +326,7 @@ def test_malformed_line_is_one_error_frame_then_the_next_line_reads(
     assert bus.link_error is None
 
 
+@pytest.mark.realtime
 def test_garbage_between_lines_counts_each_run_once(fake: FakeSocketcand, make_bus) -> None:
     bus = make_bus(fake.port)
     fake.wait_ready()
@@ -357,6 +359,7 @@ def test_garbage_between_lines_counts_each_run_once(fake: FakeSocketcand, make_b
     assert bus.malformed_lines == 4
 
 
+@pytest.mark.realtime
 def test_line_split_across_writes_at_every_position(fake: FakeSocketcand, make_bus) -> None:
     bus = make_bus(fake.port)
     fake.wait_ready()
@@ -370,6 +373,7 @@ def test_line_split_across_writes_at_every_position(fake: FakeSocketcand, make_b
     assert bus.malformed_lines == 0
 
 
+@pytest.mark.realtime
 def test_frames_in_the_same_read_as_the_last_ok_are_kept(make_bus) -> None:
     with FakeSocketcand(after_rawmode=GOOD + GOOD) as server:
         bus = make_bus(server.port)
@@ -378,6 +382,7 @@ def test_frames_in_the_same_read_as_the_last_ok_are_kept(make_bus) -> None:
         assert bus.frames_received == 2
 
 
+@pytest.mark.realtime
 def test_recv_timeout_zero_reads_without_poll_or_logging(
     fake: FakeSocketcand, make_bus, caplog: pytest.LogCaptureFixture
 ) -> None:
@@ -405,6 +410,7 @@ def test_recv_timeout_zero_reads_without_poll_or_logging(
     assert caplog.records == []
 
 
+@pytest.mark.realtime
 def test_recv_with_timeout_waits_for_data(fake: FakeSocketcand, make_bus) -> None:
     bus = make_bus(fake.port)
     fake.wait_ready()
@@ -415,6 +421,7 @@ def test_recv_with_timeout_waits_for_data(fake: FakeSocketcand, make_bus) -> Non
     timer.join()
 
 
+@pytest.mark.realtime
 def test_sends_reach_the_server_in_order(fake: FakeSocketcand, make_bus) -> None:
     bus = make_bus(fake.port)
     fake.wait_ready()
@@ -427,6 +434,7 @@ def test_sends_reach_the_server_in_order(fake: FakeSocketcand, make_bus) -> None
         bus.send(can.Message(arbitration_id=0x800, is_extended_id=False))
 
 
+@pytest.mark.realtime
 def test_partial_writes_keep_the_stream_well_formed(make_bus) -> None:
     with FakeSocketcand(rcvbuf=4096) as server:
         bus = make_bus(server.port)
@@ -457,6 +465,7 @@ def test_partial_writes_keep_the_stream_well_formed(make_bus) -> None:
         assert server.wait_received(want[-40:], timeout=10.0) == want
 
 
+@pytest.mark.realtime
 def test_server_not_reading_is_a_lost_link_then_back(make_bus) -> None:
     with FakeSocketcand(rcvbuf=4096) as server:
         bus = make_bus(server.port, reconnect_initial_s=0.01)
@@ -485,6 +494,7 @@ def test_server_not_reading_is_a_lost_link_then_back(make_bus) -> None:
     ("reset", "cause"),
     [(False, "connection closed by the server"), (True, "connection reset by the server")],
 )
+@pytest.mark.realtime
 def test_frames_read_before_a_lost_link_are_returned_first(
     fake: FakeSocketcand, make_bus, reset: bool, cause: str
 ) -> None:
@@ -507,6 +517,7 @@ def test_frames_read_before_a_lost_link_are_returned_first(
     assert fake.connections == 1 and bus.reconnects == 0
 
 
+@pytest.mark.realtime
 def test_reconnection_attempts_are_bounded_and_back_off(make_bus) -> None:
     with FakeSocketcand() as server:
         port = server.port
@@ -533,6 +544,7 @@ def test_reconnection_attempts_are_bounded_and_back_off(make_bus) -> None:
 # ------------------------------------------------------------ constructor
 
 
+@pytest.mark.realtime
 def test_nothing_listening_fails_at_once_in_one_line(caplog: pytest.LogCaptureFixture) -> None:
     caplog.set_level(logging.DEBUG)
     port = free_port()
@@ -547,6 +559,7 @@ def test_nothing_listening_fails_at_once_in_one_line(caplog: pytest.LogCaptureFi
     assert [r for r in caplog.records if r.name.startswith("rig")] == []
 
 
+@pytest.mark.realtime
 def test_silent_server_times_out_within_connect_timeout(
     caplog: pytest.LogCaptureFixture,
 ) -> None:
@@ -578,6 +591,7 @@ def test_silent_server_times_out_within_connect_timeout(
         ({"greeting": b"x" * 300}, "no greeting within 256 bytes: '" + "x" * 80 + "'"),
     ],
 )
+@pytest.mark.realtime
 def test_handshake_failures_name_the_reply(
     script: dict, reason: str, caplog: pytest.LogCaptureFixture
 ) -> None:
@@ -606,6 +620,7 @@ def test_bad_arguments_are_named(kwargs: dict, match: str) -> None:
         SocketcandBus(**{"host": HOST, "port": 9, **kwargs})
 
 
+@pytest.mark.realtime
 def test_python_can_resolves_the_interface_name(plant: SocketcandServer) -> None:
     bus = can.Bus(interface="rig_socketcand", host=HOST, port=plant.port, channel="can0")
     try:
@@ -620,6 +635,7 @@ def test_python_can_resolves_the_interface_name(plant: SocketcandServer) -> None
 # --------------------------------------------------- against the plant's server
 
 
+@pytest.mark.realtime
 def test_frames_both_ways_with_the_plant_server(plant: SocketcandServer, make_bus) -> None:
     bus = make_bus(plant.port)
     assert plant.wait_for_clients(1, timeout=2.0)
@@ -659,6 +675,7 @@ def test_frames_both_ways_with_the_plant_server(plant: SocketcandServer, make_bu
     ]
 
 
+@pytest.mark.realtime
 def test_server_restart_link_lost_then_back_by_itself(
     make_bus, caplog: pytest.LogCaptureFixture
 ) -> None:
@@ -703,6 +720,7 @@ def test_server_restart_link_lost_then_back_by_itself(
     assert back.startswith(f"socketcand 127.0.0.1:{port}: link back after ")
 
 
+@pytest.mark.realtime
 def test_reconnect_false_stays_down(make_bus) -> None:
     first = SocketcandServer(HOST, 0, join_delay=0.01)
     port = first.port
@@ -722,6 +740,7 @@ def test_reconnect_false_stays_down(make_bus) -> None:
 # --------------------------------------------------------------- the proxy
 
 
+@pytest.mark.realtime
 def test_proxy_injects_between_frames(plant: SocketcandServer, make_bus) -> None:
     with InjectingProxy(HOST, plant.port) as proxy:
         bus = make_bus(proxy.port)
@@ -766,6 +785,7 @@ def test_proxy_injects_between_frames(plant: SocketcandServer, make_bus) -> None
         assert proxy.injected == 1 + injections
 
 
+@pytest.mark.realtime
 def test_proxy_drop_connections_is_a_lost_link(plant: SocketcandServer, make_bus) -> None:
     with InjectingProxy(HOST, plant.port) as proxy:
         bus = make_bus(proxy.port, reconnect_initial_s=0.01)

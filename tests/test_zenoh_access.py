@@ -36,6 +36,8 @@ from rig.zenoh_session import (
 from tests import tls_certs
 from tests.test_zenoh_service import _record
 
+pytestmark = pytest.mark.realtime  # every test here runs on the wall clock (tests/conftest.py)
+
 zenoh.init_log_from_env_or("error")
 
 TIMEOUT_S = 2.0

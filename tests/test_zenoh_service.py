@@ -252,6 +252,7 @@ def test_config_validation() -> None:
 # --- telemetry -----------------------------------------------------------------------
 
 
+@pytest.mark.realtime
 def test_state_samples_increasing_seq_valid_json(service, client) -> None:
     sink = _Sink()
     sub = _subscribe_until_flowing(service, client, service.keys.state, sink)
@@ -279,6 +280,7 @@ def test_state_samples_increasing_seq_valid_json(service, client) -> None:
         sub.undeclare()
 
 
+@pytest.mark.realtime
 def test_state_decimation(endpoint: str) -> None:
     svc = ZenohService(ZenohConfig(listen=(endpoint,), state_decimation=3))
     session = None
@@ -294,6 +296,7 @@ def test_state_decimation(endpoint: str) -> None:
     assert not svc.publish_state(_record(11))  # closed: a no-op, no raise
 
 
+@pytest.mark.realtime
 def test_status_on_change_and_period(service, client) -> None:
     sink = _Sink()
     sub = client.declare_subscriber(service.keys.status, sink)
@@ -331,6 +334,7 @@ def test_status_on_change_and_period(service, client) -> None:
         sub.undeclare()
 
 
+@pytest.mark.realtime
 def test_liveliness_token_visible_and_withdrawn(endpoint: str) -> None:
     svc = ZenohService(ZenohConfig(listen=(endpoint,)))
     session = None
@@ -364,6 +368,7 @@ def test_liveliness_token_visible_and_withdrawn(endpoint: str) -> None:
 # --- commands ------------------------------------------------------------------------
 
 
+@pytest.mark.realtime
 def test_valid_target_reaches_the_loop_and_gets_its_reply(service, client) -> None:
     handler = _get(client, "rig/tvc/cmd/target", b'{"alpha": 0.1, "beta": -0.05}')
     cmd = _serve_one(service)
@@ -386,6 +391,7 @@ def test_valid_target_reaches_the_loop_and_gets_its_reply(service, client) -> No
     print(f"\nreply_ok {reply_us:.1f} us, reply_error {err_us:.1f} us (the loop's cost)")
 
 
+@pytest.mark.realtime
 def test_reply_cost_printed(service, client) -> None:
     """reply_ok from the loop: figures over 50 commands (printed, loosely bounded)."""
     costs = []
@@ -414,6 +420,7 @@ def test_reply_cost_printed(service, client) -> None:
         (b'{"alpha": 3.0, "beta": 0.0}', ["alpha = 3.0 rad", "outside"]),
     ],
 )
+@pytest.mark.realtime
 def test_malformed_target_error_reply_nothing_reaches_the_loop(
     service, client, payload, words
 ) -> None:
@@ -426,6 +433,7 @@ def test_malformed_target_error_reply_nothing_reaches_the_loop(
     assert service.refused_commands == 1
 
 
+@pytest.mark.realtime
 def test_program_and_empty_commands(service, client) -> None:
     program = b"""[{"target": {"alpha": 0.1, "beta": 0.0}, "dwell_s": 0.5},
                    {"cone": {"theta": 0.17, "phi_rate": 1.0, "turns": 1}}]"""
@@ -459,6 +467,7 @@ def _refused_by(replies: list[tuple[bool, dict]]) -> list[str]:
     return sorted(body["error"].rsplit(" ", 1)[-1].strip("'") for _, body in replies)
 
 
+@pytest.mark.realtime
 def test_wildcard_command_query_refused_but_the_estop_never_answers_it(service, client) -> None:
     """The e-stop's queryable drops a wildcard (its thread is for e-stops alone); the
     others refuse it, so the querier still learns why."""
@@ -474,6 +483,7 @@ def test_wildcard_command_query_refused_but_the_estop_never_answers_it(service, 
     assert _replies(handler) == [(True, {"v": 1, "ok": True})]
 
 
+@pytest.mark.realtime
 def test_wildcard_command_query_polled_is_dropped_by_the_estop_too(endpoint: str) -> None:
     svc = ZenohService(ZenohConfig(listen=(endpoint,), command_callbacks=False))
     session = None
@@ -495,6 +505,7 @@ def test_wildcard_command_query_polled_is_dropped_by_the_estop_too(endpoint: str
             session.close()
 
 
+@pytest.mark.realtime
 def test_flood_is_refused_busy_and_close_answers_pending(endpoint: str) -> None:
     svc = ZenohService(ZenohConfig(listen=(endpoint,), **UNLIMITED))
     session = None
@@ -533,6 +544,7 @@ def test_flood_is_refused_busy_and_close_answers_pending(endpoint: str) -> None:
             session.close()
 
 
+@pytest.mark.realtime
 def test_polled_commands_without_python_callbacks(endpoint: str) -> None:
     svc = ZenohService(ZenohConfig(listen=(endpoint,), command_callbacks=False))
     session = None
@@ -576,6 +588,7 @@ def _put_times(service: ZenohService, n: int) -> list[int]:
     return sorted(times)
 
 
+@pytest.mark.realtime
 def test_stalled_subscriber_does_not_slow_publish_state(service, client) -> None:
     n = 1500
     fast = _Sink()
@@ -605,6 +618,7 @@ def test_stalled_subscriber_does_not_slow_publish_state(service, client) -> None
 # --- authentication and access control ---------------------------------------------
 
 
+@pytest.mark.realtime
 def test_usrpwd_auth_and_operator_acl(tmp_path: Path, endpoint: str) -> None:
     creds = tmp_path / "credentials.txt"
     creds.write_text("operator:s3cret\nviewer:look\n")
@@ -656,6 +670,7 @@ def test_usrpwd_auth_and_operator_acl(tmp_path: Path, endpoint: str) -> None:
         svc.close()
 
 
+@pytest.mark.realtime
 def test_callback_thread_is_not_the_callers(service, client) -> None:
     """Evidence for the module doc: zenoh-python runs callbacks on its own Python thread."""
     seen: list[str] = []
@@ -698,6 +713,7 @@ def _status_replies(session: zenoh.Session) -> list[tuple[bool, str, bytes]]:
     return out
 
 
+@pytest.mark.realtime
 def test_status_query_answers_with_the_latest_status_published(service, client) -> None:
     """Answered from zenoh's callback: the loop (take_commands) is never called here."""
     no_status = telemetry.reply_payload(False, error="no status yet")
@@ -716,6 +732,7 @@ def test_status_query_answers_with_the_latest_status_published(service, client) 
     assert service.pending_commands() == []  # a status query is no command
 
 
+@pytest.mark.realtime
 def test_status_query_polled_on_the_loop_without_callbacks(endpoint: str) -> None:
     svc = ZenohService(ZenohConfig(listen=(endpoint,), command_callbacks=False))
     session = None
@@ -741,6 +758,7 @@ def test_status_query_polled_on_the_loop_without_callbacks(endpoint: str) -> Non
 # --- the loop's replies ----------------------------------------------------------------
 
 
+@pytest.mark.realtime
 def test_the_loops_replies_go_out_on_the_replier_thread(service, client, monkeypatch) -> None:
     """zenoh's reply waits for the querier's transmit queue (BLOCK is the querier's
     choice; measured: 5 s to a session whose subscriber callback stalls): the loop's
@@ -775,6 +793,7 @@ def test_the_loops_replies_go_out_on_the_replier_thread(service, client, monkeyp
     assert service.replies_sent == 2
 
 
+@pytest.mark.realtime
 def test_refusals_and_status_replies_are_sent_by_their_own_replier(
     service, client, monkeypatch
 ) -> None:
@@ -803,6 +822,7 @@ def test_refusals_and_status_replies_are_sent_by_their_own_replier(
     ]
 
 
+@pytest.mark.realtime
 def test_an_estop_is_taken_and_acked_while_every_other_reply_is_stuck(
     service, client, monkeypatch
 ) -> None:
@@ -850,6 +870,7 @@ def test_an_estop_is_taken_and_acked_while_every_other_reply_is_stuck(
     assert not _replies(refused)[0][0]
 
 
+@pytest.mark.realtime
 def test_refusals_beyond_the_bound_are_let_go_unanswered(service, client, monkeypatch) -> None:
     """A stalled replier holds at most MAX_QUEUED_REFUSALS queries (each holds its
     payload); the next ones are finalized without a reply, and counted."""
