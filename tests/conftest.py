@@ -30,6 +30,11 @@ events; `multiprocessing` processes), a socket bound or connected (`socket.bind`
 
 Only passing tests are judged (a failure or a skip says enough). The watchers count and
 call through: behaviour is unchanged.
+
+The rule errs toward the wall clock: a test that only starts a process whose answer does
+not depend on time (a help text, `git grep`, a wheel build, seeded lockstep cells in
+worker processes) is `realtime` too, left out of the deterministic suite rather than
+sorted by a list of commands.
 """
 
 from __future__ import annotations
@@ -100,37 +105,10 @@ zenoh.open = _watched("zenoh", zenoh.open)
 LockstepPlant.__init__ = _watched(LOCKSTEP_DOOR, LockstepPlant.__init__)
 
 _since_setup = pytest.StashKey[collections.Counter[str]]()
-_fixture_doors: dict[Any, frozenset[str]] = {}
 
 
 def _grown(before: collections.Counter[str]) -> frozenset[str]:
     return frozenset(door for door, n in _opened.items() if n > before[door])
-
-
-@pytest.hookimpl(wrapper=True)
-def pytest_fixture_setup(fixturedef: Any, request: pytest.FixtureRequest) -> Any:
-    """Notes the doors a fixture opens, for every test that uses it (a module-scoped
-    run is set up once, for the first of its tests)."""
-    before = _opened.copy()
-    try:
-        return (yield)
-    finally:
-        doors = _grown(before)
-        if doors:
-            _fixture_doors[fixturedef] = _fixture_doors.get(fixturedef, frozenset()) | doors
-
-
-@pytest.hookimpl(wrapper=True)
-def pytest_runtest_setup(item: pytest.Item) -> Any:
-    item.stash[_since_setup] = _opened.copy()
-    return (yield)
-
-
-def _fixture_doors_of(item: pytest.Item) -> Iterable[frozenset[str]]:
-    info = getattr(item, "_fixtureinfo", None)
-    for defs in info.name2fixturedefs.values() if info is not None else ():
-        for fixturedef in defs:
-            yield _fixture_doors.get(fixturedef, frozenset())
 
 
 def _verdict(item: pytest.Item, doors: frozenset[str]) -> str | None:
@@ -149,18 +127,54 @@ def _verdict(item: pytest.Item, doors: frozenset[str]) -> str | None:
     return None
 
 
-@pytest.hookimpl(wrapper=True)
-def pytest_runtest_call(item: pytest.Item) -> Any:
-    """Judges a passing test's markers by the doors it opened (the module docstring)."""
-    result = yield
-    doors = _grown(item.stash[_since_setup]).union(*_fixture_doors_of(item))
-    why = _verdict(item, doors)
-    if why is not None:
-        pytest.fail(f"{item.nodeid}: {why} (the rule: tests/conftest.py)", pytrace=False)
-    return result
+class _KindCheck:
+    """The hooks that judge each test. A plugin of its own, registered below: a
+    conftest's hooks are asked only about its folder's nodes, so they would miss the
+    setup of a session-scoped fixture (whose node is the session)."""
+
+    def __init__(self) -> None:
+        self.fixture_doors: dict[Any, frozenset[str]] = {}
+
+    @pytest.hookimpl(wrapper=True)
+    def pytest_fixture_setup(self, fixturedef: Any, request: pytest.FixtureRequest) -> Any:
+        """Notes the doors a fixture opens, for every test that uses it (a run of wider
+        scope is set up once, for the first of its tests)."""
+        before = _opened.copy()
+        try:
+            return (yield)
+        finally:
+            if doors := _grown(before):
+                self.fixture_doors[fixturedef] = self.fixture_doors.get(fixturedef, doors) | doors
+
+    @pytest.hookimpl(wrapper=True)
+    def pytest_runtest_setup(self, item: pytest.Item) -> Any:
+        item.stash[_since_setup] = _opened.copy()
+        return (yield)
+
+    @pytest.hookimpl(wrapper=True)
+    def pytest_runtest_call(self, item: pytest.Item) -> Any:
+        """Judges a passing test's markers by the doors it opened (the module docstring)."""
+        result = yield
+        doors = _grown(item.stash[_since_setup]).union(*self._doors_of_fixtures(item))
+        why = _verdict(item, doors)
+        if why is not None:
+            pytest.fail(f"{item.nodeid}: {why} (the rule: tests/conftest.py)", pytrace=False)
+        return result
+
+    def _doors_of_fixtures(self, item: pytest.Item) -> Iterable[frozenset[str]]:
+        info = getattr(item, "_fixtureinfo", None)
+        for defs in info.name2fixturedefs.values() if info is not None else ():
+            for fixturedef in defs:
+                yield self.fixture_doors.get(fixturedef, frozenset())
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.pluginmanager.register(_KindCheck(), "rig-test-kinds")
 
 
 # --- fixtures ----------------------------------------------------------------------------
+
+
 @pytest.fixture(scope="session")
 def config() -> RigConfig:
     return load_config()

@@ -1,6 +1,6 @@
 """The rule that sorts the tests (tests/conftest.py) holds: a test that runs on the wall
 clock or a closed loop without saying so fails, and so does a marker that says more than
-the test does. Shown on a small suite run by a child pytest with the same hooks."""
+the test does. Shown on a small suite run by a child pytest whose conftest is ours."""
 
 from __future__ import annotations
 
@@ -32,6 +32,11 @@ def _closed_loop(config):
 
 @pytest.fixture(scope="module")
 def sleeper():
+    time.sleep(0)
+
+
+@pytest.fixture(scope="session")
+def session_sleeper():
     time.sleep(0)
 
 
@@ -67,6 +72,14 @@ def test_second_user_of_a_sleeping_fixture(sleeper):
     """The fixture was set up for the test before: its door still counts here."""
 
 
+def test_first_user_of_a_sleeping_session_fixture(session_sleeper):
+    pass
+
+
+def test_second_user_of_a_sleeping_session_fixture(session_sleeper):
+    pass
+
+
 @pytest.mark.realtime
 def test_marked_realtime_but_on_no_clock():
     pass
@@ -99,6 +112,8 @@ EXPECTED = {  # None: passes; else what its failure says
     "test_starts_a_process_unmarked": "it runs on the wall clock (process) but is not marked realtime",
     "test_first_user_of_a_sleeping_fixture": "it runs on the wall clock (sleep) but is not marked realtime",
     "test_second_user_of_a_sleeping_fixture": "it runs on the wall clock (sleep) but is not marked realtime",
+    "test_first_user_of_a_sleeping_session_fixture": "it runs on the wall clock (sleep) but is not marked realtime",
+    "test_second_user_of_a_sleeping_session_fixture": "it runs on the wall clock (sleep) but is not marked realtime",
     "test_marked_realtime_but_on_no_clock": "it is marked realtime but opens none of the wall clock's doors",
     "test_closed_loop_unmarked": "it runs a closed loop (a lockstep plant) but is not marked lockstep",
     "test_closed_loop_marked": None,
@@ -110,10 +125,11 @@ EXPECTED = {  # None: passes; else what its failure says
 def test_the_rule_fails_every_test_whose_markers_do_not_say_what_it_does(tmp_path):
     """Each kind of mistake fails with a line naming it; marked tests and pure ones pass;
     a test that fails on its own is reported by its own failure."""
+    (tmp_path / "conftest.py").write_text("from tests.conftest import *  # noqa: F403\n")
     (tmp_path / "test_suite.py").write_text(SUITE)
     report = tmp_path / "report.xml"
     done = subprocess.run(
-        [sys.executable, "-m", "pytest", "-c", str(ROOT / "pyproject.toml"), "-p", "tests.conftest",
+        [sys.executable, "-m", "pytest", "-c", str(ROOT / "pyproject.toml"), f"--confcutdir={tmp_path}",
          "-p", "no:cacheprovider", "-q", f"--junitxml={report}", str(tmp_path / "test_suite.py")],
         cwd=ROOT, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
