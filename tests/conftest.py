@@ -174,6 +174,9 @@ def pytest_configure(config: pytest.Config) -> None:
 
 # --- fixtures ----------------------------------------------------------------------------
 
+# the fault tests' bench and the runs that tests of several files share
+pytest_plugins = ("tests.fault_bench",)
+
 
 @pytest.fixture(scope="session")
 def config() -> RigConfig:

@@ -6,7 +6,7 @@ times takes the CPU away for 20-45 ms at once (seen: an empty loop missing 7 % o
 deadlines in runs of 25), which the rig's real limits rightly treat as faults: 15 ms
 without a transducer sample, 20 ms of prediction, 20 missed deadlines in a row, 20 ms
 without a valve command, 100 healthy cycles before arming. Those limits are asserted
-exactly in lockstep (tests/test_faults.py); here they are widened, so that a run
+exactly in lockstep (tests/test_faults_*.py); here they are widened, so that a run
 checks what it is for instead of the host. Every other value is the shipped
 config/rig.toml.
 """

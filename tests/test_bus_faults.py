@@ -1,7 +1,7 @@
 """What the bus itself can do to the loop, in lockstep (issue 11): a lost link, bus
 errors, another commander on our ids, and a sensor's sustained false reading.
 
-Timing as in tests/test_faults.py (its bench is reused): in lockstep cycle k (t = k ms)
+Timing as in tests/fault_bench.py (its bench is reused): in lockstep cycle k (t = k ms)
 the controller reads what the plant (and the test's `sniffer`, a second handle on the
 virtual bus) sent up to t, sends SYNC k and both valve commands; a frame the sniffer
 sends after cycle k is read in cycle k + 1. The rig is armed at 0.1 s and holds
@@ -19,7 +19,7 @@ from controller.safety import FaultKind, Mode, Reaction
 from rig import protocol
 from rig.kinematics import reachable_angle_bounds
 from rig.protocol import ValveCommand, ValveMode
-from tests.test_faults import (
+from tests.fault_bench import (
     FAULT_AT_S,
     PERIOD_S,
     Bench,
