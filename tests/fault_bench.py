@@ -42,7 +42,7 @@ from controller.service import CycleRecord
 from controller.trajectory import ConeSweep, Target
 from plant_sim.scenario import Scenario, load_scenario, parse_scenario
 from rig import protocol
-from rig.cli.run import Lockstep
+from rig.cli.lockstep import Lockstep
 from rig.config import RigConfig
 from rig.kinematics import actuator_lengths
 from rig.model import RigModel

@@ -23,8 +23,8 @@ from typing import Any
 import can
 import pytest
 
+from rig.cli.bus_open import BusOpenError, open_hardware_bus
 from rig.cli.can_info import open_hint
-from rig.cli.run import BusOpenError, open_hardware_bus
 
 LOG = logging.getLogger("can.standin")
 

@@ -25,8 +25,8 @@ import pytest
 from controller.trajectory import Target
 from plant_sim.scenario import parse_scenario
 from rig import canlog, protocol
+from rig.cli.lockstep import Lockstep
 from rig.cli.replay import replay
-from rig.cli.run import Lockstep
 from rig.config import config_hash
 from rig.journal import Call, End, Header, Retimed, SendFailed
 from rig.zenoh_session import free_loopback_endpoint

@@ -25,8 +25,8 @@ import pytest
 
 from controller.trajectory import Target
 from rig import canlog, protocol
+from rig.cli.lockstep import Lockstep
 from rig.cli.replay import fill_missing_keys, replay
-from rig.cli.run import Lockstep
 from rig.config import ConfigError, config_to_mapping, load_config
 from rig.journal import Call, End, Header, Lost, Order, RecvFailed, Retimed, encode
 

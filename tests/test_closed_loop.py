@@ -19,7 +19,7 @@ from plant_sim.endpoints import LockstepPlant
 from plant_sim.scenario import load_scenario, parse_scenario
 from plant_sim.simulator import Simulator
 from rig.cli.bench_control import cone_errors, step_errors
-from rig.cli.run import run_lockstep
+from rig.cli.lockstep import run_lockstep
 from rig.config import ControlLaw
 from rig.shipped import SCENARIOS
 from rig.zenoh_session import free_loopback_endpoint

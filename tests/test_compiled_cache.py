@@ -25,7 +25,7 @@ import pytest
 from plant_sim import compiled
 from plant_sim.compiled import ReferencePlant, _dependency_key
 from plant_sim.plant import initial_state, plant_params
-from rig.cli.run import SimulatorProcess, SimulatorStartError
+from rig.cli.sim_process import SimulatorProcess, SimulatorStartError
 from rig.config import load_config
 
 # one process: prepare (saying what it does), then 200 steps of 0.1 ms from a tilted

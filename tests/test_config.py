@@ -677,7 +677,8 @@ def test_the_paper_section_is_optional_for_the_rig(tmp_path):
     import subprocess
     import sys
 
-    from rig.cli.run import demo_program, run_lockstep
+    from rig.cli.lockstep import run_lockstep
+    from rig.cli.run import demo_program
     from rig.config import config_from_mapping, config_to_mapping
 
     path = _without_paper(tmp_path)

@@ -36,7 +36,7 @@ from rig.cli.bench_robustness import (
     previous_law,
     run_cells,
 )
-from rig.cli.run import Lockstep, run_lockstep
+from rig.cli.lockstep import Lockstep, run_lockstep
 from rig.shipped import SCENARIOS
 
 HOLD = Target(math.radians(3.0), math.radians(-2.0), 5.0)

@@ -19,7 +19,7 @@ import controller.trajectory as trajectory
 from controller.safety import FaultKind, Mode, Reaction, SafetyConfig
 from controller.trajectory import Segment, Target
 from plant_sim.scenario import parse_scenario
-from rig.cli.run import Lockstep
+from rig.cli.lockstep import Lockstep
 from rig.config import ControlLaw, RigConfig
 from rig.kinematics import actuator_lengths
 from rig.model import RigModel

@@ -109,7 +109,7 @@ class Rig:
     time as fast as it goes (here slower than real time: the reference plant)."""
 
     def __init__(self, config, endpoint: str) -> None:
-        from rig.cli.run import Lockstep
+        from rig.cli.lockstep import Lockstep
 
         self.service = ZenohService(ZenohConfig(listen=(endpoint,), command_callbacks=False))
         self.service.open()

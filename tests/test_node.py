@@ -24,7 +24,7 @@ from controller.safety import Mode
 from controller.trajectory import ConeSweep
 from controller.zenoh_service import ZenohService
 from plant_sim.scenario import parse_scenario
-from rig.cli.run import Lockstep
+from rig.cli.lockstep import Lockstep
 from rig.config import config_hash
 from rig.journal import Call, Event
 from rig.zenoh_session import ZenohConfig, free_loopback_endpoint, session_config, wait_connected

@@ -34,7 +34,7 @@ from controller.zenoh_service import ZenohService
 from rig import recording, telemetry
 from rig.cli import build_parser
 from rig.cli import record as record_cli
-from rig.cli.run import Lockstep
+from rig.cli.lockstep import Lockstep
 from rig.recording import RecordingWriter, count_seq, read_recording
 from rig.zenoh_session import ZenohConfig, free_loopback_endpoint
 

@@ -69,7 +69,7 @@ def _rms(values: list[float]) -> float:
 
 def cone_errors(config: RigConfig, scenario: Any) -> tuple[list[float], tuple[str, ...]]:
     """Truth minus reference on the cone, after its first turn (rad)."""
-    from rig.cli.run import run_lockstep
+    from rig.cli.lockstep import run_lockstep
 
     duration = CONE_TURNS * 2 * math.pi / CONE_RATE_RAD_S + 1.5
     result = run_lockstep(config, cone_program(), duration, scenario)
@@ -84,7 +84,7 @@ def cone_errors(config: RigConfig, scenario: Any) -> tuple[list[float], tuple[st
 
 def step_errors(config: RigConfig, scenario: Any) -> tuple[list[float], tuple[str, ...]]:
     """Truth minus reference over the step program's moves and dwells (rad)."""
-    from rig.cli.run import run_lockstep
+    from rig.cli.lockstep import run_lockstep
 
     result = run_lockstep(config, step_program(), 4.5, scenario)
     return _errors(result, lambda i, r: r.segment[:1].isdigit()), result.faults
@@ -120,7 +120,8 @@ def bench_lockstep_speed(config: RigConfig, seconds: float) -> dict[str, float]:
     """Real-time factor of controller + plant in lockstep, with the plant alone (same
     bus, open loop) as the baseline measured in the same run."""
     from rig.cli.bench_plant import bench_plant
-    from rig.cli.run import demo_program, run_lockstep
+    from rig.cli.lockstep import run_lockstep
+    from rig.cli.run import demo_program
 
     run_lockstep(config, demo_program(), 0.05)  # compile outside the timed runs
     result = run_lockstep(config, demo_program(), seconds, keep_records=False)
@@ -178,7 +179,9 @@ def bench_timing(config: RigConfig, seconds: float) -> dict[str, Any]:
     import sys
     import threading
 
-    from rig.cli.run import SimulatorProcess, demo_program, open_hardware_bus, run_realtime
+    from rig.cli.bus_open import open_hardware_bus
+    from rig.cli.run import demo_program, run_realtime
+    from rig.cli.sim_process import SimulatorProcess
 
     empty = measure_loop(
         empty_cycle, config.controller.rate_hz, seconds, config.controller.realtime

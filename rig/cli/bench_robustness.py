@@ -181,7 +181,7 @@ def offset_steps(config: RigConfig, steps: Sequence[tuple[float, float]]) -> Any
 
 def _run(config: RigConfig, program: list, duration_s: float, scenario: Any) -> tuple:
     """Lockstep until `duration_s` or the first fault: (truth, records, faults)."""
-    from rig.cli.run import run_lockstep
+    from rig.cli.lockstep import run_lockstep
 
     result = run_lockstep(config, program, duration_s, scenario, stop_at_first_fault=True)
     return result.truth, result.records, result.faults

@@ -1,4 +1,8 @@
-"""`rigctl run`: the controller on hardware, against the simulator, or in lockstep.
+"""A run's shared parts: its result (`RunResult`, per-segment tracking, `print_summary`),
+the demo program, the CAN log's journal header, and the real-time main (`run_realtime`:
+the controller on the wall clock at its fixed rate, with the signal flags and the
+teardown's bounds). The lockstep harness is `rig.cli.lockstep`, the simulator process
+`rig.cli.sim_process`, opening the bus `rig.cli.bus_open`, the command `rig.cli.run_command`.
 
 This module assembles controller and simulator; it imports them inside functions only
 (the layout rule: rig/ is the ground floor).
@@ -6,12 +10,10 @@ This module assembles controller and simulator; it imports them inside functions
 
 from __future__ import annotations
 
-import contextlib
 import math
 import sys
 import time
-import uuid
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -82,160 +84,6 @@ def demo_program() -> list:
     ]
 
 
-class Lockstep:
-    """Controller and simulator in one process on simulated time, over a virtual bus.
-
-    A context manager for tests and tools: `step()` runs one control period (the
-    controller's cycle, then the plant up to the next period), `run_for(s)` many;
-    between steps, commands are plain calls on `controller` (or `node`). recorder: a
-    `controller.recorder.FlightRecorder`, or None; one without a config hash gets this
-    configuration's (`rig.config.config_hash`), as `rigctl run` gives its own.
-    """
-
-    def __init__(
-        self,
-        config: RigConfig,
-        scenario: Any = None,
-        *,
-        recorder: Any = None,
-        autostart: Sequence | None = None,
-        log: Callable[[str], None] | None = None,
-        safety: Any = None,
-        zenoh: Any = None,
-        can_log: Any = None,
-        compiled: bool = True,
-    ) -> None:
-        import can
-
-        from controller.node import ControllerNode
-        from controller.service import Controller
-        from plant_sim.endpoints import LockstepPlant
-        from plant_sim.scenario import NO_FAULTS
-        from plant_sim.simulator import Simulator
-
-        channel = f"lockstep-{uuid.uuid4().hex}"
-        self.period_s = 1.0 / config.controller.rate_hz
-        # compiled=False: the plain-Python plant, no numba compile (~10 s a process)
-        # for tests that need wall time more than fast simulation
-        self.simulator = Simulator(config, scenario or NO_FAULTS, compiled=compiled)
-        self.plant = LockstepPlant(self.simulator, channel)
-        self.plant.__enter__()
-        self.bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
-        self.k = 0  # before the log's clock (which reads it) is running
-        self.can_log = None
-        if can_log is not None:  # frames on simulated time: rx as the plant stamped them
-            from rig.canlog import CanLogWriter, LoggedBus
-
-            header = journal_header(config, "lockstep", scenario=getattr(scenario, "name", None))
-            # one clock for the sent frames and any frame whose stamp is not finite
-            self.can_log = CanLogWriter(can_log, header, clock=lambda: self.k * self.period_s)
-            self.bus = LoggedBus(self.bus, self.can_log)
-        self.controller = Controller(config, self.bus, safety)
-        if recorder is not None and recorder.config_hash is None:
-            from rig.config import config_hash
-
-            recorder.config_hash = config_hash(config)  # its records say what ran
-        self.log_lines: list[str] = []
-        self.node = ControllerNode(
-            self.controller,
-            zenoh=zenoh,
-            recorder=recorder,
-            autostart=autostart,
-            log=log if log is not None else self.log_lines.append,
-            journal=self.can_log.event if self.can_log is not None else None,
-        )
-
-    @property
-    def t_s(self) -> float:
-        """The controller time of the next cycle, s."""
-        return self.k * self.period_s
-
-    def step(self) -> Any:
-        """One period: the controller's step at t = k * period, then the plant to the next."""
-        t = self.k * self.period_s
-        record = self.node.step(t, self.k)
-        self.k += 1
-        self.plant.step_to(self.k * self.period_s)
-        return record
-
-    def run_for(self, seconds: float, until: Callable[[Any], bool] | None = None) -> list[Any]:
-        """Steps for `seconds` (or until `until(record)` is true); the records."""
-        records = []
-        for _ in range(round(seconds / self.period_s)):
-            record = self.step()
-            records.append(record)
-            if until is not None and until(record):
-                break
-        return records
-
-    def close(self) -> None:
-        self.node.deactivate()
-        self.bus.shutdown()
-        self.plant.__exit__(None, None, None)
-        if self.can_log is not None:
-            self.can_log.close()
-
-    def __enter__(self) -> Lockstep:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-
-def run_lockstep(
-    config: RigConfig,
-    program: Sequence,
-    duration_s: float,
-    scenario: Any = None,
-    keep_records: bool = True,
-    on_cycle: Callable[[Any], None] | None = None,
-    log: Callable[[str], None] | None = None,
-    can_log: Any = None,
-    stop_at_first_fault: bool = False,
-) -> RunResult:
-    """The simulation demo on simulated time: armed automatically, then `program`;
-    `stop_at_first_fault`: end with the cycle that latched the run's first fault.
-
-    Raises ValueError when the program is refused (checked before anything runs).
-    """
-    from controller.node import controller_counters
-    from controller.trajectory import TrajectoryGenerator
-    from rig.hydraulics import hydraulic_params
-    from rig.model import RigModel
-
-    period = 1.0 / config.controller.rate_hz
-    # refuse a bad program at once, not after the arming delay
-    check = TrajectoryGenerator(
-        RigModel.from_config(config), config.controller, period, hydraulic_params(config)
-    )
-    refusal = check.run_program(list(program))
-    if refusal is not None:
-        raise ValueError(f"program refused: {refusal}")
-    result = RunResult(error_source="truth")
-    start = time.perf_counter()
-    with Lockstep(config, scenario, autostart=list(program), log=log, can_log=can_log) as lockstep:
-        simulator = lockstep.simulator
-        for _ in range(round(duration_s / period)):
-            actual = simulator.true_angles()
-            record = lockstep.step()
-            result.add(record, actual, keep_records)
-            if on_cycle is not None:
-                on_cycle(record)
-            if stop_at_first_fault and lockstep.controller.fault_history:
-                break
-        controller = lockstep.controller
-        result.faults = tuple(str(f) for f in controller.fault_history)
-        result.final_mode = controller.mode.value
-        result.counters = controller_counters(controller)
-        result.log = list(lockstep.log_lines)
-        result.bus_load = _bus_load(config, controller, result.cycles * period)
-        result.valve_balance = _valve_balance(controller)
-    result.can_log = lockstep.can_log
-    result.wall_s = time.perf_counter() - start
-    result.simulated_s = result.cycles * period
-    return result
-
-
 def print_summary(result: RunResult, timing: Any = None, file: Any = None) -> None:
     out = file or sys.stdout
     print(
@@ -266,12 +114,12 @@ def print_summary(result: RunResult, timing: Any = None, file: Any = None) -> No
         print(f"fault: {fault}", file=out)
 
 
-def _valve_balance(controller: Any) -> Any:
+def valve_balance(controller: Any) -> Any:
     """The robust law's valve estimates, or None for a law that makes none."""
     return controller.valve_balance if controller.uses_pressures else None
 
 
-def _bus_load(config: RigConfig, controller: Any, duration_s: float) -> Any:
+def bus_load(config: RigConfig, controller: Any, duration_s: float) -> Any:
     """The bus load over the run, from the frames the controller's BusIO counted (every
     frame on the bus: it reads all the others', and sends its own)."""
     from rig.protocol import message_name
@@ -376,8 +224,8 @@ def run_realtime(
         loop_start = time.perf_counter()
         snapshot = loop.run(duration_s, stop)
         # over the loop's own time: the frames were read and sent by its cycles
-        result.bus_load = _bus_load(config, controller, time.perf_counter() - loop_start)
-        result.valve_balance = _valve_balance(controller)
+        result.bus_load = bus_load(config, controller, time.perf_counter() - loop_start)
+        result.valve_balance = valve_balance(controller)
     finally:
         if node is not None:
             for _ in range(max(1, null_frames_at_stop)):
@@ -446,95 +294,6 @@ def import_controller() -> None:
     import controller.zenoh_service  # noqa: F401
 
 
-class BusOpenError(Exception):
-    """The CAN bus did not open: the interface's reason, then what python-can logged
-    while it tried (often the real reason: "Kvaser canlib is unavailable." before a
-    NameError), on one line."""
-
-
-@contextlib.contextmanager
-def _python_can_records() -> Iterator[list[Any]]:
-    """python-can's log records (logger `can` and below) while the block runs, kept
-    instead of printed: an interface's driver probe logs at WARNING as it is imported
-    (`can.pcan: uptime library not available ...`), which is the operator's business
-    only in the project's own words, once."""
-    import logging
-
-    records: list[logging.LogRecord] = []
-
-    class Keep(logging.Handler):
-        def emit(self, record: logging.LogRecord) -> None:
-            records.append(record)
-
-    logger = logging.getLogger("can")
-    keep = Keep(logging.WARNING)
-    saved = logger.propagate
-    logger.addHandler(keep)
-    logger.propagate = False
-    try:
-        yield records
-    finally:
-        logger.removeHandler(keep)
-        logger.propagate = saved
-
-
-def _distinct_messages(records: list[Any]) -> list[str]:
-    said: dict[str, None] = {}
-    for record in records:
-        with contextlib.suppress(Exception):
-            said[record.getMessage().strip()] = None
-    return [text for text in said if text]
-
-
-def open_hardware_bus(channel: str, say: Callable[[str], None] | None = None) -> Any:
-    """A python-can bus from `can0`, `socketcand://HOST:PORT/CHANNEL` or `INTERFACE:CHANNEL`.
-
-    socketcand:// URLs open the project's own client, `rig.socketcand.SocketcandBus`,
-    constructed directly (not by its python-can entry point, which an old install may
-    lack): python-can's own `socketcand` client is never used, since one malformed line
-    poisons its receive buffer for good (issue 11). Raises BusOpenError with the
-    interface's own reason and what python-can logged meanwhile if it cannot; when it
-    opens, each distinct message python-can logged meanwhile goes to `say` once
-    (`python-can: ...`), or nowhere without `say`.
-    """
-    with _python_can_records() as records:
-        try:
-            bus = _open_bus(channel)
-        except Exception as exc:  # python-can raises many kinds; one line for the operator
-            reason = str(exc).strip() or type(exc).__name__
-            logged = _distinct_messages(records)
-            if logged:
-                reason += f" (python-can said: {'; '.join(logged)})"
-            raise BusOpenError(reason) from exc
-    if say is not None:
-        for text in _distinct_messages(records):
-            say(f"python-can: {text}")
-    return bus
-
-
-def _open_bus(channel: str) -> Any:
-    import can
-
-    if channel.startswith("socketcand://"):
-        rest = channel.removeprefix("socketcand://")
-        hostport, _, name = rest.partition("/")
-        host, _, port = hostport.rpartition(":")
-        if not host or not port.isdigit():
-            raise ValueError(f"expected socketcand://HOST:PORT/CHANNEL, got {channel!r}")
-        from rig.socketcand import SocketcandBus
-
-        return SocketcandBus(channel=name or "can0", host=host.strip("[]"), port=int(port))
-    interface, sep, name = channel.partition(":")
-    if not sep:
-        interface, name = "socketcan", channel
-    if interface == "udp_multicast":
-        raise ValueError("the udp_multicast interface is not allowed (loopback-only rule)")
-    return can.Bus(interface=interface, channel=name)
-
-
-# --- the simulator as a child process -------------------------------------------------
-
-
 class StopFlag:
     """What a signal handler sets and the loops poll (`is_set`, as on threading.Event).
 
@@ -565,198 +324,6 @@ class StartupInterrupted(BaseException):
     so far is closed (not an Exception: no `except Exception` on the way may swallow it)."""
 
 
-class SimulatorStartError(Exception):
-    """`rigctl sim` did not come up; the message says what it printed or why."""
-
-
-SIMULATOR_START_TIMEOUT_S = 180.0
-"""Its first start compiles the plant's physics (numba: ~10 s alone, a minute on a busy
-2-core host); later starts load the cache in about a second."""
-
-PR_SET_PDEATHSIG = 1  # linux/prctl.h
-
-
-class SimulatorProcess:
-    """`rigctl sim --listen 127.0.0.1:0` as a child that cannot outlive this process.
-
-    The child runs `exit_with_parent` on the read end of a pipe whose write end only
-    this process holds (`--parent-fd`, passed with pass_fds): it ends on SIGTERM from
-    the kernel when this process dies (PR_SET_PDEATHSIG), or on the pipe's EOF, however
-    this process ends (a crash, SIGKILL, os._exit). Its own session: the terminal's
-    Ctrl-C is the controller's to handle (nulls first); the simulator is stopped after.
-    Its stdout is a pipe read here: the first line gives the port, the last one its
-    summary. Create it, register `stop` for the way out, then `start`: a crash between
-    the two still stops it. Start it from the thread that lives as long as the run (the
-    kernel's parent-death signal follows the thread that forked).
-    """
-
-    def __init__(self, command: Sequence[str]) -> None:
-        self.command = list(command)
-        self.process: Any = None  # the subprocess.Popen, once started
-        self.banner = ""  # its first line
-        self._lifeline: int | None = None  # the pipe's write end
-        self._output = b""
-        self._terminated = False
-
-    @property
-    def pid(self) -> int | None:
-        return self.process.pid if self.process is not None else None
-
-    def spawn(self) -> None:
-        """Starts the process; `wait_ready` then waits for it to listen. (In between,
-        this process may do its own start-up while the simulator does its own.)"""
-        import os
-        import subprocess
-
-        read_end, self._lifeline = os.pipe()  # both not inherited: only read_end is passed
-        try:
-            self.process = subprocess.Popen(
-                [*self.command, "--parent-fd", str(read_end)],
-                stdin=subprocess.DEVNULL,
-                stdout=subprocess.PIPE,
-                bufsize=0,  # read with os.read after select: no buffer of Python's between
-                pass_fds=(read_end,),
-                start_new_session=True,
-            )
-        finally:
-            os.close(read_end)
-
-    def wait_ready(
-        self,
-        timeout_s: float = SIMULATOR_START_TIMEOUT_S,
-        on_line: Callable[[str], None] | None = None,
-    ) -> int:
-        """Waits for its `listening on` line, handing every line before it (what the
-        simulator says while it starts, e.g. that it compiles) to `on_line`; the port it
-        listens on. Raises SimulatorStartError (it is then stopped)."""
-        import re
-
-        deadline = time.monotonic() + timeout_s
-        said = ""
-        while True:
-            line = self._read_line(deadline)
-            found = re.search(r"listening on \S+:(\d+) ", line)
-            if found is not None or not line.strip():
-                break
-            said = line.strip()
-            if on_line is not None:
-                on_line(line.rstrip())
-        self.banner = line.strip()
-        if found is None:
-            self.stop(1.0)
-            last = f"its last line {said!r}" if said else "nothing"
-            raise SimulatorStartError(
-                f"it printed {last} and did not listen (exit status {self.process.poll()})"
-            )
-        return int(found.group(1))
-
-    def start(
-        self,
-        timeout_s: float = SIMULATOR_START_TIMEOUT_S,
-        on_line: Callable[[str], None] | None = None,
-    ) -> int:
-        """`spawn`, then `wait_ready`: the port it listens on."""
-        self.spawn()
-        return self.wait_ready(timeout_s, on_line)
-
-    def terminate(self) -> None:
-        """SIGTERM, once: it stops serving within a period and prints its summary."""
-        import signal
-
-        if self.process is not None and not self._terminated and self.process.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                self.process.send_signal(signal.SIGTERM)
-        self._terminated = True
-
-    def kill(self) -> None:
-        if self.process is not None:
-            with contextlib.suppress(ProcessLookupError):
-                self.process.kill()
-
-    def stop(self, timeout_s: float) -> str | None:
-        """SIGTERM (if not sent yet), its output until it exits or `timeout_s` passes
-        (then SIGKILL), the pipe closed; its last line (None if it said nothing more)."""
-        import os
-        import subprocess
-
-        deadline = time.monotonic() + timeout_s
-        rest = ""
-        if self.process is not None:
-            self.terminate()
-            rest = self._read_rest(deadline)
-            try:
-                self.process.wait(max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                self.kill()
-                with contextlib.suppress(subprocess.TimeoutExpired):
-                    self.process.wait(1.0)  # SIGKILL cannot be refused: a matter of ms
-            if self.process.stdout is not None:
-                self.process.stdout.close()
-        if self._lifeline is not None:
-            with contextlib.suppress(OSError):
-                os.close(self._lifeline)
-            self._lifeline = None
-        final = [line for line in rest.splitlines() if line.strip()]
-        return final[-1] if final else None
-
-    def _read_line(self, deadline: float) -> str:
-        while b"\n" not in self._output and self._read_some(deadline):
-            pass
-        line, _, self._output = self._output.partition(b"\n")
-        return line.decode(errors="replace")
-
-    def _read_rest(self, deadline: float) -> str:
-        while self._read_some(deadline):
-            pass
-        rest, self._output = self._output, b""
-        return rest.decode(errors="replace")
-
-    def _read_some(self, deadline: float) -> bool:
-        """Reads what its stdout has, waiting until `deadline`; False at EOF or then."""
-        import os
-        import select
-
-        stdout = self.process.stdout if self.process is not None else None
-        if stdout is None or stdout.closed:
-            return False
-        remaining = deadline - time.monotonic()
-        if remaining <= 0 or not select.select([stdout], [], [], remaining)[0]:
-            return False
-        chunk = os.read(stdout.fileno(), 1 << 16)
-        self._output += chunk
-        return bool(chunk)
-
-
-def exit_with_parent(parent_fd: int) -> None:
-    """The child's side of SimulatorProcess: SIGTERM to this process when its parent dies.
-
-    Two ways, each closing the other's gap: the kernel's parent-death signal
-    (PR_SET_PDEATHSIG, no thread, delivered even while this process compiles) is set
-    only once this process runs Python code, so a parent that died before is missed by
-    it; the pipe then is at EOF already, which a thread blocked in read() sees (it
-    holds no GIL while blocked, so it costs the serving loop nothing until it wakes).
-    The pipe also covers a kernel without prctl.
-    """
-    import ctypes
-    import os
-    import signal
-    import threading
-
-    with contextlib.suppress(OSError, AttributeError, TypeError):
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
-
-    def watch() -> None:
-        while True:
-            try:
-                if not os.read(parent_fd, 256):
-                    break
-            except OSError:
-                break
-        os.kill(os.getpid(), signal.SIGTERM)
-
-    threading.Thread(target=watch, name="parent-lifeline", daemon=True).start()
-
-
 # The teardown after the loop, step by step in reverse order of opening, each bounded:
 # every bound is far above what its step takes when all is well, and waiting longer
 # would not unstick what is stuck (a stuck disk, a peer, the simulator). After a signal
@@ -765,29 +332,44 @@ def exit_with_parent(parent_fd: int) -> None:
 # bound and what is left (`step_bound`), and a step left with nothing is abandoned to
 # the process's exit. The loop's own nulls (5 periods) come out of the same budget.
 STOP_BUDGET_S = 0.9
+
 """From the signal (StopFlag.at_s) to the end of the teardown and the summary: "SIGINT
 ends the run within a second" (issue 11), with 0.1 s left for the interpreter's exit."""
+
 SIMULATOR_STOP_S = 0.5
+
 """From its SIGTERM (sent first): its loop sees the stop within a 1 ms period, then it
 prints one line and exits (~0.1-0.3 s, most of it the interpreter's exit); then SIGKILL."""
+
 CAN_LOG_CLOSE_S = 0.2
+
 """After a signal: its thread writes the frames still queued (milliseconds: the queue is
 drained as the run goes) and the log's last lines; longer means the disk is stuck. Cut
 short, the journal lacks its closing line, which says truly that the log did not end
 cleanly."""
+
 FLIGHT_RECORD_AFTER_SIGNAL_S = 0.4
+
 """After a signal, a flight record still being written (a fault just before it): 5000
 rows take ~0.15 s paced for the loop, less with the loop gone. Cut short, its `.part`
 file holds what was written."""
+
 EVIDENCE_AFTER_END_S = 5.0
+
 """The CAN log's and a flight record's bound after the run's own end (--duration):
 nobody asked for a prompt exit, and they are the run's evidence."""
+
 ZENOH_CLOSE_S = 0.2
+
 """Undeclaring and closing a session on loopback takes ~10 ms; longer means a peer or
 Zenoh's runtime is stuck, and the OS closes the sockets at exit anyway."""
+
 BUS_CLOSE_S = 0.1
+
 """Closing the bus's socket: microseconds."""
+
 SUMMARY_PATIENCE_S = 0.25
+
 """How long the summary may wait for a slow reader (a stuck one then costs the summary,
 counted, not the exit)."""
 

@@ -250,7 +250,8 @@ def cmd_run(args: argparse.Namespace, config: RigConfig) -> int:
 def _run_in_lockstep(spec: RunSpec) -> int:
     """The run in simulated time, in this process: its progress, its summary; the exit
     status."""
-    from rig.cli.run import print_summary, run_lockstep
+    from rig.cli.lockstep import run_lockstep
+    from rig.cli.run import print_summary
 
     config = spec.config
     duration = 20.0 if spec.duration_s is None else spec.duration_s
@@ -297,7 +298,7 @@ def _run_realtime(spec: RunSpec, stop: StopFlag, out: LineWriter) -> int:
     the LineWriter): start-up, the loop, the teardown, the summary; the exit status."""
     import re
 
-    from rig.cli import run
+    from rig.cli import bus_open, run, sim_process
     from rig.cli.run import print_summary
 
     config, zenoh_config, program = spec.config, spec.zenoh, spec.program
@@ -319,14 +320,14 @@ def _run_realtime(spec: RunSpec, stop: StopFlag, out: LineWriter) -> int:
                 command += ["--config", str(spec.config_source)]
                 if spec.scenario_path is not None:
                     command += ["--scenario", str(spec.scenario_path)]
-                sim = run.SimulatorProcess(command)
+                sim = sim_process.SimulatorProcess(command)
                 children.append(sim)
                 stack.callback(_stop_simulator, sim, stop)  # registered before it exists
                 try:
                     sim.spawn()
                     run.import_controller()  # meanwhile: the two start-ups overlap
                     port = sim.wait_ready(on_line=print)
-                except run.SimulatorStartError as exc:
+                except sim_process.SimulatorStartError as exc:
                     print(f"rigctl: the simulator did not start: {exc}", file=sys.stderr)
                     return EXIT_FAILURE
                 print(sim.banner)
@@ -334,8 +335,8 @@ def _run_realtime(spec: RunSpec, stop: StopFlag, out: LineWriter) -> int:
             else:
                 channel = spec.channel
             try:
-                bus = run.open_hardware_bus(channel, say=lambda line: print(f"rigctl: {line}"))
-            except run.BusOpenError as exc:
+                bus = bus_open.open_hardware_bus(channel, say=lambda line: print(f"rigctl: {line}"))
+            except bus_open.BusOpenError as exc:
                 from rig.cli.can_info import open_hint
 
                 hint = open_hint(channel, config.bus.bitrate_bit_s, exc)

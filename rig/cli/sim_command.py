@@ -36,7 +36,8 @@ def cmd_sim(args: argparse.Namespace, config: RigConfig) -> int:
     import os
     import signal
 
-    from rig.cli.run import StartupInterrupted, StopFlag, exit_with_parent
+    from rig.cli.run import StartupInterrupted, StopFlag
+    from rig.cli.sim_process import exit_with_parent
     from rig.console import console_session
 
     stop = StopFlag()  # set from the signal handler: no lock (StopFlag says why)
@@ -174,7 +175,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="S",
         help="stop after S seconds (default: until SIGTERM or Ctrl-C)",
     )
-    # rigctl run --sim's lifeline (rig.cli.run.SimulatorProcess): the read end of a pipe
+    # rigctl run --sim's lifeline (rig.cli.sim_process.SimulatorProcess): the read end of a pipe
     # whose EOF means the run is gone
     sim.add_argument("--parent-fd", type=int, default=None, help=argparse.SUPPRESS)
     sim.set_defaults(handler=cmd_sim)

@@ -1,0 +1,170 @@
+"""The lockstep harness: controller and simulator in one process on simulated time,
+over a python-can virtual bus (`Lockstep`, and `run_lockstep` for a whole run). Tests
+and tools step it; `rigctl run --sim --lockstep` runs it.
+
+This module assembles controller and simulator; it imports them inside functions only
+(the layout rule: rig/ is the ground floor)."""
+
+from __future__ import annotations
+
+import time
+import uuid
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from rig.cli.run import RunResult, bus_load, journal_header, valve_balance
+from rig.config import RigConfig
+
+
+class Lockstep:
+    """Controller and simulator in one process on simulated time, over a virtual bus.
+
+    A context manager for tests and tools: `step()` runs one control period (the
+    controller's cycle, then the plant up to the next period), `run_for(s)` many;
+    between steps, commands are plain calls on `controller` (or `node`). recorder: a
+    `controller.recorder.FlightRecorder`, or None; one without a config hash gets this
+    configuration's (`rig.config.config_hash`), as `rigctl run` gives its own.
+    """
+
+    def __init__(
+        self,
+        config: RigConfig,
+        scenario: Any = None,
+        *,
+        recorder: Any = None,
+        autostart: Sequence | None = None,
+        log: Callable[[str], None] | None = None,
+        safety: Any = None,
+        zenoh: Any = None,
+        can_log: Any = None,
+        compiled: bool = True,
+    ) -> None:
+        import can
+
+        from controller.node import ControllerNode
+        from controller.service import Controller
+        from plant_sim.endpoints import LockstepPlant
+        from plant_sim.scenario import NO_FAULTS
+        from plant_sim.simulator import Simulator
+
+        channel = f"lockstep-{uuid.uuid4().hex}"
+        self.period_s = 1.0 / config.controller.rate_hz
+        # compiled=False: the plain-Python plant, no numba compile (~10 s a process)
+        # for tests that need wall time more than fast simulation
+        self.simulator = Simulator(config, scenario or NO_FAULTS, compiled=compiled)
+        self.plant = LockstepPlant(self.simulator, channel)
+        self.plant.__enter__()
+        self.bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+        self.k = 0  # before the log's clock (which reads it) is running
+        self.can_log = None
+        if can_log is not None:  # frames on simulated time: rx as the plant stamped them
+            from rig.canlog import CanLogWriter, LoggedBus
+
+            header = journal_header(config, "lockstep", scenario=getattr(scenario, "name", None))
+            # one clock for the sent frames and any frame whose stamp is not finite
+            self.can_log = CanLogWriter(can_log, header, clock=lambda: self.k * self.period_s)
+            self.bus = LoggedBus(self.bus, self.can_log)
+        self.controller = Controller(config, self.bus, safety)
+        if recorder is not None and recorder.config_hash is None:
+            from rig.config import config_hash
+
+            recorder.config_hash = config_hash(config)  # its records say what ran
+        self.log_lines: list[str] = []
+        self.node = ControllerNode(
+            self.controller,
+            zenoh=zenoh,
+            recorder=recorder,
+            autostart=autostart,
+            log=log if log is not None else self.log_lines.append,
+            journal=self.can_log.event if self.can_log is not None else None,
+        )
+
+    @property
+    def t_s(self) -> float:
+        """The controller time of the next cycle, s."""
+        return self.k * self.period_s
+
+    def step(self) -> Any:
+        """One period: the controller's step at t = k * period, then the plant to the next."""
+        t = self.k * self.period_s
+        record = self.node.step(t, self.k)
+        self.k += 1
+        self.plant.step_to(self.k * self.period_s)
+        return record
+
+    def run_for(self, seconds: float, until: Callable[[Any], bool] | None = None) -> list[Any]:
+        """Steps for `seconds` (or until `until(record)` is true); the records."""
+        records = []
+        for _ in range(round(seconds / self.period_s)):
+            record = self.step()
+            records.append(record)
+            if until is not None and until(record):
+                break
+        return records
+
+    def close(self) -> None:
+        self.node.deactivate()
+        self.bus.shutdown()
+        self.plant.__exit__(None, None, None)
+        if self.can_log is not None:
+            self.can_log.close()
+
+    def __enter__(self) -> Lockstep:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def run_lockstep(
+    config: RigConfig,
+    program: Sequence,
+    duration_s: float,
+    scenario: Any = None,
+    keep_records: bool = True,
+    on_cycle: Callable[[Any], None] | None = None,
+    log: Callable[[str], None] | None = None,
+    can_log: Any = None,
+    stop_at_first_fault: bool = False,
+) -> RunResult:
+    """The simulation demo on simulated time: armed automatically, then `program`;
+    `stop_at_first_fault`: end with the cycle that latched the run's first fault.
+
+    Raises ValueError when the program is refused (checked before anything runs).
+    """
+    from controller.node import controller_counters
+    from controller.trajectory import TrajectoryGenerator
+    from rig.hydraulics import hydraulic_params
+    from rig.model import RigModel
+
+    period = 1.0 / config.controller.rate_hz
+    # refuse a bad program at once, not after the arming delay
+    check = TrajectoryGenerator(
+        RigModel.from_config(config), config.controller, period, hydraulic_params(config)
+    )
+    refusal = check.run_program(list(program))
+    if refusal is not None:
+        raise ValueError(f"program refused: {refusal}")
+    result = RunResult(error_source="truth")
+    start = time.perf_counter()
+    with Lockstep(config, scenario, autostart=list(program), log=log, can_log=can_log) as lockstep:
+        simulator = lockstep.simulator
+        for _ in range(round(duration_s / period)):
+            actual = simulator.true_angles()
+            record = lockstep.step()
+            result.add(record, actual, keep_records)
+            if on_cycle is not None:
+                on_cycle(record)
+            if stop_at_first_fault and lockstep.controller.fault_history:
+                break
+        controller = lockstep.controller
+        result.faults = tuple(str(f) for f in controller.fault_history)
+        result.final_mode = controller.mode.value
+        result.counters = controller_counters(controller)
+        result.log = list(lockstep.log_lines)
+        result.bus_load = bus_load(config, controller, result.cycles * period)
+        result.valve_balance = valve_balance(controller)
+    result.can_log = lockstep.can_log
+    result.wall_s = time.perf_counter() - start
+    result.simulated_s = result.cycles * period
+    return result
