@@ -38,28 +38,53 @@ def _imports(path: Path) -> set[str]:
     return names
 
 
-def _module_level_imports(path: Path) -> set[str]:
-    tree = ast.parse(path.read_text())
+def _imported_modules(path: Path) -> set[str]:
+    """Every module `path` imports, dotted, at any level (functions included)."""
     names = set()
-    for node in tree.body:
+    for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.Import):
-            names.update(alias.name.split(".")[0] for alias in node.names)
+            names.update(alias.name for alias in node.names)
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            names.add(node.module.split(".")[0])
+            names.add(node.module)
+            names.update(f"{node.module}.{alias.name}" for alias in node.names)
     return names
 
 
+ROOF = ("rig/cli", "rig/rigctl.py")
+"""The roof: what assembles and operates the rig (the command line and its entry point).
+It may import every floor below it; nothing below imports it."""
+
+
+def _in_roof(path: Path) -> bool:
+    relative = path.relative_to(ROOT).as_posix()
+    return any(relative == roof or relative.startswith(roof + "/") for roof in ROOF)
+
+
+def _imports_the_roof(path: Path) -> bool:
+    return any(m == "rig.cli" or m.startswith("rig.cli.") for m in _imported_modules(path))
+
+
 def test_layout_boundaries():
-    """rig/ is the ground floor; controller/ and plant_sim/ never import each other."""
+    """The floors (docs/design.md, layout), with no exemption: the ground floor (rig/
+    but its roof) imports neither controller/, plant_sim/ nor the roof, in any function;
+    controller/ and plant_sim/ never import each other nor the roof; the roof (rig/cli/,
+    rig/rigctl.py) may import every floor below it. (Where the roof imports inside
+    functions, that is for start-up time, and says so there.)"""
+    checked = 0
     for path in (ROOT / "rig").rglob("*.py"):
-        # the command line assembles the parts: it may import them, inside functions only
-        in_cli = "cli" in path.relative_to(ROOT).parts
-        found = _module_level_imports(path) if in_cli else _imports(path)
+        if _in_roof(path):
+            continue
+        found = _imports(path)
         assert not found & {"controller", "plant_sim"}, f"{path} imports {found}"
+        assert not _imports_the_roof(path), f"{path} (the ground floor) imports rig.cli"
+        checked += 1
     for path in (ROOT / "controller").rglob("*.py"):
         assert "plant_sim" not in _imports(path), path
+        assert not _imports_the_roof(path), f"{path} imports rig.cli"
     for path in (ROOT / "plant_sim").rglob("*.py"):
         assert "controller" not in _imports(path), path
+        assert not _imports_the_roof(path), f"{path} imports rig.cli"
+    assert checked > 20, "the ground floor was not walked"
 
 
 # --- the README's tables say what the code does --------------------------------------
