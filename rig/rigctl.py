@@ -16,7 +16,6 @@ import os
 import sys
 from collections.abc import Sequence
 
-EXIT_INTERRUPTED = 130  # 128 + SIGINT, the shell's convention
 STOPPED_BY_CTRL_C = ("run", "sim")
 
 
@@ -36,6 +35,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     except KeyboardInterrupt:
+        # imported here, not above: at the top it would widen the window in which a
+        # Ctrl-C is a traceback (the interpreter's own start and this module's imports)
+        from rig.cli.usage import EXIT_INTERRUPTED
+
         command = next((a for a in arguments if not a.startswith("-")), "")
         done = command in STOPPED_BY_CTRL_C
         sys.stderr.write(
