@@ -6,7 +6,7 @@ fixtures: tests/conftest.py loads this module as a plugin).
 The real Controller (estimator, trajectory, control law, safety supervisor) runs against
 the plant simulator on simulated time at 1 kHz, seeded noise, so every run is the same:
 the tests assert exact fault kinds, modes, reactions and the cycle a fault latches in.
-tests/test_safety.py unit-tests the supervisor alone; these are the end-to-end cases.
+tests/test_safety_*.py unit-test the supervisor alone; these are the end-to-end cases.
 
 Timing in a lockstep cycle k (t = k ms): the controller reads what the plant sent up to
 t, sends SYNC k and the valve commands; the plant then handles them and runs to t + 1

@@ -14,12 +14,12 @@ from rig import protocol
 from rig.busload import rig_schedule
 from rig.cli import can_info
 from rig.config import load_config
-from tests.test_safety import armed
+from tests.safety_bench import armed
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = load_config()
 
-# how a silent stream looks in the safety layer's inputs (tests/test_safety.py's Bench)
+# how a silent stream looks in the safety layer's inputs (tests/safety_bench.py's Bench)
 _SILENT = {
     "TRANSDUCER_ALPHA": {"alpha_sample": False},
     "TRANSDUCER_BETA": {"beta_sample": False},
