@@ -157,9 +157,17 @@ def _unflatten_source(example: tuple) -> tuple[str, dict[str, type]]:
     return f"def unflatten(flat):\n    return {body}\n", classes
 
 
-def _advance_flat_source(example: PlantParams) -> str:
-    """The generated module: `unflatten` and the entry point `advance_flat`."""
-    source, classes = _unflatten_source(example)
+@functools.cache
+def _generated() -> tuple[str, tuple[type, ...]]:
+    """The generated module's source (`_advance_flat_source`) and the named-tuple classes
+    it imports, built once (for the cache's key and for the module alike)."""
+    source, classes = _unflatten_source(_example_params())
+    return _advance_flat_source(source, classes), tuple(classes.values())
+
+
+def _advance_flat_source(source: str, classes: dict[str, type]) -> str:
+    """The generated module: `unflatten` (its `source`, from `_unflatten_source`, which
+    builds the `classes`) and the entry point `advance_flat`."""
     imports = "".join(
         f"from {cls.__module__} import {name}\n" for name, cls in sorted(classes.items())
     )
@@ -246,11 +254,9 @@ def _cache_location() -> tuple[Path | None, str]:
     root = cache_directory()
     if root is None:
         return None, f"{CACHE_DIR_ENV}=off"
-    example = _example_params()
-    source = _advance_flat_source(example)
-    _, classes = _unflatten_source(example)
+    source, classes = _generated()
     files = {f.__code__.co_filename for f in _reachable(plant_advance)}
-    files |= {sys.modules[cls.__module__].__file__ or "" for cls in classes.values()} - {""}
+    files |= {sys.modules[cls.__module__].__file__ or "" for cls in classes} - {""}
     key = _dependency_key(source, files)
     directory = root / f"plant-{key}"
     try:
@@ -280,7 +286,7 @@ def _compiled_advance_flat() -> Callable[..., None]:
     started = time.monotonic()
     example = _example_params()
     directory, note = _cache_location()
-    module = _generated_module(_advance_flat_source(example), directory)
+    module = _generated_module(_generated()[0], directory)
     compiled = _compile(module.advance_flat, {}, cache=directory is not None)
     state = initial_state(example)
     compiled(flatten(example), state, 0.0, 0.0, example.actuator_1.supply_pressure_pa, 1e-4, 1)
