@@ -28,11 +28,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stdout.flush()  # here, where a reader gone away is caught below
         return status
     except BrokenPipeError:
-        # the reader went away (`rigctl can-info | head`): end quietly, as a filter does;
-        # stdout is pointed at /dev/null so that the interpreter's last flush of it does
-        # not complain in turn
-        with contextlib.suppress(OSError):
-            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        # the reader went away (`rigctl can-info | head`): end quietly, as a filter does
+        discard_stdout()
         return 0
     except KeyboardInterrupt:
         # imported here, not above: at the top it would widen the window in which a
@@ -46,3 +43,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             + (": nothing was running\n" if done else ": nothing was done\n")
         )
         return 0 if done else EXIT_INTERRUPTED
+
+
+def discard_stdout() -> None:
+    """After the reader of stdout went away: stdout to /dev/null, so that the
+    interpreter's last flush of it does not complain in turn (a BrokenPipeError
+    traceback at exit). For every command here, and for a client that ends itself."""
+    with contextlib.suppress(OSError):
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

@@ -334,11 +334,10 @@ def _guarded(handler: Callable[[argparse.Namespace], int]) -> Callable[[argparse
             return EXIT_INTERRUPTED
         except BrokenPipeError:
             # the reader went away (`rigctl status --watch | head`): end quietly, as a
-            # filter does; stdout is pointed at /dev/null so that the interpreter's
-            # last flush of it does not complain in turn
-            with contextlib.suppress(OSError):
-                devnull = os.open(os.devnull, os.O_WRONLY)
-                os.dup2(devnull, sys.stdout.fileno())
+            # filter does (caught here, before the OSError below would say it)
+            from rig.rigctl import discard_stdout
+
+            discard_stdout()
             return EXIT_OK
         except OSError as exc:  # a full disk, a file that went away: one line, not a trace
             where = f" {exc.filename}" if exc.filename else ""
