@@ -76,6 +76,9 @@ class Inbox:
     foreign_frame: int | None = None
     """The id of a SYNC or valve command read this cycle (not ours: we never read our
     own), or None."""
+    late_age_periods: int = 1
+    """Periods between the SYNC a late sample answers and the one a fresh sample
+    answers (one, plus the deadlines the loop skipped between those two SYNCs)."""
 
     def clear(self) -> None:
         self.samples.clear()
@@ -85,6 +88,7 @@ class Inbox:
         self.valve_status.clear()
         self.hpu = None
         self.frames = 0
+        self.late_age_periods = 1
         self.link_error = None
         self.foreign_frame = None
 
@@ -106,6 +110,11 @@ class BusIO:
         self._e2e_taken = 0  # what `take_e2e_errors` and `take_bus_errors` handed on
         self._bus_errors_taken = 0
         self.last_sync_counter: int | None = None  # the SYNC this cycle's samples answer
+        # what the bus I/O sends carries its counters: the SYNC opens a cycle, the
+        # valve commands name the SYNC of their cycle (rig.protocol's E2E scheme)
+        self.sync_counter = 0
+        self.command_counter = 0
+        self._sync_gap_periods = 1  # periods between the last two SYNCs sent
         # frames that failed an end-to-end check (CRC, length, range, repeated counter),
         # the safety layer's E2E count; frames of ids we do not know are other nodes'
         # traffic, and stale samples are late, not corrupt: neither is an error here
@@ -115,8 +124,12 @@ class BusIO:
         self.bus_load = BusLoadMeter()  # every frame read and sent
 
     def read(self) -> Inbox:
+        """Drain the bus: this cycle's samples (answering the last SYNC sent), status
+        frames and what was wrong; never raises."""
         inbox = self.inbox
         inbox.clear()
+        # a late sample answers the SYNC before the last one sent: this much older
+        inbox.late_age_periods = self._sync_gap_periods
         empty_reads = 0
         # Drain until the bus is empty twice running: python-can's socketcand client
         # answers None when a TCP read ended inside a frame, though the rest of it
@@ -207,6 +220,22 @@ class BusIO:
         if check is CounterCheck.SKIPPED:
             self.lost_frames[stream] += lost
         return True
+
+    def send_sync(self, periods: int = 1) -> None:
+        """Open a cycle: the next SYNC, `periods` periods after the previous one (one,
+        plus the deadlines the loop skipped before this cycle)."""
+        self.sync_counter = (self.sync_counter + 1) % protocol.SYNC_COUNTER_MODULUS
+        self._sync_gap_periods = periods
+        self.write([sync_frame(self.sync_counter)])
+
+    def send_commands(self, mode: ValveMode, spools: tuple[float, float]) -> None:
+        """Both valves' commands for the cycle opened by the last SYNC; the next read
+        expects the samples that answer that SYNC."""
+        self.command_counter = protocol.next_counter(self.command_counter)
+        self.last_sync_counter = self.sync_counter
+        self.write(
+            command_frames(self.sync_counter, self.command_counter, mode, spools[0], spools[1])
+        )
 
     def write(self, frames: list[can.Message]) -> None:
         for frame in frames:

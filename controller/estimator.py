@@ -78,14 +78,38 @@ from typing import NamedTuple
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
+from controller.kalman_model import (
+    ALPHA,
+    BETA,
+    POSITION_ROWS,
+    VELOCITY_ROWS,
+    control_matrix,
+    inverse_small,
+    measurement_matrix,
+    process_noise,
+    transition,
+)
 from rig.config import EstimatorConfig
 
 UNCONTROLLED_ACCELERATION_STD_RAD_S2 = 300.0
 """Process noise while the platform is not under control (spools just nulled)."""
 
+# after a null in motion the platform rings on its oil springs for up to a few hundred
+# ms: the estimate follows the samples (`Estimator.follow_samples`) for at least
+# SETTLE_MIN_S, until the last SETTLE_WINDOW_S of samples of each axis lie within
+# SETTLE_SPREAD_RAD, at most SETTLE_MAX_S
+SETTLE_MIN_S = 0.05
+SETTLE_WINDOW_S = 0.02
+SETTLE_MAX_S = 1.0
+SETTLE_SPREAD_RAD = 0.3e-3
+
 __all__ = [
     "ALPHA",
     "BETA",
+    "SETTLE_MAX_S",
+    "SETTLE_MIN_S",
+    "SETTLE_SPREAD_RAD",
+    "SETTLE_WINDOW_S",
     "Estimator",
     "UpdateResult",
     "control_matrix",
@@ -94,73 +118,14 @@ __all__ = [
     "transition",
 ]
 
-ALPHA = 0
-"""Axis index of alpha (state rows 0, 1)."""
-BETA = 1
-"""Axis index of beta (state rows 2, 3)."""
-
 _AXIS_NAMES = ("alpha", "beta")
-_POS = (0, 2)  # state row of each axis's angle
-_VEL = (1, 3)  # state row of each axis's rate
+_POS = POSITION_ROWS
+_VEL = VELOCITY_ROWS
 
 # Prior of an axis that has not been measured yet. It is never blended with a
 # measurement: the first sample of an axis replaces it (see Estimator.update).
 _PRIOR_POSITION_STD_RAD = math.pi
 _PRIOR_VELOCITY_STD_RAD_S = 10.0
-
-
-def transition(dt: float) -> np.ndarray:
-    """State transition F (4x4) of two decoupled double integrators over ``dt`` seconds."""
-    f = np.eye(4)
-    f[0, 1] = dt
-    f[2, 3] = dt
-    return f
-
-
-def control_matrix(dt: float) -> np.ndarray:
-    """Control matrix B (4x2): how an acceleration held for ``dt`` moves the state.
-
-    Columns are u = [alpha_ddot, beta_ddot]; each adds dt^2/2 to its angle and dt to
-    its rate (exact for an acceleration constant over the period).
-    """
-    b = np.zeros((4, 2))
-    b[0, 0] = b[2, 1] = 0.5 * dt * dt
-    b[1, 0] = b[3, 1] = dt
-    return b
-
-
-def process_noise(dt: float, accel_std: float) -> np.ndarray:
-    """Process noise Q (4x4) of a piecewise-constant white acceleration per axis.
-
-    The disturbance enters like the control input: Q = sigma^2 * G G^T per axis with
-    G = [dt^2/2, dt], i.e. sigma^2 [[dt^4/4, dt^3/2], [dt^3/2, dt^2]], the axes
-    uncorrelated. ``accel_std`` is sigma in rad/s^2.
-    """
-    g = control_matrix(dt)
-    return (accel_std * accel_std) * (g @ g.T)
-
-
-def measurement_matrix(alpha: bool, beta: bool) -> np.ndarray:
-    """Measurement matrix H (m x 4) selecting the measured angles, alpha first.
-
-    ``m`` is the number of axes measured (1 or 2); raises ``ValueError`` for none.
-    """
-    rows = [r for r, on in ((_POS[ALPHA], alpha), (_POS[BETA], beta)) if on]
-    if not rows:
-        raise ValueError("measurement_matrix: at least one axis must be measured")
-    return np.eye(4)[rows]
-
-
-def _inverse_small(s: np.ndarray) -> np.ndarray:
-    """Inverse of a 1x1 or 2x2 matrix in closed form (np.linalg.inv for others)."""
-    n = s.shape[0]
-    if n == 1:
-        return 1.0 / s
-    if n == 2:
-        a, b, c, d = s[0, 0], s[0, 1], s[1, 0], s[1, 1]
-        det = a * d - b * c
-        return np.array([[d / det, -b / det], [-c / det, a / det]])
-    return np.linalg.inv(s)
 
 
 class UpdateResult(NamedTuple):
@@ -283,7 +248,7 @@ class Estimator:
         self._q_uncontrolled = process_noise(self._period_s, UNCONTROLLED_ACCELERATION_STD_RAD_S2)
         kf.R = np.eye(2) * self._r
         kf.H = measurement_matrix(True, True)
-        kf.inv = _inverse_small
+        kf.inv = inverse_small
         self._kf = kf
 
         # measurement sets, indexed by axis for one axis; z buffers are columns
@@ -318,6 +283,14 @@ class Estimator:
         # per axis: ring of the innovations of the current run of rejected samples
         self._run_y = ([0.0] * n, [0.0] * n)
 
+        # following the samples after a null in motion (`follow_samples`): cycles left,
+        # and a ring of the last SETTLE_WINDOW_S of samples, alpha's then beta's
+        self._lock_min_cycles = max(1, round(SETTLE_MIN_S / dt))
+        self._lock_max_cycles = max(1, round(SETTLE_MAX_S / dt))
+        self._uncontrolled_cycles = 0
+        self._settle_ring = [math.nan] * (2 * max(2, round(SETTLE_WINDOW_S / dt)))
+        self._settle_next = 0
+
         self.reset()
 
     # ------------------------------------------------------------------ cycle
@@ -349,6 +322,77 @@ class Estimator:
         self._rejected = 0
         self._reacquired = 0
         self._predict_only = 0
+
+    def cycle(
+        self,
+        fresh: tuple[float | None, float | None],
+        late: tuple[float | None, float | None],
+        late_age_s: float,
+        accel: tuple[float, float],
+        periods: int,
+    ) -> tuple[float | None, float | None]:
+        """One control cycle: fuse the samples that answer the last SYNC, then predict
+        to the instant of this cycle's SYNC, which the next samples answer.
+
+        fresh: each axis's angle (rad) answering the last SYNC, None where none came.
+        late: each axis's angle one SYNC older (the host was slow to deliver it), used
+        only for an axis with no fresh one: it is carried forward at the estimated rate
+        over late_age_s (s, between the two SYNCs; the error, acceleration x period^2,
+        is under the sensor's noise). accel: the accelerations commanded over the
+        coming periods (rad/s^2). periods: how many periods to predict (one, plus every
+        deadline the loop skipped). While following the samples after a null
+        (`follow_samples`) the prediction lets the samples lead, and the ringing is
+        watched until it settled. Returns the angles fused (None: none for that axis).
+        """
+        alpha, beta = fresh
+        if alpha is None or beta is None:
+            late_alpha, late_beta = late
+            if late_alpha is not None or late_beta is not None:
+                rate = self.velocity
+                if alpha is None and late_alpha is not None:
+                    alpha = late_alpha + rate[0] * late_age_s
+                if beta is None and late_beta is not None:
+                    beta = late_beta + rate[1] * late_age_s
+        self.update(alpha, beta)
+        uncontrolled = self._uncontrolled_cycles > 0
+        for _ in range(periods):
+            self.predict(accel[0], accel[1], uncontrolled=uncontrolled)
+        if uncontrolled:
+            self._uncontrolled_cycles -= 1
+            self._watch_settling(alpha, beta)
+        return alpha, beta
+
+    def follow_samples(self) -> None:
+        """The spools were just nulled in motion: the platform brakes on its locked oil
+        and rings on it, an acceleration no command describes. From now the estimate
+        follows the samples (`predict(uncontrolled=True)`) until the ringing settled
+        (SETTLE_MIN_S .. SETTLE_MAX_S; see the constants)."""
+        self._uncontrolled_cycles = self._lock_max_cycles
+        self._settle_ring[:] = [math.nan] * len(self._settle_ring)
+
+    @property
+    def following_samples(self) -> bool:
+        """Whether the estimate still follows the samples after a null (`follow_samples`)."""
+        return self._uncontrolled_cycles > 0
+
+    def _watch_settling(self, alpha: float | None, beta: float | None) -> None:
+        """Settled: the last SETTLE_WINDOW_S of samples of each axis within
+        SETTLE_SPREAD_RAD (and at least SETTLE_MIN_S past): the model holds again."""
+        ring = self._settle_ring
+        n = len(ring) // 2
+        i = self._settle_next
+        self._settle_next = (i + 1) % n
+        ring[i] = alpha if alpha is not None else math.nan
+        ring[n + i] = beta if beta is not None else math.nan
+        if self._lock_max_cycles - self._uncontrolled_cycles < self._lock_min_cycles:
+            return
+        alphas, betas = ring[:n], ring[n:]
+        if any(x != x for x in ring):  # a NaN: a missing sample, or not yet filled
+            return
+        if max(alphas) - min(alphas) < SETTLE_SPREAD_RAD and (
+            max(betas) - min(betas) < SETTLE_SPREAD_RAD
+        ):
+            self._uncontrolled_cycles = 0
 
     def predict(
         self, accel_cmd_alpha: float, accel_cmd_beta: float, uncontrolled: bool = False

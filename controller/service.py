@@ -25,10 +25,11 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import can
 
-from controller.bus_io import BusIO, Inbox, command_frames, sync_frame
+from controller.bus_io import BusIO, Inbox
 from controller.control import ControlLawState, Reference, control
 from controller.estimator import Estimator
 from controller.safety import (
@@ -42,12 +43,11 @@ from controller.safety import (
 )
 from controller.trajectory import ConeSweep, Segment, Target, TrajectoryFault, TrajectoryGenerator
 from controller.trajectory import Reference as TrajectoryReference
-from rig import protocol
 from rig.config import ControlLaw, RigConfig
 from rig.hydraulics import hydraulic_params
 from rig.kinematics import actuator_lengths, reachable_angle_bounds
 from rig.model import RigModel
-from rig.protocol import Axis, ValveMode
+from rig.protocol import Axis, TransducerSample, ValveMode
 
 __all__ = ["REFERENCE_MOVED", "Controller", "CycleRecord", "Fault", "Mode", "Reaction"]
 
@@ -72,16 +72,91 @@ class CycleRecord:
     """The latched faults, 'KIND: cause' each (empty when none)."""
 
 
+Pair = tuple[float, float]
 _ZERO = (0.0, 0.0)
 _MOTION_MODES = (Mode.ARMED, Mode.RUNNING)
-_NO_SAT = (False, False)
-_SETTLE_SPREAD_RAD = 0.3e-3  # ringing after a null below this: the model holds again
 # beyond this many skipped periods the safety layer has faulted (20 in a row) anyway
 _MAX_CATCH_UP_PERIODS = 100
 # the reference state a program was checked from, reached (rad, rad/s, rad/s^2): a
 # generator stepped ahead off the loop lands within ~1e-15 of the loop's (or, rarely,
 # elsewhere: then the program is checked again)
 _SAME_STATE_TOL = 1e-9
+
+
+class Motion(NamedTuple):
+    """What one cycle's move block (the trajectory's step and the law on it) gave."""
+
+    ref: Reference | None  # None: no reference this cycle (not moving, or it failed)
+    segment: str = ""
+    spools: Pair = _ZERO  # the law's commands, fractions of full opening
+    forces: Pair = _ZERO  # its demanded actuator forces, N
+    saturated: tuple[bool, bool] = (False, False)
+    accel: Pair = _ZERO  # the commanded joint accelerations, rad/s^2 (the KF's input)
+    done: bool = False  # no motion pending (the program finished)
+    trajectory_fault: str | None = None  # why the trajectory could not step
+    non_finite: str | None = None  # which output was not finite (then all are zero)
+
+
+_NO_MOTION = Motion(ref=None)
+
+
+def safety_inputs(
+    inbox: Inbox,
+    errors: tuple[int, int],
+    estimator: Estimator,
+    q_meas: tuple[float | None, float | None],
+    motion: Motion,
+    d_m: Pair,
+    missed_deadlines: int,
+    pressure_samples: tuple[bool, bool] | None,
+) -> SafetyInputs:
+    """The safety layer's view of one cycle, from what each block gave: the read's
+    inbox, its (E2E, bus) error counts, the estimate, the measurement fused, the move
+    and the actuator lengths at the estimate (m)."""
+    hpu = inbox.hpu
+    valve = inbox.valve_status
+    v1 = valve.get(1)
+    v2 = valve.get(2)
+    valid = estimator.valid
+    q_est = estimator.position
+    ref = motion.ref
+    return SafetyInputs(
+        alpha_sample=q_meas[0] is not None,
+        beta_sample=q_meas[1] is not None,
+        valve_1=v1.state if v1 is not None else None,
+        valve_2=v2.state if v2 is not None else None,
+        hpu_state=hpu.state if hpu is not None else None,
+        supply_pressure_pa=hpu.supply_pressure_pa if hpu is not None else math.nan,
+        e2e_errors=errors[0],
+        bus_errors=errors[1],
+        link_error=inbox.link_error,
+        foreign_frame=inbox.foreign_frame,
+        estimate_valid=valid,
+        estimate_reason=None if valid else estimator.invalid_reason,
+        q_est=q_est,
+        qd_est=estimator.velocity,
+        q_ref=q_est if ref is None else (ref.alpha, ref.beta),
+        qd_ref=_ZERO if ref is None else (ref.alpha_dot, ref.beta_dot),
+        spool=motion.spools,
+        saturated=motion.saturated,
+        d_m=d_m,
+        missed_deadlines=missed_deadlines,
+        trajectory_fault=motion.trajectory_fault,
+        non_finite=motion.non_finite,
+        q_meas=q_meas,
+        pressure_samples=pressure_samples,
+    )
+
+
+def _angles(samples: dict[Axis, TransducerSample]) -> tuple[float | None, float | None]:
+    """(alpha, beta) of a read's samples, rad (None: no sample of that axis)."""
+    alpha = samples.get(Axis.ALPHA)
+    beta = samples.get(Axis.BETA)
+    return (
+        alpha.angle_rad if alpha is not None else None,
+        beta.angle_rad if beta is not None else None,
+    )
+
 
 REFERENCE_MOVED = "the reference moved on since the program was checked"
 """`Controller.start_checked_program`'s answer when the reference is not where the
@@ -112,8 +187,6 @@ class Controller:
         self.fault_history: list[Fault] = []
         """Every fault latched during the run, in order (reset clears the latch, not this)."""
         self._accel = _ZERO  # the acceleration commanded last cycle, the KF's input
-        self._sync_counter = 0
-        self._command_counter = 0
         self._seq = 0
         self._t_s = 0.0
         self._faults_text: tuple[str, ...] = ()
@@ -129,15 +202,6 @@ class Controller:
         self._pressure_timeout_s = self.safety.config.pressure_timeout_s
         self.last_decision: SafetyDecision = self.safety.decision
         self._was_active = False
-        self._sync_gap_periods = 1
-        self._uncontrolled_cycles = 0
-        # after a null in motion the platform rings on its oil springs for up to a few
-        # hundred ms: the estimator follows the samples for at least 50 ms, until the
-        # last 20 ms of samples lie within 0.3 mrad, at most 1 s
-        self._lock_min_cycles = max(1, round(0.05 / self.period_s))
-        self._lock_max_cycles = max(1, round(1.0 / self.period_s))
-        self._settle_ring = [math.nan] * (2 * max(2, round(0.02 / self.period_s)))
-        self._settle_next = 0
 
     # --- state ----------------------------------------------------------------------
 
@@ -198,7 +262,7 @@ class Controller:
         self._note_motion()
         self._faults_text = tuple(str(f) for f in self.safety.latched_faults)
         self._null_after_active()
-        self._write(ValveMode.NULL, _ZERO)
+        self.io.send_commands(ValveMode.NULL, _ZERO)
 
     def internal_fault(self, cause: str) -> Fault:
         """The cycle raised (a bug): latch INTERNAL_ERROR; the caller nulls the spools."""
@@ -283,113 +347,50 @@ class Controller:
     # --- the cycle ----------------------------------------------------------------
 
     def cycle(self, t_s: float, missed_deadlines: int = 0) -> CycleRecord:
-        """One period at time t_s (s); `missed_deadlines`: periods skipped before it."""
+        """One period at time t_s (s); `missed_deadlines`: periods skipped before it.
+
+        read -> estimate -> move (trajectory and law) -> safety -> write, each block
+        owning its state: the bus I/O its counters, the estimator its late samples and
+        its settling after a null, the trajectory its program and stops.
+        """
         self._t_s = t_s
         io = self.io
         inbox = io.read()
+        # the estimate and the reference keep wall time: the platform moved on while
+        # the loop was late, by one period plus every deadline skipped since
+        periods = 1 + min(missed_deadlines, _MAX_CATCH_UP_PERIODS)
         # SYNC first, so that the samples it triggers have the whole cycle to arrive
-        self._sync_counter = (self._sync_counter + 1) % protocol.SYNC_COUNTER_MODULUS
-        io.write([sync_frame(self._sync_counter)])
+        io.send_sync(periods)
         hpu = inbox.hpu
         if hpu is not None:
             self.supply_pa = hpu.supply_pressure_pa
             self.trajectory.set_supply(self.supply_pa)  # force feasibility (trajectory)
-        samples = inbox.samples
-        alpha = samples.get(Axis.ALPHA)
-        beta = samples.get(Axis.BETA)
-        estimator = self.estimator
-        meas_alpha = alpha.angle_rad if alpha is not None else None
-        meas_beta = beta.angle_rad if beta is not None else None
-        late = inbox.late
-        if late:
-            # one SYNC late: taken a period earlier; carried forward at the estimated
-            # rate (the error, acceleration * period^2, is under the sensor's noise)
-            rate = estimator.velocity
-            age_s = self._sync_gap_periods * self.period_s  # between the last two SYNCs
-            if alpha is None and Axis.ALPHA in late:
-                alpha = late[Axis.ALPHA]
-                meas_alpha = alpha.angle_rad + rate[0] * age_s
-            if beta is None and Axis.BETA in late:
-                beta = late[Axis.BETA]
-                meas_beta = beta.angle_rad + rate[1] * age_s
-        meas = (meas_alpha, meas_beta)
         pressure_samples = self._take_pressures(inbox, t_s) if self.uses_pressures else None
-        # the samples answer the previous SYNC: fuse them at that instant, then predict
-        # across the cycle with the acceleration that was commanded over it
-        estimator.update(*meas)
-        uncontrolled = self._uncontrolled_cycles > 0
-        # to the instant of this cycle's SYNC, which the next samples answer: one period,
-        # plus every deadline the loop skipped since the last cycle (the samples fused
-        # above were taken at the last cycle's SYNC)
-        for _ in range(min(missed_deadlines, _MAX_CATCH_UP_PERIODS)):
-            estimator.predict(*self._accel, uncontrolled=uncontrolled)
-        estimator.predict(*self._accel, uncontrolled=uncontrolled)
-        if uncontrolled:
-            self._uncontrolled_cycles -= 1
-            self._watch_settling(meas)
+        # the samples answer the previous SYNC: fused at that instant, then predicted to
+        # this cycle's SYNC with the acceleration commanded over the cycle
+        estimator = self.estimator
+        meas = estimator.cycle(
+            _angles(inbox.samples),
+            _angles(inbox.late),
+            inbox.late_age_periods * self.period_s,
+            self._accel,
+            periods,
+        )
         q_est = estimator.position
         qd_est = estimator.velocity
-        valid = estimator.valid
 
         safety = self.safety
-        ref = None
-        segment = ""
-        spools = forces = _ZERO
-        saturated = _NO_SAT
-        accel = _ZERO
-        trajectory_fault = None
-        non_finite = None
-        if safety.motion_allowed and valid:
-            # the reference keeps wall time too: the platform moved on while the loop
-            # was late (the estimate above was carried over the same periods)
-            for _ in range(min(missed_deadlines, _MAX_CATCH_UP_PERIODS)):
-                self.trajectory.step()
-            step = self.trajectory.step()
-            if step.fault is not TrajectoryFault.NONE:
-                trajectory_fault = f"{step.fault.value} ({self.trajectory.fault_message})"
-            else:
-                ref, segment, out = self._follow(step, q_est, qd_est)
-                if out is not None:
-                    spools, forces, saturated, accel = out
-                else:
-                    non_finite = "control law output"
-                if step.done and safety.mode is Mode.RUNNING and not safety.stopping:
-                    safety.motion_done()
-        if ref is None:
-            q_ref, qd_ref = q_est, _ZERO
-        else:
-            q_ref, qd_ref = (ref.alpha, ref.beta), (ref.alpha_dot, ref.beta_dot)
+        motion = _NO_MOTION
+        if safety.motion_allowed and estimator.valid:
+            motion = self._move(q_est, qd_est, periods)
+            if motion.done and safety.mode is Mode.RUNNING and not safety.stopping:
+                safety.motion_done()
         d = actuator_lengths(self.model, q_est[0], q_est[1])
-        valve = inbox.valve_status
-        v1 = valve.get(1)
-        v2 = valve.get(2)
+        errors = (io.take_e2e_errors(), io.take_bus_errors())
         decision = safety.update(
             t_s,
-            SafetyInputs(
-                alpha_sample=alpha is not None,
-                beta_sample=beta is not None,
-                valve_1=v1.state if v1 is not None else None,
-                valve_2=v2.state if v2 is not None else None,
-                hpu_state=hpu.state if hpu is not None else None,
-                supply_pressure_pa=hpu.supply_pressure_pa if hpu is not None else math.nan,
-                e2e_errors=io.take_e2e_errors(),
-                bus_errors=io.take_bus_errors(),
-                link_error=inbox.link_error,
-                foreign_frame=inbox.foreign_frame,
-                estimate_valid=valid,
-                estimate_reason=None if valid else estimator.invalid_reason,
-                q_est=q_est,
-                qd_est=qd_est,
-                q_ref=q_ref,
-                qd_ref=qd_ref,
-                spool=spools,
-                saturated=saturated,
-                d_m=d,
-                missed_deadlines=missed_deadlines,
-                trajectory_fault=trajectory_fault,
-                non_finite=non_finite,
-                q_meas=meas,
-                pressure_samples=pressure_samples,
+            safety_inputs(
+                inbox, errors, estimator, meas, motion, d, missed_deadlines, pressure_samples
             ),
         )
         self.last_decision = decision
@@ -399,81 +400,50 @@ class Controller:
         if decision.reaction is Reaction.HOLD_STOP:
             # from where the platform is: a following error's reference ran away from it
             self.trajectory.stop(q_est, qd_est)
-            if ref is None and non_finite is None:
-                # the fault came from the trajectory itself: its stop takes over in this
-                # very cycle, so the valves never see a null between motion and braking
-                step = self.trajectory.step()
-                if step.fault is TrajectoryFault.NONE:
-                    ref, segment, out = self._follow(step, q_est, qd_est)
-                    if out is not None:
-                        spools, forces, saturated, accel = out
-                        q_ref, qd_ref = (ref.alpha, ref.beta), (ref.alpha_dot, ref.beta_dot)
-                    else:
-                        ref = None
-        write_active = (
+            if motion.ref is None:
+                # the trajectory itself failed, so the law has not run: the stop's first
+                # step is this cycle's reference, so that the valves never see a null
+                # between motion and braking
+                motion = self._move(q_est, qd_est, 1)
+        if (
             decision.motion_allowed
             and decision.reaction is not Reaction.NULL_SPOOLS
-            and ref is not None
-            and non_finite is None
-        )
-        if write_active:
-            self._accel = accel
-            self._write(ValveMode.ACTIVE, spools)
+            and motion.ref is not None
+            and motion.non_finite is None
+        ):
+            self._accel = motion.accel
+            io.send_commands(ValveMode.ACTIVE, motion.spools)
             self._was_active = True
         else:
             self._null_after_active()
-            spools = forces = _ZERO
-            self._write(ValveMode.NULL, _ZERO)
+            io.send_commands(ValveMode.NULL, _ZERO)
+            motion = motion._replace(spools=_ZERO, forces=_ZERO)
         self._note_motion()
         self._seq += 1
-        # periods between this cycle's SYNC and the previous one: a late sample next
-        # cycle answers the previous one, this much older than an on-time sample
-        self._sync_gap_periods = 1 + min(missed_deadlines, _MAX_CATCH_UP_PERIODS)
+        ref = motion.ref
         return CycleRecord(
             seq=self._seq,
             t_s=t_s,
             mode=decision.mode,
-            segment=segment,
+            segment=motion.segment,
             q_meas=meas,
             q_est=q_est,
             qd_est=qd_est,
-            q_ref=q_ref,
-            qd_ref=qd_ref,
-            force_n=forces,
-            spool=spools,
+            q_ref=q_est if ref is None else (ref.alpha, ref.beta),
+            qd_ref=_ZERO if ref is None else (ref.alpha_dot, ref.beta_dot),
+            force_n=motion.forces,
+            spool=motion.spools,
             d_m=d,
             faults=self._faults_text,
         )
 
     def _null_after_active(self) -> None:
-        """Spools go to null: if they were active, the platform brakes on its locked
-        oil and rings on it, an acceleration the estimator cannot be told: it follows
-        the samples (`Estimator.predict(uncontrolled=True)`) until the ringing settled."""
+        """Spools go to null: if they were active, the estimator follows the samples
+        until the platform's ringing on its locked oil settled."""
         self._accel = _ZERO
         if self._was_active:
             self._was_active = False
-            self._uncontrolled_cycles = self._lock_max_cycles
-            self._settle_ring[:] = [math.nan] * len(self._settle_ring)
-
-    def _watch_settling(self, meas: tuple[float | None, float | None]) -> None:
-        """Settled: the last SETTLE_WINDOW samples of each axis within SETTLE_SPREAD_RAD
-        (and at least the first `_lock_min_cycles` cycles past)."""
-        ring = self._settle_ring
-        n = len(ring) // 2
-        i = self._settle_next
-        self._settle_next = (i + 1) % n
-        a, b = meas
-        ring[i] = a if a is not None else math.nan
-        ring[n + i] = b if b is not None else math.nan
-        if self._lock_max_cycles - self._uncontrolled_cycles < self._lock_min_cycles:
-            return
-        alphas, betas = ring[:n], ring[n:]
-        if any(x != x for x in ring):  # a NaN: a missing sample, or not yet filled
-            return
-        if max(alphas) - min(alphas) < _SETTLE_SPREAD_RAD and (
-            max(betas) - min(betas) < _SETTLE_SPREAD_RAD
-        ):
-            self._uncontrolled_cycles = 0
+            self.estimator.follow_samples()
 
     def _take_pressures(self, inbox: Inbox, t_s: float) -> tuple[bool, bool]:
         """Note each valve's chamber pressures (fresh, else one SYNC late); whether each
@@ -505,40 +475,41 @@ class Controller:
         gain = self.law.valve_gain
         return (gain[0], gain[1]), self.law.valve_null
 
-    def _follow(self, step: TrajectoryReference, q_est: tuple, qd_est: tuple) -> tuple:
-        """The control law on one reference step: (ref, segment, (spools, forces,
-        saturated, accel) or None when an output is not finite)."""
+    def _move(self, q_est: Pair, qd_est: Pair, periods: int) -> Motion:
+        """The reference `periods` periods on, and the control law on it."""
+        trajectory = self.trajectory
+        for _ in range(periods - 1):
+            trajectory.step()
+        step = trajectory.step()
+        if step.fault is not TrajectoryFault.NONE:
+            return _NO_MOTION._replace(
+                trajectory_fault=f"{step.fault.value} ({trajectory.fault_message})"
+            )
         ref = _as_reference(step)
         out = control(
             self.model, self.hydraulics, self.config.controller, self.law,
             self.period_s, q_est[0], q_est[1], qd_est[0], qd_est[1], ref, self.supply_pa,
             self.load_pressures_pa,
         )  # fmt: skip
+        segment = _segment_name(step)
         if not all(math.isfinite(x) for x in out):
-            return ref, _segment_name(step), None
-        return (
-            ref,
-            _segment_name(step),
-            (
-                (out.spool_1, out.spool_2),
-                (out.force_1_n, out.force_2_n),
-                (out.saturated_1, out.saturated_2),
-                (out.accel_alpha, out.accel_beta),
-            ),
-        )
-
-    def _write(self, mode: ValveMode, spools: tuple[float, float]) -> None:
-        self._command_counter = protocol.next_counter(self._command_counter)
-        # the next read expects the samples that answer this cycle's SYNC
-        self.io.last_sync_counter = self._sync_counter
-        self.io.write(
-            command_frames(self._sync_counter, self._command_counter, mode, spools[0], spools[1])
+            return _NO_MOTION._replace(
+                ref=ref, segment=segment, done=step.done, non_finite="control law output"
+            )
+        return Motion(
+            ref=ref,
+            segment=segment,
+            spools=(out.spool_1, out.spool_2),
+            forces=(out.force_1_n, out.force_2_n),
+            saturated=(out.saturated_1, out.saturated_2),
+            accel=(out.accel_alpha, out.accel_beta),
+            done=step.done,
         )
 
     def deactivate(self) -> None:
         """Spools to null now: the last frames a run sends (shutdown, end of a run)."""
         self._null_after_active()
-        self._write(ValveMode.NULL, _ZERO)
+        self.io.send_commands(ValveMode.NULL, _ZERO)
 
 
 def _as_reference(step: TrajectoryReference) -> Reference:

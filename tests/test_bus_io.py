@@ -215,3 +215,26 @@ def test_error_frames_are_bus_errors_and_our_ids_from_another_node_are_foreign()
     assert inbox.samples[Axis.ALPHA].angle_rad == pytest.approx(0.01, abs=1e-4)
     assert io.read().foreign_frame is None  # said for the cycle it came in
     bus.shutdown()
+
+
+def test_the_bus_io_keeps_the_counters_of_what_it_sends(buses):
+    """The SYNC counter wraps at 256, each pair of valve commands carries the next
+    command counter and the SYNC of its cycle, and the next read expects that SYNC;
+    a late sample's age is the gap between the last two SYNCs sent."""
+    io, node = buses
+    io.sync_counter = protocol.SYNC_COUNTER_MODULUS - 1
+    io.send_sync()
+    sync = protocol.decode(node.recv(timeout=1.0))
+    assert sync.counter == 0 and io.sync_counter == 0
+    io.send_commands(protocol.ValveMode.ACTIVE, (0.25, -0.5))
+    commands = [protocol.decode(node.recv(timeout=1.0)) for _ in range(2)]
+    assert [(c.valve, c.sync_counter) for c in commands] == [(1, 0), (2, 0)]
+    assert commands[0].counter == commands[1].counter == io.command_counter == 1
+    assert commands[0].spool == pytest.approx(0.25, abs=1e-4)
+    assert io.last_sync_counter == 0
+    io.send_sync(periods=4)  # three deadlines skipped before this cycle
+    node.recv(timeout=1.0)
+    assert io.read().late_age_periods == 4
+    io.send_sync()
+    node.recv(timeout=1.0)
+    assert io.read().late_age_periods == 1

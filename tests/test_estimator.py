@@ -693,3 +693,53 @@ def test_an_estimate_beyond_the_platforms_reach_is_not_believed(cfg: EstimatorCo
     assert not est.valid and est.position[0] == -0.5
     est.update(0.1, 0.0)
     assert est.valid and est.position[0] == 0.1
+
+
+def test_a_late_sample_is_carried_forward_at_the_estimated_rate(cfg: EstimatorConfig) -> None:
+    """Cycle by cycle at 1 ms: 200 fresh samples of a ramp at 0.5 rad/s, then alpha's
+    sample comes one SYNC late, 3 periods older (deadlines skipped): `cycle` fuses it
+    shifted by rate x age, the same as `update` with that value; a fresh one wins."""
+    est, twin = Estimator(cfg, DT), Estimator(cfg, DT)
+    for k in range(200):
+        for e in (est, twin):
+            e.cycle((0.5 * k * DT, 0.0), (None, None), DT, (0.0, 0.0), 1)
+    rate = est.velocity
+    late_age_s = 3 * DT
+    fused = est.cycle((None, 0.0), (0.099, 0.5), late_age_s, (0.0, 0.0), 1)
+    assert fused == (0.099 + rate[0] * late_age_s, 0.0)  # beta's fresh sample won
+    twin.update(0.099 + rate[0] * late_age_s, 0.0)
+    twin.predict(0.0, 0.0)
+    assert est.position == twin.position and est.velocity == twin.velocity
+    # nothing late and nothing fresh: predict only
+    assert est.cycle((None, None), (None, None), DT, (0.0, 0.0), 2) == (None, None)
+
+
+def test_after_a_null_the_estimate_follows_the_samples_until_they_settle(
+    cfg: EstimatorConfig,
+) -> None:
+    """At 1 ms: after `follow_samples` the prediction uses the uncontrolled process
+    noise for at least 50 ms; samples steady within 0.3 mrad end it at 50 ms, samples
+    ringing at 1 mrad keep it on up to 1 s, and a missing sample holds it on."""
+    est = Estimator(cfg, DT)
+    for _ in range(100):
+        est.cycle((0.0, 0.0), (None, None), DT, (0.0, 0.0), 1)
+    assert not est.following_samples
+    est.follow_samples()
+    cycles = 0
+    while est.following_samples:
+        est.cycle((0.0, 0.0), (None, None), DT, (0.0, 0.0), 1)
+        cycles += 1
+    assert cycles == 50
+    est.follow_samples()
+    ringing = [1e-3 * (-1) ** k for k in range(2000)]
+    cycles = 0
+    while est.following_samples:
+        est.cycle((ringing[cycles], 0.0), (None, None), DT, (0.0, 0.0), 1)
+        cycles += 1
+    assert cycles == 1000
+    est.follow_samples()
+    for k in range(60):
+        est.cycle((0.0, None if k == 40 else 0.0), (None, None), DT, (0.0, 0.0), 1)
+    assert est.following_samples  # beta's gap at 40 ms is inside the last 20 ms
+    est.cycle((0.0, 0.0), (None, None), DT, (0.0, 0.0), 1)
+    assert not est.following_samples  # 20 ms of whole samples after it

@@ -208,6 +208,39 @@ def test_a_trajectory_fault_brakes_in_the_same_cycle_without_a_null(config):
 
 
 @pytest.mark.lockstep
+def test_a_trajectory_faults_cycle_runs_the_law_once_on_the_stops_first_step(
+    config, monkeypatch
+):
+    """1 ms lockstep cycles: in the cycle a trajectory fault latches, the control law
+    runs once, on the stop's first step (the faulted step gave no reference), as in
+    every other cycle before and after it."""
+    import controller.service as service
+    from controller.trajectory import TrajectoryFault
+
+    calls: list[int] = []
+    law = service.control
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return law(*args, **kwargs)
+
+    with Lockstep(config, autostart=[]) as ls:
+        ls.run_for(0.15)
+        assert ls.controller.set_target(math.radians(10.0), 0.0) is None
+        ls.run_for(0.06)
+        monkeypatch.setattr(service, "control", counted)
+        per_cycle = []
+        for k in range(5):
+            if k == 2:
+                ls.controller.trajectory._set_fault(TrajectoryFault.ERROR, "injected")
+            calls.clear()
+            record = ls.step()
+            per_cycle.append((len(calls), record.mode, record.segment))
+    assert [n for n, _, _ in per_cycle] == [1, 1, 1, 1, 1]
+    assert per_cycle[2][1:] == (Mode.FAULT, "stop") and per_cycle[1][1] is Mode.RUNNING
+
+
+@pytest.mark.lockstep
 def test_an_exception_in_the_cycle_nulls_latches_and_the_service_goes_on(config, monkeypatch):
     import controller.service as service
 
