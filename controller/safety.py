@@ -27,6 +27,9 @@ any      ``estop()``                                 ESTOP      null in the same
 ESTOP    ``reset()`` accepted                        IDLE/INIT  null
 ======== =========================================== ========== ======================
 
+`Mode` and `FaultKind` are the ground floor's (`rig.modes`, `rig.fault_kinds`): the
+samples and the clients name modes and faults by them too; they are re-exported here.
+
 ESTOP is its own latched mode rather than a FAULT with kind ESTOP, so that status and
 telemetry show at a glance that an operator stopped the rig. It is latched like a
 fault (a `Fault` of kind ESTOP is recorded) and released only by `reset()`; the
@@ -156,6 +159,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple
 
 from controller.oscillation import OscillationDetector
+from rig.fault_kinds import FaultKind
+from rig.modes import Mode
 from rig.protocol import HpuState, ValveState, message_name
 
 if TYPE_CHECKING:
@@ -202,43 +207,9 @@ _VALVE_BAD = (ValveState.FAILSAFE, ValveState.FAULT, ValveState.BOOT)
 _VALVE_ARMABLE = (ValveState.READY, ValveState.ACTIVE)
 
 
-class Mode(enum.Enum):
-    INIT = "init"  # waiting for valid sensors; spools at null
-    IDLE = "idle"  # sensors valid, not armed; spools at null
-    ARMED = "armed"  # holding the pose, ready to move
-    RUNNING = "running"  # following a target or program
-    FAULT = "fault"  # latched; a HOLD_STOP may still run, then spools at null
-    ESTOP = "estop"  # latched by estop(); spools at null
-
-
 class Reaction(enum.Enum):
     HOLD_STOP = "hold_stop"  # jerk-limited stop to rest, control law active
     NULL_SPOOLS = "null_spools"  # both spools at null in the same cycle
-
-
-class FaultKind(enum.Enum):
-    SENSOR_TIMEOUT = "sensor_timeout"
-    VALVE_HEARTBEAT_LOST = "valve_heartbeat_lost"
-    PRESSURE_TIMEOUT = "pressure_timeout"  # a valve's chamber pressures stopped coming
-    VALVE_FAILSAFE = "valve_failsafe"
-    HPU_HEARTBEAT_LOST = "hpu_heartbeat_lost"
-    SUPPLY_LOST = "supply_lost"
-    BUS_LINK_LOST = "bus_link_lost"  # a read of the bus failed: the connection is gone
-    BUS_ERRORS = "bus_errors"  # too many error frames, malformed frames, failed sends
-    FOREIGN_COMMANDER = "foreign_commander"  # a SYNC or valve command we did not send
-    E2E_ERRORS = "e2e_errors"
-    FOLLOWING_ERROR = "following_error"
-    OSCILLATION = "oscillation"  # the tracking error oscillates in the band (a limit cycle)
-    STROKE_LIMIT = "stroke_limit"
-    ANGLE_LIMIT = "angle_limit"
-    SATURATION = "saturation"
-    NON_FINITE = "non_finite"
-    DEADLINE_MISSES = "deadline_misses"
-    ESTIMATE_INVALID = "estimate_invalid"
-    TRAJECTORY_FAULT = "trajectory_fault"
-    STOP_FAILED = "stop_failed"  # a HOLD_STOP that did not converge: escalation
-    ESTOP = "estop"
-    INTERNAL_ERROR = "internal_error"  # the cycle raised (a bug): nothing it computed holds
 
 
 REACTION: dict[FaultKind, Reaction] = {
