@@ -1,4 +1,4 @@
-"""The safety layer (controller/safety.py) driven with synthetic inputs on simulated time
+"""The safety layer (controller/safety/) driven with synthetic inputs on simulated time
 (the bench: tests/safety_bench.py): the arming interlocks, and the limits taken from the config file alone.
 
 Each test breaks one thing and checks the cycle, kind, cause text and reaction of the

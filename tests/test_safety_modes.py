@@ -1,4 +1,4 @@
-"""The safety layer (controller/safety.py) driven with synthetic inputs on simulated time
+"""The safety layer (controller/safety/) driven with synthetic inputs on simulated time
 (the bench: tests/safety_bench.py): the state machine, a long nominal run with no false positive, and the oscillation check.
 
 Each test breaks one thing and checks the cycle, kind, cause text and reaction of the

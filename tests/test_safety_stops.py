@@ -1,4 +1,4 @@
-"""The safety layer (controller/safety.py) driven with synthetic inputs on simulated time
+"""The safety layer (controller/safety/) driven with synthetic inputs on simulated time
 (the bench: tests/safety_bench.py): the e-stop from every mode, and reset (refused while a cause persists, recovery inside the limits).
 
 Each test breaks one thing and checks the cycle, kind, cause text and reaction of the
