@@ -4,7 +4,8 @@ Time is passed in explicitly; the controller never reads a clock, so the same co
 runs on the wall clock (`rigctl run --hw/--sim`) and on simulated time (lockstep).
 It reaches the rig only through its `can.BusABC`.
 
-Lifecycle (the modes are `controller.safety.Mode`; its docstring has the whole table):
+Lifecycle (the modes are `rig.modes.Mode`; `controller/safety/supervisor.py`'s
+docstring has the whole table):
 `Controller(config, bus)` configures everything and nothing moves. INIT waits, spools
 at null, until both transducers deliver valid samples; IDLE keeps the spools at null
 too. `arm()` (refused, with every reason, unless the interlocks pass) holds the

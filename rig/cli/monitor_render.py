@@ -16,18 +16,19 @@ from typing import Any
 from rig import telemetry
 from rig.cli.monitor_feed import MonitorView, _float
 from rig.config import RigConfig
+from rig.modes import Mode
 
 STALE_AFTER_S = 0.5  # a state sample older than this is dimmed and marked stale
 STATUS_STALE_PERIODS = 2.5  # status comes every status_period_s: stale after 2.5 periods
 NOTE_FOR_S = 10.0  # "back", "restarted" notes stay in the header this long
 
 _MODE_STYLES = {
-    "fault": "bold white on red",
-    "estop": "bold white on red",
-    "running": "bold black on green",
-    "armed": "bold black on cyan",
-    "idle": "dim",
-    "init": "dim",
+    Mode.FAULT.value: "bold white on red",
+    Mode.ESTOP.value: "bold white on red",
+    Mode.RUNNING.value: "bold black on green",
+    Mode.ARMED.value: "bold black on cyan",
+    Mode.IDLE.value: "dim",
+    Mode.INIT.value: "dim",
 }
 
 
