@@ -105,7 +105,7 @@ from types import TracebackType
 
 import can
 
-from rig.socketcand import id_field
+from rig.socketcand_lines import id_field
 
 __all__ = ["DEFAULT_CHANNEL", "SocketcandServer", "SocketcandStats"]
 

@@ -367,7 +367,8 @@ def _benchmark(frames: int = 20000) -> None:
 
     import can
 
-    from rig.socketcand import SocketcandBus, decode_line
+    from rig.socketcand import SocketcandBus
+    from rig.socketcand_lines import decode_line
 
     # As rigctl runs it: python-can's client warns on every partial TCP read.
     logging.getLogger("can.interfaces.socketcand").setLevel(logging.ERROR)
@@ -417,7 +418,7 @@ def _benchmark(frames: int = 20000) -> None:
 
     import can.interfaces.socketcand.socketcand as pc
 
-    from rig.socketcand import LineStream
+    from rig.socketcand_lines import LineStream
 
     # Parsing alone: python-can's per-line function (its buffer loop not counted)
     # against our stream parser fed the same bytes in 64 KiB reads.

@@ -20,13 +20,12 @@ import can.interfaces.socketcand.socketcand as python_can_socketcand
 import pytest
 
 from plant_sim.socketcand import SocketcandServer
-from rig.socketcand import (
+from rig.socketcand import MAX_PENDING_SEND_BYTES, SocketcandBus
+from rig.socketcand_lines import (
     CAN_ERR_PROT,
     CAN_ERR_PROT_FORM,
-    MAX_PENDING_SEND_BYTES,
     Line,
     LineStream,
-    SocketcandBus,
     decode_line,
     encode_send,
 )
@@ -208,7 +207,7 @@ def test_decoding_equals_python_cans_on_generated_lines() -> None:
 
 
 def test_message_parameter_order_the_decoder_relies_on() -> None:
-    # rig.socketcand builds frames with positional arguments (keywords cost twice as
+    # rig.socketcand_lines builds frames with positional arguments (keywords cost twice as
     # much); a python-can that reorders them must fail here, not mislabel frames.
     names = list(inspect.signature(can.Message).parameters)
     assert names[:10] == [
@@ -805,7 +804,7 @@ def test_proxy_drop_connections_is_a_lost_link(plant: SocketcandServer, make_bus
 
 def test_whitespace_between_lines_is_not_a_malformed_line() -> None:
     """A server or a proxy that ends its lines with a newline: nothing malformed."""
-    from rig.socketcand import LineStream
+    from rig.socketcand_lines import LineStream
 
     stream = LineStream("can0")
     stream.feed(b"< frame 181 1.000000 0011 >\n< frame 182 1.000000 2233 >\r\n  ")
