@@ -1,5 +1,10 @@
 """A socketcand-protocol server, so the plant simulator looks like a remote CAN bus.
 
+One thing at this size: `SocketcandServer`, whose command handling, direct writes from
+the plant's thread and selector loop share each client's lock, buffers and state; the
+lines it reads and writes are `plant_sim.socketcand_lines`', the benchmark
+`rig.cli.bench_socketcand`.
+
 ``rigctl sim --listen 127.0.0.1:PORT`` runs the plant in its own process and serves
 the ASCII protocol of linux-can/socketcand (``doc/protocol.md``) on loopback. Any
 socketcand client, in particular python-can's ``socketcand`` interface::
@@ -84,8 +89,8 @@ the result to equal ``"< ok >"``; a frame arriving in the same read makes the
 constructor fail. Real socketcand has this race on a busy bus; the delay removes it
 in practice.
 
-Run ``python -m plant_sim.socketcand`` for a round-trip latency benchmark against a
-python-can client in a separate process.
+``python -m rig.cli.bench_socketcand`` measures the round trip against a python-can
+client in a separate process (benchmarks live beside the others, in rig/cli/).
 """
 
 from __future__ import annotations
@@ -105,7 +110,7 @@ from types import TracebackType
 
 import can
 
-from rig.socketcand_lines import id_field
+from plant_sim.socketcand_lines import encode_line, parse_send, timestamp_text
 
 __all__ = ["DEFAULT_CHANNEL", "SocketcandServer", "SocketcandStats"]
 
@@ -128,7 +133,6 @@ _BCM_COMMANDS = frozenset(
     {"add", "update", "delete", "filter", "muxfilter", "subscribe", "unsubscribe"}
 )
 _OTHER_MODES = frozenset({"controlmode", "isotpmode", "statistics", "isotpconf", "sendpdu"})
-_HEX_DIGITS = frozenset("0123456789abcdefABCDEF")
 
 # Client states, named as in socketcand.
 _NO_BUS = 0
@@ -164,11 +168,6 @@ class SocketcandStats:
     """Malformed, unknown or unsupported client commands."""
 
 
-def _is_hex(text: str) -> bool:
-    # int(x, 16) alone also accepts "0x", "_", "+" and surrounding whitespace.
-    return bool(text) and _HEX_DIGITS.issuperset(text)
-
-
 def _check_host(host: str, allow_non_loopback: bool) -> tuple[socket.AddressFamily, str]:
     """Resolve ``host`` to (family, address), refusing non-loopback unless allowed."""
     literal = "127.0.0.1" if host == "localhost" else host
@@ -192,32 +191,6 @@ def _check_host(host: str, allow_non_loopback: bool) -> tuple[socket.AddressFami
         )
     family = socket.AF_INET6 if ip.version == 6 else socket.AF_INET
     return family, str(ip)
-
-
-def _timestamp_text(time_ns: int) -> str:
-    # socketcand prints struct timeval as %ld.%06ld; integer arithmetic avoids a
-    # rounded-up "1000000" microsecond field.
-    sec, usec = divmod(time_ns // 1000, 1_000_000)
-    return f"{sec}.{usec:06d}"
-
-
-def _encode(msg: can.Message, stamp: str) -> bytes:
-    """One outbound socketcand raw-mode line for ``msg``; ValueError if not representable."""
-    if msg.is_error_frame:
-        return f"< error {msg.arbitration_id & 0x1FFFFFFF:03X} {stamp} >".encode("ascii")
-    if msg.is_fd:
-        raise ValueError("CAN FD frames are not supported by this socketcand server")
-    id_text = id_field(msg)  # the client's rule, one definition
-    if msg.is_remote_frame:
-        if not 0 <= msg.dlc <= 8:
-            raise ValueError(f"classic CAN DLC out of range: {msg.dlc}")
-        return f"< rtr {id_text} {stamp} {msg.dlc} >".encode("ascii")
-    data = msg.data
-    if len(data) > 8:
-        raise ValueError(f"classic CAN frames carry at most 8 bytes, got {len(data)}")
-    # The space before ">" is always there, also without data: python-can's parser
-    # splits on it and fails on "< frame 123 1.000000 >".
-    return f"< frame {id_text} {stamp} {bytes(data).hex().upper()} >".encode("ascii")
 
 
 class _Client:
@@ -375,7 +348,7 @@ class SocketcandServer:
         counted. Raises ``ValueError`` for frames the protocol cannot carry here
         (CAN FD, more than 8 bytes, IDs out of range).
         """
-        line = _encode(msg, _timestamp_text(time.time_ns()))
+        line = encode_line(msg, timestamp_text(time.time_ns()))
         self._broadcast((line,), exclude=None)
 
     def send_many(self, msgs: Iterable[can.Message]) -> None:
@@ -383,8 +356,8 @@ class SocketcandServer:
 
         All frames are validated first; on ``ValueError`` none is sent.
         """
-        stamp = _timestamp_text(time.time_ns())
-        lines = tuple(_encode(m, stamp) for m in msgs)
+        stamp = timestamp_text(time.time_ns())
+        lines = tuple(encode_line(m, stamp) for m in msgs)
         if lines:
             self._broadcast(lines, exclude=None)
 
@@ -686,7 +659,7 @@ class SocketcandServer:
             return
 
         if verb in ("send", "sendrtr"):
-            msg = self._parse_send(tokens, client.channel)
+            msg = parse_send(tokens, client.channel)
             if msg is None:
                 # socketcand drops a malformed send without reply; see module docstring.
                 self._rejected += 1
@@ -715,47 +688,6 @@ class SocketcandServer:
         else:
             self._reject(client, _ERR_UNKNOWN)
 
-    @staticmethod
-    def _parse_send(tokens: list[str], channel: str) -> can.Message | None:
-        """``< send ID DLC B.. >`` or ``< sendrtr ID DLC >`` as a Message, None if malformed."""
-        if len(tokens) < 3:
-            return None
-        id_text, dlc_text = tokens[1], tokens[2]
-        # DLC as socketcand reads it (%hhu); python-can writes it in hex, same for 0..8.
-        if not (_is_hex(id_text) and len(id_text) <= 8):
-            return None
-        if len(dlc_text) != 1 or dlc_text not in "012345678":
-            return None
-        can_id, dlc = int(id_text, 16), int(dlc_text)
-        extended = len(id_text) == 8  # socketcand's rule, which python-can relies on
-        if can_id > (0x1FFFFFFF if extended else 0x7FF):
-            return None
-        now = time.time()
-        if tokens[0] == "sendrtr":
-            if len(tokens) != 3:
-                return None
-            return can.Message(
-                timestamp=now,
-                arbitration_id=can_id,
-                is_extended_id=extended,
-                is_remote_frame=True,
-                dlc=dlc,
-                channel=channel,
-                is_rx=True,
-            )
-        byte_texts = tokens[3:]
-        if len(byte_texts) != dlc or not all(len(b) <= 2 and _is_hex(b) for b in byte_texts):
-            return None
-        return can.Message(
-            timestamp=now,
-            arbitration_id=can_id,
-            is_extended_id=extended,
-            dlc=dlc,
-            data=bytes(int(b, 16) for b in byte_texts),
-            channel=channel,
-            is_rx=True,
-        )
-
     def _deliver(self, sender: _Client, msg: can.Message) -> None:
         inbound = self._inbound
         if len(inbound) == inbound.maxlen:
@@ -764,8 +696,8 @@ class SocketcandServer:
         self._frames_in += 1
         self._arrived.set()
         # Shared bus: the other raw-mode clients see the frame too, stamped at receipt.
-        stamp = _timestamp_text(int(msg.timestamp * 1e9))
-        self._broadcast((_encode(msg, stamp),), exclude=sender)
+        stamp = timestamp_text(int(msg.timestamp * 1e9))
+        self._broadcast((encode_line(msg, stamp),), exclude=sender)
 
     def _reply(self, client: _Client, line: bytes) -> None:
         self._push(client, (line,), frames=False)
@@ -805,64 +737,3 @@ class SocketcandServer:
             self._selector.close()
         self._closed = True
         self._notify()
-
-
-# --------------------------------------------------------------------------- benchmark
-
-_ECHO_CLIENT = """
-import sys, can
-bus = can.Bus(interface="socketcand", host=sys.argv[1], port=int(sys.argv[2]),
-              channel="can0", tcp_tune=True)
-try:
-    while True:
-        msg = bus.recv(timeout=2.0)
-        if msg is None:
-            break
-        bus.send(can.Message(arbitration_id=msg.arbitration_id + 1, data=msg.data,
-                             is_extended_id=False))
-finally:
-    bus.shutdown()
-"""
-
-
-def _benchmark(rounds: int = 500) -> None:
-    """Round trips plant -> python-can client (separate process) -> plant; prints p50/p99."""
-    import statistics
-    import subprocess
-    import sys
-
-    with SocketcandServer("127.0.0.1", 0) as server:
-        proc = subprocess.Popen([sys.executable, "-c", _ECHO_CLIENT, server.host, str(server.port)])
-        try:
-            if not server.wait_for_clients(1, timeout=20.0):
-                raise SystemExit("echo client did not connect")
-            rtts: list[float] = []
-            for i in range(rounds + 20):
-                msg = can.Message(arbitration_id=0x100, data=i.to_bytes(4, "little"))
-                t0 = time.perf_counter()
-                server.send(msg)
-                got: list[can.Message] = []
-                deadline = t0 + 1.0
-                while not got and time.perf_counter() < deadline:
-                    got = server.receive_pending()
-                    if not got:
-                        time.sleep(0)  # let the server thread have the GIL
-                t1 = time.perf_counter()
-                if not got:
-                    raise SystemExit(f"round {i}: no echo within 1 s")
-                if i >= 20:  # warm-up excluded
-                    rtts.append((t1 - t0) * 1e6)
-            rtts.sort()
-            q = statistics.quantiles(rtts, n=100)
-            print(
-                f"socketcand round trip plant->client->plant, {len(rtts)} rounds: "
-                f"p50 {q[49]:.0f} us, p90 {q[89]:.0f} us, p99 {q[98]:.0f} us, "
-                f"max {rtts[-1]:.0f} us"
-            )
-            print(server.stats())
-        finally:
-            proc.wait(timeout=10)
-
-
-if __name__ == "__main__":
-    _benchmark()

@@ -1,7 +1,7 @@
 """The plant's socketcand server against python-can's socketcand client and raw sockets.
 
 Every test runs its own server on 127.0.0.1 with an OS-picked port. Timing is not
-asserted beyond "does not hang": see ``python -m plant_sim.socketcand`` for figures.
+asserted beyond "does not hang": see ``python -m rig.cli.bench_socketcand`` for figures.
 """
 
 from __future__ import annotations
