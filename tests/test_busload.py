@@ -1,4 +1,4 @@
-"""rig.busload: classic CAN frames' lengths on the wire against hand-worked frames, the
+"""rig.frame_bits and rig.busload: classic CAN frames' lengths on the wire against hand-worked frames, the
 published worst case and the standard's rules (CRC, stuffing, destuffing), and the meter's
 report."""
 
@@ -15,28 +15,30 @@ from hypothesis import strategies as st
 
 from rig import protocol
 from rig.busload import (
-    FD_DATA_LENGTHS,
     BusLoadMeter,
-    FdFrameBits,
     bitrate_text,
     budget,
     budget_table,
-    crc15,
     cycle_path,
+    main,
+    rig_schedule,
+)
+from rig.config import RigConfig, SamplingMode
+from rig.frame_bits import (
+    FD_DATA_LENGTHS,
+    FdFrameBits,
+    crc15,
     data_frame_bits,
     fd_data_frame_bits,
     fd_nominal_frame_bits,
     fd_worst_case_frame_bits,
     frame_bits,
-    main,
     nominal_frame_bits,
-    rig_schedule,
     stuff_bits,
     stuffed,
     unstuffed_bits,
     worst_case_frame_bits,
 )
-from rig.config import RigConfig, SamplingMode
 
 SETTINGS = settings(deadline=None, max_examples=200)
 TRAILER = "1" + "11" + "1111111"  # CRC delimiter, ACK slot (as sent) and delimiter, EOF
