@@ -28,7 +28,7 @@ from rig import canlog, protocol
 from rig.cli.lockstep import Lockstep
 from rig.cli.replay import replay
 from rig.config import config_hash
-from rig.journal import Call, End, Header, Retimed, SendFailed
+from rig.journal import JOURNAL_VERSION, Call, End, Header, Retimed, SendFailed
 from rig.zenoh_session import free_loopback_endpoint
 
 # a dropout long enough to trip the 15 ms watchdog, early in the run (armed at 0.1 s)
@@ -91,7 +91,7 @@ def test_the_log_holds_the_traffic_in_python_cans_format(config, tmp_path) -> No
     # simulated time: the n-th SYNC at (n - 1) ms
     assert [round(s.timestamp, 6) for s in syncs[:3]] == [0.0, 0.001, 0.002]
     header = canlog.read_journal(canlog.journal_path(path))[0]
-    assert isinstance(header, Header) and header.version == canlog.JOURNAL_VERSION
+    assert isinstance(header, Header) and header.version == JOURNAL_VERSION
     assert header.get("run") == "lockstep"
     assert header.get("rate_hz") == config.controller.rate_hz
     # the configuration named as flight records name it: its own copy hashes to it

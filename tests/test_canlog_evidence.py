@@ -24,11 +24,11 @@ import can
 import pytest
 
 from controller.trajectory import Target
-from rig import canlog, protocol
+from rig import canlog, canlog_read, protocol
 from rig.cli.lockstep import Lockstep
 from rig.cli.replay import fill_missing_keys, replay
 from rig.config import ConfigError, config_to_mapping, load_config
-from rig.journal import Call, End, Header, Lost, Order, RecvFailed, Retimed, encode
+from rig.journal import JOURNAL_VERSION, Call, End, Header, Lost, Order, RecvFailed, Retimed, encode
 
 RIGCTL = [sys.executable, "-m", "rig.cli"]
 WAIT_S = 30.0  # bounds on waiting for the log's thread; no timing is asserted
@@ -173,7 +173,7 @@ def test_a_blf_batch_is_in_the_file_before_the_log_is_closed(tmp_path) -> None:
         for i in range(40):
             writer.frame(i * 1e-3, _sync(i), False)
         _wait_for(lambda: writer.frames == 40, "the batch written")
-        assert len(canlog._read_all(path)[0]) == 40
+        assert len(canlog_read._read_all(path)[0]) == 40
     finally:
         writer.close()
 
@@ -199,7 +199,7 @@ def test_a_blf_batch_is_in_the_file_before_the_log_is_closed(tmp_path) -> None:
 )
 def test_the_new_journal_events_are_checked(tmp_path, line, problem) -> None:
     journal = tmp_path / "j.journal.jsonl"
-    header = json.dumps({"journal": canlog.JOURNAL_VERSION, "can_log": "j.log"})
+    header = json.dumps({"journal": JOURNAL_VERSION, "can_log": "j.log"})
     journal.write_text(f"{header}\n{line}\n")
     with pytest.raises(canlog.CanLogError, match=f"line 2: {problem}"):
         canlog.read_journal(journal)
@@ -208,7 +208,7 @@ def test_the_new_journal_events_are_checked(tmp_path, line, problem) -> None:
 def test_the_new_journal_events_are_read(tmp_path) -> None:
     journal = tmp_path / "j.journal.jsonl"
     lines = [
-        {"journal": canlog.JOURNAL_VERSION, "can_log": "j.log"},
+        {"journal": JOURNAL_VERSION, "can_log": "j.log"},
         {"recv_failed": 7, "error": "socketcand: connection closed"},
         {"lost": 12, "after_frames": 40, "error": "OSError: No space left on device"},
         {"order": [[6, 9], [7, 10]]},
