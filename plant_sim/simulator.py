@@ -7,6 +7,10 @@ them, time-stamped in simulated time), and its state. It knows nothing of how fr
 travel: the endpoints (plant_sim/endpoints.py) put it on a python-can virtual bus in
 lockstep, or behind a socketcand server in real time.
 
+One module at this size: the one block, with the node models only it drives (the
+transducers, pressure sensors and valve nodes are its private parts, not blocks of
+their own); the physics is plant_sim/plant.py's, what a scenario injects scenario.py's.
+
 Time is an integer count of physics steps (`step_s`), so that long runs neither drift
 nor depend on float rounding; node events happen on that grid (50 us by default).
 

@@ -1,5 +1,9 @@
 r"""A command's output, line by line, that never makes the caller wait for a reader.
 
+One module at this size: the output and its one rule (never wait for a reader or for a
+lock another thread holds), which `LineWriter`, the text streams on it and the log
+handler that writes through it keep together; apart, each would restate it.
+
 `rigctl run` prints from its loop's own thread (the status line, fault lines, log
 records), so a reader that stops reading must cost it lines, never a deadline; and a
 run's output redirected to a file must hold every line, intact and in order. How a
