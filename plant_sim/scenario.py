@@ -15,8 +15,10 @@ A scenario is a TOML file:
     message = "TRANSDUCER_ALPHA"
     count = 30
 
-Each fault kind has its own keys (the dataclasses below, `FAULT_SCHEMAS`); as in the
-config, every key is required and an unknown key is an error that names it.
+Each event injects one fault into the plant or its bus: its kind (`InjectionKind`,
+the event's `fault` key) has its own keys (the dataclasses below, `INJECTION_SCHEMAS`);
+as in the config, every key is required and an unknown key is an error that names it.
+What the controller latches in return is another type: the safety layer's `FaultKind`.
 """
 
 from __future__ import annotations
@@ -57,7 +59,10 @@ class SensorAxis(enum.Enum):
     BETA = "beta"
 
 
-class FaultKind(enum.Enum):
+class InjectionKind(enum.Enum):
+    """What a scenario's event does to the plant or its bus; values are the scenario
+    file's `fault = "..."` names."""
+
     DROP_FRAMES = "drop_frames"  # the next `count` frames of a message are lost
     BURST_LOSS = "burst_loss"  # every frame the plant sends is lost for a while
     FROZEN_SENSOR = "frozen_sensor"  # a transducer repeats its last value (counter moves on)
@@ -218,7 +223,8 @@ class TransducerError:
     duration_s: float = _duration()
 
 
-FaultEvent = (
+# one timed injection of a scenario: an event of any kind above
+Injection = (
     DropFrames
     | BurstLoss
     | FrozenSensor
@@ -236,22 +242,22 @@ FaultEvent = (
     | PressureSensorError
 )
 
-FAULT_SCHEMAS: dict[FaultKind, type] = {
-    FaultKind.DROP_FRAMES: DropFrames,
-    FaultKind.BURST_LOSS: BurstLoss,
-    FaultKind.FROZEN_SENSOR: FrozenSensor,
-    FaultKind.REPEATED_COUNTER: RepeatedCounter,
-    FaultKind.STALE_FRAME: StaleFrame,
-    FaultKind.BAD_CRC: BadCrc,
-    FaultKind.WRONG_LENGTH: WrongLength,
-    FaultKind.OUT_OF_RANGE_ANGLE: OutOfRangeAngle,
-    FaultKind.SENSOR_OFFSET_STEP: SensorOffsetStep,
-    FaultKind.SILENT_VALVE_NODE: SilentValveNode,
-    FaultKind.SILENT_BUS: SilentBus,
-    FaultKind.SUPPLY_LOSS: SupplyLoss,
-    FaultKind.NOISE_SPIKE: NoiseSpike,
-    FaultKind.TRANSDUCER_ERROR: TransducerError,
-    FaultKind.PRESSURE_SENSOR_ERROR: PressureSensorError,
+INJECTION_SCHEMAS: dict[InjectionKind, type] = {
+    InjectionKind.DROP_FRAMES: DropFrames,
+    InjectionKind.BURST_LOSS: BurstLoss,
+    InjectionKind.FROZEN_SENSOR: FrozenSensor,
+    InjectionKind.REPEATED_COUNTER: RepeatedCounter,
+    InjectionKind.STALE_FRAME: StaleFrame,
+    InjectionKind.BAD_CRC: BadCrc,
+    InjectionKind.WRONG_LENGTH: WrongLength,
+    InjectionKind.OUT_OF_RANGE_ANGLE: OutOfRangeAngle,
+    InjectionKind.SENSOR_OFFSET_STEP: SensorOffsetStep,
+    InjectionKind.SILENT_VALVE_NODE: SilentValveNode,
+    InjectionKind.SILENT_BUS: SilentBus,
+    InjectionKind.SUPPLY_LOSS: SupplyLoss,
+    InjectionKind.NOISE_SPIKE: NoiseSpike,
+    InjectionKind.TRANSDUCER_ERROR: TransducerError,
+    InjectionKind.PRESSURE_SENSOR_ERROR: PressureSensorError,
 }
 
 
@@ -268,7 +274,7 @@ class Mismatch:
 class Scenario:
     name: str
     description: str
-    events: tuple[FaultEvent, ...]  # sorted by time
+    events: tuple[Injection, ...]  # sorted by time
     mismatch: Mismatch = Mismatch()
 
 
@@ -312,19 +318,19 @@ def scenario_from_mapping(data: dict[str, Any], base: MismatchConfig, source: st
             issues.append(ConfigIssue(f"event[{i}]", raw, "a table"))
             continue
         kind_name = raw.get("fault")
-        kind = next((k for k in FaultKind if k.value == kind_name), None)
+        kind = next((k for k in InjectionKind if k.value == kind_name), None)
         if kind is None:
             issues.append(
                 ConfigIssue(
                     f"{prefix}fault",
                     kind_name,
-                    "one of " + ", ".join(repr(k.value) for k in FaultKind),
+                    "one of " + ", ".join(repr(k.value) for k in InjectionKind),
                     IssueKind.MISSING if kind_name is None else IssueKind.INVALID,
                 )
             )
             continue
         fields = {k: v for k, v in raw.items() if k != "fault"}
-        event = build_table(FAULT_SCHEMAS[kind], fields, prefix, issues)
+        event = build_table(INJECTION_SCHEMAS[kind], fields, prefix, issues)
         if event is not None and _cross_check(event, prefix, issues):
             events.append(event)
     if issues:
@@ -333,7 +339,7 @@ def scenario_from_mapping(data: dict[str, Any], base: MismatchConfig, source: st
     return Scenario(name, description, tuple(events), mismatch)
 
 
-def _cross_check(event: FaultEvent, prefix: str, issues: list[ConfigIssue]) -> bool:
+def _cross_check(event: Injection, prefix: str, issues: list[ConfigIssue]) -> bool:
     """What one key cannot say alone; False (and an issue) when the event is wrong."""
     if isinstance(event, WrongLength):
         own = LAYOUTS[event.message.value].length
@@ -374,5 +380,5 @@ def _parse_mismatch(raw: Any, base: MismatchConfig, issues: list[ConfigIssue]) -
     )
 
 
-def event_kind(event: FaultEvent) -> FaultKind:
-    return next(k for k, schema in FAULT_SCHEMAS.items() if isinstance(event, schema))
+def injection_kind(event: Injection) -> InjectionKind:
+    return next(k for k, schema in INJECTION_SCHEMAS.items() if isinstance(event, schema))

@@ -61,8 +61,8 @@ from plant_sim.scenario import (
     BadCrc,
     BurstLoss,
     DropFrames,
-    FaultEvent,
     FrozenSensor,
+    Injection,
     NoiseSpike,
     OutOfRangeAngle,
     PlantMessage,
@@ -311,9 +311,9 @@ class Simulator:
         # Faults act when what they act on happens: windows are checked against the
         # time of each sample, frame or command; count faults start with the first
         # frame (or sample) at or after their time; node events split the physics.
-        self._node_events: list[FaultEvent] = []
-        self._frame_events: list[FaultEvent] = []
-        self._sample_events: list[FaultEvent] = []
+        self._node_events: list[Injection] = []
+        self._frame_events: list[Injection] = []
+        self._sample_events: list[Injection] = []
         for event in scenario.events:
             self._register(event)
         # (time, order, stream, content without its counter: counter -> message)
@@ -537,7 +537,7 @@ class Simulator:
 
     # --- fault events ---------------------------------------------------------
 
-    def _register(self, event: FaultEvent) -> None:
+    def _register(self, event: Injection) -> None:
         end = event.at_s + getattr(event, "duration_s", 0.0)
         match event:
             case FrozenSensor():
@@ -563,11 +563,11 @@ class Simulator:
         for events in (self._node_events, self._frame_events, self._sample_events):
             events.sort(key=lambda e: e.at_s)
 
-    def _start_due(self, events: list[FaultEvent], t_s: float) -> None:
+    def _start_due(self, events: list[Injection], t_s: float) -> None:
         while events and events[0].at_s <= t_s + _EPS_S:
             self._start(events.pop(0))
 
-    def _start(self, event: FaultEvent | _SilenceEnds) -> None:
+    def _start(self, event: Injection | _SilenceEnds) -> None:
         stream = self._streams.get(getattr(event, "message", None))
         match event:
             case DropFrames():

@@ -19,9 +19,9 @@ import pytest
 from plant_sim.compiled import compiled_plant_advance
 from plant_sim.scenario import (
     NO_FAULTS,
-    FaultKind,
+    InjectionKind,
     Scenario,
-    event_kind,
+    injection_kind,
     load_scenario,
     parse_scenario,
 )
@@ -602,27 +602,27 @@ def test_supply_loss(config: RigConfig) -> None:
 
 # --- every fault kind is covered --------------------------------------------------------
 
-FAULT_TESTS = {
-    FaultKind.DROP_FRAMES: test_drop_frames,
-    FaultKind.BURST_LOSS: test_burst_loss,
-    FaultKind.FROZEN_SENSOR: test_frozen_sensor,
-    FaultKind.REPEATED_COUNTER: test_repeated_counter,
-    FaultKind.STALE_FRAME: test_stale_frame,
-    FaultKind.BAD_CRC: test_bad_crc,
-    FaultKind.WRONG_LENGTH: test_wrong_length,
-    FaultKind.OUT_OF_RANGE_ANGLE: test_out_of_range_angle,
-    FaultKind.SENSOR_OFFSET_STEP: test_sensor_offset_step,
-    FaultKind.SILENT_VALVE_NODE: test_silent_valve_node,
-    FaultKind.SILENT_BUS: test_silent_bus,
-    FaultKind.SUPPLY_LOSS: test_supply_loss,
-    FaultKind.NOISE_SPIKE: test_noise_spike,
-    FaultKind.TRANSDUCER_ERROR: test_transducer_error,
-    FaultKind.PRESSURE_SENSOR_ERROR: test_pressure_sensor_error,
+INJECTION_TESTS = {
+    InjectionKind.DROP_FRAMES: test_drop_frames,
+    InjectionKind.BURST_LOSS: test_burst_loss,
+    InjectionKind.FROZEN_SENSOR: test_frozen_sensor,
+    InjectionKind.REPEATED_COUNTER: test_repeated_counter,
+    InjectionKind.STALE_FRAME: test_stale_frame,
+    InjectionKind.BAD_CRC: test_bad_crc,
+    InjectionKind.WRONG_LENGTH: test_wrong_length,
+    InjectionKind.OUT_OF_RANGE_ANGLE: test_out_of_range_angle,
+    InjectionKind.SENSOR_OFFSET_STEP: test_sensor_offset_step,
+    InjectionKind.SILENT_VALVE_NODE: test_silent_valve_node,
+    InjectionKind.SILENT_BUS: test_silent_bus,
+    InjectionKind.SUPPLY_LOSS: test_supply_loss,
+    InjectionKind.NOISE_SPIKE: test_noise_spike,
+    InjectionKind.TRANSDUCER_ERROR: test_transducer_error,
+    InjectionKind.PRESSURE_SENSOR_ERROR: test_pressure_sensor_error,
 }
 
 
 def test_every_fault_kind_has_a_bus_test() -> None:
-    assert set(FAULT_TESTS) == set(FaultKind)
+    assert set(INJECTION_TESTS) == set(InjectionKind)
 
 
 # --- parsing ------------------------------------------------------------------------------
@@ -665,7 +665,7 @@ def test_valid_scenario_parses_every_kind_sorted_by_time(config: RigConfig) -> N
     )
     parsed = parse_scenario(text, config.plant.mismatch)
     assert (parsed.name, parsed.description) == ("all", "every kind")
-    assert {event_kind(e) for e in parsed.events} == set(FaultKind)
+    assert {injection_kind(e) for e in parsed.events} == set(InjectionKind)
     times = [e.at_s for e in parsed.events]
     assert times == sorted(times) and times[0] == 0.0 and times[-1] == 1.2
     assert parsed.mismatch.factors is None  # no [mismatch]: the config's stays
