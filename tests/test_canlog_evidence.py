@@ -229,6 +229,44 @@ def test_the_new_journal_events_are_read(tmp_path) -> None:
     assert [encode(e) for e in events][:5] == lines[:5]
 
 
+def test_each_event_is_checked_and_written_from_its_dataclass() -> None:
+    """The line checks come from the events' dataclasses: for every kind, a line
+    without one of its fields that have no default is refused naming that field, a
+    line with a default-valued field of the wrong type is refused naming it, and the
+    whole line reads back as its event and is written back as the same line."""
+    import dataclasses
+
+    from rig import journal
+
+    whole = {
+        journal.CycleMark: {"cycle": 3, "k": 4, "t": 0.004},
+        journal.Call: {"after": 2, "cmd": "arm", "refusal": "not ready"},
+        journal.FaultLatched: {"after": 5, "t": 0.1, "fault": "K: c", "kind": "K", "reaction": "r"},
+        journal.SendFailed: {"send_failed": 3, "error": "E"},
+        journal.RecvFailed: {"recv_failed": 3, "error": "E"},
+        journal.Lost: {"lost": 3, "after_frames": 1, "error": "E"},
+        journal.Order: {"order": [[1, 2]]},
+        journal.Retimed: {"retimed": [[1, 0.5]]},
+        journal.End: {"end": "closed", "frames": 3, "lost": 1, "restamped": 0, "retimed": 0,
+                      "journal_lost": 0},
+    }  # fmt: skip
+    for kind, line in whole.items():
+        assert journal.problem(line) is None
+        event = journal.decode(line)
+        assert type(event) is kind and journal.encode(event) == line
+        for f in dataclasses.fields(kind):
+            if f.name not in line or f.name == kind.key:
+                continue
+            if f.default is dataclasses.MISSING:
+                cut = {k: v for k, v in line.items() if k != f.name}
+                assert journal.problem(cut) == f"{f.name!r}: expected " + (
+                    "a number, got None" if f.type == "float" else f"{f.type}, got None"
+                ), (kind, f.name)
+            else:
+                wrong = {**line, f.name: [1]}
+                assert journal.problem(wrong).startswith(f"{f.name!r}: expected "), (kind, f.name)
+
+
 # --- link failures ----------------------------------------------------------------------
 
 
