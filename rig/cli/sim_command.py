@@ -19,7 +19,11 @@ from rig.cli.usage import (
 from rig.config import ConfigError, RigConfig
 
 if TYPE_CHECKING:
-    pass
+    # for the checker only: `rigctl --help` and the client commands must not import
+    # the simulator (start-up time)
+    from plant_sim.scenario import Scenario
+    from plant_sim.simulator import Simulator
+    from plant_sim.socketcand import SocketcandStats
 
 
 def _parse_listen(spec: str) -> tuple[str, int]:
@@ -31,37 +35,18 @@ def _parse_listen(spec: str) -> tuple[str, int]:
 
 @with_config
 def cmd_sim(args: argparse.Namespace, config: RigConfig) -> int:
-    import dataclasses
-    import gc
-    import os
-    import signal
-
-    from rig.cli.run import StartupInterrupted, StopFlag
+    from rig.cli.run import StartupInterrupted
     from rig.cli.sim_process import exit_with_parent
     from rig.console import console_session
 
-    stop = StopFlag()  # set from the signal handler: no lock (StopFlag says why)
-    serving = False
-
-    def on_signal(signum: int, frame: Any) -> None:
-        stop.set()
-        if not serving:  # the start (compiling the physics) takes seconds: abandon it now
-            raise StartupInterrupted(signal.Signals(signum).name)
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    signals = _Signals()
     # its output never blocks it either (its stdout is the run's pipe, its stderr the
     # run's): a stuck reader must not stall the plant the controller is sampling
     with console_session():
         try:
             if args.parent_fd is not None:  # started by `rigctl run --sim`: end with it
                 exit_with_parent(args.parent_fd)
-            from controller.os_realtime import setup_realtime
-            from plant_sim.compiled import prepare as prepare_compiled_physics
-            from plant_sim.endpoints import serve_realtime
             from plant_sim.scenario import NO_FAULTS, load_scenario
-            from plant_sim.simulator import Simulator
-            from plant_sim.socketcand import SocketcandServer
 
             scenario = NO_FAULTS
             if args.scenario is not None:
@@ -70,63 +55,120 @@ def cmd_sim(args: argparse.Namespace, config: RigConfig) -> int:
                 except ConfigError as exc:
                     print(f"rigctl: invalid scenario {exc}", file=sys.stderr)
                     return EXIT_FAILURE
-            host, port = args.listen
-            # before anyone connects: compiled (saying so: it takes long) or loaded
-            prepare_compiled_physics(lambda line: print(line, flush=True))
-            simulator = Simulator(config, scenario)
-            simulator.advance_to(0.0)
-            # numba leaves a large heap behind; a full collection of it takes tens of ms,
-            # which the nodes cannot afford in real time. Frozen, it is never scanned again.
-            gc.collect()
-            gc.freeze()
-            # the server's I/O thread and the plant's loop share the GIL: hand it over often
-            sys.setswitchinterval(1e-4)
-            # The simulator stands in for the hardware, whose nodes answer a SYNC within
-            # their latency whatever the host does: one priority step under the
-            # controller's, best effort (it sleeps between frames, never holds a core long)
-            wanted = config.controller.realtime
-            rt = setup_realtime(
-                dataclasses.replace(wanted, priority=max(0, wanted.priority - 1), lock_memory=False)
-            )
-            try:
-                server = SocketcandServer(host, port, threaded=False)
-            except (OSError, ValueError) as exc:
-                print(f"rigctl: cannot listen on {host}:{port}: {exc}", file=sys.stderr)
-                return EXIT_USAGE
-            with server:
-                print(
-                    f"plant simulator listening on {server.host}:{server.port}"
-                    f" (socketcand, any channel name; scenario: {scenario.name};"
-                    f" pid {os.getpid()}; {rt.summary})",
-                    flush=True,
-                )
-                serving = True  # from here a signal sets `stop`: serving ends within a period
-                if not stop.is_set():
-                    serve_realtime(
-                        simulator,
-                        server.receive_pending,
-                        server.send_many,
-                        stop,
-                        duration_s=args.duration,
-                        wait_for_frames=server.poll,
-                    )
-                stats = server.stats()
+            simulator, rt_summary = _prepare(config, scenario)
+            served = _serve(args, simulator, scenario.name, rt_summary, signals)
+            if isinstance(served, int):
+                return served
         except StartupInterrupted:
             return EXIT_OK
         finally:
-            serving = True  # the way out is short: a signal on it only sets `stop`
-        last = ", ".join(
-            f"valve {node.valve} {node.last_mode.name if node.last_mode else 'none'}"
-            f" at t = {node.last_command_s:.3f} s"
-            for node in simulator.valves.values()
-        )
+            signals.serving = True  # the way out is short: a signal on it only sets `stop`
+        print(_stopped_line(simulator, served), flush=True)
+    return EXIT_OK
+
+
+class _Signals:
+    """SIGTERM and SIGINT for `rigctl sim`: they set `stop`; before it serves, they
+    abandon the start (compiling the physics takes seconds) at once."""
+
+    def __init__(self) -> None:
+        import signal
+
+        from rig.cli.run import StopFlag
+
+        self.stop = StopFlag()  # set from the signal handler: no lock (StopFlag says why)
+        self.serving = False
+        signal.signal(signal.SIGTERM, self._on_signal)
+        signal.signal(signal.SIGINT, self._on_signal)
+
+    def _on_signal(self, signum: int, frame: Any) -> None:
+        import signal
+
+        from rig.cli.run import StartupInterrupted
+
+        self.stop.set()
+        if not self.serving:
+            raise StartupInterrupted(signal.Signals(signum).name)
+
+
+def _prepare(config: RigConfig, scenario: Scenario) -> tuple[Simulator, str]:
+    """The simulator at t = 0, its physics compiled (saying so: it takes long) or
+    loaded before anyone connects, this process set up for real time; and what that
+    setup says."""
+    import dataclasses
+    import gc
+
+    from controller.os_realtime import setup_realtime
+    from plant_sim.compiled import prepare as prepare_compiled_physics
+    from plant_sim.simulator import Simulator
+
+    prepare_compiled_physics(lambda line: print(line, flush=True))
+    simulator = Simulator(config, scenario)
+    simulator.advance_to(0.0)
+    # numba leaves a large heap behind; a full collection of it takes tens of ms,
+    # which the nodes cannot afford in real time. Frozen, it is never scanned again.
+    gc.collect()
+    gc.freeze()
+    # the server's I/O thread and the plant's loop share the GIL: hand it over often
+    sys.setswitchinterval(1e-4)
+    # The simulator stands in for the hardware, whose nodes answer a SYNC within
+    # their latency whatever the host does: one priority step under the
+    # controller's, best effort (it sleeps between frames, never holds a core long)
+    wanted = config.controller.realtime
+    rt = setup_realtime(
+        dataclasses.replace(wanted, priority=max(0, wanted.priority - 1), lock_memory=False)
+    )
+    return simulator, rt.summary
+
+
+def _serve(
+    args: argparse.Namespace, simulator: Simulator, scenario: str, rt_summary: str,
+    signals: _Signals,
+) -> SocketcandStats | int:  # fmt: skip
+    """The simulator served on --listen until --duration or a signal: the server's
+    counts, or the exit status when it cannot listen."""
+    import os
+
+    from plant_sim.endpoints import serve_realtime
+    from plant_sim.socketcand import SocketcandServer
+
+    host, port = args.listen
+    try:
+        server = SocketcandServer(host, port, threaded=False)
+    except (OSError, ValueError) as exc:
+        print(f"rigctl: cannot listen on {host}:{port}: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    with server:
         print(
-            f"plant simulator stopped at t = {simulator.t_s:.3f} s:"
-            f" {stats.frames_in} frames in, {stats.frames_out} out,"
-            f" {stats.frames_dropped} dropped; last commands: {last}",
+            f"plant simulator listening on {server.host}:{server.port}"
+            f" (socketcand, any channel name; scenario: {scenario};"
+            f" pid {os.getpid()}; {rt_summary})",
             flush=True,
         )
-    return EXIT_OK
+        signals.serving = True  # from here a signal sets `stop`: serving ends within a period
+        if not signals.stop.is_set():
+            serve_realtime(
+                simulator,
+                server.receive_pending,
+                server.send_many,
+                signals.stop,
+                duration_s=args.duration,
+                wait_for_frames=server.poll,
+            )
+        return server.stats()
+
+
+def _stopped_line(simulator: Simulator, stats: SocketcandStats) -> str:
+    last = ", ".join(
+        f"valve {node.valve} {node.last_mode.name if node.last_mode else 'none'}"
+        f" at t = {node.last_command_s:.3f} s"
+        for node in simulator.valves.values()
+    )
+    return (
+        f"plant simulator stopped at t = {simulator.t_s:.3f} s:"
+        f" {stats.frames_in} frames in, {stats.frames_out} out,"
+        f" {stats.frames_dropped} dropped; last commands: {last}"
+    )
 
 
 SIM_EXITS = ExitStatus(
