@@ -13,7 +13,7 @@ import pytest
 from matplotlib.image import imread
 
 from rig import telemetry
-from rig.cli import main
+from rig.cli import main, plot_figures
 from rig.cli import plot as plot_cli
 from rig.recording import RecordingWriter, read_recording
 
@@ -151,7 +151,7 @@ def test_decimation_keeps_spikes():
     t = np.arange(1_000_000) * 1e-3
     y = np.zeros_like(t)
     y[123_457] = 5.0
-    tt, yy = plot_cli._decimate(t, y, limit=2000)
+    tt, yy = plot_figures._decimate(t, y, limit=2000)
     assert len(tt) <= 2000 and yy.max() == 5.0
     assert np.all(np.diff(tt) >= 0)
 
