@@ -13,6 +13,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from rig.modes import Mode
+
 if TYPE_CHECKING:
     import numpy as np  # at run time imported where used: not on every rigctl's start
     from matplotlib.axes import Axes
@@ -25,18 +27,18 @@ DEFAULT_DPI = 100
 MAX_LINE_POINTS = 40_000  # per line: beyond this, min/max per bucket (spikes kept)
 
 MODE_COLOURS = {
-    "init": "#c7c7c7",
-    "idle": "#e3e3e3",
-    "armed": "#9ecae1",
-    "running": "#74c476",
-    "fault": "#fd8d3c",
-    "estop": "#de2d26",
+    Mode.INIT.value: "#c7c7c7",
+    Mode.IDLE.value: "#e3e3e3",
+    Mode.ARMED.value: "#9ecae1",
+    Mode.RUNNING.value: "#74c476",
+    Mode.FAULT.value: "#fd8d3c",
+    Mode.ESTOP.value: "#de2d26",
 }
-SHADED_MODES = ("fault", "estop")
+SHADED_MODES = (Mode.FAULT.value, Mode.ESTOP.value)
 AXES = ("alpha", "beta")
 ACTUATORS = ("actuator 1", "actuator 2")
 PAIR_COLOURS = ("tab:blue", "tab:orange")
-MOVING_MODES = ("armed", "running")
+MOVING_MODES = (Mode.ARMED.value, Mode.RUNNING.value)
 FIGURE_SIZES = {  # inches; pixels = inches x --dpi
     "angles": (10.0, 6.0),
     "tracking": (10.0, 4.5),

@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any
 
 from rig.cli.usage import EXIT_FAILURE, EXIT_OK, EXIT_USAGE
 from rig.config import RigConfig
+from rig.modes import Mode
 
 if TYPE_CHECKING:
     import can
@@ -439,7 +440,7 @@ def print_can_log(path: Path, writer: CanLogWriter | None = None) -> None:
 def run_exit(result: RunResult) -> int:
     """`rigctl run`'s status: 1 when the run ended with a latched fault (said in the
     summary's last line), else 0 (a clean end, a duration reached, Ctrl-C)."""
-    if result.final_mode in ("fault", "estop"):
+    if result.final_mode in (Mode.FAULT.value, Mode.ESTOP.value):
         count = len(result.faults)
         print(
             f"run ended in {result.final_mode} (exit 1): {count} fault"
