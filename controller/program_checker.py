@@ -24,7 +24,7 @@ a new snapshot, with a longer lead (controller.node, MAX_CHECK_ATTEMPTS times at
 So the cycle never checks: it only compares.
 
 A job may also come unparsed (`rigctl run`: a payload over
-`ZenohConfig.parse_motion_up_to_bytes`, 4 KiB, handed on as it came): the worker parses
+`ServiceConfig.parse_motion_up_to_bytes`, 4 KiB, handed on as it came): the worker parses
 it too (`rig.telemetry`,
 with the [commands] limits), so that no program is decoded in the controller's
 process either (decoded on a thread of its own there, a flood of malformed 1000-item

@@ -15,7 +15,7 @@ The loop's side, once per cycle, never blocking on the network and never raising
         refusal = act_on(command.command, command.parsed)
         command.reply_error(refusal) if refusal else command.reply_ok(mode="running")
 
-Commands (`ZenohConfig.command_callbacks = True`, the real-time run): the queryable
+Commands (`ServiceConfig.command_callbacks = True`, the real-time run): the queryable
 callbacks, on zenoh's threads, do all the intake, so that what the loop does per
 command is bounded and small. In this order, each refused at once with an error
 reply (queued to the refusals' `Replier`: nothing moves, so nothing waits for the
@@ -73,7 +73,7 @@ where it was decided, and zenoh sends its final there). Our clients (`rig.cli.cl
 query with `CongestionControl.DROP`, so a reply to them never waits: a client that
 does not read loses its reply instead.
 
-Who may do what (`ZenohConfig.user`/`password`/`dictionary_file`/`operators`):
+Who may do what (`ZenohConfig.user`/`password`, `Access.dictionary_file`/`operators`):
 `session_config()` sets zenoh's user-password authentication (the listening service
 checks every connecting session against `dictionary_file`, lines `user:password`)
 and the access control of `acl_config()` (its docstring has the table): only the
@@ -86,13 +86,17 @@ setup (README):
 
     # credentials.txt (mode 0600):   operator:s3cret
     #                                viewer:look
-    service = ZenohConfig(dictionary_file="credentials.txt", operators=("operator",))
-    client  = ZenohConfig(mode="peer", listen=(), connect=("tcp/127.0.0.1:7447",),
-                          user="operator", password="s3cret")
+    # [zenoh] dictionary_file = "credentials.txt", operators = ["operator"]
+    service = ServiceConfig.from_rig(load_config(path))
+    client  = ZenohConfig(rig_id="tvc", listen=(), connect=("tcp/127.0.0.1:7447",),
+                          user="operator", password="s3cret", tls_root_ca=None)
 
 A wrong password: the session never connects (zenoh logs "Received a close message
 ... in response to an OpenSyn"), so gets find no queryable and return no reply. A
 viewer's query on cmd/** is dropped by the service's access control: no reply.
+
+Its settings are `controller.zenoh_config.ServiceConfig`; the command intake's parts
+(limits, rate limit, parsers, repliers, the pending command) `controller.zenoh_intake`.
 """
 
 from __future__ import annotations
@@ -100,275 +104,36 @@ from __future__ import annotations
 import collections
 import contextlib
 import math
-import queue
 import sys
-import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import zenoh
 
-from controller.trajectory import ConeSweep, Target
-from rig import telemetry
-from rig.ratelimit import Bucket, take_token
-from rig.telemetry import CommandError, Keys, RawMotion
-from rig.zenoh_session import (  # re-exported: the service's settings are these
-    ZenohConfig,
-    session_config,
+from controller.zenoh_config import ServiceConfig
+from controller.zenoh_intake import (  # re-exported: tests and the node name them here
+    ANONYMOUS,
+    EMPTY_COMMAND_BYTES,
+    JSON,
+    MAX_PENDING_COMMANDS,
+    MAX_QUEUED_REFUSALS,
+    MOTION_COMMANDS,
+    PARSERS,
+    STATUS_QUERIES_PER_POLL,
+    PendingCommand,
+    Replier,
+    SessionRateLimiter,
+    finish,
+    payload_of,
+    payload_size,
+    source_of,
+    submit,
 )
-
-MAX_PENDING_COMMANDS = 64  # beyond this a command is refused "busy" (a flood costs nothing)
-EMPTY_COMMAND_BYTES = 1024
-"""arm, disarm, estop, reset take {} or nothing: a payload beyond this is not read (an
-e-stop is taken all the same, and says so)."""
-STATUS_QUERIES_PER_POLL = 8  # command_callbacks=False: status queries answered per cycle
-MAX_RATE_BUCKETS = 1024  # sessions tracked by the rate limit; beyond: the anonymous bucket
-MAX_QUEUED_REFUSALS = 1024
-"""Refusals and status replies waiting for their replier (behind a stalled querier);
-beyond, a query is let go unanswered (zenoh finalizes it), so a flood holds no memory."""
-ANONYMOUS = "anonymous"
-
-
-class SessionRateLimiter:
-    """One token bucket per source (a session's id, or ANONYMOUS), thread-safe.
-
-    At most MAX_RATE_BUCKETS sources are tracked: when full, the buckets that have
-    refilled (the same as new) are forgotten; if none has, a new source shares the
-    anonymous bucket (source ids are the querier's say, so ids made up per query must
-    not grow the table).
-    """
-
-    def __init__(self, rate_hz: float, burst: int, max_buckets: int = MAX_RATE_BUCKETS) -> None:
-        self.rate_hz = rate_hz
-        self.burst = burst
-        self.max_buckets = max_buckets
-        self._buckets: dict[str, Bucket] = {}
-        self._lock = threading.Lock()  # between zenoh's callback threads; not the loop's
-
-    def allow(self, source: str, now_s: float) -> bool:
-        with self._lock:
-            buckets = self._buckets
-            if source not in buckets and len(buckets) >= self.max_buckets:
-                self._forget_full(now_s)
-                if len(buckets) >= self.max_buckets:
-                    source = ANONYMOUS
-            allowed, buckets[source] = take_token(
-                buckets.get(source), now_s, self.rate_hz, self.burst
-            )
-            return allowed
-
-    def _forget_full(self, now_s: float) -> None:
-        buckets = self._buckets
-        full = [
-            s
-            for s, b in buckets.items()
-            if s != ANONYMOUS and b.tokens + (now_s - b.at_s) * self.rate_hz >= self.burst
-        ]
-        for source in full:
-            del buckets[source]
-
-
-def _source_of(query: zenoh.Query) -> str:
-    """The querying session's id as the querier stated it, or ANONYMOUS."""
-    try:
-        info = query.source_info
-        return ANONYMOUS if info is None else str(info.source_id.zid)
-    except Exception:
-        return ANONYMOUS
-
-
-# --- commands ---------------------------------------------------------------------
-
-
-def _parse_empty(payload: bytes, cfg: ZenohConfig) -> CommandError | None:
-    return telemetry.parse_empty(payload, max_bytes=cfg.max_payload_bytes)
-
-
-def _parse_target(payload: bytes, cfg: ZenohConfig) -> Target | CommandError:
-    return telemetry.parse_target(payload, make_target=Target, max_bytes=cfg.max_payload_bytes)
-
-
-def _parse_program(payload: bytes, cfg: ZenohConfig) -> list | CommandError:
-    # decoded an item at a time, the item count refused before any item is looked at
-    return telemetry.parse_program(
-        payload, make_target=Target, make_cone=ConeSweep,
-        max_items=cfg.max_program_items, max_bytes=cfg.max_payload_bytes,
-    )  # fmt: skip
-
-
-MOTION_COMMANDS = frozenset({"target", "program"})
-"""The commands whose payloads are worth parsing off the controller's process."""
-
-PARSERS: dict[str, Callable[[bytes, ZenohConfig], Any]] = {
-    "arm": _parse_empty,
-    "disarm": _parse_empty,
-    "estop": _parse_empty,
-    "reset": _parse_empty,
-    "target": _parse_target,
-    "program": _parse_program,
-}
-
-
-_JSON = zenoh.Encoding.APPLICATION_JSON
-
-
-def _reply(query: zenoh.Query, key: str, ok: bool, payload: bytes) -> bool:
-    """Reply and finalize the query now; False if zenoh refused (never raises)."""
-    try:
-        if ok:
-            query.reply(key, payload, encoding=_JSON)
-        else:
-            query.reply_err(payload, encoding=_JSON)
-        return True
-    except Exception:
-        return False
-    finally:
-        with contextlib.suppress(Exception):
-            query.drop()
-
-
-Send = Callable[[zenoh.Query, str, bool, bytes], bool]
-"""How a reply goes out: (query, key, ok, payload) -> whether it went (or was queued)."""
-
-
-def _finish(query: zenoh.Query) -> None:
-    """Finalize the query without a reply (the querier gets none; never raises)."""
-    with contextlib.suppress(Exception):
-        query.drop()
-
-
-_Job = tuple[zenoh.Query, str, bool, bytes] | tuple[zenoh.Query]
-"""A reply to send (query, key, ok, payload), or a query to finish unanswered."""
-
-
-class Replier:
-    """Sends replies on a thread of its own (`name`), so that the thread that decided
-    the reply (the loop, a queryable's callback) never waits for the network.
-
-    zenoh sends a reply with the *querier's* congestion control (the reply's own is
-    ignored in zenoh 1.x), BLOCK unless the querier chose otherwise: to a session
-    whose transmit queue is full (it does not read: a stalled subscriber callback, a
-    dead link) `reply()` waits up to zenoh's `congestion_control/block/wait_before_close`,
-    5 s, then closes that session. Measured: reply_ok from the loop took 5000 ms.
-    Here the caller only queues the reply; a stalled querier delays the replies queued
-    after its own on this replier, and nothing else.
-
-    max_queued: at most this many jobs wait (0: no bound; the loop's repliers, whose
-    jobs are bounded by the commands taken); beyond, submit() and discard() refuse.
-    """
-
-    def __init__(self, name: str = "zenoh-replier", max_queued: int = 0) -> None:
-        self.name = name
-        self.sent = 0
-        self.failed = 0
-        self.finished = 0  # queries finalized without a reply
-        self.overflowed = 0  # jobs refused: max_queued were waiting
-        self._jobs: queue.SimpleQueue[_Job | None] | queue.Queue[_Job | None] = (
-            queue.Queue(max_queued) if max_queued > 0 else queue.SimpleQueue()
-        )
-        self._stopping = threading.Event()
-        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
-        self._thread.start()
-
-    def submit(self, query: zenoh.Query, key: str, ok: bool, payload: bytes) -> bool:
-        """Queue one reply, never waiting; False when max_queued are waiting already."""
-        return self._queue((query, key, ok, payload))
-
-    def discard(self, query: zenoh.Query) -> bool:
-        """Queue the query's final, no reply (its querier's wait ends there); False
-        when max_queued are waiting already."""
-        return self._queue((query,))
-
-    def _queue(self, job: _Job) -> bool:
-        try:
-            self._jobs.put_nowait(job)
-        except queue.Full:
-            self.overflowed += 1
-            return False
-        return True
-
-    def _run(self) -> None:
-        while True:
-            try:
-                # once stopping: what is queued, then out (the sentinel may not fit)
-                job = self._jobs.get(timeout=0.05 if self._stopping.is_set() else None)
-            except queue.Empty:
-                return
-            if job is None:
-                return
-            if len(job) == 1:
-                _finish(job[0])
-                self.finished += 1
-            elif _reply(*job):
-                self.sent += 1
-            else:
-                self.failed += 1
-
-    def stop(self) -> None:
-        """Ask the thread to end once what is queued is sent; returns at once."""
-        self._stopping.set()
-        with contextlib.suppress(queue.Full):
-            self._jobs.put_nowait(None)  # wakes the thread if it waits for a job
-
-    def join(self, timeout_s: float) -> None:
-        """Wait at most timeout_s (s) for the thread to end (after stop())."""
-        self._thread.join(max(timeout_s, 0.0))
-
-    def close(self, timeout_s: float = 2.0) -> None:
-        """Send what is queued (for at most timeout_s), then stop."""
-        self.stop()
-        self.join(timeout_s)
-
-
-def _payload_size(query: zenoh.Query) -> int:
-    zbytes = query.payload
-    return len(zbytes) if zbytes is not None else 0
-
-
-def _payload(query: zenoh.Query) -> bytes:
-    zbytes = query.payload
-    return zbytes.to_bytes() if zbytes is not None else b""
-
-
-@dataclass(slots=True, eq=False)
-class PendingCommand:
-    """A valid command waiting for the loop. parsed: None for arm/disarm/estop/reset,
-    a `Target` for target, a list of `Target | ConeSweep` for program.
-
-    Reply exactly once; later calls return False. Replying does not wait for the
-    client nor for zenoh: the service's `Replier` thread sends it.
-    """
-
-    command: str
-    parsed: Any
-    query: zenoh.Query = field(repr=False)
-    key: str
-    received_ns: int
-    replied: bool = False
-    note: str | None = None
-    """A warning for the reply (an e-stop taken despite a malformed payload)."""
-    source: str = ANONYMOUS
-    """The querying session's id as it stated it (`query_source_info`), or ANONYMOUS."""
-    send: Send = field(default=_reply, repr=False)
-    """The service's e-stop or loop `Replier` (the loop never waits on zenoh); `_reply`
-    sends on the caller's thread."""
-
-    def reply_ok(self, **fields: Any) -> bool:
-        """{"v": 1, "ok": true, **fields}; True when sent or queued."""
-        if self.replied:
-            return False
-        self.replied = True
-        return self.send(self.query, self.key, True, telemetry.reply_payload(True, **fields))
-
-    def reply_error(self, reason: object, **fields: Any) -> bool:
-        """An error reply {"v": 1, "ok": false, "error": reason, **fields}."""
-        if self.replied:
-            return False
-        self.replied = True
-        body = telemetry.reply_payload(False, error=str(reason), **fields)
-        return self.send(self.query, self.key, False, body)
+from rig import telemetry
+from rig.telemetry import CommandError, Keys, RawMotion
+from rig.zenoh_session import session_config
 
 
 @dataclass(slots=True)
@@ -395,9 +160,9 @@ class ZenohService:
     waits on the network. open() and close() are for start and shutdown.
     """
 
-    def __init__(self, config: ZenohConfig | None = None) -> None:
-        self.config = config if config is not None else ZenohConfig()
-        cfg = self.config
+    def __init__(self, config: ServiceConfig) -> None:
+        self.config = config
+        cfg = config
         self.keys: Keys = telemetry.keys(cfg.rig_id)
         self.put_stats = PutStats()
         self.status_puts = 0
@@ -441,7 +206,7 @@ class ZenohService:
         if self._session is not None:
             return
         cfg = self.config
-        session = zenoh.open(session_config(cfg, serve=True))
+        session = zenoh.open(session_config(cfg.session, cfg.access))
         try:
             self._session = session
             self._estop_replier = Replier("zenoh-estop-replier")
@@ -449,13 +214,13 @@ class ZenohService:
             self._refusal_replier = Replier("zenoh-refusals", MAX_QUEUED_REFUSALS)
             drop = zenoh.CongestionControl.DROP
             self._state_pub = session.declare_publisher(
-                self.keys.state, encoding=_JSON, congestion_control=drop, express=cfg.express
+                self.keys.state, encoding=JSON, congestion_control=drop, express=cfg.express
             )
             # its own, higher-priority transmit queue: a status is not dropped because
             # the queue is full of state samples (zenoh keeps one queue per priority)
             self._status_pub = session.declare_publisher(
                 self.keys.status,
-                encoding=_JSON,
+                encoding=JSON,
                 congestion_control=drop,
                 priority=zenoh.Priority.DATA_HIGH,
             )
@@ -595,7 +360,7 @@ class ZenohService:
         (a zenoh callback: nothing waits for the loop) and sent by the refusals'
         replier; "no status yet" before the first. Never raises."""
         try:
-            if not self._status_rate.allow(_source_of(query), time.monotonic()):
+            if not self._status_rate.allow(source_of(query), time.monotonic()):
                 rate = self.config.rate_per_session_hz
                 error = f"status: busy: more than {rate:g} queries/s from this session"
                 body = telemetry.reply_payload(False, error=error)
@@ -677,7 +442,7 @@ class ZenohService:
         on the e-stop unanswered (the table of the module docstring). Runs on zenoh's
         threads (or the loop's, polled); never raises, never waits on the network."""
         try:
-            source = _source_of(query)
+            source = source_of(query)
             asked = str(query.key_expr)
             if name == "estop":
                 if asked == key:
@@ -702,7 +467,7 @@ class ZenohService:
             if len(self._inbox) >= MAX_PENDING_COMMANDS:
                 self._refuse(query, key, f"{name}: busy, {MAX_PENDING_COMMANDS} commands pending")
                 return
-            size = _payload_size(query)
+            size = payload_size(query)
             if size > cfg.max_payload_bytes:
                 self._refuse(
                     query,
@@ -716,7 +481,7 @@ class ZenohService:
                     query, key, f"{name}: payload of {size} bytes; {name} takes {{}} or nothing"
                 )
                 return
-            data = _payload(query)
+            data = payload_of(query)
             limit = cfg.parse_motion_up_to_bytes
             if name in MOTION_COMMANDS and limit is not None and size > limit:
                 parsed: Any = RawMotion(data)  # parsed by the checker's process
@@ -743,11 +508,11 @@ class ZenohService:
         """An e-stop, whatever its payload: stop first, say what was wrong after."""
         note = None
         try:
-            size = _payload_size(query)
+            size = payload_size(query)
             if size > EMPTY_COMMAND_BYTES:
                 note = f"payload ignored: {size} bytes, an e-stop takes {{}} or nothing"
             else:
-                error = telemetry.parse_empty(_payload(query))
+                error = telemetry.parse_empty(payload_of(query))
                 if error is not None:
                     note = f"payload ignored: {error.reason}"
         except Exception as exc:
@@ -765,16 +530,16 @@ class ZenohService:
 
     def _send_for_loop(self, query: zenoh.Query, key: str, ok: bool, payload: bytes) -> bool:
         """A reply the loop makes: queued to the loop's replier (sent here once closed)."""
-        return _submit(self._replier, query, key, ok, payload)
+        return submit(self._replier, query, key, ok, payload)
 
     def _send_estop_ack(self, query: zenoh.Query, key: str, ok: bool, payload: bytes) -> bool:
         """The loop's e-stop ack: queued to the e-stop replier (sent here once closed)."""
-        return _submit(self._estop_replier, query, key, ok, payload)
+        return submit(self._estop_replier, query, key, ok, payload)
 
     def _send_refusal(self, query: zenoh.Query, key: str, ok: bool, payload: bytes) -> bool:
         """A refusal or status reply: queued to the refusals' replier. False when
         MAX_QUEUED_REFUSALS wait already: the query is then let go unanswered."""
-        if _submit(self._refusal_replier, query, key, ok, payload):
+        if submit(self._refusal_replier, query, key, ok, payload):
             return True
         self.dropped_queries += 1
         return False
@@ -785,18 +550,9 @@ class ZenohService:
         self.dropped_queries += 1
         replier = self._refusal_replier
         if replier is None:
-            _finish(query)
+            finish(query)
         else:
             replier.discard(query)  # if full, the query goes when its last reference does
-
-
-def _submit(
-    replier: Replier | None, query: zenoh.Query, key: str, ok: bool, payload: bytes
-) -> bool:
-    """Queue the reply to replier; sent on this thread when there is none (closed)."""
-    if replier is None:
-        return _reply(query, key, ok, payload)
-    return replier.submit(query, key, ok, payload)
 
 
 def _received(queryable: zenoh.Queryable, limit: int) -> list[zenoh.Query]:
@@ -816,3 +572,14 @@ def _received(queryable: zenoh.Queryable, limit: int) -> list[zenoh.Query]:
 def _quietly(call: Callable[[], object]) -> None:
     with contextlib.suppress(Exception):
         call()
+
+
+__all__ = [
+    "ANONYMOUS",
+    "MAX_PENDING_COMMANDS",
+    "PendingCommand",
+    "PutStats",
+    "ServiceConfig",
+    "SessionRateLimiter",
+    "ZenohService",
+]

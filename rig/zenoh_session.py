@@ -1,20 +1,21 @@
 """How a Zenoh session of the rig is set up: the service's and every client's.
 
-`ZenohConfig` (typed, checked on construction: a bad value names its field),
-`session_config` (the zenoh.Config it makes: multicast scouting off, the endpoints,
-user-password authentication and the access control of `acl_config`, TLS, the
-transmit queue's settings), and what tests, benchmarks and clients need to join one
-(`free_loopback_endpoint`, `wait_connected`, `query_source_info`). The service itself
-(publishers, queryables, the command intake) is `controller.zenoh_service`, whose
-docstring has the contract; operator clients (`rig.cli.client`) import only this,
-so that their start-up pays for no controller module (the trajectory's ruckig and
-numpy among them).
+`ZenohConfig` (what every session has: rig id, endpoints, credentials, the CA it trusts,
+the transmit queue's settings), `Access` (what only the serving session has: who may
+connect and command, its listener's certificate), both typed and checked on
+construction (a bad value names its field), `session_config` (the zenoh.Config they
+make: multicast scouting off, the endpoints, user-password authentication and the
+access control of `acl_config`, TLS), and what tests, benchmarks and clients need to
+join one (`free_loopback_endpoint`, `wait_connected`, `query_source_info`). The
+service itself (publishers, queryables, the command intake, its settings) is
+`controller.zenoh_service`, whose docstring has the contract; operator clients
+(`rig.cli.client`) import only this, so that their start-up pays for no controller
+module (the trajectory's ruckig and numpy among them).
 """
 
 from __future__ import annotations
 
 import json
-import math
 import os
 import socket
 import time
@@ -24,7 +25,7 @@ from typing import Any
 import zenoh
 
 from rig import telemetry
-from rig.config import TLS_PROTOCOLS, endpoint_protocol, file_problem
+from rig.config import TLS_PROTOCOLS, RigConfig, endpoint_protocol, file_problem
 
 ACL_WATCH_MESSAGES = ("declare_subscriber", "declare_liveliness_subscriber", "liveliness_query")
 """What anyone logged in may send the controller under rig/<id>/**: subscribe, and learn
@@ -42,90 +43,58 @@ def _path_or_none(name: str, value: object) -> str | None:
     raise ValueError(f"{name} = {value!r}: expected a path (str) or None")
 
 
-def _int_at_least(name: str, value: object, least: int, unit: str) -> None:
-    if type(value) is not int or value < least:
-        raise ValueError(f"{name} = {value!r}: expected an int >= {least} ({unit})")
+def _strings(name: str, value: object) -> tuple[str, ...]:
+    if isinstance(value, str) or not all(isinstance(x, str) and x for x in value):  # type: ignore[union-attr]
+        raise ValueError(f"{name} = {value!r}: expected a sequence of strings")
+    return tuple(value)  # type: ignore[arg-type]
+
+
+def _none_if_empty(value: str) -> str | None:
+    """The file's "" (none) as the session's None."""
+    return value or None
 
 
 @dataclass(frozen=True, slots=True)
 class ZenohConfig:
-    """How the service (or a client) joins Zenoh. Endpoints are zenoh locators.
+    """How a session of the rig joins Zenoh, the service's and every client's alike.
+    Endpoints are zenoh locators.
 
-    rig_id: key chunk under rig/; mode: "peer" (default), "client" or "router";
-    listen / connect: endpoints (listen () for a client: nothing is opened); every
-    shipped endpoint is loopback. state_decimation: publish every n-th state sample
-    (>= 1); status_period_s: status at least this often (s). express: publish state
-    without batching. drop_wait_us: longest put() wait on a full transmit queue before
-    the sample is dropped (us, >= 0; None keeps zenoh's 1000). tx_queue_batches: batches
-    the transmit queue of the data priority holds (zenoh's default is 2; with express
-    state samples a batch is one sample, so 2 drop everything beyond a 2 ms hiccup of
-    zenoh's transmit thread; None keeps zenoh's). command_callbacks: take commands on
-    zenoh's callback threads (True) or on the loop's, in take_commands() (False).
+    rig_id: key chunk under rig/; listen / connect: endpoints (listen () for a client:
+    nothing is opened); user / password: this session's credentials (sent when it
+    connects; None: none); tls_root_ca: the PEM file of the CA a connecting session
+    verifies a tls/ listener's certificate against (None: the system's web PKI roots,
+    which do not know a private CA); the certificate must name the address connected
+    to (subjectAltName 127.0.0.1, a host name). These carry values the config file
+    sets, so they have no default here: the service takes them from its [zenoh]
+    section (`from_rig`), a client from its command line, environment or --config.
 
-    user / password: this session's credentials (sent when it connects);
-    dictionary_file: accepted credentials, lines `user:password`, checked on every
-    session that connects to this one. operators / operator_interfaces: only sessions
-    authenticated as one of these usernames (or arriving on one of these network
-    interfaces) may query rig/<id>/cmd/** (neither given: anyone who may connect).
-    The service's session always has the access control of `acl_config`: no other
-    session publishes, holds tokens, declares queryables or replies under rig/<id>/**.
+    mode: "peer", "client" or "router". drop_wait_us: longest put() wait on a full
+    transmit queue before the sample is dropped (us, >= 0; None keeps zenoh's 1000).
+    tx_queue_batches: batches the transmit queue of the data priority holds (zenoh's
+    default is 2; with express state samples a batch is one sample, so 2 drop everything
+    beyond a 2 ms hiccup of zenoh's transmit thread; None keeps zenoh's).
 
-    tls_certificate / tls_private_key: PEM files (paths) a `tls/` listener presents
-    and proves its certificate with (both or neither). tls_root_ca: the PEM file of
-    the CA a connecting session verifies the listener's certificate against (None: the
-    system's web PKI roots, which do not know a private CA); the certificate must name
-    the address connected to (subjectAltName 127.0.0.1, a host name).
-
-    parse_motion_up_to_bytes: target and program payloads up to this size are parsed
-    where the service takes them (zenoh's callback thread; the loop's, in
-    take_commands, with command_callbacks off), a malformed one refused at once;
-    larger ones are handed on unread as `RawMotion`, for the checker's process to
-    parse, off the controller's process and its lock (`rigctl run`: 4096). None: all
-    parsed here.
-
-    Command intake (module docstring): max_payload_bytes: a larger payload is refused
-    unread (an e-stop is taken anyway); max_program_items: a longer program is refused
-    before its items are checked; rate_per_session_hz / burst_per_session: a token
-    bucket per querying session, the excess refused "busy" (e-stops never).
+    What only the serving session has (authentication of who connects, the access
+    control, the listener's certificate) is `Access`; the service's own settings are
+    `controller.zenoh_config.ServiceConfig`.
     """
 
-    rig_id: str = telemetry.DEFAULT_RIG_ID
+    rig_id: str
+    listen: tuple[str, ...]
+    connect: tuple[str, ...]
+    user: str | None
+    password: str | None
+    tls_root_ca: str | None
     mode: str = "peer"
-    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
-    connect: tuple[str, ...] = ()
-    state_decimation: int = 1
-    status_period_s: float = 1.0
-    user: str | None = None
-    password: str | None = None
-    dictionary_file: str | None = None
-    operators: tuple[str, ...] = ()
-    operator_interfaces: tuple[str, ...] = ()
-    express: bool = True
     drop_wait_us: int | None = 100
     tx_queue_batches: int | None = 16
-    command_callbacks: bool = True
-    tls_certificate: str | None = None
-    tls_private_key: str | None = None
-    tls_root_ca: str | None = None
-    max_program_items: int = 10000
-    max_payload_bytes: int = 1 << 20
-    parse_motion_up_to_bytes: int | None = None
-    rate_per_session_hz: float = 20.0
-    burst_per_session: int = 20
 
     def __post_init__(self) -> None:
         telemetry.keys(self.rig_id)  # raises with the reason
         if self.mode not in ("peer", "client", "router"):
             raise ValueError(f"zenoh mode {self.mode!r}: expected peer, client or router")
-        for name in ("listen", "connect", "operators", "operator_interfaces"):
-            value = getattr(self, name)
-            if isinstance(value, str) or not all(isinstance(x, str) and x for x in value):
-                raise ValueError(f"{name} = {value!r}: expected a sequence of strings")
-            object.__setattr__(self, name, tuple(value))
-        if type(self.state_decimation) is not int or self.state_decimation < 1:
-            raise ValueError(f"state_decimation = {self.state_decimation!r}: expected int >= 1")
-        if not (math.isfinite(self.status_period_s) and self.status_period_s > 0.0):
-            raise ValueError(f"status_period_s = {self.status_period_s!r}: expected > 0 s")
+        for name in ("listen", "connect"):
+            object.__setattr__(self, name, _strings(name, getattr(self, name)))
         if (self.user is None) != (self.password is None):
             raise ValueError("user and password: give both or neither")
         if self.tx_queue_batches is not None and (
@@ -138,27 +107,82 @@ class ZenohConfig:
             type(self.drop_wait_us) is not int or self.drop_wait_us < 0
         ):
             raise ValueError(f"drop_wait_us = {self.drop_wait_us!r}: expected int >= 0 (us)")
-        for name in ("tls_certificate", "tls_private_key", "tls_root_ca"):
+        object.__setattr__(self, "tls_root_ca", _path_or_none("tls_root_ca", self.tls_root_ca))
+
+    @classmethod
+    def from_rig(cls, config: RigConfig, **overrides: Any) -> ZenohConfig:
+        """The controller's session as the [zenoh] section of `config` has it ("" there is
+        None here), then `overrides` (fields of this type)."""
+        z = config.zenoh
+        values: dict[str, Any] = {
+            "rig_id": z.rig_id,
+            "listen": z.listen,
+            "connect": z.connect,
+            "user": _none_if_empty(z.user),
+            "password": _none_if_empty(z.password),
+            "tls_root_ca": _none_if_empty(z.tls_root_ca_file),
+        }
+        return cls(**(values | overrides))
+
+
+@dataclass(frozen=True, slots=True)
+class Access:
+    """What the serving session (the controller's) has beyond `ZenohConfig`: who may
+    connect, who may command, the certificate its tls/ listeners present. Values of the
+    config file's [zenoh] section ("" there is None here), hence no defaults.
+
+    dictionary_file: accepted credentials, lines `user:password`, checked on every
+    session that connects to this one (None: no authentication). operators /
+    operator_interfaces: only sessions authenticated as one of these usernames (or
+    arriving on one of these network interfaces) may query rig/<id>/cmd/** (neither
+    given: anyone who may connect); the file has no operator_interfaces, hence its ().
+    The serving session always has the access control of `acl_config`: no other
+    session publishes, holds tokens, declares queryables or replies under rig/<id>/**.
+    tls_certificate / tls_private_key: PEM files (paths) a `tls/` listener presents
+    and proves its certificate with (both or neither).
+    """
+
+    dictionary_file: str | None
+    operators: tuple[str, ...]
+    tls_certificate: str | None
+    tls_private_key: str | None
+    operator_interfaces: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(
+            self, "dictionary_file", _path_or_none("dictionary_file", self.dictionary_file)
+        )
+        for name in ("operators", "operator_interfaces"):
+            object.__setattr__(self, name, _strings(name, getattr(self, name)))
+        for name in ("tls_certificate", "tls_private_key"):
             object.__setattr__(self, name, _path_or_none(name, getattr(self, name)))
         if (self.tls_certificate is None) != (self.tls_private_key is None):
             raise ValueError("tls_certificate and tls_private_key: give both or neither")
-        if self.tls_certificate is None:
-            for endpoint in self.listen:
-                if endpoint_protocol(endpoint) in TLS_PROTOCOLS:
-                    raise ValueError(
-                        f"listen = {endpoint!r}: a TLS listener needs tls_certificate and"
-                        " tls_private_key"
-                    )
-        _int_at_least("max_program_items", self.max_program_items, 1, "items")
-        _int_at_least("max_payload_bytes", self.max_payload_bytes, 1, "bytes")
-        _int_at_least("burst_per_session", self.burst_per_session, 1, "commands")
-        rate = self.rate_per_session_hz
-        if (
-            isinstance(rate, bool)
-            or not isinstance(rate, int | float)
-            or not (math.isfinite(rate) and rate > 0.0)
-        ):
-            raise ValueError(f"rate_per_session_hz = {rate!r}: expected a number > 0 (Hz)")
+
+    @classmethod
+    def from_rig(cls, config: RigConfig, **overrides: Any) -> Access:
+        """The serving session's access as the [zenoh] section of `config` has it, then
+        `overrides` (fields of this type)."""
+        z = config.zenoh
+        values: dict[str, Any] = {
+            "dictionary_file": _none_if_empty(z.dictionary_file),
+            "operators": z.operators,
+            "tls_certificate": _none_if_empty(z.tls_certificate_file),
+            "tls_private_key": _none_if_empty(z.tls_private_key_file),
+        }
+        return cls(**(values | overrides))
+
+
+def check_tls_listeners(listen: tuple[str, ...], access: Access | None) -> None:
+    """Raises ValueError naming the endpoint when a tls/ (or quic/) listener has no
+    certificate to present (`access` None: a session that does not serve has none)."""
+    if access is not None and access.tls_certificate is not None:
+        return
+    for endpoint in listen:
+        if endpoint_protocol(endpoint) in TLS_PROTOCOLS:
+            raise ValueError(
+                f"listen = {endpoint!r}: a TLS listener needs tls_certificate and tls_private_key"
+            )
 
 
 def acl_config(rig_id: str, operators=(), operator_interfaces=()) -> dict[str, Any]:
@@ -245,21 +269,24 @@ def acl_config(rig_id: str, operators=(), operator_interfaces=()) -> dict[str, A
     }
 
 
-def session_config(cfg: ZenohConfig, serve: bool = False) -> zenoh.Config:
-    """The zenoh.Config for cfg: mode, endpoints, scouting OFF, auth, TLS, ACL, and
-    for the controller's own session (serve) timestamps on what it publishes.
+def session_config(cfg: ZenohConfig, access: Access | None = None) -> zenoh.Config:
+    """The zenoh.Config for cfg: mode, endpoints, scouting OFF, auth, TLS, and for the
+    controller's own session (`access` given: ZenohService) its authentication of who
+    connects, its listener's certificate, the access control of `acl_config` and
+    timestamps on what it publishes.
 
-    serve: the controller's own session (ZenohService), which always has the access
-    control of `acl_config` (so has any session given operators). A client's has
-    none: the ACL would refuse it the replies to its queries.
+    A client's session has no `access`: the ACL would refuse it the replies to its
+    queries.
 
     Endpoints are always set explicitly, listen too: a peer left to zenoh's default
     listens on tcp/[::]:0, every interface. Gossip scouting is off as well as
     multicast: every session connects where it is told and nowhere else (with gossip,
     the controller would tell each peer the others' locators and a client would open
     sessions, with its credentials, to whatever a viewer listens on). Raises
-    ValueError naming the key when a TLS file cannot be read.
+    ValueError naming the key when a TLS file cannot be read or a tls/ listener has no
+    certificate.
     """
+    check_tls_listeners(cfg.listen, access)
     conf = zenoh.Config()
 
     def put(key: str, value: Any) -> None:
@@ -277,13 +304,12 @@ def session_config(cfg: ZenohConfig, serve: bool = False) -> zenoh.Config:
     if cfg.user is not None:
         put("transport/auth/usrpwd/user", cfg.user)
         put("transport/auth/usrpwd/password", cfg.password)
-    if cfg.dictionary_file is not None:
-        put("transport/auth/usrpwd/dictionary_file", str(cfg.dictionary_file))
-    tls = {
-        "listen_certificate": ("tls_certificate", cfg.tls_certificate),
-        "listen_private_key": ("tls_private_key", cfg.tls_private_key),
-        "root_ca_certificate": ("tls_root_ca", cfg.tls_root_ca),
-    }
+    tls = {"root_ca_certificate": ("tls_root_ca", cfg.tls_root_ca)}
+    if access is not None:
+        if access.dictionary_file is not None:
+            put("transport/auth/usrpwd/dictionary_file", access.dictionary_file)
+        tls["listen_certificate"] = ("tls_certificate", access.tls_certificate)
+        tls["listen_private_key"] = ("tls_private_key", access.tls_private_key)
     for zenoh_key, (name, path) in tls.items():
         if path is not None:
             # zenoh would say "No such file" deep in a link error, or only when a link opens
@@ -291,9 +317,9 @@ def session_config(cfg: ZenohConfig, serve: bool = False) -> zenoh.Config:
             if problem is not None:
                 raise ValueError(f"{name} = {path!r}: expected {problem}")
             put(f"transport/link/tls/{zenoh_key}", path)
-    if serve or cfg.operators or cfg.operator_interfaces:
-        put("access_control", acl_config(cfg.rig_id, cfg.operators, cfg.operator_interfaces))
-    if serve:
+    if access is not None:
+        acl = acl_config(cfg.rig_id, access.operators, access.operator_interfaces)
+        put("access_control", acl)
         # every sample the controller publishes carries its clock's time at the put (a
         # Zenoh HLC timestamp, stamped by zenoh's Rust side: nothing in the cycle's
         # Python); a recorder makes it the message's publish time (rig.recording)

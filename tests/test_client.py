@@ -20,11 +20,15 @@ import pytest
 import zenoh
 
 from controller.trajectory import ConeSweep, Target
+from controller.zenoh_config import ServiceConfig
 from controller.zenoh_service import ANONYMOUS, ZenohService
 from rig import telemetry
 from rig.cli import client
+from rig.config import load_config
 from rig.zenoh_session import ZenohConfig, free_loopback_endpoint, session_config
 from tests import tls_certs
+
+RIG = load_config()  # the rig's own settings, overridden where a test says so
 
 zenoh.init_log_from_env_or("error")
 
@@ -111,7 +115,9 @@ def endpoint() -> str:
 
 
 def _serve(endpoint: str, answer: bool = True, **config) -> Iterator[Responder]:
-    service = ZenohService(ZenohConfig(listen=(endpoint,), command_callbacks=False, **config))
+    service = ZenohService(
+        ServiceConfig.from_rig(RIG, listen=(endpoint,), command_callbacks=False, **config)
+    )
     service.open()
     responder = Responder(service, answer)
     try:
@@ -379,7 +385,7 @@ def test_status_without_a_controller(endpoint, capsys) -> None:
     assert rigctl("status", *_opts(endpoint, "0.5")) == client.EXIT_NO_CONTROLLER
     assert "could not connect within 0.5 s" in capsys.readouterr().err
     # something listens there, but it is no controller: no token, no status
-    bystander = ZenohConfig(listen=(endpoint,))
+    bystander = ZenohConfig.from_rig(RIG, listen=(endpoint,))
     session = zenoh.open(session_config(bystander))
     try:
         t0 = time.monotonic()
@@ -447,7 +453,7 @@ def test_every_command_counts_for_its_own_session(controller, endpoint, capsys) 
 def test_status_is_asked_for_not_waited_for(endpoint, capsys) -> None:
     """The status was published once, before rigctl connected, and never since: only
     the queryable can have answered."""
-    service = ZenohService(ZenohConfig(listen=(endpoint,), status_period_s=3600.0))
+    service = ZenohService(ServiceConfig.from_rig(RIG, listen=(endpoint,), status_period_s=3600.0))
     service.open()
     try:
         payload = telemetry.status_payload("estop", ("ESTOP: operator",), rig_id="tvc")
@@ -464,7 +470,7 @@ class OlderController:
     """A controller of before the status queryable: token and periodic status only."""
 
     def __init__(self, endpoint: str, first_status_after_s: float = 0.0) -> None:
-        self.session = zenoh.open(session_config(ZenohConfig(listen=(endpoint,))))
+        self.session = zenoh.open(session_config(ZenohConfig.from_rig(RIG, listen=(endpoint,))))
         self.token = self.session.liveliness().declare_token("rig/tvc/alive")
         self.status = telemetry.status_payload("running", rig_id="tvc")
         self.first_status_after_s = first_status_after_s
@@ -500,7 +506,7 @@ def test_status_of_an_older_controller_comes_on_the_subscription(endpoint, capsy
 def test_status_before_the_first_one_waits_for_it(endpoint, capsys) -> None:
     """A controller that has published nothing yet answers "no status yet": rigctl
     then waits on the subscription for the first one."""
-    service = ZenohService(ZenohConfig(listen=(endpoint,)))
+    service = ZenohService(ServiceConfig.from_rig(RIG, listen=(endpoint,)))
     service.open()
     published = threading.Timer(
         0.3, lambda: service.publish_status(telemetry.status_payload("init"), force=True)

@@ -20,7 +20,9 @@ import zenoh
 
 import controller.zenoh_service as zs
 from controller.trajectory import Target
+from controller.zenoh_config import ServiceConfig
 from controller.zenoh_service import ANONYMOUS, SessionRateLimiter, ZenohService
+from rig.config import load_config
 from rig.ratelimit import Bucket, take_token
 from rig.zenoh_session import (
     ZenohConfig,
@@ -29,6 +31,8 @@ from rig.zenoh_session import (
     session_config,
     wait_connected,
 )
+
+RIG = load_config()  # the rig's own settings, overridden where a test says so
 
 zenoh.init_log_from_env_or("error")
 
@@ -85,7 +89,7 @@ def endpoint() -> str:
 
 @contextlib.contextmanager
 def _serving(endpoint: str, **config) -> Iterator[ZenohService]:
-    service = ZenohService(ZenohConfig(listen=(endpoint,), **config))
+    service = ZenohService(ServiceConfig.from_rig(RIG, listen=(endpoint,), **config))
     service.open()
     try:
         yield service
@@ -94,7 +98,7 @@ def _serving(endpoint: str, **config) -> Iterator[ZenohService]:
 
 
 def _session(endpoint: str) -> zenoh.Session:
-    session = zenoh.open(session_config(ZenohConfig(listen=(), connect=(endpoint,))))
+    session = zenoh.open(session_config(ZenohConfig.from_rig(RIG, listen=(), connect=(endpoint,))))
     assert wait_connected(session, TIMEOUT_S)
     return session
 
@@ -261,7 +265,7 @@ def test_a_program_over_max_program_items_is_refused_naming_the_limit(
         ]
         assert service.waiting == 0  # refused, no item built (tests/test_telemetry.py)
     with _serving(free_loopback_endpoint(), max_program_items=50) as service:
-        client = _session(service.config.listen[0])
+        client = _session(service.config.session.listen[0])
         sessions.append(client)
         (ok, body), = _replies(_send(client, "program", _program(51, wrap=True)))  # fmt: skip
         assert not ok and body["error"] == "program: more than max_program_items = 50 items"

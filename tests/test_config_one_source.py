@@ -5,8 +5,7 @@ has no default in code, so that a value can only come from the file (a key missi
 from the file is then a config error naming it) and no test or caller runs with a
 figure the rig does not use. A default that happens to equal the file's value still
 competes (the two drift apart the day one of them is edited), so equality is not
-enough; the few such defaults not yet removed are listed in PENDING, with the reason,
-and held equal to the file meanwhile.
+enough: no type is exempt but the reviewed ones, whose field only shares a name.
 """
 
 from __future__ import annotations
@@ -19,8 +18,6 @@ import tomllib
 import typing
 from collections.abc import Iterator
 from typing import Any
-
-import pytest
 
 from controller.safety import SafetyConfig
 from rig import shipped
@@ -53,16 +50,6 @@ REVIEWED: dict[str, str] = {
     "rig.recording.SeqReport": "samples: a count of samples read, not paper.simulation2",
     "controller.bus_io.Inbox": "samples: this cycle's transducer frames, not a setting",
     "controller.os_realtime._Saved": "switch_interval_s: the OS value saved to restore it",
-}
-PENDING: dict[str, str] = {
-    # name: why its defaults are still there (each equal to the file's value meanwhile)
-    "rig.zenoh_session.ZenohConfig": "the session setup of the service and of every"
-    " client (clients take only the [zenoh] section), and the service's fields (state"
-    " decimation, status period, command intake limits) need a type of their own first",
-}
-
-_SECTION_OF = {  # the file's section each pending type mirrors, where names are ambiguous
-    "rig.zenoh_session.ZenohConfig": ("zenoh", "commands"),
 }
 
 
@@ -123,12 +110,12 @@ def test_safety_config_has_no_defaults_and_every_value_from_the_file():
 
 def test_no_dataclass_competes_with_the_file():
     """No dataclass of rig/, controller/ or plant_sim/ gives a default to a field named
-    like a key of config/rig.toml, except the reviewed ones (REVIEWED: another meaning)
-    and the PENDING ones; a new one fails here until it takes its value from the file
-    (or is reviewed, with its reason)."""
+    like a key of config/rig.toml, except the reviewed ones (REVIEWED: another meaning);
+    a new one fails here until it takes its value from the file (or is reviewed, with
+    its reason)."""
     competing = {}
     for name, cls in _project_dataclasses():
-        if name in REVIEWED or name in PENDING:
+        if name in REVIEWED:
             continue
         found = [
             f"{f.name} = {_default(f)!r} (the file's {', '.join(FILE_KEYS[f.name])})"
@@ -140,31 +127,44 @@ def test_no_dataclass_competes_with_the_file():
     assert not competing, competing
 
 
-@pytest.mark.parametrize("name", sorted(PENDING))
-def test_the_pending_defaults_equal_the_file_meanwhile(name):
-    """Until they go, the PENDING types' defaults for keys of the file are its values
-    (the sections they mirror), so that no caller of theirs runs with another figure."""
-    module, _, qualname = name.rpartition(".")
-    cls = getattr(importlib.import_module(module), qualname)
-    sections = _SECTION_OF[name]
-    values = {
-        dotted.rpartition(".")[2]: value
-        for dotted, value in _leaves(FILE)
-        if dotted.partition(".")[0] in sections
+def test_the_zenoh_service_and_its_session_take_every_value_from_the_file():
+    """ServiceConfig.from_rig without overrides (what `rigctl run` builds, before its
+    command line) holds the [zenoh] and [commands] values, each of them ("" there is
+    None in the session), and its session and access types have no default for any:
+    the session setup clients share and the service's own fields compete with nothing."""
+    from controller.zenoh_config import ServiceConfig
+    from rig.zenoh_session import Access, ZenohConfig
+
+    built = ServiceConfig.from_rig(load_config())
+    zenoh, commands = FILE["zenoh"], FILE["commands"]
+    renamed = {  # the file's key -> where the session holds it
+        "tls_certificate_file": "tls_certificate",
+        "tls_private_key_file": "tls_private_key",
+        "tls_root_ca_file": "tls_root_ca",
     }
-    checked = 0
-    for f in dataclasses.fields(cls):
-        default = _default(f)
-        if f.name not in values or default is _MISSING:
+    parts = (built, built.session, built.access)
+    checked = set()
+    for key, value in [*zenoh.items(), *commands.items()]:
+        name = renamed.get(key, key)
+        holders = [part for part in parts if name in {f.name for f in dataclasses.fields(part)}]
+        if key == "max_per_cycle":  # the loop's, not the service's (controller.node)
+            assert not holders
             continue
-        expected = values[f.name]
-        if isinstance(expected, list):
-            expected = tuple(expected)
-        if expected == "" and default is None:  # the session's "none" for the file's ""
-            expected = None
-        assert default == expected, f"{name}.{f.name}: {default!r}, the file {expected!r}"
-        checked += 1
-    assert checked  # the pairing found the fields it is there for
+        assert len(holders) == 1, key
+        expected = tuple(value) if isinstance(value, list) else (value or None)
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            expected = value
+        assert getattr(holders[0], name) == expected, key
+        checked.add(key)
+    assert checked == (set(zenoh) | set(commands)) - {"max_per_cycle"}
+    names = set(zenoh) | set(commands) | set(renamed.values())
+    for cls in (ServiceConfig, ZenohConfig, Access):
+        with_default = [
+            f.name
+            for f in dataclasses.fields(cls)
+            if f.name in names and _default(f) is not _MISSING
+        ]
+        assert not with_default, f"{cls.__name__}: defaults for {with_default}"
 
 
 def test_the_rig_runs_with_the_files_safety_limits():

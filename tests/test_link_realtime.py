@@ -27,9 +27,12 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from rig.config import load_config
 from rig.zenoh_session import ZenohConfig, free_loopback_endpoint, session_config, wait_connected
 from tests.fake_socketcand import InjectingProxy
 from tests.host_tolerant import tolerant_config
+
+RIG = load_config()  # the rig's own settings, overridden where a test says so
 
 pytestmark = pytest.mark.realtime  # every test here runs on the wall clock (tests/conftest.py)
 
@@ -95,7 +98,9 @@ class Watch:
     """A Zenoh session on the controller: the latest state and status, and commands."""
 
     def __init__(self, endpoint: str) -> None:
-        self.session = zenoh.open(session_config(ZenohConfig(listen=(), connect=(endpoint,))))
+        self.session = zenoh.open(
+            session_config(ZenohConfig.from_rig(RIG, listen=(), connect=(endpoint,)))
+        )
         self.states: list[dict] = []
         self.statuses: list[dict] = []
         self.connected = wait_connected(self.session, 15.0)

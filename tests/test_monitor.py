@@ -28,13 +28,14 @@ import pytest
 import zenoh
 from rich.console import Console
 
+from controller.zenoh_config import ServiceConfig
 from controller.zenoh_service import ZenohService
 from rig.cli import main
 from rig.cli.monitor_feed import MonitorFeed, MonitorView
 from rig.cli.monitor_link import Link, open_link
 from rig.cli.monitor_render import Limits, render, view_json
 from rig.config import load_config
-from rig.zenoh_session import ZenohConfig, free_loopback_endpoint
+from rig.zenoh_session import free_loopback_endpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 ENDPOINT = "tcp/127.0.0.1:7447"
@@ -111,7 +112,9 @@ class Rig:
     def __init__(self, config, endpoint: str) -> None:
         from rig.cli.lockstep import Lockstep
 
-        self.service = ZenohService(ZenohConfig(listen=(endpoint,), command_callbacks=False))
+        self.service = ZenohService(
+            ServiceConfig.from_rig(CONFIG, listen=(endpoint,), command_callbacks=False)
+        )
         self.service.open()
         self.lockstep = Lockstep(config, zenoh=self.service, autostart=[], compiled=False)
         self._stop = threading.Event()

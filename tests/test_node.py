@@ -22,12 +22,15 @@ import zenoh
 from controller.recorder import FlightRecorder, read_flight_csv
 from controller.safety import Mode
 from controller.trajectory import ConeSweep
+from controller.zenoh_config import ServiceConfig
 from controller.zenoh_service import ZenohService
 from plant_sim.scenario import parse_scenario
 from rig.cli.lockstep import Lockstep
-from rig.config import config_hash
+from rig.config import config_hash, load_config
 from rig.journal import Call, Event
 from rig.zenoh_session import ZenohConfig, free_loopback_endpoint, session_config, wait_connected
+
+RIG = load_config()  # the rig's own settings, overridden where a test says so
 
 zenoh.init_log_from_env_or("error")
 # a reply to us never holds up the controller (see rigctl's own queries)
@@ -38,7 +41,9 @@ class Client:
     """A client session; `ask` sends a query from a thread so the loop can keep stepping."""
 
     def __init__(self, endpoint: str) -> None:
-        self.session = zenoh.open(session_config(ZenohConfig(listen=(), connect=(endpoint,))))
+        self.session = zenoh.open(
+            session_config(ZenohConfig.from_rig(RIG, listen=(), connect=(endpoint,)))
+        )
         wait_connected(self.session, 5.0)
 
     def ask(self, name: str, payload: bytes = b"{}") -> dict:
@@ -76,7 +81,7 @@ def serve_until_answered(ls: Lockstep, box: dict, max_cycles: int = 20000) -> li
 @pytest.fixture
 def rig(config, tmp_path: Path) -> Iterator[tuple[Lockstep, Client]]:
     endpoint = free_loopback_endpoint()
-    service = ZenohService(ZenohConfig(listen=(endpoint,), command_callbacks=False))
+    service = ZenohService(ServiceConfig.from_rig(RIG, listen=(endpoint,), command_callbacks=False))
     service.open()
     recorder = FlightRecorder(2000, directory=tmp_path)
     ls = Lockstep(config, zenoh=service, recorder=recorder)
@@ -239,7 +244,7 @@ def test_a_long_program_is_checked_off_the_loop(config, tmp_path):
     from controller.node import ControllerNode
 
     endpoint = free_loopback_endpoint()
-    service = ZenohService(ZenohConfig(listen=(endpoint,), command_callbacks=False))
+    service = ZenohService(ServiceConfig.from_rig(RIG, listen=(endpoint,), command_callbacks=False))
     service.open()
     client = Client(endpoint)
     try:
@@ -297,7 +302,7 @@ def test_a_1000_item_program_sent_while_moving_is_taken_over_at_its_step(config)
     from controller.node import ControllerNode
 
     endpoint = free_loopback_endpoint()
-    service = ZenohService(ZenohConfig(listen=(endpoint,), command_callbacks=True))
+    service = ZenohService(ServiceConfig.from_rig(RIG, listen=(endpoint,), command_callbacks=True))
     service.open()
     client = Client(endpoint)
     journal: list[Event] = []
@@ -375,7 +380,7 @@ def test_the_estop_goes_first_and_the_others_wait_their_turn(config):
     from controller.node import ControllerNode
 
     endpoint = free_loopback_endpoint()
-    service = ZenohService(ZenohConfig(listen=(endpoint,), command_callbacks=True))
+    service = ZenohService(ServiceConfig.from_rig(RIG, listen=(endpoint,), command_callbacks=True))
     service.open()
     client = Client(endpoint)
     try:
@@ -615,7 +620,7 @@ def test_a_program_sent_during_a_move_takes_over_from_the_state_it_was_checked_f
 @pytest.mark.realtime
 def test_rigctl_runs_path_parses_targets_and_programs_in_the_checkers_process(config):
     """As `rigctl run` has it, but with nothing parsed on zenoh's thread
-    (ZenohConfig.parse_motion_up_to_bytes 0; `rigctl run` keeps payloads up to 4 KiB
+    (ServiceConfig.parse_motion_up_to_bytes 0; `rigctl run` keeps payloads up to 4 KiB
     there): the service hands a program's payload on unread, the checker's process
     parses and checks it. A malformed one is refused there, naming the field; a good
     one starts; neither is decoded in the loop's process (telemetry.parse_program never
@@ -625,7 +630,9 @@ def test_rigctl_runs_path_parses_targets_and_programs_in_the_checkers_process(co
 
     endpoint = free_loopback_endpoint()
     service = ZenohService(
-        ZenohConfig(listen=(endpoint,), command_callbacks=True, parse_motion_up_to_bytes=0)
+        ServiceConfig.from_rig(
+            RIG, listen=(endpoint,), command_callbacks=True, parse_motion_up_to_bytes=0
+        )
     )
     service.open()
     client = Client(endpoint)

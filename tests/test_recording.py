@@ -30,13 +30,14 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
+from controller.zenoh_config import ServiceConfig
 from controller.zenoh_service import ZenohService
 from rig import recording, telemetry
 from rig.cli import build_parser
 from rig.cli import record as record_cli
 from rig.cli.lockstep import Lockstep
 from rig.recording import RecordingWriter, count_seq, read_recording
-from rig.zenoh_session import ZenohConfig, free_loopback_endpoint
+from rig.zenoh_session import free_loopback_endpoint
 
 zenoh.init_log_from_env_or("error")
 
@@ -310,7 +311,9 @@ def controller(config) -> Iterator[tuple[Lockstep, ZenohService, str]]:
     # (congestion control DROP, by design: the loop never waits); on a shared host that
     # happens now and then whoever subscribes. This one waits up to 1 s instead, so
     # that a sample missing from the file is the recorder's doing.
-    zenoh_config = ZenohConfig(listen=(endpoint,), command_callbacks=False, drop_wait_us=10**6)
+    zenoh_config = ServiceConfig.from_rig(
+        config, listen=(endpoint,), command_callbacks=False, drop_wait_us=10**6
+    )
     service = ZenohService(zenoh_config)
     service.open()
     ls = Lockstep(config, zenoh=service, autostart=[])

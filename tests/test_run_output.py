@@ -34,8 +34,11 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from rig.config import load_config
 from rig.zenoh_session import ZenohConfig, free_loopback_endpoint, session_config, wait_connected
 from tests.host_tolerant import tolerant_config
+
+RIG = load_config()  # the rig's own settings, overridden where a test says so
 
 zenoh.init_log_from_env_or("error")
 # a reply to us never holds up the controller (see rigctl's own queries)
@@ -264,7 +267,9 @@ def test_with_its_output_stuck_the_loop_serves_and_sigint_ends_the_run(tmp_path)
     samples: list[dict] = []
     replies: list = []
     try:
-        session = zenoh.open(session_config(ZenohConfig(listen=(), connect=(endpoint,))))
+        session = zenoh.open(
+            session_config(ZenohConfig.from_rig(RIG, listen=(), connect=(endpoint,)))
+        )
         try:
             # every start-up line was written into the full pipe: before rig.console, the
             # first of them blocked the run for good

@@ -25,8 +25,11 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from rig.config import load_config
 from rig.zenoh_session import ZenohConfig, free_loopback_endpoint, session_config, wait_connected
 from tests.host_tolerant import tolerant_config, tolerant_text
+
+RIG = load_config()  # the rig's own settings, overridden where a test says so
 
 pytestmark = pytest.mark.realtime  # every test here runs on the wall clock (tests/conftest.py)
 
@@ -57,7 +60,9 @@ def _start(
 
 
 def _session(endpoint: str, **kw) -> zenoh.Session:
-    return zenoh.open(session_config(ZenohConfig(listen=(), connect=(endpoint,), **kw)))
+    return zenoh.open(
+        session_config(ZenohConfig.from_rig(RIG, listen=(), connect=(endpoint,), **kw))
+    )
 
 
 def _get(session: zenoh.Session, key: str, payload: bytes, timeout_s: float = 2.0):

@@ -24,9 +24,12 @@ import pytest
 import zenoh
 
 import controller.zenoh_service as zs
+from controller.zenoh_config import ServiceConfig
 from controller.zenoh_service import ZenohService
 from rig import telemetry
+from rig.config import load_config
 from rig.zenoh_session import (
+    Access,
     ZenohConfig,
     free_loopback_endpoint,
     query_source_info,
@@ -35,6 +38,8 @@ from rig.zenoh_session import (
 )
 from tests import tls_certs
 from tests.test_zenoh_service import _record
+
+RIG = load_config()  # the rig's own settings, overridden where a test says so
 
 pytestmark = pytest.mark.realtime  # every test here runs on the wall clock (tests/conftest.py)
 
@@ -57,14 +62,18 @@ def credentials(tmp_path: Path) -> Path:
 def _service(endpoint: str, credentials: Path, acl: bool = True, **kw) -> ZenohService:
     operators = ("operator",) if acl else ()
     svc = ZenohService(
-        ZenohConfig(listen=(endpoint,), dictionary_file=str(credentials), operators=operators, **kw)
+        ServiceConfig.from_rig(
+            RIG, listen=(endpoint,), dictionary_file=str(credentials), operators=operators, **kw
+        )
     )
     svc.open()
     return svc
 
 
 def _open(endpoint: str, user: str, password: str, mode: str = "peer", **kw) -> zenoh.Session:
-    cfg = ZenohConfig(mode=mode, listen=(), connect=(endpoint,), user=user, password=password, **kw)
+    cfg = ZenohConfig.from_rig(
+        RIG, mode=mode, listen=(), connect=(endpoint,), user=user, password=password, **kw
+    )
     return zenoh.open(session_config(cfg))
 
 
@@ -278,15 +287,15 @@ def _impostor(session: zenoh.Session, key: str, asked: list[str]) -> zenoh.Query
 def test_on_the_loopback_default_anyone_commands_and_nobody_impersonates(world, endpoint) -> None:
     """No credentials, no operators (the shipped loopback setup): every session may
     command, and still none may speak for the controller."""
-    service = world.service = ZenohService(ZenohConfig(listen=(endpoint,)))
+    service = world.service = ZenohService(ServiceConfig.from_rig(RIG, listen=(endpoint,)))
     service.open()
     loop = Loop(service)
     try:
-        cfg = ZenohConfig(listen=(), connect=(endpoint,))
+        cfg = ZenohConfig.from_rig(RIG, listen=(), connect=(endpoint,))
         operator = zenoh.open(session_config(cfg))
         world.sessions.append(operator)
         rogue = zenoh.open(
-            session_config(ZenohConfig(mode="client", listen=(), connect=(endpoint,)))
+            session_config(ZenohConfig.from_rig(RIG, mode="client", listen=(), connect=(endpoint,)))
         )
         world.sessions.append(rogue)
         assert wait_connected(operator, TIMEOUT_S) and wait_connected(rogue, TIMEOUT_S)
@@ -317,8 +326,8 @@ def test_without_access_control_a_viewer_can_forge(
     may be the one the operator sees: zenoh keeps one reply per key). The tests above
     would have seen all three."""
 
-    def without_acl(cfg: ZenohConfig, serve: bool = False) -> zenoh.Config:
-        conf = session_config(cfg, serve)
+    def without_acl(cfg: ZenohConfig, access: Access | None = None) -> zenoh.Config:
+        conf = session_config(cfg, access)
         conf.insert_json5("access_control/enabled", "false")
         return conf
 
@@ -355,7 +364,9 @@ def test_a_session_without_credentials_is_refused(world, endpoint, credentials) 
     service = world.service = _service(endpoint, credentials)
     loop = Loop(service)
     try:
-        anonymous = zenoh.open(session_config(ZenohConfig(listen=(), connect=(endpoint,))))
+        anonymous = zenoh.open(
+            session_config(ZenohConfig.from_rig(RIG, listen=(), connect=(endpoint,)))
+        )
         world.sessions.append(anonymous)
         operator = world.open(endpoint, "operator", "s3cret")
         assert wait_connected(operator, TIMEOUT_S)
@@ -455,22 +466,24 @@ def _gossip_test(
     Returns the operator's peers, the forged statuses it received, the controller's
     and the rogue's zids."""
 
-    def configured(cfg: ZenohConfig, serve: bool = False) -> zenoh.Config:
-        conf = session_config(cfg, serve)
+    def configured(cfg: ZenohConfig, access: Access | None = None) -> zenoh.Config:
+        conf = session_config(cfg, access)
         if gossip:  # what zenoh does by default
             conf.insert_json5("scouting/gossip/enabled", "true")
         return conf
 
-    service = world.service = ZenohService(ZenohConfig(listen=(endpoint,)))
+    service = world.service = ZenohService(ServiceConfig.from_rig(RIG, listen=(endpoint,)))
     monkeypatch.setattr(zs, "session_config", configured)
     service.open()
     monkeypatch.undo()
     rogue = zenoh.open(
-        configured(ZenohConfig(listen=(free_loopback_endpoint(),), connect=(endpoint,)))
+        configured(
+            ZenohConfig.from_rig(RIG, listen=(free_loopback_endpoint(),), connect=(endpoint,))
+        )
     )
     world.sessions.append(rogue)
     assert wait_connected(rogue, TIMEOUT_S)
-    operator = zenoh.open(configured(ZenohConfig(listen=(), connect=(endpoint,))))
+    operator = zenoh.open(configured(ZenohConfig.from_rig(RIG, listen=(), connect=(endpoint,))))
     world.sessions.append(operator)
     assert wait_connected(operator, TIMEOUT_S)
     got: list = []

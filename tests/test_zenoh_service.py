@@ -20,15 +20,20 @@ import zenoh
 
 from controller.service import CycleRecord, Mode
 from controller.trajectory import ConeSweep, Target
+from controller.zenoh_config import ServiceConfig
 from controller.zenoh_service import MAX_PENDING_COMMANDS, ZenohService
 from rig import telemetry
+from rig.config import load_config
 from rig.zenoh_session import (
+    Access,
     ZenohConfig,
     acl_config,
     free_loopback_endpoint,
     session_config,
     wait_connected,
 )
+
+RIG = load_config()  # the rig's own settings, overridden where a test says so
 
 zenoh.init_log_from_env_or("error")
 
@@ -51,7 +56,7 @@ def _record(seq: int, **changes) -> CycleRecord:
 
 
 def _client_config(endpoint: str, **kw) -> ZenohConfig:
-    return ZenohConfig(listen=(), connect=(endpoint,), **kw)
+    return ZenohConfig.from_rig(RIG, listen=(), connect=(endpoint,), **kw)
 
 
 def _wait_connected(session: zenoh.Session, timeout_s: float = 3.0) -> bool:
@@ -65,7 +70,7 @@ def endpoint() -> str:
 
 @pytest.fixture
 def service(endpoint: str) -> Iterator[ZenohService]:
-    svc = ZenohService(ZenohConfig(listen=(endpoint,), **UNLIMITED))
+    svc = ZenohService(ServiceConfig.from_rig(RIG, listen=(endpoint,), **UNLIMITED))
     try:
         svc.open()
         yield svc
@@ -139,9 +144,10 @@ class _Sink:
 
 
 def test_session_config_sets_the_contract(tmp_path: Path) -> None:
-    cfg = ZenohConfig(user="op", password="pw", dictionary_file=str(tmp_path / "d.txt"),
-                      operators=("op",))  # fmt: skip
-    conf = session_config(cfg)
+    served = ServiceConfig.from_rig(
+        RIG, user="op", password="pw", dictionary_file=str(tmp_path / "d.txt"), operators=("op",)
+    )
+    conf = session_config(served.session, served.access)
     get = lambda key: json.loads(conf.get_json(key))  # noqa: E731
     assert get("mode") == "peer"
     assert get("scouting/multicast/enabled") is False
@@ -157,36 +163,44 @@ def test_session_config_sets_the_contract(tmp_path: Path) -> None:
     assert acl["rules"] == expected["rules"] and acl["policies"] == expected["policies"]
     users = {x["id"]: x["usernames"] for x in acl["subjects"]}  # zenoh fills in nulls
     assert users == {"anyone": None, "operator users": ["op"]}
-    client = json.loads(session_config(ZenohConfig(listen=())).get_json("listen/endpoints"))
+    client = json.loads(
+        session_config(ZenohConfig.from_rig(RIG, listen=())).get_json("listen/endpoints")
+    )
     assert client == []  # explicit: a peer's default would listen on tcp/[::]:0
     assert get("transport/link/tls/root_ca_certificate") is None  # zenoh's default, kept
     # the service's own session: access control always, anyone an operator by default
-    served = session_config(ZenohConfig(), serve=True)
+    served = session_config(ZenohConfig.from_rig(RIG), Access.from_rig(RIG))
     assert json.loads(served.get_json("access_control")) == _filled(acl_config("tvc"))
     policies = acl_config("tvc")["policies"]
     assert {p["id"]: p["subjects"] for p in policies} == {
         "everyone": ["anyone"],
         "operators": ["anyone"],
     }
-    assert json.loads(session_config(ZenohConfig()).get_json("access_control/enabled")) is False
+    assert (
+        json.loads(session_config(ZenohConfig.from_rig(RIG)).get_json("access_control/enabled"))
+        is False
+    )
 
 
 def test_session_config_tls_keys(tmp_path: Path) -> None:
     for name in ("cert.pem", "key.pem", "ca.pem"):
         (tmp_path / name).write_text("PEM\n")
-    listener = ZenohConfig(
+    listener = ServiceConfig.from_rig(
+        RIG,
         listen=("tls/127.0.0.1:7447",),
         tls_certificate=tmp_path / "cert.pem",  # a Path is taken too
         tls_private_key=str(tmp_path / "key.pem"),
     )
-    assert listener.tls_certificate == str(tmp_path / "cert.pem")
-    conf = session_config(listener)
+    assert listener.access.tls_certificate == str(tmp_path / "cert.pem")
+    conf = session_config(listener.session, listener.access)
     get = lambda key: json.loads(conf.get_json(key))  # noqa: E731
     assert get("transport/link/tls/listen_certificate") == str(tmp_path / "cert.pem")
     assert get("transport/link/tls/listen_private_key") == str(tmp_path / "key.pem")
     assert get("transport/link/tls/root_ca_certificate") is None
     client = session_config(
-        ZenohConfig(listen=(), connect=("tls/127.0.0.1:7447",), tls_root_ca=tmp_path / "ca.pem")
+        ZenohConfig.from_rig(
+            RIG, listen=(), connect=("tls/127.0.0.1:7447",), tls_root_ca=tmp_path / "ca.pem"
+        )
     )
     assert json.loads(client.get_json("transport/link/tls/root_ca_certificate")) == str(
         tmp_path / "ca.pem"
@@ -195,13 +209,16 @@ def test_session_config_tls_keys(tmp_path: Path) -> None:
     # rig.config's check (check-config's): named, with what was expected and why not
     absent = str(tmp_path / "absent.pem")
     with pytest.raises(ValueError) as refused:
-        session_config(ZenohConfig(listen=(), tls_root_ca=absent))
+        session_config(ZenohConfig.from_rig(RIG, listen=(), tls_root_ca=absent))
     assert str(refused.value) == (
         f"tls_root_ca = {absent!r}: expected a readable file (No such file or directory)"
     )
     with pytest.raises(ValueError, match=r"tls_certificate = .*: expected a readable file \(not a"):
         session_config(
-            ZenohConfig(tls_certificate=str(tmp_path), tls_private_key=tmp_path / "key.pem")
+            ZenohConfig.from_rig(RIG),
+            Access.from_rig(
+                RIG, tls_certificate=str(tmp_path), tls_private_key=tmp_path / "key.pem"
+            ),
         )
 
 
@@ -216,21 +233,25 @@ def _filled(acl: dict) -> dict:
 
 def test_config_validation() -> None:
     with pytest.raises(ValueError, match="rig id"):
-        ZenohConfig(rig_id="a/b")
+        ZenohConfig.from_rig(RIG, rig_id="a/b")
     with pytest.raises(ValueError, match="state_decimation"):
-        ZenohConfig(state_decimation=0)
+        ServiceConfig.from_rig(RIG, state_decimation=0)
     with pytest.raises(ValueError, match="give both"):
-        ZenohConfig(user="op")
+        ZenohConfig.from_rig(RIG, user="op")
     with pytest.raises(ValueError, match="mode"):
-        ZenohConfig(mode="broker")
+        ZenohConfig.from_rig(RIG, mode="broker")
     with pytest.raises(ValueError, match="listen"):
-        ZenohConfig(listen="tcp/127.0.0.1:7447")  # type: ignore[arg-type]
+        ZenohConfig.from_rig(RIG, listen="tcp/127.0.0.1:7447")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="tls_certificate and tls_private_key: give both"):
-        ZenohConfig(tls_certificate="cert.pem")
+        Access.from_rig(RIG, tls_certificate="cert.pem")
     with pytest.raises(ValueError, match=r"listen = 'tls/127.0.0.1:7447': a TLS listener needs"):
-        ZenohConfig(listen=("tls/127.0.0.1:7447",))
+        ServiceConfig.from_rig(RIG, listen=("tls/127.0.0.1:7447",))
+    with pytest.raises(ValueError, match=r"listen = 'tls/127.0.0.1:7447': a TLS listener needs"):
+        session_config(ZenohConfig.from_rig(RIG, listen=("tls/127.0.0.1:7447",)))
+    with pytest.raises(TypeError, match="no setting named listen_on"):
+        ServiceConfig.from_rig(RIG, listen_on=())
     with pytest.raises(ValueError, match="tls_root_ca = 5: expected a path"):
-        ZenohConfig(tls_root_ca=5)  # type: ignore[arg-type]
+        ZenohConfig.from_rig(RIG, tls_root_ca=5)  # type: ignore[arg-type]
     for name, bad in [
         ("max_program_items", 0),
         ("max_program_items", 10.0),
@@ -243,10 +264,22 @@ def test_config_validation() -> None:
         ("rate_per_session_hz", "20"),
     ]:
         with pytest.raises(ValueError, match=f"{name} = "):
-            ZenohConfig(**{name: bad})
-    defaults = ZenohConfig()
-    assert (defaults.max_program_items, defaults.max_payload_bytes) == (10000, 1 << 20)
-    assert (defaults.rate_per_session_hz, defaults.burst_per_session) == (20.0, 20)
+            ServiceConfig.from_rig(RIG, **{name: bad})
+    from_file = ServiceConfig.from_rig(RIG)
+    commands = RIG.commands
+    assert (from_file.max_program_items, from_file.max_payload_bytes) == (
+        commands.max_program_items,
+        commands.max_payload_bytes,
+    )
+    assert (from_file.rate_per_session_hz, from_file.burst_per_session) == (
+        commands.rate_per_session_hz,
+        commands.burst_per_session,
+    )
+    assert (from_file.state_decimation, from_file.status_period_s, from_file.rig_id) == (
+        RIG.zenoh.state_decimation,
+        RIG.zenoh.status_period_s,
+        RIG.zenoh.rig_id,
+    )
 
 
 # --- telemetry -----------------------------------------------------------------------
@@ -282,7 +315,7 @@ def test_state_samples_increasing_seq_valid_json(service, client) -> None:
 
 @pytest.mark.realtime
 def test_state_decimation(endpoint: str) -> None:
-    svc = ZenohService(ZenohConfig(listen=(endpoint,), state_decimation=3))
+    svc = ZenohService(ServiceConfig.from_rig(RIG, listen=(endpoint,), state_decimation=3))
     session = None
     try:
         svc.open()
@@ -336,7 +369,7 @@ def test_status_on_change_and_period(service, client) -> None:
 
 @pytest.mark.realtime
 def test_liveliness_token_visible_and_withdrawn(endpoint: str) -> None:
-    svc = ZenohService(ZenohConfig(listen=(endpoint,)))
+    svc = ZenohService(ServiceConfig.from_rig(RIG, listen=(endpoint,)))
     session = None
     events: list[tuple[str, str]] = []
     try:
@@ -485,7 +518,7 @@ def test_wildcard_command_query_refused_but_the_estop_never_answers_it(service, 
 
 @pytest.mark.realtime
 def test_wildcard_command_query_polled_is_dropped_by_the_estop_too(endpoint: str) -> None:
-    svc = ZenohService(ZenohConfig(listen=(endpoint,), command_callbacks=False))
+    svc = ZenohService(ServiceConfig.from_rig(RIG, listen=(endpoint,), command_callbacks=False))
     session = None
     try:
         svc.open()
@@ -507,7 +540,7 @@ def test_wildcard_command_query_polled_is_dropped_by_the_estop_too(endpoint: str
 
 @pytest.mark.realtime
 def test_flood_is_refused_busy_and_close_answers_pending(endpoint: str) -> None:
-    svc = ZenohService(ZenohConfig(listen=(endpoint,), **UNLIMITED))
+    svc = ZenohService(ServiceConfig.from_rig(RIG, listen=(endpoint,), **UNLIMITED))
     session = None
     try:
         svc.open()
@@ -546,7 +579,7 @@ def test_flood_is_refused_busy_and_close_answers_pending(endpoint: str) -> None:
 
 @pytest.mark.realtime
 def test_polled_commands_without_python_callbacks(endpoint: str) -> None:
-    svc = ZenohService(ZenohConfig(listen=(endpoint,), command_callbacks=False))
+    svc = ZenohService(ServiceConfig.from_rig(RIG, listen=(endpoint,), command_callbacks=False))
     session = None
     try:
         svc.open()
@@ -624,7 +657,9 @@ def test_usrpwd_auth_and_operator_acl(tmp_path: Path, endpoint: str) -> None:
     creds.write_text("operator:s3cret\nviewer:look\n")
     creds.chmod(0o600)
     svc = ZenohService(
-        ZenohConfig(listen=(endpoint,), dictionary_file=str(creds), operators=("operator",))
+        ServiceConfig.from_rig(
+            RIG, listen=(endpoint,), dictionary_file=str(creds), operators=("operator",)
+        )
     )
     sessions: dict[str, zenoh.Session] = {}
     try:
@@ -691,13 +726,13 @@ def test_callback_thread_is_not_the_callers(service, client) -> None:
 def test_the_data_transmit_queue_holds_16_batches() -> None:
     """zenoh's 2 batches hold 2 express samples: a 2 ms hiccup of its transmit thread
     dropped state samples (measured: 8 and 70 missing of 10 s at 2, none at 16)."""
-    conf = session_config(ZenohConfig())
+    conf = session_config(ZenohConfig.from_rig(RIG))
     assert json.loads(conf.get_json("transport/link/tx/queue/size/data")) == 16
-    kept = session_config(ZenohConfig(tx_queue_batches=None))
+    kept = session_config(ZenohConfig.from_rig(RIG, tx_queue_batches=None))
     assert json.loads(kept.get_json("transport/link/tx/queue/size/data")) == 2
     for bad in (0, 65, 2.0, True):
         with pytest.raises(ValueError, match="tx_queue_batches"):
-            ZenohConfig(tx_queue_batches=bad)
+            ZenohConfig.from_rig(RIG, tx_queue_batches=bad)
 
 
 # --- the status queryable ------------------------------------------------------------
@@ -734,7 +769,7 @@ def test_status_query_answers_with_the_latest_status_published(service, client) 
 
 @pytest.mark.realtime
 def test_status_query_polled_on_the_loop_without_callbacks(endpoint: str) -> None:
-    svc = ZenohService(ZenohConfig(listen=(endpoint,), command_callbacks=False))
+    svc = ZenohService(ServiceConfig.from_rig(RIG, listen=(endpoint,), command_callbacks=False))
     session = None
     try:
         svc.open()
@@ -763,11 +798,11 @@ def test_the_loops_replies_go_out_on_the_replier_thread(service, client, monkeyp
     """zenoh's reply waits for the querier's transmit queue (BLOCK is the querier's
     choice; measured: 5 s to a session whose subscriber callback stalls): the loop's
     reply_ok / reply_error only queue the reply, the service's thread sends it."""
-    import controller.zenoh_service as zs
+    import controller.zenoh_intake as intake  # where the repliers send from
 
     sent_on: list[str] = []
     release = threading.Event()
-    real_reply = zs._reply
+    real_reply = intake._reply
 
     def stuck_reply(query, key, ok, payload):  # as zenoh does to a querier that stalls
         sent_on.append(threading.current_thread().name)
@@ -783,7 +818,7 @@ def test_the_loops_replies_go_out_on_the_replier_thread(service, client, monkeyp
             commands += service.take_commands(2)
             time.sleep(0.001)
     assert [c.command for c in commands] == ["arm", "reset"]
-    monkeypatch.setattr(zs, "_reply", stuck_reply)
+    monkeypatch.setattr(intake, "_reply", stuck_reply)
     assert commands[0].reply_ok(mode="armed")  # returns though the send is stuck
     assert commands[1].reply_error("cause persists")
     release.set()
@@ -799,7 +834,7 @@ def test_refusals_and_status_replies_are_sent_by_their_own_replier(
 ) -> None:
     """Never on zenoh's callback thread: what the callback decides, a thread of the
     service's sends (a stalled querier would hold the callback's thread up to 5 s)."""
-    import controller.zenoh_service as zs
+    import controller.zenoh_intake as zs  # where the repliers send from
 
     sent: list[tuple[str, str, bool]] = []
     real_reply = zs._reply
@@ -830,11 +865,11 @@ def test_an_estop_is_taken_and_acked_while_every_other_reply_is_stuck(
     transmit queue is full: a wildcard that reached the e-stop's queryable, a refused
     command and a loop's reply wait; the e-stops that come after them are taken and
     acked all the same (their queryable's thread and their replier wait for no one)."""
-    import controller.zenoh_service as zs
+    import controller.zenoh_intake as zs  # where the repliers send from
 
     release = threading.Event()
     real_reply = zs._reply
-    real_finish = zs._finish
+    real_finish = zs.finish
 
     def stalled(query, key, ok, payload):
         if not (key == "rig/tvc/cmd/estop" and ok):
@@ -846,7 +881,7 @@ def test_an_estop_is_taken_and_acked_while_every_other_reply_is_stuck(
         real_finish(query)
 
     monkeypatch.setattr(zs, "_reply", stalled)
-    monkeypatch.setattr(zs, "_finish", stalled_final)
+    monkeypatch.setattr(zs, "finish", stalled_final)
     try:
         arm = _get(client, "rig/tvc/cmd/arm")
         armed = _serve_one(service)
@@ -874,7 +909,7 @@ def test_an_estop_is_taken_and_acked_while_every_other_reply_is_stuck(
 def test_refusals_beyond_the_bound_are_let_go_unanswered(service, client, monkeypatch) -> None:
     """A stalled replier holds at most MAX_QUEUED_REFUSALS queries (each holds its
     payload); the next ones are finalized without a reply, and counted."""
-    import controller.zenoh_service as zs
+    import controller.zenoh_intake as zs  # where the repliers send from
 
     replier = zs.Replier("test-refusals", max_queued=2)
     sending, release = threading.Event(), threading.Event()

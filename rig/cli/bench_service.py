@@ -61,6 +61,7 @@ def run_case(
     extra_args: more `rigctl run` arguments (e.g. --can-log FILE)."""
     import zenoh
 
+    from rig.config import load_config
     from rig.zenoh_session import ZenohConfig, free_loopback_endpoint, session_config
 
     endpoint = free_loopback_endpoint()
@@ -74,7 +75,8 @@ def run_case(
     session = None
     received = [0]
     if subscriber_sleep_s is not None:
-        session = zenoh.open(session_config(ZenohConfig(listen=(), connect=(endpoint,))))
+        client = ZenohConfig.from_rig(load_config(config), listen=(), connect=(endpoint,))
+        session = zenoh.open(session_config(client))
 
         def on_sample(sample: object) -> None:
             received[0] += 1
