@@ -47,7 +47,7 @@ REVIEWED: dict[str, str] = {
     "plant_sim.scenario.Mismatch": "a scenario's extra sensor offsets, added to"
     " [transducers]' own: 0.0 is 'none extra'",
     "rig.cli.monitor_feed.MonitorView": "samples: a count of samples received, not paper.simulation2",
-    "rig.recording.SeqReport": "samples: a count of samples read, not paper.simulation2",
+    "rig.recording.seq.SeqReport": "samples: a count of samples read, not paper.simulation2",
     "controller.bus_io.Inbox": "samples: this cycle's transducer frames, not a setting",
     "controller.os_realtime._Saved": "switch_interval_s: the OS value saved to restore it",
 }
