@@ -1,0 +1,157 @@
+"""The protocol's vocabulary: the wire's enums (values the raw values, names those of
+the DBC's VAL_ tables), the decoded messages, `FrameFault`, the counters' moduli."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+from typing import TypeAlias
+
+COUNTER_MODULUS = 16
+"""Alive counters of the protected frames are 4 bits: 0..15, wrapping."""
+SYNC_COUNTER_MODULUS = 256
+"""The SYNC counter (and the `sync_counter` echoed by samples and commands) is 8 bits."""
+
+
+# --- enums: values are the raw values on the wire, names those of the DBC's VAL_ tables
+
+
+class Axis(Enum):
+    """Joint axis; the value is the index in `[alpha, beta]` vectors."""
+
+    ALPHA = 0
+    BETA = 1
+
+
+class TransducerStatus(Enum):
+    OK = 0
+    INITIALIZING = 1
+    ERROR = 2
+
+
+class ValveMode(Enum):
+    NULL = 0
+    """Hold the spool at null whatever the spool field says."""
+    ACTIVE = 1
+
+
+class ValveState(Enum):
+    BOOT = 0
+    READY = 1
+    """At null, no command received yet."""
+    ACTIVE = 2
+    FAILSAFE = 3
+    """Command timeout: the spool is at its fail-safe position."""
+    FAULT = 4
+
+
+class HpuState(Enum):
+    OFF = 0
+    RUNNING = 1
+    FAULT = 2
+
+
+class FrameFaultKind(Enum):
+    UNKNOWN_ID = "unknown id"
+    WRONG_LENGTH = "wrong length"
+    BAD_CRC = "bad CRC"
+    OUT_OF_RANGE = "out of range"
+    BAD_ENUM = "bad enum value"
+    REMOTE_FRAME = "remote frame"
+    ERROR_FRAME = "error frame"
+    FD_FRAME = "CAN FD frame"
+    MALFORMED = "malformed frame object"
+    """Not a frame python-can would produce (e.g. data that is not bytes)."""
+
+
+class CounterCheck(Enum):
+    OK = "ok"
+    FIRST = "first"
+    """No previous counter on this stream: nothing to compare with."""
+    REPEATED = "repeated"
+    SKIPPED = "skipped"
+
+
+# --- messages
+
+
+@dataclass(frozen=True, slots=True)
+class Sync:
+    counter: int
+    """0..255, wrapping."""
+
+
+@dataclass(frozen=True, slots=True)
+class TransducerSample:
+    axis: Axis
+    angle_rad: float
+    status: TransducerStatus
+    counter: int
+    """Alive counter, 0..15."""
+    sync_counter: int
+    """The SYNC counter this sample answers, 0..255."""
+
+
+@dataclass(frozen=True, slots=True)
+class ValvePressure:
+    """A valve node's two chamber pressures, sampled on SYNC like a `TransducerSample`."""
+
+    valve: int
+    """1 or 2, the actuator's number."""
+    status: TransducerStatus
+    """Health of the node's pressure transducers; the pressures are valid only when OK."""
+    pressure_a_pa: float
+    """Chamber A (extends the actuator), absolute, 0.01 bar steps."""
+    pressure_b_pa: float
+    counter: int
+    """Alive counter, 0..15."""
+    sync_counter: int
+    """The SYNC counter this sample answers, 0..255."""
+
+
+@dataclass(frozen=True, slots=True)
+class ValveCommand:
+    valve: int
+    """1 or 2, the actuator's number."""
+    mode: ValveMode
+    spool: float
+    """Commanded spool position, fraction of full opening in [-1, 1]."""
+    counter: int
+    sync_counter: int
+    """The SYNC counter of the cycle that computed this command."""
+
+
+@dataclass(frozen=True, slots=True)
+class ValveStatus:
+    valve: int
+    state: ValveState
+    spool_position: float
+    """Measured spool position, fraction of full opening."""
+    pressure_a_pa: float
+    pressure_b_pa: float
+    counter: int
+
+
+@dataclass(frozen=True, slots=True)
+class HpuStatus:
+    state: HpuState
+    supply_pressure_pa: float
+    return_pressure_pa: float
+    oil_temperature_c: float
+    counter: int
+
+
+Decoded: TypeAlias = (
+    Sync | TransducerSample | ValvePressure | ValveCommand | ValveStatus | HpuStatus
+)
+"""Any rig message: what `encode` takes and `decode` returns."""
+
+
+@dataclass(frozen=True, slots=True)
+class FrameFault:
+    """Why a received frame was not accepted."""
+
+    kind: FrameFaultKind
+    arbitration_id: int
+    """As received (-1 if the frame object had none)."""
+    detail: str
