@@ -30,13 +30,13 @@ if TYPE_CHECKING:
     from controller.recorder import FlightRecorder
     from controller.service import CycleRecord
     from controller.trajectory import ProgramItem
+    from controller.zenoh_config import ServiceConfig
     from controller.zenoh_service import ZenohService
     from plant_sim.scenario import Scenario
     from rig.canlog import CanLogWriter
     from rig.cli.run import RunResult, StopFlag
     from rig.cli.sim_process import SimulatorProcess
     from rig.console import LineWriter
-    from rig.zenoh_session import ZenohConfig
 
 
 @dataclass(frozen=True)
@@ -53,7 +53,7 @@ class RunSpec:
     program: tuple[ProgramItem, ...] | None  # what the simulation runs by itself (None: nothing)
     program_path: Path | None  # where that program came from (--program), None: the demo
     duration_s: float | None  # None: until Ctrl-C (lockstep: 20 s)
-    zenoh: ZenohConfig | None  # the service's (None in lockstep)
+    zenoh: ServiceConfig | None  # the service's Zenoh settings (None in lockstep)
     flight_dir: str  # where flight records go
     can_log: Path | None  # --can-log FILE
 
@@ -241,7 +241,7 @@ class _RealTimeRun:
         if self.bus is not None:
             self.bus.shutdown()
 
-    def _open_zenoh(self, stack: contextlib.ExitStack, zenoh_config: ZenohConfig) -> ZenohService:
+    def _open_zenoh(self, stack: contextlib.ExitStack, zenoh_config: ServiceConfig) -> ZenohService:
         import zenoh
 
         from controller.zenoh_service import ZenohService
@@ -253,17 +253,17 @@ class _RealTimeRun:
         try:
             service.open()
         except Exception as exc:
-            where = ", ".join(zenoh_config.listen) or "(no listen endpoint)"
+            where = ", ".join(zenoh_config.session.listen) or "(no listen endpoint)"
             raise _Refused(
                 EXIT_USAGE,
                 f"rigctl: cannot start Zenoh on {where}: {exc} (another controller on the"
                 " same port? choose one with --zenoh-listen tcp/127.0.0.1:PORT)",
             ) from None
-        listen, connect = zenoh_config.listen, zenoh_config.connect
+        listen, connect = zenoh_config.session.listen, zenoh_config.session.connect
         print(
             f"zenoh: rig/{zenoh_config.rig_id}/** on {', '.join(listen) or '-'}"
             + (f", connected to {', '.join(connect)}" if connect else "")
-            + ("; commands need an operator login" if zenoh_config.operators else "")
+            + ("; commands need an operator login" if zenoh_config.access.operators else "")
         )
         return service
 

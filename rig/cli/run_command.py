@@ -27,8 +27,8 @@ if TYPE_CHECKING:
     # imported for the checker only: the command line's start-up (rigctl --help, the
     # client commands) must not import the simulator, the controller or Zenoh
     from controller.trajectory import ProgramItem
+    from controller.zenoh_config import ServiceConfig
     from plant_sim.scenario import Scenario
-    from rig.zenoh_session import ZenohConfig
 
 __all__ = ["RUN_EXITS", "RunSpec", "cmd_run", "register", "run_spec"]
 
@@ -124,20 +124,20 @@ def _check_can_log(args: argparse.Namespace) -> None:
         raise _Unusable(EXIT_USAGE, f"rigctl: {exc}") from None
 
 
-def _zenoh(args: argparse.Namespace, config: RigConfig) -> ZenohConfig:
+def _zenoh(args: argparse.Namespace, config: RigConfig) -> ServiceConfig:
     try:
         return _zenoh_config(args, config)
     except ValueError as exc:
         raise _Unusable(EXIT_USAGE, f"rigctl: invalid Zenoh settings: {exc}") from None
 
 
-def _zenoh_config(args: argparse.Namespace, config: RigConfig) -> ZenohConfig:
-    """The service's ZenohConfig: the [zenoh] and [commands] sections, then the command
+def _zenoh_config(args: argparse.Namespace, config: RigConfig) -> ServiceConfig:
+    """The service's ServiceConfig: the [zenoh] and [commands] sections, then the command
     line's overrides, which are held to the same rules as the file (a listener beyond
     loopback needs authentication): raises ValueError naming what is wrong."""
     import dataclasses
 
-    from rig.zenoh_session import ZenohConfig
+    from controller.zenoh_config import ServiceConfig
 
     z = config.zenoh
     if args.zenoh_listen or args.zenoh_connect:
@@ -150,20 +150,11 @@ def _zenoh_config(args: argparse.Namespace, config: RigConfig) -> ZenohConfig:
         if issues:
             found = "; ".join(str(issue) for issue in issues)
             raise ValueError(f"with the command line's endpoints, {found}")
-    commands = config.commands
-    return ZenohConfig(
+    return ServiceConfig.from_rig(
+        config,
         rig_id=args.rig_id or z.rig_id,
         listen=z.listen,
         connect=z.connect,
-        state_decimation=z.state_decimation,
-        status_period_s=z.status_period_s,
-        user=z.user or None,
-        password=z.password or None,
-        dictionary_file=z.dictionary_file or None,
-        operators=z.operators,
-        tls_certificate=z.tls_certificate_file or None,
-        tls_private_key=z.tls_private_key_file or None,
-        tls_root_ca=z.tls_root_ca_file or None,
         # commands are taken on the loop's thread, a few a cycle (take_commands), where a
         # short payload is limited, parsed and refused in microseconds; a program over 4
         # KiB (~60 items) is handed unread to the checker's process. Measured on the
@@ -172,10 +163,6 @@ def _zenoh_config(args: argparse.Namespace, config: RigConfig) -> ZenohConfig:
         # targets (polled: 0-28), and parsing programs on a thread still cost hundreds
         command_callbacks=False,
         parse_motion_up_to_bytes=4096,
-        max_program_items=commands.max_program_items,
-        max_payload_bytes=commands.max_payload_bytes,
-        rate_per_session_hz=commands.rate_per_session_hz,
-        burst_per_session=commands.burst_per_session,
     )
 
 
