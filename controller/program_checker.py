@@ -62,9 +62,7 @@ from typing import Any
 
 from controller.trajectory import (
     CheckedProgram,
-    ConeSweep,
     ForceNeed,
-    Target,
     TrajectoryGenerator,
     TrajectorySnapshot,
     item_from_row,
@@ -297,9 +295,8 @@ def parse_motion(payload: bytes, kind: str, config: RigConfig) -> list | telemet
     [commands] limits; the CommandError that names what is wrong."""
     limit = config.commands.max_payload_bytes
     if kind == "target":
-        target = telemetry.parse_target(payload, make_target=Target, max_bytes=limit)
+        target = telemetry.parse_target(payload, max_bytes=limit)
         return target if isinstance(target, telemetry.CommandError) else [target]
     return telemetry.parse_program(
-        payload, make_target=Target, make_cone=ConeSweep,
-        max_items=config.commands.max_program_items, max_bytes=limit,
-    )  # fmt: skip
+        payload, max_items=config.commands.max_program_items, max_bytes=limit
+    )

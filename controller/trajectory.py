@@ -5,7 +5,7 @@ are made once and reused every cycle. Sequences are successive state-to-state
 trajectories; ruckig's intermediate waypoints are never used (in the free version they
 are computed by a remote web service, docs/design.md).
 
-Program items:
+Program items (`rig.program`, re-exported here):
 
 - `Target`: go to (alpha, beta) and arrive at rest, then stay there `dwell_s`.
 - `ConeSweep`: the platform axis sweeps a cone of half-angle theta. First a
@@ -91,6 +91,14 @@ from rig.kinematics import (
     workspace_violation,
 )
 from rig.model import RigModel
+from rig.program import (  # noqa: F401 (re-exported: the controller's code imports them here)
+    ConeSweep,
+    ProgramItem,
+    Target,
+    item_from_row,
+    item_kind,
+    item_row,
+)
 from rig.protocol import Axis
 
 Pair = tuple[float, float]
@@ -107,69 +115,6 @@ CONE_FORCE_MAX_POINTS = 2000  # a turn's force samples: one per period up to thi
 # limits x s, jerk limits x s^2: the same stop, s times faster), the smallest that fits
 STOP_SCALES = (1.0, 1.25, 1.6, 2.0, 2.5, 3.2, 4.0)
 STOP_CHECK_POINTS = 32  # samples of a braking path checked for depth and force
-
-
-# --- program items ----------------------------------------------------------------
-
-
-@dataclass(frozen=True, slots=True)
-class Target:
-    """Go to (alpha_rad, beta_rad), rad, arriving at rest; then stay there dwell_s, s."""
-
-    alpha_rad: float
-    beta_rad: float
-    dwell_s: float = 0.0
-
-
-@dataclass(frozen=True, slots=True)
-class ConeSweep:
-    """Sweep the platform axis around a cone of half-angle theta_rad (rad, 0 < theta < pi/2).
-
-    The azimuth phi (rad, from -y towards +x, `rig.kinematics.cone_motion`) starts at
-    phi_start_rad and advances at phi_rate_rad_s (rad/s, either sign, not 0) for `turns`
-    turns (> 0, fractions allowed); then the reference comes to rest at the last point.
-    """
-
-    theta_rad: float
-    phi_rate_rad_s: float
-    turns: float
-    phi_start_rad: float = 0.0
-
-    @property
-    def sweep_duration_s(self) -> float:
-        """Time on the cone, s: turns * 2 pi / |phi_rate|."""
-        return 2.0 * math.pi * self.turns / abs(self.phi_rate_rad_s)
-
-    @property
-    def phi_end_rad(self) -> float:
-        """Azimuth of the last point, rad."""
-        return self.phi_start_rad + math.copysign(2.0 * math.pi * self.turns, self.phi_rate_rad_s)
-
-
-ProgramItem = Target | ConeSweep
-
-
-def item_row(item: ProgramItem) -> tuple[float, ...]:
-    """A program item as plain floats, what crosses a process boundary cheaply:
-    (0, alpha, beta, dwell) for a Target, (1, theta, phi_rate, turns, phi_start) for a
-    ConeSweep (`item_from_row` gives it back). Raises TypeError for anything else."""
-    if isinstance(item, Target):
-        return (0.0, item.alpha_rad, item.beta_rad, item.dwell_s)
-    if isinstance(item, ConeSweep):
-        return (1.0, item.theta_rad, item.phi_rate_rad_s, item.turns, item.phi_start_rad)
-    raise TypeError(f"not a Target or ConeSweep: {item!r}")
-
-
-def item_from_row(row: tuple[float, ...]) -> ProgramItem:
-    """The program item of `item_row`'s row."""
-    if row[0] == 0.0:
-        return Target(row[1], row[2], row[3])
-    return ConeSweep(row[1], row[2], row[3], row[4])
-
-
-def item_kind(item: ProgramItem) -> str:
-    """ "target" or "cone_sweep": how messages name an item's kind."""
-    return "cone_sweep" if isinstance(item, ConeSweep) else "target"
 
 
 # --- force feasibility ------------------------------------------------------------
@@ -1118,28 +1063,9 @@ class TrajectoryGenerator:
         )
 
     def _check_target(self, i: int, item: Target, label: str, named: str, start) -> tuple:
-        values = (item.alpha_rad, item.beta_rad, item.dwell_s)
-        if not all(_is_finite_number(x) for x in values):
-            return (
-                Refusal(
-                    RefusalKind.NOT_FINITE,
-                    f"{label}: alpha = {item.alpha_rad!r}, beta = {item.beta_rad!r},"
-                    f" dwell = {item.dwell_s!r} s: expected finite numbers",
-                    item_index=i,
-                ),
-                None,
-                None,
-            )
-        if item.dwell_s < 0.0:
-            return (
-                Refusal(
-                    RefusalKind.INVALID_ITEM,
-                    f"{label}: dwell {item.dwell_s} s is negative",
-                    item_index=i,
-                ),
-                None,
-                None,
-            )
+        refusal = _invalid(i, item, label)
+        if refusal is not None:
+            return refusal, None, None
         end = (float(item.alpha_rad), float(item.beta_rad))
         refusal = self._check_point(
             end[0], end[1], RefusalKind.OUTSIDE_WORKSPACE, f"{label}: ", i, None
@@ -1152,28 +1078,8 @@ class TrajectoryGenerator:
         return None, end, self._path_need(i, named, 0.0, "in the move")
 
     def _check_cone(self, i: int, item: ConeSweep, label: str, named: str, start) -> tuple:
-        values = (item.theta_rad, item.phi_rate_rad_s, item.turns, item.phi_start_rad)
-        if not all(_is_finite_number(x) for x in values):
-            return (
-                Refusal(
-                    RefusalKind.NOT_FINITE,
-                    f"{label}: theta = {item.theta_rad!r}, phi_rate = {item.phi_rate_rad_s!r},"
-                    f" turns = {item.turns!r}, phi_start = {item.phi_start_rad!r}:"
-                    " expected finite numbers",
-                    item_index=i,
-                ),
-                None,
-                None,
-            )
-        problem = None
-        if not 0.0 < item.theta_rad < 0.5 * math.pi:
-            problem = f"theta {item.theta_rad} rad is not in (0, pi/2)"
-        elif item.phi_rate_rad_s == 0.0:
-            problem = "phi_rate is 0"
-        elif item.turns <= 0.0:
-            problem = f"turns {item.turns} is not positive"
-        if problem:
-            refusal = Refusal(RefusalKind.INVALID_ITEM, f"{label}: {problem}", item_index=i)
+        refusal = _invalid(i, item, label)
+        if refusal is not None:
             return refusal, None, None
         theta, rate = item.theta_rad, item.phi_rate_rad_s
         frac = CONE_LIMIT_FRACTION
@@ -1439,8 +1345,15 @@ def _harder(a: ForceNeed | None, b: ForceNeed | None) -> ForceNeed | None:
     return b if b.force_n > a.force_n or b.force_n != b.force_n else a
 
 
-def _is_finite_number(x: object) -> bool:
-    return isinstance(x, numbers.Real) and not isinstance(x, bool) and math.isfinite(x)
+def _invalid(i: int, item: Target | ConeSweep, label: str) -> Refusal | None:
+    """NOT_FINITE or INVALID_ITEM, from what the item says of its own fields."""
+    problem = item.not_finite()
+    if problem is not None:
+        return Refusal(RefusalKind.NOT_FINITE, f"{label}: {problem}", item_index=i)
+    problem = item.out_of_domain()
+    if problem is not None:
+        return Refusal(RefusalKind.INVALID_ITEM, f"{label}: {problem}", item_index=i)
+    return None
 
 
 # --- benchmark ----------------------------------------------------------------------

@@ -35,9 +35,9 @@ Commands (queries on `rig/<id>/cmd/<name>`, payload JSON; a `"v"` field is optio
 in every command and, when given, must equal `SCHEMA_VERSION`):
 
 - `arm`, `disarm`, `estop`, `reset`: empty payload or `{}` (`parse_empty`).
-- `target`: `{"alpha": 0.1, "beta": -0.05}`, rad (`parse_target`).
-- `program`: a JSON list of items, or `{"v": 1, "items": [...]}` (`parse_program`).
-  An item is exactly one of::
+- `target`: `{"alpha": 0.1, "beta": -0.05}`, rad (`parse_target`: a `rig.program.Target`).
+- `program`: a JSON list of items, or `{"v": 1, "items": [...]}` (`parse_program`: the
+  `rig.program` items, `Target` and `ConeSweep`). An item is exactly one of::
 
       {"target": {"alpha": rad, "beta": rad}, "dwell_s": s}      # dwell_s optional, 0
       {"cone": {"theta": rad, "phi_rate": rad/s, "turns": n,     # phi_start optional, 0
@@ -62,9 +62,11 @@ import enum
 import json
 import math
 import re
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
+
+from rig.program import ConeSweep, ProgramItem, Target
 
 SCHEMA_VERSION = 1
 KEY_ROOT = "rig"
@@ -422,25 +424,6 @@ class CommandError:
         return reply_payload(False, error=self.reason, field=self.field)
 
 
-@dataclass(frozen=True, slots=True)
-class TargetSpec:
-    """A parsed target: the same fields as `controller.trajectory.Target`."""
-
-    alpha_rad: float
-    beta_rad: float
-    dwell_s: float = 0.0
-
-
-@dataclass(frozen=True, slots=True)
-class ConeSpec:
-    """A parsed cone sweep: the same fields as `controller.trajectory.ConeSweep`."""
-
-    theta_rad: float
-    phi_rate_rad_s: float
-    turns: float
-    phi_start_rad: float = 0.0
-
-
 class _Invalid(Exception):
     def __init__(self, field: str | None, reason: str) -> None:
         super().__init__(reason)
@@ -683,19 +666,14 @@ def parse_empty(payload: bytes | None, max_bytes: int = MAX_COMMAND_BYTES) -> Co
 def parse_target(
     payload: bytes | None,
     *,
-    make_target: Callable[..., Any] = TargetSpec,
     max_angle_rad: float = MAX_ANGLE_RAD,
     max_bytes: int = MAX_COMMAND_BYTES,
-) -> Any:
-    """`{"alpha": rad, "beta": rad}` -> make_target(alpha, beta) or a CommandError.
-
-    make_target: the type built, `TargetSpec` here; the service passes
-    `controller.trajectory.Target` (rig/ never imports the controller).
-    """
+) -> Target | CommandError:
+    """`{"alpha": rad, "beta": rad}` -> a `rig.program.Target` (no dwell) or a CommandError."""
     try:
         obj = _object(_load(payload, max_bytes), "", ("v", "alpha", "beta"), ("alpha", "beta"))
-        return make_target(_angle(obj, "", "alpha", max_angle_rad),
-                           _angle(obj, "", "beta", max_angle_rad))  # fmt: skip
+        return Target(_angle(obj, "", "alpha", max_angle_rad),
+                      _angle(obj, "", "beta", max_angle_rad))  # fmt: skip
     except _Invalid as exc:
         return _error(exc)
     except (OverflowError, ValueError) as exc:
@@ -705,17 +683,14 @@ def parse_target(
 def parse_program(
     payload: bytes | None,
     *,
-    make_target: Callable[..., Any] = TargetSpec,
-    make_cone: Callable[..., Any] = ConeSpec,
     max_angle_rad: float = MAX_ANGLE_RAD,
     max_items: int = MAX_PROGRAM_ITEMS,
     max_bytes: int = MAX_COMMAND_BYTES,
-) -> list[Any] | CommandError:
-    """A program (see the module docstring) -> [make_target(...) | make_cone(...)].
+) -> list[ProgramItem] | CommandError:
+    """A program (see the module docstring) -> its `rig.program` items (Target, ConeSweep).
 
     Errors name the item, e.g. `program[1].cone.turns = -1: not positive`. The service
-    passes `controller.trajectory.Target` and `ConeSweep` as the factories, and the
-    limits of `[commands]`: a payload over max_bytes is refused unread, one of more
+    passes the limits of `[commands]`: a payload over max_bytes is refused unread, one of more
     than max_items items before any item is looked at. Decoded an item at a time
     (`_program_values`: never one long hold of the GIL).
     """
@@ -750,7 +725,7 @@ def parse_program(
                         f"{at}.dwell_s",
                         f"{at}.dwell_s = {dwell!r} s: outside [0, {MAX_DWELL_S:g}] s",
                     )
-                items.append(make_target(alpha, beta, dwell))
+                items.append(Target(alpha, beta, dwell))
             elif "cone" in item:
                 _object(item, at, ("cone",), ("cone",))
                 cw = f"{at}.cone"
@@ -773,7 +748,7 @@ def parse_program(
                         f"{cw}.turns", f"{cw}.turns = {turns!r}: outside (0, {MAX_TURNS:g}]"
                     )
                 phi_start = _number(c, cw, "phi_start", "rad", 0.0)
-                items.append(make_cone(theta, rate, turns, phi_start))
+                items.append(ConeSweep(theta, rate, turns, phi_start))
             else:
                 raise _Invalid(at, f"{at}: expected a 'target' or a 'cone' item, got {_show(item)}")
         return items
@@ -785,13 +760,13 @@ def parse_program(
         return CommandError(f"program: {exc}")
 
 
-def program_items(items: Any) -> list[dict[str, Any]]:
-    """Program items (`Target` / `ConeSweep`, duck-typed) as the JSON `parse_program`
+def program_items(items: Iterable[ProgramItem]) -> list[dict[str, Any]]:
+    """Program items (`rig.program`'s Target / ConeSweep) as the JSON `parse_program`
     reads: parse_program(json.dumps(program_items(items))) gives them back exactly
     (floats round-trip through JSON's shortest repr)."""
     out: list[dict[str, Any]] = []
     for item in items:
-        if hasattr(item, "theta_rad"):
+        if isinstance(item, ConeSweep):
             out.append(
                 {"cone": {"theta": item.theta_rad, "phi_rate": item.phi_rate_rad_s,
                           "turns": item.turns, "phi_start": item.phi_start_rad}}

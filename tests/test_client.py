@@ -220,7 +220,7 @@ beta = -0.05
 def test_program_from_a_file(controller, endpoint, capsys, tmp_path: Path, name, text) -> None:
     path = tmp_path / name
     path.write_text(text)
-    parsed = client.read_program_file(path, make_target=Target, make_cone=ConeSweep)[1]
+    parsed = client.read_program_file(path)[1]
     assert parsed == PROGRAM
     assert client.load_program_file(path) == PROGRAM  # what `rigctl run --program` loads
     assert rigctl("program", str(path), *_opts(endpoint)) == client.EXIT_OK

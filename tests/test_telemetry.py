@@ -8,10 +8,11 @@ import time
 
 import pytest
 
+import controller.trajectory
 from controller.service import CycleRecord, Mode
-from controller.trajectory import ConeSweep, Target
 from rig import telemetry
-from rig.telemetry import CommandError, ConeSpec, TargetSpec
+from rig.program import ConeSweep, Target
+from rig.telemetry import CommandError
 
 
 def _record(**changes) -> CycleRecord:
@@ -157,10 +158,11 @@ def test_status_payload() -> None:
 
 
 def test_parse_target_valid() -> None:
-    assert telemetry.parse_target(b'{"alpha": 0.1, "beta": -0.2}') == TargetSpec(0.1, -0.2)
-    assert telemetry.parse_target(b'{"v": 1, "alpha": 0, "beta": 1}') == TargetSpec(0.0, 1.0)
-    got = telemetry.parse_target(b'{"alpha": 0.1, "beta": -0.2}', make_target=Target)
-    assert got == Target(0.1, -0.2) and isinstance(got, Target)
+    """A target command parses to the program's own Target (the one the generator
+    runs: controller.trajectory's is the same class), with no dwell."""
+    got = telemetry.parse_target(b'{"alpha": 0.1, "beta": -0.2}')
+    assert got == Target(0.1, -0.2, 0.0) and type(got) is controller.trajectory.Target
+    assert telemetry.parse_target(b'{"v": 1, "alpha": 0, "beta": 1}') == Target(0.0, 1.0)
 
 
 @pytest.mark.parametrize(
@@ -229,13 +231,12 @@ PROGRAM = b"""[
 def test_parse_program_valid() -> None:
     items = telemetry.parse_program(PROGRAM)
     assert items == [
-        TargetSpec(0.1, 0.0, 2.0),
-        TargetSpec(0.0, -0.1, 0.0),
-        ConeSpec(0.1745, 1.0, 2.0, 0.0),
-        ConeSpec(0.2, -6.28, 0.5, 1.5),
+        Target(0.1, 0.0, 2.0),
+        Target(0.0, -0.1, 0.0),
+        ConeSweep(0.1745, 1.0, 2.0, 0.0),
+        ConeSweep(0.2, -6.28, 0.5, 1.5),
     ]
-    typed = telemetry.parse_program(PROGRAM, make_target=Target, make_cone=ConeSweep)
-    assert typed[0] == Target(0.1, 0.0, 2.0) and typed[3] == ConeSweep(0.2, -6.28, 0.5, 1.5)
+    assert type(items[3]) is controller.trajectory.ConeSweep
     wrapped = b'{"v": 1, "items": ' + PROGRAM + b"}"
     assert telemetry.parse_program(wrapped) == items
 
@@ -348,9 +349,9 @@ def test_program_items_round_trip_through_parse_program() -> None:
     """The replay journal writes programs with program_items; parse_program must give
     back exactly the same items (float repr round-trips)."""
     items = [
-        telemetry.TargetSpec(0.1 / 3.0, -0.07, 1.25),
-        telemetry.ConeSpec(math.radians(10.0), -1.0 / 7.0, 2.5, math.pi / 3.0),
-        telemetry.TargetSpec(0.0, 0.0),
+        Target(0.1 / 3.0, -0.07, 1.25),
+        ConeSweep(math.radians(10.0), -1.0 / 7.0, 2.5, math.pi / 3.0),
+        Target(0.0, 0.0),
     ]
     again = telemetry.parse_program(json.dumps(telemetry.program_items(items)).encode())
     assert again == items

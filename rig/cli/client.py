@@ -58,6 +58,7 @@ from rig.cli.usage import (
     add_command,
 )
 from rig.config import TLS_PROTOCOLS, endpoint_protocol
+from rig.program import ProgramItem
 
 EXIT_REFUSED = EXIT_FAILURE  # the controller said no, or its reply could not be read
 EXIT_NO_CONTROLLER = 3
@@ -574,16 +575,11 @@ def cmd_target(args: argparse.Namespace) -> int:
     return _command(args, "target", payload.encode())
 
 
-def read_program_file(
-    path: Path,
-    *,
-    make_target: Callable[..., Any] = telemetry.TargetSpec,
-    make_cone: Callable[..., Any] = telemetry.ConeSpec,
-) -> tuple[bytes, list[Any]]:
+def read_program_file(path: Path) -> tuple[bytes, list[ProgramItem]]:
     """A program file (.toml: TOML, any other name: JSON) -> (JSON payload, parsed items).
 
     The payload is what `rigctl program` sends on rig/<id>/cmd/program; the items are
-    built with the factories (as `rig.telemetry.parse_program`). Raises ValueError
+    `rig.program`'s (as `rig.telemetry.parse_program` builds them). Raises ValueError
     naming the file and, for an invalid program, the field.
     """
     try:
@@ -601,19 +597,17 @@ def read_program_file(
         payload = json.dumps(data, default=str).encode()
     else:
         payload = raw  # validated and sent as written
-    parsed = telemetry.parse_program(payload, make_target=make_target, make_cone=make_cone)
+    parsed = telemetry.parse_program(payload)
     if isinstance(parsed, telemetry.CommandError):
         raise ValueError(f"program file {path}: {_with_field(parsed.reason, parsed.field)}")
     return payload, parsed
 
 
-def load_program_file(path: Path) -> list[Any] | str:
-    """A program file as `controller.trajectory` Target / ConeSweep items (for `rigctl run
+def load_program_file(path: Path) -> list[ProgramItem] | str:
+    """A program file as `rig.program` Target / ConeSweep items (for `rigctl run
     --program`), or the reason it is refused, naming the file and the field."""
-    from controller.trajectory import ConeSweep, Target
-
     try:
-        return read_program_file(Path(path), make_target=Target, make_cone=ConeSweep)[1]
+        return read_program_file(Path(path))[1]
     except ValueError as exc:
         return str(exc)
 
