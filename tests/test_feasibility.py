@@ -128,7 +128,7 @@ def _stop_run(config: RigConfig, shaped: bool, monkeypatch) -> tuple[list, list,
     the law before the robust one (computed_torque, nominal model), a 20 deg step on
     alpha; (records, true strokes, controller)."""
     if not shaped:
-        monkeypatch.setattr(trajectory, "STOP_SCALES", (1.0,))
+        monkeypatch.setattr(trajectory.stopping, "STOP_SCALES", (1.0,))
     rig = dataclasses.replace(
         config, controller=dataclasses.replace(config.controller, law=ControlLaw.COMPUTED_TORQUE)
     )

@@ -652,7 +652,7 @@ def test_a_stop_that_would_leave_the_workspace_is_shaped_to_stay_inside(
     scales = trajectory.STOP_SCALES
 
     def stop_refs(scales) -> tuple[list[Reference], float]:
-        monkeypatch.setattr(trajectory, "STOP_SCALES", scales)
+        monkeypatch.setattr(trajectory.stopping, "STOP_SCALES", scales)
         gen = make_hydraulic(model, cfg, hydraulics)
         gen.stop(start, rate)
         scale = gen.limits_scale

@@ -1,0 +1,378 @@
+"""A program's acceptance checks (off the cycle's hot path): every target and program is
+checked before it is accepted, and a refused one changes nothing.
+
+Finite numbers in the item's domain (`rig.program`'s `not_finite`, `out_of_domain`);
+the end point (and for a cone CONE_CHECK_POINTS points of it) inside the workspace
+with `workspace_margin_m` (`rig.kinematics.workspace_violation`); the planned paths
+sampled inside the workspace too (the move from the current reference state, which may
+be moving, the approach to a cone and the stop after it); a cone's velocity,
+acceleration and jerk inside the per-axis limits; and, with a `ForceCapacity`, the
+force each actuator needs along every path within its share at the supply
+(`ForceNeed`, held again every cycle by the generator). A refusal is a `Refusal`
+naming the item, the point and the limit.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import ruckig
+
+from controller.trajectory.forces import (
+    CheckedProgram,
+    ForceNeed,
+    actuator_forces,
+    cone_states,
+    harder,
+    remaining_needs,
+)
+from controller.trajectory.limits import Envelope
+from controller.trajectory.reference import Pair
+from rig.kinematics import actuator_lengths, cone_motion, workspace_violation
+from rig.program import ConeSweep, Target, item_kind
+from rig.protocol import Axis
+
+CONE_CHECK_POINTS = 72  # points of a cone checked against the workspace and the limits
+CONE_LIMIT_FRACTION = 0.98  # a cone may use this much of a limit (the samples miss peaks)
+PATH_CHECK_MIN_POINTS = 32  # samples of a planned path checked against the workspace
+PATH_CHECK_MAX_POINTS = 200
+PATH_CHECK_SPACING_S = 0.005  # at most this far apart in time, within the bounds above
+_JERK_DPHI_RAD = 1e-4  # central difference of the cone's acceleration over phi
+_AXES = ("alpha", "beta")
+CONE_FORCE_MAX_POINTS = 2000  # a turn's force samples: one per period up to this many
+
+
+class RefusalKind(enum.Enum):
+    NOT_FINITE = "not_finite"  # NaN or infinity in a target
+    INVALID_ITEM = "invalid_item"  # out of its domain (negative dwell, theta >= pi/2, ...)
+    EMPTY_PROGRAM = "empty_program"
+    OUTSIDE_WORKSPACE = "outside_workspace"  # a target or a cone point
+    PATH_OUTSIDE_WORKSPACE = "path_outside_workspace"  # a point of a planned trajectory
+    EXCEEDS_LIMITS = "exceeds_limits"  # a cone needs more velocity/acceleration/jerk
+    PLANNING_FAILED = "planning_failed"  # ruckig could not plan a checked path
+    EXCEEDS_FORCE = "exceeds_force"  # an actuator would need more than its force share
+
+
+class StrokeLimit(enum.Enum):
+    MIN = "min"
+    MAX = "max"
+
+
+@dataclass(frozen=True, slots=True)
+class Refusal:
+    """Why a target or program was not accepted; the motion goes on unchanged.
+
+    item_index: the program item (0 for set_target); point_index: the cone point (of
+    CONE_CHECK_POINTS) or path sample; actuator: 1 or 2 and stroke_limit, for workspace
+    refusals; axis, for limit refusals. For EXCEEDS_FORCE: actuator, time_s (s into
+    the item), force_n (what it needs, N) and limit_n (the share of what it can make
+    at the supply, N).
+    """
+
+    kind: RefusalKind
+    message: str
+    item_index: int | None = None
+    point_index: int | None = None
+    actuator: int | None = None
+    stroke_limit: StrokeLimit | None = None
+    axis: Axis | None = None
+    time_s: float | None = None
+    force_n: float | None = None
+    limit_n: float | None = None
+
+    def __str__(self) -> str:
+        return self.message
+
+
+class ProgramChecks:
+    """The checks of `TrajectoryGenerator`'s targets and programs, with a ruckig of
+    their own (planning a path to check it leaves the cycle's input alone).
+
+    period_s: the generator's (force needs are taken at every step it will take);
+    capacity: None checks paths only (no force is checked).
+    """
+
+    def __init__(self, envelope: Envelope, period_s: float) -> None:
+        band = envelope.band
+        self._model, self._margin_m, self._band = band.model, band.margin_m, band
+        self._limits, self._capacity = envelope.limits, envelope.capacity
+        self._dt = period_s
+        self._inv_dt = 1.0 / period_s
+        self._ruckig = ruckig.Ruckig(2, period_s)
+        self._input = envelope.limits.new_input()
+        self._trajectory = ruckig.Trajectory(2)
+
+    def check_all(
+        self,
+        program: tuple,
+        label_single: str | None,
+        start: tuple[Pair, Pair, Pair],
+        supply: tuple[float, bool],
+    ) -> Refusal | CheckedProgram:
+        """Each item from the rest state the previous one ends in (the first from
+        `start`: position, velocity, acceleration); supply: (Pa abs, measured). The
+        first refusal, or the program with its needs. label_single: the label of a
+        program of one (a `set_target`), None: "item i (kind)"."""
+        if not program:
+            return Refusal(RefusalKind.EMPTY_PROGRAM, "program: no items")
+        per_item: list[ForceNeed] = []
+        for i, item in enumerate(program):
+            label = label_single or f"item {i} ({type(item).__name__})"
+            named = label_single or f"program item {i} ({item_kind(item)})"
+            if isinstance(item, Target):
+                refusal, end, need = self._check_target(i, item, label, named, start)
+            elif isinstance(item, ConeSweep):
+                refusal, end, need = self._check_cone(i, item, label, named, start)
+            else:
+                return Refusal(
+                    RefusalKind.INVALID_ITEM,
+                    f"{label}: not a Target or ConeSweep: {item!r}",
+                    item_index=i,
+                )
+            if refusal is None and need is not None:
+                refusal = self._force_refusal(need, supply)
+                per_item.append(need)
+            if refusal is not None:
+                return refusal
+            start = (end, (0.0, 0.0), (0.0, 0.0))
+        return CheckedProgram(program, remaining_needs(per_item))
+
+    def _force_refusal(self, need: ForceNeed, supply: tuple[float, bool]) -> Refusal | None:
+        capacity = self._capacity
+        assert capacity is not None  # needs are made only with a capacity
+        supply_pa, measured = supply
+        limit = capacity.allowed_n(supply_pa)
+        if need.force_n <= limit:
+            return None
+        return Refusal(
+            RefusalKind.EXCEEDS_FORCE,
+            f"{need.label}: {need.describe(capacity, supply_pa, measured)}",
+            item_index=need.item_index,
+            actuator=need.actuator,
+            time_s=need.t_s,
+            force_n=need.force_n,
+            limit_n=limit,
+        )
+
+    def _check_target(self, i: int, item: Target, label: str, named: str, start) -> tuple:
+        refusal = _invalid(i, item, label)
+        if refusal is not None:
+            return refusal, None, None
+        end = (float(item.alpha_rad), float(item.beta_rad))
+        refusal = self._check_point(
+            end[0], end[1], RefusalKind.OUTSIDE_WORKSPACE, f"{label}: ", i, None
+        )
+        if refusal is None:
+            refusal = self._check_path(start, (end, (0.0, 0.0), (0.0, 0.0)), label, "move", i)
+        if refusal is not None:
+            return refusal, end, None
+        # the move, then at rest at the target (its last sample): the dwell, the hold
+        return None, end, self._path_need(i, named, 0.0, "in the move")
+
+    def _check_cone(self, i: int, item: ConeSweep, label: str, named: str, start) -> tuple:
+        refusal = _invalid(i, item, label)
+        if refusal is not None:
+            return refusal, None, None
+        theta, rate = item.theta_rad, item.phi_rate_rad_s
+        frac = CONE_LIMIT_FRACTION
+        for k in range(CONE_CHECK_POINTS):
+            phi = item.phi_start_rad + 2.0 * math.pi * k / CONE_CHECK_POINTS
+            m = cone_motion(theta, phi, rate)
+            where = (
+                f"{label}: cone point {k} of {CONE_CHECK_POINTS}"
+                f" (phi = {math.degrees(phi):.1f} deg, alpha = {m.alpha:.4f} rad,"
+                f" beta = {m.beta:.4f} rad)"
+            )
+            refusal = self._check_point(
+                m.alpha, m.beta, RefusalKind.OUTSIDE_WORKSPACE, where + " ", i, k
+            )
+            if refusal is not None:
+                return refusal, None, None
+            ahead = cone_motion(theta, phi + _JERK_DPHI_RAD, rate)
+            behind = cone_motion(theta, phi - _JERK_DPHI_RAD, rate)
+            scale = rate / (2.0 * _JERK_DPHI_RAD)
+            vels = (m.alpha_dot, m.beta_dot)
+            accs = (m.alpha_ddot, m.beta_ddot)
+            jerks = (
+                (ahead.alpha_ddot - behind.alpha_ddot) * scale,
+                (ahead.beta_ddot - behind.beta_ddot) * scale,
+            )
+            for axis in Axis:
+                j = axis.value
+                vel, acc, jerk = vels[j], accs[j], jerks[j]
+                # ruckig also rejects a target state from which vmax must be overshot
+                reach = abs(vel) + acc * acc / (2.0 * self._limits.jerk[j])
+                needs = (
+                    ("velocity", reach, self._limits.velocity[j], "rad/s"),
+                    ("acceleration", abs(acc), self._limits.acceleration[j], "rad/s^2"),
+                    ("jerk", abs(jerk), self._limits.jerk[j], "rad/s^3"),
+                )
+                for what, value, limit, unit in needs:
+                    if value > frac * limit:
+                        return (
+                            Refusal(
+                                RefusalKind.EXCEEDS_LIMITS,
+                                f"{where}: needs {what} {value:.4g} {unit} on {_AXES[j]},"
+                                f" above {frac:.0%} of its limit {limit:g} {unit}",
+                                item_index=i,
+                                point_index=k,
+                                axis=axis,
+                            ),
+                            None,
+                            None,
+                        )
+        m0 = cone_motion(theta, item.phi_start_rad, rate)
+        on_cone = ((m0.alpha, m0.beta), (m0.alpha_dot, m0.beta_dot), (m0.alpha_ddot, m0.beta_ddot))
+        refusal = self._check_path(start, on_cone, label, "approach to the cone", i)
+        if refusal is not None:
+            return refusal, None, None
+        approach_s = self._trajectory.duration
+        need = self._path_need(i, named, 0.0, "in the approach to the cone")
+        need = harder(need, self._sweep_need(i, named, item, approach_s))
+        me = cone_motion(theta, item.phi_end_rad, rate)
+        end = (me.alpha, me.beta)
+        leaving = (end, (me.alpha_dot, me.beta_dot), (me.alpha_ddot, me.beta_ddot))
+        refusal = self._check_path(leaving, (end, (0.0, 0.0), (0.0, 0.0)), label, "stop", i)
+        if refusal is not None:
+            return refusal, end, None
+        stop_t0 = approach_s + item.sweep_duration_s
+        need = harder(need, self._path_need(i, named, stop_t0, "in the stop after the cone"))
+        return None, end, need
+
+    def _path_need(self, i: int, named: str, t0_s: float, phase: str) -> ForceNeed | None:
+        """The worst force of the path just planned (`_check_path`), at every step the
+        generator will take on it: k * period from its start, and its end (at rest,
+        or arriving on a cone); None without a capacity."""
+        if self._capacity is None:
+            return None
+        trajectory = self._trajectory
+        duration = trajectory.duration
+        dt = self._dt
+        times = [k * dt for k in range(int(duration * self._inv_dt) + 1)]
+        if times[-1] < duration:  # (at_time beyond the end extrapolates: not sampled)
+            times.append(duration)
+        states = np.array([trajectory.at_time(t) for t in times])
+        p, v, a = states[:, 0], states[:, 1], states[:, 2]
+        t = np.array(times) + t0_s
+        return self._worst_need(
+            i, named, phase, t, p[:, 0], p[:, 1], v[:, 0], v[:, 1], a[:, 0], a[:, 1]
+        )
+
+    def _sweep_need(self, i: int, named: str, cone: ConeSweep, t0_s: float) -> ForceNeed | None:
+        """The worst force on the cone: its motion repeats every turn, so one turn (or
+        the fraction swept), at the azimuth one period advances (at most
+        CONE_FORCE_MAX_POINTS samples a turn, ends included)."""
+        if self._capacity is None:
+            return None
+        rate = cone.phi_rate_rad_s
+        span = 2.0 * math.pi * min(cone.turns, 1.0)
+        per_turn = min(math.ceil(2.0 * math.pi / (abs(rate) * self._dt)), CONE_FORCE_MAX_POINTS)
+        count = max(1, math.ceil(per_turn * span / (2.0 * math.pi)))
+        fraction = np.arange(count + 1) / count
+        phi = cone.phi_start_rad + math.copysign(span, rate) * fraction
+        t = t0_s + fraction * (span / abs(rate))
+        return self._worst_need(i, named, "on the cone", t, *cone_states(cone.theta_rad, phi, rate))
+
+    def _worst_need(self, i: int, named: str, phase: str, t, alpha, beta, ad, bd, add, bdd):
+        """The ForceNeed of the largest |force| of either actuator over these samples
+        (a NaN counts as the largest)."""
+        capacity = self._capacity
+        assert capacity is not None
+        _, _, f1, f2 = actuator_forces(self._model, alpha, beta, ad, bd, add, bdd)
+        m1, m2 = np.abs(f1), np.abs(f2)
+        k1, k2 = int(np.argmax(m1)), int(np.argmax(m2))
+        force_1, force_2 = float(m1[k1]), float(m2[k2])
+        if force_2 > force_1 or force_2 != force_2:
+            actuator, k, force = 2, k2, force_2
+        else:
+            actuator, k, force = 1, k1, force_1
+        return ForceNeed(
+            i, named, actuator, force, float(t[k]), phase, float(alpha[k]), float(beta[k]),
+            capacity.supply_for(force),
+        )  # fmt: skip
+
+    def _check_point(
+        self,
+        alpha: float,
+        beta: float,
+        kind: RefusalKind,
+        prefix: str,
+        item_index: int,
+        point_index: int | None,
+    ) -> Refusal | None:
+        reason = workspace_violation(self._model, alpha, beta, self._margin_m)
+        if reason is None:
+            return None
+        low = self._model.stroke_min_m + self._margin_m
+        actuator, limit = 1, StrokeLimit.MAX
+        for n, d in enumerate(actuator_lengths(self._model, alpha, beta), start=1):
+            if not d >= low:
+                actuator, limit = n, StrokeLimit.MIN
+                break
+            if not d <= self._model.stroke_max_m - self._margin_m:
+                actuator, limit = n, StrokeLimit.MAX
+                break
+        if point_index is None:
+            prefix = f"{prefix}(alpha = {alpha:.4f} rad, beta = {beta:.4f} rad) "
+        return Refusal(
+            kind,
+            f"{prefix}outside the workspace: {reason}",
+            item_index=item_index,
+            point_index=point_index,
+            actuator=actuator,
+            stroke_limit=limit,
+        )
+
+    def _check_path(self, start, target, label: str, what: str, item_index: int):
+        """Plan start -> target (each (position, velocity, acceleration)) and sample it."""
+        inp = self._input
+        inp.current_position, inp.current_velocity, inp.current_acceleration = map(list, start)
+        inp.target_position, inp.target_velocity, inp.target_acceleration = map(list, target)
+        trajectory = self._trajectory
+        try:
+            result = self._ruckig.calculate(inp, trajectory)
+        except Exception as exc:
+            result, detail = None, f"{type(exc).__name__}: {exc}".strip()
+        else:
+            detail = f"ruckig returned {result}"
+        if result != ruckig.Result.Working and result != ruckig.Result.Finished:
+            return Refusal(
+                RefusalKind.PLANNING_FAILED,
+                f"{label}: cannot plan the {what}: {detail}",
+                item_index=item_index,
+            )
+        duration = trajectory.duration
+        count = math.ceil(duration / PATH_CHECK_SPACING_S)
+        count = min(PATH_CHECK_MAX_POINTS, max(PATH_CHECK_MIN_POINTS, count))
+        # a path from a state already outside the margin (a measured state after
+        # reset) may stay that far out, no farther: the way back in is allowed
+        allowed = self._band.depth_m(start[0][0], start[0][1]) + 1e-12
+        for k in range(1, count + 1):
+            t = duration * k / count
+            alpha, beta = trajectory.at_time(t)[0]
+            if self._band.depth_m(alpha, beta) <= allowed:
+                continue
+            return self._check_point(
+                alpha,
+                beta,
+                RefusalKind.PATH_OUTSIDE_WORKSPACE,
+                f"{label}: the {what} passes (alpha = {alpha:.4f} rad, beta = {beta:.4f} rad)"
+                f" at t = {t:.3f} s, ",
+                item_index,
+                k,
+            )
+        return None
+
+
+def _invalid(i: int, item: Target | ConeSweep, label: str) -> Refusal | None:
+    """NOT_FINITE or INVALID_ITEM, from what the item says of its own fields."""
+    problem = item.not_finite()
+    if problem is not None:
+        return Refusal(RefusalKind.NOT_FINITE, f"{label}: {problem}", item_index=i)
+    problem = item.out_of_domain()
+    if problem is not None:
+        return Refusal(RefusalKind.INVALID_ITEM, f"{label}: {problem}", item_index=i)
+    return None
