@@ -361,9 +361,11 @@ def test_a_program_is_decoded_in_short_pieces_and_refused_past_its_item_limit(mo
     """No piece of a program payload goes to json's C decoder longer than an item (512
     characters): an item whole when short, else scalar by scalar; the list stops being
     decoded at its (limit + 1)-th item. Trailing commas are not JSON here either."""
+    import rig.telemetry.commands as commands
+
     pieces: list[int] = []
     for name in ("_DECODER", "_WHOLE_ITEM"):
-        decoder = getattr(telemetry, name)
+        decoder = getattr(commands, name)
 
         class Spy:
             def __init__(self, inner):
@@ -375,7 +377,7 @@ def test_a_program_is_decoded_in_short_pieces_and_refused_past_its_item_limit(mo
                 pieces[-1] = end - start
                 return value, end
 
-        monkeypatch.setattr(telemetry, name, Spy(decoder))
+        monkeypatch.setattr(commands, name, Spy(decoder))
     item = {"target": {"alpha": 0.01, "beta": 0.0}, "dwell_s": 0.0}
     many = json.dumps([item] * 500).encode()
     refusal = telemetry.parse_program(many, max_items=100)
