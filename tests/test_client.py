@@ -368,7 +368,7 @@ def test_status_watch_until_ctrl_c(controller, endpoint, capsys, monkeypatch) ->
         if len(shown) == 3:
             raise KeyboardInterrupt
 
-    monkeypatch.setattr(client, "_show_status", show_then_interrupt)
+    monkeypatch.setattr(client.status, "_show_status", show_then_interrupt)
     assert rigctl("status", "--watch", *_opts(endpoint)) == client.EXIT_OK
     out = capsys.readouterr().out
     assert shown == [0, 0, 0] and out.count(": mode armed\n") == 3
