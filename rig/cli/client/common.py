@@ -84,7 +84,7 @@ NEEDS_CONTROLLER = (
 
 PROGRAM_HELP = """\
 program file formats (angles in rad, rates in rad/s, times in s; the payload of
-rig/<id>/cmd/program, see rig/telemetry.py):
+rig/<id>/cmd/program, see rig/telemetry/__init__.py):
 
   JSON (any name not ending in .toml): a list of items, or {"items": [...]}
     [{"target": {"alpha": 0.1, "beta": 0.0}, "dwell_s": 2.0},
