@@ -226,7 +226,7 @@ beta = -0.05
 def test_program_from_a_file(controller, endpoint, capsys, tmp_path: Path, name, text) -> None:
     path = tmp_path / name
     path.write_text(text)
-    parsed = client.read_program_file(path, make_target=Target, make_cone=ConeSweep)[1]
+    parsed = client.read_program_file(path)[1]
     assert parsed == PROGRAM
     assert client.load_program_file(path) == PROGRAM  # what `rigctl run --program` loads
     assert rigctl("program", str(path), *_opts(endpoint)) == client.EXIT_OK
@@ -374,7 +374,7 @@ def test_status_watch_until_ctrl_c(controller, endpoint, capsys, monkeypatch) ->
         if len(shown) == 3:
             raise KeyboardInterrupt
 
-    monkeypatch.setattr(client, "_show_status", show_then_interrupt)
+    monkeypatch.setattr(client.status, "_show_status", show_then_interrupt)
     assert rigctl("status", "--watch", *_opts(endpoint)) == client.EXIT_OK
     out = capsys.readouterr().out
     assert shown == [0, 0, 0] and out.count(": mode armed\n") == 3
