@@ -18,7 +18,7 @@ from typing import Any
 
 import zenoh
 
-from controller.trajectory import ConeSweep, Target
+from controller.trajectory import Target
 from controller.zenoh_config import ServiceConfig
 from rig import telemetry
 from rig.ratelimit import Bucket, take_token
@@ -92,15 +92,14 @@ def _parse_empty(payload: bytes, cfg: ServiceConfig) -> CommandError | None:
 
 
 def _parse_target(payload: bytes, cfg: ServiceConfig) -> Target | CommandError:
-    return telemetry.parse_target(payload, make_target=Target, max_bytes=cfg.max_payload_bytes)
+    return telemetry.parse_target(payload, max_bytes=cfg.max_payload_bytes)
 
 
 def _parse_program(payload: bytes, cfg: ServiceConfig) -> list | CommandError:
     # decoded an item at a time, the item count refused before any item is looked at
     return telemetry.parse_program(
-        payload, make_target=Target, make_cone=ConeSweep,
-        max_items=cfg.max_program_items, max_bytes=cfg.max_payload_bytes,
-    )  # fmt: skip
+        payload, max_items=cfg.max_program_items, max_bytes=cfg.max_payload_bytes
+    )
 
 
 MOTION_COMMANDS = frozenset({"target", "program"})

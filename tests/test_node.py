@@ -213,9 +213,7 @@ def test_a_trajectory_fault_brakes_in_the_same_cycle_without_a_null(config):
 
 
 @pytest.mark.lockstep
-def test_a_trajectory_faults_cycle_runs_the_law_once_on_the_stops_first_step(
-    config, monkeypatch
-):
+def test_a_trajectory_faults_cycle_runs_the_law_once_on_the_stops_first_step(config, monkeypatch):
     """1 ms lockstep cycles: in the cycle a trajectory fault latches, the control law
     runs once, on the stop's first step (the faulted step gave no reference), as in
     every other cycle before and after it."""

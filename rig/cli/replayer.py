@@ -387,12 +387,9 @@ class _Replayer:
 
 def _items(event: ev.Call) -> list[Any]:
     """The program of a journaled call, as the controller's items."""
-    from controller.trajectory import ConeSweep, Target
     from rig import telemetry
 
-    parsed = telemetry.parse_program(
-        json.dumps(event.details["items"]).encode(), make_target=Target, make_cone=ConeSweep
-    )
+    parsed = telemetry.parse_program(json.dumps(event.details["items"]).encode())
     if isinstance(parsed, telemetry.CommandError):
         raise ValueError(f"journal program not readable: {parsed}")
     return parsed
