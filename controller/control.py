@@ -60,23 +60,11 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+from controller.trajectory.reference import Reference
 from rig.config import ControlLaw, ControllerConfig
 from rig.dynamics import JointSpaceTerms, forces_from_terms, inverse_dynamics, joint_space_terms
 from rig.hydraulics import HydraulicParams, chamber_volumes
 from rig.model import RigModel
-
-
-class Reference(NamedTuple):
-    """The reference at one instant, per axis (rad, rad/s, rad/s^2, rad/s^3)."""
-
-    alpha: float
-    beta: float
-    alpha_dot: float
-    beta_dot: float
-    alpha_ddot: float
-    beta_ddot: float
-    alpha_jerk: float
-    beta_jerk: float
 
 
 class ControlOutput(NamedTuple):
@@ -126,17 +114,16 @@ def reference_force_rate(
     derivatives, against the reference now. Exact to O(step) for the smooth profiles
     ruckig produces; no feedback signal is differentiated.
     """
-    now = inverse_dynamics(
-        model, ref.alpha, ref.beta, ref.alpha_dot, ref.beta_dot, ref.alpha_ddot, ref.beta_ddot
-    )
+    (a, b), (ad, bd), (add, bdd) = ref.q_ref, ref.qd_ref, ref.qdd_ref
+    now = inverse_dynamics(model, a, b, ad, bd, add, bdd)
     ahead = inverse_dynamics(
         model,
-        ref.alpha + ref.alpha_dot * step_s,
-        ref.beta + ref.beta_dot * step_s,
-        ref.alpha_dot + ref.alpha_ddot * step_s,
-        ref.beta_dot + ref.beta_ddot * step_s,
-        ref.alpha_ddot + ref.alpha_jerk * step_s,
-        ref.beta_ddot + ref.beta_jerk * step_s,
+        ref.q_ref[0] + ref.qd_ref[0] * step_s,
+        ref.q_ref[1] + ref.qd_ref[1] * step_s,
+        ref.qd_ref[0] + ref.qdd_ref[0] * step_s,
+        ref.qd_ref[1] + ref.qdd_ref[1] * step_s,
+        ref.qdd_ref[0] + ref.jerk_ref[0] * step_s,
+        ref.qdd_ref[1] + ref.jerk_ref[1] * step_s,
     )
     return (
         (ahead.force_1_n - now.force_1_n) / step_s,
@@ -254,9 +241,9 @@ def control(
             supply_pa, load_pressures_pa,
         )  # fmt: skip
     kp, kd = cfg.kp_per_s2, cfg.kd_per_s
-    e_a, e_b = ref.alpha - alpha, ref.beta - beta
-    accel_a = ref.alpha_ddot + kd * (ref.alpha_dot - alpha_dot) + kp * e_a
-    accel_b = ref.beta_ddot + kd * (ref.beta_dot - beta_dot) + kp * e_b
+    e_a, e_b = ref.q_ref[0] - alpha, ref.q_ref[1] - beta
+    accel_a = ref.qdd_ref[0] + kd * (ref.qd_ref[0] - alpha_dot) + kp * e_a
+    accel_b = ref.qdd_ref[1] + kd * (ref.qd_ref[1] - beta_dot) + kp * e_b
     feedforward = cfg.law is ControlLaw.COMPUTED_TORQUE
 
     # velocity command: the integral of the computed-torque acceleration
@@ -265,8 +252,8 @@ def control(
     rate_b = kd * e_b + kp * integral_b
     if feedforward:
         lead = cfg.valve_lead_s
-        rate_a += ref.alpha_dot + lead * (ref.alpha_ddot + 0.5 * lead * ref.alpha_jerk)
-        rate_b += ref.beta_dot + lead * (ref.beta_ddot + 0.5 * lead * ref.beta_jerk)
+        rate_a += ref.qd_ref[0] + lead * (ref.qdd_ref[0] + 0.5 * lead * ref.jerk_ref[0])
+        rate_b += ref.qd_ref[1] + lead * (ref.qdd_ref[1] + 0.5 * lead * ref.jerk_ref[1])
 
     terms = joint_space_terms(model, alpha, beta, alpha_dot, beta_dot)
     d1, d2, j11, j12, j21, j22 = terms[0], terms[1], terms[2], terms[3], terms[4], terms[5]
@@ -326,9 +313,9 @@ def robust_control(
 ) -> ControlOutput:
     """One cycle of the robust law (module docstring); `control` with ControlLaw.ROBUST."""
     kp, kd = cfg.kp_per_s2, cfg.kd_per_s
-    e_a, e_b = ref.alpha - alpha, ref.beta - beta
-    accel_a = ref.alpha_ddot + kd * (ref.alpha_dot - alpha_dot) + kp * e_a
-    accel_b = ref.beta_ddot + kd * (ref.beta_dot - beta_dot) + kp * e_b
+    e_a, e_b = ref.q_ref[0] - alpha, ref.q_ref[1] - beta
+    accel_a = ref.qdd_ref[0] + kd * (ref.qd_ref[0] - alpha_dot) + kp * e_a
+    accel_b = ref.qdd_ref[1] + kd * (ref.qd_ref[1] - beta_dot) + kp * e_b
 
     integral_a, integral_b = _bounded_integral(cfg, state, e_a, e_b, period_s)
     feedback_a = kd * e_a + kp * integral_a
@@ -338,8 +325,8 @@ def robust_control(
         feedback_a = _lowpass_step(state.lowpass[0], feedback_a, w, period_s)
         feedback_b = _lowpass_step(state.lowpass[1], feedback_b, w, period_s)
     lead = cfg.valve_lead_s
-    rate_a = feedback_a + ref.alpha_dot + lead * (ref.alpha_ddot + 0.5 * lead * ref.alpha_jerk)
-    rate_b = feedback_b + ref.beta_dot + lead * (ref.beta_ddot + 0.5 * lead * ref.beta_jerk)
+    rate_a = feedback_a + ref.qd_ref[0] + lead * (ref.qdd_ref[0] + 0.5 * lead * ref.jerk_ref[0])
+    rate_b = feedback_b + ref.qd_ref[1] + lead * (ref.qdd_ref[1] + 0.5 * lead * ref.jerk_ref[1])
 
     terms = joint_space_terms(model, alpha, beta, alpha_dot, beta_dot)
     d1, d2, j11, j12, j21, j22 = terms[0], terms[1], terms[2], terms[3], terms[4], terms[5]
@@ -430,8 +417,8 @@ def _coulomb_forces(
     hp: HydraulicParams, j11: float, j12: float, j21: float, j22: float, ref: Reference
 ) -> tuple[float, float]:
     """The nominal Coulomb friction (N) per actuator at the reference's actuator rates."""
-    ref_d1 = j11 * ref.alpha_dot + j12 * ref.beta_dot
-    ref_d2 = j21 * ref.alpha_dot + j22 * ref.beta_dot
+    ref_d1 = j11 * ref.qd_ref[0] + j12 * ref.qd_ref[1]
+    ref_d2 = j21 * ref.qd_ref[0] + j22 * ref.qd_ref[1]
     return (
         hp.coulomb_friction_n * math.tanh(ref_d1 / hp.friction_velocity_m_s),
         hp.coulomb_friction_n * math.tanh(ref_d2 / hp.friction_velocity_m_s),

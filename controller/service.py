@@ -31,7 +31,7 @@ from typing import NamedTuple
 import can
 
 from controller.bus_io import BusIO, Inbox
-from controller.control import ControlLawState, Reference, control
+from controller.control import ControlLawState, control
 from controller.estimator import Estimator
 from controller.safety import (
     Fault,
@@ -42,8 +42,14 @@ from controller.safety import (
     SafetyInputs,
     SafetySupervisor,
 )
-from controller.trajectory import ConeSweep, Segment, Target, TrajectoryFault, TrajectoryGenerator
-from controller.trajectory import Reference as TrajectoryReference
+from controller.trajectory import (
+    ConeSweep,
+    Reference,
+    Segment,
+    Target,
+    TrajectoryFault,
+    TrajectoryGenerator,
+)
 from rig.config import ControlLaw, RigConfig
 from rig.hydraulics import hydraulic_params
 from rig.kinematics import actuator_lengths, reachable_angle_bounds
@@ -87,7 +93,7 @@ _SAME_STATE_TOL = 1e-9
 class Motion(NamedTuple):
     """What one cycle's move block (the trajectory's step and the law on it) gave."""
 
-    ref: Reference | None  # None: no reference this cycle (not moving, or it failed)
+    ref: Reference | None  # the trajectory's step; None: none (not moving, or it failed)
     segment: str = ""
     spools: Pair = _ZERO  # the law's commands, fractions of full opening
     forces: Pair = _ZERO  # its demanded actuator forces, N
@@ -136,8 +142,8 @@ def safety_inputs(
         estimate_reason=None if valid else estimator.invalid_reason,
         q_est=q_est,
         qd_est=estimator.velocity,
-        q_ref=q_est if ref is None else (ref.alpha, ref.beta),
-        qd_ref=_ZERO if ref is None else (ref.alpha_dot, ref.beta_dot),
+        q_ref=q_est if ref is None else ref.q_ref,
+        qd_ref=_ZERO if ref is None else ref.qd_ref,
         spool=motion.spools,
         saturated=motion.saturated,
         d_m=d_m,
@@ -430,8 +436,8 @@ class Controller:
             q_meas=meas,
             q_est=q_est,
             qd_est=qd_est,
-            q_ref=q_est if ref is None else (ref.alpha, ref.beta),
-            qd_ref=_ZERO if ref is None else (ref.alpha_dot, ref.beta_dot),
+            q_ref=q_est if ref is None else ref.q_ref,
+            qd_ref=_ZERO if ref is None else ref.qd_ref,
             force_n=motion.forces,
             spool=motion.spools,
             d_m=d,
@@ -481,21 +487,20 @@ class Controller:
         trajectory = self.trajectory
         for _ in range(periods - 1):
             trajectory.step()
-        step = trajectory.step()
-        if step.fault is not TrajectoryFault.NONE:
+        ref = trajectory.step()
+        if ref.fault is not TrajectoryFault.NONE:
             return _NO_MOTION._replace(
-                trajectory_fault=f"{step.fault.value} ({trajectory.fault_message})"
+                trajectory_fault=f"{ref.fault.value} ({trajectory.fault_message})"
             )
-        ref = _as_reference(step)
         out = control(
             self.model, self.hydraulics, self.config.controller, self.law,
             self.period_s, q_est[0], q_est[1], qd_est[0], qd_est[1], ref, self.supply_pa,
             self.load_pressures_pa,
         )  # fmt: skip
-        segment = _segment_name(step)
+        segment = _segment_name(ref)
         if not all(math.isfinite(x) for x in out):
             return _NO_MOTION._replace(
-                ref=ref, segment=segment, done=step.done, non_finite="control law output"
+                ref=ref, segment=segment, done=ref.done, non_finite="control law output"
             )
         return Motion(
             ref=ref,
@@ -504,7 +509,7 @@ class Controller:
             forces=(out.force_1_n, out.force_2_n),
             saturated=(out.saturated_1, out.saturated_2),
             accel=(out.accel_alpha, out.accel_beta),
-            done=step.done,
+            done=ref.done,
         )
 
     def deactivate(self) -> None:
@@ -513,14 +518,7 @@ class Controller:
         self.io.send_commands(ValveMode.NULL, _ZERO)
 
 
-def _as_reference(step: TrajectoryReference) -> Reference:
-    return Reference(
-        step.q_ref[0], step.q_ref[1], step.qd_ref[0], step.qd_ref[1],
-        step.qdd_ref[0], step.qdd_ref[1], step.jerk_ref[0], step.jerk_ref[1],
-    )  # fmt: skip
-
-
-def _segment_name(step: TrajectoryReference) -> str:
+def _segment_name(step: Reference) -> str:
     """Per program item and phase, e.g. '4 cone_sweep', so summaries read per segment."""
     if step.segment in (Segment.IDLE, Segment.HOLD, Segment.STOPPED, Segment.STOP):
         return step.segment.value

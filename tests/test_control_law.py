@@ -13,7 +13,6 @@ import pytest
 
 from controller.control import (
     ControlLawState,
-    Reference,
     _adapt_valves,
     actuator_space_masses,
     chamber_volumes,
@@ -22,6 +21,7 @@ from controller.control import (
     oil_column_frequency_rad_s,
     pressure_feedback_gain,
 )
+from controller.trajectory import Reference, Segment
 from rig.config import ControlLaw
 from rig.dynamics import inverse_dynamics, joint_space_terms
 from rig.hydraulics import hydraulic_params, steady_velocity
@@ -102,7 +102,9 @@ def test_the_adaptation_learns_nothing_at_rest_and_stays_in_bounds(config, hp):
     assert state.valve_gain[0] == low
 
 
-REF = Reference(0.05, -0.03, 0.4, -0.2, 3.0, -1.0, 50.0, 20.0)
+REF = Reference(
+    0.0, (0.05, -0.03), (0.4, -0.2), (3.0, -1.0), (50.0, 20.0), Segment.MOVE, 0, False
+)
 
 
 def test_without_its_additions_the_robust_law_is_computed_torque(config, model, hp):
