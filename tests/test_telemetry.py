@@ -137,7 +137,9 @@ def test_state_payload_accepts_numpy_floats_and_string_mode() -> None:
 
 def test_state_payload_cost_printed() -> None:
     """Figures only (shared machine): the template against json.dumps of a dict."""
-    results = telemetry.benchmark(number=3000)
+    from rig.cli.bench_telemetry import bench_telemetry
+
+    results = bench_telemetry(number=3000)
     for name, (mean, p50, p99) in results.items():
         print(f"{name:34s} mean {mean:7.2f} p50 {p50:7.2f} p99 {p99:7.2f} us")
     assert set(results) >= {"state_payload (template)", "baseline: json.dumps of a dict"}

@@ -46,7 +46,6 @@ The parts, each a module of this package:
 | `forces` | force feasibility: `ForceCapacity`, `ForceNeed`, `CheckedProgram` |
 | `limits` | the per-axis limits and the workspace less its margin |
 | `stopping` | the stop's shaping: a braking path kept inside the margin |
-| `cost` | what it costs: `python3 -m controller.trajectory` prints it |
 """
 
 from controller.trajectory.acceptance import (
@@ -61,7 +60,6 @@ from controller.trajectory.acceptance import (
     RefusalKind,
     StrokeLimit,
 )
-from controller.trajectory.cost import benchmark
 from controller.trajectory.forces import (
     CheckedProgram,
     ForceCapacity,
@@ -107,7 +105,6 @@ __all__ = [
     "TrajectorySnapshot",
     "WorkspaceBand",
     "actuator_forces",
-    "benchmark",
     "cone_states",
     "item_from_row",
     "item_kind",

@@ -146,6 +146,42 @@ def cmd_bench_timing(args: argparse.Namespace, config: RigConfig) -> int:
     return EXIT_OK
 
 
+def _print_per_call(title: str, figures: dict[str, tuple[float, float, float]]) -> None:
+    """A table of per-call costs, us: (mean, p50, p99) each, baselines included."""
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=title)
+    for column in ("call", "mean", "p50", "p99"):
+        table.add_column(column, justify="left" if column == "call" else "right")
+    for name, values in figures.items():
+        table.add_row(name, *(f"{v:.2f}" for v in values))
+    Console().print(table)
+
+
+def cmd_bench_trajectory(args: argparse.Namespace) -> int:
+    from rig.cli.bench_trajectory import bench_trajectory
+
+    figures = bench_trajectory(args.cycles)
+    _print_per_call(f"trajectory, microseconds per call ({args.cycles} cycles)", figures)
+    return EXIT_OK
+
+
+def cmd_bench_telemetry(args: argparse.Namespace) -> int:
+    from rig.cli.bench_telemetry import bench_telemetry
+
+    figures = bench_telemetry(args.calls)
+    _print_per_call(f"state sample, microseconds per call ({args.calls} calls)", figures)
+    return EXIT_OK
+
+
+def cmd_bench_socketcand(args: argparse.Namespace) -> int:
+    from rig.cli.bench_socketcand import bench_socketcand
+
+    bench_socketcand(args.rounds)
+    return EXIT_OK
+
+
 def cmd_bench_startup(args: argparse.Namespace) -> int:
     from rig.cli.bench_startup import default_rigctl, print_trials, trial
 
@@ -227,7 +263,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         description=(
             "Benchmarks that print figures measured on this machine, each beside a"
             " baseline measured in the same run (never asserted: machines are shared)."
-            " model, plant, tracking, robustness and lockstep run in this process"
+            " model, plant, tracking, robustness, trajectory, telemetry and lockstep run"
+            " in this process"
             " (lockstep: simulated time); timing and service run the loop in real time"
             " against the simulator in its own process, for as long as they say."
         ),
@@ -345,6 +382,55 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--no-baseline", action="store_true", help="skip the previous law (half the time)"
     )
     robust.set_defaults(handler=cmd_bench_robustness)
+
+    trajectory = add_command(
+        bench_sub,
+        "trajectory",
+        help="cost per call of the trajectory's step, stop and checks",
+        description=(
+            "The cost per call of the trajectory generator (a target while moving and"
+            " holding, cone sweeps, a stop, accepting commands), in microseconds, with"
+            " ruckig's bare update on the same inputs as the baseline measured in the"
+            " same run. Runs in this process."
+        ),
+        exits=BENCH_EXITS,
+    )
+    trajectory.add_argument(
+        "--cycles", type=COUNT, default=20000, metavar="N", help="cycles (default: %(default)s)"
+    )
+    trajectory.set_defaults(handler=cmd_bench_trajectory)
+
+    telemetry = add_command(
+        bench_sub,
+        "telemetry",
+        help="cost per call of the state sample's encoding",
+        description=(
+            "The cost per call of one state sample's JSON (the precomputed template the"
+            " service publishes every cycle), with json.dumps of the same dict as the"
+            " baseline measured in the same run. Runs in this process."
+        ),
+        exits=BENCH_EXITS,
+    )
+    telemetry.add_argument(
+        "--calls", type=COUNT, default=20000, metavar="N", help="calls (default: %(default)s)"
+    )
+    telemetry.set_defaults(handler=cmd_bench_telemetry)
+
+    socketcand = add_command(
+        bench_sub,
+        "socketcand",
+        help="round trip through the simulator's socketcand server",
+        description=(
+            "The round trip plant -> python-can's socketcand client (in its own process,"
+            " echoing every frame) -> plant through the simulator's socketcand server on"
+            " loopback: p50, p90, p99 and the maximum, and the server's counters."
+        ),
+        exits=BENCH_EXITS,
+    )
+    socketcand.add_argument(
+        "--rounds", type=COUNT, default=500, metavar="N", help="round trips (default: %(default)s)"
+    )
+    socketcand.set_defaults(handler=cmd_bench_socketcand)
 
     lockstep = add_command(
         bench_sub,

@@ -1,6 +1,6 @@
 """The socketcand server's round trip: plant -> python-can client -> plant.
 
-`python -m rig.cli.bench_socketcand` serves the plant side with
+`rigctl bench socketcand` serves the plant side with
 `plant_sim.socketcand.SocketcandServer` on loopback and runs python-can's own
 ``socketcand`` client in a separate process that echoes every frame back (id + 1);
 it prints the round trip's p50, p90, p99 and maximum over 500 rounds (20 warm-up
@@ -59,7 +59,7 @@ def bench_socketcand(rounds: int = 500) -> None:
                 if i >= 20:  # warm-up excluded
                     rtts.append((t1 - t0) * 1e6)
             rtts.sort()
-            q = statistics.quantiles(rtts, n=100)
+            q = statistics.quantiles(rtts, n=100, method="inclusive")
             print(
                 f"socketcand round trip plant->client->plant, {len(rtts)} rounds: "
                 f"p50 {q[49]:.0f} us, p90 {q[89]:.0f} us, p99 {q[98]:.0f} us, "
@@ -68,7 +68,3 @@ def bench_socketcand(rounds: int = 500) -> None:
             print(server.stats())
         finally:
             proc.wait(timeout=10)
-
-
-if __name__ == "__main__":
-    bench_socketcand()

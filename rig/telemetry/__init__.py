@@ -62,7 +62,6 @@ The parts, each a module of this package (all re-exported here):
 | `contract` | `SCHEMA_VERSION`, the key expressions (`keys`, `Keys`), `COMMANDS` |
 | `state` | the state sample (`STATE_FIELDS`, `state_payload`) and `status_payload` |
 | `commands` | the command payloads' parsing (`CommandError`), `program_items`, `reply_payload` |
-| `cost` | what a sample costs: `python3 -m rig.telemetry` prints it |
 """
 
 from rig.telemetry.commands import (
@@ -81,7 +80,6 @@ from rig.telemetry.commands import (
     reply_payload,
 )
 from rig.telemetry.contract import COMMANDS, DEFAULT_RIG_ID, KEY_ROOT, SCHEMA_VERSION, Keys, keys
-from rig.telemetry.cost import benchmark
 from rig.telemetry.state import (
     ACTUATORS,
     AXES,
@@ -121,7 +119,6 @@ __all__ = [
     "Keys",
     "RawMotion",
     "StateField",
-    "benchmark",
     "keys",
     "mode_name",
     "named_reason",

@@ -144,7 +144,7 @@ def mode_name(mode: object) -> str:
 
 # Built by %-formatting one precomputed template, numbers with a fixed number of
 # significant digits: '%.9g' costs a third of float's shortest repr (which json.dumps
-# uses) on this machine; `python3 -m rig.telemetry` prints both. 9 digits resolve
+# uses) on this machine; `rigctl bench telemetry` prints both. 9 digits resolve
 # 1e-10 rad at 0.1 rad and 1e-9 m on an actuator length; t gets 12 (1 us at 1e6 s);
 # seq is exact. Non-finite numbers take a second template that formats each one.
 NUMBER_FORMAT = "%.9g"

@@ -1,5 +1,5 @@
-"""What step(), stop() and the acceptance checks cost: `benchmark`, printed by
-`python3 -m controller.trajectory`; never asserted (shared, noisy machines)."""
+"""What the trajectory's step(), stop() and acceptance checks cost per call:
+`rigctl bench trajectory` prints it; never asserted (shared, noisy machines)."""
 
 from __future__ import annotations
 
@@ -14,12 +14,11 @@ from rig.model import RigModel
 from rig.program import ConeSweep
 
 
-def benchmark(cycles: int = 20000) -> dict[str, tuple[float, float, float]]:
+def bench_trajectory(cycles: int = 20000) -> dict[str, tuple[float, float, float]]:
     """Cost of step() and of accepting commands, us: (timeit mean, p50, p99 per call).
 
     Plain target (while moving, and holding), cone sweeps, and ruckig's bare update
-    + pass_to_input on the same inputs as a baseline measured in the same run. Printed
-    by `python3 -m controller.trajectory`; never asserted (shared, noisy machines).
+    + pass_to_input on the same inputs as a baseline measured in the same run.
     """
     import dataclasses
     import time

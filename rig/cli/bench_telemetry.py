@@ -1,5 +1,5 @@
-"""What a state sample costs to build: `benchmark`, printed by `python3 -m rig.telemetry`;
-never asserted (shared, noisy machines)."""
+"""What a state sample costs to build: `rigctl bench telemetry` prints it; never
+asserted (shared, noisy machines)."""
 
 from __future__ import annotations
 
@@ -10,11 +10,8 @@ from rig.telemetry.contract import SCHEMA_VERSION
 from rig.telemetry.state import state_payload
 
 
-def benchmark(number: int = 20000) -> dict[str, tuple[float, float, float]]:
-    """state_payload against json.dumps of the same dict, us: (mean, p50, p99) per call.
-
-    Printed by `python3 -m rig.telemetry`; never asserted (shared, noisy machines).
-    """
+def bench_telemetry(number: int = 20000) -> dict[str, tuple[float, float, float]]:
+    """state_payload against json.dumps of the same dict, us: (mean, p50, p99) per call."""
     import enum
     import time
     from types import SimpleNamespace
