@@ -10,14 +10,15 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from rig.modes import Mode
 from rig.telemetry.contract import SCHEMA_VERSION
 
 AXES = ("alpha", "beta")
 """The elements of an angle pair, in order."""
 ACTUATORS = ("1", "2")
 """The elements of a per-actuator pair, in order."""
-MODES = ("init", "idle", "armed", "running", "fault", "estop")
-"""The controller's modes as the samples name them (`controller.safety.Mode`'s values)."""
+MODES = tuple(mode.value for mode in Mode)
+"""The controller's modes as the samples name them (`rig.modes.Mode`'s values)."""
 
 
 class FieldKind(enum.Enum):
