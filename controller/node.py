@@ -136,7 +136,8 @@ class ControllerNode:
         self.timing = timing
         self.log = log
         self.monotonic = monotonic
-        self.rig_id = zenoh.keys.rig_id if zenoh is not None else telemetry.DEFAULT_RIG_ID
+        # without Zenoh (lockstep) the rig is still the config's, as its flight records say
+        self.rig_id = zenoh.keys.rig_id if zenoh is not None else controller.config.zenoh.rig_id
         self._autostart = list(autostart) if autostart is not None else None
         self._autostart_refusal: str | None = None
         self._autostart_logged_s = -math.inf

@@ -1,7 +1,7 @@
 """Where a client command's rig id, endpoint and credentials come from: the command
 line, else the environment (RIG_ID, RIG_ZENOH_CONNECT, RIG_ZENOH_USER / _PASSWORD),
-else the [zenoh] section of --config (config/rig.toml when none is named), else the
-built-in defaults."""
+else the [zenoh] section of --config (the shipped config/rig.toml when none is named):
+no value of the file's is repeated in code."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from types import SimpleNamespace
 
 from rig.cli import build_parser
 from rig.cli.client import _client_endpoint, apply_client_defaults
-from rig.config import DEFAULT_CONFIG_PATH
+from rig.config import DEFAULT_CONFIG_PATH, load_config
 
 
 def a_config(tmp_path, rig_id="bench2", listen='["tcp/127.0.0.1:7611"]', user="", password=""):
@@ -42,14 +42,35 @@ def test_the_config_then_the_environment_then_the_command_line(tmp_path):
     assert (args.rig_id, args.zenoh_connect) == ("cli", "tcp/127.0.0.1:7613")
 
 
-def test_without_a_config_the_shipped_one_then_the_built_in_defaults(tmp_path, monkeypatch):
+def test_without_a_config_the_shipped_ones_values_and_no_other(tmp_path, monkeypatch):
+    """No --config: the shipped config/rig.toml's [zenoh] gives the rig id and the
+    endpoint; with no such file there is no second, built-in set of values: the
+    command says which file it could not read (the config file is the one source)."""
+    shipped = load_config(DEFAULT_CONFIG_PATH).zenoh
     args = resolved(["status"], {})
     assert args.config == DEFAULT_CONFIG_PATH
-    assert (args.rig_id, args.zenoh_connect) == ("tvc", "tcp/127.0.0.1:7447")
-    monkeypatch.setattr("rig.config.DEFAULT_CONFIG_PATH", tmp_path / "none.toml")
-    args = resolved(["status"], {})
-    assert args.config is None
-    assert (args.rig_id, args.zenoh_connect) == ("tvc", "tcp/127.0.0.1:7447")
+    assert (args.rig_id, args.zenoh_connect) == (
+        shipped.rig_id,
+        shipped.listen[0].replace("/0.0.0.0:", "/127.0.0.1:"),
+    )
+    missing = tmp_path / "none.toml"
+    monkeypatch.setattr("rig.config.DEFAULT_CONFIG_PATH", missing)
+    args = build_parser().parse_args(["status"])
+    problem = apply_client_defaults(args, {})
+    assert problem is not None and problem.startswith("invalid configuration ")
+    assert str(missing) in problem
+
+
+def test_a_config_with_no_endpoint_asks_for_one(tmp_path):
+    """[zenoh] with neither listen nor connect: nothing to reach; said, with the way out."""
+    config = str(a_config(tmp_path, listen="[]"))
+    args = build_parser().parse_args(["status", "--config", config])
+    problem = apply_client_defaults(args, {})
+    assert problem is not None and "--zenoh-connect" in problem and config in problem
+    args = build_parser().parse_args(
+        ["status", "--config", config, "--zenoh-connect", "tcp/127.0.0.1:1"]
+    )
+    assert apply_client_defaults(args, {}) is None
 
 
 def test_the_configs_credentials_unless_the_environment_or_the_command_line_has_them(

@@ -298,7 +298,7 @@ def test_monitor_waits_sees_a_controller_and_follows_its_restart(config):
     feed = MonitorFeed("tvc", endpoint)
     limits = Limits.from_config(config)
     # the monitor first: nothing to connect to yet, it waits
-    with open_link(endpoint, feed) as link:
+    with open_link(endpoint, feed, rig_id="tvc") as link:
         link.poll_connected()
         assert "waiting for a controller" in text_of(feed.snapshot(), time.monotonic())
         first = Rig(config, endpoint)

@@ -193,7 +193,7 @@ def test_a_recording_with_nothing_to_plot_exits_2(tmp_path) -> None:
     from rig.recording import RecordingWriter
 
     path = tmp_path / "one.mcap"
-    with RecordingWriter.create(path) as writer:
+    with RecordingWriter.create(path, "tvc") as writer:
         writer.write("rig/tvc/state", b'{"v":1,"seq":1,"t":0.0,"mode":"idle"}', 1)
     out = subprocess.run(
         [sys.executable, "-m", "rig.cli", "plot", str(path), "--out", str(tmp_path / "figs")],

@@ -27,7 +27,7 @@ def _record(**changes) -> CycleRecord:
 
 
 def test_keys_default_and_custom() -> None:
-    k = telemetry.keys()
+    k = telemetry.keys("tvc")
     assert (k.state, k.status, k.alive) == ("rig/tvc/state", "rig/tvc/status", "rig/tvc/alive")
     assert k.cmd_prefix == "rig/tvc/cmd"
     assert k.commands == {c: f"rig/tvc/cmd/{c}" for c in telemetry.COMMANDS}

@@ -53,13 +53,12 @@ to the parser's commands)."""
 
 
 def _description() -> str:
-    from rig.cli.client import DEFAULT_CONNECT
-
     groups = "; ".join(f"{what}: {', '.join(names)}" for what, names in COMMAND_GROUPS)
     return textwrap.fill(
         "Controller, simulator and tools of the TVC test rig. `rigctl run --sim` runs the"
         " controller against the plant simulator, serving telemetry and commands on"
-        f" Zenoh (by default {DEFAULT_CONNECT}), where the client commands find it."
+        " Zenoh (on the endpoints of config/rig.toml's [zenoh] section unless told"
+        " otherwise), where the client commands find it."
         f" Commands by task: {groups}. `rigctl COMMAND --help` says what each does, what"
         " it needs, its options and its exit statuses.",
         WIDTH,

@@ -152,7 +152,7 @@ class MonitorFeed:
 
     def __init__(
         self,
-        rig_id: str = telemetry.DEFAULT_RIG_ID,
+        rig_id: str,
         endpoint: str = "",
         *,
         monotonic: Callable[[], float] = time.monotonic,

@@ -47,7 +47,7 @@ def open_link(
     endpoint: str,
     feed: MonitorFeed,
     *,
-    rig_id: str = telemetry.DEFAULT_RIG_ID,
+    rig_id: str,
     user: str | None = None,
     password: str | None = None,
     tls_root_ca: str | None = None,

@@ -144,7 +144,7 @@ def replay(
     writer = None
     try:
         if recording is not None:
-            writer = replayer.writer = _open_recording(recording, header, log_path)
+            writer = replayer.writer = _open_recording(recording, header, config, log_path)
         replayer.run(log, replayed)
     except BaseException:
         replayer.bus.shutdown()
@@ -228,14 +228,14 @@ class _JournalIndex:
 
 
 def _open_recording(
-    recording: str | Path, header: ev.Header, log_path: str | Path
+    recording: str | Path, header: ev.Header, config: RigConfig, log_path: str | Path
 ) -> RecordingWriter:
-    """The --mcap recording of the replayed cycles, new (never over a file)."""
-    from rig import telemetry
+    """The --mcap recording of the replayed cycles, new (never over a file); under the
+    run's rig id (a journal written before it named the rig: the configuration's)."""
     from rig.canlog import CanLogError
     from rig.recording import RecordingWriter
 
-    rig_id = str(header.get("rig_id", telemetry.DEFAULT_RIG_ID))
+    rig_id = str(header.get("rig_id") or config.zenoh.rig_id)
     try:
         return RecordingWriter.create(
             recording, rig_id, overwrite=False, metadata={"replay_of": str(log_path)}
@@ -270,7 +270,8 @@ class _Replayer:
         self.rate_hz = config.controller.rate_hz
         self.period_s = 1.0 / self.rate_hz
         self.lockstep_time = header.get("t_of_k") == "k * period_s"
-        rig_id = str(header.get("rig_id", telemetry.DEFAULT_RIG_ID))
+        # a journal written before it named the rig: the replay's configuration's
+        rig_id = str(header.get("rig_id") or config.zenoh.rig_id)
         self.state_key = telemetry.keys(rig_id).state
         self.bus: ReplayBus = canlog.ReplayBus(frozenset(index.failing), index.recv_failures)
         self.controller: Controller = Controller(config, self.bus)

@@ -51,7 +51,7 @@ class RecordingWriter:
     def __init__(
         self,
         stream: IO[bytes],
-        rig_id: str = telemetry.DEFAULT_RIG_ID,
+        rig_id: str,
         *,
         metadata: Mapping[str, str] | None = None,
         chunk_size: int = CHUNK_SIZE,
@@ -88,7 +88,7 @@ class RecordingWriter:
 
     @classmethod
     def create(
-        cls, path: str | Path, rig_id: str = telemetry.DEFAULT_RIG_ID, *, overwrite: bool = False,
+        cls, path: str | Path, rig_id: str, *, overwrite: bool = False,
         metadata: Mapping[str, str] | None = None,
     ) -> RecordingWriter:  # fmt: skip
         """A writer on a new file at path; raises FileExistsError (unless overwrite) or

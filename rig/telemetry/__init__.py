@@ -79,7 +79,7 @@ from rig.telemetry.commands import (
     program_items,
     reply_payload,
 )
-from rig.telemetry.contract import COMMANDS, DEFAULT_RIG_ID, KEY_ROOT, SCHEMA_VERSION, Keys, keys
+from rig.telemetry.contract import COMMANDS, KEY_ROOT, SCHEMA_VERSION, Keys, keys
 from rig.telemetry.state import (
     ACTUATORS,
     AXES,
@@ -100,7 +100,6 @@ __all__ = [
     "ACTUATORS",
     "AXES",
     "COMMANDS",
-    "DEFAULT_RIG_ID",
     "KEY_ROOT",
     "MAX_ANGLE_RAD",
     "MAX_COMMAND_BYTES",

@@ -7,7 +7,6 @@ from dataclasses import dataclass
 
 SCHEMA_VERSION = 1
 KEY_ROOT = "rig"
-DEFAULT_RIG_ID = "tvc"
 COMMANDS = ("arm", "disarm", "estop", "reset", "target", "program")
 
 _FORBIDDEN_IN_ID = set("/*$?#")
@@ -36,7 +35,7 @@ class Keys:
         return {name: getattr(self, name) for name in COMMANDS}
 
 
-def keys(rig_id: str = DEFAULT_RIG_ID) -> Keys:
+def keys(rig_id: str) -> Keys:
     """The key expressions under rig/<rig_id>/; rig_id must be one plain key chunk."""
     if not isinstance(rig_id, str) or not rig_id or _FORBIDDEN_IN_ID & set(rig_id):
         raise ValueError(

@@ -9,7 +9,6 @@ import json
 from pathlib import Path
 from typing import Any
 
-from rig import telemetry
 from rig.cli.usage import (
     EXIT_FAILURE,
     EXIT_INTERRUPTED,
@@ -22,7 +21,6 @@ from rig.cli.usage import (
 EXIT_REFUSED = EXIT_FAILURE  # the controller said no, or its reply could not be read
 EXIT_NO_CONTROLLER = 3
 
-DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 COMMAND_TIMEOUT_S = 2.0
 PROGRAM_TIMEOUT_S = 10.0
 """A program is answered once it is checked and started: its check costs ~0.1-1 ms an
@@ -127,14 +125,14 @@ def _add_common(
         default=None,
         metavar="ID",
         help=f"the rig's id, keys rig/<ID>/... (default: ${RIG_ID_ENV}, else [zenoh] rig_id of"
-        f" --config, else {telemetry.DEFAULT_RIG_ID})",
+        " --config)",
     )
     parser.add_argument(
         "--zenoh-connect",
         default=None,
         metavar="ENDPOINT",
         help=f"the controller's Zenoh endpoint (default: ${CONNECT_ENV}, else the first"
-        f" [zenoh] listen endpoint of --config, else {DEFAULT_CONNECT})",
+        " [zenoh] listen endpoint of --config, else its first connect endpoint)",
     )
     parser.add_argument(
         "--config",
@@ -142,7 +140,7 @@ def _add_common(
         default=None,
         metavar="FILE",
         help="the rig's config: its [zenoh] section gives the defaults of the rig id, the"
-        " endpoint and the credentials (default: config/rig.toml when there is one)",
+        " endpoint and the credentials (default: the shipped config/rig.toml)",
     )
     parser.set_defaults(client_defaults=True)
     parser.add_argument(

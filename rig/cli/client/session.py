@@ -17,7 +17,6 @@ from rig import telemetry
 from rig.cli.client.common import (
     _POLL_S,
     CONNECT_ENV,
-    DEFAULT_CONNECT,
     EXIT_CONFIG,
     EXIT_NO_CONTROLLER,
     EXIT_REFUSED,
@@ -47,30 +46,30 @@ def apply_client_defaults(args: argparse.Namespace, environ: Any = os.environ) -
 
     if getattr(args, "client_defaults_applied", False):
         return None
-    path = args.config
-    if path is None and DEFAULT_CONFIG_PATH.exists():
-        path = DEFAULT_CONFIG_PATH
-    zenoh = None
-    if path is not None:
-        try:
-            zenoh = load_config(path).zenoh
-        except ConfigError as exc:  # as every command with --config says it
-            return f"invalid configuration {exc}"
-        args.config = path
+    # the settings come from one place, the config file (the shipped one unless
+    # --config names another): no value of its is repeated in code
+    path = args.config if args.config is not None else DEFAULT_CONFIG_PATH
+    try:
+        zenoh = load_config(path).zenoh
+    except ConfigError as exc:  # as every command with --config says it
+        return f"invalid configuration {exc}"
+    args.config = path
     if args.rig_id is None:
-        args.rig_id = environ.get(RIG_ID_ENV) or (zenoh.rig_id if zenoh else None)
-        args.rig_id = args.rig_id or telemetry.DEFAULT_RIG_ID
+        args.rig_id = environ.get(RIG_ID_ENV) or zenoh.rig_id
     if args.zenoh_connect is None:
-        endpoint = environ.get(CONNECT_ENV) or (_client_endpoint(zenoh) if zenoh else None)
-        args.zenoh_connect = endpoint or DEFAULT_CONNECT
-    if zenoh is not None:
-        # the config's credentials are the controller's own when it connects out: a
-        # client on the same rig uses them unless told otherwise
-        unset = args.user is None and args.password is None and USER_ENV not in environ
-        if unset and zenoh.user and zenoh.password:
-            args.user, args.password = zenoh.user, zenoh.password
-        if args.tls_root_ca is None and TLS_ROOT_CA_ENV not in environ:
-            args.tls_root_ca = zenoh.tls_root_ca_file or None
+        args.zenoh_connect = environ.get(CONNECT_ENV) or _client_endpoint(zenoh)
+        if args.zenoh_connect is None:
+            return (
+                f"{path}: [zenoh] has no listen or connect endpoint to reach the controller"
+                f" on: give --zenoh-connect ENDPOINT (or ${CONNECT_ENV})"
+            )
+    # the config's credentials are the controller's own when it connects out: a
+    # client on the same rig uses them unless told otherwise
+    unset = args.user is None and args.password is None and USER_ENV not in environ
+    if unset and zenoh.user and zenoh.password:
+        args.user, args.password = zenoh.user, zenoh.password
+    if args.tls_root_ca is None and TLS_ROOT_CA_ENV not in environ:
+        args.tls_root_ca = zenoh.tls_root_ca_file or None
     args.client_defaults_applied = True
     return None
 
@@ -112,7 +111,7 @@ controller started after the monitor or recorder would be found up to 4 s late."
 
 def open_watching_session(
     endpoint: str,
-    rig_id: str = telemetry.DEFAULT_RIG_ID,
+    rig_id: str,
     user: str | None = None,
     password: str | None = None,
     tls_root_ca: str | None = None,
