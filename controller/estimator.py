@@ -1,5 +1,10 @@
 """State estimator: a Kalman filter on [alpha, alpha_dot, beta, beta_dot].
 
+One block at ~700 lines, most of them this docstring: the gate, re-acquisition,
+starting over, the bound and the settling after a null all read and write the one
+filter's state and covariance in the same cycle, so they stay with it; its model's
+matrices are apart, in `controller.kalman_model`.
+
 The model per axis is a double integrator driven by the commanded acceleration
 (the control input u = [alpha_ddot, beta_ddot]) plus a piecewise-constant white
 acceleration disturbance of standard deviation ``acceleration_std_rad_s2``: over
