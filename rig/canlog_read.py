@@ -243,7 +243,16 @@ def read_journal(path: str | Path) -> list[Event]:
                 break  # cut short by the end of the run
             raise CanLogError(f"{str(path)!r} line {number}: not JSON ({exc})") from None
         if not events:
-            if not isinstance(event, dict) or event.get("journal") != JOURNAL_VERSION:
+            version = event.get("journal") if isinstance(event, dict) else None
+            if isinstance(version, int) and not isinstance(version, bool):
+                if version != JOURNAL_VERSION:
+                    raise CanLogError(
+                        f"{str(path)!r}: a journal of format version {version}; this"
+                        f" rigctl reads version {JOURNAL_VERSION} (written by"
+                        f" {'a newer' if version > JOURNAL_VERSION else 'an older'} rigctl:"
+                        " replay it with the rigctl that wrote it)"
+                    )
+            else:
                 raise CanLogError(
                     f"{str(path)!r}: not a journal of version {JOURNAL_VERSION}"
                     f" (first line {lines[0][:80]!r})"

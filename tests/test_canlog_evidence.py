@@ -471,3 +471,42 @@ def test_a_journal_of_an_older_version_is_replayed_with_a_note(config, tmp_path)
     _rewrite_header(path, lambda c: c["safety"].update(not_a_key=1))
     with pytest.raises(ConfigError, match=r"safety\.not_a_key"):
         replay(path)
+
+
+BEFORE_ISSUE_14 = Path(__file__).parent / "data" / "before_issue14.blf"
+"""A CAN log and its journal recorded by c1a49c8, before issue 14 reshaped the cycle and
+its layers: `rigctl run --sim --lockstep --duration 2.5 --scenario
+config/scenarios/sensor_faults.toml --can-log before_issue14.blf` (1 ms cycles, 2500 of
+them; FOLLOWING_ERROR latches after cycle 2035). A change that alters the controller's
+decisions on purpose re-records it, saying so in its commit."""
+
+
+def test_a_log_recorded_before_the_reshaping_is_reproduced_bit_for_bit(tmp_path) -> None:
+    """The controller of today, replayed at the log's 2500 deadlines under the run's own
+    configuration (the journal's), sends the very frames the old one sent and latches
+    the same fault at the same cycle."""
+    result = replay(BEFORE_ISSUE_14)
+    assert result.reproduced, result.differences
+    assert result.cycles == 2500
+    latched = [(f.cycle, f.text.split(":")[0], f.reaction) for f in result.replay_faults]
+    assert latched == [(2035, "FOLLOWING_ERROR", "hold_stop")]
+    assert [(f.cycle, f.text) for f in result.live_faults] == [
+        (f.cycle, f.text) for f in result.replay_faults
+    ]
+
+
+def test_a_journal_of_another_format_version_is_refused_naming_both(tmp_path) -> None:
+    """A journal whose header says another format version is not guessed at: the error
+    names its version and the one this rigctl reads, and who wrote it."""
+    log = tmp_path / "x.blf"
+    log.write_bytes(BEFORE_ISSUE_14.read_bytes())
+    lines = canlog.journal_path(BEFORE_ISSUE_14).read_text().splitlines()
+    header = json.loads(lines[0])
+    for version, writer in ((JOURNAL_VERSION + 1, "a newer"), (0, "an older")):
+        header["journal"] = version
+        canlog.journal_path(log).write_text("\n".join([json.dumps(header), *lines[1:]]) + "\n")
+        with pytest.raises(canlog.CanLogError) as caught:
+            replay(log)
+        message = str(caught.value)
+        assert f"format version {version}; this rigctl reads version {JOURNAL_VERSION}" in message
+        assert f"written by {writer} rigctl" in message

@@ -102,9 +102,7 @@ def test_the_adaptation_learns_nothing_at_rest_and_stays_in_bounds(config, hp):
     assert state.valve_gain[0] == low
 
 
-REF = Reference(
-    0.0, (0.05, -0.03), (0.4, -0.2), (3.0, -1.0), (50.0, 20.0), Segment.MOVE, 0, False
-)
+REF = Reference(0.0, (0.05, -0.03), (0.4, -0.2), (3.0, -1.0), (50.0, 20.0), Segment.MOVE, 0, False)
 
 
 def test_without_its_additions_the_robust_law_is_computed_torque(config, model, hp):
