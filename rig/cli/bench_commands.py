@@ -271,7 +271,20 @@ def register(sub: argparse._SubParsersAction) -> None:
         exits=BENCH_GROUP_EXITS,
     )
     bench_sub = bench.add_subparsers(dest="bench", required=True, metavar="WHAT")
+    _add_model(bench_sub)
+    _add_plant(bench_sub)
+    _add_tracking(bench_sub)
+    _add_robust(bench_sub)
+    _add_trajectory(bench_sub)
+    _add_telemetry(bench_sub)
+    _add_socketcand(bench_sub)
+    _add_lockstep(bench_sub)
+    _add_timing(bench_sub)
+    _add_service(bench_sub)
+    _add_startup(bench_sub)
 
+
+def _add_model(bench_sub: argparse._SubParsersAction) -> None:
     model = add_command(
         bench_sub,
         "model",
@@ -298,6 +311,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     model.add_argument("--json", action="store_true", help="also print the figures as JSON")
     model.set_defaults(handler=cmd_bench_model)
 
+
+def _add_plant(bench_sub: argparse._SubParsersAction) -> None:
     plant = add_command(
         bench_sub,
         "plant",
@@ -320,6 +335,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     plant.set_defaults(handler=cmd_bench_plant)
 
+
+def _add_tracking(bench_sub: argparse._SubParsersAction) -> None:
     tracking = add_command(
         bench_sub,
         "tracking",
@@ -343,6 +360,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     tracking.set_defaults(handler=cmd_bench_tracking)
 
+
+def _add_robust(bench_sub: argparse._SubParsersAction) -> None:
     robust = add_command(
         bench_sub,
         "robustness",
@@ -383,6 +402,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     robust.set_defaults(handler=cmd_bench_robustness)
 
+
+def _add_trajectory(bench_sub: argparse._SubParsersAction) -> None:
     trajectory = add_command(
         bench_sub,
         "trajectory",
@@ -400,6 +421,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     trajectory.set_defaults(handler=cmd_bench_trajectory)
 
+
+def _add_telemetry(bench_sub: argparse._SubParsersAction) -> None:
     telemetry = add_command(
         bench_sub,
         "telemetry",
@@ -416,6 +439,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     telemetry.set_defaults(handler=cmd_bench_telemetry)
 
+
+def _add_socketcand(bench_sub: argparse._SubParsersAction) -> None:
     socketcand = add_command(
         bench_sub,
         "socketcand",
@@ -432,6 +457,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     socketcand.set_defaults(handler=cmd_bench_socketcand)
 
+
+def _add_lockstep(bench_sub: argparse._SubParsersAction) -> None:
     lockstep = add_command(
         bench_sub,
         "lockstep",
@@ -454,6 +481,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     lockstep.set_defaults(handler=cmd_bench_lockstep)
 
+
+def _add_timing(bench_sub: argparse._SubParsersAction) -> None:
     timing = add_command(
         bench_sub,
         "timing",
@@ -476,6 +505,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     timing.set_defaults(handler=cmd_bench_timing)
 
+
+def _add_service(bench_sub: argparse._SubParsersAction) -> None:
     service = add_command(
         bench_sub,
         "service",
@@ -510,6 +541,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     service.set_defaults(handler=cmd_bench_service)
 
+
+def _add_startup(bench_sub: argparse._SubParsersAction) -> None:
     startup = add_command(
         bench_sub,
         "startup",
