@@ -9,12 +9,11 @@ skipped and counted, never made up. Its timing goes to a `TimingStats`
 from __future__ import annotations
 
 import logging
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from fractions import Fraction
-from typing import Any
+from typing import Any, Protocol
 
 from controller.os_realtime import freeze_gc, under_sched_fifo
 from controller.timing import TimingSnapshot, TimingStats
@@ -23,6 +22,14 @@ from rig.config import ControllerConfig
 logger = logging.getLogger(__name__)
 
 Cycle = Callable[[float, int], None]
+
+
+class StopRequest(Protocol):
+    """What `RateLoop.run` polls at each deadline to know that the run should end: a
+    `threading.Event`, or a flag of the caller's that a signal handler sets without
+    taking a lock (`rigctl run`'s). Only polled, never waited on."""
+
+    def is_set(self) -> bool: ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -106,7 +113,7 @@ class RateLoop:
         return self.stats.snapshot()
 
     def run(
-        self, duration_s: float | None = None, stop: threading.Event | None = None
+        self, duration_s: float | None = None, stop: StopRequest | None = None
     ) -> TimingSnapshot:
         """Run until `duration_s` has passed (no deadline at or after t0 + duration runs),
         `stop` is set (seen at the next deadline), or `cycle` raises (re-raised here).
