@@ -42,6 +42,7 @@ from controller.safety import Mode
 from controller.service import REFERENCE_MOVED, Controller, CycleRecord
 from rig import telemetry
 from rig.journal import Call, CycleMark, Event, FaultLatched
+from rig.program import ProgramItem
 from rig.telemetry import RawMotion
 
 Log = Callable[[str], None]
@@ -105,7 +106,7 @@ class ControllerNode:
         *,
         zenoh: TelemetryPort | None = None,
         recorder: FlightRecorderPort | None = None,
-        autostart: Sequence[Any] | None = None,
+        autostart: Sequence[ProgramItem] | None = None,
         timing: Callable[[], Mapping[str, float]] | None = None,
         log: Log = _stderr,
         monotonic: Callable[[], float] = time.monotonic,
