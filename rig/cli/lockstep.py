@@ -10,10 +10,25 @@ from __future__ import annotations
 import time
 import uuid
 from collections.abc import Callable, Sequence
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 from rig.cli.run import RunResult, bus_load, journal_header, valve_balance
 from rig.config import RigConfig
+
+if TYPE_CHECKING:
+    # for the checker only: rigctl's start-up (--help, the client commands) must not
+    # import the controller, the simulator or python-can, which this module imports
+    # where used
+    import can
+
+    from controller.ports import TelemetryPort
+    from controller.recorder import FlightRecorder
+    from controller.safety import SafetyConfig
+    from controller.service import CycleRecord
+    from plant_sim.scenario import Scenario
+    from rig.canlog import CanLogWriter
+    from rig.program import ProgramItem
 
 
 class Lockstep:
@@ -29,14 +44,14 @@ class Lockstep:
     def __init__(
         self,
         config: RigConfig,
-        scenario: Any = None,
+        scenario: Scenario | None = None,
         *,
-        recorder: Any = None,
-        autostart: Sequence | None = None,
+        recorder: FlightRecorder | None = None,
+        autostart: Sequence[ProgramItem] | None = None,
         log: Callable[[str], None] | None = None,
-        safety: Any = None,
-        zenoh: Any = None,
-        can_log: Any = None,
+        safety: SafetyConfig | None = None,
+        zenoh: TelemetryPort | None = None,
+        can_log: str | Path | None = None,
         compiled: bool = True,
     ) -> None:
         import can
@@ -54,9 +69,11 @@ class Lockstep:
         self.simulator = Simulator(config, scenario or NO_FAULTS, compiled=compiled)
         self.plant = LockstepPlant(self.simulator, channel)
         self.plant.__enter__()
-        self.bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+        self.bus: can.BusABC = can.Bus(
+            interface="virtual", channel=channel, preserve_timestamps=True
+        )
         self.k = 0  # before the log's clock (which reads it) is running
-        self.can_log = None
+        self.can_log: CanLogWriter | None = None
         if can_log is not None:  # frames on simulated time: rx as the plant stamped them
             from rig.canlog import CanLogWriter, LoggedBus
 
@@ -84,7 +101,7 @@ class Lockstep:
         """The controller time of the next cycle, s."""
         return self.k * self.period_s
 
-    def step(self) -> Any:
+    def step(self) -> CycleRecord | None:
         """One period: the controller's step at t = k * period, then the plant to the next."""
         t = self.k * self.period_s
         record = self.node.step(t, self.k)
@@ -92,9 +109,11 @@ class Lockstep:
         self.plant.step_to(self.k * self.period_s)
         return record
 
-    def run_for(self, seconds: float, until: Callable[[Any], bool] | None = None) -> list[Any]:
+    def run_for(
+        self, seconds: float, until: Callable[[CycleRecord | None], bool] | None = None
+    ) -> list[CycleRecord | None]:
         """Steps for `seconds` (or until `until(record)` is true); the records."""
-        records = []
+        records: list[CycleRecord | None] = []
         for _ in range(round(seconds / self.period_s)):
             record = self.step()
             records.append(record)
@@ -118,13 +137,13 @@ class Lockstep:
 
 def run_lockstep(
     config: RigConfig,
-    program: Sequence,
+    program: Sequence[ProgramItem],
     duration_s: float,
-    scenario: Any = None,
+    scenario: Scenario | None = None,
     keep_records: bool = True,
-    on_cycle: Callable[[Any], None] | None = None,
+    on_cycle: Callable[[CycleRecord], None] | None = None,
     log: Callable[[str], None] | None = None,
-    can_log: Any = None,
+    can_log: str | Path | None = None,
     stop_at_first_fault: bool = False,
 ) -> RunResult:
     """The simulation demo on simulated time: armed automatically, then `program`;

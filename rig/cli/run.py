@@ -15,9 +15,27 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any, TextIO
 
 from rig.config import RigConfig
+
+if TYPE_CHECKING:
+    # for the checker only: rigctl's start-up (--help, the client commands) must not
+    # import the controller, python-can or Zenoh, which this module imports where used
+    import can
+
+    from controller.os_realtime import RealtimeReport
+    from controller.ports import FlightRecorderPort, TelemetryPort
+    from controller.rate_loop import StopRequest
+    from controller.service import Controller, CycleRecord
+    from controller.timing import TimingSnapshot, TimingStats
+    from rig.busload import BusLoad
+    from rig.canlog import CanLogWriter
+    from rig.journal import Event
+    from rig.program import ProgramItem
+
+ValveBalance = tuple[tuple[float, float], tuple[float, float]]
+"""`Controller.valve_balance`: (flow-gain factors, nulls as fractions of spool travel)."""
 
 
 @dataclass
@@ -45,7 +63,7 @@ class RunResult:
 
     cycles: int = 0
     segments: dict[str, SegmentStats] = field(default_factory=dict)
-    records: list[Any] = field(default_factory=list)
+    records: list[CycleRecord] = field(default_factory=list)
     truth: list[tuple[float, float]] = field(default_factory=list)
     faults: tuple[str, ...] = ()
     final_mode: str = ""
@@ -53,12 +71,12 @@ class RunResult:
     wall_s: float = 0.0
     simulated_s: float = 0.0
     counters: dict[str, int] = field(default_factory=dict)  # estimator and bus counts
-    bus_load: Any = None  # rig.busload.BusLoad: the frames the controller read and sent
-    valve_balance: Any = None  # ((gain 1, gain 2), (null 1, null 2)): the robust law's estimates
+    bus_load: BusLoad | None = None  # the frames the controller read and sent
+    valve_balance: ValveBalance | None = None  # the robust law's estimates
     log: list[str] = field(default_factory=list)  # the node's notices and fault lines
-    can_log: Any = None  # the rig.canlog.CanLogWriter of a --can-log run (closed)
+    can_log: CanLogWriter | None = None  # the CAN log of a --can-log run (closed)
 
-    def add(self, record: Any, actual: tuple[float, float], keep: bool) -> None:
+    def add(self, record: CycleRecord, actual: tuple[float, float], keep: bool) -> None:
         self.cycles += 1
         if keep:
             self.records.append(record)
@@ -70,7 +88,7 @@ class RunResult:
             stats.add(math.hypot(actual[0] - record.q_ref[0], actual[1] - record.q_ref[1]))
 
 
-def demo_program() -> list:
+def demo_program() -> list[ProgramItem]:
     """A few steps and a cone sweep: what `rigctl run --sim` does when told nothing."""
     from controller.trajectory import ConeSweep, Target
 
@@ -84,7 +102,7 @@ def demo_program() -> list:
     ]
 
 
-def print_summary(result: RunResult, timing: Any = None, file: Any = None) -> None:
+def print_summary(result: RunResult, timing: str | None = None, file: TextIO | None = None) -> None:
     out = file or sys.stdout
     print(
         f"run: {result.cycles} cycles, {result.simulated_s:.2f} s, final mode"
@@ -114,12 +132,12 @@ def print_summary(result: RunResult, timing: Any = None, file: Any = None) -> No
         print(f"fault: {fault}", file=out)
 
 
-def valve_balance(controller: Any) -> Any:
+def valve_balance(controller: Controller) -> ValveBalance | None:
     """The robust law's valve estimates, or None for a law that makes none."""
     return controller.valve_balance if controller.uses_pressures else None
 
 
-def bus_load(config: RigConfig, controller: Any, duration_s: float) -> Any:
+def bus_load(config: RigConfig, controller: Controller, duration_s: float) -> BusLoad:
     """The bus load over the run, from the frames the controller's BusIO counted (every
     frame on the bus: it reads all the others', and sends its own)."""
     from rig.protocol import message_name
@@ -129,21 +147,21 @@ def bus_load(config: RigConfig, controller: Any, duration_s: float) -> Any:
 
 def run_realtime(
     config: RigConfig,
-    bus: Any,
-    program: Sequence | None,
+    bus: can.BusABC,
+    program: Sequence[ProgramItem] | None,
     duration_s: float | None,
-    stop: Any,
+    stop: StopRequest,
     status: Callable[[str], None] | None = None,
     keep_records: bool = False,
     *,
-    zenoh: Any = None,
-    recorder: Any = None,
+    zenoh: TelemetryPort | None = None,
+    recorder: FlightRecorderPort | None = None,
     log: Callable[[str], None] | None = None,
     null_frames_at_stop: int = 5,
-    journal: Callable[[dict], None] | None = None,
+    journal: Callable[[Event], None] | None = None,
     on_start: Callable[[], None] | None = None,
-    can_log: Any = None,
-) -> tuple[RunResult, Any, Any]:
+    can_log: CanLogWriter | None = None,
+) -> tuple[RunResult, TimingSnapshot, RealtimeReport]:
     """The controller on the wall clock at its fixed rate, until duration or `stop`.
 
     program: run as soon as arming is allowed (simulation only), or None (hardware:
@@ -188,6 +206,7 @@ def run_realtime(
 
     def cycle_and_report(t_s: float, k: int) -> None:
         lateness_us = (clock_ns() - loop.deadline_ns(k)) * 1e-3
+        assert node is not None  # (built before the loop runs)
         record = node.step(t_s, k, lateness_us)
         if record is None:  # the cycle raised: nulled and latched, the fault line says why
             return
@@ -199,8 +218,8 @@ def run_realtime(
     # Everything that must be undone is made inside the try: a signal during the start
     # (StartupInterrupted) or an error between two of them still closes the node (its
     # threads, its Zenoh declarations) and restores the scheduling and memory locks.
-    node: Any = None
-    report: Any = None
+    node: ControllerNode | None = None
+    report: RealtimeReport | None = None
     start = time.perf_counter()
     try:
         node = ControllerNode(
@@ -269,7 +288,7 @@ def _stderr_line(line: str) -> None:
     print("\n" + line, file=sys.stderr, flush=True)
 
 
-def _status_line(record: Any, timing: Any) -> str:
+def _status_line(record: CycleRecord, timing: TimingStats) -> str:
     err = math.hypot(record.q_est[0] - record.q_ref[0], record.q_est[1] - record.q_ref[1])
     alpha, beta = (math.degrees(x) for x in record.q_est)
     return (
@@ -295,7 +314,8 @@ def import_controller() -> None:
 
 
 class StopFlag:
-    """What a signal handler sets and the loops poll (`is_set`, as on threading.Event).
+    """What a signal handler sets and the loops poll (`is_set`, as on threading.Event:
+    a `controller.rate_loop.StopRequest`).
 
     threading.Event.set takes a lock; a handler that interrupts another handler (two
     signals at once: the kernel's parent-death SIGTERM and the lifeline's, or Ctrl-C
