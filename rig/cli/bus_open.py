@@ -6,7 +6,14 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable, Iterator
-from typing import Any
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    # for the checker only: rigctl's start-up (--help, the client commands) must not
+    # import python-can, which this module imports where it opens the bus
+    import logging
+
+    import can
 
 
 class BusOpenError(Exception):
@@ -16,7 +23,7 @@ class BusOpenError(Exception):
 
 
 @contextlib.contextmanager
-def _python_can_records() -> Iterator[list[Any]]:
+def _python_can_records() -> Iterator[list[logging.LogRecord]]:
     """python-can's log records (logger `can` and below) while the block runs, kept
     instead of printed: an interface's driver probe logs at WARNING as it is imported
     (`can.pcan: uptime library not available ...`), which is the operator's business
@@ -41,7 +48,7 @@ def _python_can_records() -> Iterator[list[Any]]:
         logger.propagate = saved
 
 
-def _distinct_messages(records: list[Any]) -> list[str]:
+def _distinct_messages(records: list[logging.LogRecord]) -> list[str]:
     said: dict[str, None] = {}
     for record in records:
         with contextlib.suppress(Exception):
@@ -49,7 +56,7 @@ def _distinct_messages(records: list[Any]) -> list[str]:
     return [text for text in said if text]
 
 
-def open_hardware_bus(channel: str, say: Callable[[str], None] | None = None) -> Any:
+def open_hardware_bus(channel: str, say: Callable[[str], None] | None = None) -> can.BusABC:
     """A python-can bus from `can0`, `socketcand://HOST:PORT/CHANNEL` or `INTERFACE:CHANNEL`.
 
     socketcand:// URLs open the project's own client, `rig.socketcand.SocketcandBus`,
@@ -75,7 +82,7 @@ def open_hardware_bus(channel: str, say: Callable[[str], None] | None = None) ->
     return bus
 
 
-def _open_bus(channel: str) -> Any:
+def _open_bus(channel: str) -> can.BusABC:
     import can
 
     if channel.startswith("socketcand://"):

@@ -6,7 +6,12 @@ from __future__ import annotations
 import contextlib
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    # for the checker only: at run time imported where used, as this module's other
+    # imports are (rigctl's start-up pays for none of them)
+    import subprocess
 
 
 class SimulatorStartError(Exception):
@@ -37,7 +42,7 @@ class SimulatorProcess:
 
     def __init__(self, command: Sequence[str]) -> None:
         self.command = list(command)
-        self.process: Any = None  # the subprocess.Popen, once started
+        self.process: subprocess.Popen[bytes] | None = None  # once started
         self.banner = ""  # its first line
         self._lifeline: int | None = None  # the pipe's write end
         self._output = b""
@@ -90,6 +95,7 @@ class SimulatorProcess:
         if found is None:
             self.stop(1.0)
             last = f"its last line {said!r}" if said else "nothing"
+            assert self.process is not None  # (spawned before)
             raise SimulatorStartError(
                 f"it printed {last} and did not listen (exit status {self.process.poll()})"
             )
