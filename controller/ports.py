@@ -57,9 +57,16 @@ class TelemetryPort(Protocol):
 
 
 class DumpOutcomePort(Protocol):
-    path: Path
-    reason: str
-    error: str | None
+    """How a flight record's dump ended (read only: the recorder's are frozen)."""
+
+    @property
+    def path(self) -> Path: ...
+
+    @property
+    def reason(self) -> str: ...
+
+    @property
+    def error(self) -> str | None: ...
 
 
 class FlightRecorderPort(Protocol):

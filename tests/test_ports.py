@@ -33,6 +33,12 @@ def _members(port: type) -> tuple[list[str], list[str]]:
         if inspect.isfunction(value) and not name.startswith("_")
     ]
     attributes = [name for name in typing.get_type_hints(port) if not name.startswith("_")]
+    # read-only attributes, declared as properties (a frozen dataclass satisfies those)
+    attributes += [
+        name
+        for name, value in vars(port).items()
+        if isinstance(value, property) and not name.startswith("_")
+    ]
     return methods, attributes
 
 

@@ -171,9 +171,10 @@ def run_lockstep(
         for _ in range(round(duration_s / period)):
             actual = simulator.true_angles()
             record = lockstep.step()
-            result.add(record, actual, keep_records)
-            if on_cycle is not None:
-                on_cycle(record)
+            if record is not None:  # None: the cycle raised (nulled, INTERNAL_ERROR latched)
+                result.add(record, actual, keep_records)
+                if on_cycle is not None:
+                    on_cycle(record)
             if stop_at_first_fault and lockstep.controller.fault_history:
                 break
         controller = lockstep.controller
