@@ -27,8 +27,10 @@ from rig.modes import Mode
 if TYPE_CHECKING:
     import can
 
+    from controller.os_realtime import RealtimeReport
     from controller.recorder import FlightRecorder
     from controller.service import CycleRecord
+    from controller.timing import TimingSnapshot
     from controller.trajectory import ProgramItem
     from controller.zenoh_config import ServiceConfig
     from controller.zenoh_service import ZenohService
@@ -160,7 +162,7 @@ class _RealTimeRun:
         self.recorder: FlightRecorder | None = None
         self.can_log: CanLogWriter | None = None
 
-    def run(self, stack: contextlib.ExitStack) -> tuple[RunResult, Any, Any]:
+    def run(self, stack: contextlib.ExitStack) -> tuple[RunResult, TimingSnapshot, RealtimeReport]:
         """Everything opened in order, then the loop: its result, timing and report."""
         from rig.cli import run
 
