@@ -1,6 +1,6 @@
 """State estimator: a Kalman filter on [alpha, alpha_dot, beta, beta_dot].
 
-One block at ~700 lines, most of them this docstring: the gate, re-acquisition,
+One block at this size (~700 lines, a seventh of them this docstring): the gate, re-acquisition,
 starting over, the bound and the settling after a null all read and write the one
 filter's state and covariance in the same cycle, so they stay with it; its model's
 matrices are apart, in `controller.kalman_model`.

@@ -111,6 +111,29 @@ def _exit_codes(text: str) -> set[int]:
     return {int(n) for n in re.findall(r"(?:^|, )(\d+)\b", listed)}
 
 
+MODULE_LINES = 600
+"""A module of the project beyond this many lines holds one thing and says so: its
+docstring states why it is one module "at this size" (issue 14's rule)."""
+
+
+def test_a_long_module_says_why_it_is_one():
+    """Every module of rig/, controller/, plant_sim/ and tools/ over MODULE_LINES lines
+    states, in its docstring, why it is one module at this size; a long module without
+    the reason fails, naming it."""
+    unexplained = []
+    for folder in ("rig", "controller", "plant_sim", "tools"):
+        for path in sorted((ROOT / folder).rglob("*.py")):
+            text = path.read_text()
+            if text.count("\n") <= MODULE_LINES:
+                continue
+            docstring = ast.get_docstring(ast.parse(text)) or ""
+            if "at this size" not in docstring:
+                unexplained.append(f"{path.relative_to(ROOT)} ({text.count(chr(10))} lines)")
+    assert not unexplained, "split these, or say at their top why each is one: " + ", ".join(
+        unexplained
+    )
+
+
 def test_readme_node_timeouts_are_the_configs():
     from rig.config import load_config
 

@@ -4,6 +4,9 @@ cycle (one `ruckig.Ruckig(2, period_s)`, one `InputParameter` and one
 (`rig.program`) and stopping; the acceptance checks (`controller.trajectory.acceptance`)
 and the stop's shaping (`controller.trajectory.stopping`) are its parts.
 
+One thing at this size: the generator's commands and its cycle read and write the one
+ruckig input they share (a command sets what the next `step()` continues from).
+
 `step()` never raises: a ruckig error (a returned error code or a `RuckigError`
 exception, which the Python bindings raise for input that fails validation) becomes
 `Reference.fault`, latched; the reference then repeats the last good state until
