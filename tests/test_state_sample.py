@@ -10,6 +10,8 @@ from __future__ import annotations
 import dataclasses
 import json
 
+import pytest
+
 from rig import telemetry
 from rig.cli.monitor_feed import StateSample
 from tests.test_telemetry import _record
@@ -32,3 +34,60 @@ def test_the_monitor_reads_what_the_controller_writes():
             assert list(got) == sent, spec.name
         else:
             assert got == sent, spec.name
+
+
+def test_every_derived_schema_is_the_definitions():
+    """One place holds all of them to STATE_FIELDS: the MCAP JSON Schema has its fields
+    in its order, required as it says, a pair as two numbers, nullable exactly where
+    the definition says when it is null, its unit in the description; the flight
+    record's columns are its fields flattened (pairs as <name>_<element>, in order,
+    with the mode, segment and faults as codes and a count); a payload the controller
+    writes validates, and a null where the definition allows none does not."""
+    import jsonschema
+
+    from controller.flight_record import COLUMNS, NOT_RECORDED
+    from rig.recording import state_schema
+
+    schema = state_schema()
+    fields = telemetry.STATE_FIELDS
+    # a scalar that may be null sits in patternProperties, under ^its exact name$
+    # (Foxglove's schema reader takes one type per property: rig.recording.schemas)
+    props = dict(schema["properties"])
+    props |= {k[1:-1]: v for k, v in schema.get("patternProperties", {}).items()}
+    assert sorted(props) == sorted(f.name for f in fields)
+    assert [n for n in schema["properties"]] == [
+        f.name for f in fields if f.name in schema["properties"]
+    ]
+    assert set(schema["required"]) == {f.name for f in fields if f.required}
+    for spec in fields:
+        prop = props[spec.name]
+        assert spec.description in _descriptions(prop), spec.name  # meaning, unit, null
+        nulls = '"null"' in json.dumps(prop)
+        assert nulls == (spec.null is not None), f"{spec.name}: nullable {nulls}"
+        if spec.kind is telemetry.FieldKind.PAIR:
+            assert prop["minItems"] == prop["maxItems"] == 2, spec.name
+    own = {"mode": ["mode_code"], "segment": ["segment_code"], "faults": ["n_faults"]}
+    flattened = [
+        c for f in fields if f.name not in NOT_RECORDED for c in own.get(f.name, f.columns)
+    ]
+    assert [name for name, _, _, _ in COLUMNS] == flattened
+    units = {c: f.unit for f in fields for c in f.columns}
+    assert all(unit == units.get(name, "") for name, _, unit, _ in COLUMNS)
+
+    body = json.loads(telemetry.state_payload(_record(q_meas=(None, -0.05)), 1.5, 2.5))
+    jsonschema.validate(body, schema)
+    never_null = next(
+        f.name for f in fields if f.null is None and f.kind is telemetry.FieldKind.NUMBER
+    )
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate({**body, never_null: None}, schema)
+
+
+def _descriptions(schema: object) -> list[str]:
+    """Every description in a (sub)schema."""
+    if isinstance(schema, dict):
+        own = [schema["description"]] if isinstance(schema.get("description"), str) else []
+        return own + [d for value in schema.values() for d in _descriptions(value)]
+    if isinstance(schema, list):
+        return [d for value in schema for d in _descriptions(value)]
+    return []
