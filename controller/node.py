@@ -95,7 +95,8 @@ class ControllerNode:
     check_off_loop: targets and programs checked by the checker's process (real time;
     `close()` ends it), or at once on the loop (lockstep, replay: no deadline to miss).
     commands_per_cycle: commands applied per step besides e-stops (each e-stop is
-    applied at once, before anything else); the rest wait for the next steps.
+    applied at once, before anything else); the rest wait for the next steps (None: the
+    config's `[commands] max_per_cycle`).
     can_log: the run's `rig.canlog.CanLogWriter`, or None: its write errors are said
     when they happen (a log line, the status's `evidence`).
     """
@@ -112,9 +113,11 @@ class ControllerNode:
         monotonic: Callable[[], float] = time.monotonic,
         check_off_loop: bool = False,
         journal: Journal | None = None,
-        commands_per_cycle: int = 4,
+        commands_per_cycle: int | None = None,
         can_log: CanLogPort | None = None,
     ) -> None:
+        if commands_per_cycle is None:  # the config's [commands] max_per_cycle
+            commands_per_cycle = controller.config.commands.max_per_cycle
         if type(commands_per_cycle) is not int or commands_per_cycle < 1:
             raise ValueError(f"commands_per_cycle = {commands_per_cycle!r}: expected an int >= 1")
         self.controller = controller

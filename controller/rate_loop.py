@@ -68,7 +68,7 @@ class RateLoop:
         cycle: Cycle,
         rate_hz: float,
         *,
-        spin_margin_s: float = 2e-4,
+        spin_margin_s: float,
         spin: bool | None = None,
         warm_up_cycles: int = 0,
         freeze_gc_after_warm_up: bool = False,

@@ -118,7 +118,7 @@ class FlightRecorder:
 
     def __init__(
         self,
-        capacity_cycles: int = 5000,
+        capacity_cycles: int,
         *,
         directory: Path | str,
         config_hash: str | None = None,

@@ -113,7 +113,7 @@ def budget(config: RigConfig) -> tuple[BudgetRow, ...]:
 def cycle_path(
     rows: Sequence[BudgetRow],
     period_s: float,
-    bitrate_bit_s: float = 1e6,
+    bitrate_bit_s: float,
     fd_data_bit_s: Sequence[float] = (2e6, 5e6),
 ) -> str:
     """One control cycle on the bus at worst: SYNC and the samples it calls for (angles,
@@ -146,7 +146,7 @@ _SAMPLED = ("TRANSDUCER_", "VALVE_PRESSURE_")
 
 def budget_table(
     rows: Sequence[BudgetRow],
-    bitrate_bit_s: float = 1e6,
+    bitrate_bit_s: float,
     fd_data_bit_s: Sequence[float] = (2e6, 5e6),
 ) -> str:
     """The budget as two Markdown tables: classic CAN at `bitrate_bit_s`, then CAN FD with

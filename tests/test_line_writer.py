@@ -14,6 +14,7 @@ import tty
 
 import pytest
 
+from rig.config import load_config
 from rig.console import (
     LineWriter,
     LogHandler,
@@ -365,7 +366,7 @@ def test_a_loop_logging_every_cycle_into_a_stuck_stderr_keeps_its_deadlines(devn
         logger.warning("cycle %d", k)
         out.log(loop_log)
 
-    loop = RateLoop(cycle, 1000.0)
+    loop = RateLoop(cycle, 1000.0, spin_margin_s=load_config().controller.realtime.spin_margin_s)
     done = []
     runner = threading.Thread(target=lambda: done.append(loop.run(duration_s=1.0)), daemon=True)
     try:

@@ -20,6 +20,7 @@ from controller.os_realtime import Outcome, restore, setup_realtime
 from controller.rate_loop import RateLoop
 from controller.timing import LogHistogram, TimingStats
 from rig.cli.bench_control import empty_cycle, measure_loop
+from rig.config import load_config
 
 MS = 1_000_000  # ns
 
@@ -138,8 +139,12 @@ class Recorder:
         self.fake.now += self.compute_ns(k)
 
 
+SPIN_MARGIN_S = load_config().controller.realtime.spin_margin_s  # the rig's
+
+
 def _loop(fake: FakeTime, cycle, rate_hz: float = 1000.0, **kwargs) -> RateLoop:
     kwargs.setdefault("spin", False)
+    kwargs.setdefault("spin_margin_s", SPIN_MARGIN_S)
     return RateLoop(cycle, rate_hz, clock_ns=fake.clock_ns, sleep=fake.sleep, **kwargs)
 
 
@@ -222,7 +227,13 @@ def test_no_spin_by_default_under_normal_scheduling():
     if os_realtime.under_sched_fifo():
         pytest.skip("the test process runs under SCHED_FIFO")
     fake = FakeTime()
-    loop = RateLoop(Recorder(fake), 1000.0, clock_ns=fake.clock_ns, sleep=fake.sleep)
+    loop = RateLoop(
+        Recorder(fake),
+        1000.0,
+        spin_margin_s=SPIN_MARGIN_S,
+        clock_ns=fake.clock_ns,
+        sleep=fake.sleep,
+    )
     loop.run(duration_s=0.003)
     assert not loop.spinning
     assert fake.sleeps and all(abs(s - 1e-3) < 1e-9 for s in fake.sleeps)
@@ -286,7 +297,7 @@ def test_from_config_takes_rate_and_spin_margin(config):
 
 @pytest.mark.realtime
 def test_real_time_smoke_run_at_1_khz():
-    loop = RateLoop(empty_cycle, 1000.0)
+    loop = RateLoop(empty_cycle, 1000.0, spin_margin_s=SPIN_MARGIN_S)
     snap = loop.run(duration_s=0.3)
     print(snap.line())
     assert 200 <= snap.cycles <= 300
@@ -427,6 +438,8 @@ def test_a_stall_across_the_end_counts_only_the_run_s_deadlines():
     def cycle(t_s: float, k: int) -> None:
         now[0] += 20_000_000 if k == 5 else 100_000
 
-    loop = RateLoop(cycle, 1000.0, clock_ns=clock, sleep=sleep, spin=False)
+    loop = RateLoop(
+        cycle, 1000.0, spin_margin_s=SPIN_MARGIN_S, clock_ns=clock, sleep=sleep, spin=False
+    )
     snap = loop.run(duration_s=0.01)
     assert snap.cycles == 6 and snap.misses == 4

@@ -231,7 +231,6 @@ def run_realtime(
             log=log if log is not None else _stderr_line,
             check_off_loop=True,
             journal=journal if journal is not None or can_log is None else can_log.event,
-            commands_per_cycle=config.commands.max_per_cycle,
             can_log=can_log,
         )
         report = setup_realtime(config.controller.realtime)
