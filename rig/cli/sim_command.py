@@ -116,7 +116,9 @@ def _prepare(config: RigConfig, scenario: Scenario) -> tuple[Simulator, str]:
     # controller's, best effort (it sleeps between frames, never holds a core long)
     wanted = config.controller.realtime
     rt = setup_realtime(
-        dataclasses.replace(wanted, priority=max(0, wanted.priority - 1), lock_memory=False)
+        dataclasses.replace(
+            wanted, priority=max(0, wanted.priority - 1), lock_memory=False, cpu=config.plant.cpu
+        )
     )
     return simulator, rt.summary
 

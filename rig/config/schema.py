@@ -229,6 +229,9 @@ class MismatchConfig:
 class PlantConfig:
     step_s: float = _positive("s")
     seed: int = field(metadata=_spec("", lambda v: v >= 0, "an integer >= 0"))
+    # the simulator's process (rigctl sim, and the one rigctl run --sim starts): pinned
+    # to this CPU, apart from the controller's ([controller.realtime] cpu)
+    cpu: int = field(metadata=_spec("", lambda v: v >= -1, "a CPU number, or -1 for any"))
     mismatch: MismatchConfig
 
 
