@@ -164,6 +164,10 @@ def _setup_affinity(cpu: int) -> tuple[ItemReport, frozenset[int] | None]:
         return ItemReport(name, Outcome.SKIPPED, "cpu -1: left alone"), None
     try:
         previous = frozenset(os.sched_getaffinity(0))
+        if len(previous) < 2:
+            # one CPU to run on: nothing to place apart (the shipped config's pins are
+            # for hosts with two or more)
+            return ItemReport(name, Outcome.SKIPPED, f"cpu {cpu}: one CPU here, left alone"), None
         os.sched_setaffinity(0, {cpu})
     except Exception as exc:
         reason = _os_error_text(exc)

@@ -386,6 +386,7 @@ def test_setup_realtime_never_raises_on_refusals(config, process_state, monkeypa
         raise PermissionError(1, "Operation not permitted")
 
     monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})  # a host of two
     monkeypatch.delattr(os, "sched_setaffinity")
     monkeypatch.setattr(os_realtime, "_libc", lambda: (_ for _ in ()).throw(OSError(2, "no libc")))
     monkeypatch.setattr(sys, "setswitchinterval", lambda s: refuse())
@@ -411,6 +412,25 @@ def test_setup_realtime_reports_a_cpu_that_does_not_exist(config, process_state)
     try:
         assert report.affinity.outcome is Outcome.FAILED
         assert "cpu 4095" in report.affinity.detail
+    finally:
+        restore(report)
+
+
+def test_with_one_cpu_nothing_is_placed_apart_and_nothing_warns(
+    config, process_state, monkeypatch, caplog
+):
+    """The shipped pins ([controller.realtime] cpu, [plant] cpu) are for hosts of two or
+    more CPUs: on one, the affinity is left alone, said as skipped, with no warning."""
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0})
+    pinned = []
+    monkeypatch.setattr(os, "sched_setaffinity", lambda pid, cpus: pinned.append(cpus))
+    wanted = dataclasses.replace(config.controller.realtime, priority=0, cpu=1, lock_memory=False)
+    with caplog.at_level(logging.WARNING):
+        report = setup_realtime(wanted)
+    try:
+        assert report.affinity.outcome is Outcome.SKIPPED and not pinned
+        assert "one CPU" in report.affinity.detail and "affinity" not in caplog.text.lower()
+        assert "any cpu" in report.summary
     finally:
         restore(report)
 
