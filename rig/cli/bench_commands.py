@@ -1,5 +1,9 @@
 """`rigctl bench ...`: the benchmarks' commands (their work is in rig/cli/bench_*.py,
-rig/bench.py and plant_sim/bench.py; each prints figures, never asserts them)."""
+rig/bench.py and plant_sim/bench.py; each prints figures, never asserts them).
+
+One module at this size: a handler and a flat argparse registration per benchmark, the
+one place where `rigctl bench`'s command line is declared (split, it would be read in
+pieces)."""
 
 from __future__ import annotations
 
@@ -146,6 +150,17 @@ def cmd_bench_timing(args: argparse.Namespace, config: RigConfig) -> int:
     return EXIT_OK
 
 
+@with_config
+def cmd_bench_cycle(args: argparse.Namespace, config: RigConfig) -> int:
+    from rig.cli.bench_cycle import bench_cycle, print_cycle
+
+    figures = bench_cycle(config, args.seconds)
+    print_cycle(figures)
+    if args.json:
+        print(json.dumps(figures.as_dict()))
+    return EXIT_OK
+
+
 def _print_per_call(title: str, figures: dict[str, tuple[float, float, float]]) -> None:
     """A table of per-call costs, us: (mean, p50, p99) each, baselines included."""
     from rich.console import Console
@@ -279,6 +294,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     _add_telemetry(bench_sub)
     _add_socketcand(bench_sub)
     _add_lockstep(bench_sub)
+    _add_cycle(bench_sub)
     _add_timing(bench_sub)
     _add_service(bench_sub)
     _add_startup(bench_sub)
@@ -480,6 +496,35 @@ def _add_lockstep(bench_sub: argparse._SubParsersAction) -> None:
         help="simulated seconds (default: %(default)s)",
     )
     lockstep.set_defaults(handler=cmd_bench_lockstep)
+
+
+def _add_cycle(bench_sub: argparse._SubParsersAction) -> None:
+    cycle = add_command(
+        bench_sub,
+        "cycle",
+        help="cost per call of each stage of one control cycle, in lockstep",
+        description=(
+            "Where one control cycle's time goes: the demo program in lockstep (simulated"
+            " time, the seeded simulator, the flight recorder on), each stage of the live"
+            " controller timed per call (bus read, each bus write, the estimator and its"
+            " update and predict, the trajectory's step, the control law, the safety"
+            " update, the state sample's encoding, the flight recorder, the whole"
+            " Controller.cycle): p50, p99, p99.9 and max in microseconds, with filterpy's"
+            " KalmanFilter predict + update (4 states, 2 measurements) timed in the same"
+            " loop as the host's yardstick. Runs in this process."
+        ),
+        exits=BENCH_EXITS,
+    )
+    add_config(cycle)
+    cycle.add_argument(
+        "--seconds",
+        type=SECONDS,
+        default=5.0,
+        metavar="S",
+        help="simulated seconds timed, after a short warm-up (default: %(default)s)",
+    )
+    cycle.add_argument("--json", action="store_true", help="also print the figures as JSON")
+    cycle.set_defaults(handler=cmd_bench_cycle)
 
 
 def _add_timing(bench_sub: argparse._SubParsersAction) -> None:

@@ -1,0 +1,277 @@
+"""`rigctl bench cycle`: where one control cycle's time goes, per stage, in lockstep.
+
+The controller runs the demo program against the seeded simulator on simulated time
+(`rig.cli.lockstep.Lockstep`, the flight recorder on), and every stage's callable on
+that live controller is wrapped in a `time.perf_counter_ns` timer installed on the
+instance for this run only (the controller's code is not touched): the bus read (drain
+and decode), each bus write (the SYNC; the valve commands), the estimator's cycle (and
+the update and predict it calls), the trajectory's step, the control law, the safety
+update, the flight recorder's `record` and the whole `Controller.cycle`. The control
+law is a module function `controller.service` calls, so it is wrapped there, for the
+run, and put back after. The telemetry encoding (`rig.telemetry.state_payload`) is
+timed on each cycle's record, as the service encodes it.
+
+The host's yardstick, measured in the same run and loop: filterpy's `KalmanFilter`
+predict + update (4 states, 2 measurements, plain filterpy, the matrices of
+`controller.kalman_model`) once per cycle on the cycle's measurement, so that a slower
+table says which stage regressed, not merely that the host is slower today. A timer's
+own cost (an empty call through it) is the table's last row: nested stages carry it
+inside the stage around them.
+
+The gc is frozen after the warm-up, as `rigctl run` freezes it before its first
+deadline. Figures are printed, never asserted (tests check that every stage has some).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from rig.config import RigConfig
+
+WARM_UP_S = 0.3
+"""Simulated seconds run before the timers' samples count: first calls (ruckig's first
+trajectories, numpy's first paths) are not the cycle's cost."""
+
+YARDSTICK = "yardstick: filterpy KalmanFilter predict+update"
+TIMER = "timer alone (an empty call, timed)"
+INSIDE = ("estimator: update", "estimator: predict")
+"""Stages called inside the one above them (indented in the table)."""
+
+
+@dataclass(frozen=True)
+class StageFigures:
+    """One stage's cost per call, microseconds, over `calls` calls."""
+
+    stage: str
+    calls: int
+    p50_us: float
+    p99_us: float
+    p999_us: float
+    max_us: float
+
+
+@dataclass(frozen=True)
+class CycleBench:
+    """The figures of one run: per stage, in the order of the cycle."""
+
+    simulated_s: float
+    cycles: int
+    stages: tuple[StageFigures, ...]
+    faults: tuple[str, ...]
+
+    def as_dict(self) -> dict[str, Any]:
+        """Plain data for JSON (NaN, a stage never called, becomes None)."""
+        data = asdict(self)
+        for stage in data["stages"]:
+            for key, value in stage.items():
+                if isinstance(value, float) and math.isnan(value):
+                    stage[key] = None
+        return data
+
+
+def _timed(fn: Callable[..., Any], samples: list[int]) -> Callable[..., Any]:
+    """`fn`, appending each call's duration (ns) to `samples`."""
+    clock = time.perf_counter_ns
+    append = samples.append
+
+    def timed(*args: Any, **kwargs: Any) -> Any:
+        started = clock()
+        out = fn(*args, **kwargs)
+        append(clock() - started)
+        return out
+
+    return timed
+
+
+@contextmanager
+def _on_instance(obj: object, name: str, samples: list[int]) -> Iterator[None]:
+    """Times `obj.name()` through an attribute on the instance, removed afterwards
+    (the class's method shows through again)."""
+    if name in vars(obj):
+        raise RuntimeError(f"{type(obj).__name__}.{name} is already replaced on the instance")
+    setattr(obj, name, _timed(getattr(obj, name), samples))
+    try:
+        yield
+    finally:
+        delattr(obj, name)
+
+
+@contextmanager
+def _on_module(module: Any, name: str, samples: list[int]) -> Iterator[None]:
+    """Times calls of the module function `module.name` made through the module's
+    globals (as `controller.service` calls the control law); put back afterwards."""
+    original = getattr(module, name)
+    setattr(module, name, _timed(original, samples))
+    try:
+        yield
+    finally:
+        setattr(module, name, original)
+
+
+@contextmanager
+def _gc_unfrozen_after() -> Iterator[None]:
+    from controller.os_realtime import unfreeze_gc
+
+    try:
+        yield
+    finally:
+        unfreeze_gc()
+
+
+def figures_of(stage: str, samples_ns: list[int]) -> StageFigures:
+    """p50, p99, p99.9 (nearest rank) and max of `samples_ns`, in us (NaN: none)."""
+    n = len(samples_ns)
+    if n == 0:
+        nan = math.nan
+        return StageFigures(stage, 0, nan, nan, nan, nan)
+    ordered = sorted(samples_ns)
+
+    def rank(q: float) -> float:
+        return ordered[min(n - 1, max(0, math.ceil(q * n) - 1))] * 1e-3
+
+    return StageFigures(stage, n, rank(0.5), rank(0.99), rank(0.999), ordered[-1] * 1e-3)
+
+
+def _yardstick_filter(config: RigConfig, period_s: float) -> Any:
+    """filterpy's filter as the estimator's model defines it (4 states, 2 measurements)."""
+    import numpy as np
+    from filterpy.kalman import KalmanFilter
+
+    from controller.kalman_model import (
+        control_matrix,
+        measurement_matrix,
+        process_noise,
+        transition,
+    )
+
+    est = config.controller.estimator
+    kf = KalmanFilter(dim_x=4, dim_z=2, dim_u=2)
+    kf.F = transition(period_s)
+    kf.B = control_matrix(period_s)
+    kf.Q = process_noise(period_s, est.acceleration_std_rad_s2)
+    kf.H = measurement_matrix(True, True)
+    kf.R = np.eye(2) * est.measurement_std_rad**2
+    kf.P = np.eye(4) * 1e-4
+    return kf
+
+
+def bench_cycle(config: RigConfig, seconds: float, warm_up_s: float = WARM_UP_S) -> CycleBench:
+    """Runs the demo program for `warm_up_s + seconds` simulated seconds in lockstep,
+    timing each stage (see the module docstring) over the last `seconds`."""
+    import numpy as np
+
+    import controller.service as service
+    from controller.os_realtime import freeze_gc
+    from controller.recorder import FlightRecorder
+    from rig.cli.lockstep import Lockstep
+    from rig.cli.run import demo_program
+    from rig.telemetry import state_payload
+
+    period_s = 1.0 / config.controller.rate_hz
+    # the demo takes ~7 s: repeated, it keeps moving for as long as asked
+    program = demo_program() * max(1, math.ceil((warm_up_s + seconds) / 7.0))
+    names = (
+        "bus read (drain + decode)",
+        "bus write: SYNC",
+        "bus write: valve commands",
+        "estimator: cycle (update + predict)",
+        "estimator: update",
+        "estimator: predict",
+        "trajectory: step",
+        "control law",
+        "safety: update",
+        "telemetry: state_payload",
+        "flight recorder: record",
+        "Controller.cycle (whole)",
+        YARDSTICK,
+    )
+    samples: dict[str, list[int]] = {name: [] for name in names}
+    kf = _yardstick_filter(config, period_s)
+    u = np.zeros((2, 1))
+    z = np.zeros((2, 1))
+    clock = time.perf_counter_ns
+    yard = samples[YARDSTICK]
+    encode = _timed(state_payload, samples["telemetry: state_payload"])
+    with contextlib.ExitStack() as stack:
+        flight = stack.enter_context(tempfile.TemporaryDirectory(prefix="rig-bench-cycle-"))
+        recorder = FlightRecorder(config.recorder.capacity_cycles, directory=flight)
+        stack.callback(recorder.close, 5.0)
+        lockstep = stack.enter_context(Lockstep(config, recorder=recorder, autostart=program))
+        c = lockstep.controller
+        stack.enter_context(_gc_unfrozen_after())
+        for obj, name, stage in (
+            (c.io, "read", names[0]),
+            (c.io, "send_sync", names[1]),
+            (c.io, "send_commands", names[2]),
+            (c.estimator, "cycle", names[3]),
+            (c.estimator, "update", names[4]),
+            (c.estimator, "predict", names[5]),
+            (c.trajectory, "step", names[6]),
+            (c.safety, "update", names[8]),
+            (recorder, "record", names[10]),
+            (c, "cycle", names[11]),
+        ):
+            stack.enter_context(_on_instance(obj, name, samples[stage]))
+        stack.enter_context(_on_module(service, "control", samples[names[7]]))
+        warm_up = round(warm_up_s / period_s)
+        timed = round(seconds / period_s)
+        for k in range(warm_up + timed):
+            if k == warm_up:
+                for kept in samples.values():
+                    kept.clear()
+                freeze_gc()  # as `rigctl run` does before its first deadline
+            record = lockstep.step()
+            if record is None:  # the cycle raised: INTERNAL_ERROR latched
+                continue
+            encode(record, math.nan, math.nan)
+            qm, qe = record.q_meas, record.q_est
+            z[0, 0] = qm[0] if qm[0] is not None else qe[0]
+            z[1, 0] = qm[1] if qm[1] is not None else qe[1]
+            started = clock()
+            kf.predict(u=u)
+            kf.update(z)
+            yard.append(clock() - started)
+        faults = tuple(str(f) for f in c.fault_history)
+    timer: list[int] = []
+    empty = _timed(lambda: None, timer)
+    for _ in range(max(1000, timed)):
+        empty()
+    stages = tuple(figures_of(name, samples[name]) for name in names)
+    return CycleBench(timed * period_s, timed, (*stages, figures_of(TIMER, timer)), faults)
+
+
+def print_cycle(bench: CycleBench) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(
+        title=(
+            f"one control cycle in lockstep, microseconds per call ({bench.simulated_s:g} s"
+            f" simulated, {bench.cycles} cycles, the demo program)"
+        )
+    )
+    for column in ("stage", "calls", "p50", "p99", "p99.9", "max"):
+        table.add_column(column, justify="left" if column == "stage" else "right")
+    for f in bench.stages:
+        if f.stage in (YARDSTICK, TIMER):
+            table.add_section()
+        values = (f.p50_us, f.p99_us, f.p999_us, f.max_us)
+        name = f"  {f.stage}" if f.stage in INSIDE else f.stage
+        table.add_row(name, str(f.calls), *(f"{v:.1f}" for v in values))
+    Console().print(table)
+    whole = next(f for f in bench.stages if f.stage == "Controller.cycle (whole)")
+    yard = next(f for f in bench.stages if f.stage == YARDSTICK)
+    if yard.p50_us > 0:
+        print(
+            f"Controller.cycle p50 {whole.p50_us:.1f} us = {whole.p50_us / yard.p50_us:.2f}x"
+            f" the yardstick's p50 ({yard.p50_us:.1f} us) on this host"
+        )
+    for fault in bench.faults:
+        print(f"fault during the run: {fault}")
