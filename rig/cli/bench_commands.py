@@ -25,7 +25,7 @@ from rig.cli.usage import (
     Number,
     add_command,
 )
-from rig.config import RigConfig
+from rig.config import DEFAULT_CONFIG_PATH, RigConfig
 
 if TYPE_CHECKING:
     pass
@@ -161,6 +161,22 @@ def cmd_bench_cycle(args: argparse.Namespace, config: RigConfig) -> int:
     return EXIT_OK
 
 
+@with_config
+def cmd_bench_soak(args: argparse.Namespace, config: RigConfig) -> int:
+    from rig.cli.bench_soak import bench_soak, print_soak
+    from rig.cli.bench_startup import default_rigctl
+
+    rigctl = args.rigctl or default_rigctl()
+    if rigctl is None or not rigctl.is_file():
+        print(f"rigctl: bench soak: no rigctl script at {rigctl or 'PATH'}", file=sys.stderr)
+        return EXIT_USAGE
+    # the shipped configuration is each install's own: an older one's may differ
+    given = None if args.config == DEFAULT_CONFIG_PATH else args.config
+    runs = bench_soak(config, given, rigctl, args.runs, args.seconds, args.flight_dir)
+    print_soak(rigctl, runs, args.seconds)
+    return EXIT_FAILURE if any(r.error for r in runs) else EXIT_OK
+
+
 def _print_per_call(title: str, figures: dict[str, tuple[float, float, float]]) -> None:
     """A table of per-call costs, us: (mean, p50, p99) each, baselines included."""
     from rich.console import Console
@@ -258,12 +274,25 @@ BENCH_STARTUP_EXITS = ExitStatus(
     )
 )
 
+BENCH_SOAK_EXITS = ExitStatus(
+    (
+        (
+            EXIT_OK,
+            "every run wrote its summary and the figures were printed (runs that ended"
+            " in a fault included: the table says so)",
+        ),
+        (EXIT_FAILURE, "the configuration is invalid, or a run wrote no summary (said)"),
+        (EXIT_USAGE, "bad usage: a bad option or value, or no rigctl script to run"),
+    )
+)
+
 BENCH_GROUP_EXITS = ExitStatus(
     (
         BENCH_EXITS.codes[0],
         (
             EXIT_FAILURE,
-            "the configuration (tracking: or the scenario) is invalid; service: or a run failed",
+            "the configuration (tracking: or the scenario) is invalid; service, soak: or a"
+            " run failed",
         ),
         (EXIT_USAGE, "bad usage: no benchmark named, a bad option or value"),
     )
@@ -297,6 +326,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     _add_cycle(bench_sub)
     _add_timing(bench_sub)
     _add_service(bench_sub)
+    _add_soak(bench_sub)
     _add_startup(bench_sub)
 
 
@@ -585,6 +615,53 @@ def _add_service(bench_sub: argparse._SubParsersAction) -> None:
         "--can-log", action="store_true", help="one more run, logging the bus to a .blf file"
     )
     service.set_defaults(handler=cmd_bench_service)
+
+
+def _add_soak(bench_sub: argparse._SubParsersAction) -> None:
+    soak = add_command(
+        bench_sub,
+        "soak",
+        help="N consecutive rigctl run --sim runs: misses and faults per run",
+        description=(
+            "N consecutive runs of rigctl run --sim --duration S, each its own process as"
+            " an operator runs it (its own loopback Zenoh port): per run, from its"
+            " summary, the missed deadlines, the longest run of them, compute p50 and"
+            " p99, the faults and the exit status; beside each, an empty loop with the"
+            " controller's scheduler setup for S seconds just before it. Ends with 'runs"
+            " without a fault: K of N'. Takes N times (2 S and a run's start)."
+        ),
+        exits=BENCH_SOAK_EXITS,
+    )
+    add_config(
+        soak,
+        "the rig's configuration (TOML): the empty loop's rate and scheduler setup and,"
+        " when given, the runs' (else each rigctl's own shipped one)",
+    )
+    soak.add_argument(
+        "--runs", type=COUNT, default=10, metavar="N", help="runs (default: %(default)s)"
+    )
+    soak.add_argument(
+        "--seconds",
+        type=SECONDS,
+        default=60.0,
+        metavar="S",
+        help="of each run, and of the empty loop before it (default: %(default)s)",
+    )
+    soak.add_argument(
+        "--rigctl",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="the rigctl script to run (default: the one on PATH)",
+    )
+    soak.add_argument(
+        "--flight-dir",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="where the runs' flight records go (default: a temporary directory, removed)",
+    )
+    soak.set_defaults(handler=cmd_bench_soak)
 
 
 def _add_startup(bench_sub: argparse._SubParsersAction) -> None:

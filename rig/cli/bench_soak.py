@@ -1,0 +1,206 @@
+"""`rigctl bench soak`: N consecutive `rigctl run --sim` runs, as an operator runs them.
+
+Each run is its own process, `rigctl run --sim --duration S` (the demo program, the
+simulator in its own process, a loopback Zenoh port and a flight directory of its
+own), through a `rigctl` script (the one on PATH, or `--rigctl PATH`: another
+install's, for before and after side by side). Its summary is parsed: the `timing:`
+line (cycles, missed deadlines, the longest run of them, compute p50 and p99), its
+`fault:` lines and its exit status.
+
+The baseline, measured beside each run in the same process as this benchmark: an
+empty loop (`rig.cli.bench_control.measure_loop` of `empty_cycle`, the controller's
+scheduler setup) for the same S seconds just before the run, while nothing of the
+run is alive: the host's own misses at that moment. Prints a table and a last line,
+`runs without a fault: K of N`. Figures are printed, never asserted.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from rig.config import RigConfig
+
+RUN_PATIENCE_S = 180.0
+"""Beyond --duration, how long a run may take to start (a cold start compiles the
+plant: a minute on a busy 2-core host) and to write its summary."""
+
+
+@dataclass(frozen=True)
+class SoakRun:
+    """One run's figures; `error`: why there are none (no summary)."""
+
+    index: int
+    exit_status: int | None
+    cycles: int = 0
+    missed: int = 0
+    longest_miss_run: int = 0
+    compute_p50_us: float = float("nan")
+    compute_p99_us: float = float("nan")
+    faults: tuple[str, ...] = ()
+    empty_cycles: int = 0
+    empty_missed: int = 0
+    empty_longest_miss_run: int = 0
+    error: str = ""
+
+    @property
+    def clean(self) -> bool:
+        """Ended without a fault: a summary, no fault in it, exit status 0."""
+        return not self.error and not self.faults and self.exit_status == 0
+
+
+def parse_summary(index: int, exit_status: int | None, out: str) -> SoakRun:
+    """A run's figures from what `rigctl run` printed (its summary's `timing:` and
+    `fault:` lines); the empty loop's are added by the caller."""
+    from rig.cli.bench_service import _TIMING  # one reading of the summary's timing line
+
+    faults = tuple(
+        line.removeprefix("fault: ") for line in out.splitlines() if line.startswith("fault: ")
+    )
+    found = _TIMING.search(out)
+    if found is None:
+        tail = out.strip().splitlines()[-3:]
+        return SoakRun(
+            index, exit_status, faults=faults, error=f"no timing line: {' | '.join(tail)}"
+        )
+    return SoakRun(
+        index,
+        exit_status,
+        cycles=int(found.group(1)),
+        missed=int(found.group(2)),
+        longest_miss_run=int(found.group(3)),
+        compute_p50_us=float(found.group(8)),
+        compute_p99_us=float(found.group(9)),
+        faults=faults,
+    )
+
+
+def soak_run(
+    index: int, rigctl: Path, seconds: float, config_path: Path | None, flight_dir: Path
+) -> SoakRun:
+    """One `rigctl run --sim --duration seconds`, its own process; its figures.
+    config_path None: the run's own default (another install's shipped configuration,
+    whose schema may differ from this one's)."""
+    from rig.zenoh_session import free_loopback_endpoint
+
+    command = [
+        str(rigctl), "run", "--sim", "--duration", f"{seconds:g}",
+        "--zenoh-listen", free_loopback_endpoint(), "--flight-dir", str(flight_dir),
+    ]  # fmt: skip
+    if config_path is not None:
+        command += ["--config", str(config_path.resolve())]
+    try:
+        done = subprocess.run(
+            command,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            errors="replace",
+            timeout=seconds + RUN_PATIENCE_S,
+        )
+    except subprocess.TimeoutExpired as exc:
+        out = exc.stdout if isinstance(exc.stdout, str) else ""
+        run = parse_summary(index, None, out)
+        return SoakRun(index, None, faults=run.faults, error="timed out")
+    return parse_summary(index, done.returncode, done.stdout)
+
+
+def bench_soak(
+    config: RigConfig,
+    config_path: Path | None,
+    rigctl: Path,
+    runs: int,
+    seconds: float,
+    flight_dir: Path | None = None,
+) -> list[SoakRun]:
+    """`runs` runs of `seconds` each, an empty loop of `seconds` before each (at
+    `config`'s rate and scheduler setup); config_path: the runs' --config (None: none)."""
+    import dataclasses
+
+    from controller.os_realtime import unfreeze_gc
+    from rig.cli.bench_control import empty_cycle, measure_loop
+
+    out = []
+    with contextlib.ExitStack() as stack:
+        if flight_dir is None:
+            flight_dir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="rig-soak-")))
+        for k in range(1, runs + 1):
+            print(f"  run {k} of {runs}: empty loop {seconds:g} s, then the run ...", flush=True)
+            try:
+                empty = measure_loop(
+                    empty_cycle, config.controller.rate_hz, seconds, config.controller.realtime
+                )
+            finally:
+                unfreeze_gc()  # measure_loop froze it; this process's gc is not measured
+            run = soak_run(k, rigctl, seconds, config_path, flight_dir)
+            out.append(
+                dataclasses.replace(
+                    run,
+                    empty_cycles=empty.cycles,
+                    empty_missed=empty.misses,
+                    empty_longest_miss_run=empty.longest_miss_run,
+                )
+            )
+    return out
+
+
+def _percent(missed: int, cycles: int) -> str:
+    total = missed + cycles
+    return f"{100.0 * missed / total:.3f}" if total else "-"
+
+
+def print_soak(rigctl: Path, runs: list[SoakRun], seconds: float) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(
+        title=(
+            f"rigctl run --sim --duration {seconds:g}, {len(runs)} runs ({rigctl});"
+            f" an empty loop of {seconds:g} s before each"
+        )
+    )
+    columns = (
+        "run", "exit", "cycles", "missed", "%", "longest",
+        "compute us p50/p99", "empty loop: % (longest)", "faults",
+    )  # fmt: skip
+    for column in columns:
+        table.add_column(column, justify="left" if column == "faults" else "right")
+    for r in runs:
+        empty = (
+            f"{_percent(r.empty_missed, r.empty_cycles)} ({r.empty_longest_miss_run})"
+            if r.empty_cycles
+            else "-"
+        )
+        status = "-" if r.exit_status is None else str(r.exit_status)
+        if r.error:
+            faults = "; ".join((r.error, *r.faults))
+            table.add_row(str(r.index), status, "-", "-", "-", "-", "-", empty, faults)
+            continue
+        table.add_row(
+            str(r.index),
+            status,
+            str(r.cycles),
+            str(r.missed),
+            _percent(r.missed, r.cycles),
+            str(r.longest_miss_run),
+            f"{r.compute_p50_us:.0f} / {r.compute_p99_us:.0f}",
+            empty,
+            "; ".join(r.faults) or "none",
+        )
+    Console().print(table)
+    measured = [r for r in runs if not r.error]
+    if measured:
+        missed = sum(r.missed for r in measured)
+        cycles = sum(r.cycles for r in measured)
+        empty_missed = sum(r.empty_missed for r in measured)
+        empty_cycles = sum(r.empty_cycles for r in measured)
+        print(
+            f"missed deadlines over the runs: {_percent(missed, cycles)} %"
+            f" ({missed} of {missed + cycles}); the empty loop beside them:"
+            f" {_percent(empty_missed, empty_cycles)} % ({empty_missed} of"
+            f" {empty_missed + empty_cycles})"
+        )
+    print(f"runs without a fault: {sum(r.clean for r in runs)} of {len(runs)}")
