@@ -307,10 +307,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         description=(
             "Benchmarks that print figures measured on this machine, each beside a"
             " baseline measured in the same run (never asserted: machines are shared)."
-            " model, plant, tracking, robustness, trajectory, telemetry and lockstep run"
-            " in this process"
-            " (lockstep: simulated time); timing and service run the loop in real time"
-            " against the simulator in its own process, for as long as they say."
+            " model, plant, tracking, robustness, trajectory, telemetry, lockstep and cycle"
+            " run in this process (lockstep, cycle: simulated time); timing, service and"
+            " soak run the loop in real time against the simulator in its own process,"
+            " for as long as they say."
         ),
         exits=BENCH_GROUP_EXITS,
     )
