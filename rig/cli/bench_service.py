@@ -22,7 +22,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-_TIMING = re.compile(
+TIMING_LINE = re.compile(
     r"timing: (\d+) cycles, (\d+) missed \(longest run (\d+)\); lateness p50 ([\d.]+)"
     r" p99 ([\d.]+) p99\.9 ([\d.]+) max ([\d.]+) us; compute p50 ([\d.]+) p99 ([\d.]+)"
 )
@@ -97,7 +97,7 @@ def run_case(
             closer.start()
             closer.join(timeout=5.0)
     result.samples_received = received[0]
-    found = _TIMING.search(out)
+    found = TIMING_LINE.search(out)
     if found is None:
         result.error = result.error or f"no timing line (exit {process.returncode}): {err[-300:]}"
         return result

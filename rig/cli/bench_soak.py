@@ -55,12 +55,12 @@ class SoakRun:
 def parse_summary(index: int, exit_status: int | None, out: str) -> SoakRun:
     """A run's figures from what `rigctl run` printed (its summary's `timing:` and
     `fault:` lines); the empty loop's are added by the caller."""
-    from rig.cli.bench_service import _TIMING  # one reading of the summary's timing line
+    from rig.cli.bench_service import TIMING_LINE  # one reading of the summary's timing line
 
     faults = tuple(
         line.removeprefix("fault: ") for line in out.splitlines() if line.startswith("fault: ")
     )
-    found = _TIMING.search(out)
+    found = TIMING_LINE.search(out)
     if found is None:
         tail = out.strip().splitlines()[-3:]
         return SoakRun(
