@@ -1,6 +1,6 @@
 """State estimator: a Kalman filter on [alpha, alpha_dot, beta, beta_dot].
 
-One block at this size (~700 lines, a seventh of them this docstring): the gate, re-acquisition,
+One block at this size (~870 lines, a sixth of them this docstring): the gate, re-acquisition,
 starting over, the bound and the settling after a null all read and write the one
 filter's state and covariance in the same cycle, so they stay with it; its model's
 matrices are apart, in `controller.kalman_model`.
@@ -64,6 +64,22 @@ lies within the bound. Without it, a
 transducer's sustained false reading (rejected by the gate, the axis invalid and
 predicted on at its last rate) ran the estimate out to 19.9 rad at 10 rad/s.
 
+Fast path: filterpy's predict + update cost ~100 us per cycle, mostly numpy's overhead
+per call on 4x4 matrices. The model never couples the axes, so on a cycle whose two
+samples both pass the gate the update and the following predictions run per axis in
+scalar math (`controller.kalman_fast`: the same equations in filterpy's order). The
+estimator's update + predict then cost about a sixth of what they cost through filterpy
+(~5 us against ~31 us, measured side by side). filterpy's filter stays the model and the
+reference: it runs every other cycle (start-up and starting over, one axis or none
+fused, rejections, re-acquisition, the bound), and ``fast_path=False`` runs it on all
+(tests/test_estimator_fast.py holds the two to each other within 1e-12; they differ in
+the last bits, as OpenBLAS's products use fused multiply-adds and Python's float math
+does not). One of the two holds the state at a time: the fast path takes it over from
+filterpy's x and P on its first steady cycle and hands it back (written into them) on
+the first cycle that is not, or when `Estimator.kalman_filter` is read. While the fast
+path runs, filterpy's x and P are not updated, nor its other attributes (x_prior, K, S,
+...); writing them every cycle would cost ~2 us for no reader (only tests read them).
+
 filterpy quirks handled here:
 
 - ``B = None`` (filterpy's default) silently ignores u in ``predict``; B is set
@@ -83,6 +99,12 @@ from typing import NamedTuple
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
+from controller.kalman_fast import (
+    AxisState,
+    joint_inverse_variances,
+    predict_axis,
+    update_axis,
+)
 from controller.kalman_model import (
     ALPHA,
     BETA,
@@ -187,6 +209,10 @@ class Estimator:
     angle_bound_rad:
         (alpha, beta), rad: no estimate beyond +-this is believed (module docstring);
         None: unbounded.
+    fast_path:
+        Run the cycles on which both axes' samples pass the gate in scalar math
+        (`controller.kalman_fast`, the same equations as filterpy's); False: every
+        cycle through filterpy (the reference the fast path is tested against).
     """
 
     def __init__(
@@ -199,6 +225,7 @@ class Estimator:
         max_step_rad: float = 0.01,
         reacquire_holdoff_s: float | None = None,
         angle_bound_rad: tuple[float, float] | None = None,
+        fast_path: bool = True,
     ) -> None:
         if reacquire_holdoff_s is None:
             reacquire_holdoff_s = 5.0 * config.max_prediction_s
@@ -255,6 +282,21 @@ class Estimator:
         kf.H = measurement_matrix(True, True)
         kf.inv = inverse_small
         self._kf = kf
+
+        # the fast path (module docstring): per axis, B's column and Q's block as Python
+        # floats (numpy scalars make the arithmetic several times slower)
+        self._fast_path = bool(fast_path)
+        rows = tuple((_POS[axis], _VEL[axis]) for axis in (ALPHA, BETA))
+        self._b_axis = tuple(
+            (float(kf.B[k, axis]), float(kf.B[v, axis])) for axis, (k, v) in enumerate(rows)
+        )
+        self._q_axis = tuple(
+            tuple((float(q[k, k]), float(q[k, v]), float(q[v, k]), float(q[v, v])) for k, v in rows)
+            for q in (kf.Q, self._q_uncontrolled)
+        )  # [uncontrolled][axis]
+        # the state while the fast path holds it (`_scalars` True): per axis an AxisState
+        self._axes: list[AxisState] = [(0.0,) * 6, (0.0,) * 6]  # type: ignore[list-item]
+        self._scalars = False
 
         # measurement sets, indexed by axis for one axis; z buffers are columns
         self._h1 = (measurement_matrix(True, False), measurement_matrix(False, True))
@@ -316,6 +358,7 @@ class Estimator:
         kf.P_prior = kf.P.copy()
         kf.x_post = kf.x.copy()
         kf.P_post = kf.P.copy()
+        self._scalars = False  # filterpy's arrays hold the state
         self._initialised = [False, False]
         self._beyond: list[float | None] = [None, None]  # the angle that left the bound
         self._since_fused = [0, 0]  # cycles since each axis's last fused sample
@@ -327,6 +370,7 @@ class Estimator:
         self._rejected = 0
         self._reacquired = 0
         self._predict_only = 0
+        self._fast_updates = 0
 
     def cycle(
         self,
@@ -409,13 +453,23 @@ class Estimator:
         commanded (just after the spools were nulled in motion): the process noise is
         `UNCONTROLLED_ACCELERATION_STD_RAD_S2`, so the samples, not the model, lead.
         """
-        u = self._u
-        u[0, 0] = accel_cmd_alpha if math.isfinite(accel_cmd_alpha) else 0.0
-        u[1, 0] = accel_cmd_beta if math.isfinite(accel_cmd_beta) else 0.0
-        if uncontrolled:
-            self._kf.predict(u=u, Q=self._q_uncontrolled)
+        ua = accel_cmd_alpha if math.isfinite(accel_cmd_alpha) else 0.0
+        ub = accel_cmd_beta if math.isfinite(accel_cmd_beta) else 0.0
+        if self._scalars:
+            dt = self._period_s
+            b = self._b_axis
+            q = self._q_axis[1 if uncontrolled else 0]
+            axes = self._axes
+            axes[ALPHA] = predict_axis(axes[ALPHA], ua, dt, b[ALPHA], q[ALPHA])
+            axes[BETA] = predict_axis(axes[BETA], ub, dt, b[BETA], q[BETA])
         else:
-            self._kf.predict(u=u)
+            u = self._u
+            u[0, 0] = ua
+            u[1, 0] = ub
+            if uncontrolled:
+                self._kf.predict(u=u, Q=self._q_uncontrolled)
+            else:
+                self._kf.predict(u=u)
         since = self._since_fused
         since[0] += 1
         since[1] += 1
@@ -445,6 +499,10 @@ class Estimator:
         variance are kept. That sample counts as fused and re-acquired, the run's earlier
         samples stay counted as rejected.
         """
+        if self._scalars:
+            steady = self._update_steady(alpha_rad, beta_rad)
+            if steady is not None:
+                return steady
         kf = self._kf
         x = kf.x
         p = kf.P
@@ -468,8 +526,13 @@ class Estimator:
                 self._initialise_axis(axis, z)
                 fused[axis] = True
                 continue
-            y = z - x[k, 0]
-            d = abs(y) / math.sqrt(p[k, k] + self._r)
+            if self._scalars:
+                state = self._axes[axis]
+                y = z - state[0]
+                d = abs(y) / math.sqrt(state[2] + self._r)
+            else:
+                y = z - x[k, 0]
+                d = abs(y) / math.sqrt(p[k, k] + self._r)
             dist[axis] = d
             if d <= self._gate:
                 accept[axis] = True
@@ -497,17 +560,31 @@ class Estimator:
                 self._initialise_axis(axis, z)  # type: ignore[arg-type]
                 accept[axis] = False
                 fused[axis] = True
-        if accept[ALPHA] and accept[BETA]:
+        if accept[ALPHA] and accept[BETA] and self._fast_path:
+            # steady: both axes' samples passed the gate; filterpy's joint update in
+            # scalar math (controller.kalman_fast)
+            self._to_scalars()
+            axes = self._axes
+            r = self._r
+            s_alpha, s_beta = joint_inverse_variances(axes[ALPHA][2] + r, axes[BETA][2] + r)
+            axes[ALPHA] = update_axis(axes[ALPHA], alpha_rad, r, s_alpha)  # type: ignore[arg-type]
+            axes[BETA] = update_axis(axes[BETA], beta_rad, r, s_beta)  # type: ignore[arg-type]
+            fused[ALPHA] = fused[BETA] = True
+            self._fast_updates += 1
+        elif accept[ALPHA] and accept[BETA]:
             z2 = self._z2
             z2[0, 0] = alpha_rad
             z2[1, 0] = beta_rad
             kf.update(z2, self._r2, self._h2)
             fused[ALPHA] = fused[BETA] = True
         elif accept[ALPHA] or accept[BETA]:
+            self._to_filterpy()
             axis = ALPHA if accept[ALPHA] else BETA
             self._z1[0, 0] = alpha_rad if axis == ALPHA else beta_rad
             kf.update(self._z1, self._r1, self._h1[axis])
             fused[axis] = True
+        else:
+            self._to_filterpy()  # a dropout or rejection: filterpy predicts through it
 
         since = self._since_fused
         refused = self._rejected_since_fused
@@ -535,15 +612,60 @@ class Estimator:
             reacquired[0], reacquired[1],
         )  # fmt: skip
 
+    def _update_steady(
+        self, alpha_rad: float | None, beta_rad: float | None
+    ) -> UpdateResult | None:
+        """`update` on the fast path's state for a steady cycle: both axes initialised and
+        fused recently, both samples passing the gate; they are fused in scalar math
+        (`controller.kalman_fast`). None (nothing changed) for any other cycle, which
+        `update` then runs as a whole. What it decides and computes is what `update`
+        would (tests/test_estimator_fast.py holds it to ``fast_path=False``)."""
+        if alpha_rad is None or beta_rad is None:
+            return None
+        initialised, since = self._initialised, self._since_fused
+        m = self._max_cycles
+        if not (
+            initialised[ALPHA] and initialised[BETA] and since[ALPHA] <= m and since[BETA] <= m
+        ):
+            return None
+        axes = self._axes
+        state_alpha, state_beta = axes
+        r = self._r
+        s_alpha = state_alpha[2] + r  # S = H P H^T + R, as the gate in `update`
+        s_beta = state_beta[2] + r
+        d_alpha = abs(alpha_rad - state_alpha[0]) / math.sqrt(s_alpha)
+        d_beta = abs(beta_rad - state_beta[0]) / math.sqrt(s_beta)
+        gate = self._gate
+        if not (d_alpha <= gate and d_beta <= gate):  # (a NaN or inf sample: not <=)
+            return None
+        inverse_alpha, inverse_beta = joint_inverse_variances(s_alpha, s_beta)
+        axes[ALPHA] = update_axis(state_alpha, alpha_rad, r, inverse_alpha)
+        axes[BETA] = update_axis(state_beta, beta_rad, r, inverse_beta)
+        self._fast_updates += 1
+        # the bookkeeping of `update` for two fused samples
+        self._run_len[ALPHA] = self._run_len[BETA] = 0
+        since[ALPHA] = since[BETA] = 0
+        refused = self._rejected_since_fused
+        refused[ALPHA] = refused[BETA] = 0
+        self._beyond[ALPHA] = self._beyond[BETA] = None
+        self._enforce_bound()
+        self._fused += 2
+        return UpdateResult(True, True, False, False, d_alpha, d_beta, False, False)
+
     def _enforce_bound(self) -> None:
         """An axis estimated beyond the platform's reach (fused or predicted there) is
         not the platform's: held at the bound, at rest, until its next sample starts it
         over (module docstring). Two scalar reads and comparisons when all is well."""
-        x = self._kf.x  # filterpy's predict and update rebind it: fetched here
-        alpha, beta = x[0, 0], x[2, 0]
+        if self._scalars:
+            alpha, beta = self._axes[ALPHA][0], self._axes[BETA][0]
+        else:
+            x = self._kf.x  # filterpy's predict and update rebind it: fetched here
+            alpha, beta = x[0, 0], x[2, 0]
         bound_alpha, bound_beta = self._bound
         if abs(alpha) <= bound_alpha and abs(beta) <= bound_beta:
             return
+        self._to_filterpy()
+        x = self._kf.x
         for axis, angle, bound in ((ALPHA, alpha, bound_alpha), (BETA, beta, bound_beta)):
             if self._initialised[axis] and not abs(angle) <= bound:
                 self._initialised[axis] = False
@@ -561,22 +683,45 @@ class Estimator:
         if abs(newest) > self._max_step:
             return False
         k, v = _POS[axis], _VEL[axis]
-        p = self._kf.P
-        p_vv = p[v, v]
+        p_vv = self._axes[axis][5] if self._scalars else self._kf.P[v, v]
         first = run_len - n  # ring index of the oldest of the last n
         base, t2 = self._agree_base, self._agree_t2
         for j in range(n - 1):
             e = ring[(first + j) % n] - newest
             if e * e > base[j] + t2[j] * p_vv:
                 return False
-        x = self._kf.x
+        self._to_filterpy()
+        x, p = self._kf.x, self._kf.P
         x[k, 0] += newest  # = the sample: the prior plus its innovation
         p[k, :] = 0.0
         p[:, k] = 0.0
         p[k, k] = self._r
         return True
 
+    def _to_scalars(self) -> None:
+        """The fast path takes the state over from filterpy's arrays (module docstring)."""
+        if self._scalars:
+            return
+        x = self._kf.x[:, 0].tolist()
+        p = self._kf.P.tolist()
+        for axis in (ALPHA, BETA):
+            k, v = _POS[axis], _VEL[axis]
+            self._axes[axis] = (x[k], x[v], p[k][k], p[k][v], p[v][k], p[v][v])
+        self._scalars = True
+
+    def _to_filterpy(self) -> None:
+        """filterpy's arrays take the state back from the fast path (module docstring);
+        the cross-axis covariance, exactly zero, is left as it is."""
+        if not self._scalars:
+            return
+        x, p = self._kf.x, self._kf.P
+        for axis in (ALPHA, BETA):
+            k, v = _POS[axis], _VEL[axis]
+            x[k, 0], x[v, 0], p[k, k], p[k, v], p[v, k], p[v, v] = self._axes[axis]
+        self._scalars = False
+
     def _initialise_axis(self, axis: int, angle: float) -> None:
+        self._to_filterpy()
         kf = self._kf
         k, v = _POS[axis], _VEL[axis]
         kf.x[k, 0] = angle
@@ -650,20 +795,44 @@ class Estimator:
     @property
     def position(self) -> tuple[float, float]:
         """Estimated (alpha, beta), rad."""
+        if self._scalars:
+            return (self._axes[ALPHA][0], self._axes[BETA][0])
         x = self._kf.x
         return (float(x[0, 0]), float(x[2, 0]))
 
     @property
     def velocity(self) -> tuple[float, float]:
         """Estimated (alpha_dot, beta_dot), rad/s."""
+        if self._scalars:
+            return (self._axes[ALPHA][1], self._axes[BETA][1])
         x = self._kf.x
         return (float(x[1, 0]), float(x[3, 0]))
 
     @property
     def covariance_diagonal(self) -> tuple[float, float, float, float]:
         """Variances of [alpha, alpha_dot, beta, beta_dot] (rad^2, rad^2/s^2)."""
+        if self._scalars:
+            a, b = self._axes
+            return (a[2], a[5], b[2], b[5])
         p = self._kf.P
         return (float(p[0, 0]), float(p[1, 1]), float(p[2, 2]), float(p[3, 3]))
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """A copy of the 4x4 covariance of [alpha, alpha_dot, beta, beta_dot], from
+        whichever holds the state (filterpy's P or the fast path's)."""
+        if not self._scalars:
+            return self._kf.P.copy()
+        p = np.zeros((4, 4))
+        for axis in (ALPHA, BETA):
+            k, v = _POS[axis], _VEL[axis]
+            _, _, p[k, k], p[k, v], p[v, k], p[v, v] = self._axes[axis]
+        return p
+
+    @property
+    def fast_updates(self) -> int:
+        """Updates run on the fast path (both samples passed the gate; module docstring)."""
+        return self._fast_updates
 
     @property
     def fused(self) -> int:
@@ -689,5 +858,8 @@ class Estimator:
 
     @property
     def kalman_filter(self) -> KalmanFilter:
-        """The underlying filterpy filter (for diagnostics and tests; do not mutate)."""
+        """The underlying filterpy filter (for diagnostics and tests), its x and P the
+        estimate's: fetch it again after a cycle (the fast path may have held the state).
+        """
+        self._to_filterpy()
         return self._kf

@@ -1,0 +1,96 @@
+"""The estimator's steady-state fast path: filterpy's predict and update, one axis at a
+time, in scalar float math.
+
+The model (`controller.kalman_model`) is block-diagonal: F, B, Q, H and R never couple
+alpha and beta, and neither do the estimator's initialisation and re-acquisition, so the
+cross-axis covariance of filterpy's 4-state filter stays exactly zero and each axis is
+a 2-state filter of its own. Here one axis's state is a plain tuple
+
+    (angle_rad, rate_rad_s, p_aa, p_ar, p_ra, p_rr)
+
+(the angle and rate and the four entries of its 2x2 covariance block, kept as four
+rather than three because filterpy's Joseph-form update does not keep P exactly
+symmetric), and each function is the same sequence of float operations that filterpy's
+``KalmanFilter.predict`` / ``update`` do on that block, with the terms that are exact
+zeros in the matrix products left out. ``tests/test_estimator_fast.py`` holds these to
+filterpy over a long run with dropouts, a re-acquired step and a null-and-ring.
+
+Why: filterpy's predict + update cost ~100 us per cycle (numpy's per-call overhead on
+4x4 matrices), this ~4 us. `controller.estimator.Estimator` uses it only on cycles
+where both axes' samples passed the gate; every other cycle is filterpy's own.
+"""
+
+from __future__ import annotations
+
+__all__ = ["AxisState", "joint_inverse_variances", "predict_axis", "update_axis"]
+
+AxisState = tuple[float, float, float, float, float, float]
+"""(angle_rad, rate_rad_s, p_aa, p_ar, p_ra, p_rr): one axis's state and covariance."""
+
+
+def predict_axis(
+    s: AxisState,
+    accel_rad_s2: float,
+    dt_s: float,
+    b: tuple[float, float],
+    q: tuple[float, float, float, float],
+) -> AxisState:
+    """filterpy's ``predict``: x = F x + B u, P = F P F^T + Q, for one axis.
+
+    ``b``: the axis's column of B (dt^2/2, dt); ``q``: its block of Q, (q_aa, q_ar, q_ra,
+    q_rr). The order of operations is filterpy's (F P first, then (F P) F^T, then + Q).
+    """
+    x, v, paa, par, pra, prr = s
+    b_angle, b_rate = b
+    q_aa, q_ar, q_ra, q_rr = q
+    # F P: row 0 = P[0] + dt P[1], row 1 = P[1]
+    fp00 = paa + dt_s * pra
+    fp01 = par + dt_s * prr
+    # (F P) F^T: column 0 = (F P)[:, 0] + dt (F P)[:, 1], column 1 = (F P)[:, 1]
+    return (
+        (x + dt_s * v) + b_angle * accel_rad_s2,
+        v + b_rate * accel_rad_s2,
+        (fp00 + dt_s * fp01) + q_aa,
+        fp01 + q_ar,
+        (pra + dt_s * prr) + q_ra,
+        prr + q_rr,
+    )
+
+
+def joint_inverse_variances(s_alpha: float, s_beta: float) -> tuple[float, float]:
+    """The diagonal of S^-1 for a diagonal 2x2 innovation covariance S, as
+    `controller.kalman_model.inverse_small` computes it (d / det, a / det with
+    det = a d): not exactly 1/a, 1/d, and filterpy's joint update uses these."""
+    det = s_alpha * s_beta
+    return s_beta / det, s_alpha / det
+
+
+def update_axis(s: AxisState, z_rad: float, r_rad2: float, s_inverse: float) -> AxisState:
+    """filterpy's ``update`` for one axis's angle measured: y = z - H x, K = P H^T S^-1,
+    x += K y, and the Joseph form P = (I - K H) P (I - K H)^T + K R K^T.
+
+    ``s_inverse``: this axis's entry of S^-1 (1 / (p_aa + R) for one axis measured,
+    `joint_inverse_variances` for both).
+    """
+    x, v, paa, par, pra, prr = s
+    y = z_rad - x
+    k0 = paa * s_inverse
+    k1 = pra * s_inverse
+    i00 = 1.0 - k0  # I - K H: [[1 - k0, 0], [-k1, 1]]
+    i10 = -k1
+    # A = (I - K H) P
+    a00 = i00 * paa
+    a01 = i00 * par
+    a10 = i10 * paa + pra
+    a11 = i10 * par + prr
+    # K R K^T
+    kr0 = k0 * r_rad2
+    kr1 = k1 * r_rad2
+    return (
+        x + k0 * y,
+        v + k1 * y,
+        a00 * i00 + kr0 * k0,
+        (a00 * i10 + a01) + kr0 * k1,
+        a10 * i00 + kr1 * k0,
+        (a10 * i10 + a11) + kr1 * k1,
+    )
