@@ -112,7 +112,7 @@ import can
 
 from plant_sim.socketcand_lines import encode_line, parse_send, timestamp_text
 
-__all__ = ["DEFAULT_CHANNEL", "SocketcandServer", "SocketcandStats"]
+__all__ = ["DEFAULT_CHANNEL", "SocketcandServer", "SocketcandStats", "check_host"]
 
 log = logging.getLogger(__name__)
 
@@ -168,7 +168,7 @@ class SocketcandStats:
     """Malformed, unknown or unsupported client commands."""
 
 
-def _check_host(host: str, allow_non_loopback: bool) -> tuple[socket.AddressFamily, str]:
+def check_host(host: str, allow_non_loopback: bool) -> tuple[socket.AddressFamily, str]:
     """Resolve ``host`` to (family, address), refusing non-loopback unless allowed."""
     literal = "127.0.0.1" if host == "localhost" else host
     try:
@@ -265,7 +265,7 @@ class SocketcandServer:
         backlog: int = 8,
         threaded: bool = True,
     ) -> None:
-        family, address = _check_host(host, allow_non_loopback)
+        family, address = check_host(host, allow_non_loopback)
         self._join_delay = float(join_delay)
         self._max_pending = int(max_pending_bytes)
         self._inbound: collections.deque[can.Message] = collections.deque(maxlen=inbound_limit)
@@ -396,6 +396,16 @@ class SocketcandServer:
                 # Wake when the next pending client's join delay ends, or on any change.
                 wake_at = min([deadline, *(t for t in joined if t > now)])
                 self._cond.wait(min(max(wake_at - now, 0.001), 1.0))
+
+    @property
+    def serving(self) -> bool:
+        """Whether a client is in raw mode (else `send_many` has nobody to write to)."""
+        return bool(self._bus)
+
+    def fileno(self) -> int:
+        """A descriptor readable when `poll` has something to do (its selector's, on
+        Linux), so that one wait can cover several servers (threaded=False)."""
+        return self._selector.fileno()
 
     @property
     def address(self) -> tuple[str, int]:
