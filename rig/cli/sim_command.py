@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -23,7 +24,7 @@ if TYPE_CHECKING:
     # the simulator (start-up time)
     from plant_sim.scenario import Scenario
     from plant_sim.simulator import Simulator
-    from plant_sim.socketcand import SocketcandStats
+    from rig.canframe import Endpoint
 
 
 def _parse_listen(spec: str) -> tuple[str, int]:
@@ -31,6 +32,15 @@ def _parse_listen(spec: str) -> tuple[str, int]:
     if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
         raise argparse.ArgumentTypeError(f"expected HOST:PORT (e.g. 127.0.0.1:29536), got {spec!r}")
     return host.strip("[]"), int(port)
+
+
+def _parse_records_listen(spec: str) -> Endpoint:
+    from rig.canframe import parse_channel
+
+    try:
+        return parse_channel(spec, listening=True)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 @with_config
@@ -124,50 +134,67 @@ def _prepare(config: RigConfig, scenario: Scenario) -> tuple[Simulator, str]:
 def _serve(
     args: argparse.Namespace, simulator: Simulator, scenario: str, rt_summary: str,
     signals: _Signals,
-) -> SocketcandStats | int:  # fmt: skip
-    """The simulator served on --listen until --duration or a signal: the server's
-    counts, or the exit status when it cannot listen."""
+) -> tuple[Any, ...] | int:  # fmt: skip
+    """The simulator served on --listen (socketcand) and --listen-canframe (`struct
+    can_frame` records), one bus, until --duration or a signal: each server's counts,
+    or the exit status when it cannot listen."""
     import os
 
+    from plant_sim.canframe_server import CanframeServer
     from plant_sim.endpoints import serve_realtime
+    from plant_sim.served_bus import ServedBus
     from plant_sim.socketcand import SocketcandServer
+    from rig.canframe import Endpoint
 
     host, port = args.listen
-    try:
-        server = SocketcandServer(host, port, threaded=False)
-    except (OSError, ValueError) as exc:
-        print(f"rigctl: cannot listen on {host}:{port}: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    with server:
+    records: Endpoint = args.listen_canframe or Endpoint(host=host, port=0)
+    with contextlib.ExitStack() as stack:
+        try:
+            server = stack.enter_context(SocketcandServer(host, port, threaded=False))
+        except (OSError, ValueError) as exc:
+            print(f"rigctl: cannot listen on {host}:{port}: {exc}", file=sys.stderr)
+            return EXIT_USAGE
+        try:
+            frames = stack.enter_context(
+                CanframeServer(records.host, records.port, path=records.path or None)
+            )
+        except (OSError, ValueError) as exc:
+            print(f"rigctl: cannot listen on {records.text}: {exc}", file=sys.stderr)
+            return EXIT_USAGE
+        bus = ServedBus((server, frames))
+        stack.callback(bus.close)
         print(
             f"plant simulator listening on {server.host}:{server.port}"
-            f" (socketcand, any channel name; scenario: {scenario};"
-            f" pid {os.getpid()}; {rt_summary})",
+            f" (socketcand, any channel name; can_frame records on {frames.endpoint.text};"
+            f" scenario: {scenario}; pid {os.getpid()}; {rt_summary})",
             flush=True,
         )
         signals.serving = True  # from here a signal sets `stop`: serving ends within a period
         if not signals.stop.is_set():
             serve_realtime(
                 simulator,
-                server.receive_pending,
-                server.send_many,
+                bus.receive_pending,
+                bus.send_many,
                 signals.stop,
                 duration_s=args.duration,
-                wait_for_frames=server.poll,
+                wait_for_frames=bus.poll,
             )
-        return server.stats()
+        return bus.stats()
 
 
-def _stopped_line(simulator: Simulator, stats: SocketcandStats) -> str:
+def _stopped_line(simulator: Simulator, stats: tuple[Any, ...]) -> str:
     last = ", ".join(
         f"valve {node.valve} {node.last_mode.name if node.last_mode else 'none'}"
         f" at t = {node.last_command_s:.3f} s"
         for node in simulator.valves.values()
     )
+    frames_in = sum(each.frames_in for each in stats)
+    frames_out = sum(each.frames_out for each in stats)
+    dropped = sum(each.frames_dropped for each in stats)
     return (
         f"plant simulator stopped at t = {simulator.t_s:.3f} s:"
-        f" {stats.frames_in} frames in, {stats.frames_out} out,"
-        f" {stats.frames_dropped} dropped; last commands: {last}"
+        f" {frames_in} frames in, {frames_out} out,"
+        f" {dropped} dropped; last commands: {last}"
     )
 
 
@@ -189,8 +216,10 @@ def register(sub: argparse._SubParsersAction) -> None:
             "The plant simulator alone, in real time: the rig's two actuators, their"
             " transducers, valve and HPU nodes on a CAN bus served by the socketcand"
             " protocol on --listen (any channel name), for a controller to connect to"
-            " (rigctl run --hw socketcand://HOST:PORT/can0). Prints a line when it"
-            " listens (with the port, when 0 picked one) and one when it stops; runs"
+            " (rigctl run --hw socketcand://HOST:PORT/can0), and the same bus as Linux"
+            " struct can_frame records on --listen-canframe (rigctl run --hw"
+            " canframe://ADDRESS). Prints a line when it listens (with the ports, when 0"
+            " picked them) and one when it stops; runs"
             " until --duration, SIGTERM or Ctrl-C. rigctl run --sim starts it by itself."
         ),
         exits=SIM_EXITS,
@@ -200,7 +229,16 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=_parse_listen,
         required=True,
         metavar="HOST:PORT",
-        help="loopback address to serve on (port 0 picks a free port)",
+        help="loopback address to serve socketcand on (port 0 picks a free port)",
+    )
+    sim.add_argument(
+        "--listen-canframe",
+        type=_parse_records_listen,
+        default=None,
+        metavar="ADDRESS",
+        help="where to serve the bus as struct can_frame records, for rigctl run --hw"
+        " canframe://ADDRESS: HOST:PORT (loopback), @NAME (a Unix socket's abstract name;"
+        " @ picks one) or a Unix socket's /PATH (default: --listen's host, a free port)",
     )
     add_config(sim, f"{CONFIG_HELP}: the plant and its nodes")
     sim.add_argument(

@@ -44,6 +44,9 @@ class SimulatorProcess:
         self.command = list(command)
         self.process: subprocess.Popen[bytes] | None = None  # once started
         self.banner = ""  # its first line
+        self.channel = ""
+        """The bus channel to it, once ready (`rig.cli.bus_open`): its can_frame
+        records (`canframe://ADDRESS`) when it serves them, else its socketcand."""
         self._lifeline: int | None = None  # the pipe's write end
         self._output = b""
         self._terminated = False
@@ -78,7 +81,8 @@ class SimulatorProcess:
     ) -> int:
         """Waits for its `listening on` line, handing every line before it (what the
         simulator says while it starts, e.g. that it compiles) to `on_line`; the port it
-        listens on. Raises SimulatorStartError (it is then stopped)."""
+        serves socketcand on (`channel`: the one to connect to). Raises
+        SimulatorStartError (it is then stopped)."""
         import re
 
         deadline = time.monotonic() + timeout_s
@@ -92,6 +96,13 @@ class SimulatorProcess:
             if on_line is not None:
                 on_line(line.rstrip())
         self.banner = line.strip()
+        if found is not None:
+            records = re.search(r"can_frame records on (\S+?)[;)]", line)
+            self.channel = (
+                f"canframe://{records.group(1)}"
+                if records is not None
+                else f"socketcand://127.0.0.1:{found.group(1)}/can0"
+            )
         if found is None:
             self.stop(1.0)
             last = f"its last line {said!r}" if said else "nothing"
