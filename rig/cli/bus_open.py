@@ -57,7 +57,9 @@ def _distinct_messages(records: list[logging.LogRecord]) -> list[str]:
 
 
 def open_hardware_bus(channel: str, say: Callable[[str], None] | None = None) -> can.BusABC:
-    """A python-can bus from `can0`, `socketcand://HOST:PORT/CHANNEL` or `INTERFACE:CHANNEL`.
+    """A python-can bus from `can0`, `socketcand://HOST:PORT/CHANNEL`,
+    `canframe://ADDRESS` (the simulator's `struct can_frame` records on HOST:PORT,
+    @NAME or /PATH: `rig.canframe.CanframeBus`) or `INTERFACE:CHANNEL`.
 
     socketcand:// URLs open the project's own client, `rig.socketcand.SocketcandBus`,
     constructed directly (not by its python-can entry point, which an old install may
@@ -94,6 +96,10 @@ def _open_bus(channel: str) -> can.BusABC:
         from rig.socketcand import SocketcandBus
 
         return SocketcandBus(channel=name or "can0", host=host.strip("[]"), port=int(port))
+    if channel.startswith("canframe://"):
+        from rig.canframe import CanframeBus
+
+        return CanframeBus(channel)
     interface, sep, name = channel.partition(":")
     if not sep:
         interface, name = "socketcan", channel

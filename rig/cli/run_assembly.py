@@ -207,6 +207,10 @@ class _RealTimeRun:
 
         spec = self.spec
         command = [sys.executable, "-m", "rig.cli", "sim", "--listen", "127.0.0.1:0"]
+        # the controller's bus: can_frame records on a Unix socket of a name the kernel
+        # picks (a write costs less there than on loopback TCP: no TCP stack on the
+        # way); the simulator's socketcand stays for other clients
+        command += ["--listen-canframe", "@"]
         command += ["--config", str(spec.config_source)]
         if spec.scenario_path is not None:
             command += ["--scenario", str(spec.scenario_path)]
@@ -216,11 +220,11 @@ class _RealTimeRun:
         try:
             sim.spawn()
             run.import_controller()  # meanwhile: the two start-ups overlap
-            port = sim.wait_ready(on_line=print)
+            sim.wait_ready(on_line=print)
         except sim_process.SimulatorStartError as exc:
             raise _Refused(EXIT_FAILURE, f"rigctl: the simulator did not start: {exc}") from None
         print(sim.banner)
-        return f"socketcand://127.0.0.1:{port}/can0"
+        return sim.channel  # its can_frame records: no text per frame, either way
 
     def _open_bus(self, stack: contextlib.ExitStack, channel: str) -> None:
         from rig.cli import bus_open, run
