@@ -36,6 +36,7 @@ if TYPE_CHECKING:
     from controller.zenoh_service import ZenohService
     from plant_sim.scenario import Scenario
     from rig.canlog import CanLogWriter
+    from rig.cli.bus_open import PythonCanLog
     from rig.cli.run import RunResult, StopFlag
     from rig.cli.sim_process import SimulatorProcess
     from rig.console import LineWriter
@@ -144,6 +145,9 @@ def run_in_real_time(spec: RunSpec, stop: StopFlag, out: LineWriter) -> int:
     with out.patience(run.step_bound(run.SUMMARY_PATIENCE_S, stop.at_s, time.monotonic())):
         print(f"real time: {report.summary}")
         run.print_summary(result, timing.line())
+        said = assembly.python_can_log.summary_line() if assembly.python_can_log else None
+        if said is not None:
+            print(said)
         _print_flight_records(assembly.recorder)
         if assembly.can_log is not None:
             print_can_log(assembly.can_log.path, assembly.can_log)
@@ -161,6 +165,7 @@ class _RealTimeRun:
         self.bus: can.BusABC | None = None  # (the LoggedBus, with --can-log)
         self.recorder: FlightRecorder | None = None
         self.can_log: CanLogWriter | None = None
+        self.python_can_log: PythonCanLog | None = None  # python-can's records, once open
 
     def run(self, stack: contextlib.ExitStack) -> tuple[RunResult, TimingSnapshot, RealtimeReport]:
         """Everything opened in order, then the loop: its result, timing and report."""
@@ -240,6 +245,10 @@ class _RealTimeRun:
             raise _Refused(
                 EXIT_USAGE, f"rigctl: cannot open CAN bus {channel!r}: {exc}; {hint}"
             ) from None
+        # from here python-can logs nothing to the terminal (per frame, some of its
+        # interfaces do): its records go to the run's log a level lower, counted for the
+        # summary; registered before the bus's close, so it covers that too
+        self.python_can_log = stack.enter_context(bus_open.python_can_log_during_run())
         # self.bus is read when the stack unwinds: the LoggedBus, with --can-log
         stack.callback(lambda: self._close("closing the CAN bus", run.BUS_CLOSE_S, self._shutdown))
 
