@@ -36,6 +36,7 @@ if TYPE_CHECKING:
     from controller.zenoh_service import ZenohService
     from plant_sim.scenario import Scenario
     from rig.canlog import CanLogWriter
+    from rig.cli.bus_open import PythonCanLog
     from rig.cli.run import RunResult, StopFlag
     from rig.cli.sim_process import SimulatorProcess
     from rig.console import LineWriter
@@ -144,6 +145,9 @@ def run_in_real_time(spec: RunSpec, stop: StopFlag, out: LineWriter) -> int:
     with out.patience(run.step_bound(run.SUMMARY_PATIENCE_S, stop.at_s, time.monotonic())):
         print(f"real time: {report.summary}")
         run.print_summary(result, timing.line())
+        said = assembly.python_can_log.summary_line() if assembly.python_can_log else None
+        if said is not None:
+            print(said)
         _print_flight_records(assembly.recorder)
         if assembly.can_log is not None:
             print_can_log(assembly.can_log.path, assembly.can_log)
@@ -161,6 +165,7 @@ class _RealTimeRun:
         self.bus: can.BusABC | None = None  # (the LoggedBus, with --can-log)
         self.recorder: FlightRecorder | None = None
         self.can_log: CanLogWriter | None = None
+        self.python_can_log: PythonCanLog | None = None  # python-can's records, once open
 
     def run(self, stack: contextlib.ExitStack) -> tuple[RunResult, TimingSnapshot, RealtimeReport]:
         """Everything opened in order, then the loop: its result, timing and report."""
@@ -207,6 +212,10 @@ class _RealTimeRun:
 
         spec = self.spec
         command = [sys.executable, "-m", "rig.cli", "sim", "--listen", "127.0.0.1:0"]
+        # the controller's bus: can_frame records on a Unix socket of a name the kernel
+        # picks (a write costs less there than on loopback TCP: no TCP stack on the
+        # way); the simulator's socketcand stays for other clients
+        command += ["--listen-canframe", "@"]
         command += ["--config", str(spec.config_source)]
         if spec.scenario_path is not None:
             command += ["--scenario", str(spec.scenario_path)]
@@ -216,11 +225,11 @@ class _RealTimeRun:
         try:
             sim.spawn()
             run.import_controller()  # meanwhile: the two start-ups overlap
-            port = sim.wait_ready(on_line=print)
+            sim.wait_ready(on_line=print)
         except sim_process.SimulatorStartError as exc:
             raise _Refused(EXIT_FAILURE, f"rigctl: the simulator did not start: {exc}") from None
         print(sim.banner)
-        return f"socketcand://127.0.0.1:{port}/can0"
+        return sim.channel  # its can_frame records: no text per frame, either way
 
     def _open_bus(self, stack: contextlib.ExitStack, channel: str) -> None:
         from rig.cli import bus_open, run
@@ -236,6 +245,10 @@ class _RealTimeRun:
             raise _Refused(
                 EXIT_USAGE, f"rigctl: cannot open CAN bus {channel!r}: {exc}; {hint}"
             ) from None
+        # from here python-can logs nothing to the terminal (per frame, some of its
+        # interfaces do): its records go to the run's log a level lower, counted for the
+        # summary; registered before the bus's close, so it covers that too
+        self.python_can_log = stack.enter_context(bus_open.python_can_log_during_run())
         # self.bus is read when the stack unwinds: the LoggedBus, with --can-log
         stack.callback(lambda: self._close("closing the CAN bus", run.BUS_CLOSE_S, self._shutdown))
 
