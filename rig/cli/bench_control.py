@@ -179,21 +179,27 @@ def bench_timing(config: RigConfig, seconds: float) -> dict[str, Any]:
     import sys
     import threading
 
-    from rig.cli.bus_open import open_hardware_bus
+    from rig.cli.bus_open import open_hardware_bus, python_can_log_during_run
     from rig.cli.run import demo_program, run_realtime
     from rig.cli.sim_process import SimulatorProcess
 
     empty = measure_loop(
         empty_cycle, config.controller.rate_hz, seconds, config.controller.realtime
     )
-    sim = SimulatorProcess([sys.executable, "-m", "rig.cli", "sim", "--listen", "127.0.0.1:0"])
+    # as `rigctl run --sim` runs it: the simulator's can_frame records, python-can's
+    # log records kept off the terminal
+    command = [sys.executable, "-m", "rig.cli", "sim", "--listen", "127.0.0.1:0"]
+    sim = SimulatorProcess([*command, "--listen-canframe", "@"])
     try:
         # what it says while it starts (compiling, the first time) is said here too
-        port = sim.start(on_line=print)
-        bus = open_hardware_bus(f"socketcand://127.0.0.1:{port}/can0")
+        sim.start(on_line=print)
+        bus = open_hardware_bus(sim.channel)
         program = demo_program() * max(1, math.ceil(seconds / 7.0))
         try:
-            result, full, report = run_realtime(config, bus, program, seconds, threading.Event())
+            with python_can_log_during_run():
+                result, full, report = run_realtime(
+                    config, bus, program, seconds, threading.Event()
+                )
         finally:
             bus.shutdown()
     finally:
