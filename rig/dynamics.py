@@ -196,6 +196,56 @@ def forces_from_terms(
     return InverseDynamics(f1, f2, condition, condition <= condition_limit)
 
 
+ActuatorDynamics = tuple[float, float, float, float, float, float, float, float]
+
+
+def inverse_dynamics_flat(
+    model: RigModel,
+    alpha: float,
+    beta: float,
+    alpha_dot: float,
+    beta_dot: float,
+    alpha_ddot: float,
+    beta_ddot: float,
+) -> ActuatorDynamics:
+    """`inverse_dynamics` for the per-cycle path, as plain floats: (d1, d2) in m, the
+    actuator Jacobian (j11, j12, j21, j22) in m/rad and the active forces (f1, f2) in N.
+
+    The same arithmetic as `joint_space_terms` and `forces_from_terms`, operation for
+    operation, in one frame: no tuple of terms in between, no NamedTuple and no
+    condition number (a caller that needs it has the Jacobian:
+    `condition_number_2x2(j11, j12, j21, j22)`). The control law calls it three times a
+    cycle. tests/test_dynamics.py holds it to those two bit for bit. The forces are NaN
+    where the Jacobian is singular, as there.
+    """
+    sa, ca, sb, cb = math.sin(alpha), math.cos(alpha), math.sin(beta), math.cos(beta)
+    d1, j11, j12 = _one_actuator(model.platform_joint_1_m, model.base_joint_1_m, sa, ca, sb, cb)
+    d2, j21, j22 = _one_actuator(model.platform_joint_2_m, model.base_joint_2_m, sa, ca, sb, cb)
+    det = j11 * j22 - j21 * j12
+    if det == 0.0:
+        return d1, d2, j11, j12, j21, j22, math.nan, math.nan
+    a, c = model.inertia_transverse_o_kg_m2, model.inertia_axial_o_kg_m2
+    gx, gy, gz = model.gravity_m_s2
+    k = model.mass_moment_kg_m
+    coupling = (a - c) * sa * ca
+    # joint_space_terms' free generalized forces, then forces_from_terms' solve
+    free_alpha = -k * (gx * sb * sa + gy * ca + gz * cb * sa) - coupling * beta_dot * beta_dot
+    free_beta = k * ca * (gx * cb - gz * sb) + 2.0 * coupling * alpha_dot * beta_dot
+    q_alpha = a * alpha_ddot - free_alpha
+    q_beta = (a * ca * ca + c * sa * sa) * beta_ddot - free_beta
+    damping = model.damping_n_s_per_m
+    return (
+        d1,
+        d2,
+        j11,
+        j12,
+        j21,
+        j22,
+        (j22 * q_alpha - j21 * q_beta) / det + damping * (j11 * alpha_dot + j12 * beta_dot),
+        (j11 * q_beta - j12 * q_alpha) / det + damping * (j21 * alpha_dot + j22 * beta_dot),
+    )
+
+
 def moment_about_o(
     model: RigModel,
     alpha: float,

@@ -135,9 +135,12 @@ def actuator_geometry(model: RigModel, alpha: float, beta: float) -> ActuatorGeo
 
 
 def actuator_lengths(model: RigModel, alpha: float, beta: float) -> tuple[float, float]:
-    """(d1, d2), m."""
-    g = actuator_geometry(model, alpha, beta)
-    return g.d1, g.d2
+    """(d1, d2), m. Once a cycle (the safety's stroke check): no ActuatorGeometry built."""
+    sa, ca, sb, cb = math.sin(alpha), math.cos(alpha), math.sin(beta), math.cos(beta)
+    return (
+        _one_actuator(model.platform_joint_1_m, model.base_joint_1_m, sa, ca, sb, cb)[0],
+        _one_actuator(model.platform_joint_2_m, model.base_joint_2_m, sa, ca, sb, cb)[0],
+    )
 
 
 def actuator_lengths_and_rates(

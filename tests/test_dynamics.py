@@ -11,14 +11,17 @@ import pytest
 from rig.dynamics import (
     angular_momentum_about_o,
     applied_moment,
+    forces_from_terms,
     forward_dynamics,
     inverse_dynamics,
+    inverse_dynamics_flat,
     joint_reaction,
+    joint_space_terms,
     mechanical_energy,
     moment_about_o,
 )
 from rig.integrate import constant_forces, rigid_body, rk4_step
-from rig.kinematics import actuator_rates, cone_motion
+from rig.kinematics import actuator_geometry, actuator_lengths, actuator_rates, cone_motion
 from tests.conftest import random_workspace_states
 
 
@@ -191,3 +194,31 @@ def test_gravity_alone_tips_the_platform_outwards(model):
     assert alpha_ddot > 0 and beta_ddot < 0
     # and at the centre nothing moves without force
     assert forward_dynamics(model, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0) == (0.0, 0.0)
+
+
+def test_the_per_cycle_inverse_dynamics_is_the_reference_bit_for_bit(model):
+    """`inverse_dynamics_flat` (the control law's path, three a cycle) against
+    `joint_space_terms` + `forces_from_terms` (and `inverse_dynamics`) over seeded states
+    across the workspace, rates to 3 rad/s, accelerations to 200 rad/s^2, with and
+    without damping: the same lengths, Jacobian and forces to the last bit. So is
+    `actuator_lengths` (the safety's, once a cycle) to `actuator_geometry`."""
+    rng = random.Random(15)
+    for m in (model, model._replace(damping_n_s_per_m=0.0)):
+        for alpha, beta, alpha_dot, beta_dot in random_workspace_states(m, 400, seed=15):
+            accel = (rng.uniform(-200.0, 200.0), rng.uniform(-200.0, 200.0))
+            flat = inverse_dynamics_flat(m, alpha, beta, alpha_dot, beta_dot, *accel)
+            terms = joint_space_terms(m, alpha, beta, alpha_dot, beta_dot)
+            forces = forces_from_terms(terms, alpha_dot, beta_dot, *accel, m.damping_n_s_per_m)
+            assert flat == (*terms[:6], forces.force_1_n, forces.force_2_n)
+            reference = inverse_dynamics(m, alpha, beta, alpha_dot, beta_dot, *accel)
+            assert flat[6:] == (reference.force_1_n, reference.force_2_n)
+            assert actuator_lengths(m, alpha, beta) == actuator_geometry(m, alpha, beta)[:2]
+
+
+def test_the_per_cycle_inverse_dynamics_is_nan_where_the_reference_is(model):
+    """A singular Jacobian (both actuators on one line): NaN forces, as the reference's."""
+    collinear = model._replace(
+        platform_joint_2_m=model.platform_joint_1_m, base_joint_2_m=model.base_joint_1_m
+    )
+    forces = inverse_dynamics_flat(collinear, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0)[6:]
+    assert all(math.isnan(f) for f in forces)
