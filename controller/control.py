@@ -62,8 +62,14 @@ from typing import NamedTuple
 
 from controller.trajectory.reference import Reference
 from rig.config import ControlLaw, ControllerConfig
-from rig.dynamics import JointSpaceTerms, forces_from_terms, inverse_dynamics, joint_space_terms
+from rig.dynamics import (
+    JACOBIAN_CONDITION_LIMIT,
+    JointSpaceTerms,
+    inverse_dynamics_flat,
+    joint_space_terms,
+)
 from rig.hydraulics import HydraulicParams, chamber_volumes
+from rig.kinematics import condition_number_2x2
 from rig.model import RigModel
 
 
@@ -114,21 +120,20 @@ def reference_force_rate(
     derivatives, against the reference now. Exact to O(step) for the smooth profiles
     ruckig produces; no feedback signal is differentiated.
     """
-    (a, b), (ad, bd), (add, bdd) = ref.q_ref, ref.qd_ref, ref.qdd_ref
-    now = inverse_dynamics(model, a, b, ad, bd, add, bdd)
-    ahead = inverse_dynamics(
+    (a, b), (ad, bd), (add, bdd), (jerk_a, jerk_b) = (
+        ref.q_ref, ref.qd_ref, ref.qdd_ref, ref.jerk_ref
+    )  # fmt: skip
+    now = inverse_dynamics_flat(model, a, b, ad, bd, add, bdd)
+    ahead = inverse_dynamics_flat(
         model,
-        ref.q_ref[0] + ref.qd_ref[0] * step_s,
-        ref.q_ref[1] + ref.qd_ref[1] * step_s,
-        ref.qd_ref[0] + ref.qdd_ref[0] * step_s,
-        ref.qd_ref[1] + ref.qdd_ref[1] * step_s,
-        ref.qdd_ref[0] + ref.jerk_ref[0] * step_s,
-        ref.qdd_ref[1] + ref.jerk_ref[1] * step_s,
+        a + ad * step_s,
+        b + bd * step_s,
+        ad + add * step_s,
+        bd + bdd * step_s,
+        add + jerk_a * step_s,
+        bdd + jerk_b * step_s,
     )
-    return (
-        (ahead.force_1_n - now.force_1_n) / step_s,
-        (ahead.force_2_n - now.force_2_n) / step_s,
-    )
+    return (ahead[6] - now[6]) / step_s, (ahead[7] - now[7]) / step_s
 
 
 def actuator_space_masses(terms: JointSpaceTerms) -> tuple[float, float]:
@@ -234,6 +239,10 @@ def control(
 
     `load_pressures_pa`: each actuator's measured p_A - p_B (Pa) as sampled at the last
     SYNC, or None when there are none (only the robust law uses them).
+
+    Per cycle in plain floats (the reference's pairs unpacked once, the rig's physics
+    through `inverse_dynamics_flat`): tests/test_control_law.py holds every law to the
+    same law composed from rig.dynamics' reference functions.
     """
     if cfg.law is ControlLaw.ROBUST:
         return robust_control(
@@ -241,9 +250,12 @@ def control(
             supply_pa, load_pressures_pa,
         )  # fmt: skip
     kp, kd = cfg.kp_per_s2, cfg.kd_per_s
-    e_a, e_b = ref.q_ref[0] - alpha, ref.q_ref[1] - beta
-    accel_a = ref.qdd_ref[0] + kd * (ref.qd_ref[0] - alpha_dot) + kp * e_a
-    accel_b = ref.qdd_ref[1] + kd * (ref.qd_ref[1] - beta_dot) + kp * e_b
+    (q_a, q_b), (qd_a, qd_b), (qdd_a, qdd_b), (jerk_a, jerk_b) = (
+        ref.q_ref, ref.qd_ref, ref.qdd_ref, ref.jerk_ref
+    )  # fmt: skip
+    e_a, e_b = q_a - alpha, q_b - beta
+    accel_a = qdd_a + kd * (qd_a - alpha_dot) + kp * e_a
+    accel_b = qdd_b + kd * (qd_b - beta_dot) + kp * e_b
     feedforward = cfg.law is ControlLaw.COMPUTED_TORQUE
 
     # velocity command: the integral of the computed-torque acceleration
@@ -252,24 +264,18 @@ def control(
     rate_b = kd * e_b + kp * integral_b
     if feedforward:
         lead = cfg.valve_lead_s
-        rate_a += ref.qd_ref[0] + lead * (ref.qdd_ref[0] + 0.5 * lead * ref.jerk_ref[0])
-        rate_b += ref.qd_ref[1] + lead * (ref.qdd_ref[1] + 0.5 * lead * ref.jerk_ref[1])
+        rate_a += qd_a + lead * (qdd_a + 0.5 * lead * jerk_a)
+        rate_b += qd_b + lead * (qdd_b + 0.5 * lead * jerk_b)
 
-    terms = joint_space_terms(model, alpha, beta, alpha_dot, beta_dot)
-    d1, d2, j11, j12, j21, j22 = terms[0], terms[1], terms[2], terms[3], terms[4], terms[5]
-    d1_rate = j11 * rate_a + j12 * rate_b
-    d2_rate = j21 * rate_a + j22 * rate_b
-    flow_1 = hp.piston_area_m2 * d1_rate
-    flow_2 = hp.piston_area_m2 * d2_rate
-    force_1 = force_2 = 0.0
+    d1, d2, j11, j12, j21, j22, force_1, force_2 = inverse_dynamics_flat(
+        model, alpha, beta, alpha_dot, beta_dot, accel_a, accel_b
+    )
+    area = hp.piston_area_m2
+    flow_1 = area * (j11 * rate_a + j12 * rate_b)
+    flow_2 = area * (j21 * rate_a + j22 * rate_b)
     well_conditioned = True
     if feedforward:
-        # the joint-space terms at the estimate are already at hand
-        demanded = forces_from_terms(
-            terms, alpha_dot, beta_dot, accel_a, accel_b, model.damping_n_s_per_m
-        )
-        well_conditioned = demanded.well_conditioned
-        force_1, force_2 = demanded.force_1_n, demanded.force_2_n
+        well_conditioned = condition_number_2x2(j11, j12, j21, j22) <= JACOBIAN_CONDITION_LIMIT
         if cfg.coulomb_compensation:
             friction_1, friction_2 = _coulomb_forces(hp, j11, j12, j21, j22, ref)
             force_1 += friction_1
@@ -279,10 +285,12 @@ def control(
         flow_2 += compression_flow(hp, d2, rate_2)
         if not (math.isfinite(force_1) and math.isfinite(force_2)):
             force_1 = force_2 = 0.0  # singular Jacobian: fall back to the unloaded valve
+    else:
+        force_1 = force_2 = 0.0  # the PD law inverts the valve at zero load
     spool_1 = spool_for_flow(hp, flow_1, force_1, supply_pa, cfg.min_valve_drop_pa)
     spool_2 = spool_for_flow(hp, flow_2, force_2, supply_pa, cfg.min_valve_drop_pa)
     spool_1, spool_2, saturated_1, saturated_2 = _saturate_and_keep_integral(
-        state, (j11, j12, j21, j22), spool_1, spool_2, (e_a, e_b), (integral_a, integral_b)
+        state, j11, j12, j21, j22, spool_1, spool_2, e_a, e_b, integral_a, integral_b
     )
     return ControlOutput(
         spool_1,
@@ -313,60 +321,60 @@ def robust_control(
 ) -> ControlOutput:
     """One cycle of the robust law (module docstring); `control` with ControlLaw.ROBUST."""
     kp, kd = cfg.kp_per_s2, cfg.kd_per_s
-    e_a, e_b = ref.q_ref[0] - alpha, ref.q_ref[1] - beta
-    accel_a = ref.qdd_ref[0] + kd * (ref.qd_ref[0] - alpha_dot) + kp * e_a
-    accel_b = ref.qdd_ref[1] + kd * (ref.qd_ref[1] - beta_dot) + kp * e_b
+    (q_a, q_b), (qd_a, qd_b), (qdd_a, qdd_b), (jerk_a, jerk_b) = (
+        ref.q_ref, ref.qd_ref, ref.qdd_ref, ref.jerk_ref
+    )  # fmt: skip
+    e_a, e_b = q_a - alpha, q_b - beta
+    accel_a = qdd_a + kd * (qd_a - alpha_dot) + kp * e_a
+    accel_b = qdd_b + kd * (qd_b - beta_dot) + kp * e_b
 
     integral_a, integral_b = _bounded_integral(cfg, state, e_a, e_b, period_s)
     feedback_a = kd * e_a + kp * integral_a
     feedback_b = kd * e_b + kp * integral_b
     if cfg.feedback_lowpass_hz > 0.0:
-        w = 2.0 * math.pi * cfg.feedback_lowpass_hz
-        feedback_a = _lowpass_step(state.lowpass[0], feedback_a, w, period_s)
-        feedback_b = _lowpass_step(state.lowpass[1], feedback_b, w, period_s)
+        lp_gain, lp_denominator = _lowpass_coefficients(
+            2.0 * math.pi * cfg.feedback_lowpass_hz, period_s
+        )
+        feedback_a = _lowpass_step(state.lowpass[0], feedback_a, lp_gain, lp_denominator, period_s)
+        feedback_b = _lowpass_step(state.lowpass[1], feedback_b, lp_gain, lp_denominator, period_s)
     lead = cfg.valve_lead_s
-    rate_a = feedback_a + ref.qd_ref[0] + lead * (ref.qdd_ref[0] + 0.5 * lead * ref.jerk_ref[0])
-    rate_b = feedback_b + ref.qd_ref[1] + lead * (ref.qdd_ref[1] + 0.5 * lead * ref.jerk_ref[1])
+    rate_a = feedback_a + qd_a + lead * (qdd_a + 0.5 * lead * jerk_a)
+    rate_b = feedback_b + qd_b + lead * (qdd_b + 0.5 * lead * jerk_b)
 
-    terms = joint_space_terms(model, alpha, beta, alpha_dot, beta_dot)
-    d1, d2, j11, j12, j21, j22 = terms[0], terms[1], terms[2], terms[3], terms[4], terms[5]
-    area = hp.piston_area_m2
-    flow = [area * (j11 * rate_a + j12 * rate_b), area * (j21 * rate_a + j22 * rate_b)]
-    demanded = forces_from_terms(
-        terms, alpha_dot, beta_dot, accel_a, accel_b, model.damping_n_s_per_m
+    d1, d2, j11, j12, j21, j22, force_1, force_2 = inverse_dynamics_flat(
+        model, alpha, beta, alpha_dot, beta_dot, accel_a, accel_b
     )
-    force = [demanded.force_1_n, demanded.force_2_n]
+    well_conditioned = condition_number_2x2(j11, j12, j21, j22) <= JACOBIAN_CONDITION_LIMIT
+    area = hp.piston_area_m2
+    flow_1 = area * (j11 * rate_a + j12 * rate_b)
+    flow_2 = area * (j21 * rate_a + j22 * rate_b)
     if cfg.coulomb_compensation:
         friction_1, friction_2 = _coulomb_forces(hp, j11, j12, j21, j22, ref)
-        force[0] += friction_1
-        force[1] += friction_2
-    if not (math.isfinite(force[0]) and math.isfinite(force[1])):
-        force = [0.0, 0.0]  # singular Jacobian: fall back to the unloaded valve
+        force_1 += friction_1
+        force_2 += friction_2
+    if not (math.isfinite(force_1) and math.isfinite(force_2)):
+        force_1 = force_2 = 0.0  # singular Jacobian: fall back to the unloaded valve
     force_rate_1, force_rate_2 = reference_force_rate(model, ref)
-    flow[0] += compression_flow(hp, d1, force_rate_1)
-    flow[1] += compression_flow(hp, d2, force_rate_2)
+    flow_1 += compression_flow(hp, d1, force_rate_1)
+    flow_2 += compression_flow(hp, d2, force_rate_2)
 
-    inversion_force = force
+    inversion_1, inversion_2 = force_1, force_2
     if load_pressures_pa is not None:
         pf = cfg.pressure_feedback
         if state.pressure_gain is None:  # the state serves one rig: derived once
             state.pressure_gain = pressure_feedback_gain(model, hp, pf.damping_ratio)
-        gains = state.pressure_gain
+        gain_1, gain_2 = state.pressure_gain
         highpass = 1.0 / (1.0 + 2.0 * math.pi * pf.highpass_hz * period_s)
-        for i in (0, 1):
-            # the load pressure the demanded force does not explain: the oil column's
-            # own motion (and, below the high-pass, the model's error)
-            x = load_pressures_pa[i] - force[i] / area
-            previous = state.pressure_previous[i]
-            x_lead = x + pf.lead_periods * (x - (x if previous is None else previous))
-            state.pressure_previous[i] = x
-            hp_state = state.highpass[i]
-            if previous is None:
-                hp_state[0] = x_lead  # no step into the high-pass at the first sample
-            y = highpass * (hp_state[1] + x_lead - hp_state[0])
-            hp_state[0], hp_state[1] = x_lead, y
-            flow[i] -= gains[i] * y
-        inversion_force = [load_pressures_pa[0] * area, load_pressures_pa[1] * area]
+        load_1, load_2 = load_pressures_pa
+        # the load pressure the demanded force does not explain: the oil column's own
+        # motion (and, below the high-pass, the model's error)
+        flow_1 -= gain_1 * _pressure_highpass_step(
+            state, 0, load_1 - force_1 / area, pf.lead_periods, highpass
+        )
+        flow_2 -= gain_2 * _pressure_highpass_step(
+            state, 1, load_2 - force_2 / area, pf.lead_periods, highpass
+        )
+        inversion_1, inversion_2 = load_1 * area, load_2 * area
         if cfg.valve_adaptation.enabled:
             _adapt_valves(
                 hp, cfg, state, period_s, supply_pa, load_pressures_pa,
@@ -375,27 +383,40 @@ def robust_control(
     else:
         state.pressure_previous = [None, None]
     gain = state.valve_gain
-    spool_1 = spool_for_flow(
-        hp, flow[0] / gain[0], inversion_force[0], supply_pa, cfg.min_valve_drop_pa
-    )
-    spool_2 = spool_for_flow(
-        hp, flow[1] / gain[1], inversion_force[1], supply_pa, cfg.min_valve_drop_pa
-    )
+    spool_1 = spool_for_flow(hp, flow_1 / gain[0], inversion_1, supply_pa, cfg.min_valve_drop_pa)
+    spool_2 = spool_for_flow(hp, flow_2 / gain[1], inversion_2, supply_pa, cfg.min_valve_drop_pa)
     spool_1, spool_2, saturated_1, saturated_2 = _saturate_and_keep_integral(
-        state, (j11, j12, j21, j22), spool_1, spool_2, (e_a, e_b), (integral_a, integral_b)
+        state, j11, j12, j21, j22, spool_1, spool_2, e_a, e_b, integral_a, integral_b
     )
     state.last_spool = [spool_1, spool_2]
     return ControlOutput(
         spool_1,
         spool_2,
-        force[0],
-        force[1],
+        force_1,
+        force_2,
         accel_a,
         accel_b,
         saturated_1,
         saturated_2,
-        demanded.well_conditioned,
+        well_conditioned,
     )
+
+
+def _pressure_highpass_step(
+    state: ControlLawState, valve: int, error_pa: float, lead_periods: float, highpass: float
+) -> float:
+    """One step of a valve's pressure feedback filter: the error (measured less demanded
+    load pressure, Pa) extrapolated `lead_periods` ahead and high-passed; returns the
+    output (Pa). The first sample after none starts the filter without a step."""
+    previous = state.pressure_previous[valve]
+    x_lead = error_pa + lead_periods * (error_pa - (error_pa if previous is None else previous))
+    state.pressure_previous[valve] = error_pa
+    hp_state = state.highpass[valve]
+    if previous is None:
+        hp_state[0] = x_lead  # no step into the high-pass at the first sample
+    y = highpass * (hp_state[1] + x_lead - hp_state[0])
+    hp_state[0], hp_state[1] = x_lead, y
+    return y
 
 
 def _bounded_integral(
@@ -427,36 +448,47 @@ def _coulomb_forces(
 
 def _saturate_and_keep_integral(
     state: ControlLawState,
-    jacobian: tuple[float, float, float, float],
+    j11: float,
+    j12: float,
+    j21: float,
+    j22: float,
     spool_1: float,
     spool_2: float,
-    errors: tuple[float, float],
-    integrals: tuple[float, float],
+    e_a: float,
+    e_b: float,
+    integral_a: float,
+    integral_b: float,
 ) -> tuple[float, float, bool, bool]:
     """Clamp the spools to full opening and store the integrals, keeping the old one
     on an axis whose actuator is saturated and would be pushed further by a growing
-    integral (anti-windup); (spool 1, spool 2, saturated 1, saturated 2)."""
-    j11, j12, j21, j22 = jacobian
-    integral_a, integral_b = integrals
+    integral (anti-windup); (spool 1, spool 2, saturated 1, saturated 2). The actuator
+    Jacobian (j11 .. j22), the errors and the integrals come as plain floats."""
     saturated_1, saturated_2 = abs(spool_1) > 1.0, abs(spool_2) > 1.0
     spool_1 = min(max(spool_1, -1.0), 1.0)
     spool_2 = min(max(spool_2, -1.0), 1.0)
     if saturated_1 or saturated_2:
-        if _pushes_further(j11, j21, spool_1, spool_2, saturated_1, saturated_2, errors[0]):
+        if _pushes_further(j11, j21, spool_1, spool_2, saturated_1, saturated_2, e_a):
             integral_a = state.integral_alpha
-        if _pushes_further(j12, j22, spool_1, spool_2, saturated_1, saturated_2, errors[1]):
+        if _pushes_further(j12, j22, spool_1, spool_2, saturated_1, saturated_2, e_b):
             integral_b = state.integral_beta
     state.integral_alpha, state.integral_beta = integral_a, integral_b
     return spool_1, spool_2, saturated_1, saturated_2
 
 
-def _lowpass_step(y_state: list[float], u: float, w_rad_s: float, period_s: float) -> float:
+def _lowpass_coefficients(w_rad_s: float, period_s: float) -> tuple[float, float]:
+    """`_lowpass_step`'s (gain, denominator) for corner `w_rad_s` at `period_s`: once a
+    cycle for all the filters that share them."""
+    return period_s * w_rad_s * w_rad_s, 1.0 + 2.0 * _LOWPASS_DAMPING * w_rad_s * period_s
+
+
+def _lowpass_step(
+    y_state: list[float], u: float, gain: float, denominator: float, period_s: float
+) -> float:
     """One step of y'' = w^2 (u - y) - 2 zeta w y' (semi-implicit Euler, stable at any
-    step); `y_state` is [y, y'], updated in place; returns the new y."""
+    step), with (gain, denominator) of `_lowpass_coefficients`; `y_state` is [y, y'],
+    updated in place; returns the new y."""
     y, rate = y_state
-    rate = (rate + period_s * w_rad_s * w_rad_s * (u - y)) / (
-        1.0 + 2.0 * _LOWPASS_DAMPING * w_rad_s * period_s
-    )
+    rate = (rate + gain * (u - y)) / denominator
     y += period_s * rate
     y_state[0], y_state[1] = y, rate
     return y
@@ -474,7 +506,7 @@ def _adapt_valves(
     """One recursive-least-squares step per valve (module docstring): the velocity the
     actuator made against g * kv x + c * kv, with the spool x commanded last cycle."""
     adapt = cfg.valve_adaptation
-    w = 2.0 * math.pi * adapt.filter_hz
+    lp_gain, lp_denominator = _lowpass_coefficients(2.0 * math.pi * adapt.filter_hz, period_s)
     forget = 1.0 - period_s / adapt.time_constant_s
     available = supply_pa - hp.tank_pressure_pa
     low, high = adapt.gain_bounds
@@ -485,11 +517,10 @@ def _adapt_valves(
         drop = max(drop, 0.5 * cfg.min_valve_drop_pa)
         # actuator velocity per unit opening that the model's valve gives at this load
         kv = hp.valve_flow_gain_m3_s_per_sqrt_pa * math.sqrt(drop) / hp.piston_area_m2
-        filters = state.adapt_filters[i]
-        measured, h0, h1 = (
-            _lowpass_step(pair, u, w, period_s)
-            for pair, u in zip(filters, (actuator_rates_m_s[i], kv * x, kv), strict=True)
-        )
+        filter_v, filter_x, filter_1 = state.adapt_filters[i]
+        measured = _lowpass_step(filter_v, actuator_rates_m_s[i], lp_gain, lp_denominator, period_s)
+        h0 = _lowpass_step(filter_x, kv * x, lp_gain, lp_denominator, period_s)
+        h1 = _lowpass_step(filter_1, kv, lp_gain, lp_denominator, period_s)
         if abs(measured) <= adapt.min_velocity_m_s or abs(h0) <= adapt.min_velocity_m_s:
             # at rest (or nearly) the null and the gain are not observable: a hold whose
             # spool sits off centre to cancel a null bias moves nothing, and there h0

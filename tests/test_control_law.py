@@ -1,12 +1,14 @@
 """The robust law's parts against known answers: the oil column's frequency and the
 pressure feedback's damping from the linear equations, the actuator-space mass from
 the inverse dynamics, the valve adaptation on a valve of known gain and null, and the
-law reducing to computed torque when its additions are off."""
+law reducing to computed torque when its additions are off; and every law's per-cycle
+fast path against the law composed of the reference physics, bit for bit."""
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import random
 
 import numpy as np
 import pytest
@@ -25,6 +27,8 @@ from controller.trajectory import Reference, Segment
 from rig.config import ControlLaw
 from rig.dynamics import inverse_dynamics, joint_space_terms
 from rig.hydraulics import hydraulic_params, steady_velocity
+from tests.conftest import random_workspace_states
+from tests.control_law_reference import reference_control
 
 PERIOD_S = 1e-3
 
@@ -160,3 +164,74 @@ def test_a_hold_that_cancels_a_null_bias_teaches_nothing(config, hp):
         )
     assert state.valve_gain == pytest.approx(learnt[0], abs=0.02)
     assert state.valve_null == pytest.approx(learnt[1], abs=0.003)
+
+
+def _law_variants(cfg):
+    """Every law, and the robust law with each of its additions off."""
+    replace = dataclasses.replace
+    return {
+        "pd": replace(cfg, law=ControlLaw.PD),
+        "computed_torque": replace(cfg, law=ControlLaw.COMPUTED_TORQUE),
+        "computed_torque_no_coulomb": replace(
+            cfg, law=ControlLaw.COMPUTED_TORQUE, coulomb_compensation=False
+        ),
+        "robust": replace(cfg, law=ControlLaw.ROBUST),
+        "robust_no_lowpass": replace(cfg, law=ControlLaw.ROBUST, feedback_lowpass_hz=0.0),
+        "robust_no_adaptation": replace(
+            cfg,
+            law=ControlLaw.ROBUST,
+            valve_adaptation=dataclasses.replace(cfg.valve_adaptation, enabled=False),
+        ),
+    }
+
+
+@pytest.mark.parametrize(
+    "variant",
+    [
+        "pd",
+        "computed_torque",
+        "computed_torque_no_coulomb",
+        "robust",
+        "robust_no_lowpass",
+        "robust_no_adaptation",
+    ],
+)
+def test_the_fast_law_is_the_law_of_the_reference_physics_bit_for_bit(config, model, hp, variant):
+    """`control` against `reference_control` (the law as written on rig.dynamics'
+    reference functions, tests/control_law_reference.py), 1500 cycles of 1 ms on one
+    state each: seeded estimates across the workspace (rates to 3 rad/s), references
+    off them by up to 0.3 rad (the spools saturate, the anti-windup holds an integral),
+    reference rates, accelerations and jerks to 2 rad/s, 50 rad/s^2, 2000 rad/s^3,
+    supply from nominal down to a sixth of it, load pressures to +-15 MPa and for one
+    cycle in ten none (the pressure feedback's restart). Every output and the whole
+    state after every cycle are the same floats."""
+    cfg = _law_variants(config.controller)[variant]
+    rng = random.Random(1515)
+    states = random_workspace_states(model, 1500, seed=1515)
+    fast, reference = ControlLawState(), ControlLawState()
+    nominal = hp.supply_pressure_pa
+    saturated = 0
+    for k, (alpha, beta, alpha_dot, beta_dot) in enumerate(states):
+        spread = 0.3 if k % 3 == 0 else 0.01
+        ref = Reference(
+            k * PERIOD_S,
+            (alpha + rng.uniform(-spread, spread), beta + rng.uniform(-spread, spread)),
+            (rng.uniform(-2.0, 2.0), rng.uniform(-2.0, 2.0)),
+            (rng.uniform(-50.0, 50.0), rng.uniform(-50.0, 50.0)),
+            (rng.uniform(-2000.0, 2000.0), rng.uniform(-2000.0, 2000.0)),
+            Segment.MOVE,
+            0,
+            False,
+        )
+        supply = nominal * rng.choice((1.0, 1.0, 0.5, 1.0 / 6.0))
+        pressures = None
+        if k % 10 != 9:
+            pressures = (rng.uniform(-15e6, 15e6), rng.uniform(-15e6, 15e6))
+        args = (PERIOD_S, alpha, beta, alpha_dot, beta_dot, ref, supply, pressures)
+        out = control(model, hp, cfg, fast, *args)
+        assert out == reference_control(model, hp, cfg, reference, *args), k
+        assert vars(fast) == vars(reference), k
+        saturated += out.saturated_1 or out.saturated_2
+    assert 0 < saturated < len(states)  # both sides of the clamp were held
+    if cfg.law is ControlLaw.ROBUST and cfg.valve_adaptation.enabled:
+        assert fast.valve_gain != [1.0, 1.0]  # the adaptation learnt (and was held)
