@@ -34,25 +34,48 @@ def check_counter(
     return CounterCheck.SKIPPED, delta - 1
 
 
+_OK, _FIRST, _REPEATED, _SKIPPED = (
+    CounterCheck.OK,
+    CounterCheck.FIRST,
+    CounterCheck.REPEATED,
+    CounterCheck.SKIPPED,
+)
+if list(CounterCheck) != [_OK, _FIRST, _REPEATED, _SKIPPED]:
+    raise ValueError("CounterMonitor's tally lists CounterCheck's outcomes; update it")
+
+
 class CounterMonitor:
-    """Last counter and outcome counts per stream (e.g. per arbitration id)."""
+    """Last counter and outcome counts per stream (e.g. per arbitration id).
+
+    `check` runs for every protected frame a cycle reads, so the counts are kept in a
+    list per stream, picked by identity: an Enum key would cost a Python-level hash
+    per use (about 0.25 us; two per count).
+    """
 
     def __init__(self, modulus: int = COUNTER_MODULUS) -> None:
         self.modulus = modulus
         self._last: dict[Hashable, int] = {}
-        self._counts: dict[Hashable, dict[CounterCheck, int]] = {}
-        self._skipped: dict[Hashable, int] = {}
+        # stream -> [OK, FIRST, REPEATED, SKIPPED outcomes, frames lost when SKIPPED]
+        self._tally: dict[Hashable, list[int]] = {}
 
     def check(self, stream: Hashable, counter: int) -> tuple[CounterCheck, int]:
         """`check_counter` against the stream's last counter, then remember `counter`."""
-        result = check_counter(self._last.get(stream), counter, self.modulus)
-        self._last[stream] = counter
-        counts = self._counts.get(stream)
-        if counts is None:
-            counts = self._counts[stream] = dict.fromkeys(CounterCheck, 0)
-            self._skipped[stream] = 0
-        counts[result[0]] += 1
-        self._skipped[stream] += result[1]
+        last = self._last
+        result = check_counter(last.get(stream), counter, self.modulus)
+        last[stream] = counter
+        tally = self._tally.get(stream)
+        if tally is None:
+            tally = self._tally[stream] = [0, 0, 0, 0, 0]
+        outcome = result[0]
+        if outcome is _OK:
+            tally[0] += 1
+        elif outcome is _FIRST:
+            tally[1] += 1
+        elif outcome is _REPEATED:
+            tally[2] += 1
+        else:
+            tally[3] += 1
+            tally[4] += result[1]
         return result
 
     def last(self, stream: Hashable) -> int | None:
@@ -60,11 +83,13 @@ class CounterMonitor:
 
     def counts(self, stream: Hashable) -> Mapping[CounterCheck, int]:
         """How often each outcome occurred on the stream (all zero if never seen)."""
-        return dict(self._counts.get(stream) or dict.fromkeys(CounterCheck, 0))
+        tally = self._tally.get(stream) or [0, 0, 0, 0]
+        return dict(zip((_OK, _FIRST, _REPEATED, _SKIPPED), tally[:4], strict=True))
 
     def skipped(self, stream: Hashable) -> int:
         """Frames lost on the stream, summed over all SKIPPED outcomes."""
-        return self._skipped.get(stream, 0)
+        tally = self._tally.get(stream)
+        return tally[4] if tally is not None else 0
 
     def forget(self, stream: Hashable | None = None) -> None:
         """Drop the last counter (of one stream, or all), e.g. after a node reboots:
