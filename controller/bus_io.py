@@ -3,8 +3,13 @@
 `BusIO.read` drains every pending frame, decodes it, checks E2E (CRC in decode, the
 alive counter and the SYNC counter here) and keeps the latest valid sample of each
 stream; what was wrong is counted by kind, never raised. `BusIO.write` sends the
-cycle's frames, built beforehand by the pure `cycle_frames`. The bus is any
-`can.BusABC`: hardware, socketcand, virtual; the controller never asks which.
+cycle's frames, built beforehand by the pure `sync_frame` and `command_frames`. The bus
+is any `can.BusABC`: hardware, socketcand, virtual; the controller never asks which.
+
+Decoding and encoding go through `rig.protocol.fast` (held to `protocol.decode` and
+`protocol.encode` by its tests): a frame's fields as a tuple, routed by its id, and a
+typed message built only for what the inbox keeps; no text is made for a frame unless
+it is rejected (the reason's key in `rejected`).
 
 Samples that answer SYNC, the angles (`Inbox.samples`) and the valve nodes' chamber
 pressures (`Inbox.pressures`), are taken alike: counter not repeated, status OK, and
@@ -33,7 +38,9 @@ What the bus itself says is sorted the same way for every backend:
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 
 import can
 
@@ -43,17 +50,20 @@ from rig.protocol import (
     Axis,
     CounterCheck,
     CounterMonitor,
-    FrameFault,
     FrameFaultKind,
     HpuStatus,
-    Sync,
     TransducerSample,
     TransducerStatus,
-    ValveCommand,
     ValveMode,
     ValvePressure,
     ValveStatus,
 )
+from rig.protocol.fast import Fields, decode_fields, encode_commands, encode_sync
+
+# an Enum member's lookup on its class costs a Python-level call; the read's are made once
+_REPEATED, _SKIPPED = CounterCheck.REPEATED, CounterCheck.SKIPPED
+_STATUS_OK = TransducerStatus.OK
+_ERROR_FRAME, _UNKNOWN_ID = FrameFaultKind.ERROR_FRAME, FrameFaultKind.UNKNOWN_ID
 
 
 @dataclass(slots=True)
@@ -122,6 +132,22 @@ class BusIO:
         self.late_samples = 0  # one SYNC late, used (Inbox.late)
         self.late_pressures = 0  # likewise, chamber pressures (Inbox.late_pressures)
         self.bus_load = BusLoadMeter()  # every frame read and sent
+        # frame id -> what a valid frame of it does, its stream's name bound (made once,
+        # not an f-string per frame): every id `decode_fields` decodes
+        self._routes: dict[int, Callable[[Fields, can.Message, Inbox], None]] = {
+            **{protocol.TRANSDUCER_IDS[axis]: partial(self._on_sample, axis.name) for axis in Axis},
+            **{
+                protocol.VALVE_PRESSURE_IDS[v]: partial(self._on_pressure, f"VALVE_PRESSURE_{v}")
+                for v in (1, 2)
+            },
+            **{
+                protocol.VALVE_STATUS_IDS[v]: partial(self._on_valve_status, f"VALVE_STATUS_{v}")
+                for v in (1, 2)
+            },
+            protocol.HPU_STATUS_ID: partial(self._on_hpu, "HPU_STATUS"),
+            protocol.SYNC_ID: self._on_foreign,
+            **{protocol.VALVE_CMD_IDS[v]: self._on_foreign for v in (1, 2)},
+        }
 
     def read(self) -> Inbox:
         """Drain the bus: this cycle's samples (answering the last SYNC sent), status
@@ -153,71 +179,90 @@ class BusIO:
         return inbox
 
     def _accept(self, frame: can.Message, inbox: Inbox) -> None:
-        decoded = protocol.decode(frame)
-        if isinstance(decoded, FrameFault):
-            kind = decoded.kind
-            self.frame_faults[kind.value] += 1
-            if kind is FrameFaultKind.ERROR_FRAME:
-                self.bus_errors += 1
-            elif kind is not FrameFaultKind.UNKNOWN_ID:
-                self.e2e_errors += 1
+        # the fields as plain values (rig.protocol.fast, held to protocol.decode): the
+        # typed message is built only for what the inbox keeps
+        fields = decode_fields(frame)
+        if type(fields) is tuple:
+            self._routes[frame.arbitration_id](fields, frame, inbox)
             return
-        if isinstance(decoded, TransducerSample):
-            axis = decoded.axis
-            if self._take(axis.name, decoded, axis, inbox.samples, inbox.late):
-                self.late_samples += 1
-        elif isinstance(decoded, ValvePressure):
-            valve = decoded.valve
-            stream = f"VALVE_PRESSURE_{valve}"
-            if self._take(stream, decoded, valve, inbox.pressures, inbox.late_pressures):
-                self.late_pressures += 1
-        elif isinstance(decoded, ValveStatus):
-            if self._counter_ok(f"VALVE_STATUS_{decoded.valve}", decoded.counter):
-                inbox.valve_status[decoded.valve] = decoded
-        elif isinstance(decoded, HpuStatus):
-            if self._counter_ok("HPU_STATUS", decoded.counter):
-                inbox.hpu = decoded
-        else:  # SYNC or a valve command: another master's, never ours to use
-            self.foreign_frames += 1
-            inbox.foreign_frame = frame.arbitration_id
+        kind = fields
+        self.frame_faults[kind.value] += 1  # type: ignore[union-attr]
+        if kind is _ERROR_FRAME:
+            self.bus_errors += 1
+        elif kind is not _UNKNOWN_ID:
+            self.e2e_errors += 1
+
+    # One route per message kind, by frame id (`_routes`); `fields` are those of the
+    # message's dataclass, in order (the samples' counter and sync counter are the last
+    # two).
+
+    def _on_sample(self, stream: str, fields: Fields, frame: can.Message, inbox: Inbox) -> None:
+        axis = fields[0]
+        if self._take(stream, TransducerSample, fields, fields[2], axis, inbox.samples, inbox.late):
+            self.late_samples += 1
+
+    def _on_pressure(self, stream: str, fields: Fields, frame: can.Message, inbox: Inbox) -> None:
+        valve = fields[0]
+        if self._take(
+            stream, ValvePressure, fields, fields[1], valve, inbox.pressures, inbox.late_pressures
+        ):
+            self.late_pressures += 1
+
+    def _on_valve_status(
+        self, stream: str, fields: Fields, frame: can.Message, inbox: Inbox
+    ) -> None:
+        if self._counter_ok(stream, fields[-1]):
+            inbox.valve_status[fields[0]] = ValveStatus(*fields)
+
+    def _on_hpu(self, stream: str, fields: Fields, frame: can.Message, inbox: Inbox) -> None:
+        if self._counter_ok(stream, fields[-1]):
+            inbox.hpu = HpuStatus(*fields)
+
+    def _on_foreign(self, fields: Fields, frame: can.Message, inbox: Inbox) -> None:
+        # SYNC or a valve command: another master's, never ours to use
+        self.foreign_frames += 1
+        inbox.foreign_frame = frame.arbitration_id
 
     def _take(
         self,
         stream: str,
-        sample: TransducerSample | ValvePressure,
+        message: type[TransducerSample] | type[ValvePressure],
+        fields: Fields,
+        status: TransducerStatus,
         key: object,
         fresh: dict,
         late: dict,
     ) -> bool:
         """A sample that answers SYNC into `fresh` or `late` (or nowhere, counted why);
         True when it was kept as late."""
-        if not self._counter_ok(stream, sample.counter):
+        if not self._counter_ok(stream, fields[-2]):
             return False
-        if sample.status is not TransducerStatus.OK:
-            self.rejected[f"{stream}: status {sample.status.name}"] += 1
+        if status is not _STATUS_OK:
+            self.rejected[f"{stream}: status {status.name}"] += 1
             return False
         expected_sync = self.last_sync_counter
-        if expected_sync is not None and sample.sync_counter != expected_sync:
+        sync_counter = fields[-1]
+        if expected_sync is not None and sync_counter != expected_sync:
             # late, not corrupt: a timing matter, not an E2E error. One SYNC late
             # (the host was slow to deliver it) it is still a measurement, one
             # period older; older than that it is dropped
             previous = (expected_sync - 1) % protocol.SYNC_COUNTER_MODULUS
-            if sample.sync_counter == previous and key not in fresh:
-                late[key] = sample
+            if sync_counter == previous and key not in fresh:
+                late[key] = message(*fields)
                 return True
             self.rejected[f"{stream}: stale sample (answers an older SYNC)"] += 1
             return False
-        fresh[key] = sample
+        fresh[key] = message(*fields)
         late.pop(key, None)
         return False
 
     def _counter_ok(self, stream: str, counter: int) -> bool:
         check, lost = self.counters.check(stream, counter)
-        if check is CounterCheck.REPEATED:
+        if check is _REPEATED:
             self.rejected[f"{stream}: repeated counter"] += 1
             self.e2e_errors += 1
             return False
-        if check is CounterCheck.SKIPPED:
+        if check is _SKIPPED:
             self.lost_frames[stream] += lost
         return True
 
@@ -226,7 +271,7 @@ class BusIO:
         plus the deadlines the loop skipped before this cycle)."""
         self.sync_counter = (self.sync_counter + 1) % protocol.SYNC_COUNTER_MODULUS
         self._sync_gap_periods = periods
-        self.write([sync_frame(self.sync_counter)])
+        self.write([encode_sync(self.sync_counter)])
 
     def send_commands(self, mode: ValveMode, spools: tuple[float, float]) -> None:
         """Both valves' commands for the cycle opened by the last SYNC; the next read
@@ -234,7 +279,7 @@ class BusIO:
         self.command_counter = protocol.next_counter(self.command_counter)
         self.last_sync_counter = self.sync_counter
         self.write(
-            command_frames(self.sync_counter, self.command_counter, mode, spools[0], spools[1])
+            encode_commands(mode, spools[0], spools[1], self.command_counter, self.sync_counter)
         )
 
     def write(self, frames: list[can.Message]) -> None:
@@ -264,7 +309,7 @@ class BusIO:
 def sync_frame(sync_counter: int) -> can.Message:
     """The SYNC that opens a cycle: the transducers sample on it, and their frames are
     read at the start of the next cycle."""
-    return protocol.encode(Sync(sync_counter))
+    return encode_sync(sync_counter)
 
 
 def command_frames(
@@ -275,7 +320,4 @@ def command_frames(
     spool_2: float,
 ) -> list[can.Message]:
     """Both valve commands of the cycle opened by SYNC `sync_counter`."""
-    return [
-        protocol.encode(ValveCommand(1, mode, spool_1, command_counter, sync_counter)),
-        protocol.encode(ValveCommand(2, mode, spool_2, command_counter, sync_counter)),
-    ]
+    return encode_commands(mode, spool_1, spool_2, command_counter, sync_counter)

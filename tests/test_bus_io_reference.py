@@ -1,0 +1,211 @@
+"""controller.bus_io's read, held to the reference it replaced: the same inbox and the
+same counters as a read that decodes each frame with `rig.protocol.decode` (typed
+messages, dispatched by type), over random cycles of frames: valid samples, repeated
+and skipped counters, late and stale samples, bad statuses, status and HPU frames,
+foreign commands, corrupted frames, unknown ids, error frames and random bytes.
+
+Each example is a run of cycles; each cycle is one read over a python-can virtual bus
+(no clock: the frames are queued before the read), with the SYNC the samples answer
+set by hand as `send_commands` sets it."""
+
+from __future__ import annotations
+
+import uuid
+from dataclasses import replace
+
+import can
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from controller.bus_io import BusIO, Inbox
+from rig import protocol
+from rig.protocol import (
+    Axis,
+    CounterCheck,
+    FrameFault,
+    FrameFaultKind,
+    HpuStatus,
+    TransducerSample,
+    TransducerStatus,
+    ValvePressure,
+    ValveStatus,
+)
+from tests.test_protocol import frame_kwargs, protected
+
+
+class ReferenceBusIO(BusIO):
+    """The read as it was before rig.protocol.fast: `protocol.decode` per frame."""
+
+    def _accept(self, frame: can.Message, inbox: Inbox) -> None:
+        decoded = protocol.decode(frame)
+        if isinstance(decoded, FrameFault):
+            kind = decoded.kind
+            self.frame_faults[kind.value] += 1
+            if kind is FrameFaultKind.ERROR_FRAME:
+                self.bus_errors += 1
+            elif kind is not FrameFaultKind.UNKNOWN_ID:
+                self.e2e_errors += 1
+            return
+        if isinstance(decoded, TransducerSample):
+            axis = decoded.axis
+            if self._ref_take(axis.name, decoded, axis, inbox.samples, inbox.late):
+                self.late_samples += 1
+        elif isinstance(decoded, ValvePressure):
+            valve = decoded.valve
+            stream = f"VALVE_PRESSURE_{valve}"
+            if self._ref_take(stream, decoded, valve, inbox.pressures, inbox.late_pressures):
+                self.late_pressures += 1
+        elif isinstance(decoded, ValveStatus):
+            if self._counter_ok(f"VALVE_STATUS_{decoded.valve}", decoded.counter):
+                inbox.valve_status[decoded.valve] = decoded
+        elif isinstance(decoded, HpuStatus):
+            if self._counter_ok("HPU_STATUS", decoded.counter):
+                inbox.hpu = decoded
+        else:
+            self.foreign_frames += 1
+            inbox.foreign_frame = frame.arbitration_id
+
+    def _ref_take(self, stream, sample, key, fresh, late) -> bool:
+        if not self._counter_ok(stream, sample.counter):
+            return False
+        if sample.status is not TransducerStatus.OK:
+            self.rejected[f"{stream}: status {sample.status.name}"] += 1
+            return False
+        expected_sync = self.last_sync_counter
+        if expected_sync is not None and sample.sync_counter != expected_sync:
+            previous = (expected_sync - 1) % protocol.SYNC_COUNTER_MODULUS
+            if sample.sync_counter == previous and key not in fresh:
+                late[key] = sample
+                return True
+            self.rejected[f"{stream}: stale sample (answers an older SYNC)"] += 1
+            return False
+        fresh[key] = sample
+        late.pop(key, None)
+        return False
+
+
+STREAMS = [a.name for a in Axis] + [
+    f"{kind}_{v}" for kind in ("VALVE_PRESSURE", "VALVE_STATUS") for v in (1, 2)
+]
+STREAMS.append("HPU_STATUS")
+
+
+def _state(io: BusIO, inbox: Inbox) -> tuple:
+    return (
+        dict(inbox.samples),
+        dict(inbox.late),
+        dict(inbox.pressures),
+        dict(inbox.late_pressures),
+        dict(inbox.valve_status),
+        inbox.hpu,
+        inbox.frames,
+        inbox.link_error,
+        inbox.foreign_frame,
+        inbox.late_age_periods,
+        dict(io.frame_faults),
+        dict(io.rejected),
+        dict(io.lost_frames),
+        io.e2e_errors,
+        io.bus_errors,
+        io.foreign_frames,
+        io.late_samples,
+        io.late_pressures,
+        io.bus_load.frames,
+        {s: (io.counters.last(s), io.counters.counts(s), io.counters.skipped(s)) for s in STREAMS},
+    )
+
+
+def _near_sync(sync: int) -> st.SearchStrategy[int]:
+    """A sync counter that answers this cycle's SYNC, the one before, or an older one."""
+    return st.sampled_from([sync, (sync - 1) % 256, (sync - 2) % 256, (sync + 7) % 256])
+
+
+@st.composite
+def cycle_frames(draw, sync: int) -> list[can.Message]:
+    """One cycle's traffic: mostly valid frames with nearby counters, some garbage."""
+    frames = []
+    for _ in range(draw(st.integers(0, 8))):
+        choice = draw(st.integers(0, 9))
+        if choice <= 5:  # a valid protected frame, its sync counter near this cycle's
+            m = draw(protected)
+            if hasattr(m, "sync_counter") and not isinstance(m, protocol.ValveCommand):
+                m = replace(m, sync_counter=draw(_near_sync(sync)))
+            m = replace(m, counter=draw(st.integers(0, 3)))  # repeats and skips come up
+            frames.append(protocol.encode(m))
+        elif choice == 6:  # a valid frame corrupted: one bit flipped
+            frame = protocol.encode(draw(protected))
+            data = bytearray(frame.data)
+            bit = draw(st.integers(0, 8 * len(data) - 1))
+            data[bit // 8] ^= 1 << (bit % 8)
+            frames.append(
+                can.Message(arbitration_id=frame.arbitration_id, is_extended_id=False, data=data)
+            )
+        elif choice == 7:  # anything python-can makes: error, remote, FD, extended, unknown
+            frames.append(can.Message(**draw(frame_kwargs)))
+        elif choice == 8:  # random bytes under one of the rig's ids
+            lay = draw(st.sampled_from(sorted(protocol.LAYOUTS.values(), key=lambda x: x.name)))
+            payload = draw(st.binary(max_size=8))
+            frames.append(
+                can.Message(arbitration_id=lay.frame_id, is_extended_id=False, data=payload)
+            )
+        else:  # a frame with a good CRC over random bytes: enum and range checks
+            lay = draw(
+                st.sampled_from(
+                    sorted(
+                        (x for x in protocol.LAYOUTS.values() if x.data_ids), key=lambda x: x.name
+                    )
+                )
+            )
+            payload = draw(st.binary(min_size=lay.length, max_size=lay.length))
+            frames.append(
+                can.Message(
+                    arbitration_id=lay.frame_id,
+                    is_extended_id=False,
+                    data=protocol.apply_crc(lay.frame_id, payload),
+                )
+            )
+    return frames
+
+
+@settings(deadline=None, max_examples=150)
+@given(data=st.data(), first_sync=st.integers(0, 255), cycles=st.integers(1, 6))
+def test_the_read_keeps_and_counts_what_the_reference_read_does(data, first_sync, cycles):
+    channel = f"busio-ref-{uuid.uuid4().hex}"
+    with (
+        can.Bus(interface="virtual", channel=channel) as ours,
+        can.Bus(interface="virtual", channel=f"{channel}-ref") as theirs,
+        can.Bus(interface="virtual", channel=channel) as node,
+        can.Bus(interface="virtual", channel=f"{channel}-ref") as ref_node,
+    ):
+        fast, reference = BusIO(ours), ReferenceBusIO(theirs)
+        for k in range(cycles):
+            sync = (first_sync + k) % 256
+            for frame in data.draw(cycle_frames(sync), label=f"cycle {k}"):
+                node.send(frame)
+                ref_node.send(frame)
+            # no SYNC answered yet in the first cycle, as at start-up
+            expected = None if k == 0 else sync
+            fast.last_sync_counter = reference.last_sync_counter = expected
+            assert _state(fast, fast.read()) == _state(reference, reference.read())
+            assert fast.take_e2e_errors() == reference.take_e2e_errors()
+            assert fast.take_bus_errors() == reference.take_bus_errors()
+
+
+def test_the_reference_comparison_sees_every_outcome():
+    """The strategy above reaches what it must compare: a repeated counter is rejected
+    and counted as an E2E error, a skipped one counts lost frames, alike in both."""
+    channel = f"busio-ref-{uuid.uuid4().hex}"
+    with (
+        can.Bus(interface="virtual", channel=channel) as ours,
+        can.Bus(interface="virtual", channel=channel) as node,
+    ):
+        io = BusIO(ours)
+        io.last_sync_counter = 5
+        for counter in (1, 1, 4):
+            node.send(
+                protocol.encode(TransducerSample(Axis.ALPHA, 0.1, TransducerStatus.OK, counter, 5))
+            )
+        io.read()
+        assert io.rejected["ALPHA: repeated counter"] == 1 and io.e2e_errors == 1
+        assert io.lost_frames["ALPHA"] == 2
+        assert io.counters.counts("ALPHA")[CounterCheck.REPEATED] == 1
