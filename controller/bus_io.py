@@ -50,6 +50,7 @@ from rig.protocol import (
     Axis,
     CounterCheck,
     CounterMonitor,
+    Fields,
     FrameFaultKind,
     HpuStatus,
     TransducerSample,
@@ -57,8 +58,10 @@ from rig.protocol import (
     ValveMode,
     ValvePressure,
     ValveStatus,
+    decode_fields,
+    encode_commands,
+    encode_sync,
 )
-from rig.protocol.fast import Fields, decode_fields, encode_commands, encode_sync
 
 # an Enum member's lookup on its class costs a Python-level call; the read's are made once
 _REPEATED, _SKIPPED = CounterCheck.REPEATED, CounterCheck.SKIPPED

@@ -39,8 +39,11 @@ says what was wrong. Counter supervision is separate (`check_counter`,
 `CounterMonitor`), since decoding is stateless.
 
 The package: `messages` (the enums and messages), `dbc` (the layouts, ids and CRC
-derived from the DBC), `encode`, `decode`, `counters`, `link`. Every name is
-re-exported here: `rig.protocol` is the import path.
+derived from the DBC), `encode`, `decode`, `counters`, `link`, and `fast`: the control
+cycle's codec (`decode_fields`, a frame's fields as a plain tuple or its fault's kind;
+`encode_sync`, `encode_commands`), which skips the objects a cycle does not use and is
+held to `decode` and `encode` by tests. Every name is re-exported here: `rig.protocol`
+is the import path.
 """
 
 from __future__ import annotations
@@ -73,6 +76,14 @@ from rig.protocol.decode import (
 from rig.protocol.encode import (
     encode,
 )
+from rig.protocol.fast import (
+    FIELD_DECODERS,
+    MESSAGE_TYPES,
+    Fields,
+    decode_fields,
+    encode_commands,
+    encode_sync,
+)
 from rig.protocol.link import (
     link_error_text,
 )
@@ -100,8 +111,10 @@ __all__ = [
     "COUNTER_MODULUS",
     "DATABASE",
     "DBC_PATH",
+    "FIELD_DECODERS",
     "HPU_STATUS_ID",
     "LAYOUTS",
+    "MESSAGE_TYPES",
     "SYNC_COUNTER_MODULUS",
     "SYNC_ID",
     "TRANSDUCER_IDS",
@@ -112,6 +125,7 @@ __all__ = [
     "CounterCheck",
     "CounterMonitor",
     "Decoded",
+    "Fields",
     "FrameFault",
     "FrameFaultKind",
     "HpuState",
@@ -130,7 +144,10 @@ __all__ = [
     "check_counter",
     "data_ids",
     "decode",
+    "decode_fields",
     "encode",
+    "encode_commands",
+    "encode_sync",
     "link_error_text",
     "message_name",
     "next_counter",
