@@ -5,6 +5,9 @@ alive counter and the SYNC counter here) and keeps the latest valid sample of ea
 stream; what was wrong is counted by kind, never raised. `BusIO.write` sends the
 cycle's frames, built beforehand by the pure `sync_frame` and `command_frames`. The bus
 is any `can.BusABC`: hardware, socketcand, virtual; the controller never asks which.
+A bus that also offers `drain()` (every waiting frame, in one call) and `send_many()`
+(a cycle's frames in one write), as `rig.canframe`'s does, is read and written with
+them: python-can has no batch calls, and per frame they cost what a system call does.
 
 Decoding and encoding go through `rig.protocol.fast` (held to `protocol.decode` and
 `protocol.encode` by its tests): a frame's fields as a tuple, routed by its id, and a
@@ -159,10 +162,26 @@ class BusIO:
         inbox.clear()
         # a late sample answers the SYNC before the last one sent: this much older
         inbox.late_age_periods = self._sync_gap_periods
+        drain = getattr(self.bus, "drain", None)
+        if drain is not None:
+            # a bus that hands over everything waiting in one call (rig.canframe's,
+            # and a logged one around it): one read, no per-frame recv
+            try:
+                frames = drain()
+            except (can.CanError, OSError, ValueError) as exc:
+                inbox.link_error = protocol.link_error_text(exc)
+                self.link_errors += 1
+                return inbox
+            inbox.frames = len(frames)
+            add, accept = self.bus_load.add, self._accept
+            for frame in frames:
+                add(frame)
+                accept(frame, inbox)
+            return inbox
         empty_reads = 0
-        # Drain until the bus is empty twice running: python-can's socketcand client
-        # answers None when a TCP read ended inside a frame, though the rest of it
-        # (and more frames) may already be waiting.
+        # python-can's recv, until the bus is empty twice running: python-can's
+        # socketcand client answers None when a TCP read ended inside a frame, though
+        # the rest of it (and more frames) may already be waiting.
         while empty_reads < 2:
             try:
                 frame = self.bus.recv(timeout=0.0)
@@ -286,6 +305,21 @@ class BusIO:
         )
 
     def write(self, frames: list[can.Message]) -> None:
+        send_many = getattr(self.bus, "send_many", None)
+        if send_many is not None and len(frames) > 1:
+            # a bus that writes a cycle's frames in one call (rig.canframe's): all of
+            # them go, or none (a lost link): counted per frame, as one by one
+            try:
+                send_many(frames)
+            except (can.CanError, OSError, ValueError):
+                self.send_errors += len(frames)
+                if self.inbox.link_error is None:  # else: the lost link's, said once
+                    self.bus_errors += len(frames)
+            else:
+                add = self.bus_load.add
+                for frame in frames:
+                    add(frame)
+            return
         for frame in frames:
             try:
                 self.bus.send(frame, timeout=0.0)

@@ -460,6 +460,37 @@ class LoggedBus(can.BusABC):
         self._tx_count = 0  # frames the controller sent (or tried to), from 0
         super().__init__(channel=getattr(bus, "channel", None))
         self.channel_info = f"{bus.channel_info} (logged to {log.path.name})"
+        # the wrapped bus's batch calls (controller.bus_io uses them where a bus has
+        # them), logged frame by frame as recv and send are
+        if callable(getattr(bus, "drain", None)):
+            self.drain = self._drain
+        if callable(getattr(bus, "send_many", None)):
+            self.send_many = self._send_many
+
+    def _drain(self) -> list[can.Message]:
+        try:
+            frames = self._bus.drain()
+        except Exception as exc:
+            self._log.event(journal.RecvFailed(self._tx_count, protocol.link_error_text(exc)))
+            raise
+        for msg in frames:
+            self._log.frame(msg.timestamp or self._clock(), msg, True)
+        return frames
+
+    def _send_many(self, msgs: list[can.Message]) -> int:
+        try:
+            return self._bus.send_many(msgs)
+        except BaseException as exc:
+            # none of them went (the batch is all or nothing): each is journaled as a
+            # failed send, as one by one, so that a replay fails the same sends
+            for k in range(len(msgs)):
+                self._log.event(journal.SendFailed(self._tx_count + k, type(exc).__name__))
+            raise
+        finally:
+            now = self._clock()
+            for msg in msgs:
+                self._log.frame(now, msg, False)
+            self._tx_count += len(msgs)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         try:

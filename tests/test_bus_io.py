@@ -238,3 +238,62 @@ def test_the_bus_io_keeps_the_counters_of_what_it_sends(buses):
     io.send_sync()
     node.recv(timeout=1.0)
     assert io.read().late_age_periods == 1
+
+
+class _BatchBus(can.BusABC):
+    """A virtual bus that also offers the batch calls (as rig.canframe's bus does):
+    `drain` every waiting frame, `send_many` all frames or none (`fail` set: none)."""
+
+    def __init__(self, channel: str) -> None:
+        self._bus = can.Bus(interface="virtual", channel=channel)
+        self.fail = False
+        self.batches: list[int] = []
+        super().__init__(channel=channel)
+
+    def send(self, msg, timeout=None):
+        self._bus.send(msg, timeout)
+
+    def _recv_internal(self, timeout):
+        return self._bus.recv(timeout), True
+
+    def drain(self):
+        frames = []
+        while (frame := self._bus.recv(0.0)) is not None:
+            frames.append(frame)
+        return frames
+
+    def send_many(self, msgs):
+        if self.fail:
+            raise can.CanOperationError("link lost: test")
+        self.batches.append(len(msgs))
+        for msg in msgs:
+            self._bus.send(msg)
+        return len(msgs)
+
+    def shutdown(self):
+        self._bus.shutdown()
+        super().shutdown()
+
+
+def test_a_bus_with_batch_calls_is_drained_and_written_with_them():
+    """One cycle: the same inbox from `drain` as one frame at a time would give; the
+    valve commands in one `send_many` (the SYNC alone, one frame); a failed batch
+    counted per frame, as sends one by one are."""
+    channel = f"busio-{uuid.uuid4().hex}"
+    with _BatchBus(channel) as ours, can.Bus(interface="virtual", channel=channel) as node:
+        io = BusIO(ours)
+        io.last_sync_counter = 10
+        node.send(sample(Axis.ALPHA, 0.01, 1, 10))
+        node.send(sample(Axis.BETA, 0.02, 1, 9))
+        inbox = io.read()
+        assert inbox.frames == 2 and inbox.samples[Axis.ALPHA].angle_rad == pytest.approx(0.01)
+        assert Axis.BETA in inbox.late and io.late_samples == 1
+        io.send_sync()
+        io.send_commands(protocol.ValveMode.ACTIVE, (0.1, 0.2))
+        assert ours.batches == [2]
+        assert [protocol.decode(node.recv(1.0)).__class__.__name__ for _ in range(3)] == [
+            "Sync", "ValveCommand", "ValveCommand",
+        ]  # fmt: skip
+        ours.fail = True
+        io.send_commands(protocol.ValveMode.NULL, (0.0, 0.0))
+        assert (io.send_errors, io.bus_errors) == (2, 2)

@@ -640,3 +640,35 @@ def test_a_replay_puts_frames_back_in_the_order_the_controller_read_them(config,
     lines = [line for line in journal.read_text().splitlines() if '"order":' not in line]
     journal.write_text("\n".join(lines) + "\n")
     assert not replay(path).reproduced
+
+
+def test_a_logged_bus_offers_the_batch_calls_of_the_bus_it_wraps(tmp_path) -> None:
+    """Over a bus with `drain` and `send_many` the log offers them too, logging every
+    frame and journaling each frame of a failed batch as a failed send (a replay then
+    fails the same sends one by one); over a bus without, it offers neither."""
+    from tests.test_bus_io import _BatchBus
+
+    channel = f"batch-{time.monotonic_ns()}"
+    path = tmp_path / "batch.log"
+    writer = canlog.CanLogWriter(path, {"run": "test"})
+    with _BatchBus(channel) as inner, can.Bus(interface="virtual", channel=channel) as node:
+        logged = canlog.LoggedBus(inner, writer)
+        node.send(_numbered(1))
+        node.send(_numbered(2))
+        assert [_number(f) for f in logged.drain()] == [1, 2]
+        assert logged.send_many([_numbered(3), _numbered(4)]) == 2
+        inner.fail = True
+        with pytest.raises(can.CanOperationError):
+            logged.send_many([_numbered(5), _numbered(6)])
+    writer.close()
+    assert [_number(f) for f in can.LogReader(str(path))] == [1, 2, 3, 4, 5, 6]
+    failed = [
+        e for e in canlog.read_journal(canlog.journal_path(path)) if isinstance(e, SendFailed)
+    ]
+    assert [e.send_failed for e in failed] == [2, 3]  # the 3rd and 4th sends, from 0
+    plain_path = tmp_path / "plain.log"
+    plain_writer = canlog.CanLogWriter(plain_path, {"run": "test"})
+    with can.Bus(interface="virtual", channel=channel + "-plain") as plain:
+        bare = canlog.LoggedBus(plain, plain_writer)
+        assert not hasattr(bare, "drain") and not hasattr(bare, "send_many")
+    plain_writer.close()
