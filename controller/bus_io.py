@@ -62,6 +62,7 @@ from rig.protocol import (
     ValvePressure,
     ValveStatus,
     decode_fields,
+    decode_record_fields,
     encode_commands,
     encode_sync,
 )
@@ -140,7 +141,7 @@ class BusIO:
         self.bus_load = BusLoadMeter()  # every frame read and sent
         # frame id -> what a valid frame of it does, its stream's name bound (made once,
         # not an f-string per frame): every id `decode_fields` decodes
-        self._routes: dict[int, Callable[[Fields, can.Message, Inbox], None]] = {
+        self._routes: dict[int, Callable[[Fields, int, Inbox], None]] = {
             **{protocol.TRANSDUCER_IDS[axis]: partial(self._on_sample, axis.name) for axis in Axis},
             **{
                 protocol.VALVE_PRESSURE_IDS[v]: partial(self._on_pressure, f"VALVE_PRESSURE_{v}")
@@ -162,6 +163,22 @@ class BusIO:
         inbox.clear()
         # a late sample answers the SYNC before the last one sent: this much older
         inbox.late_age_periods = self._sync_gap_periods
+        drain_records = getattr(self.bus, "drain_records", None)
+        if drain_records is not None:
+            # a bus that hands over everything waiting as (can_id, data), in one call
+            # (rig.canframe's): no can.Message built for a frame read
+            try:
+                records = drain_records()
+            except (can.CanError, OSError, ValueError) as exc:
+                inbox.link_error = protocol.link_error_text(exc)
+                self.link_errors += 1
+                return inbox
+            inbox.frames = len(records)
+            add, accept = self.bus_load.add_record, self._accept_record
+            for can_id, data in records:
+                add(can_id, data)
+                accept(can_id, data, inbox)
+            return inbox
         drain = getattr(self.bus, "drain", None)
         if drain is not None:
             # a bus that hands over everything waiting in one call (rig.canframe's,
@@ -205,10 +222,20 @@ class BusIO:
         # typed message is built only for what the inbox keeps
         fields = decode_fields(frame)
         if type(fields) is tuple:
-            self._routes[frame.arbitration_id](fields, frame, inbox)
+            self._routes[frame.arbitration_id](fields, frame.arbitration_id, inbox)
             return
-        kind = fields
-        self.frame_faults[kind.value] += 1  # type: ignore[union-attr]
+        self._count_fault(fields)  # type: ignore[arg-type]
+
+    def _accept_record(self, can_id: int, data: bytes, inbox: Inbox) -> None:
+        """`_accept` of a frame as SocketCAN's can_id and its data."""
+        fields = decode_record_fields(can_id, data)
+        if type(fields) is tuple:
+            self._routes[can_id](fields, can_id, inbox)
+            return
+        self._count_fault(fields)  # type: ignore[arg-type]
+
+    def _count_fault(self, kind: FrameFaultKind) -> None:
+        self.frame_faults[kind.value] += 1
         if kind is _ERROR_FRAME:
             self.bus_errors += 1
         elif kind is not _UNKNOWN_ID:
@@ -218,32 +245,30 @@ class BusIO:
     # message's dataclass, in order (the samples' counter and sync counter are the last
     # two).
 
-    def _on_sample(self, stream: str, fields: Fields, frame: can.Message, inbox: Inbox) -> None:
+    def _on_sample(self, stream: str, fields: Fields, frame_id: int, inbox: Inbox) -> None:
         axis = fields[0]
         if self._take(stream, TransducerSample, fields, fields[2], axis, inbox.samples, inbox.late):
             self.late_samples += 1
 
-    def _on_pressure(self, stream: str, fields: Fields, frame: can.Message, inbox: Inbox) -> None:
+    def _on_pressure(self, stream: str, fields: Fields, frame_id: int, inbox: Inbox) -> None:
         valve = fields[0]
         if self._take(
             stream, ValvePressure, fields, fields[1], valve, inbox.pressures, inbox.late_pressures
         ):
             self.late_pressures += 1
 
-    def _on_valve_status(
-        self, stream: str, fields: Fields, frame: can.Message, inbox: Inbox
-    ) -> None:
+    def _on_valve_status(self, stream: str, fields: Fields, frame_id: int, inbox: Inbox) -> None:
         if self._counter_ok(stream, fields[-1]):
             inbox.valve_status[fields[0]] = ValveStatus(*fields)
 
-    def _on_hpu(self, stream: str, fields: Fields, frame: can.Message, inbox: Inbox) -> None:
+    def _on_hpu(self, stream: str, fields: Fields, frame_id: int, inbox: Inbox) -> None:
         if self._counter_ok(stream, fields[-1]):
             inbox.hpu = HpuStatus(*fields)
 
-    def _on_foreign(self, fields: Fields, frame: can.Message, inbox: Inbox) -> None:
+    def _on_foreign(self, fields: Fields, frame_id: int, inbox: Inbox) -> None:
         # SYNC or a valve command: another master's, never ours to use
         self.foreign_frames += 1
-        inbox.foreign_frame = frame.arbitration_id
+        inbox.foreign_frame = frame_id
 
     def _take(
         self,

@@ -42,9 +42,11 @@ from rig.frame_bits import (
     worst_case_frame_bits,
 )
 from rig.protocol import LAYOUTS
+from rig.protocol.fast import CAN_EFF_FLAG, CAN_ERR_FLAG, CAN_RTR_FLAG
 
 _EXTENDED_KEY = 1 << 29  # above any 29-bit id
 _OTHER_KEY = 1 << 30  # error frames and CAN FD frames: counted, not measured
+_EFF_MASK, _SFF_MASK = 0x1FFFFFFF, 0x7FF
 
 
 # --- the rig's budget ----------------------------------------------------------------
@@ -313,6 +315,28 @@ class BusLoadMeter:
         n = counts.get(key, 0)
         counts[key] = n + 1
         if n % self.sample_every == 0 and key != _OTHER_KEY:
+            self._sample(key, frame)
+
+    def add_record(self, can_id: int, data: bytes) -> None:
+        """`add` of a classic frame given as SocketCAN's can_id (flags included) and its
+        data: the same count; a `can.Message` is built only for the frames sampled."""
+        if can_id & CAN_ERR_FLAG:
+            key = _OTHER_KEY
+        elif can_id & CAN_EFF_FLAG:
+            key = (can_id & _EFF_MASK) | _EXTENDED_KEY
+        else:
+            key = can_id & _SFF_MASK
+        counts = self._counts
+        n = counts.get(key, 0)
+        counts[key] = n + 1
+        if n % self.sample_every == 0 and key != _OTHER_KEY:
+            frame = can.Message(
+                arbitration_id=key & _EFF_MASK,
+                is_extended_id=bool(can_id & CAN_EFF_FLAG),
+                is_remote_frame=bool(can_id & CAN_RTR_FLAG),
+                dlc=len(data),
+                data=None if can_id & CAN_RTR_FLAG else data,
+            )
             self._sample(key, frame)
 
     def _sample(self, key: int, frame: can.Message) -> None:

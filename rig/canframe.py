@@ -51,6 +51,7 @@ from typing import Any, Final, NoReturn
 import can
 
 # one wording of a socket's failure for both clients (the socketcand client's)
+from rig.protocol.fast import CAN_EFF_FLAG, CAN_ERR_FLAG, CAN_RTR_FLAG
 from rig.socketcand import _os_reason
 from rig.socketcand_lines import form_error_frame
 
@@ -68,9 +69,6 @@ __all__ = [
 
 FRAME: Final = struct.Struct("=IB3x8s")
 """One `struct can_frame` (CAN_MTU, 16 bytes): can_id with flags, len, pad, data[8]."""
-CAN_EFF_FLAG: Final = 0x80000000
-CAN_RTR_FLAG: Final = 0x40000000
-CAN_ERR_FLAG: Final = 0x20000000
 CAN_EFF_MASK: Final = 0x1FFFFFFF
 CAN_SFF_MASK: Final = 0x000007FF
 

@@ -309,3 +309,52 @@ def test_sync_encode_refuses_raise_the_same(counter):
     with pytest.raises(ValueError) as got:
         encode_sync(counter)
     assert str(got.value) == str(expected.value)
+
+
+def _as_record(frame: can.Message) -> tuple[int, bytes]:
+    """A classic frame as SocketCAN's can_frame carries it: (can_id with flags, data)."""
+    from rig.canframe import FRAME, encode_record
+
+    can_id, length, data = FRAME.unpack(encode_record(frame))
+    return can_id, data[:length]
+
+
+def _classic(kwargs) -> bool:
+    return not kwargs.get("is_fd") and len(kwargs.get("data") or b"") <= 8
+
+
+@SETTINGS
+@given(kwargs=frame_kwargs)
+def test_a_frame_as_a_can_frame_record_decodes_as_the_frame(kwargs):
+    """Random classic frames (the rig's ids and others, 11 and 29 bit, error and remote
+    frames, any bytes), and the rig's messages valid and corrupted: the record's
+    fields (or fault) are the frame's, and the bus load counts them alike."""
+    from rig.busload import BusLoadMeter
+    from rig.protocol.fast import decode_record_fields
+
+    frame = can.Message(**kwargs)
+    if not _classic(kwargs) or frame.is_fd or frame.dlc != len(frame.data):
+        return  # not a frame a can_frame carries as it is
+    try:
+        _as_record(frame)
+    except ValueError:  # an id out of its range: not a frame on a bus
+        return
+    assert decode_record_fields(*_as_record(frame)) == decode_fields(frame)
+    by_frame, by_record = BusLoadMeter(), BusLoadMeter()
+    by_frame.add(frame)
+    by_record.add_record(*_as_record(frame))
+    assert by_frame._counts == by_record._counts and by_frame._samples == by_record._samples
+
+
+@SETTINGS
+@given(m=protected, data=st.data())
+def test_a_corrupted_message_as_a_record_gives_the_same_fault(m, data):
+    from rig.protocol.fast import decode_record_fields
+
+    frame = encode(m)
+    raw = bytearray(frame.data)
+    i = data.draw(st.integers(0, len(raw) - 1))
+    raw[i] ^= 1 << data.draw(st.integers(0, 7))
+    bad = _data_frame(frame.arbitration_id, bytes(raw))
+    assert decode_record_fields(*_as_record(bad)) == decode_fields(bad)
+    assert decode_record_fields(*_as_record(frame)) == decode_fields(frame)

@@ -81,6 +81,7 @@ from rig.protocol.fast import (
     MESSAGE_TYPES,
     Fields,
     decode_fields,
+    decode_record_fields,
     encode_commands,
     encode_sync,
 )
@@ -145,6 +146,7 @@ __all__ = [
     "data_ids",
     "decode",
     "decode_fields",
+    "decode_record_fields",
     "encode",
     "encode_commands",
     "encode_sync",

@@ -320,6 +320,36 @@ _ERROR_FRAME = FrameFaultKind.ERROR_FRAME
 _REMOTE_FRAME = FrameFaultKind.REMOTE_FRAME
 _FD_FRAME = FrameFaultKind.FD_FRAME
 
+# SocketCAN's can_id, as `struct can_frame` carries it (linux/can.h): the id and its flags
+CAN_EFF_FLAG = 0x80000000  # an extended (29-bit) id
+CAN_RTR_FLAG = 0x40000000  # a remote frame
+CAN_ERR_FLAG = 0x20000000  # an error frame
+_ID_FLAGS = CAN_EFF_FLAG | CAN_RTR_FLAG | CAN_ERR_FLAG
+
+
+def decode_record_fields(can_id: int, data: bytes) -> Fields | FrameFaultKind:
+    """`decode_fields` of a classic frame given as SocketCAN's can_id (the id with its
+    flags) and its data (the frame's length is the data's): no `can.Message` built.
+
+    Never raises; the checks come in decode's order (error frame, extended id, unknown
+    id, remote frame), then the data's decoder (length, CRC, counters' ranges ...).
+    """
+    try:
+        if can_id & _ID_FLAGS:
+            if can_id & CAN_ERR_FLAG:
+                return _ERROR_FRAME
+            if can_id & CAN_EFF_FLAG:
+                return _UNKNOWN_ID
+            return _REMOTE_FRAME if (can_id & ~CAN_RTR_FLAG) in _DECODERS else _UNKNOWN_ID
+        decoder = _DECODERS.get(can_id)
+        if decoder is None:
+            return _UNKNOWN_ID
+        return decoder(data, len(data))
+    except Exception:
+        return decode_fields(
+            can.Message(arbitration_id=can_id & 0x7FF, data=data, is_extended_id=False)
+        )
+
 
 def decode_fields(frame: can.Message) -> Fields | FrameFaultKind:
     """`decode(frame)` as the message's fields (a tuple), or the kind of its fault.
