@@ -652,7 +652,7 @@ def _add_soak(bench_sub: argparse._SubParsersAction) -> None:
         type=Path,
         default=None,
         metavar="PATH",
-        help="the rigctl script to run (default: the one on PATH)",
+        help="the rigctl script to run (default: this install's, the one running)",
     )
     soak.add_argument(
         "--flight-dir",
@@ -694,6 +694,6 @@ def _add_startup(bench_sub: argparse._SubParsersAction) -> None:
         type=Path,
         default=None,
         metavar="PATH",
-        help="the rigctl script to time (default: the one on PATH)",
+        help="the rigctl script to time (default: this install's, the one running)",
     )
     startup.set_defaults(handler=cmd_bench_startup)

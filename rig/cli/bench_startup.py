@@ -26,6 +26,7 @@ import signal
 import socket
 import statistics
 import subprocess
+import sys
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -127,6 +128,15 @@ def _kill(process: subprocess.Popen) -> None:
 
 
 def default_rigctl() -> Path | None:
+    """This install's rigctl: the script running now, else the one beside this
+    interpreter (a venv's bin/), else the one on PATH (which may be another install's:
+    a venv not activated)."""
+    running = Path(sys.argv[0]) if sys.argv and sys.argv[0] else None
+    if running is not None and running.name == "rigctl" and running.is_file():
+        return running.resolve()
+    beside = Path(sys.executable).with_name("rigctl")
+    if beside.is_file():
+        return beside
     found = shutil.which("rigctl")
     return Path(found) if found else None
 
