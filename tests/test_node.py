@@ -46,18 +46,24 @@ class Client:
         )
         wait_connected(self.session, 5.0)
 
-    def ask(self, name: str, payload: bytes = b"{}") -> dict:
+    def ask(self, name: str, payload: bytes = b"{}", timeout_s: float = 5.0) -> dict:
         box: dict = {}
 
         def run() -> None:
             replies = []
             for reply in self.session.get(
-                f"rig/tvc/cmd/{name}", payload=payload, timeout=5.0, congestion_control=DROP
+                f"rig/tvc/cmd/{name}", payload=payload, timeout=timeout_s, congestion_control=DROP
             ):
                 if reply.ok is not None:
                     replies.append((True, json.loads(reply.ok.payload.to_bytes())))
                 else:
-                    replies.append((False, json.loads(reply.err.payload.to_bytes())))
+                    # the controller's refusal (JSON), or zenoh's own error (a timeout:
+                    # no JSON): kept as it came, for the test's assertion to show
+                    raw = reply.err.payload.to_bytes()
+                    try:
+                        replies.append((False, json.loads(raw)))
+                    except ValueError:
+                        replies.append((False, {"zenoh_error": raw.decode(errors="replace")}))
             box["replies"] = replies
 
         box["thread"] = threading.Thread(target=run, daemon=True)
@@ -368,7 +374,10 @@ def test_a_1000_item_program_sent_while_moving_is_taken_over_at_its_step(config)
                 {"target": {"alpha": 0.02 * (i % 3), "beta": -0.01 * (i % 2)}, "dwell_s": 0.0}
                 for i in range(1000)
             ]
-            box = client.ask("program", json.dumps(items).encode())
+            # a 1000-item check takes ~0.35 s in the checker's process, and the paced loop
+            # must then reach the step it was checked for: on a loaded 2-core host that
+            # took longer than a 5 s query (a loose real-time smoke test: room to spare)
+            box = client.ask("program", json.dumps(items).encode(), timeout_s=30.0)
             replies = _paced(ls, box)
             assert replies[0][0], replies
             # checked in the checker's process, never in this one (the loop's)
