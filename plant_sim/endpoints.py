@@ -3,8 +3,9 @@
 - `LockstepPlant`: in the same process, on a python-can `virtual` bus, stepped by the
   caller on simulated time: deterministic (seeded noise, no wall clock anywhere) and
   as fast as the computer allows.
-- `serve_realtime`: in its own process, behind a socketcand server on loopback, on
-  the wall clock: `rigctl sim --listen 127.0.0.1:PORT`.
+- `serve_realtime`: in its own process, behind its servers on loopback (socketcand,
+  and `struct can_frame` records for `rigctl run --sim`), on the wall clock:
+  `rigctl sim --listen 127.0.0.1:PORT [--listen-canframe ADDRESS]`.
 """
 
 from __future__ import annotations

@@ -130,6 +130,7 @@ def test_the_hint_for_a_bus_that_does_not_open_fits_the_channel():
     assert can_info.open_hint("can1", 5e5).endswith("ip link set can1 up type can bitrate 500000")
     assert can_info.open_hint("can0", CONFIG.bus.bitrate_bit_s).endswith("bitrate 1000000")
     assert "socketcand server" in can_info.open_hint("socketcand://127.0.0.1:29536/can0", 1e6)
+    assert "rigctl sim --listen-canframe" in can_info.open_hint("canframe://@sim", 1e6)
     assert can_info.open_hint("pcan:PCAN_USBBUS1", 1e6) == (
         "check the interface name, its driver and the channel"
     )

@@ -292,6 +292,10 @@ def open_hint(channel: str, bitrate_bit_s: float, error: BaseException | None = 
 
     if channel.startswith("socketcand://"):
         return "check that a socketcand server listens there, and the channel"
+    if channel.startswith("canframe://"):
+        return (
+            "check that a simulator serves can_frame records there (rigctl sim --listen-canframe)"
+        )
     if ":" in channel:  # a python-can interface spec
         return "check the interface name, its driver and the channel"
     causes = [error, getattr(error, "__cause__", None)]
