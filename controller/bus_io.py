@@ -71,6 +71,8 @@ from rig.protocol import (
 _REPEATED, _SKIPPED = CounterCheck.REPEATED, CounterCheck.SKIPPED
 _STATUS_OK = TransducerStatus.OK
 _ERROR_FRAME, _UNKNOWN_ID = FrameFaultKind.ERROR_FRAME, FrameFaultKind.UNKNOWN_ID
+# what a python-can bus raises when it failed (python-can's contract, and a closed socket)
+_BUS_FAILURES = (can.CanError, OSError, ValueError)
 
 
 @dataclass(slots=True)
@@ -169,9 +171,8 @@ class BusIO:
             # (rig.canframe's): no can.Message built for a frame read
             try:
                 records = drain_records()
-            except (can.CanError, OSError, ValueError) as exc:
-                inbox.link_error = protocol.link_error_text(exc)
-                self.link_errors += 1
+            except _BUS_FAILURES as exc:
+                self._link_lost(inbox, exc)
                 return inbox
             inbox.frames = len(records)
             add, accept = self.bus_load.add_record, self._accept_record
@@ -185,9 +186,8 @@ class BusIO:
             # and a logged one around it): one read, no per-frame recv
             try:
                 frames = drain()
-            except (can.CanError, OSError, ValueError) as exc:
-                inbox.link_error = protocol.link_error_text(exc)
-                self.link_errors += 1
+            except _BUS_FAILURES as exc:
+                self._link_lost(inbox, exc)
                 return inbox
             inbox.frames = len(frames)
             add, accept = self.bus_load.add, self._accept
@@ -202,11 +202,8 @@ class BusIO:
         while empty_reads < 2:
             try:
                 frame = self.bus.recv(timeout=0.0)
-            except (can.CanError, OSError, ValueError) as exc:
-                # the bus failed (socketcand daemon gone, interface down): a lost link,
-                # named; what is still queued comes with the next read
-                inbox.link_error = protocol.link_error_text(exc)
-                self.link_errors += 1
+            except _BUS_FAILURES as exc:
+                self._link_lost(inbox, exc)
                 break
             if frame is None:
                 empty_reads += 1
@@ -336,10 +333,8 @@ class BusIO:
             # them go, or none (a lost link): counted per frame, as one by one
             try:
                 send_many(frames)
-            except (can.CanError, OSError, ValueError):
-                self.send_errors += len(frames)
-                if self.inbox.link_error is None:  # else: the lost link's, said once
-                    self.bus_errors += len(frames)
+            except _BUS_FAILURES:
+                self._sends_failed(len(frames))
             else:
                 add = self.bus_load.add
                 for frame in frames:
@@ -348,12 +343,23 @@ class BusIO:
         for frame in frames:
             try:
                 self.bus.send(frame, timeout=0.0)
-            except (can.CanError, OSError, ValueError):
-                self.send_errors += 1
-                if self.inbox.link_error is None:  # else: the lost link's, said once
-                    self.bus_errors += 1
+            except _BUS_FAILURES:
+                self._sends_failed(1)
             else:
                 self.bus_load.add(frame)
+
+    def _link_lost(self, inbox: Inbox, exc: BaseException) -> None:
+        """A read raised: the bus failed (its server gone, the interface down), a lost
+        link, named; what is still queued comes with the next read."""
+        inbox.link_error = protocol.link_error_text(exc)
+        self.link_errors += 1
+
+    def _sends_failed(self, count: int) -> None:
+        """`count` frames not sent: send errors, and bus errors unless this cycle's read
+        found the link lost (the sends fail with it: one fault names it, once)."""
+        self.send_errors += count
+        if self.inbox.link_error is None:
+            self.bus_errors += count
 
     def take_e2e_errors(self) -> int:
         """E2E errors since the last call (the safety layer's per-cycle input)."""

@@ -311,10 +311,7 @@ class BusLoadMeter:
             key |= _EXTENDED_KEY
         if frame.is_error_frame or frame.is_fd:
             key = _OTHER_KEY
-        counts = self._counts
-        n = counts.get(key, 0)
-        counts[key] = n + 1
-        if n % self.sample_every == 0 and key != _OTHER_KEY:
+        if self._count(key):
             self._sample(key, frame)
 
     def add_record(self, can_id: int, data: bytes) -> None:
@@ -326,10 +323,7 @@ class BusLoadMeter:
             key = (can_id & _EFF_MASK) | _EXTENDED_KEY
         else:
             key = can_id & _SFF_MASK
-        counts = self._counts
-        n = counts.get(key, 0)
-        counts[key] = n + 1
-        if n % self.sample_every == 0 and key != _OTHER_KEY:
+        if self._count(key):
             frame = can.Message(
                 arbitration_id=key & _EFF_MASK,
                 is_extended_id=bool(can_id & CAN_EFF_FLAG),
@@ -338,6 +332,13 @@ class BusLoadMeter:
                 data=None if can_id & CAN_RTR_FLAG else data,
             )
             self._sample(key, frame)
+
+    def _count(self, key: int) -> bool:
+        """Count one frame of `key`; whether it is one to sample (its length measured)."""
+        counts = self._counts
+        n = counts.get(key, 0)
+        counts[key] = n + 1
+        return n % self.sample_every == 0 and key != _OTHER_KEY
 
     def _sample(self, key: int, frame: can.Message) -> None:
         exact = frame_bits(frame)
