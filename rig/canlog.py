@@ -471,10 +471,10 @@ class LoggedBus(can.BusABC):
         try:
             frames = self._bus.drain()
         except Exception as exc:
-            self._log.event(journal.RecvFailed(self._tx_count, protocol.link_error_text(exc)))
+            self._read_failed(exc)
             raise
         for msg in frames:
-            self._log.frame(msg.timestamp or self._clock(), msg, True)
+            self._log_read(msg)
         return frames
 
     def _send_many(self, msgs: list[can.Message]) -> int:
@@ -509,14 +509,19 @@ class LoggedBus(can.BusABC):
         try:
             msg = self._bus.recv(timeout)
         except Exception as exc:
-            # the controller takes it for a lost link (BUS_LINK_LOST, this text its
-            # cause); the replay raises it again after as many sends
-            error = protocol.link_error_text(exc)
-            self._log.event(journal.RecvFailed(self._tx_count, error))
+            self._read_failed(exc)
             raise
         if msg is not None:
-            self._log.frame(msg.timestamp or self._clock(), msg, True)
+            self._log_read(msg)
         return msg, True  # the wrapped bus applied its own filters
+
+    def _read_failed(self, exc: BaseException) -> None:
+        # the controller takes it for a lost link (BUS_LINK_LOST, this text its cause);
+        # the replay raises it again after as many sends
+        self._log.event(journal.RecvFailed(self._tx_count, protocol.link_error_text(exc)))
+
+    def _log_read(self, msg: can.Message) -> None:
+        self._log.frame(msg.timestamp or self._clock(), msg, True)
 
     def shutdown(self) -> None:
         try:
