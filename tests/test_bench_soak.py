@@ -54,6 +54,10 @@ def test_one_run_of_two_seconds(tmp_path, config, capsys):
     assert run.compute_p50_us > 0 and run.compute_p99_us >= run.compute_p50_us
     assert run.empty_cycles + run.empty_missed >= 1900
     assert run.clean == (not run.faults and run.exit_status == 0)
+    # the host's steal beside both, on a Linux that counts it: one figure per CPU
+    if run.steal_s is not None:
+        assert run.empty_steal_s is not None
+        assert set(run.steal_s) == set(run.empty_steal_s) and min(run.steal_s.values()) >= 0
     print_soak(rigctl, runs, 2.0)
     out = capsys.readouterr().out
     assert f"runs without a fault: {int(run.clean)} of 1" in out

@@ -180,12 +180,15 @@ def bench_timing(config: RigConfig, seconds: float) -> dict[str, Any]:
     import threading
 
     from rig.cli.bus_open import open_hardware_bus, python_can_log_during_run
+    from rig.cli.host_steal import read_steal, steal_between
     from rig.cli.run import demo_program, run_realtime
     from rig.cli.sim_process import SimulatorProcess
 
+    steal_before_empty = read_steal()
     empty = measure_loop(
         empty_cycle, config.controller.rate_hz, seconds, config.controller.realtime
     )
+    empty_steal = steal_between(steal_before_empty, read_steal())
     # as `rigctl run --sim` runs it: the simulator's can_frame records, python-can's
     # log records kept off the terminal
     command = [sys.executable, "-m", "rig.cli", "sim", "--listen", "127.0.0.1:0"]
@@ -196,15 +199,23 @@ def bench_timing(config: RigConfig, seconds: float) -> dict[str, Any]:
         bus = open_hardware_bus(sim.channel)
         program = demo_program() * max(1, math.ceil(seconds / 7.0))
         try:
+            steal_before_full = read_steal()
             with python_can_log_during_run():
                 result, full, report = run_realtime(
                     config, bus, program, seconds, threading.Event()
                 )
+            full_steal = steal_between(steal_before_full, read_steal())
         finally:
             bus.shutdown()
     finally:
         sim.stop(10.0)
-    return {"empty": empty, "full": full, "report": report.summary, "faults": result.faults}
+    return {
+        "empty": empty,
+        "full": full,
+        "report": report.summary,
+        "faults": result.faults,
+        "steal": {"empty": empty_steal, "full": full_steal},
+    }
 
 
 def print_timing(figures: dict[str, Any], seconds: float) -> None:
@@ -228,6 +239,13 @@ def print_timing(figures: dict[str, Any], seconds: float) -> None:
         f"  full-loop lateness p99 / empty p99 = {ratio:.2f} (target <= 1.5);"
         f" compute p99 {full.compute.p99_us:.0f} us (target <= 150);"
         f" misses {100.0 * full.misses / max(total, 1):.3f} % (target <= 0.05 %)"
+    )
+    from rig.cli.host_steal import steal_text
+
+    steal = figures["steal"]
+    print(
+        f"  host steal (the hypervisor holding a CPU, /proc/stat): empty loop"
+        f" {steal_text(steal['empty'])}; full loop {steal_text(steal['full'])}"
     )
     for fault in figures["faults"]:
         print(f"  fault during the run: {fault}")

@@ -10,8 +10,11 @@ line (cycles, missed deadlines, the longest run of them, compute p50 and p99), i
 The baseline, measured beside each run in the same process as this benchmark: an
 empty loop (`rig.cli.bench_control.measure_loop` of `empty_cycle`, the controller's
 scheduler setup) for the same S seconds just before the run, while nothing of the
-run is alive: the host's own misses at that moment. Prints a table and a last line,
-`runs without a fault: K of N`. Figures are printed, never asserted.
+run is alive: the host's own misses at that moment. Beside both, the host's steal time
+per CPU (`rig.cli.host_steal`): in a virtual machine, how long the hypervisor held
+each CPU, which stops the controller or the simulator whatever their priority. Prints
+a table and a last line, `runs without a fault: K of N`. Figures are printed, never
+asserted.
 """
 
 from __future__ import annotations
@@ -45,6 +48,10 @@ class SoakRun:
     empty_missed: int = 0
     empty_longest_miss_run: int = 0
     error: str = ""
+    steal_s: dict[int, float] | None = None
+    """The host's steal time per CPU during the run (s; `rig.cli.host_steal`), or None."""
+    empty_steal_s: dict[int, float] | None = None
+    """The same during the empty loop."""
 
     @property
     def clean(self) -> bool:
@@ -122,6 +129,7 @@ def bench_soak(
 
     from controller.os_realtime import unfreeze_gc
     from rig.cli.bench_control import empty_cycle, measure_loop
+    from rig.cli.host_steal import read_steal, steal_between
 
     out = []
     with contextlib.ExitStack() as stack:
@@ -129,12 +137,14 @@ def bench_soak(
             flight_dir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="rig-soak-")))
         for k in range(1, runs + 1):
             print(f"  run {k} of {runs}: empty loop {seconds:g} s, then the run ...", flush=True)
+            steal_before_empty = read_steal()
             try:
                 empty = measure_loop(
                     empty_cycle, config.controller.rate_hz, seconds, config.controller.realtime
                 )
             finally:
                 unfreeze_gc()  # measure_loop froze it; this process's gc is not measured
+            steal_before_run = read_steal()
             run = soak_run(k, rigctl, seconds, config_path, flight_dir)
             out.append(
                 dataclasses.replace(
@@ -142,6 +152,8 @@ def bench_soak(
                     empty_cycles=empty.cycles,
                     empty_missed=empty.misses,
                     empty_longest_miss_run=empty.longest_miss_run,
+                    steal_s=steal_between(steal_before_run, read_steal()),
+                    empty_steal_s=steal_between(steal_before_empty, steal_before_run),
                 )
             )
     return out
@@ -150,6 +162,13 @@ def bench_soak(
 def _percent(missed: int, cycles: int) -> str:
     total = missed + cycles
     return f"{100.0 * missed / total:.3f}" if total else "-"
+
+
+def _steal_ms(steal: dict[int, float] | None) -> str:
+    """Steal per CPU in ms, "cpu0/cpu1/...": the table's column."""
+    if steal is None:
+        return "-"
+    return "/".join(f"{seconds * 1e3:.0f}" for seconds in steal.values())
 
 
 def print_soak(rigctl: Path, runs: list[SoakRun], seconds: float) -> None:
@@ -164,7 +183,8 @@ def print_soak(rigctl: Path, runs: list[SoakRun], seconds: float) -> None:
     )
     columns = (
         "run", "exit", "cycles", "missed", "%", "longest",
-        "compute us p50/p99", "empty loop: % (longest)", "faults",
+        "compute us p50/p99", "empty loop: % (longest)", "host steal ms: run / empty",
+        "faults",
     )  # fmt: skip
     for column in columns:
         table.add_column(column, justify="left" if column == "faults" else "right")
@@ -175,9 +195,10 @@ def print_soak(rigctl: Path, runs: list[SoakRun], seconds: float) -> None:
             else "-"
         )
         status = "-" if r.exit_status is None else str(r.exit_status)
+        steal = f"{_steal_ms(r.steal_s)} / {_steal_ms(r.empty_steal_s)}"
         if r.error:
             faults = "; ".join((r.error, *r.faults))
-            table.add_row(str(r.index), status, "-", "-", "-", "-", "-", empty, faults)
+            table.add_row(str(r.index), status, "-", "-", "-", "-", "-", empty, steal, faults)
             continue
         table.add_row(
             str(r.index),
@@ -188,6 +209,7 @@ def print_soak(rigctl: Path, runs: list[SoakRun], seconds: float) -> None:
             str(r.longest_miss_run),
             f"{r.compute_p50_us:.0f} / {r.compute_p99_us:.0f}",
             empty,
+            steal,
             "; ".join(r.faults) or "none",
         )
     Console().print(table)
@@ -204,3 +226,8 @@ def print_soak(rigctl: Path, runs: list[SoakRun], seconds: float) -> None:
             f" {empty_missed + empty_cycles})"
         )
     print(f"runs without a fault: {sum(r.clean for r in runs)} of {len(runs)}")
+    if any(r.steal_s for r in runs):
+        print(
+            "host steal: the time the hypervisor held each CPU (cpu0/cpu1/..., /proc/stat),"
+            " during the run and during its empty loop; a held CPU stops every thread on it"
+        )

@@ -127,8 +127,10 @@ def run_in_real_time(spec: RunSpec, stop: StopFlag, out: LineWriter) -> int:
     """The run in real time (`--sim` or `--hw`), inside its console session (`out`,
     the LineWriter): start-up, the loop, the teardown, the summary; the exit status."""
     from rig.cli import run
+    from rig.cli.host_steal import read_steal, steal_between, steal_line
 
     assembly = _RealTimeRun(spec, stop, out)
+    steal_before = read_steal()
     try:
         with contextlib.ExitStack() as stack:
             try:
@@ -145,6 +147,11 @@ def run_in_real_time(spec: RunSpec, stop: StopFlag, out: LineWriter) -> int:
     with out.patience(run.step_bound(run.SUMMARY_PATIENCE_S, stop.at_s, time.monotonic())):
         print(f"real time: {report.summary}")
         run.print_summary(result, timing.line())
+        # a held CPU stops the loop and the simulator whatever their priority: said,
+        # so that a fault the host made is not taken for the rig's
+        held = steal_line(steal_between(steal_before, read_steal()))
+        if held is not None:
+            print(held)
         said = assembly.python_can_log.summary_line() if assembly.python_can_log else None
         if said is not None:
             print(said)
