@@ -112,6 +112,24 @@ def budget(config: RigConfig) -> tuple[BudgetRow, ...]:
     return tuple(rows)
 
 
+def schedule_note(config: RigConfig) -> str | None:
+    """What `rigctl check-config` says when the rig's schedule does not fit its bus:
+    more than the bitrate at worst-case stuffing (None: it fits). A configuration the
+    simulator runs (it has no bandwidth) but a real bus could not carry."""
+    rows = budget(config)
+    bitrate = config.bus.bitrate_bit_s
+    worst = sum(r.classic_share(bitrate) for r in rows)
+    if worst <= 1.0:
+        return None
+    unstuffed = sum(r.frames_per_s * nominal_frame_bits(r.dlc) for r in rows) / bitrate
+    return (
+        f"controller.rate_hz = {config.controller.rate_hz:g}: the rig's frames need"
+        f" {100 * unstuffed:.0f}-{100 * worst:.0f} % of bus.bitrate_bit_s ="
+        f" {bitrate_text(bitrate)} (no to worst-case stuffing): more than a real bus"
+        " carries; the simulator has no such limit"
+    )
+
+
 def cycle_path(
     rows: Sequence[BudgetRow],
     period_s: float,

@@ -208,6 +208,32 @@ def test_check_config_command(tmp_path: Path, capsys):
     assert str(bad) in err and "platform.mass_kg = -2.195: expected a positive number (kg)" in err
 
 
+def test_check_config_says_when_the_schedule_does_not_fit_the_bus(tmp_path: Path, capsys):
+    """At 2 kHz the rig's frames need more than 1 Mbit/s: legal (the simulator has no
+    bandwidth), but check-config says so with both keys; a bitrate of 2 Mbit/s fits."""
+    from rig.busload import schedule_note
+    from rig.config import load_config
+
+    shipped = load_config(DEFAULT_CONFIG_PATH)
+    assert schedule_note(shipped) is None  # 1 kHz fits 1 Mbit/s
+    fast = dataclasses.replace(
+        shipped, controller=dataclasses.replace(shipped.controller, rate_hz=2000.0)
+    )
+    note = schedule_note(fast)
+    assert note is not None
+    assert note.startswith("controller.rate_hz = 2000: the rig's frames need")
+    assert "of bus.bitrate_bit_s = 1 Mbit/s" in note
+    low, high = (int(x) for x in re.search(r"need (\d+)-(\d+) %", note).groups())
+    assert 100 < low < high  # no stuffing already more than the bus
+    wide = dataclasses.replace(fast, bus=dataclasses.replace(fast.bus, bitrate_bit_s=2e6))
+    assert schedule_note(wide) is None
+
+    path = tmp_path / "fast.toml"
+    path.write_text(edited(r"^rate_hz = 1000", "rate_hz = 2000"))
+    assert main(["check-config", str(path)]) == 0
+    assert "note: controller.rate_hz = 2000: the rig's frames need" in capsys.readouterr().out
+
+
 # --- the service's sections: [safety], [zenoh], [recorder] ----------------------------
 
 

@@ -25,6 +25,7 @@ def cmd_check_config(args: argparse.Namespace) -> int:
     config = load_or_report(args.file)
     if config is None or unusable_here(config, args.file):
         return EXIT_FAILURE
+    from rig.busload import schedule_note
     from rig.config import environment_notes
     from rig.kinematics import actuator_lengths
     from rig.model import RigModel
@@ -36,7 +37,8 @@ def cmd_check_config(args: argparse.Namespace) -> int:
         f"  actuator lengths at alpha = beta = 0: d1 = {d1 * 1e3:.2f} mm, d2 = {d2 * 1e3:.2f} mm"
         f" (strokes {model.stroke_min_m * 1e3:.1f}..{model.stroke_max_m * 1e3:.1f} mm)"
     )
-    for note in [*config.notes(), *environment_notes(config)]:
+    bus = schedule_note(config)
+    for note in [*config.notes(), *environment_notes(config), *([bus] if bus else [])]:
         print(f"  note: {note}")
     return EXIT_OK
 
