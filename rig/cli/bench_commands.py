@@ -565,8 +565,11 @@ def _add_timing(bench_sub: argparse._SubParsersAction) -> None:
         description=(
             "Loop timing in real time: an empty loop with the controller's scheduler"
             " setup, then the full loop against the plant simulator (rigctl sim, started"
-            " here on loopback), each for --seconds: lateness and compute percentiles and"
-            " missed deadlines. Takes twice --seconds and the simulator's start."
+            " here, its can_frame records on loopback) as rigctl run --sim runs it: the"
+            " demo program, the state sample published on Zenoh every cycle (a free"
+            " loopback port), the flight recorder on; each for --seconds: lateness and"
+            " compute percentiles, missed deadlines and the host's steal time per CPU."
+            " Takes twice --seconds and the simulator's start."
         ),
         exits=BENCH_EXITS,
     )

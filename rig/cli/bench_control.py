@@ -7,6 +7,7 @@ with a margin). Each compares against a baseline measured in the same run.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 from dataclasses import dataclass
@@ -177,12 +178,20 @@ def bench_timing(config: RigConfig, seconds: float) -> dict[str, Any]:
     """The full loop against the real-time simulator process, and an empty loop with the
     same scheduler setup, both for `seconds`."""
     import sys
+    import tempfile
     import threading
 
+    import zenoh
+
+    from controller.recorder import FlightRecorder
+    from controller.zenoh_config import ServiceConfig
+    from controller.zenoh_service import ZenohService
     from rig.cli.bus_open import open_hardware_bus, python_can_log_during_run
     from rig.cli.host_steal import read_steal, steal_between
     from rig.cli.run import demo_program, run_realtime
+    from rig.cli.run_command import RUN_COMMAND_INTAKE
     from rig.cli.sim_process import SimulatorProcess
+    from rig.zenoh_session import free_loopback_endpoint
 
     steal_before_empty = read_steal()
     empty = measure_loop(
@@ -193,22 +202,33 @@ def bench_timing(config: RigConfig, seconds: float) -> dict[str, Any]:
     # log records kept off the terminal
     command = [sys.executable, "-m", "rig.cli", "sim", "--listen", "127.0.0.1:0"]
     sim = SimulatorProcess([*command, "--listen-canframe", "@"])
-    try:
+    with contextlib.ExitStack() as stack:
         # what it says while it starts (compiling, the first time) is said here too
         sim.start(on_line=print)
+        stack.callback(sim.stop, 10.0)
         bus = open_hardware_bus(sim.channel)
+        stack.callback(bus.shutdown)
+        # the state sample published every cycle and the flight recorder on, as
+        # `rigctl run --sim` runs (its Zenoh on a free loopback port)
+        zenoh.init_log_from_env_or("error")
+        service = ZenohService(
+            ServiceConfig.from_rig(
+                config, listen=(free_loopback_endpoint(),), connect=(), **RUN_COMMAND_INTAKE
+            )
+        )
+        stack.callback(service.close)
+        service.open()
+        flight = stack.enter_context(tempfile.TemporaryDirectory(prefix="rig-bench-timing-"))
+        recorder = FlightRecorder(config.recorder.capacity_cycles, directory=flight)
+        stack.callback(recorder.close, 5.0)
         program = demo_program() * max(1, math.ceil(seconds / 7.0))
-        try:
-            steal_before_full = read_steal()
-            with python_can_log_during_run():
-                result, full, report = run_realtime(
-                    config, bus, program, seconds, threading.Event()
-                )
-            full_steal = steal_between(steal_before_full, read_steal())
-        finally:
-            bus.shutdown()
-    finally:
-        sim.stop(10.0)
+        steal_before_full = read_steal()
+        with python_can_log_during_run():
+            result, full, report = run_realtime(
+                config, bus, program, seconds, threading.Event(), zenoh=service,
+                recorder=recorder,
+            )  # fmt: skip
+        full_steal = steal_between(steal_before_full, read_steal())
     return {
         "empty": empty,
         "full": full,

@@ -151,19 +151,19 @@ def _zenoh_config(args: argparse.Namespace, config: RigConfig) -> ServiceConfig:
             found = "; ".join(str(issue) for issue in issues)
             raise ValueError(f"with the command line's endpoints, {found}")
     return ServiceConfig.from_rig(
-        config,
-        rig_id=args.rig_id or z.rig_id,
-        listen=z.listen,
-        connect=z.connect,
-        # commands are taken on the loop's thread, a few a cycle (take_commands), where a
-        # short payload is limited, parsed and refused in microseconds; a program over 4
-        # KiB (~60 items) is handed unread to the checker's process. Measured on the
-        # 2-core host: Python callback threads parsing and refusing a flood competed
-        # with the loop for Python's lock and cost it 4-62 deadlines per 2000 malformed
-        # targets (polled: 0-28), and parsing programs on a thread still cost hundreds
-        command_callbacks=False,
-        parse_motion_up_to_bytes=4096,
-    )
+        config, rig_id=args.rig_id or z.rig_id, listen=z.listen, connect=z.connect,
+        **RUN_COMMAND_INTAKE,
+    )  # fmt: skip
+
+
+RUN_COMMAND_INTAKE = {"command_callbacks": False, "parse_motion_up_to_bytes": 4096}
+"""How a real-time run takes commands (ServiceConfig's options; `rigctl bench timing`
+runs its loop the same way): on the loop's thread, a few a cycle (take_commands), where
+a short payload is limited, parsed and refused in microseconds; a program over 4 KiB
+(~60 items) is handed unread to the checker's process. Measured on the 2-core host:
+Python callback threads parsing and refusing a flood competed with the loop for
+Python's lock and cost it 4-62 deadlines per 2000 malformed targets (polled: 0-28),
+and parsing programs on a thread still cost hundreds."""
 
 
 @with_config
