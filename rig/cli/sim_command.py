@@ -123,11 +123,17 @@ def _prepare(config: RigConfig, scenario: Scenario) -> tuple[Simulator, str]:
     sys.setswitchinterval(1e-4)
     # The simulator stands in for the hardware, whose nodes answer a SYNC within
     # their latency whatever the host does: one priority step under the
-    # controller's, best effort (it sleeps between frames, never holds a core long)
+    # controller's, best effort (it sleeps between frames, never holds a core long),
+    # and its memory locked as the controller's is (a host that pages out what it
+    # deems cold, as DAMON's reclaim does, would otherwise stall it on a page fault,
+    # which the controller sees as its sensors falling silent)
     wanted = config.controller.realtime
     rt = setup_realtime(
         dataclasses.replace(
-            wanted, priority=max(0, wanted.priority - 1), lock_memory=False, cpu=config.plant.cpu
+            wanted,
+            priority=max(0, wanted.priority - 1),
+            lock_memory=wanted.lock_memory,
+            cpu=config.plant.cpu,
         )
     )
     return simulator, rt.summary
