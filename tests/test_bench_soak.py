@@ -46,7 +46,7 @@ def test_no_summary_is_an_error_with_the_last_lines():
 @pytest.mark.realtime
 def test_one_run_of_two_seconds(tmp_path, config, capsys):
     rigctl = Path(sys.executable).with_name("rigctl")
-    runs = bench_soak(config, DEFAULT_CONFIG_PATH, rigctl, 1, 2.0, tmp_path)
+    runs = bench_soak(config, DEFAULT_CONFIG_PATH, [rigctl], 1, 2.0, tmp_path)
     assert len(runs) == 1
     run = runs[0]
     assert run.error == "" and run.exit_status in (0, 1)
@@ -58,6 +58,52 @@ def test_one_run_of_two_seconds(tmp_path, config, capsys):
     if run.steal_s is not None:
         assert run.empty_steal_s is not None
         assert set(run.steal_s) == set(run.empty_steal_s) and min(run.steal_s.values()) >= 0
-    print_soak(rigctl, runs, 2.0)
+    assert run.rigctl == str(rigctl)
+    print_soak(runs, 2.0)
     out = capsys.readouterr().out
     assert f"runs without a fault: {int(run.clean)} of 1" in out
+
+
+def test_several_rigctls_run_in_turn_the_first_rotating(monkeypatch, config, capsys):
+    """Before and after side by side: each round, one empty loop, then a run through
+    each script, the first of the round rotating (a host's drift weighs on both); one
+    table per script and a line each of runs without a fault."""
+    import types
+
+    import rig.cli.bench_control as bench_control
+    import rig.cli.bench_soak as bench_soak_module
+
+    ran: list[tuple[int, str]] = []
+
+    def fake_run(index, rigctl, seconds, config_path, flight_dir):
+        ran.append((index, rigctl.name))
+        if rigctl.name == "before" and index == 2:  # one run with faults
+            return parse_summary(index, 1, SUMMARY)
+        return parse_summary(index, 0, SUMMARY.split("fault:")[0])
+
+    empty = types.SimpleNamespace(cycles=1000, misses=2, longest_miss_run=1)
+    monkeypatch.setattr(bench_soak_module, "soak_run", fake_run)
+    monkeypatch.setattr(bench_control, "measure_loop", lambda *a, **k: empty)
+    scripts = [Path("/x/before"), Path("/y/after")]
+    runs = bench_soak(config, None, scripts, 3, 1.0)
+    assert ran == [
+        (1, "before"),
+        (1, "after"),
+        (2, "after"),
+        (2, "before"),
+        (3, "before"),
+        (3, "after"),
+    ]
+    assert [r.rigctl for r in runs] == [
+        "/x/before",
+        "/y/after",
+        "/y/after",
+        "/x/before",
+        "/x/before",
+        "/y/after",
+    ]
+    assert all(r.empty_cycles == 1000 and r.empty_missed == 2 for r in runs)
+    print_soak(runs, 1.0)
+    out = capsys.readouterr().out
+    assert "/x/before: runs without a fault: 2 of 3" in out
+    assert "/y/after: runs without a fault: 3 of 3" in out

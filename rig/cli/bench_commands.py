@@ -166,14 +166,15 @@ def cmd_bench_soak(args: argparse.Namespace, config: RigConfig) -> int:
     from rig.cli.bench_soak import bench_soak, print_soak
     from rig.cli.bench_startup import default_rigctl
 
-    rigctl = args.rigctl or default_rigctl()
-    if rigctl is None or not rigctl.is_file():
-        print(f"rigctl: bench soak: no rigctl script at {rigctl or 'PATH'}", file=sys.stderr)
-        return EXIT_USAGE
+    rigctls = args.rigctl or [default_rigctl()]
+    for rigctl in rigctls:
+        if rigctl is None or not rigctl.is_file():
+            print(f"rigctl: bench soak: no rigctl script at {rigctl or 'PATH'}", file=sys.stderr)
+            return EXIT_USAGE
     # the shipped configuration is each install's own: an older one's may differ
     given = None if args.config == DEFAULT_CONFIG_PATH else args.config
-    runs = bench_soak(config, given, rigctl, args.runs, args.seconds, args.flight_dir)
-    print_soak(rigctl, runs, args.seconds)
+    runs = bench_soak(config, given, rigctls, args.runs, args.seconds, args.flight_dir)
+    print_soak(runs, args.seconds)
     return EXIT_FAILURE if any(r.error for r in runs) else EXIT_OK
 
 
@@ -630,8 +631,10 @@ def _add_soak(bench_sub: argparse._SubParsersAction) -> None:
             " an operator runs it (its own loopback Zenoh port): per run, from its"
             " summary, the missed deadlines, the longest run of them, compute p50 and"
             " p99, the faults and the exit status; beside each, an empty loop with the"
-            " controller's scheduler setup for S seconds just before it. Ends with 'runs"
-            " without a fault: K of N'. Takes N times (2 S and a run's start)."
+            " controller's scheduler setup for S seconds just before it, and the host's"
+            " steal time per CPU during both. Ends with 'runs without a fault: K of N'."
+            " Takes N times (2 S and a run's start); with several --rigctl, N rounds"
+            " of an empty loop and a run through each."
         ),
         exits=BENCH_SOAK_EXITS,
     )
@@ -641,7 +644,11 @@ def _add_soak(bench_sub: argparse._SubParsersAction) -> None:
         " when given, the runs' (else each rigctl's own shipped one)",
     )
     soak.add_argument(
-        "--runs", type=COUNT, default=10, metavar="N", help="runs (default: %(default)s)"
+        "--runs",
+        type=COUNT,
+        default=10,
+        metavar="N",
+        help="runs of each rigctl (rounds) (default: %(default)s)",
     )
     soak.add_argument(
         "--seconds",
@@ -653,9 +660,13 @@ def _add_soak(bench_sub: argparse._SubParsersAction) -> None:
     soak.add_argument(
         "--rigctl",
         type=Path,
+        action="append",
         default=None,
         metavar="PATH",
-        help="the rigctl script to run (default: this install's, the one running)",
+        help=(
+            "the rigctl script to run (default: this install's, the one running); given"
+            " again, each round runs each in turn (before and after, side by side)"
+        ),
     )
     soak.add_argument(
         "--flight-dir",

@@ -2,8 +2,10 @@
 
 Each run is its own process, `rigctl run --sim --duration S` (the demo program, the
 simulator in its own process, a loopback Zenoh port and a flight directory of its
-own), through a `rigctl` script (the one on PATH, or `--rigctl PATH`: another
-install's, for before and after side by side). Its summary is parsed: the `timing:`
+own), through a `rigctl` script (this install's, or `--rigctl PATH`). With several
+(`--rigctl` given again: another install's, for before and after), each round runs
+each of them in turn, the first of the round rotating, so that a shared host whose
+load drifts over the minutes weighs on both alike. Its summary is parsed: the `timing:`
 line (cycles, missed deadlines, the longest run of them, compute p50 and p99), its
 `fault:` lines and its exit status.
 
@@ -22,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import subprocess
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,6 +41,8 @@ class SoakRun:
 
     index: int
     exit_status: int | None
+    rigctl: str = ""
+    """The script that ran it."""
     cycles: int = 0
     missed: int = 0
     longest_miss_run: int = 0
@@ -118,13 +123,14 @@ def soak_run(
 def bench_soak(
     config: RigConfig,
     config_path: Path | None,
-    rigctl: Path,
+    rigctls: Sequence[Path],
     runs: int,
     seconds: float,
     flight_dir: Path | None = None,
 ) -> list[SoakRun]:
-    """`runs` runs of `seconds` each, an empty loop of `seconds` before each (at
-    `config`'s rate and scheduler setup); config_path: the runs' --config (None: none)."""
+    """`runs` rounds: an empty loop of `seconds` (at `config`'s rate and scheduler
+    setup), then a run of `seconds` through each of `rigctls`, the first rotating from
+    round to round; config_path: the runs' --config (None: none). In the order run."""
     import dataclasses
 
     from controller.os_realtime import unfreeze_gc
@@ -136,7 +142,8 @@ def bench_soak(
         if flight_dir is None:
             flight_dir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="rig-soak-")))
         for k in range(1, runs + 1):
-            print(f"  run {k} of {runs}: empty loop {seconds:g} s, then the run ...", flush=True)
+            each = "the run" if len(rigctls) == 1 else f"a run through each of {len(rigctls)}"
+            print(f"  round {k} of {runs}: empty loop {seconds:g} s, then {each} ...", flush=True)
             steal_before_empty = read_steal()
             try:
                 empty = measure_loop(
@@ -144,18 +151,22 @@ def bench_soak(
                 )
             finally:
                 unfreeze_gc()  # measure_loop froze it; this process's gc is not measured
-            steal_before_run = read_steal()
-            run = soak_run(k, rigctl, seconds, config_path, flight_dir)
-            out.append(
-                dataclasses.replace(
-                    run,
-                    empty_cycles=empty.cycles,
-                    empty_missed=empty.misses,
-                    empty_longest_miss_run=empty.longest_miss_run,
-                    steal_s=steal_between(steal_before_run, read_steal()),
-                    empty_steal_s=steal_between(steal_before_empty, steal_before_run),
+            empty_steal = steal_between(steal_before_empty, read_steal())
+            first = (k - 1) % len(rigctls)
+            for rigctl in (*rigctls[first:], *rigctls[:first]):
+                steal_before_run = read_steal()
+                run = soak_run(k, rigctl, seconds, config_path, flight_dir)
+                out.append(
+                    dataclasses.replace(
+                        run,
+                        rigctl=str(rigctl),
+                        empty_cycles=empty.cycles,
+                        empty_missed=empty.misses,
+                        empty_longest_miss_run=empty.longest_miss_run,
+                        steal_s=steal_between(steal_before_run, read_steal()),
+                        empty_steal_s=empty_steal,
+                    )
                 )
-            )
     return out
 
 
@@ -171,14 +182,26 @@ def _steal_ms(steal: dict[int, float] | None) -> str:
     return "/".join(f"{seconds * 1e3:.0f}" for seconds in steal.values())
 
 
-def print_soak(rigctl: Path, runs: list[SoakRun], seconds: float) -> None:
+def print_soak(runs: list[SoakRun], seconds: float) -> None:
+    """The table of `runs` (one per rigctl, in the order given), then the totals."""
+    scripts = list(dict.fromkeys(r.rigctl for r in runs))
+    for script in scripts:
+        _print_one_rigctl(script, [r for r in runs if r.rigctl == script], seconds)
+    if len(scripts) > 1:
+        print("side by side, run in turn in each round:")
+        for script in scripts:
+            mine = [r for r in runs if r.rigctl == script]
+            print(f"  {script}: runs without a fault: {sum(r.clean for r in mine)} of {len(mine)}")
+
+
+def _print_one_rigctl(rigctl: str, runs: list[SoakRun], seconds: float) -> None:
     from rich.console import Console
     from rich.table import Table
 
     table = Table(
         title=(
             f"rigctl run --sim --duration {seconds:g}, {len(runs)} runs ({rigctl});"
-            f" an empty loop of {seconds:g} s before each"
+            f" an empty loop of {seconds:g} s before each round"
         )
     )
     columns = (
