@@ -174,6 +174,8 @@ class ZenohService:
         self._status_pub: zenoh.Publisher | None = None
         self._token: zenoh.LivelinessToken | None = None
         self._queryables: dict[str, zenoh.Queryable] = {}
+        self._polled: list[tuple[str, zenoh.Queryable]] | None = None
+        """The queryables polled under the budget (all but the e-stop's), once open."""
         self._status_queryable: zenoh.Queryable | None = None
         # filled by zenoh's callback threads, emptied by the loop (deque's append and
         # popleft are atomic): e-stops apart, so that none waits behind the others
@@ -249,6 +251,7 @@ class ZenohService:
             if queryable is not None:
                 _quietly(queryable.undeclare)
         self._queryables.clear()
+        self._polled = None
         self._status_queryable = None
         for inbox in (self._estops, self._inbox):
             while inbox:
@@ -415,27 +418,39 @@ class ZenohService:
 
     def _poll_queryables(self, budget: int) -> None:
         """command_callbacks=False: every e-stop query, at most `budget` others (round
-        robin over the commands), a few status queries; the rest wait in zenoh."""
+        robin over the commands), a few status queries; the rest wait in zenoh.
+
+        Runs every cycle, where nothing waits almost always: one `try_recv` per
+        queryable then, and nothing built."""
         queryables = self._queryables
         estop = queryables.get("estop")
         if estop is not None:
-            for query in _received(estop, sys.maxsize):
+            query = _try_recv(estop)
+            while query is not None:
                 self._admit("estop", self.keys.estop, query)
-        waiting = [(n, q) for n, q in queryables.items() if n != "estop"]
+                query = _try_recv(estop)
+        waiting = self._polled
+        if waiting is None:
+            waiting = self._polled = [(n, q) for n, q in queryables.items() if n != "estop"]
         while budget > 0 and waiting:
             still = []
             for name, queryable in waiting:
-                for query in _received(queryable, 1):
-                    self._admit(name, self.keys.commands[name], query)
-                    budget -= 1
-                    still.append((name, queryable))
+                query = _try_recv(queryable)
+                if query is None:
+                    continue
+                self._admit(name, self.keys.commands[name], query)
+                budget -= 1
+                still.append((name, queryable))
                 if budget <= 0:
                     break
             waiting = still
         status = self._status_queryable
         if status is not None:
-            for query in _received(status, STATUS_QUERIES_PER_POLL):
+            query = _try_recv(status)
+            if query is not None:
                 self._answer_status(query)
+                for query in _received(status, STATUS_QUERIES_PER_POLL - 1):
+                    self._answer_status(query)
 
     def _admit(self, name: str, key: str, query: zenoh.Query) -> None:
         """Queue a valid command, refuse anything else with an error, drop a wildcard
@@ -553,6 +568,14 @@ class ZenohService:
             finish(query)
         else:
             replier.discard(query)  # if full, the query goes when its last reference does
+
+
+def _try_recv(queryable: zenoh.Queryable) -> zenoh.Query | None:
+    """The next query waiting in a queryable's channel, or None (never raises)."""
+    try:
+        return queryable.try_recv()
+    except Exception:
+        return None
 
 
 def _received(queryable: zenoh.Queryable, limit: int) -> list[zenoh.Query]:
