@@ -3,6 +3,10 @@
 - `setup_realtime(config)` asks the OS for what a hard loop wants (SCHED_FIFO, CPU
   affinity, locked memory, a short GIL switch interval, 1 ns timer slack), best effort:
   each item is tried, its outcome reported, nothing raises. `restore(report)` undoes it.
+  With the loop pinned to a CPU, the process's other threads (Zenoh's, the repliers',
+  the recorder's writer) are moved to the other CPUs it may use (`others_elsewhere`):
+  they then neither take the loop's CPU between its cycles nor empty its caches, which
+  cost it ~15-20 % of its compute time, p50 and p99, on the 2-core host.
   Call both from the thread that runs the loop: on Linux the scheduler, the affinity and
   the timer slack belong to the calling thread, the memory lock, the switch interval and
   the garbage collector to the process.
@@ -12,6 +16,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import enum
 import errno
@@ -63,6 +68,8 @@ class _Saved:
     thread_ident: int
     scheduler: tuple[int, int] | None = None  # (policy, priority)
     affinity: frozenset[int] | None = None
+    others_affinity: tuple[tuple[int, frozenset[int]], ...] = ()
+    """(native thread id, its affinity) of each other thread moved off the loop's CPU."""
     memory_locked: bool = False
     switch_interval_s: float | None = None
     timer_slack_ns: int | None = None
@@ -158,22 +165,50 @@ def _setup_scheduler(priority: int) -> tuple[ItemReport, tuple[int, int] | None]
     return ItemReport(name, Outcome.GRANTED, f"priority {priority}{flag}"), previous
 
 
-def _setup_affinity(cpu: int) -> tuple[ItemReport, frozenset[int] | None]:
+def _setup_affinity(
+    cpu: int, others_elsewhere: bool
+) -> tuple[ItemReport, frozenset[int] | None, tuple[tuple[int, frozenset[int]], ...]]:
     name = "affinity"
     if cpu == -1:
-        return ItemReport(name, Outcome.SKIPPED, "cpu -1: left alone"), None
+        return ItemReport(name, Outcome.SKIPPED, "cpu -1: left alone"), None, ()
     try:
         previous = frozenset(os.sched_getaffinity(0))
         if len(previous) < 2:
             # one CPU to run on: nothing to place apart (the shipped config's pins are
             # for hosts with two or more)
-            return ItemReport(name, Outcome.SKIPPED, f"cpu {cpu}: one CPU here, left alone"), None
+            skipped = ItemReport(name, Outcome.SKIPPED, f"cpu {cpu}: one CPU here, left alone")
+            return skipped, None, ()
         os.sched_setaffinity(0, {cpu})
     except Exception as exc:
         reason = _os_error_text(exc)
         logger.warning("CPU affinity %d refused (%s): left alone", cpu, reason)
-        return ItemReport(name, Outcome.FAILED, f"cpu {cpu}: {reason}"), None
-    return ItemReport(name, Outcome.GRANTED, f"cpu {cpu}"), previous
+        return ItemReport(name, Outcome.FAILED, f"cpu {cpu}: {reason}"), None, ()
+    rest = previous - {cpu}
+    moved = _move_other_threads(rest) if others_elsewhere and rest else ()
+    where = ",".join(str(c) for c in sorted(rest))
+    detail = f"cpu {cpu}" + (f", its {len(moved)} other threads on cpu {where}" if moved else "")
+    return ItemReport(name, Outcome.GRANTED, detail), previous, moved
+
+
+def _move_other_threads(cpus: frozenset[int]) -> tuple[tuple[int, frozenset[int]], ...]:
+    """Every other thread of this process onto `cpus`, best effort (a thread may end
+    meanwhile, or refuse); (native id, affinity before) of each one moved."""
+    me = threading.get_native_id()
+    moved = []
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return ()
+    for tid in tids:
+        if tid == me:
+            continue
+        try:
+            before = frozenset(os.sched_getaffinity(tid))
+            os.sched_setaffinity(tid, cpus)
+        except OSError:
+            continue
+        moved.append((tid, before))
+    return tuple(moved)
 
 
 def _setup_memory_lock(lock_memory: bool) -> tuple[ItemReport, bool]:
@@ -231,7 +266,7 @@ def _summary(items: tuple[ItemReport, ...], config: RealtimeConfig) -> str:
         parts.append(f"normal scheduling (SCHED_FIFO {config.priority} refused)")
     parts.append(
         {
-            Outcome.GRANTED: f"cpu {config.cpu}",
+            Outcome.GRANTED: affinity.detail,  # the cpu, and where the other threads went
             Outcome.SKIPPED: "any cpu",
             Outcome.FAILED: f"any cpu (cpu {config.cpu} refused)",
         }[affinity.outcome]
@@ -254,18 +289,20 @@ def _summary(items: tuple[ItemReport, ...], config: RealtimeConfig) -> str:
     return "realtime: " + ", ".join(parts)
 
 
-def setup_realtime(config: RealtimeConfig) -> RealtimeReport:
+def setup_realtime(config: RealtimeConfig, others_elsewhere: bool = True) -> RealtimeReport:
     """Ask for each real-time item the configuration wants; report what was granted.
 
     Never raises: every refusal is caught, logged once and reported. Thread-scoped items
     (scheduler, affinity, timer slack) apply to the calling thread: call this from the
-    loop's thread, after warm-up allocations if memory is locked.
+    loop's thread, after warm-up allocations if memory is locked. others_elsewhere:
+    with the loop pinned, move the process's other threads (those alive now; threads
+    they start inherit it) to the other CPUs (the module docstring).
     """
     # The slack first: Linux keeps none for real-time threads, and the value to restore
     # is the one the thread had under normal scheduling.
     slack, saved_slack = _setup_timer_slack()
     scheduler, saved_scheduler = _setup_scheduler(config.priority)
-    affinity, saved_affinity = _setup_affinity(config.cpu)
+    affinity, saved_affinity, others = _setup_affinity(config.cpu, others_elsewhere)
     memory, locked = _setup_memory_lock(config.lock_memory)
     switch, saved_switch = _setup_switch_interval(config.switch_interval_s)
     items = (scheduler, affinity, memory, switch, slack)
@@ -274,6 +311,7 @@ def setup_realtime(config: RealtimeConfig) -> RealtimeReport:
         thread_ident=threading.get_ident(),
         scheduler=saved_scheduler,
         affinity=saved_affinity,
+        others_affinity=others,
         memory_locked=locked,
         switch_interval_s=saved_switch,
         timer_slack_ns=saved_slack,
@@ -315,6 +353,14 @@ def restore(report: RealtimeReport) -> None:
     if saved.affinity is not None:
         affinity = saved.affinity
         steps.append(("affinity", lambda: os.sched_setaffinity(tid, affinity)))
+    if saved.others_affinity:
+
+        def others_back() -> None:
+            for other, before in saved.others_affinity:
+                with contextlib.suppress(OSError):  # it may have ended since
+                    os.sched_setaffinity(other, before)
+
+        steps.append(("other threads' affinity", others_back))
     if saved.memory_locked:
 
         def unlock() -> None:

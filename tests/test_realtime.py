@@ -463,3 +463,38 @@ def test_a_stall_across_the_end_counts_only_the_run_s_deadlines():
     )
     snap = loop.run(duration_s=0.01)
     assert snap.cycles == 6 and snap.misses == 4
+
+
+def test_the_loops_cpu_is_its_own_and_restored(config, process_state):
+    """With the loop pinned, the process's other threads go to the other CPUs and come
+    back to where they were on restore (a host of two or more CPUs)."""
+    import threading as _threading
+
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("one CPU here: nothing to place apart")
+    stop = _threading.Event()
+    other = _threading.Thread(target=stop.wait, name="other", daemon=True)
+    other.start()
+    try:
+        before = os.sched_getaffinity(other.native_id)
+        wanted = dataclasses.replace(config.controller.realtime, priority=0, lock_memory=False)
+        cpu = min(os.sched_getaffinity(0))
+        report = setup_realtime(dataclasses.replace(wanted, cpu=cpu))
+        try:
+            assert report.affinity.outcome is Outcome.GRANTED
+            assert os.sched_getaffinity(0) == {cpu}
+            assert os.sched_getaffinity(other.native_id) == before - {cpu}
+            assert "other threads on cpu" in report.affinity.detail
+            assert "other threads on cpu" in report.summary
+        finally:
+            restore(report)
+        assert os.sched_getaffinity(other.native_id) == before
+        kept = setup_realtime(dataclasses.replace(wanted, cpu=cpu), others_elsewhere=False)
+        try:
+            assert os.sched_getaffinity(other.native_id) == before  # left where it was
+            assert "other threads" not in kept.affinity.detail
+        finally:
+            restore(kept)
+    finally:
+        stop.set()
+        other.join()

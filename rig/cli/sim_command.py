@@ -134,7 +134,9 @@ def _prepare(config: RigConfig, scenario: Scenario) -> tuple[Simulator, str]:
             priority=max(0, wanted.priority - 1),
             lock_memory=wanted.lock_memory,
             cpu=config.plant.cpu,
-        )
+        ),
+        # its server threads stay off the controller's CPU
+        others_elsewhere=False,
     )
     return simulator, rt.summary
 
