@@ -64,12 +64,13 @@ from controller.trajectory.reference import Reference
 from rig.config import ControlLaw, ControllerConfig
 from rig.dynamics import (
     JACOBIAN_CONDITION_LIMIT,
+    DynamicsConstants,
     JointSpaceTerms,
+    dynamics_constants,
     inverse_dynamics_flat,
     joint_space_terms,
 )
 from rig.hydraulics import HydraulicParams, chamber_volumes
-from rig.kinematics import condition_number_2x2
 from rig.model import RigModel
 
 
@@ -83,6 +84,14 @@ class ControlOutput(NamedTuple):
     saturated_1: bool
     saturated_2: bool
     well_conditioned: bool
+    # the actuator lengths (m) at the estimate, as `actuator_lengths` gives them (the
+    # law has them at hand: the caller need not compute them again)
+    length_1_m: float
+    length_2_m: float
+
+
+# building the output through tuple.__new__ skips the NamedTuple's Python-level __new__
+_new_output = tuple.__new__
 
 
 def spool_for_flow(
@@ -112,20 +121,21 @@ def compression_flow(hp: HydraulicParams, length_m: float, force_rate_n_s: float
 
 
 def reference_force_rate(
-    model: RigModel, ref: Reference, step_s: float = 1e-4
+    dynamics: DynamicsConstants, ref: Reference, step_s: float = 1e-4
 ) -> tuple[float, float]:
     """d/dt of the inverse-dynamics forces along the reference (N/s), from its jerk.
 
     A directional difference: the reference state a short step ahead, by its own
     derivatives, against the reference now. Exact to O(step) for the smooth profiles
-    ruckig produces; no feedback signal is differentiated.
+    ruckig produces; no feedback signal is differentiated. `dynamics` is the rig's
+    `dynamics_constants`.
     """
     (a, b), (ad, bd), (add, bdd), (jerk_a, jerk_b) = (
         ref.q_ref, ref.qd_ref, ref.qdd_ref, ref.jerk_ref
     )  # fmt: skip
-    now = inverse_dynamics_flat(model, a, b, ad, bd, add, bdd)
+    now = inverse_dynamics_flat(dynamics, a, b, ad, bd, add, bdd)
     ahead = inverse_dynamics_flat(
-        model,
+        dynamics,
         a + ad * step_s,
         b + bd * step_s,
         ad + add * step_s,
@@ -188,6 +198,93 @@ _ADAPT_P0 = (1.0, 1e-3)
 _ADAPT_P_MAX = (10.0, 1e-2)
 
 
+class LawConstants(NamedTuple):
+    """What the laws derive from the rig, its hydraulics, their configuration and the
+    period, once for a `ControlLawState` (`law_constants`) rather than every cycle: the
+    laws unpack it in one step into locals. Each derived number is the float the
+    per-cycle expression it replaces gives (the same operations in the same order)."""
+
+    model: RigModel  # the inputs it was derived from (the state's cache key)
+    hp: HydraulicParams
+    cfg: ControllerConfig
+    period_s: float
+    dynamics: DynamicsConstants
+    kp_per_s2: float
+    kd_per_s: float
+    integral_bound_rad_s: float  # |integral| within this (inf without kp: no bound)
+    lead_s: float
+    half_lead_s: float  # 0.5 * lead
+    lowpass_on: bool
+    lowpass_gain: float  # `_lowpass_coefficients` of the feedback low-pass
+    lowpass_denominator: float
+    coulomb_on: bool
+    coulomb_n: float
+    friction_velocity_m_s: float
+    area_m2: float
+    flow_gain_m3_s_per_sqrt_pa: float
+    tank_pa: float
+    half_min_drop_pa: float  # 0.5 * min_valve_drop_pa
+    stroke_min_m: float
+    stroke_m: float  # stroke_max - stroke_min
+    dead_volume_m3: float
+    area_bulk_modulus: float  # A beta (compression_flow's first product)
+    lead_periods: float  # the pressure feedback's
+    highpass: float  # its high-pass coefficient
+    pressure_gain: tuple[float, float]  # `pressure_feedback_gain`
+    adapt_on: bool
+    adapt_gain: float  # `_lowpass_coefficients` of the adaptation's filters
+    adapt_denominator: float
+    forget: float
+    gain_low: float
+    gain_high: float
+    min_velocity_m_s: float
+    max_null: float
+
+
+def law_constants(
+    model: RigModel, hp: HydraulicParams, cfg: ControllerConfig, period_s: float
+) -> LawConstants:
+    kp = cfg.kp_per_s2
+    lead = cfg.valve_lead_s
+    lowpass = _lowpass_coefficients(2.0 * math.pi * cfg.feedback_lowpass_hz, period_s)
+    pf, adapt = cfg.pressure_feedback, cfg.valve_adaptation
+    adapt_lowpass = _lowpass_coefficients(2.0 * math.pi * adapt.filter_hz, period_s)
+    return LawConstants(
+        model,
+        hp,
+        cfg,
+        period_s,
+        dynamics_constants(model),
+        kp,
+        cfg.kd_per_s,
+        cfg.integral_limit_rad_s / kp if kp > 0.0 else math.inf,
+        lead,
+        0.5 * lead,
+        cfg.feedback_lowpass_hz > 0.0,
+        *lowpass,
+        cfg.coulomb_compensation,
+        hp.coulomb_friction_n,
+        hp.friction_velocity_m_s,
+        hp.piston_area_m2,
+        hp.valve_flow_gain_m3_s_per_sqrt_pa,
+        hp.tank_pressure_pa,
+        0.5 * cfg.min_valve_drop_pa,
+        hp.stroke_min_m,
+        hp.stroke_max_m - hp.stroke_min_m,
+        hp.dead_volume_m3,
+        hp.piston_area_m2 * hp.bulk_modulus_pa,
+        pf.lead_periods,
+        1.0 / (1.0 + 2.0 * math.pi * pf.highpass_hz * period_s),
+        pressure_feedback_gain(model, hp, pf.damping_ratio),
+        adapt.enabled,
+        *adapt_lowpass,
+        1.0 - period_s / adapt.time_constant_s,
+        *adapt.gain_bounds,
+        adapt.min_velocity_m_s,
+        adapt.max_null,
+    )
+
+
 class ControlLawState:
     """The law's state: the integral of the tracking error per axis (rad*s), and the
     robust law's filters and valve estimates (per valve: index 0 = valve 1)."""
@@ -201,6 +298,8 @@ class ControlLawState:
         """Per valve, the symmetric 2x2 covariance as (p00, p01, p11)."""
         self.pressure_gain: tuple[float, float] | None = None
         """`pressure_feedback_gain` of the rig this state serves, once first needed."""
+        self.constants: LawConstants | None = None
+        """`law_constants` of the last cycle's inputs: derived again when they change."""
         self.reset()
 
     @property
@@ -219,6 +318,20 @@ class ControlLawState:
         # per valve: the low-passed output (v) and regressors (kv x, kv), each [y, y']
         self.adapt_filters = [[[0.0, 0.0] for _ in range(3)] for _ in range(2)]
         self.last_spool = [0.0, 0.0]
+
+
+def _constants(
+    model: RigModel,
+    hp: HydraulicParams,
+    cfg: ControllerConfig,
+    state: ControlLawState,
+    period_s: float,
+) -> LawConstants:
+    """The state's `law_constants`, derived again if any input is another object."""
+    k = state.constants
+    if k is None or k[2] is not cfg or k[0] is not model or k[1] is not hp or k[3] != period_s:
+        k = state.constants = law_constants(model, hp, cfg, period_s)
+    return k
 
 
 def control(
@@ -240,16 +353,19 @@ def control(
     `load_pressures_pa`: each actuator's measured p_A - p_B (Pa) as sampled at the last
     SYNC, or None when there are none (only the robust law uses them).
 
-    Per cycle in plain floats (the reference's pairs unpacked once, the rig's physics
-    through `inverse_dynamics_flat`): tests/test_control_law.py holds every law to the
-    same law composed from rig.dynamics' reference functions.
+    Per cycle in plain floats, on the state's `law_constants` (derived once), the rig's
+    physics through `inverse_dynamics_flat` and the small helpers (valve inversion,
+    compression flow, clamps) written out in line: tests/test_control_law.py holds
+    every law to the same law composed from rig.dynamics' reference functions and the
+    helpers, bit for bit (a clamp written out is `min`/`max`'s own comparison).
     """
     if cfg.law is ControlLaw.ROBUST:
         return robust_control(
             model, hp, cfg, state, period_s, alpha, beta, alpha_dot, beta_dot, ref,
             supply_pa, load_pressures_pa,
         )  # fmt: skip
-    kp, kd = cfg.kp_per_s2, cfg.kd_per_s
+    k = _constants(model, hp, cfg, state, period_s)
+    kp, kd = k.kp_per_s2, k.kd_per_s
     (q_a, q_b), (qd_a, qd_b), (qdd_a, qdd_b), (jerk_a, jerk_b) = (
         ref.q_ref, ref.qd_ref, ref.qdd_ref, ref.jerk_ref
     )  # fmt: skip
@@ -263,24 +379,24 @@ def control(
     rate_a = kd * e_a + kp * integral_a
     rate_b = kd * e_b + kp * integral_b
     if feedforward:
-        lead = cfg.valve_lead_s
-        rate_a += qd_a + lead * (qdd_a + 0.5 * lead * jerk_a)
-        rate_b += qd_b + lead * (qdd_b + 0.5 * lead * jerk_b)
+        lead, half_lead = k.lead_s, k.half_lead_s
+        rate_a += qd_a + lead * (qdd_a + half_lead * jerk_a)
+        rate_b += qd_b + lead * (qdd_b + half_lead * jerk_b)
 
     d1, d2, j11, j12, j21, j22, force_1, force_2 = inverse_dynamics_flat(
-        model, alpha, beta, alpha_dot, beta_dot, accel_a, accel_b
+        k.dynamics, alpha, beta, alpha_dot, beta_dot, accel_a, accel_b
     )
-    area = hp.piston_area_m2
+    area = k.area_m2
     flow_1 = area * (j11 * rate_a + j12 * rate_b)
     flow_2 = area * (j21 * rate_a + j22 * rate_b)
     well_conditioned = True
     if feedforward:
-        well_conditioned = condition_number_2x2(j11, j12, j21, j22) <= JACOBIAN_CONDITION_LIMIT
-        if cfg.coulomb_compensation:
+        well_conditioned = _well_conditioned(j11, j12, j21, j22)
+        if k.coulomb_on:
             friction_1, friction_2 = _coulomb_forces(hp, j11, j12, j21, j22, ref)
             force_1 += friction_1
             force_2 += friction_2
-        rate_1, rate_2 = reference_force_rate(model, ref)
+        rate_1, rate_2 = reference_force_rate(k.dynamics, ref)
         flow_1 += compression_flow(hp, d1, rate_1)
         flow_2 += compression_flow(hp, d2, rate_2)
         if not (math.isfinite(force_1) and math.isfinite(force_2)):
@@ -289,20 +405,10 @@ def control(
         force_1 = force_2 = 0.0  # the PD law inverts the valve at zero load
     spool_1 = spool_for_flow(hp, flow_1, force_1, supply_pa, cfg.min_valve_drop_pa)
     spool_2 = spool_for_flow(hp, flow_2, force_2, supply_pa, cfg.min_valve_drop_pa)
-    spool_1, spool_2, saturated_1, saturated_2 = _saturate_and_keep_integral(
-        state, j11, j12, j21, j22, spool_1, spool_2, e_a, e_b, integral_a, integral_b
-    )
-    return ControlOutput(
-        spool_1,
-        spool_2,
-        force_1,
-        force_2,
-        accel_a,
-        accel_b,
-        saturated_1,
-        saturated_2,
-        well_conditioned,
-    )
+    return _saturated_output(
+        state, j11, j12, j21, j22, spool_1, spool_2, e_a, e_b, integral_a, integral_b,
+        force_1, force_2, accel_a, accel_b, well_conditioned, d1, d2,
+    )  # fmt: skip
 
 
 def robust_control(
@@ -319,8 +425,21 @@ def robust_control(
     supply_pa: float,
     load_pressures_pa: tuple[float, float] | None,
 ) -> ControlOutput:
-    """One cycle of the robust law (module docstring); `control` with ControlLaw.ROBUST."""
-    kp, kd = cfg.kp_per_s2, cfg.kd_per_s
+    """One cycle of the robust law (module docstring); `control` with ControlLaw.ROBUST.
+
+    The hot path of the cycle: written out in line on the unpacked `law_constants`
+    (the comments name the helper each block is; tests/control_law_reference.py has
+    the law composed of them, and tests/test_control_law.py holds the two bit for bit).
+    """
+    k = state.constants
+    if k is None or k[2] is not cfg or k[0] is not model or k[1] is not hp or k[3] != period_s:
+        k = state.constants = law_constants(model, hp, cfg, period_s)
+    (
+        _, _, _, _, dynamics, kp, kd, bound, lead, half_lead, lowpass_on, lp_gain,
+        lp_denominator, coulomb_on, coulomb_n, friction_velocity, area, flow_gain, tank,
+        half_min_drop, stroke_min, stroke, dead, area_bulk, lead_periods, highpass,
+        pressure_gain, adapt_on, _, _, _, _, _, _, _,
+    ) = k  # fmt: skip
     (q_a, q_b), (qd_a, qd_b), (qdd_a, qdd_b), (jerk_a, jerk_b) = (
         ref.q_ref, ref.qd_ref, ref.qdd_ref, ref.jerk_ref
     )  # fmt: skip
@@ -328,95 +447,146 @@ def robust_control(
     accel_a = qdd_a + kd * (qd_a - alpha_dot) + kp * e_a
     accel_b = qdd_b + kd * (qd_b - beta_dot) + kp * e_b
 
-    integral_a, integral_b = _bounded_integral(cfg, state, e_a, e_b, period_s)
+    # _bounded_integral (the clamps as min(max(x, -bound), bound) compares)
+    integral_a = state.integral_alpha + e_a * period_s
+    integral_b = state.integral_beta + e_b * period_s
+    if -bound > integral_a:
+        integral_a = -bound
+    if bound < integral_a:
+        integral_a = bound
+    if -bound > integral_b:
+        integral_b = -bound
+    if bound < integral_b:
+        integral_b = bound
     feedback_a = kd * e_a + kp * integral_a
     feedback_b = kd * e_b + kp * integral_b
-    if cfg.feedback_lowpass_hz > 0.0:
-        lp_gain, lp_denominator = _lowpass_coefficients(
-            2.0 * math.pi * cfg.feedback_lowpass_hz, period_s
-        )
-        feedback_a = _lowpass_step(state.lowpass[0], feedback_a, lp_gain, lp_denominator, period_s)
-        feedback_b = _lowpass_step(state.lowpass[1], feedback_b, lp_gain, lp_denominator, period_s)
-    lead = cfg.valve_lead_s
-    rate_a = feedback_a + qd_a + lead * (qdd_a + 0.5 * lead * jerk_a)
-    rate_b = feedback_b + qd_b + lead * (qdd_b + 0.5 * lead * jerk_b)
+    if lowpass_on:  # _lowpass_step per axis
+        lowpass_a, lowpass_b = state.lowpass
+        y, y_rate = lowpass_a
+        y_rate = (y_rate + lp_gain * (feedback_a - y)) / lp_denominator
+        y += period_s * y_rate
+        lowpass_a[0] = feedback_a = y
+        lowpass_a[1] = y_rate
+        y, y_rate = lowpass_b
+        y_rate = (y_rate + lp_gain * (feedback_b - y)) / lp_denominator
+        y += period_s * y_rate
+        lowpass_b[0] = feedback_b = y
+        lowpass_b[1] = y_rate
+    rate_a = feedback_a + qd_a + lead * (qdd_a + half_lead * jerk_a)
+    rate_b = feedback_b + qd_b + lead * (qdd_b + half_lead * jerk_b)
 
     d1, d2, j11, j12, j21, j22, force_1, force_2 = inverse_dynamics_flat(
-        model, alpha, beta, alpha_dot, beta_dot, accel_a, accel_b
+        dynamics, alpha, beta, alpha_dot, beta_dot, accel_a, accel_b
     )
-    well_conditioned = condition_number_2x2(j11, j12, j21, j22) <= JACOBIAN_CONDITION_LIMIT
-    area = hp.piston_area_m2
+    well_conditioned = _well_conditioned(j11, j12, j21, j22)
     flow_1 = area * (j11 * rate_a + j12 * rate_b)
     flow_2 = area * (j21 * rate_a + j22 * rate_b)
-    if cfg.coulomb_compensation:
-        friction_1, friction_2 = _coulomb_forces(hp, j11, j12, j21, j22, ref)
-        force_1 += friction_1
-        force_2 += friction_2
+    if coulomb_on:  # _coulomb_forces
+        force_1 += coulomb_n * math.tanh((j11 * qd_a + j12 * qd_b) / friction_velocity)
+        force_2 += coulomb_n * math.tanh((j21 * qd_a + j22 * qd_b) / friction_velocity)
     if not (math.isfinite(force_1) and math.isfinite(force_2)):
         force_1 = force_2 = 0.0  # singular Jacobian: fall back to the unloaded valve
-    force_rate_1, force_rate_2 = reference_force_rate(model, ref)
-    flow_1 += compression_flow(hp, d1, force_rate_1)
-    flow_2 += compression_flow(hp, d2, force_rate_2)
+    # reference_force_rate, its step 1e-4 s
+    now = inverse_dynamics_flat(dynamics, q_a, q_b, qd_a, qd_b, qdd_a, qdd_b)
+    ahead = inverse_dynamics_flat(
+        dynamics,
+        q_a + qd_a * 1e-4,
+        q_b + qd_b * 1e-4,
+        qd_a + qdd_a * 1e-4,
+        qd_b + qdd_b * 1e-4,
+        qdd_a + jerk_a * 1e-4,
+        qdd_b + jerk_b * 1e-4,
+    )
+    # compression_flow per actuator (chamber_volumes' clamp to the stroke)
+    extension = d1 - stroke_min
+    if extension < 0.0:
+        extension = 0.0
+    if stroke < extension:
+        extension = stroke
+    flow_1 += ((ahead[6] - now[6]) / 1e-4) / (
+        area_bulk * (1.0 / (dead + area * extension) + 1.0 / (dead + area * (stroke - extension)))
+    )
+    extension = d2 - stroke_min
+    if extension < 0.0:
+        extension = 0.0
+    if stroke < extension:
+        extension = stroke
+    flow_2 += ((ahead[7] - now[7]) / 1e-4) / (
+        area_bulk * (1.0 / (dead + area * extension) + 1.0 / (dead + area * (stroke - extension)))
+    )
 
     inversion_1, inversion_2 = force_1, force_2
     if load_pressures_pa is not None:
-        pf = cfg.pressure_feedback
         if state.pressure_gain is None:  # the state serves one rig: derived once
-            state.pressure_gain = pressure_feedback_gain(model, hp, pf.damping_ratio)
+            state.pressure_gain = pressure_gain
         gain_1, gain_2 = state.pressure_gain
-        highpass = 1.0 / (1.0 + 2.0 * math.pi * pf.highpass_hz * period_s)
         load_1, load_2 = load_pressures_pa
-        # the load pressure the demanded force does not explain: the oil column's own
-        # motion (and, below the high-pass, the model's error)
-        flow_1 -= gain_1 * _pressure_highpass_step(
-            state, 0, load_1 - force_1 / area, pf.lead_periods, highpass
-        )
-        flow_2 -= gain_2 * _pressure_highpass_step(
-            state, 1, load_2 - force_2 / area, pf.lead_periods, highpass
-        )
+        # the load pressure the demanded force does not explain (the oil column's own
+        # motion and, below the high-pass, the model's error), extrapolated
+        # `lead_periods` ahead and high-passed; the first sample after none starts the
+        # high-pass without a step
+        previous_1, previous_2 = previous = state.pressure_previous
+        highpass_1, highpass_2 = state.highpass
+        x = load_1 - force_1 / area
+        x_lead = x + lead_periods * (x - (x if previous_1 is None else previous_1))
+        previous[0] = x
+        if previous_1 is None:
+            highpass_1[0] = x_lead
+        y = highpass * (highpass_1[1] + x_lead - highpass_1[0])
+        highpass_1[0] = x_lead
+        highpass_1[1] = y
+        flow_1 -= gain_1 * y
+        x = load_2 - force_2 / area
+        x_lead = x + lead_periods * (x - (x if previous_2 is None else previous_2))
+        previous[1] = x
+        if previous_2 is None:
+            highpass_2[0] = x_lead
+        y = highpass * (highpass_2[1] + x_lead - highpass_2[0])
+        highpass_2[0] = x_lead
+        highpass_2[1] = y
+        flow_2 -= gain_2 * y
         inversion_1, inversion_2 = load_1 * area, load_2 * area
-        if cfg.valve_adaptation.enabled:
+        if adapt_on:
             _adapt_valves(
-                hp, cfg, state, period_s, supply_pa, load_pressures_pa,
+                k, state, supply_pa, load_pressures_pa,
                 (j11 * alpha_dot + j12 * beta_dot, j21 * alpha_dot + j22 * beta_dot),
             )  # fmt: skip
     else:
         state.pressure_previous = [None, None]
-    gain = state.valve_gain
-    spool_1 = spool_for_flow(hp, flow_1 / gain[0], inversion_1, supply_pa, cfg.min_valve_drop_pa)
-    spool_2 = spool_for_flow(hp, flow_2 / gain[1], inversion_2, supply_pa, cfg.min_valve_drop_pa)
-    spool_1, spool_2, saturated_1, saturated_2 = _saturate_and_keep_integral(
-        state, j11, j12, j21, j22, spool_1, spool_2, e_a, e_b, integral_a, integral_b
-    )
-    state.last_spool = [spool_1, spool_2]
-    return ControlOutput(
-        spool_1,
-        spool_2,
-        force_1,
-        force_2,
-        accel_a,
-        accel_b,
-        saturated_1,
-        saturated_2,
-        well_conditioned,
-    )
+    # spool_for_flow per valve, on the adapted gain
+    valve_gain = state.valve_gain
+    available = supply_pa - tank
+    flow = flow_1 / valve_gain[0]
+    load = inversion_1 / area
+    drop = 0.5 * (available - load if flow >= 0.0 else available + load)
+    if half_min_drop > drop:
+        drop = half_min_drop
+    spool_1 = flow / (flow_gain * math.sqrt(drop))
+    flow = flow_2 / valve_gain[1]
+    load = inversion_2 / area
+    drop = 0.5 * (available - load if flow >= 0.0 else available + load)
+    if half_min_drop > drop:
+        drop = half_min_drop
+    spool_2 = flow / (flow_gain * math.sqrt(drop))
+    out = _saturated_output(
+        state, j11, j12, j21, j22, spool_1, spool_2, e_a, e_b, integral_a, integral_b,
+        force_1, force_2, accel_a, accel_b, well_conditioned, d1, d2,
+    )  # fmt: skip
+    state.last_spool = [out[0], out[1]]
+    return out
 
 
-def _pressure_highpass_step(
-    state: ControlLawState, valve: int, error_pa: float, lead_periods: float, highpass: float
-) -> float:
-    """One step of a valve's pressure feedback filter: the error (measured less demanded
-    load pressure, Pa) extrapolated `lead_periods` ahead and high-passed; returns the
-    output (Pa). The first sample after none starts the filter without a step."""
-    previous = state.pressure_previous[valve]
-    x_lead = error_pa + lead_periods * (error_pa - (error_pa if previous is None else previous))
-    state.pressure_previous[valve] = error_pa
-    hp_state = state.highpass[valve]
-    if previous is None:
-        hp_state[0] = x_lead  # no step into the high-pass at the first sample
-    y = highpass * (hp_state[1] + x_lead - hp_state[0])
-    hp_state[0], hp_state[1] = x_lead, y
-    return y
+def _well_conditioned(j11: float, j12: float, j21: float, j22: float) -> bool:
+    """`condition_number_2x2(j11, j12, j21, j22) <= JACOBIAN_CONDITION_LIMIT`, written
+    out (its operations in its order; a singular Jacobian is not well conditioned)."""
+    det = abs(j11 * j22 - j12 * j21)
+    if det == 0.0:
+        return False
+    frob2 = j11 * j11 + j12 * j12 + j21 * j21 + j22 * j22
+    radicand = frob2 * frob2 - 4.0 * det * det
+    if radicand < 0.0:
+        radicand = 0.0
+    return 0.5 * (frob2 + math.sqrt(radicand)) / det <= JACOBIAN_CONDITION_LIMIT
 
 
 def _bounded_integral(
@@ -446,7 +616,7 @@ def _coulomb_forces(
     )
 
 
-def _saturate_and_keep_integral(
+def _saturated_output(
     state: ControlLawState,
     j11: float,
     j12: float,
@@ -458,103 +628,140 @@ def _saturate_and_keep_integral(
     e_b: float,
     integral_a: float,
     integral_b: float,
-) -> tuple[float, float, bool, bool]:
+    force_1: float,
+    force_2: float,
+    accel_a: float,
+    accel_b: float,
+    well_conditioned: bool,
+    d1: float,
+    d2: float,
+) -> ControlOutput:
     """Clamp the spools to full opening and store the integrals, keeping the old one
     on an axis whose actuator is saturated and would be pushed further by a growing
-    integral (anti-windup); (spool 1, spool 2, saturated 1, saturated 2). The actuator
-    Jacobian (j11 .. j22), the errors and the integrals come as plain floats."""
-    saturated_1, saturated_2 = abs(spool_1) > 1.0, abs(spool_2) > 1.0
-    spool_1 = min(max(spool_1, -1.0), 1.0)
-    spool_2 = min(max(spool_2, -1.0), 1.0)
+    integral (anti-windup), and build the output. The actuator Jacobian (j11 .. j22),
+    the errors and the integrals come as plain floats."""
+    saturated_1 = abs(spool_1) > 1.0
+    saturated_2 = abs(spool_2) > 1.0
     if saturated_1 or saturated_2:
-        if _pushes_further(j11, j21, spool_1, spool_2, saturated_1, saturated_2, e_a):
+        # min(max(spool, -1.0), 1.0) as its compares (NaN passes through, as there)
+        if spool_1 < -1.0:
+            spool_1 = -1.0
+        if spool_1 > 1.0:
+            spool_1 = 1.0
+        if spool_2 < -1.0:
+            spool_2 = -1.0
+        if spool_2 > 1.0:
+            spool_2 = 1.0
+        # would growing this axis's integral (by its error) open a saturated spool further?
+        if (saturated_1 and j11 * e_a * spool_1 > 0.0) or (
+            saturated_2 and j21 * e_a * spool_2 > 0.0
+        ):
             integral_a = state.integral_alpha
-        if _pushes_further(j12, j22, spool_1, spool_2, saturated_1, saturated_2, e_b):
+        if (saturated_1 and j12 * e_b * spool_1 > 0.0) or (
+            saturated_2 and j22 * e_b * spool_2 > 0.0
+        ):
             integral_b = state.integral_beta
-    state.integral_alpha, state.integral_beta = integral_a, integral_b
-    return spool_1, spool_2, saturated_1, saturated_2
+    state.integral_alpha = integral_a
+    state.integral_beta = integral_b
+    return _new_output(  # type: ignore[no-any-return]
+        ControlOutput,
+        (
+            spool_1, spool_2, force_1, force_2, accel_a, accel_b, saturated_1, saturated_2,
+            well_conditioned, d1, d2,
+        ),
+    )  # fmt: skip
 
 
 def _lowpass_coefficients(w_rad_s: float, period_s: float) -> tuple[float, float]:
-    """`_lowpass_step`'s (gain, denominator) for corner `w_rad_s` at `period_s`: once a
-    cycle for all the filters that share them."""
+    """The (gain, denominator) of one step of y'' = w^2 (u - y) - 2 zeta w y'
+    (semi-implicit Euler, stable at any step) for corner `w_rad_s` at `period_s`:
+    rate = (rate + gain (u - y)) / denominator, y += period * rate."""
     return period_s * w_rad_s * w_rad_s, 1.0 + 2.0 * _LOWPASS_DAMPING * w_rad_s * period_s
 
 
-def _lowpass_step(
-    y_state: list[float], u: float, gain: float, denominator: float, period_s: float
-) -> float:
-    """One step of y'' = w^2 (u - y) - 2 zeta w y' (semi-implicit Euler, stable at any
-    step), with (gain, denominator) of `_lowpass_coefficients`; `y_state` is [y, y'],
-    updated in place; returns the new y."""
-    y, rate = y_state
-    rate = (rate + gain * (u - y)) / denominator
-    y += period_s * rate
-    y_state[0], y_state[1] = y, rate
-    return y
-
-
 def _adapt_valves(
-    hp: HydraulicParams,
-    cfg: ControllerConfig,
+    k: LawConstants,
     state: ControlLawState,
-    period_s: float,
     supply_pa: float,
     load_pressures_pa: tuple[float, float],
     actuator_rates_m_s: tuple[float, float],
 ) -> None:
     """One recursive-least-squares step per valve (module docstring): the velocity the
-    actuator made against g * kv x + c * kv, with the spool x commanded last cycle."""
-    adapt = cfg.valve_adaptation
-    lp_gain, lp_denominator = _lowpass_coefficients(2.0 * math.pi * adapt.filter_hz, period_s)
-    forget = 1.0 - period_s / adapt.time_constant_s
-    available = supply_pa - hp.tank_pressure_pa
-    low, high = adapt.gain_bounds
+    actuator made against g * kv x + c * kv, with the spool x commanded last cycle.
+    `k` is the law's `law_constants`; the clamps are written as min/max compare."""
+    period_s, area, flow_gain, half_min_drop = (
+        k.period_s,
+        k.area_m2,
+        k.flow_gain_m3_s_per_sqrt_pa,
+        k.half_min_drop_pa,
+    )
+    lp_gain, lp_denominator, forget = k.adapt_gain, k.adapt_denominator, k.forget
+    low, high, min_velocity, max_null = k.gain_low, k.gain_high, k.min_velocity_m_s, k.max_null
+    p00_max, p11_max = _ADAPT_P_MAX
+    available = supply_pa - k.tank_pa
+    last_spool, filters, covariance = state.last_spool, state.adapt_filters, state.adapt_covariance
+    valve_gain, valve_null_flow = state.valve_gain, state.valve_null_flow
     for i in (0, 1):
-        x = state.last_spool[i]
+        x = last_spool[i]
         load = load_pressures_pa[i]
         drop = 0.5 * (available - load if x >= 0.0 else available + load)
-        drop = max(drop, 0.5 * cfg.min_valve_drop_pa)
+        if half_min_drop > drop:
+            drop = half_min_drop
         # actuator velocity per unit opening that the model's valve gives at this load
-        kv = hp.valve_flow_gain_m3_s_per_sqrt_pa * math.sqrt(drop) / hp.piston_area_m2
-        filter_v, filter_x, filter_1 = state.adapt_filters[i]
-        measured = _lowpass_step(filter_v, actuator_rates_m_s[i], lp_gain, lp_denominator, period_s)
-        h0 = _lowpass_step(filter_x, kv * x, lp_gain, lp_denominator, period_s)
-        h1 = _lowpass_step(filter_1, kv, lp_gain, lp_denominator, period_s)
-        if abs(measured) <= adapt.min_velocity_m_s or abs(h0) <= adapt.min_velocity_m_s:
+        kv = flow_gain * math.sqrt(drop) / area
+        filter_v, filter_x, filter_1 = filters[i]
+        # the three low-passes (`_lowpass_coefficients`' step)
+        y, y_rate = filter_v
+        y_rate = (y_rate + lp_gain * (actuator_rates_m_s[i] - y)) / lp_denominator
+        y += period_s * y_rate
+        filter_v[0] = measured = y
+        filter_v[1] = y_rate
+        y, y_rate = filter_x
+        y_rate = (y_rate + lp_gain * (kv * x - y)) / lp_denominator
+        y += period_s * y_rate
+        filter_x[0] = h0 = y
+        filter_x[1] = y_rate
+        y, y_rate = filter_1
+        y_rate = (y_rate + lp_gain * (kv - y)) / lp_denominator
+        y += period_s * y_rate
+        filter_1[0] = h1 = y
+        filter_1[1] = y_rate
+        if abs(measured) <= min_velocity or abs(h0) <= min_velocity:
             # at rest (or nearly) the null and the gain are not observable: a hold whose
             # spool sits off centre to cancel a null bias moves nothing, and there h0
             # and h1 are proportional (learning there once threw the gain to 0.5)
             continue
-        p00, p01, p11 = state.adapt_covariance[i]
+        p00, p01, p11 = covariance[i]
         ph0 = p00 * h0 + p01 * h1
         ph1 = p01 * h0 + p11 * h1
         denominator = forget + h0 * ph0 + h1 * ph1
         k0, k1 = ph0 / denominator, ph1 / denominator
-        g, c = state.valve_gain[i], state.valve_null_flow[i]
+        g, c = valve_gain[i], valve_null_flow[i]
         error = measured - (g * h0 + c * h1)
-        g = min(max(g + k0 * error, low), high)
-        bound = adapt.max_null * g
-        state.valve_gain[i] = g
-        state.valve_null_flow[i] = min(max(c + k1 * error, -bound), bound)
-        p00 = min((p00 - k0 * ph0) / forget, _ADAPT_P_MAX[0])
-        p11 = min((p11 - k1 * ph1) / forget, _ADAPT_P_MAX[1])
+        g += k0 * error
+        if low > g:
+            g = low
+        if high < g:
+            g = high
+        bound = max_null * g
+        valve_gain[i] = g
+        c += k1 * error
+        if -bound > c:
+            c = -bound
+        if bound < c:
+            c = bound
+        valve_null_flow[i] = c
+        p00 = (p00 - k0 * ph0) / forget
+        if p00_max < p00:
+            p00 = p00_max
+        p11 = (p11 - k1 * ph1) / forget
+        if p11_max < p11:
+            p11 = p11_max
         # the caps must leave the covariance positive definite: bound the coupling
-        bound_01 = 0.99 * math.sqrt(max(p00, 0.0) * max(p11, 0.0))
-        p01 = min(max((p01 - k0 * ph1) / forget, -bound_01), bound_01)
-        state.adapt_covariance[i] = [p00, p01, p11]
-
-
-def _pushes_further(
-    gain_1: float,
-    gain_2: float,
-    spool_1: float,
-    spool_2: float,
-    saturated_1: bool,
-    saturated_2: bool,
-    error: float,
-) -> bool:
-    """Would growing this axis's integral (by `error`) open a saturated spool further?"""
-    return (saturated_1 and gain_1 * error * spool_1 > 0.0) or (
-        saturated_2 and gain_2 * error * spool_2 > 0.0
-    )
+        bound_01 = 0.99 * math.sqrt((0.0 if p00 < 0.0 else p00) * (0.0 if p11 < 0.0 else p11))
+        p01 = (p01 - k0 * ph1) / forget
+        if -bound_01 > p01:
+            p01 = -bound_01
+        if bound_01 < p01:
+            p01 = bound_01
+        covariance[i] = [p00, p01, p11]

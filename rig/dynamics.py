@@ -199,8 +199,54 @@ def forces_from_terms(
 ActuatorDynamics = tuple[float, float, float, float, float, float, float, float]
 
 
+class DynamicsConstants(NamedTuple):
+    """The model's numbers that `inverse_dynamics_flat` reads, as one flat tuple: the
+    per-cycle path unpacks them in one step instead of a dozen attribute and tuple
+    look-ups. Built once per model by `dynamics_constants`."""
+
+    p1x: float  # platform joint 1 in S (m)
+    p1y: float
+    p1z: float
+    b1x: float  # base joint 1 in F (m)
+    b1y: float
+    b1z: float
+    p2x: float
+    p2y: float
+    p2z: float
+    b2x: float
+    b2y: float
+    b2z: float
+    transverse_kg_m2: float  # A
+    axial_kg_m2: float  # C
+    transverse_less_axial_kg_m2: float  # A - C (the same float joint_space_terms forms)
+    gx: float  # gravity in F (m/s^2)
+    gy: float
+    gz: float
+    mass_moment_kg_m: float  # K
+    neg_mass_moment_kg_m: float  # -K (negation is exact)
+    damping_n_s_per_m: float
+
+
+def dynamics_constants(model: RigModel) -> DynamicsConstants:
+    a, c = model.inertia_transverse_o_kg_m2, model.inertia_axial_o_kg_m2
+    k = model.mass_moment_kg_m
+    return DynamicsConstants(
+        *model.platform_joint_1_m,
+        *model.base_joint_1_m,
+        *model.platform_joint_2_m,
+        *model.base_joint_2_m,
+        a,
+        c,
+        a - c,
+        *model.gravity_m_s2,
+        k,
+        -k,
+        model.damping_n_s_per_m,
+    )
+
+
 def inverse_dynamics_flat(
-    model: RigModel,
+    constants: DynamicsConstants,
     alpha: float,
     beta: float,
     alpha_dot: float,
@@ -211,29 +257,51 @@ def inverse_dynamics_flat(
     """`inverse_dynamics` for the per-cycle path, as plain floats: (d1, d2) in m, the
     actuator Jacobian (j11, j12, j21, j22) in m/rad and the active forces (f1, f2) in N.
 
-    The same arithmetic as `joint_space_terms` and `forces_from_terms`, operation for
-    operation, in one frame: no tuple of terms in between, no NamedTuple and no
-    condition number (a caller that needs it has the Jacobian:
-    `condition_number_2x2(j11, j12, j21, j22)`). The control law calls it three times a
-    cycle. tests/test_dynamics.py holds it to those two bit for bit. The forces are NaN
-    where the Jacobian is singular, as there.
+    The same arithmetic as `joint_space_terms` (with `_one_actuator` for each actuator)
+    and `forces_from_terms`, operation for operation, in one frame and on the model's
+    numbers unpacked from `dynamics_constants(model)` at once: no call per actuator, no
+    tuple of terms in between, no NamedTuple and no condition number (a caller that needs
+    it has the Jacobian: `condition_number_2x2(j11, j12, j21, j22)`). The control law
+    calls it three times a cycle. tests/test_dynamics.py holds it to those functions bit
+    for bit. The forces are NaN where the Jacobian is singular, as there.
     """
+    (
+        p1x, p1y, p1z, b1x, b1y, b1z, p2x, p2y, p2z, b2x, b2y, b2z,
+        a, c, a_less_c, gx, gy, gz, k, neg_k, damping,
+    ) = constants  # fmt: skip
     sa, ca, sb, cb = math.sin(alpha), math.cos(alpha), math.sin(beta), math.cos(beta)
-    d1, j11, j12 = _one_actuator(model.platform_joint_1_m, model.base_joint_1_m, sa, ca, sb, cb)
-    d2, j21, j22 = _one_actuator(model.platform_joint_2_m, model.base_joint_2_m, sa, ca, sb, cb)
+    # _one_actuator for actuator 1, then 2 (its comments say what each line is), the
+    # joint's F coordinates (x_f, z_f) formed once: -sb px + cb rz is cb rz - sb px to
+    # the bit (IEEE addition commutes, and negating a product is exact)
+    ry = ca * p1y - sa * p1z
+    rz = sa * p1y + ca * p1z
+    x_f = cb * p1x + sb * rz
+    z_f = cb * rz - sb * p1x
+    ux = x_f - b1x
+    uy = ry - b1y
+    uz = z_f - b1z
+    d1 = math.sqrt(ux * ux + uy * uy + uz * uz)
+    j11 = (ux * sb * ry - uy * rz + uz * cb * ry) / d1
+    j12 = (ux * z_f - uz * x_f) / d1
+    ry = ca * p2y - sa * p2z
+    rz = sa * p2y + ca * p2z
+    x_f = cb * p2x + sb * rz
+    z_f = cb * rz - sb * p2x
+    ux = x_f - b2x
+    uy = ry - b2y
+    uz = z_f - b2z
+    d2 = math.sqrt(ux * ux + uy * uy + uz * uz)
+    j21 = (ux * sb * ry - uy * rz + uz * cb * ry) / d2
+    j22 = (ux * z_f - uz * x_f) / d2
     det = j11 * j22 - j21 * j12
     if det == 0.0:
         return d1, d2, j11, j12, j21, j22, math.nan, math.nan
-    a, c = model.inertia_transverse_o_kg_m2, model.inertia_axial_o_kg_m2
-    gx, gy, gz = model.gravity_m_s2
-    k = model.mass_moment_kg_m
-    coupling = (a - c) * sa * ca
+    coupling = a_less_c * sa * ca
     # joint_space_terms' free generalized forces, then forces_from_terms' solve
-    free_alpha = -k * (gx * sb * sa + gy * ca + gz * cb * sa) - coupling * beta_dot * beta_dot
+    free_alpha = neg_k * (gx * sb * sa + gy * ca + gz * cb * sa) - coupling * beta_dot * beta_dot
     free_beta = k * ca * (gx * cb - gz * sb) + 2.0 * coupling * alpha_dot * beta_dot
     q_alpha = a * alpha_ddot - free_alpha
     q_beta = (a * ca * ca + c * sa * sa) * beta_ddot - free_beta
-    damping = model.damping_n_s_per_m
     return (
         d1,
         d2,

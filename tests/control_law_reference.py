@@ -4,8 +4,8 @@ of rig.dynamics' reference functions (`joint_space_terms`, `forces_from_terms`,
 indexed where used, one filter coefficient computed per filter. tests/test_control_law.py
 holds `controller.control.control` to it, output and state, bit for bit.
 
-Kept as it was (only renamed: `control` is `reference_control`); the helpers the fast
-path did not change (valve inversion, compression flow, integral bound, friction,
+Kept as it was (only renamed: `control` is `reference_control`; the output's actuator
+lengths added, the joint-space terms' d1, d2); the helpers the fast path did not change (valve inversion, compression flow, integral bound, friction,
 pressure feedback gain) are the controller's own.
 """
 
@@ -135,6 +135,8 @@ def reference_control(
         saturated_1,
         saturated_2,
         well_conditioned,
+        d1,
+        d2,
     )
 
 
@@ -236,6 +238,8 @@ def reference_robust_control(
         saturated_1,
         saturated_2,
         demanded.well_conditioned,
+        d1,
+        d2,
     )
 
 

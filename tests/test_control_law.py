@@ -19,6 +19,7 @@ from controller.control import (
     actuator_space_masses,
     chamber_volumes,
     control,
+    law_constants,
     mid_stroke_length_m,
     oil_column_frequency_rad_s,
     pressure_feedback_gain,
@@ -69,7 +70,7 @@ def test_pressure_feedback_adds_the_stated_damping(model, hp, damping_ratio):
     assert 2 * math.pi * 45 < abs(lam) < 2 * math.pi * 60  # the ~50 Hz mode of the rig
 
 
-def _drive(hp, cfg, state, gain, bias, seconds, amplitude=0.3, supply=None):
+def _drive(model, hp, cfg, state, gain, bias, seconds, amplitude=0.3, supply=None):
     """The valve adaptation on an actuator that moves as a valve of `gain` x the model's
     and null `bias` does (steady velocity, no load), the spool a 1 Hz sine."""
     supply = hp.supply_pressure_pa if supply is None else supply
@@ -77,32 +78,33 @@ def _drive(hp, cfg, state, gain, bias, seconds, amplitude=0.3, supply=None):
         valve_flow_gain_m3_s_per_sqrt_pa=hp.valve_flow_gain_m3_s_per_sqrt_pa * gain,
         valve_null_bias=bias,
     )
+    constants = law_constants(model, hp, cfg, PERIOD_S)
     for k in range(round(seconds / PERIOD_S)):
         x = amplitude * math.sin(2 * math.pi * k * PERIOD_S)
         rate = steady_velocity(true_hp, x, 0.0, supply)
         state.last_spool = [x, x]
-        _adapt_valves(hp, cfg, state, PERIOD_S, supply, (0.0, 0.0), (rate, rate))
+        _adapt_valves(constants, state, supply, (0.0, 0.0), (rate, rate))
 
 
 @pytest.mark.parametrize(("gain", "bias"), [(0.7, 0.02), (1.3, -0.02), (1.0, 0.0)])
-def test_the_adaptation_finds_a_valves_gain_and_null(config, hp, gain, bias):
+def test_the_adaptation_finds_a_valves_gain_and_null(config, model, hp, gain, bias):
     state = ControlLawState()
-    _drive(hp, config.controller, state, gain, bias, 4.0)
+    _drive(model, hp, config.controller, state, gain, bias, 4.0)
     assert state.valve_gain[0] == pytest.approx(gain, abs=0.02)
     assert state.valve_null[0] == pytest.approx(bias, abs=0.003)
 
 
-def test_the_adaptation_learns_nothing_at_rest_and_stays_in_bounds(config, hp):
+def test_the_adaptation_learns_nothing_at_rest_and_stays_in_bounds(config, model, hp):
     cfg = config.controller
     state = ControlLawState()
-    _drive(hp, cfg, state, 1.3, 0.02, 2.0, amplitude=1e-4)  # below min_velocity_m_s
+    _drive(model, hp, cfg, state, 1.3, 0.02, 2.0, amplitude=1e-4)  # below min_velocity_m_s
     assert state.valve_gain == [1.0, 1.0] and state.valve_null == (0.0, 0.0)
     low, high = cfg.valve_adaptation.gain_bounds
     state = ControlLawState()
-    _drive(hp, cfg, state, 3.0, 0.0, 3.0)  # a valve beyond the bounds
+    _drive(model, hp, cfg, state, 3.0, 0.0, 3.0)  # a valve beyond the bounds
     assert state.valve_gain[0] == high
     state = ControlLawState()
-    _drive(hp, cfg, state, 0.2, 0.0, 3.0)
+    _drive(model, hp, cfg, state, 0.2, 0.0, 3.0)
     assert state.valve_gain[0] == low
 
 
@@ -142,7 +144,7 @@ def test_pressure_feedback_opens_against_a_pressure_surge(config, model, hp):
     assert b.spool_2 == pytest.approx(a.spool_2, rel=1e-9)
 
 
-def test_a_hold_that_cancels_a_null_bias_teaches_nothing(config, hp):
+def test_a_hold_that_cancels_a_null_bias_teaches_nothing(config, model, hp):
     """At a hold the spool sits at -b to cancel a valve's null bias b: the opening the
     model sees is |kv b| (above the learning threshold for 2 %), the actuator does not
     move, and opening and null are indistinguishable; the estimates must not move. (They
@@ -150,20 +152,25 @@ def test_a_hold_that_cancels_a_null_bias_teaches_nothing(config, hp):
     diagonal was capped, the covariance went indefinite and threw the gain to its bound,
     and the hold rang.)"""
     state = ControlLawState()
-    _drive(hp, config.controller, state, 1.3, 0.02, 4.0)  # learnt while moving
+    _drive(model, hp, config.controller, state, 1.3, 0.02, 4.0)  # learnt while moving
     learnt = (list(state.valve_gain), state.valve_null)
     true_hp = hp._replace(valve_null_bias=0.02)
     rng = np.random.default_rng(7)
+    constants = law_constants(model, hp, config.controller, PERIOD_S)
     for _ in range(8000):
         state.last_spool = [-0.02, -0.02]
         rate = steady_velocity(true_hp, -0.02, 0.0, hp.supply_pressure_pa)
         assert abs(rate) < 1e-12
         rate += rng.normal(0.0, 3e-3)  # the estimated velocity's noise
-        _adapt_valves(
-            hp, config.controller, state, PERIOD_S, hp.supply_pressure_pa, (0.0, 0.0), (rate, rate)
-        )
+        _adapt_valves(constants, state, hp.supply_pressure_pa, (0.0, 0.0), (rate, rate))
     assert state.valve_gain == pytest.approx(learnt[0], abs=0.02)
     assert state.valve_null == pytest.approx(learnt[1], abs=0.003)
+
+
+def _law_state(state):
+    """The state's every field but its cache of `law_constants` (which the reference,
+    deriving everything per cycle, never fills)."""
+    return {name: value for name, value in vars(state).items() if name != "constants"}
 
 
 def _law_variants(cfg):
@@ -230,7 +237,7 @@ def test_the_fast_law_is_the_law_of_the_reference_physics_bit_for_bit(config, mo
         args = (PERIOD_S, alpha, beta, alpha_dot, beta_dot, ref, supply, pressures)
         out = control(model, hp, cfg, fast, *args)
         assert out == reference_control(model, hp, cfg, reference, *args), k
-        assert vars(fast) == vars(reference), k
+        assert _law_state(fast) == _law_state(reference), k
         saturated += out.saturated_1 or out.saturated_2
     assert 0 < saturated < len(states)  # both sides of the clamp were held
     if cfg.law is ControlLaw.ROBUST and cfg.valve_adaptation.enabled:

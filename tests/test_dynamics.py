@@ -11,6 +11,7 @@ import pytest
 from rig.dynamics import (
     angular_momentum_about_o,
     applied_moment,
+    dynamics_constants,
     forces_from_terms,
     forward_dynamics,
     inverse_dynamics,
@@ -206,7 +207,9 @@ def test_the_per_cycle_inverse_dynamics_is_the_reference_bit_for_bit(model):
     for m in (model, model._replace(damping_n_s_per_m=0.0)):
         for alpha, beta, alpha_dot, beta_dot in random_workspace_states(m, 400, seed=15):
             accel = (rng.uniform(-200.0, 200.0), rng.uniform(-200.0, 200.0))
-            flat = inverse_dynamics_flat(m, alpha, beta, alpha_dot, beta_dot, *accel)
+            flat = inverse_dynamics_flat(
+                dynamics_constants(m), alpha, beta, alpha_dot, beta_dot, *accel
+            )
             terms = joint_space_terms(m, alpha, beta, alpha_dot, beta_dot)
             forces = forces_from_terms(terms, alpha_dot, beta_dot, *accel, m.damping_n_s_per_m)
             assert flat == (*terms[:6], forces.force_1_n, forces.force_2_n)
@@ -220,5 +223,5 @@ def test_the_per_cycle_inverse_dynamics_is_nan_where_the_reference_is(model):
     collinear = model._replace(
         platform_joint_2_m=model.platform_joint_1_m, base_joint_2_m=model.base_joint_1_m
     )
-    forces = inverse_dynamics_flat(collinear, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0)[6:]
+    forces = inverse_dynamics_flat(dynamics_constants(collinear), 0.0, 0.0, 0.0, 0.0, 1.0, 1.0)[6:]
     assert all(math.isnan(f) for f in forces)
