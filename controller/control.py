@@ -60,7 +60,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from controller.trajectory.reference import Reference
+from controller.trajectory.reference import Pair, Reference
 from rig.config import ControlLaw, ControllerConfig
 from rig.dynamics import (
     JACOBIAN_CONDITION_LIMIT,
@@ -300,6 +300,8 @@ class ControlLawState:
         """`pressure_feedback_gain` of the rig this state serves, once first needed."""
         self.constants: LawConstants | None = None
         """`law_constants` of the last cycle's inputs: derived again when they change."""
+        self.force_rate_cache: tuple[tuple[Pair, Pair, Pair, Pair], float, float] | None = None
+        """The robust law's last (reference (q, qd, qdd, jerk), force rate 1, 2 in N/s)."""
         self.reset()
 
     @property
@@ -434,6 +436,7 @@ def robust_control(
     k = state.constants
     if k is None or k[2] is not cfg or k[0] is not model or k[1] is not hp or k[3] != period_s:
         k = state.constants = law_constants(model, hp, cfg, period_s)
+        state.force_rate_cache = None  # of another rig's dynamics, perhaps
     (
         _, _, _, _, dynamics, kp, kd, bound, lead, half_lead, lowpass_on, lp_gain,
         lp_denominator, coulomb_on, coulomb_n, friction_velocity, area, flow_gain, tank,
@@ -478,7 +481,15 @@ def robust_control(
     d1, d2, j11, j12, j21, j22, force_1, force_2 = inverse_dynamics_flat(
         dynamics, alpha, beta, alpha_dot, beta_dot, accel_a, accel_b
     )
-    well_conditioned = _well_conditioned(j11, j12, j21, j22)
+    # condition_number_2x2(j11, j12, j21, j22) <= JACOBIAN_CONDITION_LIMIT, written out
+    det = abs(j11 * j22 - j12 * j21)
+    well_conditioned = False
+    if det != 0.0:
+        frob2 = j11 * j11 + j12 * j12 + j21 * j21 + j22 * j22
+        radicand = frob2 * frob2 - 4.0 * det * det
+        if radicand < 0.0:
+            radicand = 0.0
+        well_conditioned = 0.5 * (frob2 + math.sqrt(radicand)) / det <= JACOBIAN_CONDITION_LIMIT
     flow_1 = area * (j11 * rate_a + j12 * rate_b)
     flow_2 = area * (j21 * rate_a + j22 * rate_b)
     if coulomb_on:  # _coulomb_forces
@@ -486,24 +497,34 @@ def robust_control(
         force_2 += coulomb_n * math.tanh((j21 * qd_a + j22 * qd_b) / friction_velocity)
     if not (math.isfinite(force_1) and math.isfinite(force_2)):
         force_1 = force_2 = 0.0  # singular Jacobian: fall back to the unloaded valve
-    # reference_force_rate, its step 1e-4 s
-    now = inverse_dynamics_flat(dynamics, q_a, q_b, qd_a, qd_b, qdd_a, qdd_b)
-    ahead = inverse_dynamics_flat(
-        dynamics,
-        q_a + qd_a * 1e-4,
-        q_b + qd_b * 1e-4,
-        qd_a + qdd_a * 1e-4,
-        qd_b + qdd_b * 1e-4,
-        qdd_a + jerk_a * 1e-4,
-        qdd_b + jerk_b * 1e-4,
-    )
+    # reference_force_rate, its step 1e-4 s; a reference the same as last cycle's (a
+    # hold, a dwell: over half the demo's cycles) has the same force rate, so it is
+    # kept with the reference it was computed for (both evaluations are pure)
+    key = (ref.q_ref, ref.qd_ref, ref.qdd_ref, ref.jerk_ref)
+    cached = state.force_rate_cache
+    if cached is not None and cached[0] == key:
+        _, force_rate_1, force_rate_2 = cached
+    else:
+        now = inverse_dynamics_flat(dynamics, q_a, q_b, qd_a, qd_b, qdd_a, qdd_b)
+        ahead = inverse_dynamics_flat(
+            dynamics,
+            q_a + qd_a * 1e-4,
+            q_b + qd_b * 1e-4,
+            qd_a + qdd_a * 1e-4,
+            qd_b + qdd_b * 1e-4,
+            qdd_a + jerk_a * 1e-4,
+            qdd_b + jerk_b * 1e-4,
+        )
+        force_rate_1 = (ahead[6] - now[6]) / 1e-4
+        force_rate_2 = (ahead[7] - now[7]) / 1e-4
+        state.force_rate_cache = (key, force_rate_1, force_rate_2)
     # compression_flow per actuator (chamber_volumes' clamp to the stroke)
     extension = d1 - stroke_min
     if extension < 0.0:
         extension = 0.0
     if stroke < extension:
         extension = stroke
-    flow_1 += ((ahead[6] - now[6]) / 1e-4) / (
+    flow_1 += force_rate_1 / (
         area_bulk * (1.0 / (dead + area * extension) + 1.0 / (dead + area * (stroke - extension)))
     )
     extension = d2 - stroke_min
@@ -511,7 +532,7 @@ def robust_control(
         extension = 0.0
     if stroke < extension:
         extension = stroke
-    flow_2 += ((ahead[7] - now[7]) / 1e-4) / (
+    flow_2 += force_rate_2 / (
         area_bulk * (1.0 / (dead + area * extension) + 1.0 / (dead + area * (stroke - extension)))
     )
 

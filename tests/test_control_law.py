@@ -168,9 +168,11 @@ def test_a_hold_that_cancels_a_null_bias_teaches_nothing(config, model, hp):
 
 
 def _law_state(state):
-    """The state's every field but its cache of `law_constants` (which the reference,
-    deriving everything per cycle, never fills)."""
-    return {name: value for name, value in vars(state).items() if name != "constants"}
+    """The state's every field but its caches, of `law_constants` and of the last
+    reference's force rate (which the reference, deriving everything per cycle, never
+    fills)."""
+    caches = ("constants", "force_rate_cache")
+    return {name: value for name, value in vars(state).items() if name not in caches}
 
 
 def _law_variants(cfg):
@@ -209,7 +211,8 @@ def test_the_fast_law_is_the_law_of_the_reference_physics_bit_for_bit(config, mo
     state each: seeded estimates across the workspace (rates to 3 rad/s), references
     off them by up to 0.3 rad (the spools saturate, the anti-windup holds an integral),
     reference rates, accelerations and jerks to 2 rad/s, 50 rad/s^2, 2000 rad/s^3,
-    supply from nominal down to a sixth of it, load pressures to +-15 MPa and for one
+    one cycle in four the last reference again (a hold: the force rate's cache), supply
+    from nominal down to a sixth of it, load pressures to +-15 MPa and for one
     cycle in ten none (the pressure feedback's restart). Every output and the whole
     state after every cycle are the same floats."""
     cfg = _law_variants(config.controller)[variant]
@@ -218,6 +221,7 @@ def test_the_fast_law_is_the_law_of_the_reference_physics_bit_for_bit(config, mo
     fast, reference = ControlLawState(), ControlLawState()
     nominal = hp.supply_pressure_pa
     saturated = 0
+    previous_ref = REF
     for k, (alpha, beta, alpha_dot, beta_dot) in enumerate(states):
         spread = 0.3 if k % 3 == 0 else 0.01
         ref = Reference(
@@ -230,6 +234,9 @@ def test_the_fast_law_is_the_law_of_the_reference_physics_bit_for_bit(config, mo
             0,
             False,
         )
+        if k % 4 == 1:  # the last reference again, as in a hold (the force rate's cache)
+            ref = dataclasses.replace(previous_ref, t_s=k * PERIOD_S)
+        previous_ref = ref
         supply = nominal * rng.choice((1.0, 1.0, 0.5, 1.0 / 6.0))
         pressures = None
         if k % 10 != 9:
