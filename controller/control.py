@@ -589,12 +589,36 @@ def robust_control(
     if half_min_drop > drop:
         drop = half_min_drop
     spool_2 = flow / (flow_gain * math.sqrt(drop))
-    out = _saturated_output(
-        state, j11, j12, j21, j22, spool_1, spool_2, e_a, e_b, integral_a, integral_b,
-        force_1, force_2, accel_a, accel_b, well_conditioned, d1, d2,
+    # _saturated_output, written out
+    saturated_1 = abs(spool_1) > 1.0
+    saturated_2 = abs(spool_2) > 1.0
+    if saturated_1 or saturated_2:
+        if spool_1 < -1.0:
+            spool_1 = -1.0
+        if spool_1 > 1.0:
+            spool_1 = 1.0
+        if spool_2 < -1.0:
+            spool_2 = -1.0
+        if spool_2 > 1.0:
+            spool_2 = 1.0
+        if (saturated_1 and j11 * e_a * spool_1 > 0.0) or (
+            saturated_2 and j21 * e_a * spool_2 > 0.0
+        ):
+            integral_a = state.integral_alpha
+        if (saturated_1 and j12 * e_b * spool_1 > 0.0) or (
+            saturated_2 and j22 * e_b * spool_2 > 0.0
+        ):
+            integral_b = state.integral_beta
+    state.integral_alpha = integral_a
+    state.integral_beta = integral_b
+    state.last_spool = [spool_1, spool_2]
+    return _new_output(  # type: ignore[no-any-return]
+        ControlOutput,
+        (
+            spool_1, spool_2, force_1, force_2, accel_a, accel_b, saturated_1, saturated_2,
+            well_conditioned, d1, d2,
+        ),
     )  # fmt: skip
-    state.last_spool = [out[0], out[1]]
-    return out
 
 
 def _well_conditioned(j11: float, j12: float, j21: float, j22: float) -> bool:
