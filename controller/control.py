@@ -52,7 +52,15 @@ filters start afresh (no step into the high-pass).
 Anti-windup: the integral is bounded (kp * integral within `integral_limit_rad_s`)
 and does not grow while a spool it drives is saturated in the same direction.
 Pure functions of explicit state and parameters; `ControlLawState` holds the integral,
-the robust law's filter states and its valve estimates.
+the robust law's filter states and its valve estimates (and two caches: the
+`law_constants` derived once from the rig and the configuration, and the last
+reference's force rate).
+
+One module at this size: the robust law is the cycle's hot path, so it is written out
+in line on unpacked constants (issue 15), each block naming the helper it is; the
+helpers stay here beside it (the PD and computed-torque laws and
+tests/control_law_reference.py use them), so that each written-out block and the
+function it mirrors are read, and changed, together.
 """
 
 from __future__ import annotations

@@ -28,6 +28,7 @@ from controller.trajectory import Reference, Segment
 from rig.config import ControlLaw
 from rig.dynamics import inverse_dynamics, joint_space_terms
 from rig.hydraulics import hydraulic_params, steady_velocity
+from rig.kinematics import actuator_lengths
 from tests.conftest import random_workspace_states
 from tests.control_law_reference import reference_control
 
@@ -214,7 +215,8 @@ def test_the_fast_law_is_the_law_of_the_reference_physics_bit_for_bit(config, mo
     one cycle in four the last reference again (a hold: the force rate's cache), supply
     from nominal down to a sixth of it, load pressures to +-15 MPa and for one
     cycle in ten none (the pressure feedback's restart). Every output and the whole
-    state after every cycle are the same floats."""
+    state after every cycle are the same floats, and the output's actuator lengths
+    are `actuator_lengths`' at the estimate."""
     cfg = _law_variants(config.controller)[variant]
     rng = random.Random(1515)
     states = random_workspace_states(model, 1500, seed=1515)
@@ -244,6 +246,8 @@ def test_the_fast_law_is_the_law_of_the_reference_physics_bit_for_bit(config, mo
         args = (PERIOD_S, alpha, beta, alpha_dot, beta_dot, ref, supply, pressures)
         out = control(model, hp, cfg, fast, *args)
         assert out == reference_control(model, hp, cfg, reference, *args), k
+        # the lengths it reports are the safety's (Controller.cycle may take them)
+        assert (out.length_1_m, out.length_2_m) == actuator_lengths(model, alpha, beta), k
         assert _law_state(fast) == _law_state(reference), k
         saturated += out.saturated_1 or out.saturated_2
     assert 0 < saturated < len(states)  # both sides of the clamp were held
