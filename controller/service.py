@@ -102,6 +102,7 @@ class Motion(NamedTuple):
     done: bool = False  # no motion pending (the program finished)
     trajectory_fault: str | None = None  # why the trajectory could not step
     non_finite: str | None = None  # which output was not finite (then all are zero)
+    lengths: Pair | None = None  # the law's actuator lengths at q_est (m); None: it did not run
 
 
 _NO_MOTION = Motion(ref=None)
@@ -392,7 +393,9 @@ class Controller:
             motion = self._move(q_est, qd_est, periods)
             if motion.done and safety.mode is Mode.RUNNING and not safety.stopping:
                 safety.motion_done()
-        d = actuator_lengths(self.model, q_est[0], q_est[1])
+        # the law computed them at the same pose (the same floats); without it, here
+        lengths = motion.lengths
+        d = lengths if lengths is not None else actuator_lengths(self.model, q_est[0], q_est[1])
         errors = (io.take_e2e_errors(), io.take_bus_errors())
         decision = safety.update(
             t_s,
@@ -510,6 +513,7 @@ class Controller:
             saturated=(out.saturated_1, out.saturated_2),
             accel=(out.accel_alpha, out.accel_beta),
             done=ref.done,
+            lengths=(out.length_1_m, out.length_2_m),
         )
 
     def deactivate(self) -> None:
