@@ -5,7 +5,7 @@ a sample repeats the last good one)."""
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+from typing import NamedTuple
 
 Pair = tuple[float, float]
 
@@ -45,8 +45,7 @@ class TrajectoryFault(enum.Enum):
     FORCE_INFEASIBLE = "force_infeasible"
 
 
-@dataclass(frozen=True, slots=True)
-class Reference:
+class Reference(NamedTuple):
     """One cycle's reference, per axis (alpha, beta).
 
     t_s: time of this sample since reset(), s. q_ref rad, qd_ref rad/s, qdd_ref rad/s^2,
@@ -54,6 +53,11 @@ class Reference:
     program item being run, -1 outside a program. done: no motion pending (idle, program
     finished, or stopped). fault: TrajectoryFault.NONE, or why this sample repeats the last
     good one.
+
+    A NamedTuple, not a frozen dataclass: one is made every control cycle, and a frozen
+    dataclass's __init__ (object.__setattr__ per field) costs ~1.5 us against ~0.4 us
+    for a tuple (`TrajectoryGenerator.step` builds it with tuple.__new__). Immutable
+    all the same; read it by field name (its order is no contract).
     """
 
     t_s: float
