@@ -31,6 +31,7 @@ from collections.abc import Iterable
 import ruckig
 
 from controller.trajectory.acceptance import ProgramChecks, Refusal, RefusalKind
+from controller.trajectory.cone import ConeTrack
 from controller.trajectory.forces import CheckedProgram, ForceCapacity, ForceNeed
 from controller.trajectory.limits import AxisLimits, Envelope, WorkspaceBand
 from controller.trajectory.reference import Pair, Reference, Segment, TrajectoryFault, is_done
@@ -49,6 +50,24 @@ _FAULT_OF_RESULT = {
     ruckig.Result.ErrorSynchronizationCalculation: TrajectoryFault.SYNCHRONIZATION,
     ruckig.Result.Error: TrajectoryFault.ERROR,
 }
+
+# the members step() tests every cycle, as module globals: an Enum member read through
+# its class costs ~0.1 us in Python 3.11, a global ~0.02 us
+_WORKING = ruckig.Result.Working
+_FINISHED = ruckig.Result.Finished
+_NO_FAULT = TrajectoryFault.NONE
+_MOVE = Segment.MOVE
+_DWELL = Segment.DWELL
+_CONE_APPROACH = Segment.CONE_APPROACH
+_CONE_SWEEP = Segment.CONE_SWEEP
+_CONE_STOP = Segment.CONE_STOP
+_HOLD = Segment.HOLD
+_IDLE = Segment.IDLE
+_STOP = Segment.STOP
+_STOPPED = Segment.STOPPED
+# Reference(*fields) through its NamedTuple __new__ (a Python function) costs ~0.3 us
+# more than the tuple's own constructor, which takes all the fields, in their order
+_new_tuple = tuple.__new__
 
 
 class TrajectoryGenerator:
@@ -93,6 +112,9 @@ class TrajectoryGenerator:
         self._ruckig = ruckig.Ruckig(2, self._dt)
         self._input = self._limits.new_input()
         self._output = ruckig.OutputParameter(2)
+        # bound once: step() calls them every cycle (the objects live as long as this)
+        self._update = self._ruckig.update
+        self._pass_to_input = self._output.pass_to_input
         # reused lists for the per-cycle target (the bindings copy them into C++ arrays)
         self._tp = [0.0, 0.0]
         self._tv = [0.0, 0.0]
@@ -105,6 +127,7 @@ class TrajectoryGenerator:
         self._fault_message = ""
         self._dwell_left = 0
         self._cone: ConeSweep | None = None
+        self._track: ConeTrack | None = None  # the running cone's (its constants)
         self._cone_end: Pair = (0.0, 0.0)
         self._sweep_time = 0.0
         self._cycle = 0
@@ -256,6 +279,7 @@ class TrajectoryGenerator:
         self._fault_message = snap.fault_message
         self._dwell_left = snap.dwell_left
         self._cone = snap.cone
+        self._track = None if snap.cone is None else ConeTrack.of(snap.cone)
         self._cone_end = snap.cone_end
         self._sweep_time = snap.sweep_time
         self._prev_acc = list(snap.prev_acc)
@@ -370,45 +394,61 @@ class TrajectoryGenerator:
 
         While a program with needs runs, the supply is held against the rest of it
         first (one comparison): below what it needs, FORCE_INFEASIBLE."""
-        self._cycle += 1
-        if self._fault is not TrajectoryFault.NONE:
+        cycle = self._cycle + 1
+        self._cycle = cycle
+        if self._fault is not _NO_FAULT:
             return self._held()
         needs = self._needs
         if needs and self._index >= 0 and not self._supply_pa >= needs[self._index].supply_pa:
             return self._supply_fault(needs[self._index])
         try:
-            if self._segment is Segment.CONE_SWEEP:
-                self._advance_sweep()
             segment = self._segment
-            result = self._ruckig.update(self._input, self._output)
-            if result != ruckig.Result.Working and result != ruckig.Result.Finished:
+            if segment is _CONE_SWEEP:
+                self._advance_sweep()
+                segment = self._segment
+            inp = self._input
+            out = self._output
+            result = self._update(inp, out)
+            if result != _WORKING and result != _FINISHED:
                 return self._set_fault(
                     _FAULT_OF_RESULT.get(result, TrajectoryFault.ERROR), f"ruckig returned {result}"
                 )
-            out = self._output
-            out.pass_to_input(self._input)
+            self._pass_to_input(inp)
             p = out.new_position
             v = out.new_velocity
             a = out.new_acceleration
             prev = self._prev_acc
-            jerk = ((a[0] - prev[0]) * self._inv_dt, (a[1] - prev[1]) * self._inv_dt)
+            inv_dt = self._inv_dt
+            jerk = ((a[0] - prev[0]) * inv_dt, (a[1] - prev[1]) * inv_dt)
             self._prev_acc = a
             index = self._index
-            if result == ruckig.Result.Finished:
+            # a trajectory ended within this cycle: only these segments move on then (a
+            # dwell, the sweep and the resting ones see Finished every cycle)
+            if result == _FINISHED and (
+                segment is _MOVE
+                or segment is _CONE_APPROACH
+                or segment is _CONE_STOP
+                or segment is _STOP
+            ):
                 self._finished(segment, out)
-            if segment is Segment.DWELL:
+            elif segment is _DWELL:
                 self._dwell_left -= 1
                 if self._dwell_left <= 0:
                     self._enter(index + 1)
-            ref = Reference(
-                self._cycle * self._dt,
-                (p[0], p[1]),
-                (v[0], v[1]),
-                (a[0], a[1]),
-                jerk,
-                segment,
-                index,
-                is_done(self._segment),
+            now = self._segment
+            ref = _new_tuple(
+                Reference,
+                (
+                    cycle * self._dt,
+                    (p[0], p[1]),
+                    (v[0], v[1]),
+                    (a[0], a[1]),
+                    jerk,
+                    segment,
+                    index,
+                    now is _HOLD or now is _IDLE or now is _STOPPED,  # is_done(now)
+                    _NO_FAULT,
+                ),
             )
         except Exception as exc:  # the cycle never lets an exception escape
             kind = (
@@ -421,24 +461,25 @@ class TrajectoryGenerator:
         return ref
 
     def _finished(self, segment: Segment, out: ruckig.OutputParameter) -> None:
-        """The current state-to-state trajectory ended within this cycle."""
-        if segment is Segment.MOVE:
+        """The current state-to-state trajectory of a move, a cone's approach or stop,
+        or a stop ended within this cycle."""
+        if segment is _MOVE:
             self._settle(True)
             if self._dwell_left > 0:
-                self._segment = Segment.DWELL
+                self._segment = _DWELL
             else:
                 self._enter(self._index + 1)
-        elif segment is Segment.CONE_APPROACH:
+        elif segment is _CONE_APPROACH:
             # the sample lies (time - duration) past the arrival on the cone: the sweep
             # started that long ago
-            self._segment = Segment.CONE_SWEEP
+            self._segment = _CONE_SWEEP
             self._sweep_time = out.time - out.trajectory.duration
-        elif segment is Segment.CONE_STOP:
+        elif segment is _CONE_STOP:
             self._settle(True)
             self._enter(self._index + 1)
-        elif segment is Segment.STOP:
+        elif segment is _STOP:
             self._settle(False)
-            self._segment = Segment.STOPPED
+            self._segment = _STOPPED
 
     def _settle(self, at_target: bool) -> None:
         """Arrived at rest: drop ruckig's round-off (~1e-16 rad/s), so holds do not drift.
@@ -453,17 +494,20 @@ class TrajectoryGenerator:
 
     def _advance_sweep(self) -> None:
         """Set the cone's state at this cycle's sample time as ruckig's target."""
-        cone = self._cone
-        assert cone is not None
+        track = self._track
+        assert track is not None
         s = self._sweep_time + self._dt
         self._sweep_time = s
-        if s >= cone.sweep_duration_s:
+        if s >= track.sweep_duration_s:
             self._set_target(self._cone_end[0], self._cone_end[1], 0.0, 0.0, 0.0, 0.0)
-            self._segment = Segment.CONE_STOP
+            self._segment = _CONE_STOP
             return
-        rate = cone.phi_rate_rad_s
-        m = cone_motion(cone.theta_rad, cone.phi_start_rad + rate * s, rate)
-        self._set_target(m.alpha, m.beta, m.alpha_dot, m.beta_dot, m.alpha_ddot, m.beta_ddot)
+        tp, tv, ta = self._tp, self._tv, self._ta
+        tp[0], tp[1], tv[0], tv[1], ta[0], ta[1] = track.state_at(s)
+        inp = self._input
+        inp.target_position = tp
+        inp.target_velocity = tv
+        inp.target_acceleration = ta
 
     def _set_target(self, pa: float, pb: float, va: float, vb: float, aa: float, ab: float):
         tp, tv, ta = self._tp, self._tv, self._ta
@@ -492,6 +536,7 @@ class TrajectoryGenerator:
             m = cone_motion(item.theta_rad, item.phi_start_rad, item.phi_rate_rad_s)
             self._set_target(m.alpha, m.beta, m.alpha_dot, m.beta_dot, m.alpha_ddot, m.beta_ddot)
             self._cone = item
+            self._track = ConeTrack.of(item)
             self._cone_end = alpha_beta_from_theta_phi(item.theta_rad, item.phi_end_rad)
             self._sweep_time = 0.0
             self._segment = Segment.CONE_APPROACH
