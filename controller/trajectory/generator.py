@@ -68,6 +68,7 @@ _STOPPED = Segment.STOPPED
 # Reference(*fields) through its NamedTuple __new__ (a Python function) costs ~0.3 us
 # more than the tuple's own constructor, which takes all the fields, in their order
 _new_tuple = tuple.__new__
+_ZERO = (0.0, 0.0)
 
 
 class TrajectoryGenerator:
@@ -128,6 +129,8 @@ class TrajectoryGenerator:
         self._dwell_left = 0
         self._cone: ConeSweep | None = None
         self._track: ConeTrack | None = None  # the running cone's (its constants)
+        # where ruckig's input rests at its target, or None (step() then asks ruckig)
+        self._rest: Pair | None = None
         self._cone_end: Pair = (0.0, 0.0)
         self._sweep_time = 0.0
         self._cycle = 0
@@ -270,6 +273,7 @@ class TrajectoryGenerator:
         inp.target_velocity = self._tv
         inp.target_acceleration = self._ta
         self._ruckig.reset()
+        self._rest = None  # ruckig samples until the next arrival at rest
         self._cycle = snap.steps
         self._course = snap.course
         self._program = snap.program
@@ -321,6 +325,7 @@ class TrajectoryGenerator:
         self._fault_message = ""
         self._cycle = 0
         self._prev_acc = [0.0, 0.0]
+        self._rest = (float(alpha), float(beta))
         zero = (0.0, 0.0)
         self._last = Reference(0.0, (alpha, beta), zero, zero, zero, Segment.IDLE, -1, True)
         return None
@@ -379,6 +384,7 @@ class TrajectoryGenerator:
         inp.control_interface = ruckig.ControlInterface.Velocity
         inp.target_velocity = [0.0, 0.0]
         inp.target_acceleration = [0.0, 0.0]
+        self._rest = None
         self._course += 1
         self._program = ()
         self._needs = ()
@@ -406,17 +412,30 @@ class TrajectoryGenerator:
             if segment is _CONE_SWEEP:
                 self._advance_sweep()
                 segment = self._segment
-            inp = self._input
-            out = self._output
-            result = self._update(inp, out)
-            if result != _WORKING and result != _FINISHED:
-                return self._set_fault(
-                    _FAULT_OF_RESULT.get(result, TrajectoryFault.ERROR), f"ruckig returned {result}"
-                )
-            self._pass_to_input(inp)
-            p = out.new_position
-            v = out.new_velocity
-            a = out.new_acceleration
+            rest = self._rest
+            if rest is None:
+                inp = self._input
+                out = self._output
+                result = self._update(inp, out)
+                if result != _WORKING and result != _FINISHED:
+                    return self._set_fault(
+                        _FAULT_OF_RESULT.get(result, TrajectoryFault.ERROR),
+                        f"ruckig returned {result}",
+                    )
+                self._pass_to_input(inp)
+                p = out.new_position
+                v = out.new_velocity
+                a = out.new_acceleration
+                q = (p[0], p[1])
+                qd = (v[0], v[1])
+                qdd = (a[0], a[1])
+            else:
+                # at rest at the target (a dwell, the hold, stopped, idle): ruckig's
+                # sample would be this state, bit for bit (a trajectory of no length,
+                # extrapolated at zero velocity and acceleration), ~1 us in C++ saved
+                result = _FINISHED
+                q = rest
+                qd = qdd = a = _ZERO
             prev = self._prev_acc
             inv_dt = self._inv_dt
             jerk = ((a[0] - prev[0]) * inv_dt, (a[1] - prev[1]) * inv_dt)
@@ -440,9 +459,9 @@ class TrajectoryGenerator:
                 Reference,
                 (
                     cycle * self._dt,
-                    (p[0], p[1]),
-                    (v[0], v[1]),
-                    (a[0], a[1]),
+                    q,
+                    qd,
+                    qdd,
                     jerk,
                     segment,
                     index,
@@ -484,13 +503,17 @@ class TrajectoryGenerator:
     def _settle(self, at_target: bool) -> None:
         """Arrived at rest: drop ruckig's round-off (~1e-16 rad/s), so holds do not drift.
 
-        The next sample is then exactly the target (or where braking ended), at rest.
+        The next sample is then exactly the target (or where braking ended), at rest;
+        so is every one after it until the input changes, and step() gives it without
+        asking ruckig (`_rest`).
         """
         inp = self._input
         if at_target:
             inp.current_position = self._tp
         inp.current_velocity = [0.0, 0.0]
         inp.current_acceleration = [0.0, 0.0]
+        p = inp.current_position
+        self._rest = (p[0], p[1])
 
     def _advance_sweep(self) -> None:
         """Set the cone's state at this cycle's sample time as ruckig's target."""
@@ -512,6 +535,7 @@ class TrajectoryGenerator:
     def _set_target(self, pa: float, pb: float, va: float, vb: float, aa: float, ab: float):
         tp, tv, ta = self._tp, self._tv, self._ta
         tp[0], tp[1], tv[0], tv[1], ta[0], ta[1] = pa, pb, va, vb, aa, ab
+        self._rest = None
         inp = self._input
         inp.target_position = tp
         inp.target_velocity = tv

@@ -1,6 +1,8 @@
-"""The cone sweep's per-cycle fast path held to what it replaces: `ConeTrack` to
-`rig.kinematics.cone_motion` bit for bit, and the generator's sweep steps to ruckig
-driven directly with `cone_motion` targets (one update per 1 ms cycle), bit for bit."""
+"""The generator's per-cycle fast paths held to what they replace, bit for bit: the cone
+sweep's target (`ConeTrack`) to `rig.kinematics.cone_motion`, the sweep's steps to
+ruckig driven directly with `cone_motion` targets (one update per 1 ms cycle), and the
+steps at rest (dwell, hold, stopped, idle: no ruckig update) to the same generator
+asking ruckig every cycle."""
 
 from __future__ import annotations
 
@@ -11,7 +13,13 @@ import struct
 import pytest
 import ruckig
 
-from controller.trajectory import AxisLimits, ConeSweep, Segment, TrajectoryGenerator
+from controller.trajectory import (
+    AxisLimits,
+    ConeSweep,
+    Segment,
+    Target,
+    TrajectoryGenerator,
+)
 from controller.trajectory.cone import ConeTrack
 from rig.config import RigConfig
 from rig.kinematics import cone_motion
@@ -80,3 +88,58 @@ def test_sweep_steps_are_ruckig_on_cone_motion_targets_bit_for_bit(
         sweep_cycles += 1
     assert sweep_cycles > 900  # a whole turn at 1 Hz, less the approach's part cycle
     assert gen.step().segment is Segment.CONE_STOP
+
+
+class _AlwaysRuckig(TrajectoryGenerator):
+    """The generator as it was: ruckig's update every cycle, at rest too."""
+
+    def _settle(self, at_target: bool) -> None:
+        super()._settle(at_target)
+        self._rest = None
+
+    def reset(self, alpha: float, beta: float):
+        refusal = super().reset(alpha, beta)
+        self._rest = None
+        return refusal
+
+
+def test_steps_at_rest_are_ruckigs_samples_bit_for_bit(model: RigModel, config: RigConfig) -> None:
+    """Idle, moves with dwells, a cone, the hold, a stop mid-move and stopped, 1 ms a
+    step: every reference field equal, bit for bit, with and without the rest path."""
+    program = [
+        Target(math.radians(5.0), 0.0, 0.2),
+        Target(0.0, math.radians(-4.0), 0.0),
+        ConeSweep(math.radians(8.0), 2.0 * math.pi, 0.5),
+        Target(math.radians(-3.0), math.radians(3.0), 0.1),
+    ]
+    fast = TrajectoryGenerator(model, config.controller, DT)
+    plain = _AlwaysRuckig(model, config.controller, DT)
+    rested = set()
+
+    def both(steps: int) -> None:
+        for _ in range(steps):
+            at_rest = fast._rest is not None  # this step takes the rest path
+            a, b = fast.step(), plain.step()
+            fields = (a.t_s, *a.q_ref, *a.qd_ref, *a.qdd_ref, *a.jerk_ref)
+            assert bits(fields) == bits((b.t_s, *b.q_ref, *b.qd_ref, *b.qdd_ref, *b.jerk_ref))
+            assert (a.segment, a.program_index, a.done, a.fault) == (
+                b.segment, b.program_index, b.done, b.fault,
+            )  # fmt: skip
+            if at_rest:
+                rested.add(a.segment)
+
+    for gen in (fast, plain):
+        assert gen.reset(0.01, -0.02) is None
+    both(20)
+    for gen in (fast, plain):
+        assert gen.run_program(program) is None
+    both(4000)
+    assert fast.segment is Segment.HOLD
+    for gen in (fast, plain):
+        assert gen.run_program(program[:1]) is None
+    both(60)
+    for gen in (fast, plain):
+        gen.stop()
+    both(400)
+    assert fast.segment is Segment.STOPPED
+    assert rested == {Segment.IDLE, Segment.DWELL, Segment.HOLD, Segment.STOPPED}
