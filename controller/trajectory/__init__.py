@@ -41,6 +41,7 @@ The parts, each a module of this package:
 |---|---|
 | `reference` | what the control law takes each cycle: `Reference`, `Segment`, `TrajectoryFault` |
 | `generator` | the cycle: `TrajectoryGenerator` (step, commands, state) |
+| `cone` | the cone sweep's per-cycle target: `ConeTrack` (`cone_motion`, its constants once) |
 | `snapshot` | the generator's state as a value: `TrajectorySnapshot` |
 | `acceptance` | the program's acceptance checks (workspace, paths, limits, forces): `Refusal` |
 | `forces` | force feasibility: `ForceCapacity`, `ForceNeed`, `CheckedProgram` |
