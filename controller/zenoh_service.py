@@ -97,6 +97,9 @@ viewer's query on cmd/** is dropped by the service's access control: no reply.
 
 Its settings are `controller.zenoh_config.ServiceConfig`; the command intake's parts
 (limits, rate limit, parsers, repliers, the pending command) `controller.zenoh_intake`.
+One module at this size (~600 lines, a sixth of them this docstring): the session, its
+declarations and their teardown are one lifecycle, which the loop's per-cycle calls
+(publish, poll) share.
 """
 
 from __future__ import annotations

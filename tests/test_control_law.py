@@ -237,7 +237,7 @@ def test_the_fast_law_is_the_law_of_the_reference_physics_bit_for_bit(config, mo
             False,
         )
         if k % 4 == 1:  # the last reference again, as in a hold (the force rate's cache)
-            ref = dataclasses.replace(previous_ref, t_s=k * PERIOD_S)
+            ref = previous_ref._replace(t_s=k * PERIOD_S)
         previous_ref = ref
         supply = nominal * rng.choice((1.0, 1.0, 0.5, 1.0 / 6.0))
         pressures = None
