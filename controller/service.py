@@ -106,6 +106,8 @@ class Motion(NamedTuple):
 
 
 _NO_MOTION = Motion(ref=None)
+# an Enum member's lookup on its class costs a Python-level call: the cycle's, once
+_ALPHA, _BETA = Axis.ALPHA, Axis.BETA
 
 
 def safety_inputs(
@@ -158,8 +160,8 @@ def safety_inputs(
 
 def _angles(samples: dict[Axis, TransducerSample]) -> tuple[float | None, float | None]:
     """(alpha, beta) of a read's samples, rad (None: no sample of that axis)."""
-    alpha = samples.get(Axis.ALPHA)
-    beta = samples.get(Axis.BETA)
+    alpha = samples.get(_ALPHA)
+    beta = samples.get(_BETA)
     return (
         alpha.angle_rad if alpha is not None else None,
         beta.angle_rad if beta is not None else None,
@@ -501,7 +503,12 @@ class Controller:
             self.load_pressures_pa,
         )  # fmt: skip
         segment = _segment_name(ref)
-        if not all(math.isfinite(x) for x in out):
+        # one sum tells whether every float is finite (NaN and inf propagate; a sum that
+        # overflows only takes the check of each)
+        if not math.isfinite(
+            out.spool_1 + out.spool_2 + out.force_1_n + out.force_2_n + out.accel_alpha
+            + out.accel_beta + out.length_1_m + out.length_2_m
+        ) and not all(math.isfinite(x) for x in out):  # fmt: skip
             return _NO_MOTION._replace(
                 ref=ref, segment=segment, done=ref.done, non_finite="control law output"
             )
@@ -523,7 +530,21 @@ class Controller:
 
 
 def _segment_name(step: Reference) -> str:
-    """Per program item and phase, e.g. '4 cone_sweep', so summaries read per segment."""
-    if step.segment in (Segment.IDLE, Segment.HOLD, Segment.STOPPED, Segment.STOP):
-        return step.segment.value
-    return f"{step.program_index} {step.segment.value}"
+    """Per program item and phase, e.g. '4 cone_sweep', so summaries read per segment.
+    Every cycle: the names are made once per (segment, item) and kept."""
+    key = (step.segment, step.program_index)
+    name = _SEGMENT_NAMES.get(key)
+    if name is None:
+        if len(_SEGMENT_NAMES) >= _SEGMENT_NAMES_KEPT:  # a very long program: start afresh
+            _SEGMENT_NAMES.clear()
+        segment = step.segment
+        if segment in (Segment.IDLE, Segment.HOLD, Segment.STOPPED, Segment.STOP):
+            name = segment.value
+        else:
+            name = f"{step.program_index} {segment.value}"
+        _SEGMENT_NAMES[key] = name
+    return name
+
+
+_SEGMENT_NAMES: dict[tuple[Segment, int], str] = {}
+_SEGMENT_NAMES_KEPT = 4096
