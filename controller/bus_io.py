@@ -43,13 +43,14 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from functools import partial
+from operator import attrgetter
 
 import can
 
 from rig import protocol
 from rig.busload import BusLoadMeter
 from rig.protocol import (
+    FIELD_DECODERS,
     Axis,
     CounterCheck,
     CounterMonitor,
@@ -63,16 +64,25 @@ from rig.protocol import (
     ValveStatus,
     decode_fields,
     decode_record_fields,
+    encode_command_records,
     encode_commands,
     encode_sync,
+    encode_sync_record,
 )
 
 # an Enum member's lookup on its class costs a Python-level call; the read's are made once
 _REPEATED, _SKIPPED = CounterCheck.REPEATED, CounterCheck.SKIPPED
+_SYNC_MODULUS = protocol.SYNC_COUNTER_MODULUS
 _STATUS_OK = TransducerStatus.OK
 _ERROR_FRAME, _UNKNOWN_ID = FrameFaultKind.ERROR_FRAME, FrameFaultKind.UNKNOWN_ID
 # what a python-can bus raises when it failed (python-can's contract, and a closed socket)
 _BUS_FAILURES = (can.CanError, OSError, ValueError)
+
+Route = Callable[[Fields, "Inbox"], None]
+"""What a valid frame of one id does: its fields (its dataclass's, in order) into the
+inbox, its stream's counters checked."""
+_SAMPLE_DICTS = attrgetter("samples", "late")
+_PRESSURE_DICTS = attrgetter("pressures", "late_pressures")
 
 
 @dataclass(slots=True)
@@ -141,21 +151,35 @@ class BusIO:
         self.late_samples = 0  # one SYNC late, used (Inbox.late)
         self.late_pressures = 0  # likewise, chamber pressures (Inbox.late_pressures)
         self.bus_load = BusLoadMeter()  # every frame read and sent
-        # frame id -> what a valid frame of it does, its stream's name bound (made once,
-        # not an f-string per frame): every id `decode_fields` decodes
-        self._routes: dict[int, Callable[[Fields, int, Inbox], None]] = {
-            **{protocol.TRANSDUCER_IDS[axis]: partial(self._on_sample, axis.name) for axis in Axis},
+        # frame id -> what a valid frame of it does, its stream's names and counter
+        # check bound (made once, not an f-string or a lookup by name per frame): every
+        # id `decode_fields` decodes
+        self._routes: dict[int, Route] = {
             **{
-                protocol.VALVE_PRESSURE_IDS[v]: partial(self._on_pressure, f"VALVE_PRESSURE_{v}")
+                protocol.TRANSDUCER_IDS[axis]: self._sample_route(axis.name, TransducerSample, 2)
+                for axis in Axis
+            },
+            **{
+                protocol.VALVE_PRESSURE_IDS[v]: self._sample_route(
+                    f"VALVE_PRESSURE_{v}", ValvePressure, 1
+                )
                 for v in (1, 2)
             },
             **{
-                protocol.VALVE_STATUS_IDS[v]: partial(self._on_valve_status, f"VALVE_STATUS_{v}")
+                protocol.VALVE_STATUS_IDS[v]: self._status_route(f"VALVE_STATUS_{v}")
                 for v in (1, 2)
             },
-            protocol.HPU_STATUS_ID: partial(self._on_hpu, "HPU_STATUS"),
-            protocol.SYNC_ID: self._on_foreign,
-            **{protocol.VALVE_CMD_IDS[v]: self._on_foreign for v in (1, 2)},
+            protocol.HPU_STATUS_ID: self._status_route("HPU_STATUS"),
+            protocol.SYNC_ID: self._foreign_route(protocol.SYNC_ID),
+            **{
+                protocol.VALVE_CMD_IDS[v]: self._foreign_route(protocol.VALVE_CMD_IDS[v])
+                for v in (1, 2)
+            },
+        }
+        # a record's can_id with no flag -> (its data's decoder, its route): the read's
+        # one lookup per frame (rig.canframe's records)
+        self._record_routes: dict[int, tuple[Callable[[bytes, int], object], Route]] = {
+            frame_id: (FIELD_DECODERS[frame_id], route) for frame_id, route in self._routes.items()
         }
 
     def read(self) -> Inbox:
@@ -175,10 +199,22 @@ class BusIO:
                 self._link_lost(inbox, exc)
                 return inbox
             inbox.frames = len(records)
-            add, accept = self.bus_load.add_record, self._accept_record
+            self.bus_load.add_records(records)
+            routes = self._record_routes
             for can_id, data in records:
-                add(can_id, data)
-                accept(can_id, data, inbox)
+                entry = routes.get(can_id)
+                if entry is None:  # a flag (an error frame ...), an id not the rig's
+                    self._accept_record(can_id, data, inbox)
+                    continue
+                decoder, route = entry
+                try:
+                    fields = decoder(data, len(data))
+                except Exception:  # data no decoder reads: as decode_record_fields
+                    fields = decode_record_fields(can_id, data)
+                if type(fields) is tuple:
+                    route(fields, inbox)
+                else:
+                    self._count_fault(fields)  # type: ignore[arg-type]
             return inbox
         drain = getattr(self.bus, "drain", None)
         if drain is not None:
@@ -219,7 +255,7 @@ class BusIO:
         # typed message is built only for what the inbox keeps
         fields = decode_fields(frame)
         if type(fields) is tuple:
-            self._routes[frame.arbitration_id](fields, frame.arbitration_id, inbox)
+            self._routes[frame.arbitration_id](fields, inbox)
             return
         self._count_fault(fields)  # type: ignore[arg-type]
 
@@ -227,7 +263,7 @@ class BusIO:
         """`_accept` of a frame as SocketCAN's can_id and its data."""
         fields = decode_record_fields(can_id, data)
         if type(fields) is tuple:
-            self._routes[can_id](fields, can_id, inbox)
+            self._routes[can_id](fields, inbox)
             return
         self._count_fault(fields)  # type: ignore[arg-type]
 
@@ -242,63 +278,87 @@ class BusIO:
     # message's dataclass, in order (the samples' counter and sync counter are the last
     # two).
 
-    def _on_sample(self, stream: str, fields: Fields, frame_id: int, inbox: Inbox) -> None:
-        axis = fields[0]
-        if self._take(stream, TransducerSample, fields, fields[2], axis, inbox.samples, inbox.late):
-            self.late_samples += 1
-
-    def _on_pressure(self, stream: str, fields: Fields, frame_id: int, inbox: Inbox) -> None:
-        valve = fields[0]
-        if self._take(
-            stream, ValvePressure, fields, fields[1], valve, inbox.pressures, inbox.late_pressures
-        ):
-            self.late_pressures += 1
-
-    def _on_valve_status(self, stream: str, fields: Fields, frame_id: int, inbox: Inbox) -> None:
-        if self._counter_ok(stream, fields[-1]):
-            inbox.valve_status[fields[0]] = ValveStatus(*fields)
-
-    def _on_hpu(self, stream: str, fields: Fields, frame_id: int, inbox: Inbox) -> None:
-        if self._counter_ok(stream, fields[-1]):
-            inbox.hpu = HpuStatus(*fields)
-
-    def _on_foreign(self, fields: Fields, frame_id: int, inbox: Inbox) -> None:
-        # SYNC or a valve command: another master's, never ours to use
-        self.foreign_frames += 1
-        inbox.foreign_frame = frame_id
-
-    def _take(
+    def _sample_route(
         self,
         stream: str,
         message: type[TransducerSample] | type[ValvePressure],
-        fields: Fields,
-        status: TransducerStatus,
-        key: object,
-        fresh: dict,
-        late: dict,
-    ) -> bool:
-        """A sample that answers SYNC into `fresh` or `late` (or nowhere, counted why);
-        True when it was kept as late."""
-        if not self._counter_ok(stream, fields[-2]):
-            return False
-        if status is not _STATUS_OK:
-            self.rejected[f"{stream}: status {status.name}"] += 1
-            return False
-        expected_sync = self.last_sync_counter
-        sync_counter = fields[-1]
-        if expected_sync is not None and sync_counter != expected_sync:
-            # late, not corrupt: a timing matter, not an E2E error. One SYNC late
-            # (the host was slow to deliver it) it is still a measurement, one
-            # period older; older than that it is dropped
-            previous = (expected_sync - 1) % protocol.SYNC_COUNTER_MODULUS
-            if sync_counter == previous and key not in fresh:
-                late[key] = message(*fields)
-                return True
-            self.rejected[f"{stream}: stale sample (answers an older SYNC)"] += 1
-            return False
-        fresh[key] = message(*fields)
-        late.pop(key, None)
-        return False
+        status_index: int,
+    ) -> Route:
+        """A sample that answers SYNC (an angle, a valve's chamber pressures) into the
+        inbox's fresh or late ones (or nowhere, counted why): counter not repeated,
+        status OK, the SYNC it answers this cycle's (or, one SYNC late, kept apart for a
+        key with no fresh sample)."""
+        check = self.counters.checker(stream)
+        rejected, lost_frames = self.rejected, self.lost_frames
+        repeated = f"{stream}: repeated counter"
+        stale = f"{stream}: stale sample (answers an older SYNC)"
+        pressure = message is ValvePressure
+        dicts = _PRESSURE_DICTS if pressure else _SAMPLE_DICTS
+
+        def take(fields: Fields, inbox: Inbox) -> None:
+            outcome, lost = check(fields[-2])
+            if outcome is _REPEATED:
+                rejected[repeated] += 1
+                self.e2e_errors += 1
+                return
+            if outcome is _SKIPPED:
+                lost_frames[stream] += lost
+            status = fields[status_index]
+            if status is not _STATUS_OK:
+                rejected[f"{stream}: status {status.name}"] += 1
+                return
+            fresh, late = dicts(inbox)
+            key = fields[0]
+            expected_sync = self.last_sync_counter
+            sync_counter = fields[-1]
+            if expected_sync is not None and sync_counter != expected_sync:
+                # late, not corrupt: a timing matter, not an E2E error. One SYNC late
+                # (the host was slow to deliver it) it is still a measurement, one
+                # period older; older than that it is dropped
+                if sync_counter == (expected_sync - 1) % _SYNC_MODULUS and key not in fresh:
+                    late[key] = message(*fields)
+                    if pressure:
+                        self.late_pressures += 1
+                    else:
+                        self.late_samples += 1
+                    return
+                rejected[stale] += 1
+                return
+            fresh[key] = message(*fields)
+            if late:
+                late.pop(key, None)
+
+        return take
+
+    def _status_route(self, stream: str) -> Route:
+        """A valve node's status or the HPU's: kept unless its counter repeated."""
+        check = self.counters.checker(stream)
+        rejected, lost_frames = self.rejected, self.lost_frames
+        repeated = f"{stream}: repeated counter"
+        hpu = stream == "HPU_STATUS"
+
+        def take(fields: Fields, inbox: Inbox) -> None:
+            outcome, lost = check(fields[-1])
+            if outcome is _REPEATED:
+                rejected[repeated] += 1
+                self.e2e_errors += 1
+                return
+            if outcome is _SKIPPED:
+                lost_frames[stream] += lost
+            if hpu:
+                inbox.hpu = HpuStatus(*fields)
+            else:
+                inbox.valve_status[fields[0]] = ValveStatus(*fields)
+
+        return take
+
+    def _foreign_route(self, frame_id: int) -> Route:
+        def foreign(fields: Fields, inbox: Inbox) -> None:
+            # SYNC or a valve command: another master's, never ours to use
+            self.foreign_frames += 1
+            inbox.foreign_frame = frame_id
+
+        return foreign
 
     def _counter_ok(self, stream: str, counter: int) -> bool:
         check, lost = self.counters.check(stream, counter)
@@ -313,18 +373,38 @@ class BusIO:
     def send_sync(self, periods: int = 1) -> None:
         """Open a cycle: the next SYNC, `periods` periods after the previous one (one,
         plus the deadlines the loop skipped before this cycle)."""
-        self.sync_counter = (self.sync_counter + 1) % protocol.SYNC_COUNTER_MODULUS
+        self.sync_counter = counter = (self.sync_counter + 1) % _SYNC_MODULUS
         self._sync_gap_periods = periods
-        self.write([encode_sync(self.sync_counter)])
+        send_records = getattr(self.bus, "send_records", None)
+        if send_records is not None:
+            self._write_records(send_records, [encode_sync_record(counter)])
+        else:
+            self.write([encode_sync(counter)])
 
     def send_commands(self, mode: ValveMode, spools: tuple[float, float]) -> None:
         """Both valves' commands for the cycle opened by the last SYNC; the next read
         expects the samples that answer that SYNC."""
-        self.command_counter = protocol.next_counter(self.command_counter)
-        self.last_sync_counter = self.sync_counter
-        self.write(
-            encode_commands(mode, spools[0], spools[1], self.command_counter, self.sync_counter)
-        )
+        self.command_counter = counter = protocol.next_counter(self.command_counter)
+        self.last_sync_counter = sync = self.sync_counter
+        send_records = getattr(self.bus, "send_records", None)
+        if send_records is not None:
+            self._write_records(
+                send_records, encode_command_records(mode, spools[0], spools[1], counter, sync)
+            )
+        else:
+            self.write(encode_commands(mode, spools[0], spools[1], counter, sync))
+
+    def _write_records(
+        self, send_records: Callable[[list[tuple[int, bytes]]], object], records: list
+    ) -> None:
+        """`write` on a bus that takes frames as (can_id, data) records in one call
+        (rig.canframe's): no `can.Message` built; all go or none (a lost link)."""
+        try:
+            send_records(records)
+        except _BUS_FAILURES:
+            self._sends_failed(len(records))
+        else:
+            self.bus_load.add_records(records)
 
     def write(self, frames: list[can.Message]) -> None:
         send_many = getattr(self.bus, "send_many", None)

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
 import can
@@ -47,6 +47,7 @@ from rig.protocol.fast import CAN_EFF_FLAG, CAN_ERR_FLAG, CAN_RTR_FLAG
 _EXTENDED_KEY = 1 << 29  # above any 29-bit id
 _OTHER_KEY = 1 << 30  # error frames and CAN FD frames: counted, not measured
 _EFF_MASK, _SFF_MASK = 0x1FFFFFFF, 0x7FF
+_NOT_PLAIN_SFF = 0xFFFFFFFF & ~_SFF_MASK  # a flag, or an id bit above 11
 
 
 # --- the rig's budget ----------------------------------------------------------------
@@ -342,14 +343,31 @@ class BusLoadMeter:
         else:
             key = can_id & _SFF_MASK
         if self._count(key):
-            frame = can.Message(
-                arbitration_id=key & _EFF_MASK,
-                is_extended_id=bool(can_id & CAN_EFF_FLAG),
-                is_remote_frame=bool(can_id & CAN_RTR_FLAG),
-                dlc=len(data),
-                data=None if can_id & CAN_RTR_FLAG else data,
-            )
-            self._sample(key, frame)
+            self._sample_record(key, can_id, data)
+
+    def add_records(self, records: Iterable[tuple[int, bytes]]) -> None:
+        """`add_record` of each record, in one call: a frame with an 11-bit id and no
+        flag (the rig's every frame) is one dict increment here, the rest go through
+        `add_record`."""
+        counts, every = self._counts, self.sample_every
+        for can_id, data in records:
+            if can_id & _NOT_PLAIN_SFF:
+                self.add_record(can_id, data)
+                continue
+            n = counts.get(can_id, 0)
+            counts[can_id] = n + 1
+            if not n % every:
+                self._sample_record(can_id, can_id, data)
+
+    def _sample_record(self, key: int, can_id: int, data: bytes) -> None:
+        frame = can.Message(
+            arbitration_id=key & _EFF_MASK,
+            is_extended_id=bool(can_id & CAN_EFF_FLAG),
+            is_remote_frame=bool(can_id & CAN_RTR_FLAG),
+            dlc=len(data),
+            data=None if can_id & CAN_RTR_FLAG else data,
+        )
+        self._sample(key, frame)
 
     def _count(self, key: int) -> bool:
         """Count one frame of `key`; whether it is one to sample (its length measured)."""

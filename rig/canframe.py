@@ -51,7 +51,7 @@ from typing import Any, Final, NoReturn
 import can
 
 # one wording of a socket's failure for both clients (the socketcand client's)
-from rig.protocol.fast import CAN_EFF_FLAG, CAN_ERR_FLAG, CAN_RTR_FLAG
+from rig.protocol.fast import CAN_EFF_FLAG, CAN_ERR_FLAG, CAN_RTR_FLAG, as_record
 from rig.socketcand import _os_reason
 from rig.socketcand_lines import form_error_frame
 
@@ -301,8 +301,7 @@ class CanframeBus(can.BusABC):
         record = encode_record(msg)
         if self._sock is None:
             raise can.CanOperationError(self._lost_text)
-        self._tx += record
-        self._flush()
+        self._write(record)
 
     def send_many(self, msgs: Iterable[can.Message]) -> int:
         """Every frame of ``msgs`` in one write, in order; the number sent. All are
@@ -312,9 +311,31 @@ class CanframeBus(can.BusABC):
         if self._sock is None:
             raise can.CanOperationError(self._lost_text)
         if records:
-            self._tx += b"".join(records)
-            self._flush()
+            self._write(b"".join(records))
         return len(records)
+
+    def send_records(self, records: Iterable[tuple[int, bytes]]) -> int:
+        """`send_many` of frames given as `drain_records` gives them, ``(can_id with
+        its EFF/RTR/ERR flags, data)``, no `can.Message` built: each one `struct
+        can_frame` (``len`` the data's length), in one write; the number sent. All are
+        checked first: ValueError for data over 8 bytes or an id out of range, and none
+        is sent. Raises as `send` once the link is lost."""
+        pack = FRAME.pack
+        out = []
+        for can_id, data in records:
+            n = len(data)
+            if (
+                n > 8
+                or not 0 <= can_id <= 0xFFFFFFFF
+                or (not can_id & _LONG_ID_FLAGS and can_id & _ABOVE_SFF)
+            ):
+                raise ValueError(f"canframe: no classic frame has can_id 0x{can_id:X}, {n} bytes")
+            out.append(pack(can_id, n, data))
+        if self._sock is None:
+            raise can.CanOperationError(self._lost_text)
+        if out:
+            self._write(out[0] if len(out) == 1 else b"".join(out))
+        return len(out)
 
     def drain(self) -> list[can.Message]:
         """Every frame waiting, at once, oldest first (one read of what the kernel
@@ -335,10 +356,12 @@ class CanframeBus(can.BusABC):
         """As `drain`, as ``(can_id with its EFF/RTR/ERR flags, data)`` pairs and no
         `can.Message` built (python-can's filters do not apply). A record with a
         ``len`` over 8 comes as ``(CAN_ERR_FLAG | CAN_ERR_PROT, form-error data)``."""
-        records: list[tuple[int, bytes]] = []
-        for frame in self._queue:  # read by `recv` before, not yet taken
-            records.append((_can_id(frame), bytes(frame.data)))
-        self._queue.clear()
+        queue = self._queue
+        if queue:  # read by `recv` before, not yet taken
+            records = [as_record(frame) for frame in queue]
+            queue.clear()
+        else:
+            records = []
         if self._sock is not None:
             try:
                 self._read(records)
@@ -376,6 +399,7 @@ class CanframeBus(can.BusABC):
         """One recv_into of whatever the kernel holds, its whole records decoded into
         the queue (or, given `records`, appended there as pairs)."""
         view, fill = self._view, self._fill
+        iter_unpack = _ITER_UNPACK
         try:
             got = self._sock.recv_into(view[fill:])  # type: ignore[union-attr]
         except (BlockingIOError, InterruptedError):
@@ -390,12 +414,16 @@ class CanframeBus(can.BusABC):
             now = time.time()
             if records is None:
                 queue, channel = self._queue, self.channel
-                for can_id, length, data in FRAME.iter_unpack(view[:whole]):
+                for can_id, length, data in iter_unpack(view[:whole]):
                     if length > 8:
                         self.malformed_records += 1
                     queue.append(decode_record(can_id, length, data, now, channel))
+            elif max(self._buffer[4:whole:16]) <= 8:  # (each record's len; the usual case)
+                records += [
+                    (can_id, data[:length]) for can_id, length, data in iter_unpack(view[:whole])
+                ]
             else:
-                for can_id, length, data in FRAME.iter_unpack(view[:whole]):
+                for can_id, length, data in iter_unpack(view[:whole]):
                     if length > 8:
                         self.malformed_records += 1
                         records.append((_FORM_ERROR_ID, _FORM_ERROR_DATA))
@@ -405,6 +433,24 @@ class CanframeBus(can.BusABC):
         self._fill = end - whole
         if self._fill:
             view[: self._fill] = view[whole:end]  # the cut record to the front
+
+    def _write(self, payload: bytes) -> None:
+        """`payload` onto the connection: straight to the kernel when nothing waits
+        before it (the usual case: no copy kept), else after what waits."""
+        if self._tx:
+            self._tx += payload
+            self._flush()
+            return
+        try:
+            sent = self._sock.send(payload, _SEND_FLAGS)  # type: ignore[union-attr]
+        except (BlockingIOError, InterruptedError):
+            sent = 0
+        except OSError as exc:
+            self._lose(_os_reason(exc.errno, exc))
+        if sent < len(payload):
+            self._tx += payload[sent:]
+            if len(self._tx) > MAX_PENDING_SEND_BYTES:
+                self._lose(f"server not reading ({len(self._tx)} bytes unsent)")
 
     def _flush(self) -> None:
         tx = self._tx
@@ -435,17 +481,7 @@ class CanframeBus(can.BusABC):
             sock.close()
 
 
-def _can_id(frame: can.Message) -> int:
-    can_id = frame.arbitration_id
-    if frame.is_extended_id:
-        can_id |= CAN_EFF_FLAG
-    if frame.is_remote_frame:
-        can_id |= CAN_RTR_FLAG
-    if frame.is_error_frame:
-        can_id |= CAN_ERR_FLAG
-    return can_id
-
-
-_FORM_ERROR = form_error_frame()
-_FORM_ERROR_ID: Final = _can_id(_FORM_ERROR)
-_FORM_ERROR_DATA: Final = bytes(_FORM_ERROR.data)
+_FORM_ERROR_ID, _FORM_ERROR_DATA = as_record(form_error_frame())
+_ITER_UNPACK = FRAME.iter_unpack
+_LONG_ID_FLAGS = CAN_EFF_FLAG | CAN_ERR_FLAG  # ids of 29 bits
+_ABOVE_SFF = CAN_EFF_MASK & ~CAN_SFF_MASK

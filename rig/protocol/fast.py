@@ -391,8 +391,8 @@ def encode_sync(counter: int) -> can.Message:
     )
 
 
-def _command_packer(valve: int) -> Callable[[int, int, int, int], can.Message]:
-    """(counter, mode raw, spool raw, sync) -> the valve's command frame, CRC in place."""
+def _command_packer(valve: int) -> Callable[[int, int, int, int], bytes]:
+    """(counter, mode raw, spool raw, sync) -> the valve's command data, CRC in place."""
     lay = LAYOUTS[f"VALVE_CMD_{valve}"]
     pack = lay.struct.pack
     ids = lay.data_ids
@@ -408,19 +408,23 @@ def _command_packer(valve: int) -> Callable[[int, int, int, int], can.Message]:
         3,
     ]:
         raise ValueError(f"{lay.name}: expected slots crc, counter|mode, spool, sync_counter")
+    if lay.struct.format != "<BBhBxxx":
+        raise ValueError(f"{lay.name}: expected the struct <BBhBxxx, got {lay.struct.format}")
     shift = sig["mode"].shift
-    frame_id, length = lay.frame_id, lay.length
     table, init, xor_out = _TABLE, _INIT, _XOR_OUT
+    # the CRC's state after the three pad bytes (zeros), from the state before them:
+    # the same table steps, taken once here
+    pad = [table[table[table[c]]] for c in range(256)]
 
-    def command_frame(counter: int, mode_raw: int, spool_raw: int, sync: int) -> can.Message:
-        data = bytearray(pack(0, counter | mode_raw << shift, spool_raw, sync))
-        c = init
-        for b in data[1:]:
-            c = table[c ^ b]
-        data[0] = table[c ^ ids[counter]] ^ xor_out
-        return can.Message(arbitration_id=frame_id, is_extended_id=False, dlc=length, data=data)
+    def command_data(counter: int, mode_raw: int, spool_raw: int, sync: int) -> bytes:
+        byte1 = counter | mode_raw << shift
+        c = table[init ^ byte1]
+        c = table[c ^ (spool_raw & 0xFF)]
+        c = table[c ^ (spool_raw >> 8 & 0xFF)]
+        c = pad[table[c ^ sync]]
+        return pack(table[c ^ ids[counter]] ^ xor_out, byte1, spool_raw, sync)
 
-    return command_frame
+    return command_data
 
 
 _COMMAND_1, _COMMAND_2 = _command_packer(1), _command_packer(2)
@@ -431,11 +435,14 @@ _SPOOL_SCALE, _SPOOL_OFFSET = _SPOOL.scale, _SPOOL.offset
 _SPOOL_LO, _SPOOL_HI = _SPOOL.allowed_min, _SPOOL.allowed_max
 
 
-def encode_commands(
+_CMD_1_ID, _CMD_2_ID = LAYOUTS["VALVE_CMD_1"].frame_id, LAYOUTS["VALVE_CMD_2"].frame_id
+_CMD_LENGTH = LAYOUTS["VALVE_CMD_1"].length
+
+
+def _command_data(
     mode: ValveMode, spool_1: float, spool_2: float, counter: int, sync_counter: int
-) -> list[can.Message]:
-    """Both valves' commands: `[encode(ValveCommand(v, mode, spool_v, counter,
-    sync_counter)) for v in (1, 2)]`, raising what that raises."""
+) -> tuple[bytes, bytes] | None:
+    """Both commands' data on the fast path, or None for what `encode` must judge."""
     if (
         type(mode) is ValveMode
         and type(counter) is int
@@ -451,12 +458,69 @@ def encode_commands(
         raw_1 = round((spool_1 - _SPOOL_OFFSET) / _SPOOL_SCALE)
         raw_2 = round((spool_2 - _SPOOL_OFFSET) / _SPOOL_SCALE)
         if _SPOOL_LO <= raw_1 <= _SPOOL_HI and _SPOOL_LO <= raw_2 <= _SPOOL_HI:
-            m = mode.value
-            return [
-                _COMMAND_1(counter, m, raw_1, sync_counter),
-                _COMMAND_2(counter, m, raw_2, sync_counter),
-            ]
+            m = mode._value_  # (`value` is a property: a Python-level call)
+            return _COMMAND_1(counter, m, raw_1, sync_counter), _COMMAND_2(
+                counter, m, raw_2, sync_counter
+            )
+    return None
+
+
+def encode_commands(
+    mode: ValveMode, spool_1: float, spool_2: float, counter: int, sync_counter: int
+) -> list[can.Message]:
+    """Both valves' commands: `[encode(ValveCommand(v, mode, spool_v, counter,
+    sync_counter)) for v in (1, 2)]`, raising what that raises."""
+    data = _command_data(mode, spool_1, spool_2, counter, sync_counter)
+    if data is not None:
+        return [
+            can.Message(arbitration_id=_CMD_1_ID, is_extended_id=False, dlc=_CMD_LENGTH,
+                        data=bytearray(data[0])),
+            can.Message(arbitration_id=_CMD_2_ID, is_extended_id=False, dlc=_CMD_LENGTH,
+                        data=bytearray(data[1])),
+        ]  # fmt: skip
     return [
         encode(ValveCommand(1, mode, spool_1, counter, sync_counter)),
         encode(ValveCommand(2, mode, spool_2, counter, sync_counter)),
     ]
+
+
+# --- encoding as records: (SocketCAN's can_id, data), what a bus's `send_records` takes
+
+
+Record: TypeAlias = tuple[int, bytes]
+"""A classic frame as SocketCAN's can_id (the id with its EFF/RTR/ERR flags) and its
+data (the frame's length is the data's): what `decode_record_fields` reads."""
+
+
+def as_record(frame: can.Message) -> Record:
+    """A classic frame python-can made, as a `Record`."""
+    can_id = frame.arbitration_id
+    if frame.is_extended_id:
+        can_id |= CAN_EFF_FLAG
+    if frame.is_remote_frame:
+        can_id |= CAN_RTR_FLAG
+    if frame.is_error_frame:
+        can_id |= CAN_ERR_FLAG
+    return can_id, bytes(frame.data)
+
+
+# every SYNC there is (256 counters): a table, made once
+_SYNC_RECORDS: tuple[Record, ...] = tuple(as_record(encode(Sync(c))) for c in range(256))
+
+
+def encode_sync_record(counter: int) -> Record:
+    """`as_record(encode_sync(counter))`, raising what that raises."""
+    if type(counter) is int and 0 <= counter <= 0xFF:
+        return _SYNC_RECORDS[counter]
+    return as_record(encode(Sync(counter)))  # raises naming the field
+
+
+def encode_command_records(
+    mode: ValveMode, spool_1: float, spool_2: float, counter: int, sync_counter: int
+) -> list[Record]:
+    """`[as_record(f) for f in encode_commands(...)]`, raising what that raises; no
+    `can.Message` built."""
+    data = _command_data(mode, spool_1, spool_2, counter, sync_counter)
+    if data is not None:
+        return [(_CMD_1_ID, data[0]), (_CMD_2_ID, data[1])]
+    return [as_record(f) for f in encode_commands(mode, spool_1, spool_2, counter, sync_counter)]
