@@ -69,6 +69,7 @@ from rig.protocol import (
     encode_sync,
     encode_sync_record,
 )
+from rig.protocol.fast import message_builder
 
 # an Enum member's lookup on its class costs a Python-level call; the read's are made once
 _REPEATED, _SKIPPED = CounterCheck.REPEATED, CounterCheck.SKIPPED
@@ -294,6 +295,7 @@ class BusIO:
         stale = f"{stream}: stale sample (answers an older SYNC)"
         pressure = message is ValvePressure
         dicts = _PRESSURE_DICTS if pressure else _SAMPLE_DICTS
+        build = message_builder(message)
 
         def take(fields: Fields, inbox: Inbox) -> None:
             outcome, lost = check(fields[-2])
@@ -316,7 +318,7 @@ class BusIO:
                 # (the host was slow to deliver it) it is still a measurement, one
                 # period older; older than that it is dropped
                 if sync_counter == (expected_sync - 1) % _SYNC_MODULUS and key not in fresh:
-                    late[key] = message(*fields)
+                    late[key] = build(*fields)
                     if pressure:
                         self.late_pressures += 1
                     else:
@@ -324,7 +326,7 @@ class BusIO:
                     return
                 rejected[stale] += 1
                 return
-            fresh[key] = message(*fields)
+            fresh[key] = build(*fields)
             if late:
                 late.pop(key, None)
 
@@ -336,6 +338,7 @@ class BusIO:
         rejected, lost_frames = self.rejected, self.lost_frames
         repeated = f"{stream}: repeated counter"
         hpu = stream == "HPU_STATUS"
+        build = message_builder(HpuStatus if hpu else ValveStatus)
 
         def take(fields: Fields, inbox: Inbox) -> None:
             outcome, lost = check(fields[-1])
@@ -346,9 +349,9 @@ class BusIO:
             if outcome is _SKIPPED:
                 lost_frames[stream] += lost
             if hpu:
-                inbox.hpu = HpuStatus(*fields)
+                inbox.hpu = build(*fields)
             else:
-                inbox.valve_status[fields[0]] = ValveStatus(*fields)
+                inbox.valve_status[fields[0]] = build(*fields)
 
         return take
 

@@ -23,6 +23,8 @@ operation for operation, so that the floats are the same bits.
 
 from __future__ import annotations
 
+import dataclasses
+import struct
 from collections.abc import Callable, Mapping
 from enum import Enum
 from typing import Any, TypeAlias
@@ -107,6 +109,25 @@ def _frame_checks(layout: MessageLayout, nibble: str, enum: type[Enum]) -> tuple
 
 _TABLE, _INIT, _XOR_OUT = _CRC_TABLE, _CRC_INIT, _CRC_XOR_OUT
 
+# The CRC two bytes at a step: from state c, the bytes of the big-endian word w lead to
+# _WORDS[c << 8 ^ w] (= _TABLE[_TABLE[c ^ (w >> 8)] ^ (w & 0xFF)], the byte steps'
+# table, tabulated once). An odd count of bytes starts with its first byte alone as a
+# word with a zero high byte, from the state whose step on a zero byte is the CRC's
+# initial one (the table is a permutation of 0..255: checked here).
+_WORDS = [_TABLE[_TABLE[x >> 8] ^ (x & 0xFF)] for x in range(65536)]
+if sorted(_TABLE) != list(range(256)):
+    raise ValueError("rig.protocol.fast: the CRC table is no permutation")
+_BEFORE_INIT = _TABLE.index(_INIT)
+
+
+def _crc_words(layout: MessageLayout) -> tuple[Callable[[Any], tuple[int, ...]], int]:
+    """A protected message's bytes after the CRC as words (`_WORDS`' steps), and the
+    state to start them from."""
+    count = layout.length - 1
+    odd = count % 2
+    unpack = struct.Struct(">x" + "B" * odd + "H" * (count // 2)).unpack
+    return unpack, _BEFORE_INIT if odd else _INIT
+
 
 def _sync_decoder() -> FieldDecoder:
     unpack = LAYOUTS["SYNC"].struct.unpack
@@ -127,14 +148,15 @@ def _transducer_decoder(axis: Axis) -> FieldDecoder:
     )
     a_slot, a_lo, a_hi, a_scale, a_off = _range(lay, "angle")
     sync_slot = lay.signals["sync_counter"].slot
-    table, init, xor_out = _TABLE, _INIT, _XOR_OUT
+    table, xor_out, crc_words = _TABLE, _XOR_OUT, _WORDS
+    words, start = _crc_words(lay)
 
     def transducer_fields(data: Any, dlc: int) -> Fields | FrameFaultKind:
         if dlc != length or len(data) != length:
             return _WRONG_LENGTH
-        c = init
-        for b in data[1:]:
-            c = table[c ^ b]
+        c = start
+        for w in words(data):
+            c = crc_words[c << 8 ^ w]
         slots = unpack(data)
         byte1 = slots[c_slot]
         counter = byte1 & 0x0F
@@ -159,14 +181,15 @@ def _valve_pressure_decoder(valve: int) -> FieldDecoder:
     a_slot, a_lo, a_hi, a_scale, a_off = _range(lay, "pressure_a")
     b_slot, b_lo, b_hi, b_scale, b_off = _range(lay, "pressure_b")
     sync_slot = lay.signals["sync_counter"].slot
-    table, init, xor_out = _TABLE, _INIT, _XOR_OUT
+    table, xor_out, crc_words = _TABLE, _XOR_OUT, _WORDS
+    words, start = _crc_words(lay)
 
     def valve_pressure_fields(data: Any, dlc: int) -> Fields | FrameFaultKind:
         if dlc != length or len(data) != length:
             return _WRONG_LENGTH
-        c = init
-        for b in data[1:]:
-            c = table[c ^ b]
+        c = start
+        for w in words(data):
+            c = crc_words[c << 8 ^ w]
         slots = unpack(data)
         byte1 = slots[c_slot]
         counter = byte1 & 0x0F
@@ -195,14 +218,15 @@ def _valve_command_decoder(valve: int) -> FieldDecoder:
     length, unpack, ids, c_slot, e_shift, e_mask, by_raw = _frame_checks(lay, "mode", ValveMode)
     s_slot, s_lo, s_hi, s_scale, s_off = _range(lay, "spool")
     sync_slot = lay.signals["sync_counter"].slot
-    table, init, xor_out = _TABLE, _INIT, _XOR_OUT
+    table, xor_out, crc_words = _TABLE, _XOR_OUT, _WORDS
+    words, start = _crc_words(lay)
 
     def valve_command_fields(data: Any, dlc: int) -> Fields | FrameFaultKind:
         if dlc != length or len(data) != length:
             return _WRONG_LENGTH
-        c = init
-        for b in data[1:]:
-            c = table[c ^ b]
+        c = start
+        for w in words(data):
+            c = crc_words[c << 8 ^ w]
         slots = unpack(data)
         byte1 = slots[c_slot]
         counter = byte1 & 0x0F
@@ -225,14 +249,15 @@ def _valve_status_decoder(valve: int) -> FieldDecoder:
     x_slot, x_lo, x_hi, x_scale, x_off = _range(lay, "spool_position")
     a_slot, a_lo, a_hi, a_scale, a_off = _range(lay, "pressure_a")
     b_slot, b_lo, b_hi, b_scale, b_off = _range(lay, "pressure_b")
-    table, init, xor_out = _TABLE, _INIT, _XOR_OUT
+    table, xor_out, crc_words = _TABLE, _XOR_OUT, _WORDS
+    words, start = _crc_words(lay)
 
     def valve_status_fields(data: Any, dlc: int) -> Fields | FrameFaultKind:
         if dlc != length or len(data) != length:
             return _WRONG_LENGTH
-        c = init
-        for b in data[1:]:
-            c = table[c ^ b]
+        c = start
+        for w in words(data):
+            c = crc_words[c << 8 ^ w]
         slots = unpack(data)
         byte1 = slots[c_slot]
         counter = byte1 & 0x0F
@@ -262,14 +287,15 @@ def _hpu_decoder() -> FieldDecoder:
     s_slot, s_lo, s_hi, s_scale, s_off = _range(lay, "supply_pressure")
     r_slot, r_lo, r_hi, r_scale, r_off = _range(lay, "return_pressure")
     t_slot, t_lo, t_hi, t_scale, t_off = _range(lay, "oil_temperature")
-    table, init, xor_out = _TABLE, _INIT, _XOR_OUT
+    table, xor_out, crc_words = _TABLE, _XOR_OUT, _WORDS
+    words, start = _crc_words(lay)
 
     def hpu_fields(data: Any, dlc: int) -> Fields | FrameFaultKind:
         if dlc != length or len(data) != length:
             return _WRONG_LENGTH
-        c = init
-        for b in data[1:]:
-            c = table[c ^ b]
+        c = start
+        for w in words(data):
+            c = crc_words[c << 8 ^ w]
         slots = unpack(data)
         byte1 = slots[c_slot]
         counter = byte1 & 0x0F
@@ -311,6 +337,55 @@ MESSAGE_TYPES: Mapping[int, type] = {
     HPU_STATUS_ID: HpuStatus,
 }
 """Frame id -> the dataclass its fields build."""
+
+
+def message_builder(message: type) -> Callable[..., Any]:
+    """``message(*fields)``, for a frozen dataclass with slots and no __post_init__, in
+    about half its time: its __init__ sets each field with ``object.__setattr__`` (the
+    class is frozen), this calls each slot's own setter. The same object (type and
+    fields; the tests hold it to the class); a class of another shape: the class."""
+    names = [f.name for f in dataclasses.fields(message)]
+    params = message.__dataclass_params__  # type: ignore[attr-defined]
+    if (
+        not params.frozen
+        or "__slots__" not in message.__dict__
+        or hasattr(message, "__post_init__")
+        or any(
+            not f.init or f.default is not dataclasses.MISSING for f in dataclasses.fields(message)
+        )
+        or len(names) not in (5, 6)
+    ):
+        return message
+    setters = [message.__dict__[name].__set__ for name in names]
+    new = object.__new__
+    if len(names) == 5:
+        s0, s1, s2, s3, s4 = setters
+
+        def build5(f0: Any, f1: Any, f2: Any, f3: Any, f4: Any) -> Any:
+            m = new(message)
+            s0(m, f0)
+            s1(m, f1)
+            s2(m, f2)
+            s3(m, f3)
+            s4(m, f4)
+            return m
+
+        return build5
+    t0, t1, t2, t3, t4, t5 = setters
+
+    def build6(f0: Any, f1: Any, f2: Any, f3: Any, f4: Any, f5: Any) -> Any:
+        m = new(message)
+        t0(m, f0)
+        t1(m, f1)
+        t2(m, f2)
+        t3(m, f3)
+        t4(m, f4)
+        t5(m, f5)
+        return m
+
+    return build6
+
+
 if set(FIELD_DECODERS) != set(LAYOUTS[n].frame_id for n in LAYOUTS):
     raise ValueError("rig.dbc defines messages rig.protocol.fast does not decode")
 
