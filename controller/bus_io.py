@@ -69,7 +69,7 @@ from rig.protocol import (
     encode_sync,
     encode_sync_record,
 )
-from rig.protocol.fast import message_builder
+from rig.protocol.messages import message_builder
 
 # an Enum member's lookup on its class costs a Python-level call; the read's are made once
 _REPEATED, _SKIPPED = CounterCheck.REPEATED, CounterCheck.SKIPPED

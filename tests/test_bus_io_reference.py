@@ -167,12 +167,50 @@ def cycle_frames(draw, sync: int) -> list[can.Message]:
     return frames
 
 
+class RecordsBus(can.BusABC):
+    """A virtual bus read as rig.canframe's is: `drain_records`, every waiting frame as
+    (can_id with flags, data), which sends the read by records (`BusIO.read`'s path for
+    rig.canframe)."""
+
+    def __init__(self, channel: str) -> None:
+        self._bus = can.Bus(interface="virtual", channel=channel)
+        super().__init__(channel=channel)
+
+    def send(self, msg, timeout=None):
+        self._bus.send(msg, timeout)
+
+    def _recv_internal(self, timeout):
+        return self._bus.recv(timeout), True
+
+    def drain_records(self):
+        records = []
+        while (frame := self._bus.recv(0.0)) is not None:
+            records.append(protocol.as_record(frame))
+        return records
+
+    def shutdown(self):
+        self._bus.shutdown()
+        super().shutdown()
+
+
+def _carried_by_records(frame: can.Message) -> bool:
+    """What a can_frame record carries as it is: a classic frame, its data its length."""
+    return not frame.is_fd and frame.dlc == len(frame.data) and not frame.is_remote_frame
+
+
 @settings(deadline=None, max_examples=150)
-@given(data=st.data(), first_sync=st.integers(0, 255), cycles=st.integers(1, 6))
-def test_the_read_keeps_and_counts_what_the_reference_read_does(data, first_sync, cycles):
+@given(
+    data=st.data(),
+    first_sync=st.integers(0, 255),
+    cycles=st.integers(1, 6),
+    records=st.booleans(),
+)
+def test_the_read_keeps_and_counts_what_the_reference_read_does(data, first_sync, cycles, records):
+    """Frame by frame (python-can's recv) or by records (rig.canframe's drain_records):
+    the same inbox and counts as the reference's."""
     channel = f"busio-ref-{uuid.uuid4().hex}"
     with (
-        can.Bus(interface="virtual", channel=channel) as ours,
+        RecordsBus(channel) if records else can.Bus(interface="virtual", channel=channel) as ours,
         can.Bus(interface="virtual", channel=f"{channel}-ref") as theirs,
         can.Bus(interface="virtual", channel=channel) as node,
         can.Bus(interface="virtual", channel=f"{channel}-ref") as ref_node,
@@ -181,6 +219,8 @@ def test_the_read_keeps_and_counts_what_the_reference_read_does(data, first_sync
         for k in range(cycles):
             sync = (first_sync + k) % 256
             for frame in data.draw(cycle_frames(sync), label=f"cycle {k}"):
+                if records and not _carried_by_records(frame):
+                    continue
                 node.send(frame)
                 ref_node.send(frame)
             # no SYNC answered yet in the first cycle, as at start-up

@@ -52,7 +52,7 @@ from rig.canframe import (
     parse_channel,
 )
 from rig.cli.bus_open import open_hardware_bus, python_can_log_during_run
-from rig.socketcand_lines import CAN_ERR_PROT
+from rig.socketcand_lines import CAN_ERR_PROT, form_error_frame
 from rig.zenoh_session import free_loopback_endpoint
 from tests.host_tolerant import tolerant_config
 
@@ -422,3 +422,63 @@ def test_rigctl_run_sim_runs_over_it(tmp_path: Path):
     assert "link_errors 0" in output, output[-3000:]
     assert "python-can logged" not in output
     assert "WARNING" not in output and "incomplete message" not in output
+
+
+@pytest.mark.realtime
+def test_records_sent_are_the_frames_send_many_writes(raw_server, buses):
+    """`send_records` writes, byte for byte, what `send_many` writes of the same frames
+    (the rig's, a 29-bit id, an error frame), in one write; a record no classic frame
+    is refuses them all; the bus I/O writes its SYNC and commands as records, counted
+    for the bus load as frames, and a lost link's sends as failed."""
+    from rig.protocol import ValveMode
+
+    bus = buses(raw_server.getsockname()[1])
+    peer, _ = raw_server.accept()
+    with peer:
+        frames = [FRAMES[0], FRAMES[1], FRAMES[2], FRAMES[3], FRAMES[5]]
+        bus.send_many(frames)
+        expected = b"".join(encode_record(f) for f in frames)
+        got = b""
+        while len(got) < len(expected):
+            got += peer.recv(4096)
+        records = [protocol.as_record(f) for f in frames]
+        assert bus.send_records(records) == len(frames)
+        again = b""
+        while len(again) < len(expected):
+            again += peer.recv(4096)
+        assert got == again == expected
+        for bad in ([(0x100, bytes(9))], [(0x800, b"")], [(-1, b"")], [(1 << 32, b"")]):
+            with pytest.raises(ValueError):
+                bus.send_records([(0x080, b"\x01"), *bad])
+        io = BusIO(bus)
+        io.send_sync()
+        io.send_commands(ValveMode.ACTIVE, (0.25, -0.5))
+        wire = b""
+        while len(wire) < 3 * FRAME.size:
+            wire += peer.recv(4096)
+        sent = [protocol.decode(decode_record(i, n, d, 0.0)) for i, n, d in FRAME.iter_unpack(wire)]
+        assert sent[0] == protocol.Sync(1)
+        assert [(c.valve, c.mode, c.counter, c.sync_counter) for c in sent[1:]] == [
+            (1, ValveMode.ACTIVE, 1, 1), (2, ValveMode.ACTIVE, 1, 1),
+        ]  # fmt: skip
+        assert io.bus_load.frames == 3 and io.send_errors == 0
+    bus.shutdown()
+    io.send_sync()
+    io.send_commands(ValveMode.NULL, (0.0, 0.0))
+    assert io.send_errors == 3 and io.bus_load.frames == 3
+
+
+@pytest.mark.realtime
+def test_records_drained_with_a_bad_one_among_them(raw_server, buses):
+    """A record with a len over 8 among good ones, read as records: a form error in its
+    place, the others whole and in order."""
+    bus = buses(raw_server.getsockname()[1])
+    peer, _ = raw_server.accept()
+    with peer:
+        one = encode_record(FRAMES[1])
+        peer.sendall(one + FRAME.pack(0x181, 12, bytes(8)) + one)
+        records = []
+        until(lambda: records.extend(bus.drain_records()) or len(records) >= 3)
+        assert records[0] == records[2] == (0x181, b"\x01\x02\x03")
+        assert records[1] == protocol.as_record(form_error_frame())
+        assert bus.malformed_records == 1

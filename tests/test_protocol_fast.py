@@ -358,3 +358,112 @@ def test_a_corrupted_message_as_a_record_gives_the_same_fault(m, data):
     bad = _data_frame(frame.arbitration_id, bytes(raw))
     assert decode_record_fields(*_as_record(bad)) == decode_fields(bad)
     assert decode_record_fields(*_as_record(frame)) == decode_fields(frame)
+
+
+@SETTINGS
+@given(kwargs=frame_kwargs)
+def test_as_record_is_the_can_frame_record_and_a_batch_counts_as_one_by_one(kwargs):
+    """`as_record` gives what a can_frame record of the frame carries; the bus load of
+    a batch of records (`add_records`) is that of `add_record` one by one."""
+    from rig.busload import BusLoadMeter
+
+    frame = can.Message(**kwargs)
+    if not _classic(kwargs) or frame.is_fd or frame.dlc != len(frame.data):
+        return
+    try:
+        expected = _as_record(frame)
+    except ValueError:
+        return
+    if not frame.is_remote_frame:  # (a remote frame's record: dlc zeros, no data)
+        assert p.as_record(frame) == expected
+    records = [expected, p.as_record(encode(Sync(3)))] * 70  # past one sample
+    one_by_one, batch = BusLoadMeter(), BusLoadMeter()
+    for record in records:
+        one_by_one.add_record(*record)
+    batch.add_records(records)
+    assert one_by_one._counts == batch._counts and one_by_one._samples == batch._samples
+
+
+@SETTINGS
+@given(counter=st.integers(0, 255))
+def test_the_sync_record_is_the_sync_frames(counter):
+    assert p.encode_sync_record(counter) == p.as_record(encode(Sync(counter)))
+    assert type(p.encode_sync_record(counter)[1]) is bytes
+
+
+@SETTINGS
+@given(
+    mode=st.sampled_from(ValveMode),
+    spool_1=spool_values,
+    spool_2=spool_values,
+    counter=st.integers(0, 15),
+    sync=st.integers(0, 255),
+)
+def test_command_records_are_the_command_frames(mode, spool_1, spool_2, counter, sync):
+    records = p.encode_command_records(mode, spool_1, spool_2, counter, sync)
+    assert records == [
+        p.as_record(encode(ValveCommand(v, mode, s, counter, sync)))
+        for v, s in ((1, spool_1), (2, spool_2))
+    ]
+    assert all(type(data) is bytes for _, data in records)
+
+
+@pytest.mark.parametrize("spool", [0, -1, np.float64(0.25), True])
+def test_command_records_off_the_fast_path_equal_encode(spool):
+    assert p.encode_command_records(ValveMode.ACTIVE, spool, 0.5, 3, 200) == [
+        p.as_record(encode(ValveCommand(1, ValveMode.ACTIVE, spool, 3, 200))),
+        p.as_record(encode(ValveCommand(2, ValveMode.ACTIVE, 0.5, 3, 200))),
+    ]
+
+
+def test_record_encoders_refuse_what_encode_refuses():
+    with pytest.raises(ValueError, match="counter"):
+        p.encode_sync_record(256)
+    with pytest.raises(ValueError):
+        p.encode_command_records(ValveMode.ACTIVE, math.nan, 0.0, 0, 0)
+
+
+@SETTINGS
+@given(m=messages)
+def test_a_message_builder_builds_what_its_class_does(m):
+    """The builder the bus I/O keeps samples with: the same type, fields, equality and
+    hash as the class's own constructor, still frozen."""
+    import dataclasses
+
+    from rig.protocol.messages import message_builder
+
+    cls = type(m)
+    build = message_builder(cls)
+    fields = astuple(m)
+    built = build(*fields)
+    assert type(built) is cls and built == cls(*fields) == m and hash(built) == hash(m)
+    assert astuple(built) == fields
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        built.counter = 0  # type: ignore[misc]
+
+
+def test_the_message_builders_are_fast_ones_for_what_the_read_keeps():
+    from rig.protocol.messages import message_builder
+
+    for cls in (p.TransducerSample, p.ValvePressure, p.ValveStatus, p.HpuStatus):
+        assert message_builder(cls) is not cls
+    assert message_builder(Sync) is Sync  # one field: the class itself
+
+
+def test_the_counter_checker_is_check_counter_over_every_pair():
+    """`CounterMonitor`'s bound check, which writes check_counter's comparison out, gives
+    its outcome for every previous and current counter, and its tallies count them."""
+    for previous in [None, *range(16)]:
+        for current in range(16):
+            monitor = p.CounterMonitor()
+            check = monitor.checker("s")
+            if previous is not None:
+                check(previous)
+            expected = p.check_counter(previous, current)
+            assert check(current) == expected
+            assert monitor.check("s", (current + 1) % 16) == (p.CounterCheck.OK, 0)
+            counts = monitor.counts("s")
+            assert counts[expected[0]] >= 1 and monitor.skipped("s") == expected[1]
+            assert monitor.last("s") == (current + 1) % 16
+            monitor.forget("s")
+            assert monitor.last("s") is None and check(3) == (p.CounterCheck.FIRST, 0)

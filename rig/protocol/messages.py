@@ -1,11 +1,14 @@
 """The protocol's vocabulary: the wire's enums (values the raw values, names those of
-the DBC's VAL_ tables), the decoded messages, `FrameFault`, the counters' moduli."""
+the DBC's VAL_ tables), the decoded messages (and `message_builder`, their fast
+constructor), `FrameFault`, the counters' moduli."""
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum
-from typing import TypeAlias
+from typing import Any, TypeAlias
 
 COUNTER_MODULUS = 16
 """Alive counters of the protected frames are 4 bits: 0..15, wrapping."""
@@ -155,3 +158,50 @@ class FrameFault:
     arbitration_id: int
     """As received (-1 if the frame object had none)."""
     detail: str
+
+
+def message_builder(message: type) -> Callable[..., Any]:
+    """``message(*fields)``, for a frozen dataclass with slots and no __post_init__, in
+    about half its time: its __init__ sets each field with ``object.__setattr__`` (the
+    class is frozen), this calls each slot's own setter. The same object (type and
+    fields; the tests hold it to the class); a class of another shape: the class."""
+    names = [f.name for f in dataclasses.fields(message)]
+    params = message.__dataclass_params__  # type: ignore[attr-defined]
+    if (
+        not params.frozen
+        or "__slots__" not in message.__dict__
+        or hasattr(message, "__post_init__")
+        or any(
+            not f.init or f.default is not dataclasses.MISSING for f in dataclasses.fields(message)
+        )
+        or len(names) not in (5, 6)
+    ):
+        return message
+    setters = [message.__dict__[name].__set__ for name in names]
+    new = object.__new__
+    if len(names) == 5:
+        s0, s1, s2, s3, s4 = setters
+
+        def build5(f0: Any, f1: Any, f2: Any, f3: Any, f4: Any) -> Any:
+            m = new(message)
+            s0(m, f0)
+            s1(m, f1)
+            s2(m, f2)
+            s3(m, f3)
+            s4(m, f4)
+            return m
+
+        return build5
+    t0, t1, t2, t3, t4, t5 = setters
+
+    def build6(f0: Any, f1: Any, f2: Any, f3: Any, f4: Any, f5: Any) -> Any:
+        m = new(message)
+        t0(m, f0)
+        t1(m, f1)
+        t2(m, f2)
+        t3(m, f3)
+        t4(m, f4)
+        t5(m, f5)
+        return m
+
+    return build6
