@@ -6,8 +6,13 @@ stream; what was wrong is counted by kind, never raised. `BusIO.write` sends the
 cycle's frames, built beforehand by the pure `sync_frame` and `command_frames`. The bus
 is any `can.BusABC`: hardware, socketcand, virtual; the controller never asks which.
 A bus that also offers `drain()` (every waiting frame, in one call) and `send_many()`
-(a cycle's frames in one write), as `rig.canframe`'s does, is read and written with
-them: python-can has no batch calls, and per frame they cost what a system call does.
+(a cycle's frames in one write) is read and written with them: python-can has no batch
+calls, and per frame they cost what a system call does. One that offers them as records
+(`drain_records()` and `send_records()`: ``(can_id with flags, data)`` pairs, as
+`rig.canframe`'s does, the `--sim` transport) is read and written with no `can.Message`
+built at all: each frame read is one lookup by its can_id (its decoder and its route,
+the stream's counter check bound), the SYNC a record from a table, the commands packed
+straight into their bytes (`rig.protocol.fast`'s record encoders).
 
 Decoding and encoding go through `rig.protocol.fast` (held to `protocol.decode` and
 `protocol.encode` by its tests): a frame's fields as a tuple, routed by its id, and a
@@ -152,6 +157,9 @@ class BusIO:
         self.late_samples = 0  # one SYNC late, used (Inbox.late)
         self.late_pressures = 0  # likewise, chamber pressures (Inbox.late_pressures)
         self.bus_load = BusLoadMeter()  # every frame read and sent
+        self._records_bus: object = None  # the bus `_drain_records` and `_send_records` are of
+        self._drain_records: Callable[[], list[tuple[int, bytes]]] | None = None
+        self._send_records: Callable[[list[tuple[int, bytes]]], object] | None = None
         # frame id -> what a valid frame of it does, its stream's names and counter
         # check bound (made once, not an f-string or a lookup by name per frame): every
         # id `decode_fields` decodes
@@ -190,7 +198,9 @@ class BusIO:
         inbox.clear()
         # a late sample answers the SYNC before the last one sent: this much older
         inbox.late_age_periods = self._sync_gap_periods
-        drain_records = getattr(self.bus, "drain_records", None)
+        if self.bus is not self._records_bus:
+            self._bind_records_calls()
+        drain_records = self._drain_records
         if drain_records is not None:
             # a bus that hands over everything waiting as (can_id, data), in one call
             # (rig.canframe's): no can.Message built for a frame read
@@ -378,7 +388,9 @@ class BusIO:
         plus the deadlines the loop skipped before this cycle)."""
         self.sync_counter = counter = (self.sync_counter + 1) % _SYNC_MODULUS
         self._sync_gap_periods = periods
-        send_records = getattr(self.bus, "send_records", None)
+        if self.bus is not self._records_bus:
+            self._bind_records_calls()
+        send_records = self._send_records
         if send_records is not None:
             self._write_records(send_records, [encode_sync_record(counter)])
         else:
@@ -389,13 +401,22 @@ class BusIO:
         expects the samples that answer that SYNC."""
         self.command_counter = counter = protocol.next_counter(self.command_counter)
         self.last_sync_counter = sync = self.sync_counter
-        send_records = getattr(self.bus, "send_records", None)
+        if self.bus is not self._records_bus:
+            self._bind_records_calls()
+        send_records = self._send_records
         if send_records is not None:
             self._write_records(
                 send_records, encode_command_records(mode, spools[0], spools[1], counter, sync)
             )
         else:
             self.write(encode_commands(mode, spools[0], spools[1], counter, sync))
+
+    def _bind_records_calls(self) -> None:
+        """The bus's record calls (rig.canframe's), looked up once per bus, not per
+        cycle (a bound method made each time): again when `bus` is another one."""
+        self._records_bus = bus = self.bus
+        self._drain_records = getattr(bus, "drain_records", None)
+        self._send_records = getattr(bus, "send_records", None)
 
     def _write_records(
         self, send_records: Callable[[list[tuple[int, bytes]]], object], records: list

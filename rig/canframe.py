@@ -18,7 +18,9 @@ SocketCAN socket costs: a read takes everything the kernel holds into one buffer
 beforehand (`recv_into`, many frames per system call, `struct.iter_unpack` on them),
 and a cycle's frames go out in one write (`send_many`). `drain` hands every frame that
 is waiting at once (the controller's one read per cycle), `drain_records` the same as
-plain ``(can_id with flags, data)`` pairs, with no `can.Message` built.
+plain ``(can_id with flags, data)`` pairs, with no `can.Message` built; `send_records`
+writes such pairs (the controller's SYNC and commands), and a write with nothing
+waiting before it goes straight to the kernel (no copy into the send backlog).
 
 A record whose ``len`` is over 8 cannot be a classic frame: it is handed on as one CAN
 form-error frame in its place (`rig.socketcand_lines.form_error_frame`, as the
