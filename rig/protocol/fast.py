@@ -23,6 +23,7 @@ operation for operation, so that the floats are the same bits.
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Callable, Mapping
 from enum import Enum
 from typing import Any, TypeAlias
@@ -107,6 +108,25 @@ def _frame_checks(layout: MessageLayout, nibble: str, enum: type[Enum]) -> tuple
 
 _TABLE, _INIT, _XOR_OUT = _CRC_TABLE, _CRC_INIT, _CRC_XOR_OUT
 
+# The CRC two bytes at a step: from state c, the bytes of the big-endian word w lead to
+# _WORDS[c << 8 ^ w] (= _TABLE[_TABLE[c ^ (w >> 8)] ^ (w & 0xFF)], the byte steps'
+# table, tabulated once). An odd count of bytes starts with its first byte alone as a
+# word with a zero high byte, from the state whose step on a zero byte is the CRC's
+# initial one (the table is a permutation of 0..255: checked here).
+_WORDS = [_TABLE[_TABLE[x >> 8] ^ (x & 0xFF)] for x in range(65536)]
+if sorted(_TABLE) != list(range(256)):
+    raise ValueError("rig.protocol.fast: the CRC table is no permutation")
+_BEFORE_INIT = _TABLE.index(_INIT)
+
+
+def _crc_words(layout: MessageLayout) -> tuple[Callable[[Any], tuple[int, ...]], int]:
+    """A protected message's bytes after the CRC as words (`_WORDS`' steps), and the
+    state to start them from."""
+    count = layout.length - 1
+    odd = count % 2
+    unpack = struct.Struct(">x" + "B" * odd + "H" * (count // 2)).unpack
+    return unpack, _BEFORE_INIT if odd else _INIT
+
 
 def _sync_decoder() -> FieldDecoder:
     unpack = LAYOUTS["SYNC"].struct.unpack
@@ -127,14 +147,15 @@ def _transducer_decoder(axis: Axis) -> FieldDecoder:
     )
     a_slot, a_lo, a_hi, a_scale, a_off = _range(lay, "angle")
     sync_slot = lay.signals["sync_counter"].slot
-    table, init, xor_out = _TABLE, _INIT, _XOR_OUT
+    table, xor_out, crc_words = _TABLE, _XOR_OUT, _WORDS
+    words, start = _crc_words(lay)
 
     def transducer_fields(data: Any, dlc: int) -> Fields | FrameFaultKind:
         if dlc != length or len(data) != length:
             return _WRONG_LENGTH
-        c = init
-        for b in data[1:]:
-            c = table[c ^ b]
+        c = start
+        for w in words(data):
+            c = crc_words[c << 8 ^ w]
         slots = unpack(data)
         byte1 = slots[c_slot]
         counter = byte1 & 0x0F
@@ -159,14 +180,15 @@ def _valve_pressure_decoder(valve: int) -> FieldDecoder:
     a_slot, a_lo, a_hi, a_scale, a_off = _range(lay, "pressure_a")
     b_slot, b_lo, b_hi, b_scale, b_off = _range(lay, "pressure_b")
     sync_slot = lay.signals["sync_counter"].slot
-    table, init, xor_out = _TABLE, _INIT, _XOR_OUT
+    table, xor_out, crc_words = _TABLE, _XOR_OUT, _WORDS
+    words, start = _crc_words(lay)
 
     def valve_pressure_fields(data: Any, dlc: int) -> Fields | FrameFaultKind:
         if dlc != length or len(data) != length:
             return _WRONG_LENGTH
-        c = init
-        for b in data[1:]:
-            c = table[c ^ b]
+        c = start
+        for w in words(data):
+            c = crc_words[c << 8 ^ w]
         slots = unpack(data)
         byte1 = slots[c_slot]
         counter = byte1 & 0x0F
@@ -195,14 +217,15 @@ def _valve_command_decoder(valve: int) -> FieldDecoder:
     length, unpack, ids, c_slot, e_shift, e_mask, by_raw = _frame_checks(lay, "mode", ValveMode)
     s_slot, s_lo, s_hi, s_scale, s_off = _range(lay, "spool")
     sync_slot = lay.signals["sync_counter"].slot
-    table, init, xor_out = _TABLE, _INIT, _XOR_OUT
+    table, xor_out, crc_words = _TABLE, _XOR_OUT, _WORDS
+    words, start = _crc_words(lay)
 
     def valve_command_fields(data: Any, dlc: int) -> Fields | FrameFaultKind:
         if dlc != length or len(data) != length:
             return _WRONG_LENGTH
-        c = init
-        for b in data[1:]:
-            c = table[c ^ b]
+        c = start
+        for w in words(data):
+            c = crc_words[c << 8 ^ w]
         slots = unpack(data)
         byte1 = slots[c_slot]
         counter = byte1 & 0x0F
@@ -225,14 +248,15 @@ def _valve_status_decoder(valve: int) -> FieldDecoder:
     x_slot, x_lo, x_hi, x_scale, x_off = _range(lay, "spool_position")
     a_slot, a_lo, a_hi, a_scale, a_off = _range(lay, "pressure_a")
     b_slot, b_lo, b_hi, b_scale, b_off = _range(lay, "pressure_b")
-    table, init, xor_out = _TABLE, _INIT, _XOR_OUT
+    table, xor_out, crc_words = _TABLE, _XOR_OUT, _WORDS
+    words, start = _crc_words(lay)
 
     def valve_status_fields(data: Any, dlc: int) -> Fields | FrameFaultKind:
         if dlc != length or len(data) != length:
             return _WRONG_LENGTH
-        c = init
-        for b in data[1:]:
-            c = table[c ^ b]
+        c = start
+        for w in words(data):
+            c = crc_words[c << 8 ^ w]
         slots = unpack(data)
         byte1 = slots[c_slot]
         counter = byte1 & 0x0F
@@ -262,14 +286,15 @@ def _hpu_decoder() -> FieldDecoder:
     s_slot, s_lo, s_hi, s_scale, s_off = _range(lay, "supply_pressure")
     r_slot, r_lo, r_hi, r_scale, r_off = _range(lay, "return_pressure")
     t_slot, t_lo, t_hi, t_scale, t_off = _range(lay, "oil_temperature")
-    table, init, xor_out = _TABLE, _INIT, _XOR_OUT
+    table, xor_out, crc_words = _TABLE, _XOR_OUT, _WORDS
+    words, start = _crc_words(lay)
 
     def hpu_fields(data: Any, dlc: int) -> Fields | FrameFaultKind:
         if dlc != length or len(data) != length:
             return _WRONG_LENGTH
-        c = init
-        for b in data[1:]:
-            c = table[c ^ b]
+        c = start
+        for w in words(data):
+            c = crc_words[c << 8 ^ w]
         slots = unpack(data)
         byte1 = slots[c_slot]
         counter = byte1 & 0x0F
@@ -311,6 +336,8 @@ MESSAGE_TYPES: Mapping[int, type] = {
     HPU_STATUS_ID: HpuStatus,
 }
 """Frame id -> the dataclass its fields build."""
+
+
 if set(FIELD_DECODERS) != set(LAYOUTS[n].frame_id for n in LAYOUTS):
     raise ValueError("rig.dbc defines messages rig.protocol.fast does not decode")
 
@@ -391,8 +418,8 @@ def encode_sync(counter: int) -> can.Message:
     )
 
 
-def _command_packer(valve: int) -> Callable[[int, int, int, int], can.Message]:
-    """(counter, mode raw, spool raw, sync) -> the valve's command frame, CRC in place."""
+def _command_packer(valve: int) -> Callable[[int, int, int, int], bytes]:
+    """(counter, mode raw, spool raw, sync) -> the valve's command data, CRC in place."""
     lay = LAYOUTS[f"VALVE_CMD_{valve}"]
     pack = lay.struct.pack
     ids = lay.data_ids
@@ -408,19 +435,23 @@ def _command_packer(valve: int) -> Callable[[int, int, int, int], can.Message]:
         3,
     ]:
         raise ValueError(f"{lay.name}: expected slots crc, counter|mode, spool, sync_counter")
+    if lay.struct.format != "<BBhBxxx":
+        raise ValueError(f"{lay.name}: expected the struct <BBhBxxx, got {lay.struct.format}")
     shift = sig["mode"].shift
-    frame_id, length = lay.frame_id, lay.length
     table, init, xor_out = _TABLE, _INIT, _XOR_OUT
+    # the CRC's state after the three pad bytes (zeros), from the state before them:
+    # the same table steps, taken once here
+    pad = [table[table[table[c]]] for c in range(256)]
 
-    def command_frame(counter: int, mode_raw: int, spool_raw: int, sync: int) -> can.Message:
-        data = bytearray(pack(0, counter | mode_raw << shift, spool_raw, sync))
-        c = init
-        for b in data[1:]:
-            c = table[c ^ b]
-        data[0] = table[c ^ ids[counter]] ^ xor_out
-        return can.Message(arbitration_id=frame_id, is_extended_id=False, dlc=length, data=data)
+    def command_data(counter: int, mode_raw: int, spool_raw: int, sync: int) -> bytes:
+        byte1 = counter | mode_raw << shift
+        c = table[init ^ byte1]
+        c = table[c ^ (spool_raw & 0xFF)]
+        c = table[c ^ (spool_raw >> 8 & 0xFF)]
+        c = pad[table[c ^ sync]]
+        return pack(table[c ^ ids[counter]] ^ xor_out, byte1, spool_raw, sync)
 
-    return command_frame
+    return command_data
 
 
 _COMMAND_1, _COMMAND_2 = _command_packer(1), _command_packer(2)
@@ -431,11 +462,14 @@ _SPOOL_SCALE, _SPOOL_OFFSET = _SPOOL.scale, _SPOOL.offset
 _SPOOL_LO, _SPOOL_HI = _SPOOL.allowed_min, _SPOOL.allowed_max
 
 
-def encode_commands(
+_CMD_1_ID, _CMD_2_ID = LAYOUTS["VALVE_CMD_1"].frame_id, LAYOUTS["VALVE_CMD_2"].frame_id
+_CMD_LENGTH = LAYOUTS["VALVE_CMD_1"].length
+
+
+def _command_data(
     mode: ValveMode, spool_1: float, spool_2: float, counter: int, sync_counter: int
-) -> list[can.Message]:
-    """Both valves' commands: `[encode(ValveCommand(v, mode, spool_v, counter,
-    sync_counter)) for v in (1, 2)]`, raising what that raises."""
+) -> tuple[bytes, bytes] | None:
+    """Both commands' data on the fast path, or None for what `encode` must judge."""
     if (
         type(mode) is ValveMode
         and type(counter) is int
@@ -451,12 +485,69 @@ def encode_commands(
         raw_1 = round((spool_1 - _SPOOL_OFFSET) / _SPOOL_SCALE)
         raw_2 = round((spool_2 - _SPOOL_OFFSET) / _SPOOL_SCALE)
         if _SPOOL_LO <= raw_1 <= _SPOOL_HI and _SPOOL_LO <= raw_2 <= _SPOOL_HI:
-            m = mode.value
-            return [
-                _COMMAND_1(counter, m, raw_1, sync_counter),
-                _COMMAND_2(counter, m, raw_2, sync_counter),
-            ]
+            m = mode._value_  # (`value` is a property: a Python-level call)
+            return _COMMAND_1(counter, m, raw_1, sync_counter), _COMMAND_2(
+                counter, m, raw_2, sync_counter
+            )
+    return None
+
+
+def encode_commands(
+    mode: ValveMode, spool_1: float, spool_2: float, counter: int, sync_counter: int
+) -> list[can.Message]:
+    """Both valves' commands: `[encode(ValveCommand(v, mode, spool_v, counter,
+    sync_counter)) for v in (1, 2)]`, raising what that raises."""
+    data = _command_data(mode, spool_1, spool_2, counter, sync_counter)
+    if data is not None:
+        return [
+            can.Message(arbitration_id=_CMD_1_ID, is_extended_id=False, dlc=_CMD_LENGTH,
+                        data=bytearray(data[0])),
+            can.Message(arbitration_id=_CMD_2_ID, is_extended_id=False, dlc=_CMD_LENGTH,
+                        data=bytearray(data[1])),
+        ]  # fmt: skip
     return [
         encode(ValveCommand(1, mode, spool_1, counter, sync_counter)),
         encode(ValveCommand(2, mode, spool_2, counter, sync_counter)),
     ]
+
+
+# --- encoding as records: (SocketCAN's can_id, data), what a bus's `send_records` takes
+
+
+Record: TypeAlias = tuple[int, bytes]
+"""A classic frame as SocketCAN's can_id (the id with its EFF/RTR/ERR flags) and its
+data (the frame's length is the data's): what `decode_record_fields` reads."""
+
+
+def as_record(frame: can.Message) -> Record:
+    """A classic frame python-can made, as a `Record`."""
+    can_id = frame.arbitration_id
+    if frame.is_extended_id:
+        can_id |= CAN_EFF_FLAG
+    if frame.is_remote_frame:
+        can_id |= CAN_RTR_FLAG
+    if frame.is_error_frame:
+        can_id |= CAN_ERR_FLAG
+    return can_id, bytes(frame.data)
+
+
+# every SYNC there is (256 counters): a table, made once
+_SYNC_RECORDS: tuple[Record, ...] = tuple(as_record(encode(Sync(c))) for c in range(256))
+
+
+def encode_sync_record(counter: int) -> Record:
+    """`as_record(encode_sync(counter))`, raising what that raises."""
+    if type(counter) is int and 0 <= counter <= 0xFF:
+        return _SYNC_RECORDS[counter]
+    return as_record(encode(Sync(counter)))  # raises naming the field
+
+
+def encode_command_records(
+    mode: ValveMode, spool_1: float, spool_2: float, counter: int, sync_counter: int
+) -> list[Record]:
+    """`[as_record(f) for f in encode_commands(...)]`, raising what that raises; no
+    `can.Message` built."""
+    data = _command_data(mode, spool_1, spool_2, counter, sync_counter)
+    if data is not None:
+        return [(_CMD_1_ID, data[0]), (_CMD_2_ID, data[1])]
+    return [as_record(f) for f in encode_commands(mode, spool_1, spool_2, counter, sync_counter)]
