@@ -43,8 +43,9 @@ inputs                          condition                           fault (react
 The stop's own escalation (STOP_FAILED) is the supervisor's: it watches the stop it
 started (`controller.safety.supervisor`).
 
-Per cycle cost: a handful of float comparisons per check; no string is formatted and
-nothing is allocated unless a fault latches or the decision changes.
+Per cycle cost: one pass of float comparisons over the inputs, unpacked once, against
+limits computed at construction; no kind is looked up, no string formatted and nothing
+allocated unless a check fails.
 """
 
 from __future__ import annotations
@@ -81,6 +82,28 @@ __all__ = ["Checks", "at_rest", "has_non_finite", "reference_at_rest"]
 _RECOVERY_STROKE_TOL_M = 0.5e-3
 _RECOVERY_ANGLE_TOL_RAD = 5.0e-3
 
+# the members, looked up once: a member's lookup on its Enum is a descriptor call
+_SENSOR_TIMEOUT = FaultKind.SENSOR_TIMEOUT
+_VALVE_HEARTBEAT_LOST = FaultKind.VALVE_HEARTBEAT_LOST
+_PRESSURE_TIMEOUT = FaultKind.PRESSURE_TIMEOUT
+_VALVE_FAILSAFE = FaultKind.VALVE_FAILSAFE
+_HPU_HEARTBEAT_LOST = FaultKind.HPU_HEARTBEAT_LOST
+_SUPPLY_LOST = FaultKind.SUPPLY_LOST
+_BUS_LINK_LOST = FaultKind.BUS_LINK_LOST
+_FOREIGN_COMMANDER = FaultKind.FOREIGN_COMMANDER
+_BUS_ERRORS = FaultKind.BUS_ERRORS
+_E2E_ERRORS = FaultKind.E2E_ERRORS
+_DEADLINE_MISSES = FaultKind.DEADLINE_MISSES
+_ESTIMATE_INVALID = FaultKind.ESTIMATE_INVALID
+_TRAJECTORY_FAULT = FaultKind.TRAJECTORY_FAULT
+_OSCILLATION = FaultKind.OSCILLATION
+_NON_FINITE = FaultKind.NON_FINITE
+_STROKE_LIMIT = FaultKind.STROKE_LIMIT
+_ANGLE_LIMIT = FaultKind.ANGLE_LIMIT
+_FOLLOWING_ERROR = FaultKind.FOLLOWING_ERROR
+_SATURATION = FaultKind.SATURATION
+_HPU_RUNNING = HpuState.RUNNING
+
 
 class Checks:
     """The checks and the state they keep between cycles: when each stream last
@@ -114,6 +137,17 @@ class Checks:
         self._fe_min = cfg.min_following_error_rad
         self._fe_gain0 = cfg.max_following_error_rad / cfg.max_velocity_rad_s[0]
         self._fe_gain1 = cfg.max_following_error_rad / cfg.max_velocity_rad_s[1]
+        # the limits as `run` compares them, computed once (the same floats)
+        self._transducer_limit_s = cfg.transducer_timeout_s + TIME_EPS_S
+        self._valve_limit_s = cfg.valve_status_timeout_s + TIME_EPS_S
+        self._pressure_limit_s = cfg.pressure_timeout_s + TIME_EPS_S
+        self._hpu_limit_s = cfg.hpu_status_timeout_s + TIME_EPS_S
+        self._saturation_limit_s = cfg.saturation_time_s + TIME_EPS_S
+        self._min_supply_pa = cfg.min_supply_pressure_pa
+        self._max_misses = cfg.max_consecutive_missed_deadlines
+        self._max_angle_rad = cfg.max_angle_rad
+        # a transducer sample was taken at the last SYNC, a period ago
+        self._sample_age_s = 1.0 / cfg.loop_rate_hz
         # each stream's watchdog timeout, in the order of STREAMS
         self.timeouts = (
             (cfg.transducer_timeout_s,) * 2
@@ -141,22 +175,27 @@ class Checks:
 
     def observe(self, t_s: float, x: SafetyInputs) -> None:
         """Take this cycle's inputs into the watchdogs, windows and counters."""
+        # one unpack of the inputs (their field order) instead of an attribute each
+        (
+            alpha_sample, beta_sample, valve_1, valve_2, hpu_state, supply_pa, e2e_errors,
+            bus_errors, link_error, foreign_frame, _, _, _, _, _, _, _, saturated, _,
+            missed, _, _, _, pressures,
+        ) = x  # fmt: skip
         seen = self.last_seen
-        if x.alpha_sample:
+        if alpha_sample:
             seen[ALPHA] = t_s
-        if x.beta_sample:
+        if beta_sample:
             seen[BETA] = t_s
-        if x.valve_1 is not None:
+        if valve_1 is not None:
             seen[VALVE_1] = t_s
-            self.valve_state[0] = x.valve_1
-        if x.valve_2 is not None:
+            self.valve_state[0] = valve_1
+        if valve_2 is not None:
             seen[VALVE_2] = t_s
-            self.valve_state[1] = x.valve_2
-        if x.hpu_state is not None:
+            self.valve_state[1] = valve_2
+        if hpu_state is not None:
             seen[HPU] = t_s
-            self.hpu_state = x.hpu_state
-            self.supply_pa = x.supply_pressure_pa
-        pressures = x.pressure_samples
+            self.hpu_state = hpu_state
+            self.supply_pa = supply_pa
         if pressures is None:
             self.pressures_watched = False
         else:
@@ -165,28 +204,32 @@ class Checks:
                 seen[PRESSURE_1] = t_s
             if pressures[1]:
                 seen[PRESSURE_2] = t_s
-        if x.e2e_errors > 0:
-            self.e2e.add(t_s, x.e2e_errors)
-        if x.bus_errors > 0:
-            self.bus_errors.add(t_s, x.bus_errors)
-        self.link_error = x.link_error
-        if x.foreign_frame is not None:
-            self.foreign_id = x.foreign_frame
+        if e2e_errors > 0:
+            self.e2e.add(t_s, e2e_errors)
+        if bus_errors > 0:
+            self.bus_errors.add(t_s, bus_errors)
+        self.link_error = link_error
+        if foreign_frame is not None:
+            self.foreign_id = foreign_frame
             self.foreign_t = t_s
-        m = x.missed_deadlines
-        if m > 0:
-            self.miss_run += m
+        if missed > 0:
+            self.miss_run += missed
             self.cycles_since_miss = 0
         else:
             self.miss_run = 0
             self.cycles_since_miss += 1
         sat = self.sat_since
-        for i in (0, 1):
-            if x.saturated[i]:
-                if sat[i] != sat[i]:  # NaN: saturation starts now
-                    sat[i] = t_s
-            elif sat[i] == sat[i]:
-                sat[i] = math.nan
+        saturated_1, saturated_2 = saturated
+        if saturated_1:
+            if sat[0] != sat[0]:  # NaN: saturation starts now
+                sat[0] = t_s
+        elif sat[0] == sat[0]:
+            sat[0] = math.nan
+        if saturated_2:
+            if sat[1] != sat[1]:
+                sat[1] = t_s
+        elif sat[1] == sat[1]:
+            sat[1] = math.nan
 
     def unchecked(self) -> None:
         """This cycle is not checked: the oscillation detectors restart on the next
@@ -200,121 +243,139 @@ class Checks:
         latched: Mapping[FaultKind, object],
         found: list[tuple[FaultKind, str]],
     ) -> None:
-        """Append (kind, cause) for every failing check whose kind is not latched yet."""
-        cfg = self.config
-        free = not latched  # the usual case: no dict lookups (an Enum hashes in Python)
-        seen = self.last_seen
-        k = FaultKind.SENSOR_TIMEOUT
-        if free or k not in latched:
-            limit = cfg.transducer_timeout_s + TIME_EPS_S
-            if t_s - seen[ALPHA] > limit or t_s - seen[BETA] > limit:
-                found.append((k, self._stale_text(t_s, (ALPHA, BETA))))
-        k = FaultKind.VALVE_HEARTBEAT_LOST
-        if free or k not in latched:
-            limit = cfg.valve_status_timeout_s + TIME_EPS_S
-            if t_s - seen[VALVE_1] > limit or t_s - seen[VALVE_2] > limit:
-                found.append((k, self._stale_text(t_s, (VALVE_1, VALVE_2))))
-        k = FaultKind.PRESSURE_TIMEOUT
-        if self.pressures_watched and (free or k not in latched):
-            limit = cfg.pressure_timeout_s + TIME_EPS_S
-            if t_s - seen[PRESSURE_1] > limit or t_s - seen[PRESSURE_2] > limit:
-                found.append((k, self._stale_text(t_s, (PRESSURE_1, PRESSURE_2))))
-        k = FaultKind.VALVE_FAILSAFE
-        if free or k not in latched:
-            v1, v2 = self.valve_state
-            if v1 in VALVE_BAD or v2 in VALVE_BAD:
-                found.append((k, texts.valve_text(self.valve_state, VALVE_BAD)))
-        k = FaultKind.HPU_HEARTBEAT_LOST
-        if (free or k not in latched) and t_s - seen[HPU] > cfg.hpu_status_timeout_s + TIME_EPS_S:
-            found.append((k, self._stale_text(t_s, (HPU,))))
-        k = FaultKind.SUPPLY_LOST
-        if free or k not in latched:
-            text = texts.supply_text(cfg, self.hpu_state, self.supply_pa)
-            if text is not None:
-                found.append((k, text))
-        k = FaultKind.BUS_LINK_LOST
-        if (free or k not in latched) and x.link_error is not None:
-            found.append((k, x.link_error))
-        k = FaultKind.FOREIGN_COMMANDER
-        if (free or k not in latched) and x.foreign_frame is not None:
-            found.append((k, self._foreign_text(t_s)))
-        k = FaultKind.BUS_ERRORS
-        if (free or k not in latched) and self.bus_errors.exceeded(t_s):
-            found.append((k, texts.bus_error_text(cfg, self.bus_errors.span_s(t_s))))
-        k = FaultKind.E2E_ERRORS
-        if (free or k not in latched) and self.e2e.exceeded(t_s):
-            found.append((k, texts.e2e_text(cfg, self.e2e.span_s(t_s))))
-        k = FaultKind.DEADLINE_MISSES
-        if (free or k not in latched) and self.miss_run >= cfg.max_consecutive_missed_deadlines:
-            found.append((k, texts.deadline_text(cfg, self.miss_run)))
-        k = FaultKind.ESTIMATE_INVALID
-        if (free or k not in latched) and not x.estimate_valid:
-            found.append((k, texts.estimate_text(x)))
-        k = FaultKind.TRAJECTORY_FAULT
-        if (free or k not in latched) and x.trajectory_fault is not None:
-            found.append((k, texts.trajectory_text(x)))
+        """Append (kind, cause) for every failing check whose kind is not latched yet.
+
+        One pass evaluates every condition on plain floats (the limits precomputed in
+        `__init__`); only when one fails are the kinds and texts looked at, in the
+        order of the module docstring's checks (the order the faults latch in).
+        """
+        (
+            _, _, _, _, _, _, _, _, link_error, foreign_frame, estimate_valid, _, q, qd, r,
+            rd, s, _, d, _, trajectory_fault, non_finite, q_meas, _,
+        ) = x  # fmt: skip
+        seen_alpha, seen_beta, seen_v1, seen_v2, seen_hpu, seen_p1, seen_p2 = self.last_seen
+        limit = self._transducer_limit_s
+        sensor = t_s - seen_alpha > limit or t_s - seen_beta > limit
+        limit = self._valve_limit_s
+        valve_lost = t_s - seen_v1 > limit or t_s - seen_v2 > limit
+        limit = self._pressure_limit_s
+        pressure = self.pressures_watched and (t_s - seen_p1 > limit or t_s - seen_p2 > limit)
+        v1, v2 = self.valve_state
+        failsafe = v1 in VALVE_BAD or v2 in VALVE_BAD
+        hpu_lost = t_s - seen_hpu > self._hpu_limit_s
+        hpu = self.hpu_state
+        # texts.supply_text's condition (never heard: the heartbeat check says so)
+        supply = hpu is not None and (
+            hpu is not _HPU_RUNNING or not self.supply_pa >= self._min_supply_pa
+        )
+        bus_errors = self.bus_errors.exceeded(t_s)
+        e2e = self.e2e.exceeded(t_s)
+        deadlines = self.miss_run >= self._max_misses
         # every checked cycle feeds the detectors, latched or not (no gap in their input)
         alpha_osc, beta_osc = self.oscillation
         if not self._oscillation_primed:
             alpha_osc.reset()
             beta_osc.reset()
             self._oscillation_primed = True
-        m, q, r, rd = x.q_meas, x.q_est, x.q_ref, x.qd_ref
-        m0, m1 = m
+        m0, m1 = q_meas
         # the sample where there is one: the estimate lags a fast oscillation, and the
         # gate leaves it on its prediction once the samples are rejected. A sample was
         # taken at the last SYNC, a period ago: against the reference of that instant
         # (else the reference's own motion, qd_ref x 1 ms, 2 mrad at 2 rad/s, rings
         # through the band-pass on every fast move)
-        age = 1.0 / cfg.loop_rate_hz
+        age = self._sample_age_s
         e0 = q[0] - r[0] if m0 is None else m0 - (r[0] - rd[0] * age)
         e1 = q[1] - r[1] if m1 is None else m1 - (r[1] - rd[1] * age)
-        o0 = alpha_osc.update(t_s, e0)
-        o1 = beta_osc.update(t_s, e1)
-        k = FaultKind.OSCILLATION
-        if (o0 or o1) and (free or k not in latched):
-            found.append((k, texts.oscillation_text(cfg, self.oscillation)))
-        k = FaultKind.NON_FINITE
-        if free or k not in latched:
-            q, qd, r, rd, s, d = x.q_est, x.qd_est, x.q_ref, x.qd_ref, x.spool, x.d_m
-            total = q[0] + q[1] + qd[0] + qd[1] + r[0] + r[1] + rd[0] + rd[1]
-            total += s[0] + s[1] + d[0] + d[1]
-            if x.non_finite is not None or not math.isfinite(total):
-                found.append((k, texts.non_finite_text(x)))
-                return  # the value checks below would only repeat it
-        d, q = x.d_m, x.q_est
+        oscillating = alpha_osc.update(t_s, e0) | beta_osc.update(t_s, e1)
+        total = q[0] + q[1] + qd[0] + qd[1] + r[0] + r[1] + rd[0] + rd[1]
+        total += s[0] + s[1] + d[0] + d[1]
+        not_finite = non_finite is not None or not math.isfinite(total)
         band = self._stroke_band
         if band is None:
             lo, hi = self._stroke_lo, self._stroke_hi
-            outside = not (lo <= d[0] <= hi and lo <= d[1] <= hi)
+            stroke = not (lo <= d[0] <= hi and lo <= d[1] <= hi)
         else:
-            outside = not (band[0] <= d[0] <= band[1] and band[2] <= d[1] <= band[3])
-        k = FaultKind.STROKE_LIMIT
-        if (free or k not in latched) and outside:
-            found.append((k, texts.stroke_text(cfg, d, band)))
-        a0, a1 = cfg.max_angle_rad if self._angle_band is None else self._angle_band
-        k = FaultKind.ANGLE_LIMIT
-        if (free or k not in latched) and not (abs(q[0]) <= a0 and abs(q[1]) <= a1):
-            found.append((k, texts.angle_text(cfg, q, self._angle_band)))
-        if band is not None or self._angle_band is not None:
+            stroke = not (band[0] <= d[0] <= band[1] and band[2] <= d[1] <= band[3])
+        angles = self._angle_band
+        a0, a1 = self._max_angle_rad if angles is None else angles
+        angle = not (abs(q[0]) <= a0 and abs(q[1]) <= a1)
+        # following_error_limit (LinuxCNC's FERROR / MIN_FERROR) inline
+        low = self._fe_min
+        l0, l1 = self._fe_gain0 * abs(rd[0]), self._fe_gain1 * abs(rd[1])
+        following = not (
+            abs(r[0] - q[0]) <= (l0 if l0 > low else low)
+            and abs(r[1] - q[1]) <= (l1 if l1 > low else low)
+        )
+        sat_1, sat_2 = self.sat_since
+        limit = self._saturation_limit_s
+        saturation = t_s - sat_1 > limit or t_s - sat_2 > limit  # NaN compares False
+        if not (
+            sensor
+            or valve_lost
+            or pressure
+            or failsafe
+            or hpu_lost
+            or supply
+            or link_error is not None
+            or foreign_frame is not None
+            or bus_errors
+            or e2e
+            or deadlines
+            or not estimate_valid
+            or trajectory_fault is not None
+            or oscillating
+            or not_finite
+            or stroke
+            or angle
+            or following
+            or saturation
+        ):
+            if band is not None or angles is not None:
+                self._follow_back_in(d, q)
+            return  # the usual cycle: nothing to name
+        cfg = self.config
+        free = not latched  # then no dict lookups (an Enum hashes in Python)
+        if sensor and (free or _SENSOR_TIMEOUT not in latched):
+            found.append((_SENSOR_TIMEOUT, self._stale_text(t_s, (ALPHA, BETA))))
+        if valve_lost and (free or _VALVE_HEARTBEAT_LOST not in latched):
+            found.append((_VALVE_HEARTBEAT_LOST, self._stale_text(t_s, (VALVE_1, VALVE_2))))
+        if pressure and (free or _PRESSURE_TIMEOUT not in latched):
+            found.append((_PRESSURE_TIMEOUT, self._stale_text(t_s, (PRESSURE_1, PRESSURE_2))))
+        if failsafe and (free or _VALVE_FAILSAFE not in latched):
+            found.append((_VALVE_FAILSAFE, texts.valve_text(self.valve_state, VALVE_BAD)))
+        if hpu_lost and (free or _HPU_HEARTBEAT_LOST not in latched):
+            found.append((_HPU_HEARTBEAT_LOST, self._stale_text(t_s, (HPU,))))
+        if supply and (free or _SUPPLY_LOST not in latched):
+            found.append((_SUPPLY_LOST, texts.supply_text(cfg, hpu, self.supply_pa)))
+        if link_error is not None and (free or _BUS_LINK_LOST not in latched):
+            found.append((_BUS_LINK_LOST, link_error))
+        if foreign_frame is not None and (free or _FOREIGN_COMMANDER not in latched):
+            found.append((_FOREIGN_COMMANDER, self._foreign_text(t_s)))
+        if bus_errors and (free or _BUS_ERRORS not in latched):
+            found.append((_BUS_ERRORS, texts.bus_error_text(cfg, self.bus_errors.span_s(t_s))))
+        if e2e and (free or _E2E_ERRORS not in latched):
+            found.append((_E2E_ERRORS, texts.e2e_text(cfg, self.e2e.span_s(t_s))))
+        if deadlines and (free or _DEADLINE_MISSES not in latched):
+            found.append((_DEADLINE_MISSES, texts.deadline_text(cfg, self.miss_run)))
+        if not estimate_valid and (free or _ESTIMATE_INVALID not in latched):
+            found.append((_ESTIMATE_INVALID, texts.estimate_text(x)))
+        if trajectory_fault is not None and (free or _TRAJECTORY_FAULT not in latched):
+            found.append((_TRAJECTORY_FAULT, texts.trajectory_text(x)))
+        if oscillating and (free or _OSCILLATION not in latched):
+            found.append((_OSCILLATION, texts.oscillation_text(cfg, self.oscillation)))
+        if not_finite and (free or _NON_FINITE not in latched):
+            found.append((_NON_FINITE, texts.non_finite_text(x)))
+            return  # the value checks below would only repeat it
+        if stroke and (free or _STROKE_LIMIT not in latched):
+            found.append((_STROKE_LIMIT, texts.stroke_text(cfg, d, band)))
+        if angle and (free or _ANGLE_LIMIT not in latched):
+            found.append((_ANGLE_LIMIT, texts.angle_text(cfg, q, angles)))
+        if band is not None or angles is not None:
             self._follow_back_in(d, q)
-        k = FaultKind.FOLLOWING_ERROR
-        if free or k not in latched:
-            # inline following_error_limit (LinuxCNC's FERROR / MIN_FERROR) for speed
-            r, rd, low, g0, g1 = x.q_ref, x.qd_ref, self._fe_min, self._fe_gain0, self._fe_gain1
-            l0, l1 = g0 * abs(rd[0]), g1 * abs(rd[1])
-            if not (
-                abs(r[0] - q[0]) <= (l0 if l0 > low else low)
-                and abs(r[1] - q[1]) <= (l1 if l1 > low else low)
-            ):
-                found.append((k, texts.following_text(cfg, x, 1.0)))
-        k = FaultKind.SATURATION
-        if free or k not in latched:
-            sat = self.sat_since
-            limit = cfg.saturation_time_s + TIME_EPS_S
-            # NaN (not saturated) compares False
-            if t_s - sat[0] > limit or t_s - sat[1] > limit:
-                found.append((k, texts.saturation_text(cfg, t_s, sat, x.spool)))
+        if following and (free or _FOLLOWING_ERROR not in latched):
+            found.append((_FOLLOWING_ERROR, texts.following_text(cfg, x, 1.0)))
+        if saturation and (free or _SATURATION not in latched):
+            found.append((_SATURATION, texts.saturation_text(cfg, t_s, self.sat_since, s)))
 
     # --- the conditions (cheap) -------------------------------------------------
 
