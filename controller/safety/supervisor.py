@@ -57,6 +57,10 @@ from rig.modes import Mode
 
 __all__ = ["SafetyDecision", "SafetySupervisor"]
 
+# the members, looked up once: a member's lookup on its Enum is a descriptor call
+_INIT, _IDLE, _ARMED, _RUNNING = Mode.INIT, Mode.IDLE, Mode.ARMED, Mode.RUNNING
+_NULL_SPOOLS = Reaction.NULL_SPOOLS
+
 
 @dataclass(frozen=True, slots=True)
 class SafetyDecision:
@@ -97,6 +101,8 @@ class SafetySupervisor:
         self._last: SafetyInputs | None = None
         self._last_t = -math.inf
         self._decision = SafetyDecision(Mode.INIT, (), None, False, False)
+        # the last decision was a quiet one of ARMED or RUNNING (see update)
+        self._steady = False
 
     # --- state ------------------------------------------------------------------
 
@@ -120,7 +126,8 @@ class SafetySupervisor:
     @property
     def motion_allowed(self) -> bool:
         """Whether this cycle's control law should run (ARMED, RUNNING, a HOLD_STOP)."""
-        return self._mode in (Mode.ARMED, Mode.RUNNING) or self._stopping
+        mode = self._mode
+        return mode is _ARMED or mode is _RUNNING or self._stopping
 
     @property
     def decision(self) -> SafetyDecision:
@@ -139,6 +146,16 @@ class SafetySupervisor:
         checks.observe(t_s, x)
         self._last = x
         self._last_t = t_s
+        if self._steady:
+            # ARMED or RUNNING with nothing latched, pending or stopping, and the last
+            # decision said so: unless a check fails this decision is that one again
+            found = self._found
+            found.clear()
+            checks.run(t_s, x, self._latched, found)
+            if not found:
+                return self._decision
+            new, reaction = self._latch(t_s, x, found)
+            return self._decide(new, reaction)
 
         reaction = self._pending_reaction
         self._pending_reaction = None
@@ -148,15 +165,15 @@ class SafetySupervisor:
             self._pending_faults.clear()
 
         mode = self._mode
-        if mode is Mode.INIT:
+        if mode is _INIT:
             checks.unchecked()
             if checks.sensors_ok(t_s, x):
-                self._mode = Mode.IDLE
-        elif mode is Mode.IDLE:
+                self._mode = _IDLE
+        elif mode is _IDLE:
             checks.unchecked()
             if not checks.sensors_ok(t_s, x):
-                self._mode = Mode.INIT
-        elif mode in (Mode.ARMED, Mode.RUNNING) or self._stopping:
+                self._mode = _INIT
+        elif mode is _ARMED or mode is _RUNNING or self._stopping:
             found = self._found
             found.clear()
             checks.run(t_s, x, self._latched, found)
@@ -169,26 +186,42 @@ class SafetySupervisor:
             elif self._stopping and self._stop_done(x):
                 self._stopping = False
                 self._stop_on_reference = False
-                reaction = Reaction.NULL_SPOOLS
+                reaction = _NULL_SPOOLS
                 if self._stop_to_idle:
                     self._stop_to_idle = False
-                    self._mode = Mode.IDLE if checks.sensors_ok(t_s, x) else Mode.INIT
+                    self._mode = _IDLE if checks.sensors_ok(t_s, x) else _INIT
         else:  # FAULT with the spools at null, ESTOP: nothing is checked
             checks.unchecked()
+        return self._decide(new, reaction)
 
+    def _decide(self, new: tuple[Fault, ...], reaction: Reaction | None) -> SafetyDecision:
+        """This update's decision: the last one again when nothing in it changed."""
         mode = self._mode
-        allowed = mode in (Mode.ARMED, Mode.RUNNING) or self._stopping
+        stopping = self._stopping
+        allowed = mode is _ARMED or mode is _RUNNING or stopping
         d = self._decision
         if (
             new
             or reaction is not None
             or d.mode is not mode
             or d.motion_allowed is not allowed
-            or d.stopping is not self._stopping
+            or d.stopping is not stopping
             or d.new_faults
             or d.reaction is not None
         ):
-            d = self._decision = SafetyDecision(mode, new, reaction, allowed, self._stopping)
+            d = self._decision = SafetyDecision(mode, new, reaction, allowed, stopping)
+        # the next update may take the steady path (see update) when this decision is
+        # a quiet one of ARMED or RUNNING; every command that changes a mode, a latch,
+        # a stop or what is pending ends it
+        self._steady = (
+            allowed
+            and not stopping
+            and not new
+            and reaction is None
+            and not self._latched
+            and self._pending_reaction is None
+            and not self._pending_faults
+        )
         return d
 
     def _latch(
@@ -260,6 +293,7 @@ class SafetySupervisor:
         at rest, and then in recovery: the limits widen to the pose and follow the
         platform back in, never out. Already ARMED or RUNNING: None.
         """
+        self._steady = False  # the next update decides afresh
         mode = self._mode
         if mode in (Mode.ARMED, Mode.RUNNING) and not self._stopping:
             return None
@@ -283,6 +317,7 @@ class SafetySupervisor:
     def disarm(self) -> str | None:
         """ARMED/RUNNING -> IDLE: at rest at once (spools null in the next update);
         moving: a HOLD_STOP first, IDLE and null at rest. Elsewhere a no-op."""
+        self._steady = False  # the next update decides afresh
         if self._mode not in (Mode.ARMED, Mode.RUNNING) or self._stopping:
             return None
         x = self._last
@@ -301,6 +336,7 @@ class SafetySupervisor:
     def estop(self, t_s: float) -> None:
         """From any mode: ESTOP, latched; the next update says NULL_SPOOLS (call it, or
         write null, in the same cycle)."""
+        self._steady = False  # the next update decides afresh
         if self._mode is Mode.ESTOP:
             return
         fault = Fault(FaultKind.ESTOP, "e-stop commanded", t_s, Reaction.NULL_SPOOLS)
@@ -315,6 +351,7 @@ class SafetySupervisor:
     def internal_fault(self, t_s: float, cause: str) -> Fault:
         """The cycle raised: latch INTERNAL_ERROR (NULL_SPOOLS, the caller has nulled
         them); FAULT unless in ESTOP. Reset releases it (nothing to re-check)."""
+        self._steady = False  # the next update decides afresh
         fault = Fault(FaultKind.INTERNAL_ERROR, cause, t_s, Reaction.NULL_SPOOLS)
         self._latched[FaultKind.INTERNAL_ERROR] = fault
         if self._mode is not Mode.ESTOP:
@@ -328,6 +365,7 @@ class SafetySupervisor:
         """FAULT/ESTOP -> IDLE (or INIT when the sensors are not valid): clears every
         latched fault once no cause persists; otherwise refused naming each persisting
         cause. Nothing latched: None (a no-op)."""
+        self._steady = False  # the next update decides afresh
         if not self._latched and self._mode not in (Mode.FAULT, Mode.ESTOP):
             return None
         if self._stopping:
@@ -349,6 +387,7 @@ class SafetySupervisor:
 
     def start_motion(self) -> str | None:
         """ARMED -> RUNNING when a target or program is accepted; None, or why not."""
+        self._steady = False  # the next update decides afresh
         mode = self._mode
         if self._stopping:
             return "a stop is running"
@@ -364,5 +403,6 @@ class SafetySupervisor:
 
     def motion_done(self) -> None:
         """RUNNING -> ARMED: the program ended and holds its last point."""
+        self._steady = False  # the next update decides afresh
         if self._mode is Mode.RUNNING and not self._stopping:
             self._mode = Mode.ARMED
