@@ -262,11 +262,12 @@ class OscillationDetector:
         self._z1 = self._z2 - self._a1 * y
         self._z2 = -b0 * u - self._a2 * y
         y1 = self._y1
+        y2 = self._y2
         ay = -y if y < 0.0 else y
         ay1 = -y1 if y1 < 0.0 else y1
-        if ay1 > ay and ay1 >= (-self._y2 if self._y2 < 0.0 else self._y2):
+        if ay1 > ay and ay1 >= (-y2 if y2 < 0.0 else y2):
             # the last sample was a peak of |y|: refine it between its neighbours
-            peak = parabolic_peak(self._y2, y1, y)
+            peak = parabolic_peak(y2, y1, y)
             if peak > self._peak:
                 self._peak = peak
         elif ay > self._peak:

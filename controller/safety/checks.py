@@ -121,6 +121,7 @@ class Checks:
         self.supply_pa = math.nan
         self.e2e = EventWindow(cfg.e2e_error_limit, cfg.e2e_window_s)
         self.bus_errors = EventWindow(cfg.bus_error_limit, cfg.bus_error_window_s)
+        self._errors_seen = False  # an E2E or bus error was ever added to its window
         self.link_error: str | None = None  # the last cycle's failed read, None if it read
         self.foreign_id = -1  # the id and time of the last foreign command frame
         self.foreign_t = -math.inf
@@ -206,8 +207,10 @@ class Checks:
                 seen[PRESSURE_2] = t_s
         if e2e_errors > 0:
             self.e2e.add(t_s, e2e_errors)
+            self._errors_seen = True
         if bus_errors > 0:
             self.bus_errors.add(t_s, bus_errors)
+            self._errors_seen = True
         self.link_error = link_error
         if foreign_frame is not None:
             self.foreign_id = foreign_frame
@@ -268,8 +271,11 @@ class Checks:
         supply = hpu is not None and (
             hpu is not _HPU_RUNNING or not self.supply_pa >= self._min_supply_pa
         )
-        bus_errors = self.bus_errors.exceeded(t_s)
-        e2e = self.e2e.exceeded(t_s)
+        if self._errors_seen:
+            bus_errors = self.bus_errors.exceeded(t_s)
+            e2e = self.e2e.exceeded(t_s)
+        else:  # windows that never had an event are not exceeded: no calls
+            bus_errors = e2e = False
         deadlines = self.miss_run >= self._max_misses
         # every checked cycle feeds the detectors, latched or not (no gap in their input)
         alpha_osc, beta_osc = self.oscillation
