@@ -39,6 +39,11 @@ is commanded there, and what would stop an arming is said by `arm()`'s refusal.
 The checks it runs each cycle are `controller.safety.checks`' (its docstring has their
 table), the reactions `controller.safety.reactions`' (with the reasons for each), the
 words of every fault `controller.safety.texts`'.
+
+Per cycle cost: in the steady state (ARMED or RUNNING, nothing latched, pending or
+stopping, and the last decision said so) an update is the checks' `observe` and `run`
+and, when nothing fails, the last decision again: no mode is looked up and nothing is
+built. Any command ends the steady state; the next update then decides afresh.
 """
 
 from __future__ import annotations
