@@ -101,3 +101,16 @@ def test_steady_path_decides_as_the_full_update():
         FaultKind.ESTOP,
     ], faults
     assert steady[-1] == ("latched", full[-1][1]) and steady[-2][1][0] is Mode.ESTOP
+
+
+def test_the_checks_unpack_the_inputs_in_their_field_order():
+    """Checks.observe and Checks.run unpack SafetyInputs by position (one unpack a
+    cycle): a field added makes the unpack raise, but one moved would be read as
+    another; this order is the one their unpacks are written for."""
+    assert SafetyInputs._fields == (
+        "alpha_sample", "beta_sample", "valve_1", "valve_2", "hpu_state",
+        "supply_pressure_pa", "e2e_errors", "bus_errors", "link_error", "foreign_frame",
+        "estimate_valid", "estimate_reason", "q_est", "qd_est", "q_ref", "qd_ref", "spool",
+        "saturated", "d_m", "missed_deadlines", "trajectory_fault", "non_finite", "q_meas",
+        "pressure_samples",
+    )  # fmt: skip

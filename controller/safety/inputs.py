@@ -13,6 +13,9 @@ __all__ = ["SafetyInputs"]
 class SafetyInputs(NamedTuple):
     """What one cycle knows, gathered by the Controller after its control law ran.
 
+    `controller.safety.checks` unpacks it by position, once a cycle: a field is added
+    at the end, and its unpacks with it (tests/test_safety_steady.py holds the order).
+
     Pairs are [alpha, beta] (rad, rad/s) or [actuator 1, actuator 2].
     """
 
