@@ -130,31 +130,32 @@ def safety_inputs(
     valid = estimator.valid
     q_est = estimator.position
     ref = motion.ref
+    # by position, in the fields' order (1.3 -> 0.45 us a cycle; a test pins the order)
     return SafetyInputs(
-        alpha_sample=q_meas[0] is not None,
-        beta_sample=q_meas[1] is not None,
-        valve_1=v1.state if v1 is not None else None,
-        valve_2=v2.state if v2 is not None else None,
-        hpu_state=hpu.state if hpu is not None else None,
-        supply_pressure_pa=hpu.supply_pressure_pa if hpu is not None else math.nan,
-        e2e_errors=errors[0],
-        bus_errors=errors[1],
-        link_error=inbox.link_error,
-        foreign_frame=inbox.foreign_frame,
-        estimate_valid=valid,
-        estimate_reason=None if valid else estimator.invalid_reason,
-        q_est=q_est,
-        qd_est=estimator.velocity,
-        q_ref=q_est if ref is None else ref.q_ref,
-        qd_ref=_ZERO if ref is None else ref.qd_ref,
-        spool=motion.spools,
-        saturated=motion.saturated,
-        d_m=d_m,
-        missed_deadlines=missed_deadlines,
-        trajectory_fault=motion.trajectory_fault,
-        non_finite=motion.non_finite,
-        q_meas=q_meas,
-        pressure_samples=pressure_samples,
+        q_meas[0] is not None,  # alpha_sample
+        q_meas[1] is not None,  # beta_sample
+        v1.state if v1 is not None else None,  # valve_1
+        v2.state if v2 is not None else None,  # valve_2
+        hpu.state if hpu is not None else None,  # hpu_state
+        hpu.supply_pressure_pa if hpu is not None else math.nan,  # supply_pressure_pa
+        errors[0],  # e2e_errors
+        errors[1],  # bus_errors
+        inbox.link_error,  # link_error
+        inbox.foreign_frame,  # foreign_frame
+        valid,  # estimate_valid
+        None if valid else estimator.invalid_reason,  # estimate_reason
+        q_est,  # q_est
+        estimator.velocity,  # qd_est
+        q_est if ref is None else ref.q_ref,  # q_ref
+        _ZERO if ref is None else ref.qd_ref,  # qd_ref
+        motion.spools,  # spool
+        motion.saturated,  # saturated
+        d_m,  # d_m
+        missed_deadlines,  # missed_deadlines
+        motion.trajectory_fault,  # trajectory_fault
+        motion.non_finite,  # non_finite
+        q_meas,  # q_meas
+        pressure_samples,  # pressure_samples
     )
 
 
