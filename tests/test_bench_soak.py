@@ -106,4 +106,8 @@ def test_several_rigctls_run_in_turn_the_first_rotating(monkeypatch, config, cap
     print_soak(runs, 1.0)
     out = capsys.readouterr().out
     assert "/x/before: runs without a fault: 2 of 3" in out
+    # the table names the kinds; the whole texts follow it, one line each
+    assert "SENSOR_TIMEOUT, DEADLINE_MISSES" in out
+    assert "  run 2: SENSOR_TIMEOUT: no alpha sample for 5.0 ms" in out
+    assert "  run 2: DEADLINE_MISSES: 3 in a row" in out
     assert "/y/after: runs without a fault: 3 of 3" in out

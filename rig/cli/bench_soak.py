@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import subprocess
+import sys
 import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -175,6 +176,11 @@ def _percent(missed: int, cycles: int) -> str:
     return f"{100.0 * missed / total:.3f}" if total else "-"
 
 
+def fault_kinds(faults: Sequence[str]) -> list[str]:
+    """The kinds of a run's faults ("SENSOR_TIMEOUT: ..." -> "SENSOR_TIMEOUT"), in order."""
+    return [fault.split(":", 1)[0].strip() for fault in faults]
+
+
 def _steal_ms(steal: dict[int, float] | None) -> str:
     """Steal per CPU in ms, "cpu0/cpu1/...": the table's column."""
     if steal is None:
@@ -220,7 +226,7 @@ def _print_one_rigctl(rigctl: str, runs: list[SoakRun], seconds: float) -> None:
         status = "-" if r.exit_status is None else str(r.exit_status)
         steal = f"{_steal_ms(r.steal_s)} / {_steal_ms(r.empty_steal_s)}"
         if r.error:
-            faults = "; ".join((r.error, *r.faults))
+            faults = "; ".join((r.error, *fault_kinds(r.faults)))
             table.add_row(str(r.index), status, "-", "-", "-", "-", "-", empty, steal, faults)
             continue
         table.add_row(
@@ -233,9 +239,16 @@ def _print_one_rigctl(rigctl: str, runs: list[SoakRun], seconds: float) -> None:
             f"{r.compute_p50_us:.0f} / {r.compute_p99_us:.0f}",
             empty,
             steal,
-            "; ".join(r.faults) or "none",
+            ", ".join(fault_kinds(r.faults)) or "none",
         )
-    Console().print(table)
+    # into a file or a pipe rich assumes 80 columns, and this table's cells would wrap a
+    # few letters a line: there it gets the width it needs
+    console = Console() if sys.stdout.isatty() else Console(width=200)
+    console.print(table)
+    # the whole of each fault below the table (the table names the kinds)
+    for r in runs:
+        for fault in r.faults:
+            print(f"  run {r.index}: {fault}")
     measured = [r for r in runs if not r.error]
     if measured:
         missed = sum(r.missed for r in measured)
