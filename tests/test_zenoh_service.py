@@ -825,6 +825,11 @@ def test_the_loops_replies_go_out_on_the_replier_thread(service, client, monkeyp
     assert _replies(handlers[0]) == [(True, {"v": 1, "ok": True, "mode": "armed"})]
     assert _replies(handlers[1]) == [(False, {"v": 1, "ok": False, "error": "cause persists"})]
     assert sent_on == ["zenoh-replier", "zenoh-replier"]
+    # the replier counts a reply once zenoh returned from sending it, which may be just
+    # after the querier had it (a race CI once lost under load): counted within 1 s
+    deadline = time.monotonic() + 1.0
+    while service.replies_sent < 2 and time.monotonic() < deadline:
+        time.sleep(0.001)
     assert service.replies_sent == 2
 
 
