@@ -1,4 +1,5 @@
-"""The compiled physics kept on disk between processes (plant_sim/compiled.py).
+"""The compiled physics kept on disk between processes (plant_sim/compiled.py, through
+the ground floor's rig/compiled.py).
 
 - two processes with a fresh cache directory: the first compiles and says so (before,
   and how long it took after), the second loads what the first left and says nothing;
@@ -22,10 +23,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from plant_sim import compiled
-from plant_sim.compiled import ReferencePlant, _dependency_key
+from plant_sim.compiled import ReferencePlant
 from plant_sim.plant import initial_state, plant_params
+from rig import compiled
 from rig.cli.sim_process import SimulatorProcess, SimulatorStartError
+from rig.compiled import dependency_key
 from rig.config import load_config
 
 # one process: prepare (saying what it does), then 200 steps of 0.1 ms from a tilted
@@ -96,16 +98,16 @@ def test_a_changed_source_file_is_a_new_directory(tmp_path):
     own cache checks only the entry point's file)."""
     callee = tmp_path / "hydraulics.py"
     callee.write_text("def f(x):\n    return 2.0 * x\n")
-    before = _dependency_key("generated source", {str(callee)})
-    assert _dependency_key("generated source", {str(callee)}) == before
+    before = dependency_key("generated source", {str(callee)})
+    assert dependency_key("generated source", {str(callee)}) == before
     callee.write_text("def f(x):\n    return 3.0 * x\n")
-    assert _dependency_key("generated source", {str(callee)}) != before
-    assert _dependency_key("other generated source", {str(callee)}) != before
+    assert dependency_key("generated source", {str(callee)}) != before
+    assert dependency_key("other generated source", {str(callee)}) != before
     # the same contents elsewhere (an installed copy) are the same code
     elsewhere = tmp_path / "site-packages" / "hydraulics.py"
     elsewhere.parent.mkdir()
     elsewhere.write_text(callee.read_text())
-    assert _dependency_key("generated source", {str(elsewhere)}) == _dependency_key(
+    assert dependency_key("generated source", {str(elsewhere)}) == dependency_key(
         "generated source", {str(callee)}
     )
 
@@ -157,3 +159,15 @@ def test_a_simulator_that_ends_before_listening_is_an_error_naming_its_last_word
             sim.wait_ready(timeout_s=30)
         finally:
             sim.stop(1.0)
+
+
+def test_the_plants_key_covers_the_files_its_physics_reaches():
+    """The plant's cache directory is keyed by the source of every function
+    `plant_advance` reaches (in rig/ and plant_sim/) and of its parameters' classes."""
+    from plant_sim.compiled import _generated
+
+    files = {
+        Path(f).relative_to(Path(__file__).parents[1]).as_posix()
+        for f in _generated().dependency_files()
+    }
+    assert {"plant_sim/plant.py", "rig/hydraulics.py", "rig/kinematics.py"} <= files, files
