@@ -65,8 +65,11 @@ function it mirrors are read, and changed, together.
 
 from __future__ import annotations
 
+import functools
 import math
-from typing import NamedTuple
+import types
+from collections.abc import Callable, MutableSequence, Sequence
+from typing import Any, NamedTuple
 
 from controller.trajectory.reference import Pair, Reference
 from rig.config import ControlLaw, ControllerConfig
@@ -293,41 +296,112 @@ def law_constants(
     )
 
 
+# `ControlLawState.flat`, the robust law's state as `robust_law_kernel` reads it: the
+# integrals (alpha, beta); the feedback low-pass per axis (output, its rate); whether
+# the last cycle had pressures, and each valve's pressure error x then; the high-pass
+# per valve (last input, last output); per valve the adaptation's three low-passes
+# (v, kv x, kv: each output, its rate); the spools last commanded; the adapted gains;
+# the adapted null flows; per valve the covariance (p00, p01, p11); the force rate's
+# cache (valid, the reference's 8 floats, force rate 1, 2 in N/s)
+_STATE_SIZE = 48
+_FORCE_RATE_VALID = 37
+
+
 class ControlLawState:
     """The law's state: the integral of the tracking error per axis (rad*s), and the
-    robust law's filters and valve estimates (per valve: index 0 = valve 1)."""
+    robust law's filters and valve estimates (per valve: index 0 = valve 1), all in
+    one flat list of floats, `flat` (the layout above), which the robust law's kernel
+    changes in place; the named views below read and write it."""
 
     def __init__(self) -> None:
-        self.valve_gain = [1.0, 1.0]
-        """The adapted flow-gain factor on the model's, per valve."""
-        self.valve_null_flow = [0.0, 0.0]
-        """The adapted null, as gain * bias (the least squares' second parameter)."""
-        self.adapt_covariance = [[_ADAPT_P0[0], 0.0, _ADAPT_P0[1]] for _ in range(2)]
-        """Per valve, the symmetric 2x2 covariance as (p00, p01, p11)."""
+        self.flat = [0.0] * _STATE_SIZE
+        """The state's floats (the layout above `ControlLawState`)."""
+        self.flat[27] = self.flat[28] = 1.0  # the model's flow gain
+        for p in (31, 34):
+            self.flat[p], self.flat[p + 2] = _ADAPT_P0
         self.pressure_gain: tuple[float, float] | None = None
         """`pressure_feedback_gain` of the rig this state serves, once first needed."""
         self.constants: LawConstants | None = None
         """`law_constants` of the last cycle's inputs: derived again when they change."""
-        self.force_rate_cache: tuple[tuple[Pair, Pair, Pair, Pair], float, float] | None = None
-        """The robust law's last (reference (q, qd, qdd, jerk), force rate 1, 2 in N/s)."""
-        self.reset()
-
-    @property
-    def valve_null(self) -> tuple[float, float]:
-        """The adapted null bias per valve, fraction of spool travel."""
-        g, c = self.valve_gain, self.valve_null_flow
-        return c[0] / g[0], c[1] / g[1]
+        self.kernel_constants: tuple[float, ...] = ()
+        """`robust_kernel_constants(self.constants)`, derived with it."""
 
     def reset(self) -> None:
         """A new hold (arm, reset): the integral and the filters start afresh; what was
         learnt of the valves is kept (it is the valves', not the hold's)."""
-        self.integral_alpha = self.integral_beta = 0.0
-        self.lowpass = [[0.0, 0.0], [0.0, 0.0]]  # per axis: output, its rate
-        self.pressure_previous: list[float | None] = [None, None]  # the error x, last cycle
-        self.highpass = [[0.0, 0.0], [0.0, 0.0]]  # per valve: last input, last output
-        # per valve: the low-passed output (v) and regressors (kv x, kv), each [y, y']
-        self.adapt_filters = [[[0.0, 0.0] for _ in range(3)] for _ in range(2)]
-        self.last_spool = [0.0, 0.0]
+        s = self.flat
+        s[0:25] = [0.0] * 25
+        s[25] = s[26] = 0.0
+
+    @property
+    def valve_null(self) -> tuple[float, float]:
+        """The adapted null bias per valve, fraction of spool travel."""
+        s = self.flat
+        return s[29] / s[27], s[30] / s[28]
+
+    @property
+    def integral_alpha(self) -> float:
+        return self.flat[0]
+
+    @integral_alpha.setter
+    def integral_alpha(self, value: float) -> None:
+        self.flat[0] = value
+
+    @property
+    def integral_beta(self) -> float:
+        return self.flat[1]
+
+    @integral_beta.setter
+    def integral_beta(self, value: float) -> None:
+        self.flat[1] = value
+
+    @property
+    def lowpass(self) -> list[list[float]]:
+        """Per axis: the feedback low-pass's output, its rate."""
+        s = self.flat
+        return [[s[2], s[3]], [s[4], s[5]]]
+
+    @property
+    def pressure_previous(self) -> list[float | None]:
+        """Per valve the pressure error x last cycle (None: the last cycle had none)."""
+        s = self.flat
+        return [s[7], s[8]] if s[6] != 0.0 else [None, None]
+
+    @property
+    def highpass(self) -> list[list[float]]:
+        """Per valve: the high-pass's last input, last output."""
+        s = self.flat
+        return [[s[9], s[10]], [s[11], s[12]]]
+
+    @property
+    def adapt_filters(self) -> list[list[list[float]]]:
+        """Per valve: the low-passed output (v) and regressors (kv x, kv), each [y, y']."""
+        s = self.flat
+        return [[[s[f + 2 * j], s[f + 2 * j + 1]] for j in range(3)] for f in (13, 19)]
+
+    @property
+    def last_spool(self) -> list[float]:
+        return [self.flat[25], self.flat[26]]
+
+    @last_spool.setter
+    def last_spool(self, value: list[float]) -> None:
+        self.flat[25], self.flat[26] = value
+
+    @property
+    def valve_gain(self) -> list[float]:
+        """The adapted flow-gain factor on the model's, per valve."""
+        return [self.flat[27], self.flat[28]]
+
+    @property
+    def valve_null_flow(self) -> list[float]:
+        """The adapted null, as gain * bias (the least squares' second parameter)."""
+        return [self.flat[29], self.flat[30]]
+
+    @property
+    def adapt_covariance(self) -> list[list[float]]:
+        """Per valve, the symmetric 2x2 covariance as (p00, p01, p11)."""
+        s = self.flat
+        return [s[31:34], s[34:37]]
 
 
 def _constants(
@@ -437,30 +511,91 @@ def robust_control(
 ) -> ControlOutput:
     """One cycle of the robust law (module docstring); `control` with ControlLaw.ROBUST.
 
-    The hot path of the cycle: written out in line on the unpacked `law_constants`
-    (the comments name the helper each block is; tests/control_law_reference.py has
-    the law composed of them, and tests/test_control_law.py holds the two bit for bit).
+    The hot path of the cycle: `robust_law_kernel` on the state's flat constants and
+    flat state (tests/control_law_reference.py has the law composed of the helpers, and
+    tests/test_control_law.py holds the two bit for bit).
     """
     k = state.constants
     if k is None or k[2] is not cfg or k[0] is not model or k[1] is not hp or k[3] != period_s:
         k = state.constants = law_constants(model, hp, cfg, period_s)
-        state.force_rate_cache = None  # of another rig's dynamics, perhaps
-    (
-        _, _, _, _, dynamics, kp, kd, bound, lead, half_lead, lowpass_on, lp_gain,
-        lp_denominator, coulomb_on, coulomb_n, friction_velocity, area, flow_gain, tank,
-        half_min_drop, stroke_min, stroke, dead, area_bulk, lead_periods, highpass,
-        pressure_gain, adapt_on, _, _, _, _, _, _, _,
-    ) = k  # fmt: skip
+        state.kernel_constants = robust_kernel_constants(k)
+        state.flat[_FORCE_RATE_VALID] = 0.0  # of another rig's dynamics, perhaps
     (q_a, q_b), (qd_a, qd_b), (qdd_a, qdd_b), (jerk_a, jerk_b) = (
         ref.q_ref, ref.qd_ref, ref.qdd_ref, ref.jerk_ref
     )  # fmt: skip
+    if load_pressures_pa is None:
+        have_pressures, load_1, load_2 = False, 0.0, 0.0
+    else:
+        if state.pressure_gain is None:  # the state serves one rig: derived once
+            state.pressure_gain = k.pressure_gain
+        have_pressures = True
+        load_1, load_2 = load_pressures_pa
+    return _new_output(  # type: ignore[no-any-return]
+        ControlOutput,
+        robust_law_kernel(
+            k.dynamics, state.kernel_constants, state.flat, alpha, beta, alpha_dot,
+            beta_dot, q_a, q_b, qd_a, qd_b, qdd_a, qdd_b, jerk_a, jerk_b, supply_pa,
+            have_pressures, load_1, load_2,
+        ),
+    )  # fmt: skip
+
+
+def robust_kernel_constants(k: LawConstants) -> tuple[float, ...]:
+    """The floats `robust_law_kernel` reads, in its unpacking's order (flags as 1.0 /
+    0.0): one flat tuple for the plain path, `np.array` of it for the compiled one."""
+    return (
+        k.kp_per_s2, k.kd_per_s, k.integral_bound_rad_s, k.lead_s, k.half_lead_s,
+        float(k.lowpass_on), k.lowpass_gain, k.lowpass_denominator, float(k.coulomb_on),
+        k.coulomb_n, k.friction_velocity_m_s, k.area_m2, k.flow_gain_m3_s_per_sqrt_pa,
+        k.tank_pa, k.half_min_drop_pa, k.stroke_min_m, k.stroke_m, k.dead_volume_m3,
+        k.area_bulk_modulus, k.lead_periods, k.highpass, k.pressure_gain[0],
+        k.pressure_gain[1], float(k.adapt_on), k.adapt_gain, k.adapt_denominator, k.forget,
+        k.gain_low, k.gain_high, k.min_velocity_m_s, k.max_null, k.period_s,
+        _ADAPT_P_MAX[0], _ADAPT_P_MAX[1],
+    )  # fmt: skip
+
+
+def robust_law_kernel(
+    dynamics: Sequence[float],
+    constants: Sequence[float],
+    s: MutableSequence[float],
+    alpha: float,
+    beta: float,
+    alpha_dot: float,
+    beta_dot: float,
+    q_a: float,
+    q_b: float,
+    qd_a: float,
+    qd_b: float,
+    qdd_a: float,
+    qdd_b: float,
+    jerk_a: float,
+    jerk_b: float,
+    supply_pa: float,
+    have_pressures: bool,
+    load_1: float,
+    load_2: float,
+) -> tuple[float, float, float, float, float, float, bool, bool, bool, float, float]:
+    """The robust law's per-cycle arithmetic, once: plain Python calls it with tuples
+    and a list (the reference), numba compiles the same source over float64 arrays
+    (`compiled_robust_law_kernel`). `dynamics` is `dynamics_constants`' 21 floats,
+    `constants` `robust_kernel_constants`', `s` the flat state (`_STATE_SIZE` floats,
+    the layout beside it), changed in place; the reference's 8 floats; the load
+    pressures (Pa) when `have_pressures`. Returns `ControlOutput`'s fields in order.
+    Each block names the helper it writes out."""
+    (
+        kp, kd, bound, lead, half_lead, lowpass_on, lp_gain, lp_denominator, coulomb_on,
+        coulomb_n, friction_velocity, area, flow_gain, tank, half_min_drop, stroke_min,
+        stroke, dead, area_bulk, lead_periods, highpass, gain_1, gain_2, adapt_on, _, _, _,
+        _, _, _, _, period_s, _, _,
+    ) = constants  # fmt: skip
     e_a, e_b = q_a - alpha, q_b - beta
     accel_a = qdd_a + kd * (qd_a - alpha_dot) + kp * e_a
     accel_b = qdd_b + kd * (qd_b - beta_dot) + kp * e_b
 
     # _bounded_integral (the clamps as min(max(x, -bound), bound) compares)
-    integral_a = state.integral_alpha + e_a * period_s
-    integral_b = state.integral_beta + e_b * period_s
+    integral_a = s[0] + e_a * period_s
+    integral_b = s[1] + e_b * period_s
     if -bound > integral_a:
         integral_a = -bound
     if bound < integral_a:
@@ -472,17 +607,14 @@ def robust_control(
     feedback_a = kd * e_a + kp * integral_a
     feedback_b = kd * e_b + kp * integral_b
     if lowpass_on:  # _lowpass_step per axis
-        lowpass_a, lowpass_b = state.lowpass
-        y, y_rate = lowpass_a
-        y_rate = (y_rate + lp_gain * (feedback_a - y)) / lp_denominator
-        y += period_s * y_rate
-        lowpass_a[0] = feedback_a = y
-        lowpass_a[1] = y_rate
-        y, y_rate = lowpass_b
-        y_rate = (y_rate + lp_gain * (feedback_b - y)) / lp_denominator
-        y += period_s * y_rate
-        lowpass_b[0] = feedback_b = y
-        lowpass_b[1] = y_rate
+        y_rate = (s[3] + lp_gain * (feedback_a - s[2])) / lp_denominator
+        feedback_a = s[2] + period_s * y_rate
+        s[2] = feedback_a
+        s[3] = y_rate
+        y_rate = (s[5] + lp_gain * (feedback_b - s[4])) / lp_denominator
+        feedback_b = s[4] + period_s * y_rate
+        s[4] = feedback_b
+        s[5] = y_rate
     rate_a = feedback_a + qd_a + lead * (qdd_a + half_lead * jerk_a)
     rate_b = feedback_b + qd_b + lead * (qdd_b + half_lead * jerk_b)
 
@@ -508,10 +640,13 @@ def robust_control(
     # reference_force_rate, its step 1e-4 s; a reference the same as last cycle's (a
     # hold, a dwell: over half the demo's cycles) has the same force rate, so it is
     # kept with the reference it was computed for (both evaluations are pure)
-    key = (ref.q_ref, ref.qd_ref, ref.qdd_ref, ref.jerk_ref)
-    cached = state.force_rate_cache
-    if cached is not None and cached[0] == key:
-        _, force_rate_1, force_rate_2 = cached
+    if (
+        s[37] != 0.0
+        and s[38] == q_a and s[39] == q_b and s[40] == qd_a and s[41] == qd_b
+        and s[42] == qdd_a and s[43] == qdd_b and s[44] == jerk_a and s[45] == jerk_b
+    ):  # fmt: skip
+        force_rate_1 = s[46]
+        force_rate_2 = s[47]
     else:
         now = inverse_dynamics_flat(dynamics, q_a, q_b, qd_a, qd_b, qdd_a, qdd_b)
         ahead = inverse_dynamics_flat(
@@ -525,7 +660,11 @@ def robust_control(
         )
         force_rate_1 = (ahead[6] - now[6]) / 1e-4
         force_rate_2 = (ahead[7] - now[7]) / 1e-4
-        state.force_rate_cache = (key, force_rate_1, force_rate_2)
+        s[37] = 1.0
+        s[38], s[39], s[40], s[41] = q_a, q_b, qd_a, qd_b
+        s[42], s[43], s[44], s[45] = qdd_a, qdd_b, jerk_a, jerk_b
+        s[46] = force_rate_1
+        s[47] = force_rate_2
     # compression_flow per actuator (chamber_volumes' clamp to the stroke)
     extension = d1 - stroke_min
     if extension < 0.0:
@@ -545,53 +684,48 @@ def robust_control(
     )
 
     inversion_1, inversion_2 = force_1, force_2
-    if load_pressures_pa is not None:
-        if state.pressure_gain is None:  # the state serves one rig: derived once
-            state.pressure_gain = pressure_gain
-        gain_1, gain_2 = state.pressure_gain
-        load_1, load_2 = load_pressures_pa
+    if have_pressures:
         # the load pressure the demanded force does not explain (the oil column's own
         # motion and, below the high-pass, the model's error), extrapolated
         # `lead_periods` ahead and high-passed; the first sample after none starts the
         # high-pass without a step
-        previous_1, previous_2 = previous = state.pressure_previous
-        highpass_1, highpass_2 = state.highpass
+        fresh = s[6] == 0.0
         x = load_1 - force_1 / area
-        x_lead = x + lead_periods * (x - (x if previous_1 is None else previous_1))
-        previous[0] = x
-        if previous_1 is None:
-            highpass_1[0] = x_lead
-        y = highpass * (highpass_1[1] + x_lead - highpass_1[0])
-        highpass_1[0] = x_lead
-        highpass_1[1] = y
+        x_lead = x + lead_periods * (x - (x if fresh else s[7]))
+        s[7] = x
+        if fresh:
+            s[9] = x_lead
+        y = highpass * (s[10] + x_lead - s[9])
+        s[9] = x_lead
+        s[10] = y
         flow_1 -= gain_1 * y
         x = load_2 - force_2 / area
-        x_lead = x + lead_periods * (x - (x if previous_2 is None else previous_2))
-        previous[1] = x
-        if previous_2 is None:
-            highpass_2[0] = x_lead
-        y = highpass * (highpass_2[1] + x_lead - highpass_2[0])
-        highpass_2[0] = x_lead
-        highpass_2[1] = y
+        x_lead = x + lead_periods * (x - (x if fresh else s[8]))
+        s[8] = x
+        if fresh:
+            s[11] = x_lead
+        y = highpass * (s[12] + x_lead - s[11])
+        s[11] = x_lead
+        s[12] = y
         flow_2 -= gain_2 * y
+        s[6] = 1.0
         inversion_1, inversion_2 = load_1 * area, load_2 * area
         if adapt_on:
-            _adapt_valves(
-                k, state, supply_pa, load_pressures_pa,
-                (j11 * alpha_dot + j12 * beta_dot, j21 * alpha_dot + j22 * beta_dot),
+            _adapt_valves_kernel(
+                constants, s, supply_pa, load_1, load_2,
+                j11 * alpha_dot + j12 * beta_dot, j21 * alpha_dot + j22 * beta_dot,
             )  # fmt: skip
     else:
-        state.pressure_previous = [None, None]
+        s[6] = s[7] = s[8] = 0.0
     # spool_for_flow per valve, on the adapted gain
-    valve_gain = state.valve_gain
     available = supply_pa - tank
-    flow = flow_1 / valve_gain[0]
+    flow = flow_1 / s[27]
     load = inversion_1 / area
     drop = 0.5 * (available - load if flow >= 0.0 else available + load)
     if half_min_drop > drop:
         drop = half_min_drop
     spool_1 = flow / (flow_gain * math.sqrt(drop))
-    flow = flow_2 / valve_gain[1]
+    flow = flow_2 / s[28]
     load = inversion_2 / area
     drop = 0.5 * (available - load if flow >= 0.0 else available + load)
     if half_min_drop > drop:
@@ -612,20 +746,18 @@ def robust_control(
         if (saturated_1 and j11 * e_a * spool_1 > 0.0) or (
             saturated_2 and j21 * e_a * spool_2 > 0.0
         ):
-            integral_a = state.integral_alpha
+            integral_a = s[0]
         if (saturated_1 and j12 * e_b * spool_1 > 0.0) or (
             saturated_2 and j22 * e_b * spool_2 > 0.0
         ):
-            integral_b = state.integral_beta
-    state.integral_alpha = integral_a
-    state.integral_beta = integral_b
-    state.last_spool = [spool_1, spool_2]
-    return _new_output(  # type: ignore[no-any-return]
-        ControlOutput,
-        (
-            spool_1, spool_2, force_1, force_2, accel_a, accel_b, saturated_1, saturated_2,
-            well_conditioned, d1, d2,
-        ),
+            integral_b = s[1]
+    s[0] = integral_a
+    s[1] = integral_b
+    s[25] = spool_1
+    s[26] = spool_2
+    return (
+        spool_1, spool_2, force_1, force_2, accel_a, accel_b, saturated_1, saturated_2,
+        well_conditioned, d1, d2,
     )  # fmt: skip
 
 
@@ -739,57 +871,67 @@ def _adapt_valves(
     load_pressures_pa: tuple[float, float],
     actuator_rates_m_s: tuple[float, float],
 ) -> None:
+    """One recursive-least-squares step per valve (`_adapt_valves_kernel`) on a state,
+    with the spool x commanded last cycle. `k` is the law's `law_constants`."""
+    _adapt_valves_kernel(
+        robust_kernel_constants(k), state.flat, supply_pa, load_pressures_pa[0],
+        load_pressures_pa[1], actuator_rates_m_s[0], actuator_rates_m_s[1],
+    )  # fmt: skip
+
+
+def _adapt_valves_kernel(
+    constants: Sequence[float],
+    s: MutableSequence[float],
+    supply_pa: float,
+    load_1: float,
+    load_2: float,
+    rate_1: float,
+    rate_2: float,
+) -> None:
     """One recursive-least-squares step per valve (module docstring): the velocity the
-    actuator made against g * kv x + c * kv, with the spool x commanded last cycle.
-    `k` is the law's `law_constants`; the clamps are written as min/max compare."""
-    period_s, area, flow_gain, half_min_drop = (
-        k.period_s,
-        k.area_m2,
-        k.flow_gain_m3_s_per_sqrt_pa,
-        k.half_min_drop_pa,
-    )
-    lp_gain, lp_denominator, forget = k.adapt_gain, k.adapt_denominator, k.forget
-    low, high, min_velocity, max_null = k.gain_low, k.gain_high, k.min_velocity_m_s, k.max_null
-    p00_max, p11_max = _ADAPT_P_MAX
-    available = supply_pa - k.tank_pa
-    last_spool, filters, covariance = state.last_spool, state.adapt_filters, state.adapt_covariance
-    valve_gain, valve_null_flow = state.valve_gain, state.valve_null_flow
-    for i in (0, 1):
-        x = last_spool[i]
-        load = load_pressures_pa[i]
+    actuator made against g * kv x + c * kv, with the spool x commanded last cycle, on
+    `robust_law_kernel`'s flat constants and state; the clamps are written as min/max
+    compare."""
+    (
+        _, _, _, _, _, _, _, _, _, _, _, area, flow_gain, tank, half_min_drop, _, _, _, _, _,
+        _, _, _, _, lp_gain, lp_denominator, forget, low, high, min_velocity, max_null,
+        period_s, p00_max, p11_max,
+    ) = constants  # fmt: skip
+    available = supply_pa - tank
+    for i in range(2):
+        x = s[25 + i]
+        load = load_1 if i == 0 else load_2
         drop = 0.5 * (available - load if x >= 0.0 else available + load)
         if half_min_drop > drop:
             drop = half_min_drop
         # actuator velocity per unit opening that the model's valve gives at this load
         kv = flow_gain * math.sqrt(drop) / area
-        filter_v, filter_x, filter_1 = filters[i]
+        f = 13 + 6 * i  # this valve's filters: v, kv x, kv, each [y, y']
         # the three low-passes (`_lowpass_coefficients`' step)
-        y, y_rate = filter_v
-        y_rate = (y_rate + lp_gain * (actuator_rates_m_s[i] - y)) / lp_denominator
-        y += period_s * y_rate
-        filter_v[0] = measured = y
-        filter_v[1] = y_rate
-        y, y_rate = filter_x
-        y_rate = (y_rate + lp_gain * (kv * x - y)) / lp_denominator
-        y += period_s * y_rate
-        filter_x[0] = h0 = y
-        filter_x[1] = y_rate
-        y, y_rate = filter_1
-        y_rate = (y_rate + lp_gain * (kv - y)) / lp_denominator
-        y += period_s * y_rate
-        filter_1[0] = h1 = y
-        filter_1[1] = y_rate
+        y_rate = (s[f + 1] + lp_gain * ((rate_1 if i == 0 else rate_2) - s[f])) / lp_denominator
+        measured = s[f] + period_s * y_rate
+        s[f] = measured
+        s[f + 1] = y_rate
+        y_rate = (s[f + 3] + lp_gain * (kv * x - s[f + 2])) / lp_denominator
+        h0 = s[f + 2] + period_s * y_rate
+        s[f + 2] = h0
+        s[f + 3] = y_rate
+        y_rate = (s[f + 5] + lp_gain * (kv - s[f + 4])) / lp_denominator
+        h1 = s[f + 4] + period_s * y_rate
+        s[f + 4] = h1
+        s[f + 5] = y_rate
         if abs(measured) <= min_velocity or abs(h0) <= min_velocity:
             # at rest (or nearly) the null and the gain are not observable: a hold whose
             # spool sits off centre to cancel a null bias moves nothing, and there h0
             # and h1 are proportional (learning there once threw the gain to 0.5)
             continue
-        p00, p01, p11 = covariance[i]
+        p = 31 + 3 * i
+        p00, p01, p11 = s[p], s[p + 1], s[p + 2]
         ph0 = p00 * h0 + p01 * h1
         ph1 = p01 * h0 + p11 * h1
         denominator = forget + h0 * ph0 + h1 * ph1
         k0, k1 = ph0 / denominator, ph1 / denominator
-        g, c = valve_gain[i], valve_null_flow[i]
+        g, c = s[27 + i], s[29 + i]
         error = measured - (g * h0 + c * h1)
         g += k0 * error
         if low > g:
@@ -797,13 +939,13 @@ def _adapt_valves(
         if high < g:
             g = high
         bound = max_null * g
-        valve_gain[i] = g
+        s[27 + i] = g
         c += k1 * error
         if -bound > c:
             c = -bound
         if bound < c:
             c = bound
-        valve_null_flow[i] = c
+        s[29 + i] = c
         p00 = (p00 - k0 * ph0) / forget
         if p00_max < p00:
             p00 = p00_max
@@ -817,4 +959,28 @@ def _adapt_valves(
             p01 = -bound_01
         if bound_01 < p01:
             p01 = bound_01
-        covariance[i] = [p00, p01, p11]
+        s[p] = p00
+        s[p + 1] = p01
+        s[p + 2] = p11
+
+
+@functools.cache
+def compiled_robust_law_kernel() -> Callable[..., Any]:
+    """`robust_law_kernel` compiled by numba from its own source (a prototype, issue 15:
+    not on the controller's path). Its callees (`inverse_dynamics_flat`,
+    `_adapt_valves_kernel`) are compiled too and the kernel's clone calls them; no
+    fastmath (IEEE as plain Python), no disk cache (compiled in each process, ~s).
+    Call it with float64 arrays: `np.array(dynamics_constants(..))`,
+    `np.array(robust_kernel_constants(..))` and `ControlLawState.flat` as an array."""
+    import numba
+
+    def clone(func: Any, **callees: Any) -> Any:
+        namespace = dict(func.__globals__, **callees)
+        return types.FunctionType(
+            func.__code__, namespace, func.__name__, func.__defaults__, func.__closure__
+        )
+
+    dynamics = numba.njit(cache=False)(inverse_dynamics_flat)
+    adapt = numba.njit(cache=False)(_adapt_valves_kernel)
+    kernel = clone(robust_law_kernel, inverse_dynamics_flat=dynamics, _adapt_valves_kernel=adapt)
+    return numba.njit(cache=False)(kernel)  # type: ignore[no-any-return]

@@ -14,9 +14,9 @@ from __future__ import annotations
 import math
 
 from controller.control import (
+    _ADAPT_P0,
     _ADAPT_P_MAX,
     _LOWPASS_DAMPING,
-    ControlLawState,
     ControlOutput,
     _bounded_integral,
     _coulomb_forces,
@@ -29,6 +29,28 @@ from rig.config import ControlLaw, ControllerConfig
 from rig.dynamics import forces_from_terms, inverse_dynamics, joint_space_terms
 from rig.hydraulics import HydraulicParams
 from rig.model import RigModel
+
+
+class ReferenceLawState:
+    """`ControlLawState` as it was before the law's flat state (issue 15): named lists,
+    changed in place by the reference law. tests/test_control_law.py compares its
+    fields with `ControlLawState`'s named views of its flat state."""
+
+    def __init__(self) -> None:
+        self.valve_gain = [1.0, 1.0]
+        self.valve_null_flow = [0.0, 0.0]
+        self.adapt_covariance = [[_ADAPT_P0[0], 0.0, _ADAPT_P0[1]] for _ in range(2)]
+        self.pressure_gain: tuple[float, float] | None = None
+        self.reset()
+
+    def reset(self) -> None:
+        self.integral_alpha = self.integral_beta = 0.0
+        self.lowpass = [[0.0, 0.0], [0.0, 0.0]]  # per axis: output, its rate
+        self.pressure_previous: list[float | None] = [None, None]  # the error x, last cycle
+        self.highpass = [[0.0, 0.0], [0.0, 0.0]]  # per valve: last input, last output
+        # per valve: the low-passed output (v) and regressors (kv x, kv), each [y, y']
+        self.adapt_filters = [[[0.0, 0.0] for _ in range(3)] for _ in range(2)]
+        self.last_spool = [0.0, 0.0]
 
 
 def reference_force_rate(
@@ -61,7 +83,7 @@ def reference_control(
     model: RigModel,
     hp: HydraulicParams,
     cfg: ControllerConfig,
-    state: ControlLawState,
+    state: ReferenceLawState,
     period_s: float,
     alpha: float,
     beta: float,
@@ -144,7 +166,7 @@ def reference_robust_control(
     model: RigModel,
     hp: HydraulicParams,
     cfg: ControllerConfig,
-    state: ControlLawState,
+    state: ReferenceLawState,
     period_s: float,
     alpha: float,
     beta: float,
@@ -244,7 +266,7 @@ def reference_robust_control(
 
 
 def _saturate_and_keep_integral(
-    state: ControlLawState,
+    state: ReferenceLawState,
     jacobian: tuple[float, float, float, float],
     spool_1: float,
     spool_2: float,
@@ -283,7 +305,7 @@ def _lowpass_step(y_state: list[float], u: float, w_rad_s: float, period_s: floa
 def _adapt_valves(
     hp: HydraulicParams,
     cfg: ControllerConfig,
-    state: ControlLawState,
+    state: ReferenceLawState,
     period_s: float,
     supply_pa: float,
     load_pressures_pa: tuple[float, float],

@@ -30,7 +30,7 @@ from rig.dynamics import inverse_dynamics, joint_space_terms
 from rig.hydraulics import hydraulic_params, steady_velocity
 from rig.kinematics import actuator_lengths
 from tests.conftest import random_workspace_states
-from tests.control_law_reference import reference_control
+from tests.control_law_reference import ReferenceLawState, reference_control
 
 PERIOD_S = 1e-3
 
@@ -168,12 +168,19 @@ def test_a_hold_that_cancels_a_null_bias_teaches_nothing(config, model, hp):
     assert state.valve_null == pytest.approx(learnt[1], abs=0.003)
 
 
+_STATE_FIELDS = (
+    "integral_alpha", "integral_beta", "lowpass", "pressure_previous", "highpass",
+    "adapt_filters", "last_spool", "valve_gain", "valve_null_flow", "adapt_covariance",
+    "pressure_gain",
+)  # fmt: skip
+
+
 def _law_state(state):
-    """The state's every field but its caches, of `law_constants` and of the last
-    reference's force rate (which the reference, deriving everything per cycle, never
-    fills)."""
-    caches = ("constants", "force_rate_cache")
-    return {name: value for name, value in vars(state).items() if name not in caches}
+    """The state's every field but its caches (of `law_constants` and of the last
+    reference's force rate, which the reference, deriving everything per cycle, never
+    fills), by name: `ControlLawState`'s views of its flat state, or
+    `ReferenceLawState`'s lists."""
+    return {name: getattr(state, name) for name in _STATE_FIELDS}
 
 
 def _law_variants(cfg):
@@ -220,7 +227,7 @@ def test_the_fast_law_is_the_law_of_the_reference_physics_bit_for_bit(config, mo
     cfg = _law_variants(config.controller)[variant]
     rng = random.Random(1515)
     states = random_workspace_states(model, 1500, seed=1515)
-    fast, reference = ControlLawState(), ControlLawState()
+    fast, reference = ControlLawState(), ReferenceLawState()
     nominal = hp.supply_pressure_pa
     saturated = 0
     previous_ref = REF
