@@ -202,36 +202,22 @@ def _law_variants(cfg):
     }
 
 
-@pytest.mark.parametrize(
-    "variant",
-    [
-        "pd",
-        "computed_torque",
-        "computed_torque_no_coulomb",
-        "robust",
-        "robust_no_lowpass",
-        "robust_no_adaptation",
-    ],
-)
-def test_the_fast_law_is_the_law_of_the_reference_physics_bit_for_bit(config, model, hp, variant):
-    """`control` against `reference_control` (the law as written on rig.dynamics'
-    reference functions, tests/control_law_reference.py), 1500 cycles of 1 ms on one
-    state each: seeded estimates across the workspace (rates to 3 rad/s), references
-    off them by up to 0.3 rad (the spools saturate, the anti-windup holds an integral),
-    reference rates, accelerations and jerks to 2 rad/s, 50 rad/s^2, 2000 rad/s^3,
-    one cycle in four the last reference again (a hold: the force rate's cache), supply
-    from nominal down to a sixth of it, load pressures to +-15 MPa and for one
-    cycle in ten none (the pressure feedback's restart). Every output and the whole
-    state after every cycle are the same floats, and the output's actuator lengths
-    are `actuator_lengths`' at the estimate."""
-    cfg = _law_variants(config.controller)[variant]
-    rng = random.Random(1515)
-    states = random_workspace_states(model, 1500, seed=1515)
-    fast, reference = ControlLawState(), ReferenceLawState()
+def law_inputs(model, hp, cycles, seed=1515):
+    """The law's inputs for `cycles` cycles of 1 ms, as `control`'s arguments after the
+    state (tests/test_control_law_compiled.py records them too): seeded estimates
+    across the workspace (rates to 3 rad/s), references off them by up to 0.3 rad one
+    cycle in three (the spools saturate, the anti-windup holds an integral), reference
+    rates, accelerations and jerks to 2 rad/s, 50 rad/s^2, 2000 rad/s^3, one cycle in
+    four the last reference again (a hold: the force rate's cache), supply from nominal
+    down to a sixth of it, load pressures to +-15 MPa and for one cycle in ten none
+    (the pressure feedback's restart)."""
+    rng = random.Random(seed)
     nominal = hp.supply_pressure_pa
-    saturated = 0
     previous_ref = REF
-    for k, (alpha, beta, alpha_dot, beta_dot) in enumerate(states):
+    inputs = []
+    for k, (alpha, beta, alpha_dot, beta_dot) in enumerate(
+        random_workspace_states(model, cycles, seed=seed)
+    ):
         spread = 0.3 if k % 3 == 0 else 0.01
         ref = Reference(
             k * PERIOD_S,
@@ -250,7 +236,34 @@ def test_the_fast_law_is_the_law_of_the_reference_physics_bit_for_bit(config, mo
         pressures = None
         if k % 10 != 9:
             pressures = (rng.uniform(-15e6, 15e6), rng.uniform(-15e6, 15e6))
-        args = (PERIOD_S, alpha, beta, alpha_dot, beta_dot, ref, supply, pressures)
+        inputs.append((PERIOD_S, alpha, beta, alpha_dot, beta_dot, ref, supply, pressures))
+    return inputs
+
+
+@pytest.mark.parametrize(
+    "variant",
+    [
+        "pd",
+        "computed_torque",
+        "computed_torque_no_coulomb",
+        "robust",
+        "robust_no_lowpass",
+        "robust_no_adaptation",
+    ],
+)
+def test_the_fast_law_is_the_law_of_the_reference_physics_bit_for_bit(config, model, hp, variant):
+    """`control` against `reference_control` (the law as written on rig.dynamics'
+    reference functions, tests/control_law_reference.py), 1500 cycles of 1 ms on one
+    state each, `law_inputs`' (the spools saturate, the anti-windup holds an
+    integral). Every output and the whole
+    state after every cycle are the same floats, and the output's actuator lengths
+    are `actuator_lengths`' at the estimate."""
+    cfg = _law_variants(config.controller)[variant]
+    fast, reference = ControlLawState(), ReferenceLawState()
+    saturated = 0
+    states = law_inputs(model, hp, 1500)
+    for k, args in enumerate(states):
+        _, alpha, beta = args[:3]
         out = control(model, hp, cfg, fast, *args)
         assert out == reference_control(model, hp, cfg, reference, *args), k
         # the lengths it reports are the safety's (Controller.cycle may take them)
