@@ -71,7 +71,7 @@ import types
 from collections.abc import Callable, MutableSequence, Sequence
 from typing import Any, NamedTuple
 
-from controller.trajectory.reference import Pair, Reference
+from controller.trajectory.reference import Reference
 from rig.config import ControlLaw, ControllerConfig
 from rig.dynamics import (
     JACOBIAN_CONDITION_LIMIT,
