@@ -52,9 +52,17 @@ filters start afresh (no step into the high-pass).
 Anti-windup: the integral is bounded (kp * integral within `integral_limit_rad_s`)
 and does not grow while a spool it drives is saturated in the same direction.
 Pure functions of explicit state and parameters; `ControlLawState` holds the integral,
-the robust law's filter states and its valve estimates (and two caches: the
-`law_constants` derived once from the rig and the configuration, and the last
-reference's force rate).
+the robust law's filter states and its valve estimates in one flat list of floats
+(and two caches: the `law_constants` derived once from the rig and the configuration,
+with the flat floats the kernel reads; and, in the flat state, the last reference's
+force rate).
+
+The robust law's per-cycle arithmetic is one pure function, `robust_law_kernel`, over
+floats, flat constants and the flat state changed in place: `robust_control` calls it
+in plain Python (the reference), and `compiled_robust_law_kernel` compiles the same
+source with numba (issue 15's prototype, not yet on the controller's path;
+tests/test_control_law_compiled.py holds the two bit for bit), as plant_sim/compiled.py
+does for the plant.
 
 One module at this size: the robust law is the cycle's hot path, so it is written out
 in line on unpacked constants (issue 15), each block naming the helper it is; the
