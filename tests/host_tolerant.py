@@ -4,7 +4,7 @@ The real-time tests check the service end to end (Zenoh, commands, shutdown), no
 host's scheduling. On the shared 2-core machines these run on, the hypervisor at
 times takes the CPU away for 20-45 ms at once (seen: an empty loop missing 7 % of its
 deadlines in runs of 25), which the rig's real limits rightly treat as faults: 15 ms
-without a transducer sample, 20 ms of prediction, 20 missed deadlines in a row, 20 ms
+without a transducer sample or a valve's chamber pressures, 20 ms of prediction, 20 missed deadlines in a row, 20 ms
 without a valve command, 100 healthy cycles before arming. Those limits are asserted
 exactly in lockstep (tests/test_faults_*.py); here they are widened, so that a run
 checks what it is for instead of the host. Every other value is the shipped
@@ -21,6 +21,7 @@ from rig.config import DEFAULT_CONFIG_PATH
 TOLERANT = {
     "max_prediction_s": "0.25",
     "transducer_timeout_s": "0.2",
+    "pressure_timeout_s": "0.2",
     "valve_status_timeout_s": "0.25",
     "hpu_status_timeout_s": "0.25",
     "max_consecutive_missed_deadlines": "250",
