@@ -449,11 +449,11 @@ class ZenohService:
             waiting = still
         status = self._status_queryable
         if status is not None:
-            query = _try_recv(status)
-            if query is not None:
+            for _ in range(STATUS_QUERIES_PER_POLL):
+                query = _try_recv(status)
+                if query is None:
+                    break
                 self._answer_status(query)
-                for query in _received(status, STATUS_QUERIES_PER_POLL - 1):
-                    self._answer_status(query)
 
     def _admit(self, name: str, key: str, query: zenoh.Query) -> None:
         """Queue a valid command, refuse anything else with an error, drop a wildcard
@@ -579,20 +579,6 @@ def _try_recv(queryable: zenoh.Queryable) -> zenoh.Query | None:
         return queryable.try_recv()
     except Exception:
         return None
-
-
-def _received(queryable: zenoh.Queryable, limit: int) -> list[zenoh.Query]:
-    """Up to `limit` queries waiting in a queryable's channel (never raises)."""
-    out: list[zenoh.Query] = []
-    while len(out) < limit:
-        try:
-            query = queryable.try_recv()
-        except Exception:
-            break
-        if query is None:
-            break
-        out.append(query)
-    return out
 
 
 def _quietly(call: Callable[[], object]) -> None:
