@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import enum
 
-__all__ = ["FaultKind"]
+__all__ = ["FaultKind", "kind_named"]
 
 
 class FaultKind(enum.Enum):
@@ -37,3 +37,9 @@ class FaultKind(enum.Enum):
     STOP_FAILED = "stop_failed"  # a HOLD_STOP that did not converge: escalation
     ESTOP = "estop"
     INTERNAL_ERROR = "internal_error"  # the cycle raised (a bug): nothing it computed holds
+
+
+def kind_named(fault_text: str) -> str:
+    """The kind's name a latched fault's text starts with ("SENSOR_TIMEOUT: no valid
+    frame ..." -> "SENSOR_TIMEOUT"); the whole text if it has no cause."""
+    return fault_text.split(":", 1)[0].strip()

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from rig.config import RigConfig
+from rig.fault_kinds import kind_named
 
 RUN_PATIENCE_S = 180.0
 """Beyond --duration, how long a run may take to start (a cold start compiles the
@@ -178,7 +179,7 @@ def _percent(missed: int, cycles: int) -> str:
 
 def fault_kinds(faults: Sequence[str]) -> list[str]:
     """The kinds of a run's faults ("SENSOR_TIMEOUT: ..." -> "SENSOR_TIMEOUT"), in order."""
-    return [fault.split(":", 1)[0].strip() for fault in faults]
+    return [kind_named(fault) for fault in faults]
 
 
 def _steal_ms(steal: dict[int, float] | None) -> str:

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from rig.fault_kinds import kind_named
 from rig.modes import Mode
 
 if TYPE_CHECKING:
@@ -477,7 +478,7 @@ def _fig_modes(run: _Run) -> Figure:
         )
     onsets = fault_onsets(s, run.status)
     for j, (t, fault) in enumerate(onsets):
-        kind = fault.split(":", 1)[0]
+        kind = kind_named(fault)
         ax.axvline(t, color="black", lw=1.0, ls="--")
         ax.text(
             t,
