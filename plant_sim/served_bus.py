@@ -35,7 +35,12 @@ class ServedBus:
 
     def __init__(self, servers: Sequence[Server]) -> None:
         self.servers = tuple(servers)
-        self._selector = selectors.DefaultSelector()
+        # select(2), not the default epoll: epoll_wait counts whole milliseconds, and
+        # Python's EpollSelector rounds a wait up to the next one, so the 0.2 ms from a
+        # SYNC to its samples became 1 ms and the samples reached the controller just
+        # after its next read, one SYNC late on every other cycle. select's timeout is
+        # in microseconds; the few descriptors here (one per server) cost it nothing.
+        self._selector = selectors.SelectSelector()
         for server in self.servers:
             self._selector.register(server.fileno(), selectors.EVENT_READ, server)
 
