@@ -1,6 +1,6 @@
 """State estimator: a Kalman filter on [alpha, alpha_dot, beta, beta_dot].
 
-One block at this size (~870 lines, a sixth of them this docstring): the gate, re-acquisition,
+One block at this size (~930 lines, a sixth of them this docstring): the gate, re-acquisition,
 starting over, the bound and the settling after a null all read and write the one
 filter's state and covariance in the same cycle, so they stay with it; its model's
 matrices are apart, in `controller.kalman_model`.
@@ -69,7 +69,10 @@ per call on 4x4 matrices. The model never couples the axes, so on a cycle whose 
 samples both pass the gate the update and the following predictions run per axis in
 scalar math (`controller.kalman_fast`: the same equations in filterpy's order). The
 estimator's update + predict then cost about a sixth of what they cost through filterpy
-(~5 us against ~31 us, measured side by side). filterpy's filter stays the model and the
+(~5 us against ~31 us, measured side by side); a steady cycle (both samples through
+the gate, one period, no estimate beyond the bound) runs in one pass in `Estimator.cycle`
+with one call of `controller.kalman_fast.fuse_and_predict_pair` (~2.9 us against ~4.6 us
+warm, side by side). filterpy's filter stays the model and the
 reference: it runs every other cycle (start-up and starting over, one axis or none
 fused, rejections, re-acquisition, the bound), and ``fast_path=False`` runs it on all
 (tests/test_estimator_fast.py holds the two to each other within 1e-12; they differ in
@@ -101,6 +104,7 @@ from filterpy.kalman import KalmanFilter
 
 from controller.kalman_fast import (
     AxisState,
+    fuse_and_predict_pair,
     joint_inverse_variances,
     predict_axis,
     update_axis,
@@ -146,6 +150,8 @@ __all__ = [
 ]
 
 _AXIS_NAMES = ("alpha", "beta")
+_sqrt = math.sqrt  # the steady cycle's, looked up once
+_isfinite = math.isfinite
 _POS = POSITION_ROWS
 _VEL = VELOCITY_ROWS
 
@@ -394,6 +400,63 @@ class Estimator:
         watched until it settled. Returns the angles fused (None: none for that axis).
         """
         alpha, beta = fresh
+        if self._scalars and periods == 1 and alpha is not None and beta is not None:
+            # the steady cycle, in one pass on the fast path's state: what `update`
+            # (its `_update_steady`) and one `predict` do when both samples pass the
+            # gate and no estimate leaves the bound; any other cycle, or that one if a
+            # check fails here, runs the whole way below from the unchanged state
+            initialised, since = self._initialised, self._since_fused
+            m = self._max_cycles
+            state_alpha, state_beta = axes = self._axes
+            r = self._r
+            s_alpha = state_alpha[2] + r  # S = H P H^T + R, as the gate in `update`
+            s_beta = state_beta[2] + r
+            gate = self._gate
+            if (
+                initialised[ALPHA]
+                and initialised[BETA]
+                and since[ALPHA] <= m
+                and since[BETA] <= m
+                and abs(alpha - state_alpha[0]) / _sqrt(s_alpha) <= gate  # NaN: not <=
+                and abs(beta - state_beta[0]) / _sqrt(s_beta) <= gate
+            ):
+                ua, ub = accel
+                if not _isfinite(ua):
+                    ua = 0.0
+                if not _isfinite(ub):
+                    ub = 0.0
+                uncontrolled = self._uncontrolled_cycles > 0
+                q = self._q_axis[uncontrolled]
+                b = self._b_axis
+                new_alpha, new_beta, fused_alpha, fused_beta = fuse_and_predict_pair(
+                    state_alpha, state_beta, alpha, beta, r, s_alpha, s_beta, ua, ub,
+                    self._period_s, b[ALPHA], b[BETA], q[ALPHA], q[BETA],
+                )  # fmt: skip
+                bound_alpha, bound_beta = self._bound
+                if (
+                    abs(fused_alpha) <= bound_alpha
+                    and abs(fused_beta) <= bound_beta
+                    and abs(new_alpha[0]) <= bound_alpha
+                    and abs(new_beta[0]) <= bound_beta
+                ):
+                    axes[ALPHA] = new_alpha
+                    axes[BETA] = new_beta
+                    # the bookkeeping of `update` for two fused samples and of one
+                    # `predict` (an initialised axis has no `_beyond` to clear)
+                    self._fast_updates += 1
+                    self._fused += 2
+                    since[ALPHA] = since[BETA] = 1
+                    run_len = self._run_len
+                    run_len[ALPHA] = run_len[BETA] = 0
+                    refused = self._rejected_since_fused
+                    refused[ALPHA] = refused[BETA] = 0
+                    reacquired = self._since_reacquired
+                    reacquired[ALPHA] += 1
+                    reacquired[BETA] += 1
+                    if uncontrolled:
+                        self._uncontrolled_cycles -= 1
+                        self._watch_settling(alpha, beta)
+                    return fresh
         if alpha is None or beta is None:
             late_alpha, late_beta = late
             if late_alpha is not None or late_beta is not None:

@@ -14,7 +14,12 @@ import numpy as np
 import pytest
 
 from controller.estimator import Estimator
-from controller.kalman_fast import joint_inverse_variances, predict_axis, update_axis
+from controller.kalman_fast import (
+    fuse_and_predict_pair,
+    joint_inverse_variances,
+    predict_axis,
+    update_axis,
+)
 from controller.kalman_model import control_matrix, inverse_small, process_noise
 from rig.config import EstimatorConfig, RigConfig
 
@@ -218,3 +223,77 @@ def test_one_axis_update_and_predict_are_filterpys(cfg: EstimatorConfig) -> None
     assert np.allclose(state[2:], kf.P.ravel(), rtol=TOLERANCE, atol=0.0)
     s = np.diag([2e-9, 5e-9])
     assert joint_inverse_variances(2e-9, 5e-9) == (inverse_small(s)[0, 0], inverse_small(s)[1, 1])
+
+
+def test_the_steady_cycles_one_call_is_the_functions_it_joins() -> None:
+    """`fuse_and_predict_pair` (the steady cycle's one call, 1 ms predict) gives bit for
+    bit what `joint_inverse_variances`, `update_axis` on each axis and `predict_axis` on
+    each give, over seeded random states, samples and accelerations, correlated
+    covariances and both process noises included."""
+    rng = np.random.default_rng(11)
+    b = control_matrix(DT)
+    b_axis = ((float(b[0, 0]), float(b[1, 0])), (float(b[2, 1]), float(b[3, 1])))
+    for accel_std in (20.0, 300.0):
+        q = process_noise(DT, accel_std)
+        q_axis = (
+            (float(q[0, 0]), float(q[0, 1]), float(q[1, 0]), float(q[1, 1])),
+            (float(q[2, 2]), float(q[2, 3]), float(q[3, 2]), float(q[3, 3])),
+        )
+        for _ in range(2_000):
+            states = []
+            for _axis in range(2):
+                paa, prr = 10.0 ** rng.uniform(-10, -6), 10.0 ** rng.uniform(-6, -2)
+                par = rng.uniform(-0.9, 0.9) * math.sqrt(paa * prr)
+                pra = par * (1.0 + rng.uniform(-1e-15, 1e-15))  # Joseph's asymmetry
+                states.append((rng.uniform(-0.3, 0.3), rng.uniform(-2, 2), paa, par, pra, prr))
+            alpha, beta = states
+            z = (alpha[0] + rng.normal(0, 1e-4), beta[0] + rng.normal(0, 1e-4))
+            u = (rng.uniform(-50, 50), rng.uniform(-50, 50))
+            r = 3.6e-9
+            s_alpha, s_beta = alpha[2] + r, beta[2] + r
+            inv_alpha, inv_beta = joint_inverse_variances(s_alpha, s_beta)
+            fused_alpha = update_axis(alpha, z[0], r, inv_alpha)
+            fused_beta = update_axis(beta, z[1], r, inv_beta)
+            want = (
+                predict_axis(fused_alpha, u[0], DT, b_axis[0], q_axis[0]),
+                predict_axis(fused_beta, u[1], DT, b_axis[1], q_axis[1]),
+                fused_alpha[0],
+                fused_beta[0],
+            )
+            got = fuse_and_predict_pair(
+                alpha, beta, z[0], z[1], r, s_alpha, s_beta, u[0], u[1], DT,
+                b_axis[0], b_axis[1], q_axis[0], q_axis[1],
+            )  # fmt: skip
+            assert got == want
+
+
+@pytest.mark.parametrize("where", ["fused", "predicted"])
+def test_a_steady_cycle_that_leaves_the_bound_is_filterpys(
+    cfg: EstimatorConfig, where: str
+) -> None:
+    """1 ms cycles at rest just inside a bound, then a sample pair that passes the gate
+    but whose fused angle (predicted back inside) or, with a large acceleration, whose
+    predicted one lies beyond it: the steady cycle gives way to the whole one, and the fast estimator
+    decides and estimates as filterpy's (held at the bound, starting over)."""
+    bound = 0.1
+    fast = Estimator(cfg, DT, angle_bound_rad=(bound, bound))
+    reference = Estimator(cfg, DT, angle_bound_rad=(bound, bound), fast_path=False)
+    sd = cfg.measurement_std_rad
+    pose = bound - sd  # sampled without noise: the estimate settles on it
+    left = 0
+    for cycle in range(400):
+        z = pose
+        accel = (0.0, 0.0)
+        if cycle == 300 and where == "fused":
+            z = pose + 5.0 * sd  # within the gate (sqrt(S) is 1.5 sd), fused 2.8 sd on
+            accel = (-1e3, 0.0)  # and predicted back inside (0.5 mrad in one period)
+        if cycle == 300 and where == "predicted":
+            accel = (4e4, 0.0)  # 20 mrad in one period
+        for est in (fast, reference):
+            est.cycle((z, 0.0), (None, None), DT, accel, 1)
+        assert decisions(fast) == decisions(reference), cycle
+        assert_same_estimate(fast, reference, cycle)
+        if fast.invalid_reason is not None and "beyond" in fast.invalid_reason:
+            left += 1
+            assert cycle == 300, cycle
+    assert left == 1
