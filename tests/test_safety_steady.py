@@ -104,9 +104,9 @@ def test_steady_path_decides_as_the_full_update():
 
 
 def test_the_checks_unpack_the_inputs_in_their_field_order():
-    """Checks.observe and Checks.run unpack SafetyInputs by position (one unpack a
-    cycle): a field added makes the unpack raise, but one moved would be read as
-    another; this order is the one their unpacks are written for."""
+    """Checks.observe unpacks SafetyInputs by position (one unpack a cycle): a field
+    added makes the unpack raise, but one moved would be read as another; this order
+    is the one its unpack is written for."""
     assert SafetyInputs._fields == (
         "alpha_sample", "beta_sample", "valve_1", "valve_2", "hpu_state",
         "supply_pressure_pa", "e2e_errors", "bus_errors", "link_error", "foreign_frame",

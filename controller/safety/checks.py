@@ -110,7 +110,8 @@ class Checks:
     arrived, the valves' and HPU's last states, the error windows, the deadline and
     saturation counts, the oscillation detectors and a limit's recovery band.
 
-    `observe` takes every cycle's inputs (checked or not); `run` checks a cycle.
+    `observe` takes every cycle's inputs (checked or not) and, given a list for what it
+    finds, checks the cycle.
     """
 
     def __init__(self, config: SafetyConfig) -> None:
@@ -138,7 +139,7 @@ class Checks:
         self._fe_min = cfg.min_following_error_rad
         self._fe_gain0 = cfg.max_following_error_rad / cfg.max_velocity_rad_s[0]
         self._fe_gain1 = cfg.max_following_error_rad / cfg.max_velocity_rad_s[1]
-        # the limits as `run` compares them, computed once (the same floats)
+        # the limits as `observe` compares them, computed once (the same floats)
         self._transducer_limit_s = cfg.transducer_timeout_s + TIME_EPS_S
         self._valve_limit_s = cfg.valve_status_timeout_s + TIME_EPS_S
         self._pressure_limit_s = cfg.pressure_timeout_s + TIME_EPS_S
@@ -174,13 +175,27 @@ class Checks:
 
     # --- every cycle ------------------------------------------------------------
 
-    def observe(self, t_s: float, x: SafetyInputs) -> None:
-        """Take this cycle's inputs into the watchdogs, windows and counters."""
+    def observe(
+        self,
+        t_s: float,
+        x: SafetyInputs,
+        latched: Mapping[FaultKind, object] | None = None,
+        found: list[tuple[FaultKind, str]] | None = None,
+    ) -> None:
+        """Take this cycle's inputs into the watchdogs, windows and counters; with
+        `found` (the cycle is checked), then append (kind, cause) for every failing
+        check whose kind is not in `latched` yet.
+
+        One unpack of the inputs, then one pass evaluates every condition on plain
+        floats (the limits precomputed in `__init__`); only when one fails are the
+        kinds and texts looked at, in the order of the module docstring's checks (the
+        order the faults latch in).
+        """
         # one unpack of the inputs (their field order) instead of an attribute each
         (
             alpha_sample, beta_sample, valve_1, valve_2, hpu_state, supply_pa, e2e_errors,
-            bus_errors, link_error, foreign_frame, _, _, _, _, _, _, _, saturated, _,
-            missed, _, _, _, pressures,
+            bus_errors, link_error, foreign_frame, estimate_valid, _, q, qd, r, rd, s,
+            saturated, d, missed, trajectory_fault, non_finite, q_meas, pressures,
         ) = x  # fmt: skip
         seen = self.last_seen
         if alpha_sample:
@@ -233,29 +248,8 @@ class Checks:
                 sat[1] = t_s
         elif sat[1] == sat[1]:
             sat[1] = math.nan
-
-    def unchecked(self) -> None:
-        """This cycle is not checked: the oscillation detectors restart on the next
-        checked one (a gap in their input is no half-wave)."""
-        self._oscillation_primed = False
-
-    def run(
-        self,
-        t_s: float,
-        x: SafetyInputs,
-        latched: Mapping[FaultKind, object],
-        found: list[tuple[FaultKind, str]],
-    ) -> None:
-        """Append (kind, cause) for every failing check whose kind is not latched yet.
-
-        One pass evaluates every condition on plain floats (the limits precomputed in
-        `__init__`); only when one fails are the kinds and texts looked at, in the
-        order of the module docstring's checks (the order the faults latch in).
-        """
-        (
-            _, _, _, _, _, _, _, _, link_error, foreign_frame, estimate_valid, _, q, qd, r,
-            rd, s, _, d, _, trajectory_fault, non_finite, q_meas, _,
-        ) = x  # fmt: skip
+        if found is None:
+            return  # not checked (`latched` is read only with `found`)
         seen_alpha, seen_beta, seen_v1, seen_v2, seen_hpu, seen_p1, seen_p2 = self.last_seen
         limit = self._transducer_limit_s
         sensor = t_s - seen_alpha > limit or t_s - seen_beta > limit
@@ -284,33 +278,38 @@ class Checks:
             beta_osc.reset()
             self._oscillation_primed = True
         m0, m1 = q_meas
+        q0, q1 = q
+        qd0, qd1 = qd
+        r0, r1 = r
+        rd0, rd1 = rd
+        s0, s1 = s
+        d0, d1 = d
         # the sample where there is one: the estimate lags a fast oscillation, and the
         # gate leaves it on its prediction once the samples are rejected. A sample was
         # taken at the last SYNC, a period ago: against the reference of that instant
         # (else the reference's own motion, qd_ref x 1 ms, 2 mrad at 2 rad/s, rings
         # through the band-pass on every fast move)
         age = self._sample_age_s
-        e0 = q[0] - r[0] if m0 is None else m0 - (r[0] - rd[0] * age)
-        e1 = q[1] - r[1] if m1 is None else m1 - (r[1] - rd[1] * age)
+        e0 = q0 - r0 if m0 is None else m0 - (r0 - rd0 * age)
+        e1 = q1 - r1 if m1 is None else m1 - (r1 - rd1 * age)
         oscillating = alpha_osc.update(t_s, e0) | beta_osc.update(t_s, e1)
-        total = q[0] + q[1] + qd[0] + qd[1] + r[0] + r[1] + rd[0] + rd[1]
-        total += s[0] + s[1] + d[0] + d[1]
+        total = q0 + q1 + qd0 + qd1 + r0 + r1 + rd0 + rd1
+        total += s0 + s1 + d0 + d1
         not_finite = non_finite is not None or not math.isfinite(total)
         band = self._stroke_band
         if band is None:
             lo, hi = self._stroke_lo, self._stroke_hi
-            stroke = not (lo <= d[0] <= hi and lo <= d[1] <= hi)
+            stroke = not (lo <= d0 <= hi and lo <= d1 <= hi)
         else:
-            stroke = not (band[0] <= d[0] <= band[1] and band[2] <= d[1] <= band[3])
+            stroke = not (band[0] <= d0 <= band[1] and band[2] <= d1 <= band[3])
         angles = self._angle_band
         a0, a1 = self._max_angle_rad if angles is None else angles
-        angle = not (abs(q[0]) <= a0 and abs(q[1]) <= a1)
+        angle = not (abs(q0) <= a0 and abs(q1) <= a1)
         # following_error_limit (LinuxCNC's FERROR / MIN_FERROR) inline
         low = self._fe_min
-        l0, l1 = self._fe_gain0 * abs(rd[0]), self._fe_gain1 * abs(rd[1])
+        l0, l1 = self._fe_gain0 * abs(rd0), self._fe_gain1 * abs(rd1)
         following = not (
-            abs(r[0] - q[0]) <= (l0 if l0 > low else low)
-            and abs(r[1] - q[1]) <= (l1 if l1 > low else low)
+            abs(r0 - q0) <= (l0 if l0 > low else low) and abs(r1 - q1) <= (l1 if l1 > low else low)
         )
         sat_1, sat_2 = self.sat_since
         limit = self._saturation_limit_s
@@ -382,6 +381,11 @@ class Checks:
             found.append((_FOLLOWING_ERROR, texts.following_text(cfg, x, 1.0)))
         if saturation and (free or _SATURATION not in latched):
             found.append((_SATURATION, texts.saturation_text(cfg, t_s, self.sat_since, s)))
+
+    def unchecked(self) -> None:
+        """This cycle is not checked: the oscillation detectors restart on the next
+        checked one (a gap in their input is no half-wave)."""
+        self._oscillation_primed = False
 
     # --- the conditions (cheap) -------------------------------------------------
 

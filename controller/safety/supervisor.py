@@ -41,9 +41,10 @@ table), the reactions `controller.safety.reactions`' (with the reasons for each)
 words of every fault `controller.safety.texts`'.
 
 Per cycle cost: in the steady state (ARMED or RUNNING, nothing latched, pending or
-stopping, and the last decision said so) an update is the checks' `observe` and `run`
-and, when nothing fails, the last decision again: no mode is looked up and nothing is
-built. Any command ends the steady state; the next update then decides afresh.
+stopping, and the last decision said so) an update is the checks' `observe` (which
+checks the cycle too when given a list for what it finds) and, when nothing fails, the
+last decision again: no mode is looked up and nothing is built. Any command ends the
+steady state; the next update then decides afresh.
 """
 
 from __future__ import annotations
@@ -148,7 +149,6 @@ class SafetySupervisor:
 
     def update(self, t_s: float, x: SafetyInputs) -> SafetyDecision:
         checks = self._checks
-        checks.observe(t_s, x)
         self._last = x
         self._last_t = t_s
         if self._steady:
@@ -156,7 +156,7 @@ class SafetySupervisor:
             # decision said so: unless a check fails this decision is that one again
             found = self._found
             found.clear()
-            checks.run(t_s, x, self._latched, found)
+            checks.observe(t_s, x, self._latched, found)
             if not found:
                 return self._decision
             new, reaction = self._latch(t_s, x, found)
@@ -171,17 +171,19 @@ class SafetySupervisor:
 
         mode = self._mode
         if mode is _INIT:
+            checks.observe(t_s, x)
             checks.unchecked()
             if checks.sensors_ok(t_s, x):
                 self._mode = _IDLE
         elif mode is _IDLE:
+            checks.observe(t_s, x)
             checks.unchecked()
             if not checks.sensors_ok(t_s, x):
                 self._mode = _INIT
         elif mode is _ARMED or mode is _RUNNING or self._stopping:
             found = self._found
             found.clear()
-            checks.run(t_s, x, self._latched, found)
+            checks.observe(t_s, x, self._latched, found)
             if self._stopping and not found:
                 self._check_stop(t_s, x, found)
             if found:
@@ -196,6 +198,7 @@ class SafetySupervisor:
                     self._stop_to_idle = False
                     self._mode = _IDLE if checks.sensors_ok(t_s, x) else _INIT
         else:  # FAULT with the spools at null, ESTOP: nothing is checked
+            checks.observe(t_s, x)
             checks.unchecked()
         return self._decide(new, reaction)
 
