@@ -13,7 +13,7 @@ import pytest
 
 import controller.control
 import controller.service
-from rig.cli.bench_cycle import TIMER, YARDSTICK, _on_instance, bench_cycle, figures_of
+from rig.cli.bench_cycle import INSIDE, TIMER, YARDSTICK, _on_instance, bench_cycle, figures_of
 
 pytestmark = pytest.mark.lockstep  # a closed loop (tests/conftest.py)
 
@@ -48,6 +48,8 @@ def test_every_stage_has_figures(bench):
     ]
     assert bench.cycles == 400
     for f in bench.stages:
+        if f.stage in INSIDE and f.calls == 0:
+            continue  # every cycle took the estimator's steady pass (no update, no predict)
         assert f.calls > 0, f.stage
         assert 0 < f.p50_us <= f.p99_us <= f.p999_us <= f.max_us < math.inf, f
     by_name = {f.stage: f for f in bench.stages}
@@ -71,8 +73,8 @@ def test_the_whole_cycle_is_timed_around_its_stages(bench):
     for name in ONCE_PER_CYCLE:
         stage = by_name[name]
         assert stage.p50_us < whole.p50_us and stage.p99_us < whole.p99_us, name
-    inner = by_name["estimator: update"].p50_us + by_name["estimator: predict"].p50_us
-    assert inner < by_name["estimator: cycle (update + predict)"].p50_us * 1.5
+    # the estimator's steady cycles call neither update nor predict (one pass in
+    # Estimator.cycle): those rows time only the cycles that take the whole way
 
 
 def test_the_timers_are_removed_after_the_run(bench):

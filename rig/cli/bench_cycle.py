@@ -42,7 +42,9 @@ trajectories, numpy's first paths) are not the cycle's cost."""
 YARDSTICK = "yardstick: filterpy KalmanFilter predict+update"
 TIMER = "timer alone (an empty call, timed)"
 INSIDE = ("estimator: update", "estimator: predict")
-"""Stages called inside the one above them (indented in the table)."""
+"""Stages called inside the one above them (indented in the table); the estimator's
+steady cycles (one pass in `Estimator.cycle`) call neither, so these count only the
+cycles that take the whole way (start-up, dropouts, rejections, skipped deadlines)."""
 
 
 @dataclass(frozen=True)
@@ -264,7 +266,9 @@ def print_cycle(bench: CycleBench) -> None:
             table.add_section()
         values = (f.p50_us, f.p99_us, f.p999_us, f.max_us)
         name = f"  {f.stage}" if f.stage in INSIDE else f.stage
-        table.add_row(name, str(f.calls), *(f"{v:.1f}" for v in values))
+        # a stage no cycle called (the estimator's inner rows, when every cycle was steady)
+        cells = ("-" if math.isnan(v) else f"{v:.1f}" for v in values)
+        table.add_row(name, str(f.calls), *cells)
     Console().print(table)
     whole = next(f for f in bench.stages if f.stage == "Controller.cycle (whole)")
     yard = next(f for f in bench.stages if f.stage == YARDSTICK)
