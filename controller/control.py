@@ -59,8 +59,8 @@ force rate).
 
 The robust law's per-cycle arithmetic is one pure function, `robust_law_kernel`, over
 floats, flat constants and the flat state changed in place: `robust_control` calls it
-in plain Python (the reference), and `compiled_robust_law_kernel` compiles the same
-source with numba (issue 15's prototype, not yet on the controller's path;
+in plain Python (the reference), and controller/compiled_law.py compiles the same
+source with numba for the controller's cycle (`[controller] law_kernel`;
 tests/test_control_law_compiled.py holds the two bit for bit), as plant_sim/compiled.py
 does for the plant.
 
@@ -73,11 +73,9 @@ function it mirrors are read, and changed, together.
 
 from __future__ import annotations
 
-import functools
 import math
-import types
-from collections.abc import Callable, MutableSequence, Sequence
-from typing import Any, NamedTuple
+from collections.abc import MutableSequence, Sequence
+from typing import NamedTuple
 
 from controller.trajectory.reference import Reference
 from rig.config import ControlLaw, ControllerConfig
@@ -319,10 +317,11 @@ class ControlLawState:
     """The law's state: the integral of the tracking error per axis (rad*s), and the
     robust law's filters and valve estimates (per valve: index 0 = valve 1), all in
     one flat list of floats, `flat` (the layout above), which the robust law's kernel
-    changes in place; the named views below read and write it."""
+    changes in place; the named views below read and write it, as Python floats (the
+    compiled law holds `flat` as a float64 array instead: controller/compiled_law.py)."""
 
     def __init__(self) -> None:
-        self.flat = [0.0] * _STATE_SIZE
+        self.flat: MutableSequence[float] = [0.0] * _STATE_SIZE
         """The state's floats (the layout above `ControlLawState`)."""
         self.flat[27] = self.flat[28] = 1.0  # the model's flow gain
         for p in (31, 34):
@@ -345,11 +344,11 @@ class ControlLawState:
     def valve_null(self) -> tuple[float, float]:
         """The adapted null bias per valve, fraction of spool travel."""
         s = self.flat
-        return s[29] / s[27], s[30] / s[28]
+        return float(s[29] / s[27]), float(s[30] / s[28])
 
     @property
     def integral_alpha(self) -> float:
-        return self.flat[0]
+        return float(self.flat[0])
 
     @integral_alpha.setter
     def integral_alpha(self, value: float) -> None:
@@ -357,7 +356,7 @@ class ControlLawState:
 
     @property
     def integral_beta(self) -> float:
-        return self.flat[1]
+        return float(self.flat[1])
 
     @integral_beta.setter
     def integral_beta(self, value: float) -> None:
@@ -366,30 +365,30 @@ class ControlLawState:
     @property
     def lowpass(self) -> list[list[float]]:
         """Per axis: the feedback low-pass's output, its rate."""
-        s = self.flat
-        return [[s[2], s[3]], [s[4], s[5]]]
+        s = [float(x) for x in self.flat[2:6]]
+        return [[s[0], s[1]], [s[2], s[3]]]
 
     @property
     def pressure_previous(self) -> list[float | None]:
         """Per valve the pressure error x last cycle (None: the last cycle had none)."""
         s = self.flat
-        return [s[7], s[8]] if s[6] != 0.0 else [None, None]
+        return [float(s[7]), float(s[8])] if s[6] != 0.0 else [None, None]
 
     @property
     def highpass(self) -> list[list[float]]:
         """Per valve: the high-pass's last input, last output."""
-        s = self.flat
-        return [[s[9], s[10]], [s[11], s[12]]]
+        s = [float(x) for x in self.flat[9:13]]
+        return [[s[0], s[1]], [s[2], s[3]]]
 
     @property
     def adapt_filters(self) -> list[list[list[float]]]:
         """Per valve: the low-passed output (v) and regressors (kv x, kv), each [y, y']."""
-        s = self.flat
+        s = [float(x) for x in self.flat]
         return [[[s[f + 2 * j], s[f + 2 * j + 1]] for j in range(3)] for f in (13, 19)]
 
     @property
     def last_spool(self) -> list[float]:
-        return [self.flat[25], self.flat[26]]
+        return [float(self.flat[25]), float(self.flat[26])]
 
     @last_spool.setter
     def last_spool(self, value: list[float]) -> None:
@@ -398,18 +397,18 @@ class ControlLawState:
     @property
     def valve_gain(self) -> list[float]:
         """The adapted flow-gain factor on the model's, per valve."""
-        return [self.flat[27], self.flat[28]]
+        return [float(self.flat[27]), float(self.flat[28])]
 
     @property
     def valve_null_flow(self) -> list[float]:
         """The adapted null, as gain * bias (the least squares' second parameter)."""
-        return [self.flat[29], self.flat[30]]
+        return [float(self.flat[29]), float(self.flat[30])]
 
     @property
     def adapt_covariance(self) -> list[list[float]]:
         """Per valve, the symmetric 2x2 covariance as (p00, p01, p11)."""
-        s = self.flat
-        return [s[31:34], s[34:37]]
+        s = [float(x) for x in self.flat[31:37]]
+        return [s[0:3], s[3:6]]
 
 
 def _constants(
@@ -586,7 +585,7 @@ def robust_law_kernel(
 ) -> tuple[float, float, float, float, float, float, bool, bool, bool, float, float]:
     """The robust law's per-cycle arithmetic, once: plain Python calls it with tuples
     and a list (the reference), numba compiles the same source over float64 arrays
-    (`compiled_robust_law_kernel`). `dynamics` is `dynamics_constants`' 21 floats,
+    (controller/compiled_law.py). `dynamics` is `dynamics_constants`' 21 floats,
     `constants` `robust_kernel_constants`', `s` the flat state (`_STATE_SIZE` floats,
     the layout beside it), changed in place; the reference's 8 floats; the load
     pressures (Pa) when `have_pressures`. Returns `ControlOutput`'s fields in order.
@@ -970,25 +969,3 @@ def _adapt_valves_kernel(
         s[p] = p00
         s[p + 1] = p01
         s[p + 2] = p11
-
-
-@functools.cache
-def compiled_robust_law_kernel() -> Callable[..., Any]:
-    """`robust_law_kernel` compiled by numba from its own source (a prototype, issue 15:
-    not on the controller's path). Its callees (`inverse_dynamics_flat`,
-    `_adapt_valves_kernel`) are compiled too and the kernel's clone calls them; no
-    fastmath (IEEE as plain Python), no disk cache (compiled in each process, ~s).
-    Call it with float64 arrays: `np.array(dynamics_constants(..))`,
-    `np.array(robust_kernel_constants(..))` and `ControlLawState.flat` as an array."""
-    import numba
-
-    def clone(func: Any, **callees: Any) -> Any:
-        namespace = dict(func.__globals__, **callees)
-        return types.FunctionType(
-            func.__code__, namespace, func.__name__, func.__defaults__, func.__closure__
-        )
-
-    dynamics = numba.njit(cache=False)(inverse_dynamics_flat)
-    adapt = numba.njit(cache=False)(_adapt_valves_kernel)
-    kernel = clone(robust_law_kernel, inverse_dynamics_flat=dynamics, _adapt_valves_kernel=adapt)
-    return numba.njit(cache=False)(kernel)  # type: ignore[no-any-return]

@@ -31,7 +31,8 @@ from typing import NamedTuple
 import can
 
 from controller.bus_io import BusIO, Inbox
-from controller.control import ControlLawState, control
+from controller.compiled_law import law_step
+from controller.control import ControlLawState
 from controller.estimator import Estimator
 from controller.safety import (
     Fault,
@@ -192,6 +193,14 @@ class Controller:
         )
         self.trajectory = TrajectoryGenerator(self.model, cfg, self.period_s, self.hydraulics)
         self.law = ControlLawState()
+        # the law's call, chosen once (`[controller] law_kernel`): compiled, or the
+        # plain-Python reference (configured so, another law, or compiling failed)
+        choice = law_step(self.model, self.hydraulics, cfg, self.law, self.period_s)
+        self._law = choice.step
+        self.law_kernel = choice.kernel
+        """What runs the law's arithmetic (`LawKernel`): PYTHON if compiling failed too."""
+        self.law_fallback = choice.fallback
+        """Why the law runs on the reference though "compiled" was configured ('': it does not)."""
         self.safety = SafetySupervisor(
             safety if safety is not None else SafetyConfig.from_rig(config)
         )
@@ -498,9 +507,8 @@ class Controller:
             return _NO_MOTION._replace(
                 trajectory_fault=f"{ref.fault.value} ({trajectory.fault_message})"
             )
-        out = control(
-            self.model, self.hydraulics, self.config.controller, self.law,
-            self.period_s, q_est[0], q_est[1], qd_est[0], qd_est[1], ref, self.supply_pa,
+        out = self._law(
+            q_est[0], q_est[1], qd_est[0], qd_est[1], ref, self.supply_pa,
             self.load_pressures_pa,
         )  # fmt: skip
         segment = _segment_name(ref)

@@ -1,9 +1,11 @@
-"""The robust law's kernel compiled by numba (a prototype, issue 15: not on the
-controller's path) against the plain path it is compiled from, bit for bit.
+"""The robust law's kernel compiled by numba (controller/compiled_law.py: what the
+Controller runs with `law_kernel = "compiled"`) against the plain path it is compiled
+from, bit for bit.
 
 `robust_law_kernel` is the law's per-cycle arithmetic, once: `robust_control` calls it
-in plain Python on tuples and a list, `compiled_robust_law_kernel` compiles the same
-source over float64 arrays (no fastmath). The two must give the same bits, output and
+in plain Python on tuples and a list, `compiled_robust_law_kernel` (the generated entry
+point, through rig/compiled.py's disk cache) compiles the same source over float64
+arrays (no fastmath). The two must give the same bits, output and
 state, cycle after cycle: tests/test_control_law.py holds the plain path to the law
 composed of the reference physics, so this holds the compiled one to it as well.
 """
@@ -15,12 +17,8 @@ import struct
 import numpy as np
 import pytest
 
-from controller.control import (
-    ControlLawState,
-    ControlOutput,
-    compiled_robust_law_kernel,
-    robust_control,
-)
+from controller.compiled_law import compiled_robust_law_kernel
+from controller.control import ControlLawState, ControlOutput, robust_control
 from rig.config import ControlLaw
 from rig.hydraulics import hydraulic_params
 from tests.test_control_law import _law_variants, law_inputs

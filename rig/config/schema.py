@@ -243,6 +243,13 @@ class ControlLaw(enum.Enum):
     PD = "pd"  # the baseline: feedback only, no trajectory or dynamics feedforward
 
 
+class LawKernel(enum.Enum):
+    # how the robust law's per-cycle arithmetic (controller.control.robust_law_kernel)
+    # runs; the other laws are plain Python either way
+    COMPILED = "compiled"  # compiled by numba (controller.compiled_law), bit for bit the reference
+    PYTHON = "python"  # the plain-Python reference it is held to
+
+
 def _positive_pair(unit: str) -> Any:
     return field(
         metadata=_spec(unit, lambda v: all(x > 0 for x in v), "a list of 2 positive numbers")
@@ -314,6 +321,7 @@ class ControllerConfig:
         metadata=_spec("Hz", lambda v: 250.0 <= v <= 2000.0, "a rate from 250 to 2000")
     )
     law: ControlLaw = field(metadata=_spec(""))
+    law_kernel: LawKernel = field(metadata=_spec(""))
     kp_per_s2: float = _nonnegative("1/s^2")
     kd_per_s: float = _nonnegative("1/s")
     integral_limit_rad_s: float = _nonnegative("rad/s")
