@@ -55,7 +55,7 @@ from rig.config import ControlLaw, RigConfig
 from rig.hydraulics import hydraulic_params
 from rig.kinematics import actuator_lengths, reachable_angle_bounds
 from rig.model import RigModel
-from rig.protocol import Axis, TransducerSample, ValveMode
+from rig.protocol import Axis, ValveMode
 
 __all__ = ["REFERENCE_MOVED", "Controller", "CycleRecord", "Fault", "Mode", "Reaction"]
 
@@ -107,14 +107,20 @@ class Motion(NamedTuple):
 
 
 _NO_MOTION = Motion(ref=None)
+# building a NamedTuple through tuple.__new__ skips its Python-level __new__ (per cycle)
+_new_tuple = tuple.__new__
 # an Enum member's lookup on its class costs a Python-level call: the cycle's, once
 _ALPHA, _BETA = Axis.ALPHA, Axis.BETA
+_NO_ANGLES = (None, None)
 
 
 def safety_inputs(
     inbox: Inbox,
     errors: tuple[int, int],
     estimator: Estimator,
+    valid: bool,
+    q_est: Pair,
+    qd_est: Pair,
     q_meas: tuple[float | None, float | None],
     motion: Motion,
     d_m: Pair,
@@ -122,51 +128,44 @@ def safety_inputs(
     pressure_samples: tuple[bool, bool] | None,
 ) -> SafetyInputs:
     """The safety layer's view of one cycle, from what each block gave: the read's
-    inbox, its (E2E, bus) error counts, the estimate, the measurement fused, the move
-    and the actuator lengths at the estimate (m)."""
+    inbox, its (E2E, bus) error counts, the estimate (the estimator's validity,
+    position and velocity, as the cycle read them: each is a property call), the
+    measurement fused, the move and the actuator lengths at the estimate (m)."""
     hpu = inbox.hpu
     valve = inbox.valve_status
     v1 = valve.get(1)
     v2 = valve.get(2)
-    valid = estimator.valid
-    q_est = estimator.position
     ref = motion.ref
-    # by position, in the fields' order (1.3 -> 0.45 us a cycle; a test pins the order)
-    return SafetyInputs(
-        q_meas[0] is not None,  # alpha_sample
-        q_meas[1] is not None,  # beta_sample
-        v1.state if v1 is not None else None,  # valve_1
-        v2.state if v2 is not None else None,  # valve_2
-        hpu.state if hpu is not None else None,  # hpu_state
-        hpu.supply_pressure_pa if hpu is not None else math.nan,  # supply_pressure_pa
-        errors[0],  # e2e_errors
-        errors[1],  # bus_errors
-        inbox.link_error,  # link_error
-        inbox.foreign_frame,  # foreign_frame
-        valid,  # estimate_valid
-        None if valid else estimator.invalid_reason,  # estimate_reason
-        q_est,  # q_est
-        estimator.velocity,  # qd_est
-        q_est if ref is None else ref.q_ref,  # q_ref
-        _ZERO if ref is None else ref.qd_ref,  # qd_ref
-        motion.spools,  # spool
-        motion.saturated,  # saturated
-        d_m,  # d_m
-        missed_deadlines,  # missed_deadlines
-        motion.trajectory_fault,  # trajectory_fault
-        motion.non_finite,  # non_finite
-        q_meas,  # q_meas
-        pressure_samples,  # pressure_samples
-    )
-
-
-def _angles(samples: dict[Axis, TransducerSample]) -> tuple[float | None, float | None]:
-    """(alpha, beta) of a read's samples, rad (None: no sample of that axis)."""
-    alpha = samples.get(_ALPHA)
-    beta = samples.get(_BETA)
-    return (
-        alpha.angle_rad if alpha is not None else None,
-        beta.angle_rad if beta is not None else None,
+    # by position, in the fields' order (1.3 -> 0.45 us a cycle; a test pins the order),
+    # through tuple.__new__ (the NamedTuple's own __new__ is one Python call more)
+    return _new_tuple(  # type: ignore[no-any-return]
+        SafetyInputs,
+        (
+            q_meas[0] is not None,  # alpha_sample
+            q_meas[1] is not None,  # beta_sample
+            v1.state if v1 is not None else None,  # valve_1
+            v2.state if v2 is not None else None,  # valve_2
+            hpu.state if hpu is not None else None,  # hpu_state
+            hpu.supply_pressure_pa if hpu is not None else math.nan,  # supply_pressure_pa
+            errors[0],  # e2e_errors
+            errors[1],  # bus_errors
+            inbox.link_error,  # link_error
+            inbox.foreign_frame,  # foreign_frame
+            valid,  # estimate_valid
+            None if valid else estimator.invalid_reason,  # estimate_reason
+            q_est,  # q_est
+            qd_est,  # qd_est
+            q_est if ref is None else ref.q_ref,  # q_ref
+            _ZERO if ref is None else ref.qd_ref,  # qd_ref
+            motion.spools,  # spool
+            motion.saturated,  # saturated
+            d_m,  # d_m
+            missed_deadlines,  # missed_deadlines
+            motion.trajectory_fault,  # trajectory_fault
+            motion.non_finite,  # non_finite
+            q_meas,  # q_meas
+            pressure_samples,  # pressure_samples
+        ),
     )
 
 
@@ -220,6 +219,9 @@ class Controller:
         self._load_pressure = [math.nan, math.nan]
         self._load_pressure_t = [-math.inf, -math.inf]
         self._pressure_timeout_s = self.safety.config.pressure_timeout_s
+        self._law_pressures: tuple[float, float] | None = None  # `load_pressures_pa`
+        self._segment_key: tuple[Segment | None, int] = (None, -1)  # the last `_segment_name`'s
+        self._segment = ""
         self.last_decision: SafetyDecision = self.safety.decision
         self._was_active = False
 
@@ -250,9 +252,14 @@ class Controller:
         a rig that is gone, and is never started (the node refuses it)."""
         return self._motion_epoch
 
-    def _note_motion(self) -> None:
-        """After every change of mode: count each time motion stops being allowed."""
-        allowed = self.safety.mode in _MOTION_MODES and not self.safety.stopping
+    def _note_motion(self, decision: SafetyDecision | None = None) -> None:
+        """After every change of mode: count each time motion stops being allowed.
+        `decision`: the update's just made (its mode and stop are the supervisor's
+        now: read from it, the cycle spares two property calls)."""
+        if decision is None:
+            allowed = self.safety.mode in _MOTION_MODES and not self.safety.stopping
+        else:
+            allowed = decision.mode in _MOTION_MODES and not decision.stopping
         if self._motion_allowed and not allowed:
             self._motion_epoch += 1
         self._motion_allowed = allowed
@@ -389,19 +396,34 @@ class Controller:
         # the samples answer the previous SYNC: fused at that instant, then predicted to
         # this cycle's SYNC with the acceleration commanded over the cycle
         estimator = self.estimator
+        # (alpha, beta) of the fresh and of the late samples, rad (None: none of that axis)
+        samples = inbox.samples
+        alpha = samples.get(_ALPHA)
+        beta = samples.get(_BETA)
+        fresh = (
+            alpha.angle_rad if alpha is not None else None,
+            beta.angle_rad if beta is not None else None,
+        )
+        late = inbox.late
+        if late:
+            alpha = late.get(_ALPHA)
+            beta = late.get(_BETA)
+            late_angles = (
+                alpha.angle_rad if alpha is not None else None,
+                beta.angle_rad if beta is not None else None,
+            )
+        else:  # the usual cycle: no late sample
+            late_angles = _NO_ANGLES
         meas = estimator.cycle(
-            _angles(inbox.samples),
-            _angles(inbox.late),
-            inbox.late_age_periods * self.period_s,
-            self._accel,
-            periods,
+            fresh, late_angles, inbox.late_age_periods * self.period_s, self._accel, periods
         )
         q_est = estimator.position
         qd_est = estimator.velocity
 
         safety = self.safety
         motion = _NO_MOTION
-        if safety.motion_allowed and estimator.valid:
+        valid = estimator.valid
+        if valid and safety.motion_allowed:
             motion = self._move(q_est, qd_est, periods)
             if motion.done and safety.mode is Mode.RUNNING and not safety.stopping:
                 safety.motion_done()
@@ -409,12 +431,11 @@ class Controller:
         lengths = motion.lengths
         d = lengths if lengths is not None else actuator_lengths(self.model, q_est[0], q_est[1])
         errors = (io.take_e2e_errors(), io.take_bus_errors())
-        decision = safety.update(
-            t_s,
-            safety_inputs(
-                inbox, errors, estimator, meas, motion, d, missed_deadlines, pressure_samples
-            ),
-        )
+        inputs = safety_inputs(
+            inbox, errors, estimator, valid, q_est, qd_est, meas, motion, d, missed_deadlines,
+            pressure_samples,
+        )  # fmt: skip
+        decision = safety.update(t_s, inputs)
         self.last_decision = decision
         if decision.new_faults:
             self.fault_history.extend(decision.new_faults)
@@ -439,24 +460,26 @@ class Controller:
         else:
             self._null_after_active()
             io.send_commands(ValveMode.NULL, _ZERO)
-            motion = motion._replace(spools=_ZERO, forces=_ZERO)
-        self._note_motion()
+            if motion is not _NO_MOTION:  # (it has null spools and no forces already)
+                motion = motion._replace(spools=_ZERO, forces=_ZERO)
+        self._note_motion(decision)
         self._seq += 1
         ref = motion.ref
+        # by position, in the fields' order
         return CycleRecord(
-            seq=self._seq,
-            t_s=t_s,
-            mode=decision.mode,
-            segment=motion.segment,
-            q_meas=meas,
-            q_est=q_est,
-            qd_est=qd_est,
-            q_ref=q_est if ref is None else ref.q_ref,
-            qd_ref=_ZERO if ref is None else ref.qd_ref,
-            force_n=motion.forces,
-            spool=motion.spools,
-            d_m=d,
-            faults=self._faults_text,
+            self._seq,  # seq
+            t_s,  # t_s
+            decision.mode,  # mode
+            motion.segment,  # segment
+            meas,  # q_meas
+            q_est,  # q_est
+            qd_est,  # qd_est
+            q_est if ref is None else ref.q_ref,  # q_ref
+            _ZERO if ref is None else ref.qd_ref,  # qd_ref
+            motion.forces,  # force_n
+            motion.spools,  # spool
+            d,  # d_m
+            self._faults_text,  # faults
         )
 
     def _null_after_active(self) -> None:
@@ -468,27 +491,33 @@ class Controller:
             self.estimator.follow_samples()
 
     def _take_pressures(self, inbox: Inbox, t_s: float) -> tuple[bool, bool]:
-        """Note each valve's chamber pressures (fresh, else one SYNC late); whether each
-        came this cycle (the safety layer's input)."""
-        came = [False, False]
-        for i, valve in enumerate((1, 2)):
-            sample = inbox.pressures.get(valve) or inbox.late_pressures.get(valve)
-            if sample is not None:
-                self._load_pressure[i] = sample.pressure_a_pa - sample.pressure_b_pa
-                self._load_pressure_t[i] = t_s
-                came[i] = True
-        return came[0], came[1]
+        """Note each valve's chamber pressures (fresh, else one SYNC late), and the load
+        pressures the law uses this cycle (`load_pressures_pa`); whether each came
+        this cycle (the safety layer's input)."""
+        fresh, late = inbox.pressures, inbox.late_pressures
+        sample_1 = fresh.get(1) or late.get(1)
+        sample_2 = fresh.get(2) or late.get(2)
+        pressure, when = self._load_pressure, self._load_pressure_t
+        if sample_1 is not None:
+            pressure[0] = sample_1.pressure_a_pa - sample_1.pressure_b_pa
+            when[0] = t_s
+        if sample_2 is not None:
+            pressure[1] = sample_2.pressure_a_pa - sample_2.pressure_b_pa
+            when[1] = t_s
+        # either valve's older than the pressure timeout (or never come): none
+        oldest = when[0] if when[0] < when[1] else when[1]
+        if t_s - oldest > self._pressure_timeout_s:
+            self._law_pressures = None
+        elif sample_1 is not None or sample_2 is not None or self._law_pressures is None:
+            self._law_pressures = (pressure[0], pressure[1])
+        return sample_1 is not None, sample_2 is not None
 
     @property
     def load_pressures_pa(self) -> tuple[float, float] | None:
-        """The load pressures the law uses this cycle: None when the law uses none, or
-        either valve's are older than the pressure timeout (or never came)."""
-        if not self.uses_pressures:
-            return None
-        oldest = min(self._load_pressure_t)
-        if self._t_s - oldest > self._pressure_timeout_s:
-            return None
-        return self._load_pressure[0], self._load_pressure[1]
+        """The load pressures the law uses this cycle (as the last cycle noted them):
+        None when the law uses none, or either valve's are older than the pressure
+        timeout (or never came)."""
+        return self._law_pressures
 
     @property
     def valve_balance(self) -> tuple[tuple[float, float], tuple[float, float]]:
@@ -509,28 +538,32 @@ class Controller:
             )
         out = self._law(
             q_est[0], q_est[1], qd_est[0], qd_est[1], ref, self.supply_pa,
-            self.load_pressures_pa,
+            self._law_pressures,
         )  # fmt: skip
-        segment = _segment_name(ref)
+        # the segment's name: the last cycle's, most cycles (compared by identity, not
+        # hashed: an Enum's hash is a Python call)
+        if ref.segment is self._segment_key[0] and ref.program_index == self._segment_key[1]:
+            segment = self._segment
+        else:
+            segment = self._segment = _segment_name(ref)
+            self._segment_key = (ref.segment, ref.program_index)
+        spool_1, spool_2, force_1, force_2, accel_a, accel_b, sat_1, sat_2, _, d1, d2 = out
         # one sum tells whether every float is finite (NaN and inf propagate; a sum that
         # overflows only takes the check of each)
         if not math.isfinite(
-            out.spool_1 + out.spool_2 + out.force_1_n + out.force_2_n + out.accel_alpha
-            + out.accel_beta + out.length_1_m + out.length_2_m
+            spool_1 + spool_2 + force_1 + force_2 + accel_a + accel_b + d1 + d2
         ) and not all(math.isfinite(x) for x in out):  # fmt: skip
             return _NO_MOTION._replace(
                 ref=ref, segment=segment, done=ref.done, non_finite="control law output"
             )
-        return Motion(
-            ref=ref,
-            segment=segment,
-            spools=(out.spool_1, out.spool_2),
-            forces=(out.force_1_n, out.force_2_n),
-            saturated=(out.saturated_1, out.saturated_2),
-            accel=(out.accel_alpha, out.accel_beta),
-            done=ref.done,
-            lengths=(out.length_1_m, out.length_2_m),
-        )
+        # by position, in Motion's fields' order
+        return _new_tuple(  # type: ignore[no-any-return]
+            Motion,
+            (
+                ref, segment, (spool_1, spool_2), (force_1, force_2), (sat_1, sat_2),
+                (accel_a, accel_b), ref.done, None, None, (d1, d2),
+            ),
+        )  # fmt: skip
 
     def deactivate(self) -> None:
         """Spools to null now: the last frames a run sends (shutdown, end of a run)."""
