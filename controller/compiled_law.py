@@ -10,7 +10,7 @@ between cycles (the constants derived once, the law's flat state changed in plac
 that a cycle converts nothing. tests/test_control_law_compiled.py holds it to the plain
 law bit for bit.
 
-`law_step` chooses, once, when the Controller is built, what its cycles call:
+`choose_law` chooses, once, when the Controller is built, what its cycles call:
 `[controller] law_kernel` "compiled" (the default) or "python"; a kernel that cannot be
 compiled falls back to the reference with a warning saying why (never a crash).
 `prepare` compiles (or loads) it ahead, saying so when it compiles, as the plant's does.
@@ -255,7 +255,7 @@ class CompiledRobustLaw:
 
 @dataclass(frozen=True)
 class LawChoice:
-    """What `law_step` chose: the call, the kernel it runs, and why it is not the one
+    """What `choose_law` chose: the call, the kernel it runs, and why it is not the one
     configured ('' when it is)."""
 
     step: LawStep
@@ -263,7 +263,7 @@ class LawChoice:
     fallback: str = ""
 
 
-def law_step(
+def choose_law(
     model: RigModel,
     hp: HydraulicParams,
     cfg: ControllerConfig,

@@ -31,7 +31,7 @@ from typing import NamedTuple
 import can
 
 from controller.bus_io import BusIO, Inbox
-from controller.compiled_law import law_step
+from controller.compiled_law import choose_law
 from controller.control import ControlLawState
 from controller.estimator import Estimator
 from controller.safety import (
@@ -194,8 +194,9 @@ class Controller:
         self.law = ControlLawState()
         # the law's call, chosen once (`[controller] law_kernel`): compiled, or the
         # plain-Python reference (configured so, another law, or compiling failed)
-        choice = law_step(self.model, self.hydraulics, cfg, self.law, self.period_s)
-        self._law = choice.step
+        choice = choose_law(self.model, self.hydraulics, cfg, self.law, self.period_s)
+        self.law_step = choice.step
+        """The law's call each cycle (`LawStep`; `rigctl bench cycle` times it here)."""
         self.law_kernel = choice.kernel
         """What runs the law's arithmetic (`LawKernel`): PYTHON if compiling failed too."""
         self.law_fallback = choice.fallback
@@ -536,7 +537,7 @@ class Controller:
             return _NO_MOTION._replace(
                 trajectory_fault=f"{ref.fault.value} ({trajectory.fault_message})"
             )
-        out = self._law(
+        out = self.law_step(
             q_est[0], q_est[1], qd_est[0], qd_est[1], ref, self.supply_pa,
             self._law_pressures,
         )  # fmt: skip

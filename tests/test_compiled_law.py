@@ -51,7 +51,7 @@ def test_the_shipped_configuration_runs_the_compiled_kernel(config, bus):
     assert config.controller.law_kernel is LawKernel.COMPILED
     controller = Controller(config, bus)
     assert controller.law_kernel is LawKernel.COMPILED and controller.law_fallback == ""
-    assert isinstance(controller._law, compiled_law.CompiledRobustLaw)
+    assert isinstance(controller.law_step, compiled_law.CompiledRobustLaw)
     assert isinstance(controller.law.flat, np.ndarray)
     assert controller.law.flat.dtype == np.float64
     (g1, g2), (b1, b2) = controller.valve_balance
@@ -139,7 +139,7 @@ def test_an_int_argument_is_converted_not_compiled(config, bus):
     pressure decoded as an integer, say) is converted to the same signature."""
     kernel = compiled_law.compiled_robust_law_kernel()
     controller = Controller(config, bus)
-    law = controller._law
+    law = controller.law_step
     before = len(kernel.signatures)
     constants = (law._dynamics, law._constants)
     state_f, state_i = law.state.flat.copy(), law.state.flat.copy()  # changed in place
