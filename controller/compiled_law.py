@@ -194,6 +194,14 @@ def prepare(say: Callable[[str], None] | None = None) -> CompileReport | None:
     return compiled.report
 
 
+def prepare_if_used(cfg: ControllerConfig, say: Callable[[str], None] | None = None) -> None:
+    """`prepare`, when the Controllers of `cfg` will call the compiled kernel (the robust
+    law, `law_kernel` "compiled"): before a run, so that compiling is said and not spent
+    inside the first Controller."""
+    if cfg.law is ControlLaw.ROBUST and cfg.law_kernel is LawKernel.COMPILED:
+        prepare(say)
+
+
 def _fallback_text(failure: str) -> str:
     return (
         f"numba could not compile the robust law's kernel ({failure}); running its "

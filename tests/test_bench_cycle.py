@@ -11,8 +11,6 @@ import math
 
 import pytest
 
-import controller.control
-import controller.service
 from rig.cli.bench_cycle import INSIDE, TIMER, YARDSTICK, _on_instance, bench_cycle, figures_of
 
 pytestmark = pytest.mark.lockstep  # a closed loop (tests/conftest.py)
@@ -78,9 +76,8 @@ def test_the_whole_cycle_is_timed_around_its_stages(bench):
 
 
 def test_the_timers_are_removed_after_the_run(bench):
-    """The control law's timer (on controller.service's globals) is put back; a timer
-    on an instance counts each call and goes, the class's method showing through."""
-    assert controller.service.control is controller.control.control
+    """A timer on an instance counts each call and goes, the class's method showing
+    through."""
 
     class Thing:
         def work(self, x):

@@ -223,21 +223,21 @@ def test_a_trajectory_faults_cycle_runs_the_law_once_on_the_stops_first_step(con
     """1 ms lockstep cycles: in the cycle a trajectory fault latches, the control law
     runs once, on the stop's first step (the faulted step gave no reference), as in
     every other cycle before and after it."""
-    import controller.service as service
     from controller.trajectory import TrajectoryFault
 
     calls: list[int] = []
-    law = service.control
-
-    def counted(*args, **kwargs):
-        calls.append(1)
-        return law(*args, **kwargs)
 
     with Lockstep(config, autostart=[]) as ls:
+        law = ls.controller.law_step
+
+        def counted(*args, **kwargs):
+            calls.append(1)
+            return law(*args, **kwargs)
+
         ls.run_for(0.15)
         assert ls.controller.set_target(math.radians(10.0), 0.0) is None
         ls.run_for(0.06)
-        monkeypatch.setattr(service, "control", counted)
+        monkeypatch.setattr(ls.controller, "law_step", counted)
         per_cycle = []
         for k in range(5):
             if k == 2:
@@ -251,8 +251,6 @@ def test_a_trajectory_faults_cycle_runs_the_law_once_on_the_stops_first_step(con
 
 @pytest.mark.lockstep
 def test_an_exception_in_the_cycle_nulls_latches_and_the_service_goes_on(config, monkeypatch):
-    import controller.service as service
-
     with Lockstep(config, autostart=[]) as ls:
         ls.run_for(0.15)
         assert ls.controller.set_target(math.radians(5.0), 0.0) is None
@@ -261,7 +259,7 @@ def test_an_exception_in_the_cycle_nulls_latches_and_the_service_goes_on(config,
         def broken(*args, **kwargs):
             raise ZeroDivisionError("injected for the test")
 
-        monkeypatch.setattr(service, "control", broken)
+        monkeypatch.setattr(ls.controller, "law_step", broken)
         assert ls.step() is None  # the node caught it
         assert ls.controller.mode is Mode.FAULT
         assert ls.controller.faults == ("INTERNAL_ERROR: ZeroDivisionError: injected for the test",)

@@ -7,8 +7,9 @@ instance for this run only (the controller's code is not touched): the bus read 
 and decode), each bus write (the SYNC; the valve commands), the estimator's cycle (and
 the update and predict it calls), the trajectory's step, the control law, the safety
 update, the flight recorder's `record` and the whole `Controller.cycle`. The control
-law is a module function `controller.service` calls, so it is wrapped there, for the
-run, and put back after. The telemetry encoding (`rig.telemetry.state_payload`) is
+law is the Controller's `law_step` attribute (what it chose once when built: the
+compiled robust law or the plain reference), wrapped there for the run and put back
+after. The telemetry encoding (`rig.telemetry.state_payload`) is
 timed on each cycle's record, as the service encodes it.
 
 The host's yardstick, measured in the same run and loop: filterpy's `KalmanFilter`
@@ -169,7 +170,6 @@ def bench_cycle(config: RigConfig, seconds: float, warm_up_s: float = WARM_UP_S)
     timing each stage (see the module docstring) over the last `seconds`."""
     import numpy as np
 
-    import controller.service as service
     from controller.os_realtime import freeze_gc
     from controller.recorder import FlightRecorder
     from rig.cli.lockstep import Lockstep
@@ -221,7 +221,7 @@ def bench_cycle(config: RigConfig, seconds: float, warm_up_s: float = WARM_UP_S)
             (c, "cycle", names[11]),
         ):
             stack.enter_context(_on_instance(obj, name, samples[stage]))
-        stack.enter_context(_on_module(service, "control", samples[names[7]]))
+        stack.enter_context(_on_module(c, "law_step", samples[names[7]]))
         warm_up = round(warm_up_s / period_s)
         timed = round(seconds / period_s)
         for k in range(warm_up + timed):

@@ -298,10 +298,11 @@ def _status_line(record: CycleRecord, timing: TimingStats) -> str:
     )
 
 
-def import_controller() -> None:
+def import_controller(config: RigConfig, say: Callable[[str], None] | None = None) -> None:
     """Imports what the real-time run needs, ahead of it: 1-2 s on a 2-core host (filterpy
     alone pulls in scipy.stats), spent while `rigctl run --sim`'s simulator starts in its
-    own process instead of after it."""
+    own process instead of after it; and the compiled control law, loaded or (the first
+    time after a change of its code, a few seconds) compiled, which `say` is told."""
     import zenoh  # noqa: F401
 
     import controller.node
@@ -310,6 +311,9 @@ def import_controller() -> None:
     import controller.recorder
     import controller.service
     import controller.zenoh_service  # noqa: F401
+    from controller.compiled_law import prepare_if_used
+
+    prepare_if_used(config.controller, say)
 
 
 class StopFlag:

@@ -76,6 +76,7 @@ class _Refused(Exception):
 def run_in_lockstep(spec: RunSpec) -> int:
     """The run in simulated time, in this process: its progress, its summary; the exit
     status."""
+    from controller.compiled_law import prepare_if_used as prepare_compiled_law
     from plant_sim.compiled import prepare as prepare_compiled_physics
     from rig.cli.lockstep import run_lockstep
     from rig.cli.run import print_summary
@@ -83,6 +84,7 @@ def run_in_lockstep(spec: RunSpec) -> int:
     duration = 20.0 if spec.duration_s is None else spec.duration_s
     terminal = sys.stdout.isatty()  # redrawn in place on a terminal; else a line each
     prepare_compiled_physics(lambda line: print(line, flush=True))  # says if it compiles
+    prepare_compiled_law(spec.config.controller, lambda line: print(line, flush=True))
     try:
         result = run_lockstep(
             spec.config, list(spec.program or ()), duration, spec.scenario, keep_records=False,
@@ -180,7 +182,11 @@ class _RealTimeRun:
 
         spec = self.spec
         loop_starting = _install_shutdown(self.stop, self.out, self.children)
-        channel = self._start_simulator(stack) if spec.sim else spec.channel
+        if spec.sim:
+            channel = self._start_simulator(stack)
+        else:
+            channel = spec.channel
+            run.import_controller(spec.config, lambda line: print(line, flush=True))
         assert channel is not None and spec.zenoh is not None  # (run_spec: with --hw, not lockstep)
         self._open_bus(stack, channel)
         service = self._open_zenoh(stack, spec.zenoh)
@@ -231,7 +237,8 @@ class _RealTimeRun:
         stack.callback(_stop_simulator, sim, self.stop)  # registered before it exists
         try:
             sim.spawn()
-            run.import_controller()  # meanwhile: the two start-ups overlap
+            # meanwhile: the two start-ups overlap
+            run.import_controller(self.spec.config, lambda line: print(line, flush=True))
             sim.wait_ready(on_line=print)
         except sim_process.SimulatorStartError as exc:
             raise _Refused(EXIT_FAILURE, f"rigctl: the simulator did not start: {exc}") from None
