@@ -42,12 +42,13 @@ from rig.frame_bits import (
     worst_case_frame_bits,
 )
 from rig.protocol import LAYOUTS
-from rig.protocol.fast import CAN_EFF_FLAG, CAN_ERR_FLAG, CAN_RTR_FLAG
+from rig.protocol.fast import CAN_EFF_FLAG, CAN_ERR_FLAG, CAN_RTR_FLAG, RECORD
 
 _EXTENDED_KEY = 1 << 29  # above any 29-bit id
 _OTHER_KEY = 1 << 30  # error frames and CAN FD frames: counted, not measured
 _EFF_MASK, _SFF_MASK = 0x1FFFFFFF, 0x7FF
 _NOT_PLAIN_SFF = 0xFFFFFFFF & ~_SFF_MASK  # a flag, or an id bit above 11
+_ITER_RECORDS = RECORD.iter_unpack
 
 
 # --- the rig's budget ----------------------------------------------------------------
@@ -358,6 +359,32 @@ class BusLoadMeter:
             counts[can_id] = n + 1
             if not n % every:
                 self._sample_record(can_id, can_id, data)
+
+    def add_raw(self, records: bytes) -> None:
+        """`add_record` of each `struct can_frame` record of `records` (16 bytes each,
+        `rig.protocol.fast.RECORD`: what a bus's `drain_raw` gives and `send_raw`
+        takes), in one call: as `add_records`, one dict increment per rig frame."""
+        counts, every = self._counts, self.sample_every
+        for can_id, length, data in _ITER_RECORDS(records):
+            if can_id & _NOT_PLAIN_SFF or length > 8:
+                self.add_record(can_id, data[:length])
+                continue
+            n = counts.get(can_id, 0)
+            counts[can_id] = n + 1
+            if not n % every:
+                self._sample_record(can_id, can_id, data[:length])
+
+    def plain_counts(self) -> dict[int, int]:
+        """The counts by key, for a reader that counts the rig's frames inline (the bus
+        I/O's read, a call per frame saved), as `add_records` does: a frame with an
+        11-bit id and no flag is its own key, its count raised by one, and when the
+        count it had is a multiple of `sample_every` the frame is measured
+        (`sample_plain`). The same dict for the meter's life."""
+        return self._counts
+
+    def sample_plain(self, can_id: int, data: bytes) -> None:
+        """Measure one frame of an 11-bit id and no flag (see `plain_counts`)."""
+        self._sample_record(can_id, can_id, data)
 
     def _sample_record(self, key: int, can_id: int, data: bytes) -> None:
         frame = can.Message(

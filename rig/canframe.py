@@ -44,7 +44,6 @@ import contextlib
 import errno
 import select
 import socket
-import struct
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -53,7 +52,7 @@ from typing import Any, Final, NoReturn
 import can
 
 # one wording of a socket's failure for both clients (the socketcand client's)
-from rig.protocol.fast import CAN_EFF_FLAG, CAN_ERR_FLAG, CAN_RTR_FLAG, as_record
+from rig.protocol.fast import CAN_EFF_FLAG, CAN_ERR_FLAG, CAN_RTR_FLAG, RECORD, as_record
 from rig.socketcand import _os_reason
 from rig.socketcand_lines import form_error_frame
 
@@ -69,8 +68,9 @@ __all__ = [
     "parse_channel",
 ]
 
-FRAME: Final = struct.Struct("=IB3x8s")
-"""One `struct can_frame` (CAN_MTU, 16 bytes): can_id with flags, len, pad, data[8]."""
+FRAME: Final = RECORD
+"""One `struct can_frame` (CAN_MTU, 16 bytes): can_id with flags, len, pad, data[8]
+(`rig.protocol.fast.RECORD`, what the bus I/O reads and writes raw)."""
 CAN_EFF_MASK: Final = 0x1FFFFFFF
 CAN_SFF_MASK: Final = 0x000007FF
 
@@ -374,6 +374,40 @@ class CanframeBus(can.BusABC):
             raise can.CanOperationError(self._lost_text)
         return records
 
+    def drain_raw(self) -> bytes:
+        """As `drain_records`, as the records themselves: every whole `struct can_frame`
+        waiting, oldest first, in one bytes object (16 bytes each, `FRAME`'s layout; a
+        record with a ``len`` over 8 replaced by the form-error frame's record), no
+        tuple and no `can.Message` made (python-can's filters do not apply): the
+        controller's read, one copy of what one `recv_into` brought. Raises as
+        `drain_records`."""
+        queue = self._queue
+        head = b""
+        if queue:  # read by `recv` before, not yet taken
+            head = b"".join(FRAME.pack(i, len(d), d) for i, d in map(as_record, queue))
+            queue.clear()
+        blob = b""
+        if self._sock is not None:
+            try:
+                blob = self._read_raw()
+            except can.CanOperationError:
+                if not head:
+                    raise
+        elif not head:
+            raise can.CanOperationError(self._lost_text)
+        return head + blob if head else blob
+
+    def send_raw(self, records: bytes) -> None:
+        """Frames already packed as `struct can_frame` records (`FRAME`'s layout, whole
+        ones: ValueError otherwise, and nothing sent), in one write: the controller's
+        SYNC and commands (`rig.protocol.fast.encode_sync_raw`, `encode_commands_raw`),
+        which make classic frames only. Raises as `send` once the link is lost."""
+        if len(records) % 16:
+            raise ValueError(f"canframe: {len(records)} bytes are no whole records")
+        if self._sock is None:
+            raise can.CanOperationError(self._lost_text)
+        self._write(records)
+
     def fileno(self) -> int:
         """The socket's descriptor (for select; python-can's Notifier uses it)."""
         return self._sock.fileno() if self._sock is not None else -1
@@ -397,21 +431,55 @@ class CanframeBus(can.BusABC):
         with contextlib.suppress(can.CanOperationError):
             self._read()
 
-    def _read(self, records: list[tuple[int, bytes]] | None = None) -> None:
-        """One recv_into of whatever the kernel holds, its whole records decoded into
-        the queue (or, given `records`, appended there as pairs)."""
-        view, fill = self._view, self._fill
-        iter_unpack = _ITER_UNPACK
+    def _receive(self) -> tuple[int, int]:
+        """One recv_into of whatever the kernel holds, after the cut record kept: the
+        bytes of whole records at the buffer's start, and the end of what it holds
+        (`_keep_cut` once they are read)."""
+        fill = self._fill
         try:
-            got = self._sock.recv_into(view[fill:])  # type: ignore[union-attr]
+            got = self._sock.recv_into(self._view[fill:])  # type: ignore[union-attr]
         except (BlockingIOError, InterruptedError):
-            return
+            return 0, fill
         except OSError as exc:
             self._lose(_os_reason(exc.errno, exc))
         if not got:
             self._lose("connection closed by the server")
         end = fill + got
         whole = end - end % 16
+        self.frames_received += whole // 16
+        return whole, end
+
+    def _keep_cut(self, whole: int, end: int) -> None:
+        """The record cut short by the last read to the buffer's front."""
+        self._fill = end - whole
+        if self._fill:
+            self._view[: self._fill] = self._view[whole:end]
+
+    def _read_raw(self) -> bytes:
+        """`_read`, its whole records as they are (those over 8 bytes replaced)."""
+        whole, end = self._receive()
+        if not whole:
+            self._fill = end
+            return b""
+        blob = bytes(self._view[:whole])
+        if max(blob[4::16]) > 8:  # (each record's len; the usual case: none over 8)
+            out = []
+            for can_id, length, data in _ITER_UNPACK(blob):
+                if length > 8:
+                    self.malformed_records += 1
+                    out.append(_FORM_ERROR_RECORD)
+                else:
+                    out.append(FRAME.pack(can_id, length, data))
+            blob = b"".join(out)
+        self._keep_cut(whole, end)
+        return blob
+
+    def _read(self, records: list[tuple[int, bytes]] | None = None) -> None:
+        """One recv_into of whatever the kernel holds, its whole records decoded into
+        the queue (or, given `records`, appended there as pairs)."""
+        view = self._view
+        iter_unpack = _ITER_UNPACK
+        whole, end = self._receive()
         if whole:
             now = time.time()
             if records is None:
@@ -431,10 +499,7 @@ class CanframeBus(can.BusABC):
                         records.append((_FORM_ERROR_ID, _FORM_ERROR_DATA))
                     else:
                         records.append((can_id, data[:length]))
-            self.frames_received += whole // 16
-        self._fill = end - whole
-        if self._fill:
-            view[: self._fill] = view[whole:end]  # the cut record to the front
+        self._keep_cut(whole, end)
 
     def _write(self, payload: bytes) -> None:
         """`payload` onto the connection: straight to the kernel when nothing waits
@@ -484,6 +549,7 @@ class CanframeBus(can.BusABC):
 
 
 _FORM_ERROR_ID, _FORM_ERROR_DATA = as_record(form_error_frame())
+_FORM_ERROR_RECORD = FRAME.pack(_FORM_ERROR_ID, len(_FORM_ERROR_DATA), _FORM_ERROR_DATA)
 _ITER_UNPACK = FRAME.iter_unpack
 _LONG_ID_FLAGS = CAN_EFF_FLAG | CAN_ERR_FLAG  # ids of 29 bits
 _ABOVE_SFF = CAN_EFF_MASK & ~CAN_SFF_MASK

@@ -93,6 +93,15 @@ class CounterMonitor:
         self._checkers[stream] = check
         return check
 
+    def tally(self, stream: Hashable) -> list:
+        """The stream's state as `checker` keeps it, for a reader that checks counters
+        inline (the bus I/O's read: a call per frame saved): ``[last counter or None,
+        OK, FIRST, REPEATED, SKIPPED outcomes, frames lost when SKIPPED]``, the same
+        list for the stream's life (never replaced); `check_counter`'s comparison is
+        what the reader must do with it (its tests hold it to `check`)."""
+        self.checker(stream)
+        return self._state[stream]
+
     def check(self, stream: Hashable, counter: int) -> tuple[CounterCheck, int]:
         """`check_counter` against the stream's last counter, then remember `counter`."""
         found = self._checkers.get(stream)

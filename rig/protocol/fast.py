@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from enum import Enum
 from typing import Any, TypeAlias
 
@@ -119,13 +120,12 @@ if sorted(_TABLE) != list(range(256)):
 _BEFORE_INIT = _TABLE.index(_INIT)
 
 
-def _crc_words(layout: MessageLayout) -> tuple[Callable[[Any], tuple[int, ...]], int]:
+def _crc_words(layout: MessageLayout) -> tuple[struct.Struct, int]:
     """A protected message's bytes after the CRC as words (`_WORDS`' steps), and the
     state to start them from."""
     count = layout.length - 1
     odd = count % 2
-    unpack = struct.Struct(">x" + "B" * odd + "H" * (count // 2)).unpack
-    return unpack, _BEFORE_INIT if odd else _INIT
+    return struct.Struct(">x" + "B" * odd + "H" * (count // 2)), _BEFORE_INIT if odd else _INIT
 
 
 def _sync_decoder() -> FieldDecoder:
@@ -148,7 +148,8 @@ def _transducer_decoder(axis: Axis) -> FieldDecoder:
     a_slot, a_lo, a_hi, a_scale, a_off = _range(lay, "angle")
     sync_slot = lay.signals["sync_counter"].slot
     table, xor_out, crc_words = _TABLE, _XOR_OUT, _WORDS
-    words, start = _crc_words(lay)
+    words_struct, start = _crc_words(lay)
+    words = words_struct.unpack
 
     def transducer_fields(data: Any, dlc: int) -> Fields | FrameFaultKind:
         if dlc != length or len(data) != length:
@@ -181,7 +182,8 @@ def _valve_pressure_decoder(valve: int) -> FieldDecoder:
     b_slot, b_lo, b_hi, b_scale, b_off = _range(lay, "pressure_b")
     sync_slot = lay.signals["sync_counter"].slot
     table, xor_out, crc_words = _TABLE, _XOR_OUT, _WORDS
-    words, start = _crc_words(lay)
+    words_struct, start = _crc_words(lay)
+    words = words_struct.unpack
 
     def valve_pressure_fields(data: Any, dlc: int) -> Fields | FrameFaultKind:
         if dlc != length or len(data) != length:
@@ -218,7 +220,8 @@ def _valve_command_decoder(valve: int) -> FieldDecoder:
     s_slot, s_lo, s_hi, s_scale, s_off = _range(lay, "spool")
     sync_slot = lay.signals["sync_counter"].slot
     table, xor_out, crc_words = _TABLE, _XOR_OUT, _WORDS
-    words, start = _crc_words(lay)
+    words_struct, start = _crc_words(lay)
+    words = words_struct.unpack
 
     def valve_command_fields(data: Any, dlc: int) -> Fields | FrameFaultKind:
         if dlc != length or len(data) != length:
@@ -249,7 +252,8 @@ def _valve_status_decoder(valve: int) -> FieldDecoder:
     a_slot, a_lo, a_hi, a_scale, a_off = _range(lay, "pressure_a")
     b_slot, b_lo, b_hi, b_scale, b_off = _range(lay, "pressure_b")
     table, xor_out, crc_words = _TABLE, _XOR_OUT, _WORDS
-    words, start = _crc_words(lay)
+    words_struct, start = _crc_words(lay)
+    words = words_struct.unpack
 
     def valve_status_fields(data: Any, dlc: int) -> Fields | FrameFaultKind:
         if dlc != length or len(data) != length:
@@ -287,7 +291,8 @@ def _hpu_decoder() -> FieldDecoder:
     r_slot, r_lo, r_hi, r_scale, r_off = _range(lay, "return_pressure")
     t_slot, t_lo, t_hi, t_scale, t_off = _range(lay, "oil_temperature")
     table, xor_out, crc_words = _TABLE, _XOR_OUT, _WORDS
-    words, start = _crc_words(lay)
+    words_struct, start = _crc_words(lay)
+    words = words_struct.unpack
 
     def hpu_fields(data: Any, dlc: int) -> Fields | FrameFaultKind:
         if dlc != length or len(data) != length:
@@ -326,6 +331,76 @@ FIELD_DECODERS: Mapping[int, FieldDecoder] = {
     HPU_STATUS_ID: _hpu_decoder(),
 }
 """Frame id -> its data's decoder (data, dlc) -> fields or a fault kind."""
+
+
+@dataclass(frozen=True, slots=True)
+class SampleRead:
+    """What a reader decoding the samples that answer SYNC inline needs (the bus I/O's
+    one pass over a read's records, which saves the decoder's call per frame): the
+    transducers' or the valve pressures' layout (both ids of a kind share it, their data
+    ids apart). The arithmetic to do with it is `FIELD_DECODERS`' own, step for step:
+    length; CRC (`crc_words` of the data from `crc_start`, each word a step of
+    `CRC_WORD_STEPS`, then the data id: ``CRC_TABLE[c ^ data_ids[counter]] ^
+    CRC_XOR_OUT == data[0]``); status (`statuses`, None: BAD_ENUM); each raw value in
+    its range; the physical value ``raw * scale + offset`` (``float(...)`` for the
+    pressures). tests/test_bus_io_reference.py holds the reader to `decode`."""
+
+    length: int
+    crc_words: Callable[[Any], tuple[int, ...]]
+    """The data's bytes after the CRC as big-endian words (a first odd byte alone)."""
+    crc_start: int
+    unpack: Callable[[Any], tuple[int, ...]]
+    """The data's slots (`unpack_from`: the record's 8 data bytes may be longer)."""
+    statuses: Mapping[int, TransducerStatus]
+    value_min: int
+    value_max: int
+    scale: float
+    offset: float
+    data_ids: Mapping[int, tuple[int, ...]]
+    """Frame id -> its data ids, by alive counter."""
+
+
+def _sample_read(names: tuple[str, str], value: str) -> SampleRead:
+    first = LAYOUTS[names[0]]
+    for name in names:  # the reader shares one layout between the two ids
+        lay = LAYOUTS[name]
+        if lay.struct.format != first.struct.format or lay.signals != first.signals:
+            raise ValueError(f"{name} and {names[0]} differ in layout")
+    words, start = _crc_words(first)
+    length, _, _, c_slot, e_shift, e_mask, by_raw = _frame_checks(first, "status", TransducerStatus)
+    if (c_slot, e_shift, e_mask) != (1, 4, 0x0F):
+        raise ValueError(f"{names[0]}: expected counter and status in byte 1's nibbles")
+    _, lo, hi, scale, offset = _range(first, value)
+    return SampleRead(
+        length=length,
+        crc_words=words.unpack_from,
+        crc_start=start,
+        unpack=first.struct.unpack_from,
+        statuses=by_raw,
+        value_min=lo,
+        value_max=hi,
+        scale=scale,
+        offset=offset,
+        data_ids={LAYOUTS[n].frame_id: LAYOUTS[n].data_ids for n in names},  # type: ignore[misc]
+    )
+
+
+ANGLE_READ = _sample_read(("TRANSDUCER_ALPHA", "TRANSDUCER_BETA"), "angle")
+"""The angle samples' `SampleRead`: slots (crc, byte 1, angle, sync_counter)."""
+PRESSURE_READ = _sample_read(("VALVE_PRESSURE_1", "VALVE_PRESSURE_2"), "pressure_a")
+"""The chamber pressures' `SampleRead`: slots (crc, byte 1, pressure_a, pressure_b,
+sync_counter); pressure_b's range and scale are pressure_a's (checked here)."""
+if (
+    LAYOUTS["VALVE_PRESSURE_1"].signals["pressure_b"].allowed_min != PRESSURE_READ.value_min
+    or _range(LAYOUTS["VALVE_PRESSURE_1"], "pressure_b")[1:]
+    != _range(LAYOUTS["VALVE_PRESSURE_1"], "pressure_a")[1:]
+    or [LAYOUTS["TRANSDUCER_ALPHA"].signals[n].slot for n in ("angle", "sync_counter")] != [2, 3]
+    or [LAYOUTS["VALVE_PRESSURE_1"].signals[n].slot for n in ("pressure_a", "pressure_b")] != [2, 3]
+    or LAYOUTS["VALVE_PRESSURE_1"].signals["sync_counter"].slot != 4
+):
+    raise ValueError("rig.protocol.fast: the samples' slots moved; update SampleRead's readers")
+CRC_TABLE, CRC_XOR_OUT, CRC_WORD_STEPS = _TABLE, _XOR_OUT, _WORDS
+"""The CRC's byte steps, its final XOR, and its steps two bytes at a time (`_WORDS`)."""
 
 MESSAGE_TYPES: Mapping[int, type] = {
     SYNC_ID: Sync,
@@ -551,3 +626,36 @@ def encode_command_records(
     if data is not None:
         return [(_CMD_1_ID, data[0]), (_CMD_2_ID, data[1])]
     return [as_record(f) for f in encode_commands(mode, spool_1, spool_2, counter, sync_counter)]
+
+
+# --- encoding as raw records: `struct can_frame`s, what a bus's `send_raw` writes
+
+RECORD = struct.Struct("=IB3x8s")
+"""One Linux `struct can_frame` (CAN_MTU, 16 bytes, native byte order): can_id with its
+EFF/RTR/ERR flags, len, three bytes of padding, data[8] (`rig.canframe`'s stream)."""
+
+_SYNC_RAW: tuple[bytes, ...] = tuple(RECORD.pack(i, len(d), d) for i, d in _SYNC_RECORDS)
+
+
+def encode_sync_raw(counter: int) -> bytes:
+    """`encode_sync_record(counter)` as one `RECORD`, raising what that raises."""
+    if type(counter) is int and 0 <= counter <= 0xFF:
+        return _SYNC_RAW[counter]
+    can_id, data = encode_sync_record(counter)  # raises naming the field
+    return RECORD.pack(can_id, len(data), data)
+
+
+_TWO_RECORDS = struct.Struct(RECORD.format + RECORD.format.lstrip("="))
+
+
+def encode_commands_raw(
+    mode: ValveMode, spool_1: float, spool_2: float, counter: int, sync_counter: int
+) -> bytes:
+    """Both valve commands as two `RECORD`s in one bytes object: ``b"".join(
+    RECORD.pack(i, len(d), d) for i, d in encode_command_records(...))``, raising what
+    that raises."""
+    data = _command_data(mode, spool_1, spool_2, counter, sync_counter)
+    if data is None:
+        records = encode_command_records(mode, spool_1, spool_2, counter, sync_counter)
+        data = records[0][1], records[1][1]
+    return _TWO_RECORDS.pack(_CMD_1_ID, _CMD_LENGTH, data[0], _CMD_2_ID, _CMD_LENGTH, data[1])
