@@ -48,7 +48,7 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from operator import attrgetter
+from typing import Any
 
 import can
 
@@ -57,9 +57,7 @@ from rig.busload import BusLoadMeter
 from rig.protocol import (
     FIELD_DECODERS,
     Axis,
-    CounterCheck,
     CounterMonitor,
-    Fields,
     FrameFaultKind,
     HpuStatus,
     TransducerSample,
@@ -69,26 +67,45 @@ from rig.protocol import (
     ValveStatus,
     decode_fields,
     decode_record_fields,
-    encode_command_records,
     encode_commands,
     encode_sync,
-    encode_sync_record,
+)
+from rig.protocol.fast import (
+    ANGLE_READ,
+    CRC_TABLE,
+    CRC_WORD_STEPS,
+    CRC_XOR_OUT,
+    PRESSURE_READ,
+    RECORD,
+    encode_commands_raw,
+    encode_sync_raw,
 )
 from rig.protocol.messages import message_builder
 
-# an Enum member's lookup on its class costs a Python-level call; the read's are made once
-_REPEATED, _SKIPPED = CounterCheck.REPEATED, CounterCheck.SKIPPED
+# an Enum member's lookup on its class costs a Python-level call: the read's, made once
+_REPEATED, _SKIPPED = protocol.CounterCheck.REPEATED, protocol.CounterCheck.SKIPPED
 _SYNC_MODULUS = protocol.SYNC_COUNTER_MODULUS
 _STATUS_OK = TransducerStatus.OK
 _ERROR_FRAME, _UNKNOWN_ID = FrameFaultKind.ERROR_FRAME, FrameFaultKind.UNKNOWN_ID
+_WRONG_LENGTH, _BAD_CRC = FrameFaultKind.WRONG_LENGTH, FrameFaultKind.BAD_CRC
+_BAD_ENUM, _OUT_OF_RANGE = FrameFaultKind.BAD_ENUM, FrameFaultKind.OUT_OF_RANGE
 # what a python-can bus raises when it failed (python-can's contract, and a closed socket)
 _BUS_FAILURES = (can.CanError, OSError, ValueError)
 
-Route = Callable[[Fields, "Inbox"], None]
-"""What a valid frame of one id does: its fields (its dataclass's, in order) into the
-inbox, its stream's counters checked."""
-_SAMPLE_DICTS = attrgetter("samples", "late")
-_PRESSURE_DICTS = attrgetter("pressures", "late_pressures")
+# what a frame id is to the read (`BusIO._plans`)
+_ANGLE, _PRESSURE, _STATUS, _FOREIGN = 0, 1, 2, 3
+_ITER_RECORDS = RECORD.iter_unpack
+_PACK_RECORD = RECORD.pack
+_BUILD_SAMPLE = message_builder(TransducerSample)
+_BUILD_PRESSURE = message_builder(ValvePressure)
+if len(ANGLE_READ.crc_words(bytes(8))) != 4 or len(PRESSURE_READ.crc_words(bytes(8))) != 3:
+    raise ValueError("the read's CRC steps are written out for 4 and 3 words; update them")
+# the samples' layouts as the read's locals take them (one unpack a read, not 18 lookups)
+_ANGLES_AS, _PRESSURES_AS = (
+    (r.crc_words, r.crc_start, r.unpack, r.statuses, r.value_min, r.value_max, r.scale,
+     r.offset, r.length)
+    for r in (ANGLE_READ, PRESSURE_READ)
+)  # fmt: skip
 
 
 @dataclass(slots=True)
@@ -157,39 +174,46 @@ class BusIO:
         self.late_samples = 0  # one SYNC late, used (Inbox.late)
         self.late_pressures = 0  # likewise, chamber pressures (Inbox.late_pressures)
         self.bus_load = BusLoadMeter()  # every frame read and sent
-        self._records_bus: object = None  # the bus `_drain_records` and `_send_records` are of
-        self._drain_records: Callable[[], list[tuple[int, bytes]]] | None = None
-        self._send_records: Callable[[list[tuple[int, bytes]]], object] | None = None
-        # frame id -> what a valid frame of it does, its stream's names and counter
-        # check bound (made once, not an f-string or a lookup by name per frame): every
-        # id `decode_fields` decodes
-        self._routes: dict[int, Route] = {
-            **{
-                protocol.TRANSDUCER_IDS[axis]: self._sample_route(axis.name, TransducerSample, 2)
-                for axis in Axis
-            },
-            **{
-                protocol.VALVE_PRESSURE_IDS[v]: self._sample_route(
-                    f"VALVE_PRESSURE_{v}", ValvePressure, 1
-                )
-                for v in (1, 2)
-            },
-            **{
-                protocol.VALVE_STATUS_IDS[v]: self._status_route(f"VALVE_STATUS_{v}")
-                for v in (1, 2)
-            },
-            protocol.HPU_STATUS_ID: self._status_route("HPU_STATUS"),
-            protocol.SYNC_ID: self._foreign_route(protocol.SYNC_ID),
-            **{
-                protocol.VALVE_CMD_IDS[v]: self._foreign_route(protocol.VALVE_CMD_IDS[v])
-                for v in (1, 2)
-            },
-        }
-        # a record's can_id with no flag -> (its data's decoder, its route): the read's
-        # one lookup per frame (rig.canframe's records)
-        self._record_routes: dict[int, tuple[Callable[[bytes, int], object], Route]] = {
-            frame_id: (FIELD_DECODERS[frame_id], route) for frame_id, route in self._routes.items()
-        }
+        self._raw_bus: object = None  # the bus `_drain_raw` and `_send_raw` are of
+        self._drain_raw: Callable[[], bytes] | None = None
+        self._send_raw: Callable[[bytes], object] | None = None
+        if self.counters.modulus != 16:
+            raise ValueError("the read checks 4-bit alive counters inline")
+        # frame id -> what the read does with a frame of it, everything bound once (no
+        # f-string, no lookup by name per frame): (kind, its key in the inbox, its data
+        # ids or its decoder, its stream's counter tally, the stream's name, the
+        # repeated counter's and the stale sample's reasons, its message's builder)
+        self._plans: dict[int, tuple[Any, ...]] = {}
+        for axis in Axis:
+            frame_id = protocol.TRANSDUCER_IDS[axis]
+            self._plan(frame_id, _ANGLE, axis, ANGLE_READ.data_ids[frame_id], axis.name)
+        for v in (1, 2):
+            frame_id = protocol.VALVE_PRESSURE_IDS[v]
+            ids = PRESSURE_READ.data_ids[frame_id]
+            self._plan(frame_id, _PRESSURE, v, ids, f"VALVE_PRESSURE_{v}")
+            frame_id = protocol.VALVE_STATUS_IDS[v]
+            self._plan(frame_id, _STATUS, v, FIELD_DECODERS[frame_id], f"VALVE_STATUS_{v}")
+        frame_id = protocol.HPU_STATUS_ID
+        self._plan(frame_id, _STATUS, None, FIELD_DECODERS[frame_id], "HPU_STATUS")
+        for frame_id in (protocol.SYNC_ID, *protocol.VALVE_CMD_IDS.values()):
+            self._plans[frame_id] = (_FOREIGN, frame_id, FIELD_DECODERS[frame_id], *[None] * 5)
+
+    def _plan(self, frame_id: int, kind: int, key: Any, ids_or_decoder: Any, stream: str) -> None:
+        build = {
+            _ANGLE: _BUILD_SAMPLE,
+            _PRESSURE: _BUILD_PRESSURE,
+            _STATUS: message_builder(ValveStatus if key is not None else HpuStatus),
+        }[kind]
+        self._plans[frame_id] = (
+            kind,
+            key,
+            ids_or_decoder,
+            self.counters.tally(stream),
+            stream,
+            f"{stream}: repeated counter",
+            f"{stream}: stale sample (answers an older SYNC)",
+            build,
+        )
 
     def read(self) -> Inbox:
         """Drain the bus: this cycle's samples (answering the last SYNC sent), status
@@ -198,50 +222,32 @@ class BusIO:
         inbox.clear()
         # a late sample answers the SYNC before the last one sent: this much older
         inbox.late_age_periods = self._sync_gap_periods
-        if self.bus is not self._records_bus:
-            self._bind_records_calls()
-        drain_records = self._drain_records
-        if drain_records is not None:
-            # a bus that hands over everything waiting as (can_id, data), in one call
-            # (rig.canframe's): no can.Message built for a frame read
+        if self.bus is not self._raw_bus:
+            self._bind_raw_calls()
+        drain_raw = self._drain_raw
+        if drain_raw is not None:
+            # a bus that hands over everything waiting as `struct can_frame` records,
+            # in one call (rig.canframe's): no can.Message, no tuple list built
             try:
-                records = drain_records()
+                records = drain_raw()
             except _BUS_FAILURES as exc:
                 self._link_lost(inbox, exc)
                 return inbox
-            inbox.frames = len(records)
-            self.bus_load.add_records(records)
-            routes = self._record_routes
-            for can_id, data in records:
-                entry = routes.get(can_id)
-                if entry is None:  # a flag (an error frame ...), an id not the rig's
-                    self._accept_record(can_id, data, inbox)
-                    continue
-                decoder, route = entry
-                try:
-                    fields = decoder(data, len(data))
-                except Exception:  # data no decoder reads: as decode_record_fields
-                    fields = decode_record_fields(can_id, data)
-                if type(fields) is tuple:
-                    route(fields, inbox)
-                else:
-                    self._count_fault(fields)  # type: ignore[arg-type]
+            inbox.frames = len(records) >> 4
+            self._take(records, inbox, count=True)
             return inbox
         drain = getattr(self.bus, "drain", None)
         if drain is not None:
-            # a bus that hands over everything waiting in one call (rig.canframe's,
-            # and a logged one around it): one read, no per-frame recv
+            # a bus that hands over everything waiting in one call (a logged one around
+            # rig.canframe's): one read, no per-frame recv
             try:
                 frames = drain()
             except _BUS_FAILURES as exc:
                 self._link_lost(inbox, exc)
                 return inbox
-            inbox.frames = len(frames)
-            add, accept = self.bus_load.add, self._accept
-            for frame in frames:
-                add(frame)
-                accept(frame, inbox)
+            self._take_frames(frames, inbox)
             return inbox
+        frames = []
         empty_reads = 0
         # python-can's recv, until the bus is empty twice running: python-can's
         # socketcand client answers None when a TCP read ended inside a frame, though
@@ -256,27 +262,169 @@ class BusIO:
                 empty_reads += 1
                 continue
             empty_reads = 0
-            inbox.frames += 1
-            self.bus_load.add(frame)
-            self._accept(frame, inbox)
+            frames.append(frame)
+        self._take_frames(frames, inbox)
         return inbox
 
-    def _accept(self, frame: can.Message, inbox: Inbox) -> None:
-        # the fields as plain values (rig.protocol.fast, held to protocol.decode): the
-        # typed message is built only for what the inbox keeps
-        fields = decode_fields(frame)
-        if type(fields) is tuple:
-            self._routes[frame.arbitration_id](fields, inbox)
-            return
-        self._count_fault(fields)  # type: ignore[arg-type]
+    def _take_frames(self, frames: list[can.Message], inbox: Inbox) -> None:
+        """`_take` of python-can's frames: each classic one as its record; the others
+        (error, remote, extended, CAN FD frames, a length not the data's), which no
+        record of the rig's is, counted by what `decode_fields` makes of them."""
+        inbox.frames = len(frames)
+        add = self.bus_load.add
+        records = []
+        for frame in frames:
+            add(frame)
+            frame_id, data = frame.arbitration_id, frame.data
+            if (
+                type(frame_id) is int
+                and 0 <= frame_id <= 0x7FF
+                and not (
+                    frame.is_extended_id
+                    or frame.is_remote_frame
+                    or frame.is_error_frame
+                    or frame.is_fd
+                )
+                and data is not None
+                and frame.dlc == len(data) <= 8
+            ):
+                records.append(_PACK_RECORD(frame_id, frame.dlc, bytes(data)))
+                continue
+            fields = decode_fields(frame)
+            if type(fields) is tuple:  # (none is: the checks above are decode's)
+                records.append(_PACK_RECORD(frame_id, len(data), bytes(data)))
+            else:
+                self._count_fault(fields)  # type: ignore[arg-type]
+        self._take(b"".join(records), inbox)
 
-    def _accept_record(self, can_id: int, data: bytes, inbox: Inbox) -> None:
-        """`_accept` of a frame as SocketCAN's can_id and its data."""
-        fields = decode_record_fields(can_id, data)
-        if type(fields) is tuple:
-            self._routes[can_id](fields, inbox)
-            return
-        self._count_fault(fields)  # type: ignore[arg-type]
+    def _take(self, records: bytes, inbox: Inbox, count: bool = False) -> None:
+        """Every `struct can_frame` record of `records` decoded, checked and kept or
+        counted, in one pass and one function (a call per frame costs what its checks
+        do): the angles and chamber pressures, nearly all of the traffic, decoded here
+        as `rig.protocol.fast`'s decoders do (`ANGLE_READ`, `PRESSURE_READ`); status
+        frames and foreign ones by their decoder; the stream's alive counter checked on
+        its tally as `CounterMonitor.checker` does; a typed message built only for what
+        the inbox keeps; `count`: each frame counted for the bus load here too
+        (`BusLoadMeter.plain_counts`). Held to the `protocol.decode`-based read it
+        replaced by tests/test_bus_io_reference.py."""
+        plans = self._plans
+        steps, table, xor_out = CRC_WORD_STEPS, CRC_TABLE, CRC_XOR_OUT
+        a_words, a_start, a_unpack, a_status, a_lo, a_hi, a_scale, a_off, a_length = _ANGLES_AS
+        p_words, p_start, p_unpack, p_status, p_lo, p_hi, p_scale, p_off, p_length = _PRESSURES_AS
+        rejected, lost_frames = self.rejected, self.lost_frames
+        expected = self.last_sync_counter
+        before = -1 if expected is None else (expected - 1) % _SYNC_MODULUS
+        load = self.bus_load
+        counts, every = load.plain_counts(), load.sample_every
+        for can_id, dlc, data in _ITER_RECORDS(records):
+            plan = plans.get(can_id)
+            if plan is None:  # a flag (an error frame ...), an id not the rig's
+                if count:
+                    load.add_record(can_id, data[:dlc])
+                self._count_fault(decode_record_fields(can_id, data[:dlc]))  # type: ignore[arg-type]
+                continue
+            if count:  # (the rig's ids: 11 bits, no flag)
+                n = counts.get(can_id, 0)
+                counts[can_id] = n + 1
+                if not n % every:
+                    load.sample_plain(can_id, data[:dlc])
+            kind, key, ids, tally, stream, repeated, stale, build = plan
+            if kind == _ANGLE:
+                if dlc != a_length:
+                    self._count_fault(_WRONG_LENGTH)
+                    continue
+                w0, w1, w2, w3 = a_words(data)
+                c = steps[steps[steps[steps[a_start << 8 ^ w0] << 8 ^ w1] << 8 ^ w2] << 8 ^ w3]
+                crc, byte1, raw, sync = a_unpack(data)
+                counter = byte1 & 0x0F
+                if table[c ^ ids[counter]] ^ xor_out != crc:
+                    self._count_fault(_BAD_CRC)
+                    continue
+                status = a_status.get(byte1 >> 4)
+                if status is None:
+                    self._count_fault(_BAD_ENUM)
+                    continue
+                if not a_lo <= raw <= a_hi:
+                    self._count_fault(_OUT_OF_RANGE)
+                    continue
+                fresh, late = inbox.samples, inbox.late
+                fields: tuple[Any, ...] = (key, raw * a_scale + a_off, status, counter, sync)
+            elif kind == _PRESSURE:
+                if dlc != p_length:
+                    self._count_fault(_WRONG_LENGTH)
+                    continue
+                w0, w1, w2 = p_words(data)
+                c = steps[steps[steps[p_start << 8 ^ w0] << 8 ^ w1] << 8 ^ w2]
+                crc, byte1, a, b, sync = p_unpack(data)
+                counter = byte1 & 0x0F
+                if table[c ^ ids[counter]] ^ xor_out != crc:
+                    self._count_fault(_BAD_CRC)
+                    continue
+                status = p_status.get(byte1 >> 4)
+                if status is None:
+                    self._count_fault(_BAD_ENUM)
+                    continue
+                if not p_lo <= a <= p_hi or not p_lo <= b <= p_hi:
+                    self._count_fault(_OUT_OF_RANGE)
+                    continue
+                fresh, late = inbox.pressures, inbox.late_pressures
+                fields = (
+                    key,
+                    status,
+                    float(a * p_scale + p_off),
+                    float(b * p_scale + p_off),
+                    counter,
+                    sync,
+                )
+            else:  # status and foreign frames (a few a second): their decoders
+                decoded = ids(data[:dlc], dlc)
+                if type(decoded) is not tuple:
+                    self._count_fault(decoded)
+                    continue
+                if kind == _FOREIGN:  # SYNC or a valve command: another master's
+                    self.foreign_frames += 1
+                    inbox.foreign_frame = key
+                elif self._counter_ok(stream, decoded[-1]):
+                    if key is None:
+                        inbox.hpu = build(*decoded)
+                    else:
+                        inbox.valve_status[key] = build(*decoded)
+                continue
+            # the stream's alive counter, as CounterMonitor.checker compares it
+            previous = tally[0]
+            tally[0] = counter
+            if previous is None:
+                tally[2] += 1
+            else:
+                delta = (counter - previous) % 16
+                if delta == 1:
+                    tally[1] += 1
+                elif delta:
+                    tally[4] += 1
+                    tally[5] += delta - 1
+                    lost_frames[stream] += delta - 1
+                else:
+                    tally[3] += 1
+                    rejected[repeated] += 1
+                    self.e2e_errors += 1
+                    continue
+            if status is not _STATUS_OK:
+                rejected[f"{stream}: status {status.name}"] += 1
+            elif expected is None or sync == expected:
+                fresh[key] = build(*fields)
+                if late:
+                    late.pop(key, None)
+            elif sync == before and key not in fresh:
+                # late, not corrupt: a timing matter, not an E2E error. One SYNC late
+                # (the host was slow to deliver it) it is still a measurement, one
+                # period older; older than that it is dropped
+                late[key] = build(*fields)
+                if kind == _ANGLE:
+                    self.late_samples += 1
+                else:
+                    self.late_pressures += 1
+            else:
+                rejected[stale] += 1
 
     def _count_fault(self, kind: FrameFaultKind) -> None:
         self.frame_faults[kind.value] += 1
@@ -284,94 +432,6 @@ class BusIO:
             self.bus_errors += 1
         elif kind is not _UNKNOWN_ID:
             self.e2e_errors += 1
-
-    # One route per message kind, by frame id (`_routes`); `fields` are those of the
-    # message's dataclass, in order (the samples' counter and sync counter are the last
-    # two).
-
-    def _sample_route(
-        self,
-        stream: str,
-        message: type[TransducerSample] | type[ValvePressure],
-        status_index: int,
-    ) -> Route:
-        """A sample that answers SYNC (an angle, a valve's chamber pressures) into the
-        inbox's fresh or late ones (or nowhere, counted why): counter not repeated,
-        status OK, the SYNC it answers this cycle's (or, one SYNC late, kept apart for a
-        key with no fresh sample)."""
-        check = self.counters.checker(stream)
-        rejected, lost_frames = self.rejected, self.lost_frames
-        repeated = f"{stream}: repeated counter"
-        stale = f"{stream}: stale sample (answers an older SYNC)"
-        pressure = message is ValvePressure
-        dicts = _PRESSURE_DICTS if pressure else _SAMPLE_DICTS
-        build = message_builder(message)
-
-        def take(fields: Fields, inbox: Inbox) -> None:
-            outcome, lost = check(fields[-2])
-            if outcome is _REPEATED:
-                rejected[repeated] += 1
-                self.e2e_errors += 1
-                return
-            if outcome is _SKIPPED:
-                lost_frames[stream] += lost
-            status = fields[status_index]
-            if status is not _STATUS_OK:
-                rejected[f"{stream}: status {status.name}"] += 1
-                return
-            fresh, late = dicts(inbox)
-            key = fields[0]
-            expected_sync = self.last_sync_counter
-            sync_counter = fields[-1]
-            if expected_sync is not None and sync_counter != expected_sync:
-                # late, not corrupt: a timing matter, not an E2E error. One SYNC late
-                # (the host was slow to deliver it) it is still a measurement, one
-                # period older; older than that it is dropped
-                if sync_counter == (expected_sync - 1) % _SYNC_MODULUS and key not in fresh:
-                    late[key] = build(*fields)
-                    if pressure:
-                        self.late_pressures += 1
-                    else:
-                        self.late_samples += 1
-                    return
-                rejected[stale] += 1
-                return
-            fresh[key] = build(*fields)
-            if late:
-                late.pop(key, None)
-
-        return take
-
-    def _status_route(self, stream: str) -> Route:
-        """A valve node's status or the HPU's: kept unless its counter repeated."""
-        check = self.counters.checker(stream)
-        rejected, lost_frames = self.rejected, self.lost_frames
-        repeated = f"{stream}: repeated counter"
-        hpu = stream == "HPU_STATUS"
-        build = message_builder(HpuStatus if hpu else ValveStatus)
-
-        def take(fields: Fields, inbox: Inbox) -> None:
-            outcome, lost = check(fields[-1])
-            if outcome is _REPEATED:
-                rejected[repeated] += 1
-                self.e2e_errors += 1
-                return
-            if outcome is _SKIPPED:
-                lost_frames[stream] += lost
-            if hpu:
-                inbox.hpu = build(*fields)
-            else:
-                inbox.valve_status[fields[0]] = build(*fields)
-
-        return take
-
-    def _foreign_route(self, frame_id: int) -> Route:
-        def foreign(fields: Fields, inbox: Inbox) -> None:
-            # SYNC or a valve command: another master's, never ours to use
-            self.foreign_frames += 1
-            inbox.foreign_frame = frame_id
-
-        return foreign
 
     def _counter_ok(self, stream: str, counter: int) -> bool:
         check, lost = self.counters.check(stream, counter)
@@ -388,11 +448,11 @@ class BusIO:
         plus the deadlines the loop skipped before this cycle)."""
         self.sync_counter = counter = (self.sync_counter + 1) % _SYNC_MODULUS
         self._sync_gap_periods = periods
-        if self.bus is not self._records_bus:
-            self._bind_records_calls()
-        send_records = self._send_records
-        if send_records is not None:
-            self._write_records(send_records, [encode_sync_record(counter)])
+        if self.bus is not self._raw_bus:
+            self._bind_raw_calls()
+        send_raw = self._send_raw
+        if send_raw is not None:
+            self._write_raw(send_raw, encode_sync_raw(counter))
         else:
             self.write([encode_sync(counter)])
 
@@ -401,34 +461,33 @@ class BusIO:
         expects the samples that answer that SYNC."""
         self.command_counter = counter = protocol.next_counter(self.command_counter)
         self.last_sync_counter = sync = self.sync_counter
-        if self.bus is not self._records_bus:
-            self._bind_records_calls()
-        send_records = self._send_records
-        if send_records is not None:
-            self._write_records(
-                send_records, encode_command_records(mode, spools[0], spools[1], counter, sync)
+        if self.bus is not self._raw_bus:
+            self._bind_raw_calls()
+        send_raw = self._send_raw
+        if send_raw is not None:
+            self._write_raw(
+                send_raw, encode_commands_raw(mode, spools[0], spools[1], counter, sync)
             )
         else:
             self.write(encode_commands(mode, spools[0], spools[1], counter, sync))
 
-    def _bind_records_calls(self) -> None:
-        """The bus's record calls (rig.canframe's), looked up once per bus, not per
+    def _bind_raw_calls(self) -> None:
+        """The bus's raw record calls (rig.canframe's), looked up once per bus, not per
         cycle (a bound method made each time): again when `bus` is another one."""
-        self._records_bus = bus = self.bus
-        self._drain_records = getattr(bus, "drain_records", None)
-        self._send_records = getattr(bus, "send_records", None)
+        self._raw_bus = bus = self.bus
+        self._drain_raw = getattr(bus, "drain_raw", None)
+        self._send_raw = getattr(bus, "send_raw", None)
 
-    def _write_records(
-        self, send_records: Callable[[list[tuple[int, bytes]]], object], records: list
-    ) -> None:
-        """`write` on a bus that takes frames as (can_id, data) records in one call
-        (rig.canframe's): no `can.Message` built; all go or none (a lost link)."""
+    def _write_raw(self, send_raw: Callable[[bytes], object], records: bytes) -> None:
+        """`write` on a bus that takes frames as `struct can_frame` records in one call
+        (rig.canframe's `send_raw`): no `can.Message` built; all go or none (a lost
+        link)."""
         try:
-            send_records(records)
+            send_raw(records)
         except _BUS_FAILURES:
-            self._sends_failed(len(records))
+            self._sends_failed(len(records) >> 4)
         else:
-            self.bus_load.add_records(records)
+            self.bus_load.add_raw(records)
 
     def write(self, frames: list[can.Message]) -> None:
         send_many = getattr(self.bus, "send_many", None)

@@ -30,6 +30,7 @@ from rig.protocol import (
     ValvePressure,
     ValveStatus,
 )
+from rig.protocol.fast import RECORD
 from tests.test_protocol import frame_kwargs, protected
 
 
@@ -168,9 +169,8 @@ def cycle_frames(draw, sync: int) -> list[can.Message]:
 
 
 class RecordsBus(can.BusABC):
-    """A virtual bus read as rig.canframe's is: `drain_records`, every waiting frame as
-    (can_id with flags, data), which sends the read by records (`BusIO.read`'s path for
-    rig.canframe)."""
+    """A virtual bus read as rig.canframe's is: `drain_raw`, every waiting frame as one
+    `struct can_frame` record (`BusIO.read`'s path for rig.canframe)."""
 
     def __init__(self, channel: str) -> None:
         self._bus = can.Bus(interface="virtual", channel=channel)
@@ -182,11 +182,12 @@ class RecordsBus(can.BusABC):
     def _recv_internal(self, timeout):
         return self._bus.recv(timeout), True
 
-    def drain_records(self):
+    def drain_raw(self):
         records = []
         while (frame := self._bus.recv(0.0)) is not None:
-            records.append(protocol.as_record(frame))
-        return records
+            can_id, data = protocol.as_record(frame)
+            records.append(RECORD.pack(can_id, len(data), data))
+        return b"".join(records)
 
     def shutdown(self):
         self._bus.shutdown()
@@ -206,7 +207,7 @@ def _carried_by_records(frame: can.Message) -> bool:
     records=st.booleans(),
 )
 def test_the_read_keeps_and_counts_what_the_reference_read_does(data, first_sync, cycles, records):
-    """Frame by frame (python-can's recv) or by records (rig.canframe's drain_records):
+    """Frame by frame (python-can's recv) or by records (rig.canframe's drain_raw):
     the same inbox and counts as the reference's."""
     channel = f"busio-ref-{uuid.uuid4().hex}"
     with (
