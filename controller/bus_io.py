@@ -7,17 +7,20 @@ cycle's frames, built beforehand by the pure `sync_frame` and `command_frames`. 
 is any `can.BusABC`: hardware, socketcand, virtual; the controller never asks which.
 A bus that also offers `drain()` (every waiting frame, in one call) and `send_many()`
 (a cycle's frames in one write) is read and written with them: python-can has no batch
-calls, and per frame they cost what a system call does. One that offers them as records
-(`drain_records()` and `send_records()`: ``(can_id with flags, data)`` pairs, as
-`rig.canframe`'s does, the `--sim` transport) is read and written with no `can.Message`
-built at all: each frame read is one lookup by its can_id (its decoder and its route,
-the stream's counter check bound), the SYNC a record from a table, the commands packed
-straight into their bytes (`rig.protocol.fast`'s record encoders).
+calls, and per frame they cost what a system call does. One that offers them as raw
+`struct can_frame` records (`drain_raw()` and `send_raw()`, `rig.protocol.fast.RECORD`,
+as `rig.canframe`'s does, the `--sim` transport) is read and written with no
+`can.Message` and no tuple per frame: the read is one pass over the records in one
+function (`BusIO._take`: the angles and chamber pressures decoded inline, the alive
+counters checked inline, the bus load counted inline), the SYNC a record from a table,
+the commands packed straight into their two records (`encode_commands_raw`), each one
+write. Frames from any other bus are packed into records and read by the same pass.
 
-Decoding and encoding go through `rig.protocol.fast` (held to `protocol.decode` and
-`protocol.encode` by its tests): a frame's fields as a tuple, routed by its id, and a
-typed message built only for what the inbox keeps; no text is made for a frame unless
-it is rejected (the reason's key in `rejected`).
+Decoding and encoding follow `rig.protocol.fast` (held to `protocol.decode` and
+`protocol.encode` by its tests; the read's inline decoding to `protocol.decode` by
+tests/test_bus_io_reference.py): a typed message is built only for what the inbox
+keeps; no text is made for a frame unless it is rejected (the reason's key in
+`rejected`).
 
 Samples that answer SYNC, the angles (`Inbox.samples`) and the valve nodes' chamber
 pressures (`Inbox.pressures`), are taken alike: counter not repeated, status OK, and
@@ -305,7 +308,7 @@ class BusIO:
         frames and foreign ones by their decoder; the stream's alive counter checked on
         its tally as `CounterMonitor.checker` does; a typed message built only for what
         the inbox keeps; `count`: each frame counted for the bus load here too
-        (`BusLoadMeter.plain_counts`). Held to the `protocol.decode`-based read it
+        (`BusLoadMeter.plain_counting`). Held to the `protocol.decode`-based read it
         replaced by tests/test_bus_io_reference.py."""
         plans = self._plans
         steps, table, xor_out = CRC_WORD_STEPS, CRC_TABLE, CRC_XOR_OUT
@@ -315,7 +318,7 @@ class BusIO:
         expected = self.last_sync_counter
         before = -1 if expected is None else (expected - 1) % _SYNC_MODULUS
         load = self.bus_load
-        counts, every = load.plain_counts(), load.sample_every
+        counts, every = load.plain_counting()
         for can_id, dlc, data in _ITER_RECORDS(records):
             plan = plans.get(can_id)
             if plan is None:  # a flag (an error frame ...), an id not the rig's

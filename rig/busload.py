@@ -9,10 +9,11 @@ lengths from the DBC) on classic CAN and on CAN FD, `cycle_path` one control cyc
 frames against its period: `python -m rig.busload` prints the README's tables.
 
 `BusLoadMeter.add` is made for a control cycle: a dict increment per frame (~0.2 us),
-and the exact length (~10 us) only for every `sample_every`-th frame of each id, the
-first included; a stream's mean length is then the mean of its samples. Its `report` gives
-the load at a bitrate over a duration: frames per ms, bits each, and the share of the
-bus per message and in total, as measured and with no and with worst-case stuffing.
+and every `sample_every`-th frame of each id, the first included, kept to be measured
+(its exact length, ~10 us, taken when the load is reported, never in the cycle); a
+stream's mean length is then the mean of its samples. Its `report` gives the load at a
+bitrate over a duration: frames per ms, bits each, and the share of the bus per
+message and in total, as measured and with no and with worst-case stuffing.
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ _OTHER_KEY = 1 << 30  # error frames and CAN FD frames: counted, not measured
 _EFF_MASK, _SFF_MASK = 0x1FFFFFFF, 0x7FF
 _NOT_PLAIN_SFF = 0xFFFFFFFF & ~_SFF_MASK  # a flag, or an id bit above 11
 _ITER_RECORDS = RECORD.iter_unpack
+_PENDING_STEP = 4096  # frames kept to be measured before the sampling halves its rate
 
 
 # --- the rig's budget ----------------------------------------------------------------
@@ -314,7 +316,7 @@ class BusLoadMeter:
     `BusLoad`. Not thread-safe (one loop feeds it).
     """
 
-    __slots__ = ("_counts", "_samples", "sample_every")
+    __slots__ = ("_counts", "_pending", "_pending_limit", "_samples", "_stride", "sample_every")
 
     def __init__(self, sample_every: int = 64) -> None:
         if sample_every < 1:
@@ -323,6 +325,13 @@ class BusLoadMeter:
         self._counts: dict[int, int] = {}
         # key -> [frames sampled, sum of exact, nominal and worst-case lengths]
         self._samples: dict[int, list[float]] = {}
+        # the frames sampled and not measured yet, (key, frame) or (key, can_id, data):
+        # measured by `report` (~10 us each: never in a cycle). Past _PENDING_STEP more,
+        # the sampling halves its rate (`_stride` doubles), so that a run of hours keeps
+        # a few thousand of them, not one every 64 frames
+        self._pending: list[tuple] = []
+        self._pending_limit = _PENDING_STEP
+        self._stride = sample_every
 
     def add(self, frame: can.Message) -> None:
         """One frame on the bus (the cycle's cost: a dict increment, mostly)."""
@@ -350,7 +359,7 @@ class BusLoadMeter:
         """`add_record` of each record, in one call: a frame with an 11-bit id and no
         flag (the rig's every frame) is one dict increment here, the rest go through
         `add_record`."""
-        counts, every = self._counts, self.sample_every
+        counts, every = self._counts, self._stride
         for can_id, data in records:
             if can_id & _NOT_PLAIN_SFF:
                 self.add_record(can_id, data)
@@ -364,7 +373,7 @@ class BusLoadMeter:
         """`add_record` of each `struct can_frame` record of `records` (16 bytes each,
         `rig.protocol.fast.RECORD`: what a bus's `drain_raw` gives and `send_raw`
         takes), in one call: as `add_records`, one dict increment per rig frame."""
-        counts, every = self._counts, self.sample_every
+        counts, every = self._counts, self._stride
         for can_id, length, data in _ITER_RECORDS(records):
             if can_id & _NOT_PLAIN_SFF or length > 8:
                 self.add_record(can_id, data[:length])
@@ -374,45 +383,64 @@ class BusLoadMeter:
             if not n % every:
                 self._sample_record(can_id, can_id, data[:length])
 
-    def plain_counts(self) -> dict[int, int]:
-        """The counts by key, for a reader that counts the rig's frames inline (the bus
-        I/O's read, a call per frame saved), as `add_records` does: a frame with an
-        11-bit id and no flag is its own key, its count raised by one, and when the
-        count it had is a multiple of `sample_every` the frame is measured
-        (`sample_plain`). The same dict for the meter's life."""
-        return self._counts
+    def plain_counting(self) -> tuple[dict[int, int], int]:
+        """The counts by key and the sampling stride, for a reader that counts the rig's
+        frames inline (the bus I/O's read, a call per frame saved), as `add_records`
+        does: a frame with an 11-bit id and no flag is its own key, its count raised by
+        one, and when the count it had is a multiple of the stride the frame is kept to
+        be measured (`sample_plain`). Asked again for each batch (the stride grows)."""
+        return self._counts, self._stride
 
     def sample_plain(self, can_id: int, data: bytes) -> None:
-        """Measure one frame of an 11-bit id and no flag (see `plain_counts`)."""
+        """Keep one frame of an 11-bit id and no flag to be measured (`plain_counting`)."""
         self._sample_record(can_id, can_id, data)
 
     def _sample_record(self, key: int, can_id: int, data: bytes) -> None:
-        frame = can.Message(
-            arbitration_id=key & _EFF_MASK,
-            is_extended_id=bool(can_id & CAN_EFF_FLAG),
-            is_remote_frame=bool(can_id & CAN_RTR_FLAG),
-            dlc=len(data),
-            data=None if can_id & CAN_RTR_FLAG else data,
-        )
-        self._sample(key, frame)
+        self._pending.append((key, can_id, data))
+        if len(self._pending) >= self._pending_limit:
+            self._slow_down()
 
     def _count(self, key: int) -> bool:
         """Count one frame of `key`; whether it is one to sample (its length measured)."""
         counts = self._counts
         n = counts.get(key, 0)
         counts[key] = n + 1
-        return n % self.sample_every == 0 and key != _OTHER_KEY
+        return n % self._stride == 0 and key != _OTHER_KEY
 
     def _sample(self, key: int, frame: can.Message) -> None:
-        exact = frame_bits(frame)
-        if exact is None:  # not a frame a classic bus could carry: not measured
-            return
-        remote, extended = frame.is_remote_frame, frame.is_extended_id
-        sums = self._samples.setdefault(key, [0, 0.0, 0.0, 0.0])
-        sums[0] += 1
-        sums[1] += exact
-        sums[2] += nominal_frame_bits(frame.dlc, extended=extended, remote=remote)
-        sums[3] += worst_case_frame_bits(frame.dlc, extended=extended, remote=remote)
+        self._pending.append((key, frame))
+        if len(self._pending) >= self._pending_limit:
+            self._slow_down()
+
+    def _slow_down(self) -> None:
+        self._stride *= 2
+        self._pending_limit = len(self._pending) + _PENDING_STEP
+
+    def _measure(self) -> None:
+        """Measure the frames kept (`_pending`) into `_samples`."""
+        pending, self._pending = self._pending, []
+        self._pending_limit = _PENDING_STEP
+        for entry in pending:
+            if len(entry) == 3:
+                key, can_id, data = entry
+                frame = can.Message(
+                    arbitration_id=key & _EFF_MASK,
+                    is_extended_id=bool(can_id & CAN_EFF_FLAG),
+                    is_remote_frame=bool(can_id & CAN_RTR_FLAG),
+                    dlc=len(data),
+                    data=None if can_id & CAN_RTR_FLAG else data,
+                )
+            else:
+                key, frame = entry
+            exact = frame_bits(frame)
+            if exact is None:  # not a frame a classic bus could carry: not measured
+                continue
+            remote, extended = frame.is_remote_frame, frame.is_extended_id
+            sums = self._samples.setdefault(key, [0, 0.0, 0.0, 0.0])
+            sums[0] += 1
+            sums[1] += exact
+            sums[2] += nominal_frame_bits(frame.dlc, extended=extended, remote=remote)
+            sums[3] += worst_case_frame_bits(frame.dlc, extended=extended, remote=remote)
 
     @property
     def frames(self) -> int:
@@ -430,6 +458,7 @@ class BusLoadMeter:
         name_of: a message's name from its id (e.g. `rig.protocol.message_name`; an
         extended id is never looked up), else its id in hex.
         """
+        self._measure()
         per_ms = 1e-3 / duration_s if duration_s > 0 else 0.0
         capacity = duration_s * bitrate_bit_s
         messages = []

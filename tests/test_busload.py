@@ -458,6 +458,27 @@ def test_the_meter_counts_every_frame_and_measures_a_sample():
     assert load.share_worst == pytest.approx((10 * 135 + 3 * 80) / 5000)
 
 
+def test_the_meter_measures_when_it_reports_and_samples_less_as_a_run_grows(monkeypatch):
+    """Adding a frame never measures it (frame_bits is not called in a cycle); the
+    report does, for the frames kept; past 4096 kept frames the sampling halves its
+    rate, so a long run keeps a bounded number, the counts exact all along."""
+    import rig.busload as busload
+
+    calls = []
+    real = busload.frame_bits
+    monkeypatch.setattr(busload, "frame_bits", lambda f: calls.append(f) or real(f))
+    meter = BusLoadMeter(sample_every=1)
+    record = b"\x01" * 8
+    for _ in range(4096 + 100):
+        meter.add_raw(protocol.fast.RECORD.pack(0x181, 8, record))
+    assert calls == [] and meter.frames == 4196
+    # 4096 kept at stride 1, then every 2nd of the next 100
+    load = meter.report(1.0, 1e6, protocol.message_name)
+    assert len(calls) == 4096 + 50
+    (alpha,) = load.messages
+    assert (alpha.frames, alpha.bits_each) == (4196, data_frame_bits(0x181, record))
+
+
 def test_summary_line_and_breakdown():
     meter = BusLoadMeter()
     for _ in range(2000):  # 1 s: 2 frames/ms of 53 bits (id 0, no data)
