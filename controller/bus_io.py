@@ -80,8 +80,8 @@ from rig.protocol.fast import (
     CRC_XOR_OUT,
     PRESSURE_READ,
     RECORD,
+    SYNC_RAW_RECORDS,
     encode_commands_raw,
-    encode_sync_raw,
 )
 from rig.protocol.messages import message_builder
 
@@ -98,6 +98,10 @@ _BUS_FAILURES = (can.CanError, OSError, ValueError)
 # what a frame id is to the read (`BusIO._plans`)
 _ANGLE, _PRESSURE, _STATUS, _FOREIGN = 0, 1, 2, 3
 _ITER_RECORDS = RECORD.iter_unpack
+_SYNC_RECORDS, _SYNC_ID = SYNC_RAW_RECORDS, protocol.SYNC_ID
+_CMD_1_ID, _CMD_2_ID = protocol.VALVE_CMD_IDS[1], protocol.VALVE_CMD_IDS[2]
+if RECORD.size != 16 or len(encode_commands_raw(ValveMode.NULL, 0.0, 0.0, 0, 0)) != 32:
+    raise ValueError("the bus I/O's sends count 16-byte records: two commands, 8 bytes each")
 _PACK_RECORD = RECORD.pack
 _BUILD_SAMPLE = message_builder(TransducerSample)
 _BUILD_PRESSURE = message_builder(ValvePressure)
@@ -454,10 +458,16 @@ class BusIO:
         if self.bus is not self._raw_bus:
             self._bind_raw_calls()
         send_raw = self._send_raw
-        if send_raw is not None:
-            self._write_raw(send_raw, encode_sync_raw(counter))
-        else:
+        if send_raw is None:
             self.write([encode_sync(counter)])
+            return
+        record = _SYNC_RECORDS[counter]
+        try:
+            send_raw(record)
+        except _BUS_FAILURES:
+            self._sends_failed(1)
+        else:
+            self.bus_load.add_plain(_SYNC_ID, record[8:9])
 
     def send_commands(self, mode: ValveMode, spools: tuple[float, float]) -> None:
         """Both valves' commands for the cycle opened by the last SYNC; the next read
@@ -467,12 +477,18 @@ class BusIO:
         if self.bus is not self._raw_bus:
             self._bind_raw_calls()
         send_raw = self._send_raw
-        if send_raw is not None:
-            self._write_raw(
-                send_raw, encode_commands_raw(mode, spools[0], spools[1], counter, sync)
-            )
-        else:
+        if send_raw is None:
             self.write(encode_commands(mode, spools[0], spools[1], counter, sync))
+            return
+        records = encode_commands_raw(mode, spools[0], spools[1], counter, sync)
+        try:
+            send_raw(records)
+        except _BUS_FAILURES:
+            self._sends_failed(2)
+        else:
+            add = self.bus_load.add_plain
+            add(_CMD_1_ID, records[8:16])
+            add(_CMD_2_ID, records[24:32])
 
     def _bind_raw_calls(self) -> None:
         """The bus's raw record calls (rig.canframe's), looked up once per bus, not per
@@ -480,17 +496,6 @@ class BusIO:
         self._raw_bus = bus = self.bus
         self._drain_raw = getattr(bus, "drain_raw", None)
         self._send_raw = getattr(bus, "send_raw", None)
-
-    def _write_raw(self, send_raw: Callable[[bytes], object], records: bytes) -> None:
-        """`write` on a bus that takes frames as `struct can_frame` records in one call
-        (rig.canframe's `send_raw`): no `can.Message` built; all go or none (a lost
-        link)."""
-        try:
-            send_raw(records)
-        except _BUS_FAILURES:
-            self._sends_failed(len(records) >> 4)
-        else:
-            self.bus_load.add_raw(records)
 
     def write(self, frames: list[can.Message]) -> None:
         send_many = getattr(self.bus, "send_many", None)

@@ -391,6 +391,15 @@ class BusLoadMeter:
         be measured (`sample_plain`). Asked again for each batch (the stride grows)."""
         return self._counts, self._stride
 
+    def add_plain(self, can_id: int, data: bytes) -> None:
+        """`add_record` of a frame with an 11-bit id and no flag (the rig's own SYNC and
+        commands, as the bus I/O sends them): one dict increment."""
+        counts = self._counts
+        n = counts.get(can_id, 0)
+        counts[can_id] = n + 1
+        if not n % self._stride:
+            self._sample_record(can_id, can_id, data)
+
     def sample_plain(self, can_id: int, data: bytes) -> None:
         """Keep one frame of an 11-bit id and no flag to be measured (`plain_counting`)."""
         self._sample_record(can_id, can_id, data)

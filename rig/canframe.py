@@ -404,9 +404,23 @@ class CanframeBus(can.BusABC):
         which make classic frames only. Raises as `send` once the link is lost."""
         if len(records) % 16:
             raise ValueError(f"canframe: {len(records)} bytes are no whole records")
-        if self._sock is None:
+        sock = self._sock
+        if sock is None:
             raise can.CanOperationError(self._lost_text)
-        self._write(records)
+        if self._tx:
+            self._write(records)
+            return
+        # `_write` written out for the usual case, nothing waiting (a call saved a send)
+        try:
+            sent = sock.send(records, _SEND_FLAGS)
+        except (BlockingIOError, InterruptedError):
+            sent = 0
+        except OSError as exc:
+            self._lose(_os_reason(exc.errno, exc))
+        if sent < len(records):
+            self._tx += records[sent:]
+            if len(self._tx) > MAX_PENDING_SEND_BYTES:
+                self._lose(f"server not reading ({len(self._tx)} bytes unsent)")
 
     def fileno(self) -> int:
         """The socket's descriptor (for select; python-can's Notifier uses it)."""

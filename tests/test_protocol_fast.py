@@ -20,6 +20,7 @@ from rig.protocol import FrameFault, FrameFaultKind, Sync, ValveCommand, ValveMo
 from rig.protocol.fast import (
     FIELD_DECODERS,
     MESSAGE_TYPES,
+    RECORD,
     decode_fields,
     encode_commands,
     encode_sync,
@@ -381,6 +382,8 @@ def test_as_record_is_the_can_frame_record_and_a_batch_counts_as_one_by_one(kwar
     for record in records:
         one_by_one.add_record(*record)
     batch.add_records(records)
+    one_by_one._measure()
+    batch._measure()
     assert one_by_one._counts == batch._counts and one_by_one._samples == batch._samples
 
 
@@ -416,11 +419,49 @@ def test_command_records_off_the_fast_path_equal_encode(spool):
     ]
 
 
+@SETTINGS
+@given(
+    mode=st.sampled_from(ValveMode),
+    spool_1=spool_values,
+    spool_2=spool_values,
+    counter=st.integers(0, 15),
+    sync=st.integers(0, 255),
+)
+def test_raw_records_are_the_records_packed(mode, spool_1, spool_2, counter, sync):
+    """The SYNC's and both commands' `struct can_frame`s (what the bus I/O writes
+    raw) are their records packed, bit for bit encode's frames."""
+    assert (
+        p.encode_sync_raw(sync)
+        == p.SYNC_RAW_RECORDS[sync]
+        == RECORD.pack(*(lambda i, d: (i, len(d), d))(*p.as_record(encode(Sync(sync)))))
+    )
+    raw = p.encode_commands_raw(mode, spool_1, spool_2, counter, sync)
+    assert raw == b"".join(
+        RECORD.pack(i, len(d), d)
+        for i, d in (
+            p.as_record(encode(ValveCommand(v, mode, s, counter, sync)))
+            for v, s in ((1, spool_1), (2, spool_2))
+        )
+    )
+
+
+@pytest.mark.parametrize("spool", [0, -1, np.float64(0.25), True])
+def test_raw_commands_off_the_fast_path_equal_encode(spool):
+    assert p.encode_commands_raw(ValveMode.ACTIVE, spool, 0.5, 3, 200) == b"".join(
+        RECORD.pack(i, len(d), d)
+        for i, d in p.encode_command_records(ValveMode.ACTIVE, spool, 0.5, 3, 200)
+    )
+
+
 def test_record_encoders_refuse_what_encode_refuses():
     with pytest.raises(ValueError, match="counter"):
         p.encode_sync_record(256)
     with pytest.raises(ValueError):
         p.encode_command_records(ValveMode.ACTIVE, math.nan, 0.0, 0, 0)
+    with pytest.raises(ValueError, match="counter"):
+        p.encode_sync_raw(256)
+    with pytest.raises(ValueError):
+        p.encode_commands_raw(ValveMode.ACTIVE, 0.0, math.nan, 0, 0)
 
 
 @SETTINGS

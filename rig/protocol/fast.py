@@ -645,7 +645,20 @@ def encode_sync_raw(counter: int) -> bytes:
     return RECORD.pack(can_id, len(data), data)
 
 
+SYNC_RAW_RECORDS: tuple[bytes, ...] = _SYNC_RAW
+"""Every SYNC as its `RECORD`, by counter: ``SYNC_RAW_RECORDS[c] == encode_sync_raw(c)``."""
+
 _TWO_RECORDS = struct.Struct(RECORD.format + RECORD.format.lstrip("="))
+# both commands' records with their data's slots packed in place: RECORD's native order
+# is the DBC's little-endian one on a little-endian host (elsewhere: the general path)
+_TWO_COMMANDS = (
+    struct.Struct("<IB3xBBhBxxxIB3xBBhBxxx")
+    if struct.pack("=I", 1) == struct.pack("<I", 1) and LAYOUTS["VALVE_CMD_1"].length == 8
+    else None
+)
+_CMD_SHIFT = LAYOUTS["VALVE_CMD_1"].signals["mode"].shift
+_CMD_IDS_1, _CMD_IDS_2 = LAYOUTS["VALVE_CMD_1"].data_ids, LAYOUTS["VALVE_CMD_2"].data_ids
+_PAD_3 = [_TABLE[_TABLE[_TABLE[c]]] for c in range(256)]  # the CRC over 3 zero pad bytes
 
 
 def encode_commands_raw(
@@ -653,9 +666,34 @@ def encode_commands_raw(
 ) -> bytes:
     """Both valve commands as two `RECORD`s in one bytes object: ``b"".join(
     RECORD.pack(i, len(d), d) for i, d in encode_command_records(...))``, raising what
-    that raises."""
-    data = _command_data(mode, spool_1, spool_2, counter, sync_counter)
-    if data is None:
-        records = encode_command_records(mode, spool_1, spool_2, counter, sync_counter)
-        data = records[0][1], records[1][1]
-    return _TWO_RECORDS.pack(_CMD_1_ID, _CMD_LENGTH, data[0], _CMD_2_ID, _CMD_LENGTH, data[1])
+    that raises. The fast path is `_command_packer`'s arithmetic for both valves in one
+    function and one pack (the cycle's write)."""
+    if (
+        _TWO_COMMANDS is not None
+        and type(mode) is ValveMode
+        and type(counter) is int
+        and 0 <= counter <= 15
+        and type(sync_counter) is int
+        and 0 <= sync_counter <= 0xFF
+        and type(spool_1) is float  # anything else (an int, a numpy float) to encode
+        and type(spool_2) is float
+        and abs(spool_1) < 2.0  # False for a NaN: encode names it; inf cannot round
+        and abs(spool_2) < 2.0
+    ):
+        raw_1 = round((spool_1 - _SPOOL_OFFSET) / _SPOOL_SCALE)
+        raw_2 = round((spool_2 - _SPOOL_OFFSET) / _SPOOL_SCALE)
+        if _SPOOL_LO <= raw_1 <= _SPOOL_HI and _SPOOL_LO <= raw_2 <= _SPOOL_HI:
+            table = _TABLE
+            byte1 = counter | mode._value_ << _CMD_SHIFT
+            c0 = table[_INIT ^ byte1]
+            c = table[table[c0 ^ (raw_1 & 0xFF)] ^ (raw_1 >> 8 & 0xFF)]
+            crc_1 = table[_PAD_3[table[c ^ sync_counter]] ^ _CMD_IDS_1[counter]] ^ _XOR_OUT
+            c = table[table[c0 ^ (raw_2 & 0xFF)] ^ (raw_2 >> 8 & 0xFF)]
+            crc_2 = table[_PAD_3[table[c ^ sync_counter]] ^ _CMD_IDS_2[counter]] ^ _XOR_OUT
+            return _TWO_COMMANDS.pack(
+                _CMD_1_ID, 8, crc_1, byte1, raw_1, sync_counter,
+                _CMD_2_ID, 8, crc_2, byte1, raw_2, sync_counter,
+            )  # fmt: skip
+    records = encode_command_records(mode, spool_1, spool_2, counter, sync_counter)
+    (id_1, data_1), (id_2, data_2) = records
+    return _TWO_RECORDS.pack(id_1, len(data_1), data_1, id_2, len(data_2), data_2)
