@@ -8,7 +8,7 @@ is any `can.BusABC`: hardware, socketcand, virtual; the controller never asks wh
 A bus that also offers `drain()` (every waiting frame, in one call) and `send_many()`
 (a cycle's frames in one write) is read and written with them: python-can has no batch
 calls, and per frame they cost what a system call does. One that offers them as raw
-`struct can_frame` records (`drain_raw()` and `send_raw()`, `rig.protocol.fast.RECORD`,
+`struct can_frame` records (`drain_raw()` and `send_raw()`, `rig.protocol.raw.RECORD`,
 as `rig.canframe`'s does, the `--sim` transport) is read and written with no
 `can.Message` and no tuple per frame: the read is one pass over the records in one
 function (`BusIO._take`: the angles and chamber pressures decoded inline, the alive
@@ -73,7 +73,8 @@ from rig.protocol import (
     encode_commands,
     encode_sync,
 )
-from rig.protocol.fast import (
+from rig.protocol.messages import message_builder
+from rig.protocol.raw import (
     ANGLE_READ,
     CRC_TABLE,
     CRC_WORD_STEPS,
@@ -83,7 +84,6 @@ from rig.protocol.fast import (
     SYNC_RAW_RECORDS,
     encode_commands_raw,
 )
-from rig.protocol.messages import message_builder
 
 # an Enum member's lookup on its class costs a Python-level call: the read's, made once
 _REPEATED, _SKIPPED = protocol.CounterCheck.REPEATED, protocol.CounterCheck.SKIPPED
@@ -308,7 +308,8 @@ class BusIO:
         """Every `struct can_frame` record of `records` decoded, checked and kept or
         counted, in one pass and one function (a call per frame costs what its checks
         do): the angles and chamber pressures, nearly all of the traffic, decoded here
-        as `rig.protocol.fast`'s decoders do (`ANGLE_READ`, `PRESSURE_READ`); status
+        as `rig.protocol.fast`'s decoders do (`rig.protocol.raw`'s `ANGLE_READ`,
+        `PRESSURE_READ`); status
         frames and foreign ones by their decoder; the stream's alive counter checked on
         its tally as `CounterMonitor.checker` does; a typed message built only for what
         the inbox keeps; `count`: each frame counted for the bus load here too

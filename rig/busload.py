@@ -43,7 +43,8 @@ from rig.frame_bits import (
     worst_case_frame_bits,
 )
 from rig.protocol import LAYOUTS
-from rig.protocol.fast import CAN_EFF_FLAG, CAN_ERR_FLAG, CAN_RTR_FLAG, RECORD
+from rig.protocol.fast import CAN_EFF_FLAG, CAN_ERR_FLAG, CAN_RTR_FLAG
+from rig.protocol.raw import RECORD
 
 _EXTENDED_KEY = 1 << 29  # above any 29-bit id
 _OTHER_KEY = 1 << 30  # error frames and CAN FD frames: counted, not measured
@@ -371,7 +372,7 @@ class BusLoadMeter:
 
     def add_raw(self, records: bytes) -> None:
         """`add_record` of each `struct can_frame` record of `records` (16 bytes each,
-        `rig.protocol.fast.RECORD`: what a bus's `drain_raw` gives and `send_raw`
+        `rig.protocol.raw.RECORD`: what a bus's `drain_raw` gives and `send_raw`
         takes), in one call: as `add_records`, one dict increment per rig frame."""
         counts, every = self._counts, self._stride
         for can_id, length, data in _ITER_RECORDS(records):

@@ -52,7 +52,8 @@ from typing import Any, Final, NoReturn
 import can
 
 # one wording of a socket's failure for both clients (the socketcand client's)
-from rig.protocol.fast import CAN_EFF_FLAG, CAN_ERR_FLAG, CAN_RTR_FLAG, RECORD, as_record
+from rig.protocol.fast import CAN_EFF_FLAG, CAN_ERR_FLAG, CAN_RTR_FLAG, as_record
+from rig.protocol.raw import RECORD
 from rig.socketcand import _os_reason
 from rig.socketcand_lines import form_error_frame
 
@@ -70,7 +71,7 @@ __all__ = [
 
 FRAME: Final = RECORD
 """One `struct can_frame` (CAN_MTU, 16 bytes): can_id with flags, len, pad, data[8]
-(`rig.protocol.fast.RECORD`, what the bus I/O reads and writes raw)."""
+(`rig.protocol.raw.RECORD`, what the bus I/O reads and writes raw)."""
 CAN_EFF_MASK: Final = 0x1FFFFFFF
 CAN_SFF_MASK: Final = 0x000007FF
 

@@ -30,7 +30,7 @@ from rig.protocol import (
     ValvePressure,
     ValveStatus,
 )
-from rig.protocol.fast import RECORD
+from rig.protocol.raw import RECORD
 from tests.test_protocol import frame_kwargs, protected
 
 

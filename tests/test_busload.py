@@ -470,7 +470,7 @@ def test_the_meter_measures_when_it_reports_and_samples_less_as_a_run_grows(monk
     meter = BusLoadMeter(sample_every=1)
     record = b"\x01" * 8
     for _ in range(4096 + 100):
-        meter.add_raw(protocol.fast.RECORD.pack(0x181, 8, record))
+        meter.add_raw(protocol.RECORD.pack(0x181, 8, record))
     assert calls == [] and meter.frames == 4196
     # 4096 kept at stride 1, then every 2nd of the next 100
     load = meter.report(1.0, 1e6, protocol.message_name)

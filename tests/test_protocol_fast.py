@@ -20,11 +20,11 @@ from rig.protocol import FrameFault, FrameFaultKind, Sync, ValveCommand, ValveMo
 from rig.protocol.fast import (
     FIELD_DECODERS,
     MESSAGE_TYPES,
-    RECORD,
     decode_fields,
     encode_commands,
     encode_sync,
 )
+from rig.protocol.raw import RECORD
 from tests.test_protocol import frame_kwargs, messages, protected
 
 # the machines are shared: a slow example is not a failure

@@ -79,8 +79,6 @@ from rig.protocol.encode import (
 from rig.protocol.fast import (
     FIELD_DECODERS,
     MESSAGE_TYPES,
-    RECORD,
-    SYNC_RAW_RECORDS,
     Fields,
     Record,
     as_record,
@@ -88,9 +86,7 @@ from rig.protocol.fast import (
     decode_record_fields,
     encode_command_records,
     encode_commands,
-    encode_commands_raw,
     encode_sync,
-    encode_sync_raw,
     encode_sync_record,
 )
 from rig.protocol.link import (
@@ -114,6 +110,12 @@ from rig.protocol.messages import (
     ValvePressure,
     ValveState,
     ValveStatus,
+)
+from rig.protocol.raw import (
+    RECORD,
+    SYNC_RAW_RECORDS,
+    encode_commands_raw,
+    encode_sync_raw,
 )
 
 __all__ = [
