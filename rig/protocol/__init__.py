@@ -111,6 +111,12 @@ from rig.protocol.messages import (
     ValveState,
     ValveStatus,
 )
+from rig.protocol.raw import (
+    RECORD,
+    SYNC_RAW_RECORDS,
+    encode_commands_raw,
+    encode_sync_raw,
+)
 
 __all__ = [
     "COUNTER_MODULUS",
@@ -120,8 +126,10 @@ __all__ = [
     "HPU_STATUS_ID",
     "LAYOUTS",
     "MESSAGE_TYPES",
+    "RECORD",
     "SYNC_COUNTER_MODULUS",
     "SYNC_ID",
+    "SYNC_RAW_RECORDS",
     "TRANSDUCER_IDS",
     "VALVE_CMD_IDS",
     "VALVE_PRESSURE_IDS",
@@ -156,7 +164,9 @@ __all__ = [
     "encode",
     "encode_command_records",
     "encode_commands",
+    "encode_commands_raw",
     "encode_sync",
+    "encode_sync_raw",
     "encode_sync_record",
     "link_error_text",
     "message_name",

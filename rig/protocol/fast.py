@@ -119,13 +119,12 @@ if sorted(_TABLE) != list(range(256)):
 _BEFORE_INIT = _TABLE.index(_INIT)
 
 
-def _crc_words(layout: MessageLayout) -> tuple[Callable[[Any], tuple[int, ...]], int]:
+def _crc_words(layout: MessageLayout) -> tuple[struct.Struct, int]:
     """A protected message's bytes after the CRC as words (`_WORDS`' steps), and the
     state to start them from."""
     count = layout.length - 1
     odd = count % 2
-    unpack = struct.Struct(">x" + "B" * odd + "H" * (count // 2)).unpack
-    return unpack, _BEFORE_INIT if odd else _INIT
+    return struct.Struct(">x" + "B" * odd + "H" * (count // 2)), _BEFORE_INIT if odd else _INIT
 
 
 def _sync_decoder() -> FieldDecoder:
@@ -148,7 +147,8 @@ def _transducer_decoder(axis: Axis) -> FieldDecoder:
     a_slot, a_lo, a_hi, a_scale, a_off = _range(lay, "angle")
     sync_slot = lay.signals["sync_counter"].slot
     table, xor_out, crc_words = _TABLE, _XOR_OUT, _WORDS
-    words, start = _crc_words(lay)
+    words_struct, start = _crc_words(lay)
+    words = words_struct.unpack
 
     def transducer_fields(data: Any, dlc: int) -> Fields | FrameFaultKind:
         if dlc != length or len(data) != length:
@@ -181,7 +181,8 @@ def _valve_pressure_decoder(valve: int) -> FieldDecoder:
     b_slot, b_lo, b_hi, b_scale, b_off = _range(lay, "pressure_b")
     sync_slot = lay.signals["sync_counter"].slot
     table, xor_out, crc_words = _TABLE, _XOR_OUT, _WORDS
-    words, start = _crc_words(lay)
+    words_struct, start = _crc_words(lay)
+    words = words_struct.unpack
 
     def valve_pressure_fields(data: Any, dlc: int) -> Fields | FrameFaultKind:
         if dlc != length or len(data) != length:
@@ -218,7 +219,8 @@ def _valve_command_decoder(valve: int) -> FieldDecoder:
     s_slot, s_lo, s_hi, s_scale, s_off = _range(lay, "spool")
     sync_slot = lay.signals["sync_counter"].slot
     table, xor_out, crc_words = _TABLE, _XOR_OUT, _WORDS
-    words, start = _crc_words(lay)
+    words_struct, start = _crc_words(lay)
+    words = words_struct.unpack
 
     def valve_command_fields(data: Any, dlc: int) -> Fields | FrameFaultKind:
         if dlc != length or len(data) != length:
@@ -249,7 +251,8 @@ def _valve_status_decoder(valve: int) -> FieldDecoder:
     a_slot, a_lo, a_hi, a_scale, a_off = _range(lay, "pressure_a")
     b_slot, b_lo, b_hi, b_scale, b_off = _range(lay, "pressure_b")
     table, xor_out, crc_words = _TABLE, _XOR_OUT, _WORDS
-    words, start = _crc_words(lay)
+    words_struct, start = _crc_words(lay)
+    words = words_struct.unpack
 
     def valve_status_fields(data: Any, dlc: int) -> Fields | FrameFaultKind:
         if dlc != length or len(data) != length:
@@ -287,7 +290,8 @@ def _hpu_decoder() -> FieldDecoder:
     r_slot, r_lo, r_hi, r_scale, r_off = _range(lay, "return_pressure")
     t_slot, t_lo, t_hi, t_scale, t_off = _range(lay, "oil_temperature")
     table, xor_out, crc_words = _TABLE, _XOR_OUT, _WORDS
-    words, start = _crc_words(lay)
+    words_struct, start = _crc_words(lay)
+    words = words_struct.unpack
 
     def hpu_fields(data: Any, dlc: int) -> Fields | FrameFaultKind:
         if dlc != length or len(data) != length:
@@ -326,6 +330,7 @@ FIELD_DECODERS: Mapping[int, FieldDecoder] = {
     HPU_STATUS_ID: _hpu_decoder(),
 }
 """Frame id -> its data's decoder (data, dlc) -> fields or a fault kind."""
+
 
 MESSAGE_TYPES: Mapping[int, type] = {
     SYNC_ID: Sync,
