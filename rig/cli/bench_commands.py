@@ -144,9 +144,12 @@ def cmd_bench_lockstep(args: argparse.Namespace, config: RigConfig) -> int:
 
 @with_config
 def cmd_bench_timing(args: argparse.Namespace, config: RigConfig) -> int:
-    from rig.cli.bench_control import bench_timing, print_timing
+    from rig.cli.bench_control import bench_timing, print_timing, timing_json
 
-    print_timing(bench_timing(config, args.seconds), args.seconds)
+    figures = bench_timing(config, args.seconds, stages=args.stages)
+    print_timing(figures, args.seconds)
+    if args.json:
+        print(json.dumps(timing_json(figures)))
     return EXIT_OK
 
 
@@ -570,6 +573,12 @@ def _add_timing(bench_sub: argparse._SubParsersAction) -> None:
             " demo program, the state sample published on Zenoh every cycle (a free"
             " loopback port), the flight recorder on; each for --seconds: lateness and"
             " compute percentiles, missed deadlines and the host's steal time per CPU."
+            " With --stages, the full loop's stages are timed per call too, as rigctl"
+            " bench cycle times them in lockstep, plus those only the real-time loop has"
+            " (Zenoh's publish_state and take_commands, the flight recorder's record, the"
+            " whole ControllerNode.step): p50, p99, p99.9 and max in microseconds over"
+            " every cycle, each timer adding its own cost (~0.1-0.3 us a call, measured"
+            " and shown) to its stage and those around it."
             " Takes twice --seconds and the simulator's start."
         ),
         exits=BENCH_EXITS,
@@ -581,6 +590,16 @@ def _add_timing(bench_sub: argparse._SubParsersAction) -> None:
         default=30.0,
         metavar="S",
         help="wall-clock seconds of each loop (default: %(default)s)",
+    )
+    timing.add_argument(
+        "--stages",
+        action="store_true",
+        help="also time each stage of the full loop per call, and print their table",
+    )
+    timing.add_argument(
+        "--json",
+        action="store_true",
+        help="also print the figures as JSON (the stages' too, with --stages)",
     )
     timing.set_defaults(handler=cmd_bench_timing)
 

@@ -174,18 +174,31 @@ def measure_loop(
         restore(report)
 
 
-def bench_timing(config: RigConfig, seconds: float) -> dict[str, Any]:
+def bench_timing(config: RigConfig, seconds: float, stages: bool = False) -> dict[str, Any]:
     """The full loop against the real-time simulator process, and an empty loop with the
-    same scheduler setup, both for `seconds`."""
+    same scheduler setup, both for `seconds`.
+
+    stages: also time each stage of every cycle of the full loop per call
+    (`rig.cli.bench_cycle.REALTIME_STAGES`, timers on the live instances for the run
+    only), then the timer alone and the yardstick alone: "stages" in the figures
+    (None without)."""
     import sys
     import tempfile
     import threading
 
     import zenoh
 
+    from controller.os_realtime import restore, setup_realtime
     from controller.recorder import FlightRecorder
     from controller.zenoh_config import ServiceConfig
     from controller.zenoh_service import ZenohService
+    from rig.cli.bench_cycle import (
+        REALTIME_STAGES,
+        figures_of,
+        install_timers,
+        timer_figures,
+        yardstick_figures,
+    )
     from rig.cli.bus_open import open_hardware_bus, python_can_log_during_run
     from rig.cli.host_steal import read_steal, steal_between
     from rig.cli.run import demo_program, run_realtime
@@ -222,19 +235,60 @@ def bench_timing(config: RigConfig, seconds: float) -> dict[str, Any]:
         recorder = FlightRecorder(config.recorder.capacity_cycles, directory=flight)
         stack.callback(recorder.close, 5.0)
         program = demo_program() * max(1, math.ceil(seconds / 7.0))
+        samples: dict[str, list[int]] = {stage.row: [] for stage in REALTIME_STAGES}
+        # the timers go once the run is over (the stack closes inside this one's)
+        timers = stack.enter_context(contextlib.ExitStack())
+
+        def time_stages(node: Any) -> None:
+            roots = {
+                "node": node,
+                "controller": node.controller,
+                "zenoh": node.zenoh,
+                "recorder": node.recorder,
+            }
+            install_timers(timers, REALTIME_STAGES, roots, samples)
+
         steal_before_full = read_steal()
         with python_can_log_during_run():
             result, full, report = run_realtime(
                 config, bus, program, seconds, threading.Event(), zenoh=service,
-                recorder=recorder,
+                recorder=recorder, on_node=time_stages if stages else None,
             )  # fmt: skip
         full_steal = steal_between(steal_before_full, read_steal())
+        timers.close()
+    stage_figures = None
+    if stages:
+        rows = tuple(figures_of(stage.row, samples[stage.row]) for stage in REALTIME_STAGES)
+        # under the loop's scheduler setup again (else the host's other work preempts them)
+        realtime = setup_realtime(config.controller.realtime)
+        try:
+            calls = min(full.cycles, 5000)  # the yardstick's ~60 us: at most 0.3 s of it
+            alone = (yardstick_figures(config, calls), timer_figures(full.cycles))
+        finally:
+            restore(realtime)
+        stage_figures = (*rows, *alone)
     return {
         "empty": empty,
         "full": full,
         "report": report.summary,
         "faults": result.faults,
         "steal": {"empty": empty_steal, "full": full_steal},
+        "stages": stage_figures,
+    }
+
+
+def timing_json(figures: dict[str, Any]) -> dict[str, Any]:
+    """`bench_timing`'s figures as plain data for JSON (NaN, nothing measured, is None)."""
+    from rig.cli.bench_cycle import stage_dict
+
+    stages = figures["stages"]
+    return {
+        "empty": figures["empty"].as_dict(),
+        "full": figures["full"].as_dict(),
+        "report": figures["report"],
+        "faults": list(figures["faults"]),
+        "steal": figures["steal"],
+        "stages": None if stages is None else [stage_dict(f) for f in stages],
     }
 
 
@@ -269,3 +323,22 @@ def print_timing(figures: dict[str, Any], seconds: float) -> None:
     )
     for fault in figures["faults"]:
         print(f"  fault during the run: {fault}")
+    if figures["stages"] is not None:
+        print_realtime_stages(figures["stages"], full.cycles)
+
+
+def print_realtime_stages(stages: tuple[Any, ...], cycles: int) -> None:
+    from rig.cli.bench_cycle import REALTIME_INSIDE, TIMER, print_stages, yardstick_line
+
+    timer = next(f for f in stages if f.stage == TIMER)
+    print_stages(
+        "the full loop's stages in real time, microseconds per call, over all its"
+        f" {cycles} cycles (timers on the live instances: each adds ~0.1-0.3 us a call,"
+        f" {timer.p50_us:.2f} us p50 here, to its stage and to every stage around it;"
+        " the yardstick and the timer timed alone after the loop, under its setup)",
+        stages,
+        REALTIME_INSIDE,
+    )
+    line = yardstick_line(stages, "ControllerNode.step (whole)")
+    if line is not None:
+        print(line)

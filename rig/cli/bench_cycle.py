@@ -20,11 +20,17 @@ inside the stage around them.
 
 The gc is frozen after the warm-up, as `rigctl run` freezes it before its first
 deadline. Figures are printed, never asserted (tests check that every stage has some).
+
+The rows and what each times are one table per loop (`LOCKSTEP_STAGES` here,
+`REALTIME_STAGES` for `rigctl bench timing --stages`): a renamed method is one line.
+A stage the code reaches through an attribute bound before the timers go on (a bound
+method kept at construction) is not seen: its row shows 0 calls, which the tests catch.
 """
 
 from __future__ import annotations
 
 import contextlib
+import importlib
 import math
 import tempfile
 import time
@@ -45,6 +51,60 @@ INSIDE = ("estimator: update", "estimator: predict")
 """Stages called inside the one above them (indented in the table); the estimator's
 steady cycles (one pass in `Estimator.cycle`) call neither, so these count only the
 cycles that take the whole way (start-up, dropouts, rejections, skipped deadlines)."""
+REALTIME_INSIDE = (*INSIDE, "telemetry: state_payload")
+"""In real time the state sample's encoding is inside Zenoh's publish_state too (in
+lockstep the bench calls it itself, after the cycle)."""
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One row of a stage table: the method `method` of the object at `path`, timed.
+
+    path: a root's name and attributes from it, dotted ("controller.io": the
+    Controller's `io`; the roots are what the bench passes, e.g. "controller",
+    "recorder", "node", "zenoh"), timed on that instance; or "module NAME" for a module
+    function called through the module's globals (the control law, as
+    `controller.service` calls it), timed on the module."""
+
+    row: str
+    path: str
+    method: str
+
+
+_CONTROLLER_STAGES = (
+    Stage("bus read (drain + decode)", "controller.io", "read"),
+    Stage("bus write: SYNC", "controller.io", "send_sync"),
+    Stage("bus write: valve commands", "controller.io", "send_commands"),
+    Stage("estimator: cycle (update + predict)", "controller.estimator", "cycle"),
+    Stage("estimator: update", "controller.estimator", "update"),
+    Stage("estimator: predict", "controller.estimator", "predict"),
+    Stage("trajectory: step", "controller.trajectory", "step"),
+    Stage("control law", "module controller.service", "control"),
+    Stage("safety: update", "controller.safety", "update"),
+)
+"""The stages inside `Controller.cycle`, in both loops."""
+
+LOCKSTEP_STAGES = (
+    *_CONTROLLER_STAGES,
+    # the bench encodes each cycle's record itself, as the service would
+    Stage("telemetry: state_payload", "module rig.telemetry", "state_payload"),
+    Stage("flight recorder: record", "recorder", "record"),
+    Stage("Controller.cycle (whole)", "controller", "cycle"),
+)
+"""`rigctl bench cycle`'s rows (roots: controller, recorder), in the table's order."""
+
+REALTIME_STAGES = (
+    *_CONTROLLER_STAGES,
+    Stage("Controller.cycle (whole)", "controller", "cycle"),
+    Stage("Zenoh: publish_state", "zenoh", "publish_state"),
+    Stage("telemetry: state_payload", "module rig.telemetry", "state_payload"),
+    Stage("Zenoh: take_commands", "zenoh", "take_commands"),
+    Stage("flight recorder: record", "recorder", "record"),
+    Stage("ControllerNode.step (whole)", "node", "step"),
+)
+"""`rigctl bench timing --stages`'s rows (roots: node, controller, zenoh, recorder:
+`ControllerNode.step` calls `Controller.cycle`, then Zenoh's publish_state (which
+encodes the state sample) and take_commands, then the flight recorder)."""
 
 
 @dataclass(frozen=True)
@@ -71,11 +131,16 @@ class CycleBench:
     def as_dict(self) -> dict[str, Any]:
         """Plain data for JSON (NaN, a stage never called, becomes None)."""
         data = asdict(self)
-        for stage in data["stages"]:
-            for key, value in stage.items():
-                if isinstance(value, float) and math.isnan(value):
-                    stage[key] = None
+        data["stages"] = [stage_dict(f) for f in self.stages]
         return data
+
+
+def stage_dict(figures: StageFigures) -> dict[str, Any]:
+    """One stage's figures as plain data for JSON (NaN, never called, becomes None)."""
+    return {
+        key: None if isinstance(value, float) and math.isnan(value) else value
+        for key, value in asdict(figures).items()
+    }
 
 
 def _timed(fn: Callable[..., Any], samples: list[int]) -> Callable[..., Any]:
@@ -115,6 +180,40 @@ def _on_module(module: Any, name: str, samples: list[int]) -> Iterator[None]:
         yield
     finally:
         setattr(module, name, original)
+
+
+def _resolve(path: str, roots: dict[str, Any]) -> tuple[Any, bool]:
+    """The object at `path` (see `Stage`), and whether it is a module."""
+    if path.startswith("module "):
+        return importlib.import_module(path.removeprefix("module ")), True
+    root, *attributes = path.split(".")
+    obj = roots[root]
+    for attribute in attributes:
+        obj = getattr(obj, attribute)
+    return obj, False
+
+
+def install_timers(
+    stack: contextlib.ExitStack,
+    stages: tuple[Stage, ...],
+    roots: dict[str, Any],
+    samples: dict[str, list[int]],
+) -> None:
+    """Times every stage of `stages` on the live objects under `roots`, each call's ns
+    appended to `samples[stage.row]`; the timers go when `stack` closes."""
+    for stage in stages:
+        obj, is_module = _resolve(stage.path, roots)
+        timer = _on_module if is_module else _on_instance
+        stack.enter_context(timer(obj, stage.method, samples[stage.row]))
+
+
+def timer_figures(calls: int) -> StageFigures:
+    """The timer's own cost: `calls` (at least 1000) empty calls through one."""
+    timer: list[int] = []
+    empty = _timed(lambda: None, timer)
+    for _ in range(max(1000, calls)):
+        empty()
+    return figures_of(TIMER, timer)
 
 
 @contextmanager
@@ -169,38 +268,22 @@ def bench_cycle(config: RigConfig, seconds: float, warm_up_s: float = WARM_UP_S)
     timing each stage (see the module docstring) over the last `seconds`."""
     import numpy as np
 
-    import controller.service as service
     from controller.os_realtime import freeze_gc
     from controller.recorder import FlightRecorder
+    from rig import telemetry
     from rig.cli.lockstep import Lockstep
     from rig.cli.run import demo_program
-    from rig.telemetry import state_payload
 
     period_s = 1.0 / config.controller.rate_hz
     # the demo takes ~7 s: repeated, it keeps moving for as long as asked
     program = demo_program() * max(1, math.ceil((warm_up_s + seconds) / 7.0))
-    names = (
-        "bus read (drain + decode)",
-        "bus write: SYNC",
-        "bus write: valve commands",
-        "estimator: cycle (update + predict)",
-        "estimator: update",
-        "estimator: predict",
-        "trajectory: step",
-        "control law",
-        "safety: update",
-        "telemetry: state_payload",
-        "flight recorder: record",
-        "Controller.cycle (whole)",
-        YARDSTICK,
-    )
+    names = (*(stage.row for stage in LOCKSTEP_STAGES), YARDSTICK)
     samples: dict[str, list[int]] = {name: [] for name in names}
     kf = _yardstick_filter(config, period_s)
     u = np.zeros((2, 1))
     z = np.zeros((2, 1))
     clock = time.perf_counter_ns
     yard = samples[YARDSTICK]
-    encode = _timed(state_payload, samples["telemetry: state_payload"])
     with contextlib.ExitStack() as stack:
         flight = stack.enter_context(tempfile.TemporaryDirectory(prefix="rig-bench-cycle-"))
         recorder = FlightRecorder(config.recorder.capacity_cycles, directory=flight)
@@ -208,20 +291,7 @@ def bench_cycle(config: RigConfig, seconds: float, warm_up_s: float = WARM_UP_S)
         lockstep = stack.enter_context(Lockstep(config, recorder=recorder, autostart=program))
         c = lockstep.controller
         stack.enter_context(_gc_unfrozen_after())
-        for obj, name, stage in (
-            (c.io, "read", names[0]),
-            (c.io, "send_sync", names[1]),
-            (c.io, "send_commands", names[2]),
-            (c.estimator, "cycle", names[3]),
-            (c.estimator, "update", names[4]),
-            (c.estimator, "predict", names[5]),
-            (c.trajectory, "step", names[6]),
-            (c.safety, "update", names[8]),
-            (recorder, "record", names[10]),
-            (c, "cycle", names[11]),
-        ):
-            stack.enter_context(_on_instance(obj, name, samples[stage]))
-        stack.enter_context(_on_module(service, "control", samples[names[7]]))
+        install_timers(stack, LOCKSTEP_STAGES, {"controller": c, "recorder": recorder}, samples)
         warm_up = round(warm_up_s / period_s)
         timed = round(seconds / period_s)
         for k in range(warm_up + timed):
@@ -232,7 +302,8 @@ def bench_cycle(config: RigConfig, seconds: float, warm_up_s: float = WARM_UP_S)
             record = lockstep.step()
             if record is None:  # the cycle raised: INTERNAL_ERROR latched
                 continue
-            encode(record, math.nan, math.nan)
+            # through the module, as the service calls it (and so through its timer)
+            telemetry.state_payload(record, math.nan, math.nan)
             qm, qe = record.q_meas, record.q_est
             z[0, 0] = qm[0] if qm[0] is not None else qe[0]
             z[1, 0] = qm[1] if qm[1] is not None else qe[1]
@@ -241,41 +312,72 @@ def bench_cycle(config: RigConfig, seconds: float, warm_up_s: float = WARM_UP_S)
             kf.update(z)
             yard.append(clock() - started)
         faults = tuple(str(f) for f in c.fault_history)
-    timer: list[int] = []
-    empty = _timed(lambda: None, timer)
-    for _ in range(max(1000, timed)):
-        empty()
     stages = tuple(figures_of(name, samples[name]) for name in names)
-    return CycleBench(timed * period_s, timed, (*stages, figures_of(TIMER, timer)), faults)
+    return CycleBench(timed * period_s, timed, (*stages, timer_figures(timed)), faults)
 
 
-def print_cycle(bench: CycleBench) -> None:
+def yardstick_figures(config: RigConfig, calls: int) -> StageFigures:
+    """The yardstick timed alone, `calls` times back to back (outside a loop: the real-time
+    loop's cycles must not carry it), on measurements that wander as the rig's do."""
+    import numpy as np
+
+    period_s = 1.0 / config.controller.rate_hz
+    kf = _yardstick_filter(config, period_s)
+    u = np.zeros((2, 1))
+    z = np.zeros((2, 1))
+    clock = time.perf_counter_ns
+    samples: list[int] = []
+    for k in range(calls):
+        z[0, 0] = 0.1 * math.sin(k * period_s)
+        z[1, 0] = 0.1 * math.cos(k * period_s)
+        started = clock()
+        kf.predict(u=u)
+        kf.update(z)
+        samples.append(clock() - started)
+    return figures_of(YARDSTICK, samples)
+
+
+def print_stages(title: str, stages: tuple[StageFigures, ...], inside: tuple[str, ...]) -> None:
+    """The per-stage table (rows in `inside` indented under the one above them)."""
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(
-        title=(
-            f"one control cycle in lockstep, microseconds per call ({bench.simulated_s:g} s"
-            f" simulated, {bench.cycles} cycles, the demo program)"
-        )
-    )
+    table = Table(title=title)
     for column in ("stage", "calls", "p50", "p99", "p99.9", "max"):
         table.add_column(column, justify="left" if column == "stage" else "right")
-    for f in bench.stages:
+    for f in stages:
         if f.stage in (YARDSTICK, TIMER):
             table.add_section()
         values = (f.p50_us, f.p99_us, f.p999_us, f.max_us)
-        name = f"  {f.stage}" if f.stage in INSIDE else f.stage
+        name = f"  {f.stage}" if f.stage in inside else f.stage
         # a stage no cycle called (the estimator's inner rows, when every cycle was steady)
         cells = ("-" if math.isnan(v) else f"{v:.1f}" for v in values)
         table.add_row(name, str(f.calls), *cells)
     Console().print(table)
-    whole = next(f for f in bench.stages if f.stage == "Controller.cycle (whole)")
-    yard = next(f for f in bench.stages if f.stage == YARDSTICK)
-    if yard.p50_us > 0:
-        print(
-            f"Controller.cycle p50 {whole.p50_us:.1f} us = {whole.p50_us / yard.p50_us:.2f}x"
-            f" the yardstick's p50 ({yard.p50_us:.1f} us) on this host"
-        )
+
+
+def yardstick_line(stages: tuple[StageFigures, ...], whole_row: str) -> str | None:
+    """The whole's p50 as a multiple of the yardstick's, or None without a yardstick."""
+    whole = next(f for f in stages if f.stage == whole_row)
+    yard = next(f for f in stages if f.stage == YARDSTICK)
+    if not yard.p50_us > 0:
+        return None
+    return (
+        f"{whole_row.removesuffix(' (whole)')} p50 {whole.p50_us:.1f} us ="
+        f" {whole.p50_us / yard.p50_us:.2f}x the yardstick's p50 ({yard.p50_us:.1f} us)"
+        " on this host"
+    )
+
+
+def print_cycle(bench: CycleBench) -> None:
+    print_stages(
+        f"one control cycle in lockstep, microseconds per call ({bench.simulated_s:g} s"
+        f" simulated, {bench.cycles} cycles, the demo program)",
+        bench.stages,
+        INSIDE,
+    )
+    line = yardstick_line(bench.stages, "Controller.cycle (whole)")
+    if line is not None:
+        print(line)
     for fault in bench.faults:
         print(f"fault during the run: {fault}")

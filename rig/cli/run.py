@@ -24,6 +24,7 @@ if TYPE_CHECKING:
     # import the controller, python-can or Zenoh, which this module imports where used
     import can
 
+    from controller.node import ControllerNode
     from controller.os_realtime import RealtimeReport
     from controller.ports import FlightRecorderPort, TelemetryPort
     from controller.rate_loop import StopRequest
@@ -161,6 +162,7 @@ def run_realtime(
     journal: Callable[[Event], None] | None = None,
     on_start: Callable[[], None] | None = None,
     can_log: CanLogWriter | None = None,
+    on_node: Callable[[ControllerNode], None] | None = None,
 ) -> tuple[RunResult, TimingSnapshot, RealtimeReport]:
     """The controller on the wall clock at its fixed rate, until duration or `stop`.
 
@@ -175,6 +177,9 @@ def run_realtime(
     (None: the CAN log's, if any). on_start: called just before the loop's
     first deadline (`rigctl run`: from then on, a signal stops the loop instead of
     abandoning the start-up, which until then may still raise out of here).
+    on_node: called with the node once it is built, before the real-time setup, the
+    heap's freeze and the first deadline (`rigctl bench timing --stages` puts its
+    timers on the live instances there).
     """
     from controller.node import ControllerNode, controller_counters
     from controller.os_realtime import freeze_gc, restore, setup_realtime
@@ -233,6 +238,8 @@ def run_realtime(
             journal=journal if journal is not None or can_log is None else can_log.event,
             can_log=can_log,
         )
+        if on_node is not None:
+            on_node(node)
         report = setup_realtime(config.controller.realtime)
         # everything is built: freeze the heap now, before the first deadline (a
         # collection of this process's heap takes tens of ms: never inside the loop)
