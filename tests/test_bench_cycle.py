@@ -13,7 +13,15 @@ import pytest
 
 import controller.control
 import controller.service
-from rig.cli.bench_cycle import INSIDE, TIMER, YARDSTICK, _on_instance, bench_cycle, figures_of
+from rig.cli.bench_cycle import (
+    INSIDE,
+    NESTED,
+    TIMER,
+    YARDSTICK,
+    _on_instance,
+    bench_cycle,
+    figures_of,
+)
 
 pytestmark = pytest.mark.lockstep  # a closed loop (tests/conftest.py)
 
@@ -45,6 +53,7 @@ def test_every_stage_has_figures(bench):
         "Controller.cycle (whole)",
         YARDSTICK,
         TIMER,
+        NESTED,
     ]
     assert bench.cycles == 400
     for f in bench.stages:

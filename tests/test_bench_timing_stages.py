@@ -18,7 +18,7 @@ import controller.service
 import rig.cli.run
 import rig.telemetry
 from rig.cli.bench_control import bench_timing, timing_json
-from rig.cli.bench_cycle import INSIDE, REALTIME_STAGES, TIMER, YARDSTICK, _resolve
+from rig.cli.bench_cycle import INSIDE, NESTED, REALTIME_STAGES, TIMER, YARDSTICK, _resolve
 from rig.config import load_config
 from tests.host_tolerant import tolerant_config
 
@@ -52,7 +52,12 @@ def run(tmp_path_factory):
 def test_every_stage_has_figures(run):
     figures, _ = run
     stages = figures["stages"]
-    assert [f.stage for f in stages] == [*(s.row for s in REALTIME_STAGES), YARDSTICK, TIMER]
+    assert [f.stage for f in stages] == [
+        *(s.row for s in REALTIME_STAGES),
+        YARDSTICK,
+        TIMER,
+        NESTED,
+    ]
     cycles = figures["full"].cycles
     assert cycles > 0.5 * SECONDS * 1000  # most deadlines ran (a loaded host skips some)
     for f in stages:

@@ -263,7 +263,7 @@ def bench_timing(config: RigConfig, seconds: float, stages: bool = False) -> dic
         realtime = setup_realtime(config.controller.realtime)
         try:
             calls = min(full.cycles, 5000)  # the yardstick's ~60 us: at most 0.3 s of it
-            alone = (yardstick_figures(config, calls), timer_figures(full.cycles))
+            alone = (yardstick_figures(config, calls), *timer_figures(full.cycles))
         finally:
             restore(realtime)
         stage_figures = (*rows, *alone)
@@ -328,17 +328,25 @@ def print_timing(figures: dict[str, Any], seconds: float) -> None:
 
 
 def print_realtime_stages(stages: tuple[Any, ...], cycles: int) -> None:
-    from rig.cli.bench_cycle import REALTIME_INSIDE, TIMER, print_stages, yardstick_line
+    from rig.cli.bench_cycle import (
+        REALTIME_INSIDE,
+        TIMER,
+        print_stages,
+        timer_line,
+        yardstick_line,
+    )
 
     timer = next(f for f in stages if f.stage == TIMER)
     print_stages(
         "the full loop's stages in real time, microseconds per call, over all its"
-        f" {cycles} cycles (timers on the live instances: each adds ~0.1-0.3 us a call,"
-        f" {timer.p50_us:.2f} us p50 here, to its stage and to every stage around it;"
-        " the yardstick and the timer timed alone after the loop, under its setup)",
+        f" {cycles} cycles (timers on the live instances: each adds ~0.1-0.3 us a call"
+        f" to its row, {timer.p50_us:.2f} us p50 here, and more to the stages around it,"
+        " see below; the yardstick and the timers timed alone after the loop, under its"
+        " scheduler setup)",
         stages,
         REALTIME_INSIDE,
     )
+    print(timer_line(stages))
     line = yardstick_line(stages, "ControllerNode.step (whole)")
     if line is not None:
         print(line)

@@ -47,6 +47,12 @@ trajectories, numpy's first paths) are not the cycle's cost."""
 
 YARDSTICK = "yardstick: filterpy KalmanFilter predict+update"
 TIMER = "timer alone (an empty call, timed)"
+NESTED = "a timer around a timed empty call"
+"""Its p50 less the timer's is what one timer adds to the stage around it (a clock read,
+the wrapper's call and the append: ~0.25-0.3 us on this VM, a little more with arguments
+to pass, beside the ~0.1-0.15 us it adds to its own row); an instance given a timer also
+loads its attributes slower (Python 3.11 turns its inline values into a dict: ~+25 ns a
+load measured on this VM, for the process's life)."""
 INSIDE = ("estimator: update", "estimator: predict")
 """Stages called inside the one above them (indented in the table); the estimator's
 steady cycles (one pass in `Estimator.cycle`) call neither, so these count only the
@@ -207,13 +213,31 @@ def install_timers(
         stack.enter_context(timer(obj, stage.method, samples[stage.row]))
 
 
-def timer_figures(calls: int) -> StageFigures:
-    """The timer's own cost: `calls` (at least 1000) empty calls through one."""
+def timer_figures(calls: int) -> tuple[StageFigures, StageFigures]:
+    """The timers' own cost, `calls` (at least 1000) times each: an empty call through
+    one (what it adds to its own row), and through one inside another (less the first:
+    what it adds to the stage around it)."""
     timer: list[int] = []
     empty = _timed(lambda: None, timer)
     for _ in range(max(1000, calls)):
         empty()
-    return figures_of(TIMER, timer)
+    nested: list[int] = []
+    outer = _timed(_timed(lambda: None, []), nested)
+    for _ in range(max(1000, calls)):
+        outer()
+    return figures_of(TIMER, timer), figures_of(NESTED, nested)
+
+
+def timer_line(stages: tuple[StageFigures, ...]) -> str:
+    """What the timers add, from the table's two timer rows (p50s)."""
+    alone = next(f for f in stages if f.stage == TIMER).p50_us
+    nested = next(f for f in stages if f.stage == NESTED).p50_us
+    return (
+        f"each timer adds ~{alone:.2f} us a call to its own row and ~{nested - alone:.2f} us"
+        " to each stage around it (the timer rows' p50s); an instance given one also loads"
+        " its attributes slower for the run (Python 3.11 turns its inline values into a"
+        " dict)"
+    )
 
 
 @contextmanager
@@ -313,12 +337,14 @@ def bench_cycle(config: RigConfig, seconds: float, warm_up_s: float = WARM_UP_S)
             yard.append(clock() - started)
         faults = tuple(str(f) for f in c.fault_history)
     stages = tuple(figures_of(name, samples[name]) for name in names)
-    return CycleBench(timed * period_s, timed, (*stages, timer_figures(timed)), faults)
+    return CycleBench(timed * period_s, timed, (*stages, *timer_figures(timed)), faults)
 
 
 def yardstick_figures(config: RigConfig, calls: int) -> StageFigures:
     """The yardstick timed alone, `calls` times back to back (outside a loop: the real-time
-    loop's cycles must not carry it), on measurements that wander as the rig's do."""
+    loop's cycles must not carry it), on measurements that wander as the rig's do.
+    Back to back its caches stay warm: ~half what the same filter takes interleaved with
+    the cycles (`bench_cycle`), so the two benches' ratios to it are not comparable."""
     import numpy as np
 
     period_s = 1.0 / config.controller.rate_hz
@@ -346,7 +372,7 @@ def print_stages(title: str, stages: tuple[StageFigures, ...], inside: tuple[str
     for column in ("stage", "calls", "p50", "p99", "p99.9", "max"):
         table.add_column(column, justify="left" if column == "stage" else "right")
     for f in stages:
-        if f.stage in (YARDSTICK, TIMER):
+        if f.stage in (YARDSTICK, TIMER):  # (NESTED follows TIMER in its section)
             table.add_section()
         values = (f.p50_us, f.p99_us, f.p999_us, f.max_us)
         name = f"  {f.stage}" if f.stage in inside else f.stage
@@ -376,6 +402,7 @@ def print_cycle(bench: CycleBench) -> None:
         bench.stages,
         INSIDE,
     )
+    print(timer_line(bench.stages))
     line = yardstick_line(bench.stages, "Controller.cycle (whole)")
     if line is not None:
         print(line)
