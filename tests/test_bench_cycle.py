@@ -11,8 +11,7 @@ import math
 
 import pytest
 
-import controller.control
-import controller.service
+import rig.telemetry
 from rig.cli.bench_cycle import (
     INSIDE,
     NESTED,
@@ -22,6 +21,8 @@ from rig.cli.bench_cycle import (
     bench_cycle,
     figures_of,
 )
+
+STATE_PAYLOAD = rig.telemetry.state_payload
 
 pytestmark = pytest.mark.lockstep  # a closed loop (tests/conftest.py)
 
@@ -87,21 +88,29 @@ def test_the_whole_cycle_is_timed_around_its_stages(bench):
 
 
 def test_the_timers_are_removed_after_the_run(bench):
-    """The control law's timer (on controller.service's globals) is put back; a timer
-    on an instance counts each call and goes, the class's method showing through."""
-    assert controller.service.control is controller.control.control
+    """The state sample's encoding (timed on rig.telemetry) is put back; a timer on an
+    instance counts each call and goes, the class's method showing through, or the
+    callable the instance held (the Controller's law_step) put back; a second is refused."""
+    assert rig.telemetry.state_payload is STATE_PAYLOAD
+    assert not hasattr(STATE_PAYLOAD, "bench_timer")
 
     class Thing:
+        def __init__(self):
+            self.held = lambda x: 3 * x
+
         def work(self, x):
             return 2 * x
 
     thing, samples = Thing(), []
-    with _on_instance(thing, "work", samples):
-        assert thing.work(3) == 6 and thing.work(4) == 8
+    held = thing.held
+    with _on_instance(thing, "work", samples), _on_instance(thing, "held", samples):
+        assert thing.work(3) == 6 and thing.work(4) == 8 and thing.held(1) == 3
+        assert thing.held is not held
         with pytest.raises(RuntimeError, match="already replaced"), _on_instance(thing, "work", []):
             pass
-    assert len(samples) == 2 and all(ns >= 0 for ns in samples)
+    assert len(samples) == 3 and all(ns >= 0 for ns in samples)
     assert "work" not in vars(thing) and thing.work.__func__ is Thing.work
+    assert thing.held is held
 
 
 def test_the_json_says_none_for_a_stage_never_called(bench):

@@ -13,8 +13,6 @@ import math
 
 import pytest
 
-import controller.control
-import controller.service
 import rig.cli.run
 import rig.telemetry
 from rig.cli.bench_control import bench_timing, timing_json
@@ -90,8 +88,8 @@ def test_every_stage_has_figures(run):
 
 
 def test_the_timers_are_removed_after_the_run(run):
-    """Nothing is left on the instances (the classes' methods show through again) nor on
-    the modules (their functions put back)."""
+    """Nothing is left on the instances (the classes' methods show through again, the
+    Controller's own law_step is put back) nor on the modules (their functions put back)."""
     _, node = run
     roots = {
         "node": node,
@@ -101,10 +99,10 @@ def test_the_timers_are_removed_after_the_run(run):
     }
     for stage in REALTIME_STAGES:
         obj, is_module = _resolve(stage.path, roots)
-        if not is_module:
-            assert stage.method not in vars(obj), stage
-            assert getattr(obj, stage.method).__func__ is getattr(type(obj), stage.method)
-    assert controller.service.control is controller.control.control
+        current = getattr(obj, stage.method)
+        assert not hasattr(current, "bench_timer"), stage
+        if not is_module and stage.method not in vars(obj):  # (law_step is the instance's)
+            assert current.__func__ is getattr(type(obj), stage.method), stage
     assert rig.telemetry.state_payload is STATE_PAYLOAD
 
 

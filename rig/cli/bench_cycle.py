@@ -7,9 +7,9 @@ instance for this run only (the controller's code is not touched): the bus read 
 and decode), each bus write (the SYNC; the valve commands), the estimator's cycle (and
 the update and predict it calls), the trajectory's step, the control law, the safety
 update, the flight recorder's `record` and the whole `Controller.cycle`. The control
-law is a module function `controller.service` calls, so it is wrapped there, for the
-run, and put back after. The telemetry encoding (`rig.telemetry.state_payload`) is
-timed on each cycle's record, as the service encodes it.
+law is the callable the Controller holds (`law_step`: compiled or the reference), timed
+there and put back after. The telemetry encoding (`rig.telemetry.state_payload`) is
+timed on each cycle's record, through the module as the service calls it.
 
 The host's yardstick, measured in the same run and loop: filterpy's `KalmanFilter`
 predict + update (4 states, 2 measurements, plain filterpy, the matrices of
@@ -68,9 +68,10 @@ class Stage:
 
     path: a root's name and attributes from it, dotted ("controller.io": the
     Controller's `io`; the roots are what the bench passes, e.g. "controller",
-    "recorder", "node", "zenoh"), timed on that instance; or "module NAME" for a module
-    function called through the module's globals (the control law, as
-    `controller.service` calls it), timed on the module."""
+    "recorder", "node", "zenoh"), timed on that instance (a method, or a callable the
+    instance holds: the Controller's `law_step`); or "module NAME" for a module
+    function called through the module's globals (the state sample's encoding, as
+    `controller.zenoh_service` calls `rig.telemetry.state_payload`), timed on the module."""
 
     row: str
     path: str
@@ -85,7 +86,7 @@ _CONTROLLER_STAGES = (
     Stage("estimator: update", "controller.estimator", "update"),
     Stage("estimator: predict", "controller.estimator", "predict"),
     Stage("trajectory: step", "controller.trajectory", "step"),
-    Stage("control law", "module controller.service", "control"),
+    Stage("control law", "controller", "law_step"),
     Stage("safety: update", "controller.safety", "update"),
 )
 """The stages inside `Controller.cycle`, in both loops."""
@@ -160,26 +161,35 @@ def _timed(fn: Callable[..., Any], samples: list[int]) -> Callable[..., Any]:
         append(clock() - started)
         return out
 
+    timed.bench_timer = True  # type: ignore[attr-defined]  (what _on_instance refuses)
     return timed
+
+
+_ABSENT = object()
 
 
 @contextmanager
 def _on_instance(obj: object, name: str, samples: list[int]) -> Iterator[None]:
-    """Times `obj.name()` through an attribute on the instance, removed afterwards
-    (the class's method shows through again)."""
-    if name in vars(obj):
-        raise RuntimeError(f"{type(obj).__name__}.{name} is already replaced on the instance")
+    """Times `obj.name()` through an attribute on the instance, removed afterwards (the
+    class's method shows through again), or, for a callable the instance holds itself
+    (the Controller's `law_step`), put back afterwards. A second timer is refused."""
+    own = vars(obj).get(name, _ABSENT)
+    if getattr(own, "bench_timer", False):
+        raise RuntimeError(f"{type(obj).__name__}.{name} is already replaced by a timer")
     setattr(obj, name, _timed(getattr(obj, name), samples))
     try:
         yield
     finally:
-        delattr(obj, name)
+        if own is _ABSENT:
+            delattr(obj, name)
+        else:
+            setattr(obj, name, own)
 
 
 @contextmanager
 def _on_module(module: Any, name: str, samples: list[int]) -> Iterator[None]:
-    """Times calls of the module function `module.name` made through the module's
-    globals (as `controller.service` calls the control law); put back afterwards."""
+    """Times calls of the module function `module.name` made through the module (as
+    `controller.zenoh_service` calls `telemetry.state_payload`); put back afterwards."""
     original = getattr(module, name)
     setattr(module, name, _timed(original, samples))
     try:
