@@ -92,13 +92,12 @@ def test_state_payload_carries_the_cycle_timing() -> None:
 
 
 def test_state_payload_precision() -> None:
-    # 9 significant digits for angles and lengths, 12 for t
+    # every number as its shortest repr: read back, the very float sent
     msg = json.loads(
         telemetry.state_payload(_record(t_s=12345.678901, q_est=(0.123456789123, 1e-7)))
     )
-    assert msg["t"] == pytest.approx(12345.678901, abs=1e-6)
-    assert msg["q_est"][0] == pytest.approx(0.123456789123, abs=1e-9)
-    assert msg["q_est"][1] == pytest.approx(1e-7, rel=1e-8)
+    assert msg["t"] == 12345.678901
+    assert msg["q_est"] == [0.123456789123, 1e-7]
 
 
 def test_state_payload_missing_and_non_finite_become_null() -> None:
@@ -136,7 +135,7 @@ def test_state_payload_accepts_numpy_floats_and_string_mode() -> None:
 
 
 def test_state_payload_cost_printed() -> None:
-    """Figures only (shared machine): the template against json.dumps of a dict."""
+    """Figures only (shared machine): state_payload against json.dumps of a dict."""
     from rig.cli.bench_telemetry import bench_telemetry
 
     results = bench_telemetry(number=3000)

@@ -12,7 +12,8 @@ Keys (`keys(rig_id)`, default rig id `tvc`)::
 
 Every payload is JSON (encoding `application/json`) and carries `"v"`, the schema
 version (`SCHEMA_VERSION`). JSON has no NaN or infinity: a non-finite number in a
-state sample is sent as `null` (a finite sample costs no check beyond one sum).
+state sample is sent as `null`; a finite one as its shortest repr (parsed back, the
+very float sent).
 
 State sample (`state_payload`), SI units, pairs are `[alpha, beta]` or per actuator
 `[1, 2]`; its fields are defined once, in `STATE_FIELDS`, which the recordings' JSON
@@ -84,14 +85,12 @@ from rig.telemetry.state import (
     ACTUATORS,
     AXES,
     MODES,
-    NUMBER_FORMAT,
     PAIR_FIELDS,
     STATE_FIELDS,
-    TIME_FORMAT,
-    TIMING_FORMAT,
     FieldKind,
     StateField,
     mode_name,
+    state_body,
     state_payload,
     status_payload,
 )
@@ -107,12 +106,9 @@ __all__ = [
     "MAX_PROGRAM_ITEMS",
     "MAX_TURNS",
     "MODES",
-    "NUMBER_FORMAT",
     "PAIR_FIELDS",
     "SCHEMA_VERSION",
     "STATE_FIELDS",
-    "TIME_FORMAT",
-    "TIMING_FORMAT",
     "CommandError",
     "FieldKind",
     "Keys",
@@ -126,6 +122,7 @@ __all__ = [
     "parse_target",
     "program_items",
     "reply_payload",
+    "state_body",
     "state_payload",
     "status_payload",
 ]

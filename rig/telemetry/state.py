@@ -1,5 +1,6 @@
 """The state sample (`STATE_FIELDS`, its one definition, and `state_payload`, built
-every cycle from a precomputed template) and the status message (`status_payload`)."""
+every cycle by orjson, held to `state_body` and json.dumps) and the status message
+(`status_payload`)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,8 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
+
+import orjson
 
 from rig.modes import Mode
 from rig.telemetry.contract import SCHEMA_VERSION
@@ -143,56 +146,50 @@ def mode_name(mode: object) -> str:
 
 # --- state and status payloads -----------------------------------------------------
 
-# Built by %-formatting one precomputed template, numbers with a fixed number of
-# significant digits: '%.9g' costs a third of float's shortest repr (which json.dumps
-# uses) on this machine; `rigctl bench telemetry` prints both. 9 digits resolve
-# 1e-10 rad at 0.1 rad and 1e-9 m on an actuator length; t gets 12 (1 us at 1e6 s);
-# seq is exact. Non-finite numbers take a second template that formats each one.
-NUMBER_FORMAT = "%.9g"
-TIME_FORMAT = "%.12g"
-TIMING_FORMAT = "%.6g"  # us: 0.1 us up to 10 s
-_STATE_SKELETON = (
-    '{"v":' + str(SCHEMA_VERSION) + ',"seq":%d,"t":{T},"mode":%s,"segment":%s,'
-    '"q_meas":[%s,%s],"q_est":[{N},{N}],"qd_est":[{N},{N}],"q_ref":[{N},{N}],'
-    '"qd_ref":[{N},{N}],"force":[{N},{N}],"spool":[{N},{N}],"d":[{N},{N}],"faults":%s,'
-    '"late_us":%s,"compute_us":%s}'
-)
-_STATE_TEMPLATE = _STATE_SKELETON.replace("{T}", TIME_FORMAT).replace("{N}", NUMBER_FORMAT)
-_STATE_TEMPLATE_CHECKED = _STATE_SKELETON.replace("{T}", "%s").replace("{N}", "%s")
-_JSON_STRINGS: dict[object, str] = {}  # mode / segment -> its JSON string
-_JSON_FAULTS: dict[tuple, str] = {}  # faults tuple -> its JSON list
-_CACHE_LIMIT = 256
-_NULL = "null"
+# One orjson.dumps of a dict the record fills: ~2 us a sample on this host, against
+# ~5.5 for one %-template with 9-digit numbers (what this replaced) and ~13 for
+# json.dumps of the same dict (`rigctl bench telemetry`). What it writes is what
+# json.dumps writes of `state_body` (the reference, which tests hold it to), parsed:
+# each float is its shortest repr, so the receiver parses back the very float sent
+# (only the spelling of an exponent differs, 1e-05 as 0.00001); a NaN or an infinity
+# is null (the schema's "null when not finite"), None is null, a tuple a list, an Enum
+# its value; text is UTF-8 where json.dumps writes \u escapes. A value it refuses (a
+# type it does not know) takes json.dumps of `state_body`, which converts everything.
+_dumps = orjson.dumps
+_NUMPY = orjson.OPT_SERIALIZE_NUMPY  # numpy floats and arrays, as Python's
+_MODE_TYPE = Mode
 
 
-def _json_string(value: object) -> str:
-    cached = _JSON_STRINGS.get(value)
-    if cached is None:
-        if len(_JSON_STRINGS) >= _CACHE_LIMIT:
-            _JSON_STRINGS.clear()
-        cached = json.dumps(mode_name(value))
-        _JSON_STRINGS[value] = cached
-    return cached
+def _number(x: Any) -> float | None:
+    """A JSON number: a finite float, or None (null)."""
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
 
 
-def _json_faults(faults: tuple) -> str:
-    cached = _JSON_FAULTS.get(faults)
-    if cached is None:
-        if len(_JSON_FAULTS) >= _CACHE_LIMIT:
-            _JSON_FAULTS.clear()
-        cached = json.dumps([str(f) for f in faults], separators=(",", ":"))
-        _JSON_FAULTS[faults] = cached
-    return cached
-
-
-def _measured(x: float | None) -> str:
-    if x is None or not math.isfinite(x):
-        return _NULL
-    return NUMBER_FORMAT % x
-
-
-def _checked(x: float, fmt: str = NUMBER_FORMAT) -> str:
-    return fmt % x if math.isfinite(x) else _NULL
+def state_body(record: Any, late_us: float = math.nan, compute_us: float = math.nan) -> dict:
+    """The state sample as plain JSON values, from `STATE_FIELDS` (the reference that
+    `state_payload` writes: the same keys in the same order, the same values parsed)."""
+    timing = {"late_us": late_us, "compute_us": compute_us}
+    body: dict[str, Any] = {}
+    for spec in STATE_FIELDS:
+        if spec.attribute is None:
+            value = SCHEMA_VERSION if spec.name == "v" else timing[spec.name]
+        else:
+            value = getattr(record, spec.attribute)
+        kind = spec.kind
+        if kind is FieldKind.PAIR:
+            body[spec.name] = [_number(value[0]), _number(value[1])]
+        elif kind is FieldKind.NUMBER:
+            body[spec.name] = _number(value)
+        elif kind is FieldKind.STRING:
+            body[spec.name] = mode_name(value)
+        elif kind is FieldKind.STRINGS:
+            body[spec.name] = [str(x) for x in value]
+        else:
+            body[spec.name] = int(value)
+    return body
 
 
 def state_payload(record: Any, late_us: float = math.nan, compute_us: float = math.nan) -> bytes:
@@ -201,38 +198,40 @@ def state_payload(record: Any, late_us: float = math.nan, compute_us: float = ma
     Duck-typed on the record's fields (seq, t_s, mode, segment, q_meas, q_est, qd_est,
     q_ref, qd_ref, force_n, spool, d_m, faults); mode may be an Enum (its value is
     sent) or a string. late_us / compute_us: the cycle's timing (us; NaN, sent as null,
-    when not measured). Runs every cycle: mode, segment and faults strings are cached.
+    when not measured). Runs every cycle: one orjson call (see above).
     """
     r = record
-    qe, qde, qr, qdr = r.q_est, r.qd_est, r.q_ref, r.qd_ref
-    f, s, d = r.force_n, r.spool, r.d_m
-    t = r.t_s
-    qm = r.q_meas
-    values = (
-        r.seq,
-        t,
-        _json_string(r.mode),
-        _json_string(r.segment),
-        _measured(qm[0]),
-        _measured(qm[1]),
-        qe[0], qe[1], qde[0], qde[1], qr[0], qr[1], qdr[0], qdr[1],
-        f[0], f[1], s[0], s[1], d[0], d[1],
-        _json_faults(r.faults),
-        _checked(late_us, TIMING_FORMAT),
-        _checked(compute_us, TIMING_FORMAT),
-    )  # fmt: skip
-    # one sum tells whether every number is finite (NaN and inf propagate; a sum that
-    # overflows only takes the slow path, which checks each number)
-    if math.isfinite(
-        t + qe[0] + qe[1] + qde[0] + qde[1] + qr[0] + qr[1] + qdr[0] + qdr[1]
-        + f[0] + f[1] + s[0] + s[1] + d[0] + d[1]
-    ):  # fmt: skip
-        return (_STATE_TEMPLATE % values).encode()
-    values = (
-        values[0], _checked(t, TIME_FORMAT), *values[2:6], *map(_checked, values[6:20]),
-        *values[20:],
-    )  # fmt: skip
-    return (_STATE_TEMPLATE_CHECKED % values).encode()
+    mode = r.mode
+    segment = r.segment
+    # what orjson would write otherwise than mode_name (an int Enum, None, an object)
+    # goes the reference's way; a Mode and a str are what the loop sends
+    if (type(mode) is _MODE_TYPE or type(mode) is str) and type(segment) is str:
+        try:
+            return _dumps(
+                {
+                    "v": SCHEMA_VERSION,
+                    "seq": r.seq,
+                    "t": r.t_s,
+                    "mode": mode,
+                    "segment": segment,
+                    "q_meas": r.q_meas,
+                    "q_est": r.q_est,
+                    "qd_est": r.qd_est,
+                    "q_ref": r.q_ref,
+                    "qd_ref": r.qd_ref,
+                    "force": r.force_n,
+                    "spool": r.spool,
+                    "d": r.d_m,
+                    "faults": r.faults,
+                    "late_us": late_us,
+                    "compute_us": compute_us,
+                },
+                option=_NUMPY,
+            )
+        except TypeError:  # orjson.JSONEncodeError: a value of a type it does not take
+            pass
+    body = state_body(record, late_us, compute_us)
+    return json.dumps(body, separators=(",", ":"), allow_nan=False).encode()
 
 
 def status_payload(
