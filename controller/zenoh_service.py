@@ -177,8 +177,13 @@ class ZenohService:
         self._status_pub: zenoh.Publisher | None = None
         self._token: zenoh.LivelinessToken | None = None
         self._queryables: dict[str, zenoh.Queryable] = {}
-        self._polled: list[tuple[str, zenoh.Queryable]] | None = None
-        """The queryables polled under the budget (all but the e-stop's), once open."""
+        # command_callbacks=False, once open: each queryable's channel's try_recv, bound
+        # once (the loop polls them every cycle; a bound method costs no lookup)
+        self._estop_recv: Callable[[], zenoh.Query | None] | None = None
+        self._polled: tuple[tuple[str, str, Callable[[], zenoh.Query | None]], ...] = ()
+        """(name, key, try_recv) of the queryables polled under the budget (all but
+        the e-stop's)."""
+        self._status_recv: Callable[[], zenoh.Query | None] | None = None
         self._status_queryable: zenoh.Queryable | None = None
         # filled by zenoh's callback threads, emptied by the loop (deque's append and
         # popleft are atomic): e-stops apart, so that none waits behind the others
@@ -244,6 +249,8 @@ class ZenohService:
             else:
                 self._status_queryable = session.declare_queryable(self.keys.status)
             self._token = session.liveliness().declare_token(self.keys.alive)
+            if not cfg.command_callbacks:
+                self._bind_polls()
         except BaseException:
             self.close()
             raise
@@ -254,7 +261,8 @@ class ZenohService:
             if queryable is not None:
                 _quietly(queryable.undeclare)
         self._queryables.clear()
-        self._polled = None
+        self._estop_recv = self._status_recv = None
+        self._polled = ()
         self._status_queryable = None
         for inbox in (self._estops, self._inbox):
             while inbox:
@@ -387,10 +395,12 @@ class ZenohService:
         """Every pending e-stop, then at most max_count other commands, oldest first;
         the others stay queued for the next calls. Never raises, never waits."""
         budget = max_count if type(max_count) is int and max_count > 0 else 0
-        if not self.config.command_callbacks:
+        if self._estop_recv is not None:  # open, command_callbacks=False: poll zenoh
             self._poll_queryables(budget)
-        out: list[PendingCommand] = []
         estops, inbox = self._estops, self._inbox
+        if not estops and not inbox:  # almost every cycle
+            return []
+        out: list[PendingCommand] = []
         while estops:
             out.append(estops.popleft())
         while inbox and budget:
@@ -419,41 +429,64 @@ class ZenohService:
 
         return on_query
 
+    def _bind_polls(self) -> None:
+        """Bind each queryable's channel's try_recv once, for _poll_queryables."""
+        queryables = self._queryables
+        self._polled = tuple(
+            (name, self.keys.commands[name], q.handler.try_recv)
+            for name, q in queryables.items()
+            if name != "estop"
+        )
+        self._status_recv = self._status_queryable.handler.try_recv
+        self._estop_recv = queryables["estop"].handler.try_recv
+
     def _poll_queryables(self, budget: int) -> None:
         """command_callbacks=False: every e-stop query, at most `budget` others (round
         robin over the commands), a few status queries; the rest wait in zenoh.
 
         Runs every cycle, where nothing waits almost always: one `try_recv` per
-        queryable then, and nothing built."""
-        queryables = self._queryables
-        estop = queryables.get("estop")
-        if estop is not None:
-            query = _try_recv(estop)
+        queryable then (a failing one, closed under us, counts as empty), and nothing
+        built."""
+        recv = self._estop_recv
+        if recv is not None:
+            try:  # inline, not _try_recv: a Python call costs as much as the receive
+                query = recv()
+            except Exception:
+                query = None
             while query is not None:
                 self._admit("estop", self.keys.estop, query)
-                query = _try_recv(estop)
-        waiting = self._polled
-        if waiting is None:
-            waiting = self._polled = [(n, q) for n, q in queryables.items() if n != "estop"]
+                query = _try_recv(recv)
+        waiting: tuple | list | None = self._polled
         while budget > 0 and waiting:
-            still = []
-            for name, queryable in waiting:
-                query = _try_recv(queryable)
+            still: list | None = None  # the queryables that had one: asked again
+            for entry in waiting:
+                try:
+                    query = entry[2]()
+                except Exception:
+                    continue
                 if query is None:
                     continue
-                self._admit(name, self.keys.commands[name], query)
+                self._admit(entry[0], entry[1], query)
                 budget -= 1
-                still.append((name, queryable))
+                if still is None:
+                    still = []
+                still.append(entry)
                 if budget <= 0:
                     break
             waiting = still
-        status = self._status_queryable
-        if status is not None:
-            for _ in range(STATUS_QUERIES_PER_POLL):
-                query = _try_recv(status)
-                if query is None:
-                    break
+        recv = self._status_recv
+        if recv is not None:
+            try:
+                query = recv()
+            except Exception:
+                query = None
+            answered = 0
+            while query is not None:
                 self._answer_status(query)
+                answered += 1
+                if answered >= STATUS_QUERIES_PER_POLL:
+                    break
+                query = _try_recv(recv)
 
     def _admit(self, name: str, key: str, query: zenoh.Query) -> None:
         """Queue a valid command, refuse anything else with an error, drop a wildcard
@@ -573,10 +606,10 @@ class ZenohService:
             replier.discard(query)  # if full, the query goes when its last reference does
 
 
-def _try_recv(queryable: zenoh.Queryable) -> zenoh.Query | None:
-    """The next query waiting in a queryable's channel, or None (never raises)."""
+def _try_recv(try_recv: Callable[[], zenoh.Query | None]) -> zenoh.Query | None:
+    """The next query waiting in a channel (its bound try_recv), or None (never raises)."""
     try:
-        return queryable.try_recv()
+        return try_recv()
     except Exception:
         return None
 
