@@ -90,6 +90,7 @@ logger = logging.getLogger(__name__)
 
 _NAN = math.nan
 
+_NOTHING_YET = object()  # the last mode and segment before the first record
 _MAX_SEGMENTS = 1024  # distinct segment names kept; later ones are coded -1 ("other")
 
 
@@ -141,6 +142,12 @@ class FlightRecorder:
         self._itemsize = ROW_DTYPE.itemsize
         self._pack_into = ROW_STRUCT.pack_into
         self._head = 0  # next row to write
+        self._offset = 0  # its first byte in _view
+        # the last record's mode and segment, and their codes (record())
+        self._mode: Any = _NOTHING_YET
+        self._mode_code = -1
+        self._segment: Any = _NOTHING_YET
+        self._segment_code = -1
         self._count = 0  # rows filled, <= capacity
         self._last_faults: tuple[str, ...] = ()
         self._mode_codes: dict[Any, int] = {}
@@ -170,58 +177,68 @@ class FlightRecorder:
 
     def record(self, rec: Any, lateness_us: float = _NAN, compute_us: float = _NAN) -> None:
         """Append one cycle (a `controller.service.CycleRecord`); overwrites the oldest."""
+        # the mode and segment of the cycle before, most often the same objects: an
+        # identity test, where a dict lookup hashes an Enum in Python
         mode = rec.mode
-        mode_code = self._mode_codes.get(mode)
-        if mode_code is None:
-            mode_code = self._register_mode(mode)
+        if mode is self._mode:
+            mode_code = self._mode_code
+        else:
+            mode_code = self._mode_codes.get(mode)
+            if mode_code is None:
+                mode_code = self._register_mode(mode)
+            self._mode, self._mode_code = mode, mode_code
         segment = rec.segment
-        segment_code = self._segment_codes.get(segment)
-        if segment_code is None:
-            segment_code = self._register_segment(segment)
-        q_meas = rec.q_meas
-        alpha_meas = q_meas[0]
-        beta_meas = q_meas[1]
-        q_est = rec.q_est
-        qd_est = rec.qd_est
-        q_ref = rec.q_ref
-        qd_ref = rec.qd_ref
-        force = rec.force_n
-        spool = rec.spool
-        d = rec.d_m
+        if segment is self._segment:
+            segment_code = self._segment_code
+        else:
+            segment_code = self._segment_codes.get(segment)
+            if segment_code is None:
+                segment_code = self._register_segment(segment)
+            self._segment, self._segment_code = segment, segment_code
         faults = rec.faults
-        i = self._head
         try:
+            alpha_meas, beta_meas = rec.q_meas
+            q_est0, q_est1 = rec.q_est
+            qd_est0, qd_est1 = rec.qd_est
+            q_ref0, q_ref1 = rec.q_ref
+            qd_ref0, qd_ref1 = rec.qd_ref
+            force0, force1 = rec.force_n
+            spool0, spool1 = rec.spool
+            d0, d1 = rec.d_m
             self._pack_into(
                 self._view,
-                i * self._itemsize,
+                self._offset,
                 rec.seq,
                 rec.t_s,
                 mode_code,
                 segment_code,
                 _NAN if alpha_meas is None else alpha_meas,
                 _NAN if beta_meas is None else beta_meas,
-                q_est[0],
-                q_est[1],
-                qd_est[0],
-                qd_est[1],
-                q_ref[0],
-                q_ref[1],
-                qd_ref[0],
-                qd_ref[1],
-                force[0],
-                force[1],
-                spool[0],
-                spool[1],
-                d[0],
-                d[1],
+                q_est0,
+                q_est1,
+                qd_est0,
+                qd_est1,
+                q_ref0,
+                q_ref1,
+                qd_ref0,
+                qd_ref1,
+                force0,
+                force1,
+                spool0,
+                spool1,
+                d0,
+                d1,
                 len(faults),
                 lateness_us,
                 compute_us,
             )
         except Exception:
             self._record_slow(rec, mode_code, segment_code, lateness_us, compute_us)
-        i += 1
-        self._head = 0 if i == self.capacity else i
+        i = self._head + 1
+        if i == self.capacity:
+            i = 0
+        self._head = i
+        self._offset = i * self._itemsize
         if self._count < self.capacity:
             self._count += 1
         self._last_faults = faults

@@ -364,3 +364,35 @@ def test_outcomes_taken_while_the_writer_works_are_each_taken_once(tmp_path: Pat
     finally:
         recorder.close(timeout=5.0)
     assert recorder.outcomes() == taken
+
+
+def test_mode_and_segment_codes_follow_every_change(recorder: FlightRecorder) -> None:
+    """record() reuses the last cycle's mode and segment codes when the objects are the
+    same: a change of either, an equal text that is another object, a non-text segment
+    and a mode that is no Enum still come back as what was recorded."""
+    import random
+
+    rng = random.Random(3)
+    segments = ["hold", "0 move", "".join(["0 ", "move"]), None, "stop"]
+    modes: list[object] = [*Mode, "custom"]
+    sent = []
+    for seq in range(1, 100):
+        mode, segment = rng.choice(modes), rng.choice(segments)
+        if rng.random() < 0.5 and sent:  # runs of the same objects, as the loop sends
+            mode, segment = sent[-1]
+        sent.append((mode, segment))
+        base = make_record(seq)
+        recorder.record(_with(base, mode=mode, segment=segment))
+    snap = recorder.snapshot()
+    names, segs = recorder.mode_names, recorder.segment_names
+    got = [
+        (names[m], segs[s] if s >= 0 else None)
+        for m, s in zip(snap["mode_code"], snap["segment_code"], strict=True)
+    ]
+    assert got == [(telemetry.mode_name(m), s) for m, s in sent]
+
+
+def _with(record: CycleRecord, **changes) -> CycleRecord:
+    import dataclasses
+
+    return dataclasses.replace(record, **changes)
