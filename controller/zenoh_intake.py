@@ -29,6 +29,11 @@ EMPTY_COMMAND_BYTES = 1024
 """arm, disarm, estop, reset take {} or nothing: a payload beyond this is not read (an
 e-stop is taken all the same, and says so)."""
 STATUS_QUERIES_PER_POLL = 8  # command_callbacks=False: status queries answered per cycle
+POLL_SWEEP_CALLS = 4
+"""command_callbacks=False: the e-stop's queryable is polled at every take_commands,
+the others (and the status's) at every POLL_SWEEP_CALLS-th, and at every one while
+the last such sweep found a query: a command waits for the loop up to 3 cycles more
+(3 ms at 1 kHz), and a cycle where nothing waits makes one receive, not seven."""
 MAX_RATE_BUCKETS = 1024  # sessions tracked by the rate limit; beyond: the anonymous bucket
 MAX_QUEUED_REFUSALS = 1024
 """Refusals and status replies waiting for their replier (behind a stalled querier);

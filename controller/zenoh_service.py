@@ -46,8 +46,9 @@ limits still bound the loop's share).
 With `command_callbacks = False` no Python callback runs at all (zenoh-python runs
 every callback on a Python thread it starts, "pyo3-closure", which competes for the
 GIL): the queryables keep zenoh's FIFO channels and `take_commands(n)` takes the
-queries on the loop's thread: all e-stops, at most n other commands (parsed there),
-at most `STATUS_QUERIES_PER_POLL` status queries.
+queries on the loop's thread: all e-stops at every call; at every
+`POLL_SWEEP_CALLS`-th (and at each while the last found one) at most n other commands
+(parsed there) and at most `STATUS_QUERIES_PER_POLL` status queries.
 
 Publishing uses CongestionControl.DROP, so a slow or stalled subscriber costs samples,
 not time; a full transmit queue makes put() wait at most `drop_wait_us` (zenoh's
@@ -97,7 +98,7 @@ viewer's query on cmd/** is dropped by the service's access control: no reply.
 
 Its settings are `controller.zenoh_config.ServiceConfig`; the command intake's parts
 (limits, rate limit, parsers, repliers, the pending command) `controller.zenoh_intake`.
-One module at this size (~600 lines, a sixth of them this docstring): the session, its
+One module at this size (~650 lines, a sixth of them this docstring): the session, its
 declarations and their teardown are one lifecycle, which the loop's per-cycle calls
 (publish, poll) share.
 """
@@ -124,6 +125,7 @@ from controller.zenoh_intake import (  # re-exported: tests and the node name th
     MAX_QUEUED_REFUSALS,
     MOTION_COMMANDS,
     PARSERS,
+    POLL_SWEEP_CALLS,
     STATUS_QUERIES_PER_POLL,
     PendingCommand,
     Replier,
@@ -177,13 +179,13 @@ class ZenohService:
         self._status_pub: zenoh.Publisher | None = None
         self._token: zenoh.LivelinessToken | None = None
         self._queryables: dict[str, zenoh.Queryable] = {}
-        # command_callbacks=False, once open: each queryable's channel's try_recv, bound
-        # once (the loop polls them every cycle; a bound method costs no lookup)
+        # command_callbacks=False, once open: the channels' try_recv, bound once; the
+        # commands' as (name, key, try_recv), all but the e-stop's
         self._estop_recv: Callable[[], zenoh.Query | None] | None = None
         self._polled: tuple[tuple[str, str, Callable[[], zenoh.Query | None]], ...] = ()
-        """(name, key, try_recv) of the queryables polled under the budget (all but
-        the e-stop's)."""
         self._status_recv: Callable[[], zenoh.Query | None] | None = None
+        self._polls = 0  # take_commands calls polled (the sweeps' count)
+        self._busy = False  # the last sweep found a query: sweep at the next call too
         self._status_queryable: zenoh.Queryable | None = None
         # filled by zenoh's callback threads, emptied by the loop (deque's append and
         # popleft are atomic): e-stops apart, so that none waits behind the others
@@ -394,9 +396,12 @@ class ZenohService:
     def take_commands(self, max_count: int) -> list[PendingCommand]:
         """Every pending e-stop, then at most max_count other commands, oldest first;
         the others stay queued for the next calls. Never raises, never waits."""
+        return self._take(max_count, False)
+
+    def _take(self, max_count: int, sweep: bool) -> list[PendingCommand]:
         budget = max_count if type(max_count) is int and max_count > 0 else 0
         if self._estop_recv is not None:  # open, command_callbacks=False: poll zenoh
-            self._poll_queryables(budget)
+            self._poll_queryables(budget, sweep)
         estops, inbox = self._estops, self._inbox
         if not estops and not inbox:  # almost every cycle
             return []
@@ -421,7 +426,7 @@ class ZenohService:
     def pending_commands(self) -> list[PendingCommand]:
         """Every command received and not yet taken: the e-stops first, then the
         others, oldest first (take_commands without a limit)."""
-        return self.take_commands(sys.maxsize)
+        return self._take(sys.maxsize, True)
 
     def _callback(self, name: str, key: str) -> Callable[[zenoh.Query], None]:
         def on_query(query: zenoh.Query) -> None:
@@ -440,13 +445,15 @@ class ZenohService:
         self._status_recv = self._status_queryable.handler.try_recv
         self._estop_recv = queryables["estop"].handler.try_recv
 
-    def _poll_queryables(self, budget: int) -> None:
-        """command_callbacks=False: every e-stop query, at most `budget` others (round
-        robin over the commands), a few status queries; the rest wait in zenoh.
+    def _poll_queryables(self, budget: int, sweep: bool = False) -> None:
+        """command_callbacks=False: every e-stop query; at a sweep (every
+        POLL_SWEEP_CALLS-th call, every call while the last sweep found one, or when
+        asked), at most `budget` others (round robin over the commands) and a few
+        status queries; the rest wait in zenoh.
 
-        Runs every cycle, where nothing waits almost always: one `try_recv` per
-        queryable then (a failing one, closed under us, counts as empty), and nothing
-        built."""
+        Runs every cycle, where nothing waits almost always: one `try_recv` then (a
+        sweep: one per queryable; a failing one, closed under us, counts as empty),
+        and nothing built."""
         recv = self._estop_recv
         if recv is not None:
             try:  # inline, not _try_recv: a Python call costs as much as the receive
@@ -456,6 +463,11 @@ class ZenohService:
             while query is not None:
                 self._admit("estop", self.keys.estop, query)
                 query = _try_recv(recv)
+        polls = self._polls + 1
+        self._polls = polls
+        if not (sweep or self._busy or polls % POLL_SWEEP_CALLS == 0):
+            return
+        found = False
         waiting: tuple | list | None = self._polled
         while budget > 0 and waiting:
             still: list | None = None  # the queryables that had one: asked again
@@ -467,6 +479,7 @@ class ZenohService:
                 if query is None:
                     continue
                 self._admit(entry[0], entry[1], query)
+                found = True
                 budget -= 1
                 if still is None:
                     still = []
@@ -483,10 +496,12 @@ class ZenohService:
             answered = 0
             while query is not None:
                 self._answer_status(query)
+                found = True
                 answered += 1
                 if answered >= STATUS_QUERIES_PER_POLL:
                     break
                 query = _try_recv(recv)
+        self._busy = found
 
     def _admit(self, name: str, key: str, query: zenoh.Query) -> None:
         """Queue a valid command, refuse anything else with an error, drop a wildcard

@@ -329,7 +329,9 @@ def test_take_commands_polled_takes_only_its_budget_from_zenoh(endpoint, session
         assert [c.command for c in taken] == ["estop"]
         assert service.waiting == 0
         batches = []
-        while len(batches) < 6 and sum(map(len, batches)) < 5:
+        # the others are polled at every POLL_SWEEP_CALLS-th call, then at each while
+        # the last found one: a few empty batches first, then 2, 2, 1
+        while len(batches) < zs.POLL_SWEEP_CALLS + 3 and sum(map(len, batches)) < 5:
             batch = service.take_commands(2)
             assert len(batch) <= 2
             batches.append(batch)
