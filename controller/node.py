@@ -520,7 +520,8 @@ class ControllerNode:
     def _publish_status(self, record: CycleRecord | None, force: bool = False) -> None:
         zenoh = self.zenoh
         controller = self.controller
-        key = (controller.mode, controller.faults, controller.safety.stopping)
+        safety = controller.safety
+        key = (safety.mode, controller.faults, safety.stopping)
         if not (force or zenoh.status_wanted(key)):
             return
         zenoh.publish_status(self.status_payload(record), force=force, key=key)

@@ -332,7 +332,11 @@ class ZenohService:
     def status_wanted(self, key: object, now_s: float | None = None) -> bool:
         """True when a status with change-key `key` would be published now (it changed,
         or the period ran out): build the payload only then."""
-        return key != self._last_status or self.status_due(now_s)
+        if key != self._last_status:
+            return True
+        # status_due inline: this runs every cycle
+        now = time.monotonic() if now_s is None else now_s
+        return now - self._last_status_s >= self.config.status_period_s
 
     def publish_status(
         self,
