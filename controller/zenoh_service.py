@@ -46,8 +46,9 @@ limits still bound the loop's share).
 With `command_callbacks = False` no Python callback runs at all (zenoh-python runs
 every callback on a Python thread it starts, "pyo3-closure", which competes for the
 GIL): the queryables keep zenoh's FIFO channels and `take_commands(n)` takes the
-queries on the loop's thread: all e-stops, at most n other commands (parsed there),
-at most `STATUS_QUERIES_PER_POLL` status queries.
+queries on the loop's thread: all e-stops at every call; at every
+`POLL_SWEEP_CALLS`-th (and at each while the last found one) at most n other commands
+(parsed there) and at most `STATUS_QUERIES_PER_POLL` status queries.
 
 Publishing uses CongestionControl.DROP, so a slow or stalled subscriber costs samples,
 not time; a full transmit queue makes put() wait at most `drop_wait_us` (zenoh's
@@ -97,7 +98,7 @@ viewer's query on cmd/** is dropped by the service's access control: no reply.
 
 Its settings are `controller.zenoh_config.ServiceConfig`; the command intake's parts
 (limits, rate limit, parsers, repliers, the pending command) `controller.zenoh_intake`.
-One module at this size (~600 lines, a sixth of them this docstring): the session, its
+One module at this size (~650 lines, a sixth of them this docstring): the session, its
 declarations and their teardown are one lifecycle, which the loop's per-cycle calls
 (publish, poll) share.
 """
@@ -124,6 +125,7 @@ from controller.zenoh_intake import (  # re-exported: tests and the node name th
     MAX_QUEUED_REFUSALS,
     MOTION_COMMANDS,
     PARSERS,
+    POLL_SWEEP_CALLS,
     STATUS_QUERIES_PER_POLL,
     PendingCommand,
     Replier,
@@ -177,8 +179,13 @@ class ZenohService:
         self._status_pub: zenoh.Publisher | None = None
         self._token: zenoh.LivelinessToken | None = None
         self._queryables: dict[str, zenoh.Queryable] = {}
-        self._polled: list[tuple[str, zenoh.Queryable]] | None = None
-        """The queryables polled under the budget (all but the e-stop's), once open."""
+        # command_callbacks=False, once open: the channels' try_recv, bound once; the
+        # commands' as (name, key, try_recv), all but the e-stop's
+        self._estop_recv: Callable[[], zenoh.Query | None] | None = None
+        self._polled: tuple[tuple[str, str, Callable[[], zenoh.Query | None]], ...] = ()
+        self._status_recv: Callable[[], zenoh.Query | None] | None = None
+        self._polls = 0  # take_commands calls polled (the sweeps' count)
+        self._busy = False  # the last sweep found a query: sweep at the next call too
         self._status_queryable: zenoh.Queryable | None = None
         # filled by zenoh's callback threads, emptied by the loop (deque's append and
         # popleft are atomic): e-stops apart, so that none waits behind the others
@@ -244,6 +251,8 @@ class ZenohService:
             else:
                 self._status_queryable = session.declare_queryable(self.keys.status)
             self._token = session.liveliness().declare_token(self.keys.alive)
+            if not cfg.command_callbacks:
+                self._bind_polls()
         except BaseException:
             self.close()
             raise
@@ -254,7 +263,8 @@ class ZenohService:
             if queryable is not None:
                 _quietly(queryable.undeclare)
         self._queryables.clear()
-        self._polled = None
+        self._estop_recv = self._status_recv = None
+        self._polled = ()
         self._status_queryable = None
         for inbox in (self._estops, self._inbox):
             while inbox:
@@ -322,7 +332,11 @@ class ZenohService:
     def status_wanted(self, key: object, now_s: float | None = None) -> bool:
         """True when a status with change-key `key` would be published now (it changed,
         or the period ran out): build the payload only then."""
-        return key != self._last_status or self.status_due(now_s)
+        if key != self._last_status:
+            return True
+        # status_due inline: this runs every cycle
+        now = time.monotonic() if now_s is None else now_s
+        return now - self._last_status_s >= self.config.status_period_s
 
     def publish_status(
         self,
@@ -386,11 +400,16 @@ class ZenohService:
     def take_commands(self, max_count: int) -> list[PendingCommand]:
         """Every pending e-stop, then at most max_count other commands, oldest first;
         the others stay queued for the next calls. Never raises, never waits."""
+        return self._take(max_count, False)
+
+    def _take(self, max_count: int, sweep: bool) -> list[PendingCommand]:
         budget = max_count if type(max_count) is int and max_count > 0 else 0
-        if not self.config.command_callbacks:
-            self._poll_queryables(budget)
-        out: list[PendingCommand] = []
+        if self._estop_recv is not None:  # open, command_callbacks=False: poll zenoh
+            self._poll_queryables(budget, sweep)
         estops, inbox = self._estops, self._inbox
+        if not estops and not inbox:  # almost every cycle
+            return []
+        out: list[PendingCommand] = []
         while estops:
             out.append(estops.popleft())
         while inbox and budget:
@@ -411,7 +430,7 @@ class ZenohService:
     def pending_commands(self) -> list[PendingCommand]:
         """Every command received and not yet taken: the e-stops first, then the
         others, oldest first (take_commands without a limit)."""
-        return self.take_commands(sys.maxsize)
+        return self._take(sys.maxsize, True)
 
     def _callback(self, name: str, key: str) -> Callable[[zenoh.Query], None]:
         def on_query(query: zenoh.Query) -> None:
@@ -419,41 +438,74 @@ class ZenohService:
 
         return on_query
 
-    def _poll_queryables(self, budget: int) -> None:
-        """command_callbacks=False: every e-stop query, at most `budget` others (round
-        robin over the commands), a few status queries; the rest wait in zenoh.
-
-        Runs every cycle, where nothing waits almost always: one `try_recv` per
-        queryable then, and nothing built."""
+    def _bind_polls(self) -> None:
+        """Bind each queryable's channel's try_recv once, for _poll_queryables."""
         queryables = self._queryables
-        estop = queryables.get("estop")
-        if estop is not None:
-            query = _try_recv(estop)
+        self._polled = tuple(
+            (name, self.keys.commands[name], q.handler.try_recv)
+            for name, q in queryables.items()
+            if name != "estop"
+        )
+        self._status_recv = self._status_queryable.handler.try_recv
+        self._estop_recv = queryables["estop"].handler.try_recv
+
+    def _poll_queryables(self, budget: int, sweep: bool = False) -> None:
+        """command_callbacks=False: every e-stop query; at a sweep (every
+        POLL_SWEEP_CALLS-th call, every call while the last sweep found one, or when
+        asked), at most `budget` others (round robin over the commands) and a few
+        status queries; the rest wait in zenoh.
+
+        Runs every cycle, where nothing waits almost always: one `try_recv` then (a
+        sweep: one per queryable; a failing one, closed under us, counts as empty),
+        and nothing built."""
+        recv = self._estop_recv
+        if recv is not None:
+            try:  # inline, not _try_recv: a Python call costs as much as the receive
+                query = recv()
+            except Exception:
+                query = None
             while query is not None:
                 self._admit("estop", self.keys.estop, query)
-                query = _try_recv(estop)
-        waiting = self._polled
-        if waiting is None:
-            waiting = self._polled = [(n, q) for n, q in queryables.items() if n != "estop"]
+                query = _try_recv(recv)
+        polls = self._polls + 1
+        self._polls = polls
+        if not (sweep or self._busy or polls % POLL_SWEEP_CALLS == 0):
+            return
+        found = False
+        waiting: tuple | list | None = self._polled
         while budget > 0 and waiting:
-            still = []
-            for name, queryable in waiting:
-                query = _try_recv(queryable)
+            still: list | None = None  # the queryables that had one: asked again
+            for entry in waiting:
+                try:
+                    query = entry[2]()
+                except Exception:
+                    continue
                 if query is None:
                     continue
-                self._admit(name, self.keys.commands[name], query)
+                self._admit(entry[0], entry[1], query)
+                found = True
                 budget -= 1
-                still.append((name, queryable))
+                if still is None:
+                    still = []
+                still.append(entry)
                 if budget <= 0:
                     break
             waiting = still
-        status = self._status_queryable
-        if status is not None:
-            for _ in range(STATUS_QUERIES_PER_POLL):
-                query = _try_recv(status)
-                if query is None:
-                    break
+        recv = self._status_recv
+        if recv is not None:
+            try:
+                query = recv()
+            except Exception:
+                query = None
+            answered = 0
+            while query is not None:
                 self._answer_status(query)
+                found = True
+                answered += 1
+                if answered >= STATUS_QUERIES_PER_POLL:
+                    break
+                query = _try_recv(recv)
+        self._busy = found
 
     def _admit(self, name: str, key: str, query: zenoh.Query) -> None:
         """Queue a valid command, refuse anything else with an error, drop a wildcard
@@ -573,10 +625,10 @@ class ZenohService:
             replier.discard(query)  # if full, the query goes when its last reference does
 
 
-def _try_recv(queryable: zenoh.Queryable) -> zenoh.Query | None:
-    """The next query waiting in a queryable's channel, or None (never raises)."""
+def _try_recv(try_recv: Callable[[], zenoh.Query | None]) -> zenoh.Query | None:
+    """The next query waiting in a channel (its bound try_recv), or None (never raises)."""
     try:
-        return queryable.try_recv()
+        return try_recv()
     except Exception:
         return None
 
