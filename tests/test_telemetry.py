@@ -141,7 +141,7 @@ def test_state_payload_cost_printed() -> None:
     results = bench_telemetry(number=3000)
     for name, (mean, p50, p99) in results.items():
         print(f"{name:34s} mean {mean:7.2f} p50 {p50:7.2f} p99 {p99:7.2f} us")
-    assert set(results) >= {"state_payload (template)", "baseline: json.dumps of a dict"}
+    assert set(results) >= {"state_payload (orjson)", "baseline: json.dumps of a dict"}
 
 
 def test_status_payload() -> None:

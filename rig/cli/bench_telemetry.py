@@ -52,7 +52,7 @@ def bench_telemetry(number: int = 20000) -> dict[str, tuple[float, float, float]
         return mean, samples[number // 2] / 1e3, samples[number * 99 // 100] / 1e3
 
     results = {
-        "state_payload (template)": measure(lambda: state_payload(record)),
+        "state_payload (orjson)": measure(lambda: state_payload(record)),
         "baseline: json.dumps of a dict": measure(as_dict),
         "baseline: empty call": measure(lambda: None),
     }
