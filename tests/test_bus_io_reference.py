@@ -35,9 +35,27 @@ from tests.test_protocol import frame_kwargs, protected
 
 
 class ReferenceBusIO(BusIO):
-    """The read as it was before rig.protocol.fast: `protocol.decode` per frame."""
+    """The read as it was before rig.protocol.fast: python-can's `recv` until the bus is
+    empty and `protocol.decode` per frame, dispatched by the typed message. Its own
+    `read`, not BusIO's: only the counters' bookkeeping (`_counter_ok`, the
+    CounterMonitor) and the bus load's meter are shared, so a divergence of the
+    one-pass read (BusIO._take) from the definition shows here. `accepted` counts the
+    frames it decoded (checked, so that the reference cannot go unused again)."""
+
+    accepted = 0
+
+    def read(self) -> Inbox:
+        inbox = self.inbox
+        inbox.clear()
+        inbox.late_age_periods = self._sync_gap_periods
+        while (frame := self.bus.recv(timeout=0.0)) is not None:
+            inbox.frames += 1
+            self.bus_load.add(frame)
+            self._accept(frame, inbox)
+        return inbox
 
     def _accept(self, frame: can.Message, inbox: Inbox) -> None:
+        self.accepted += 1
         decoded = protocol.decode(frame)
         if isinstance(decoded, FrameFault):
             kind = decoded.kind
@@ -217,6 +235,7 @@ def test_the_read_keeps_and_counts_what_the_reference_read_does(data, first_sync
         can.Bus(interface="virtual", channel=f"{channel}-ref") as ref_node,
     ):
         fast, reference = BusIO(ours), ReferenceBusIO(theirs)
+        sent = 0
         for k in range(cycles):
             sync = (first_sync + k) % 256
             for frame in data.draw(cycle_frames(sync), label=f"cycle {k}"):
@@ -224,12 +243,14 @@ def test_the_read_keeps_and_counts_what_the_reference_read_does(data, first_sync
                     continue
                 node.send(frame)
                 ref_node.send(frame)
+                sent += 1
             # no SYNC answered yet in the first cycle, as at start-up
             expected = None if k == 0 else sync
             fast.last_sync_counter = reference.last_sync_counter = expected
             assert _state(fast, fast.read()) == _state(reference, reference.read())
             assert fast.take_e2e_errors() == reference.take_e2e_errors()
             assert fast.take_bus_errors() == reference.take_bus_errors()
+        assert reference.accepted == sent  # the reference decoded every frame itself
 
 
 def test_the_reference_comparison_sees_every_outcome():
