@@ -181,8 +181,12 @@ def prepare(say: Callable[[str], None] | None = None) -> CompileReport | None:
     (Controllers then run the reference) and None returned."""
     first = _outcome is None
     if say is not None and first:
-        directory, note = _cache_location()
-        if not is_cached(directory):
+        try:
+            directory, note = _cache_location()  # (imports numba: it may be broken)
+            cached = is_cached(directory)
+        except Exception:  # said below, by _compile's failure, which meets it again
+            cached = True
+        if not cached:
             where = f"; cached in {directory} for later runs" if directory else f" ({note})"
             say(f"{_SUBJECT}: compiling with numba, once per change of the code{where} ...")
     compiled = _compile()

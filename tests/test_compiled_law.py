@@ -17,6 +17,7 @@
 from __future__ import annotations
 
 import dataclasses
+import sys
 
 import can
 import numpy as np
@@ -107,6 +108,22 @@ def test_a_failure_to_compile_is_caught_not_raised(monkeypatch):
     outcome = compiled_law._compile()
     assert outcome.kernel is None and outcome.failure == "ValueError: cannot compile this"
     assert compiled_law.compile_failure() == outcome.failure
+
+
+def test_a_run_start_with_numba_unimportable_says_the_fallback_and_goes_on(monkeypatch):
+    """`prepare` (what a run calls before its first Controller) where numba cannot be
+    imported: one line saying the reference runs instead, never an exception (found
+    in review: finding the cache directory imports numba, outside the fallback)."""
+    monkeypatch.setitem(sys.modules, "numba", None)  # `import numba` raises ImportError
+    monkeypatch.setattr(compiled_law, "_outcome", None)
+    compiled_law._cache_location.cache_clear()
+    try:
+        said: list[str] = []
+        assert compiled_law.prepare(said.append) is None
+        assert len(said) == 1 and "numba could not compile" in said[0], said
+        assert 'law_kernel = "python"' in said[0]
+    finally:
+        compiled_law._cache_location.cache_clear()
 
 
 def test_compiling_is_said_once_and_a_cached_kernel_loads_silently(tmp_path, monkeypatch):
