@@ -479,7 +479,10 @@ def test_sigint_at_any_moment_of_the_start_ends_it_quietly(tmp_path, moment):
     rigctl = Path(sys.executable).parent / "rigctl"
     assert rigctl.exists(), f"{rigctl}: the test runs in the venv rigctl is installed in"
     command = [str(rigctl), *_command(tmp_path)[3:]]
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    # faulthandler on: if the run hangs, a SIGABRT makes it print every thread's stack
+    # (seen once in CI, 2026-12-18, not reproduced: no exit within 30 s of the SIGINT)
+    env = {**os.environ, "PYTHONFAULTHANDLER": "1"}
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
     try:
         lines = _Lines(process)
         if moment == "imports":
@@ -488,7 +491,14 @@ def test_sigint_at_any_moment_of_the_start_ends_it_quietly(tmp_path, moment):
             assert lines.until(r"^zenoh: ", START_S), lines.text[-2000:]
         process.send_signal(signal.SIGINT)
         sent = time.monotonic()
-        code = process.wait(timeout=30)
+        try:
+            code = process.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            process.send_signal(signal.SIGABRT)
+            lines.rest(5.0)
+            raise AssertionError(
+                f"no exit within 30 s of the SIGINT; its stacks:\n{lines.text[-8000:]}"
+            ) from None
         took = time.monotonic() - sent
         lines.rest(5.0)
     finally:
