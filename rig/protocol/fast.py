@@ -471,10 +471,11 @@ _CMD_1_ID, _CMD_2_ID = LAYOUTS["VALVE_CMD_1"].frame_id, LAYOUTS["VALVE_CMD_2"].f
 _CMD_LENGTH = LAYOUTS["VALVE_CMD_1"].length
 
 
-def _command_data(
+def _command_raws(
     mode: ValveMode, spool_1: float, spool_2: float, counter: int, sync_counter: int
-) -> tuple[bytes, bytes] | None:
-    """Both commands' data on the fast path, or None for what `encode` must judge."""
+) -> tuple[int, int] | None:
+    """Both commands' raw spool values when the fast path may encode them, or None for
+    what `encode` must judge (the one guard of `_command_data` and raw.py's writer)."""
     if (
         type(mode) is ValveMode
         and type(counter) is int
@@ -490,11 +491,21 @@ def _command_data(
         raw_1 = round((spool_1 - _SPOOL_OFFSET) / _SPOOL_SCALE)
         raw_2 = round((spool_2 - _SPOOL_OFFSET) / _SPOOL_SCALE)
         if _SPOOL_LO <= raw_1 <= _SPOOL_HI and _SPOOL_LO <= raw_2 <= _SPOOL_HI:
-            m = mode._value_  # (`value` is a property: a Python-level call)
-            return _COMMAND_1(counter, m, raw_1, sync_counter), _COMMAND_2(
-                counter, m, raw_2, sync_counter
-            )
+            return raw_1, raw_2
     return None
+
+
+def _command_data(
+    mode: ValveMode, spool_1: float, spool_2: float, counter: int, sync_counter: int
+) -> tuple[bytes, bytes] | None:
+    """Both commands' data on the fast path, or None for what `encode` must judge."""
+    raws = _command_raws(mode, spool_1, spool_2, counter, sync_counter)
+    if raws is None:
+        return None
+    m = mode._value_  # (`value` is a property: a Python-level call)
+    return _COMMAND_1(counter, m, raws[0], sync_counter), _COMMAND_2(
+        counter, m, raws[1], sync_counter
+    )
 
 
 def encode_commands(

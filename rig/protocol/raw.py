@@ -21,14 +21,11 @@ from rig.protocol.fast import (
     _CMD_1_ID,
     _CMD_2_ID,
     _INIT,
-    _SPOOL_HI,
-    _SPOOL_LO,
-    _SPOOL_OFFSET,
-    _SPOOL_SCALE,
     _SYNC_RECORDS,
     _TABLE,
     _WORDS,
     _XOR_OUT,
+    _command_raws,
     _crc_words,
     _frame_checks,
     _range,
@@ -148,32 +145,24 @@ def encode_commands_raw(
     RECORD.pack(i, len(d), d) for i, d in encode_command_records(...))``, raising what
     that raises. The fast path is `_command_packer`'s arithmetic for both valves in one
     function and one pack (the cycle's write)."""
-    if (
-        _TWO_COMMANDS is not None
-        and type(mode) is ValveMode
-        and type(counter) is int
-        and 0 <= counter <= 15
-        and type(sync_counter) is int
-        and 0 <= sync_counter <= 0xFF
-        and type(spool_1) is float  # anything else (an int, a numpy float) to encode
-        and type(spool_2) is float
-        and abs(spool_1) < 2.0  # False for a NaN: encode names it; inf cannot round
-        and abs(spool_2) < 2.0
-    ):
-        raw_1 = round((spool_1 - _SPOOL_OFFSET) / _SPOOL_SCALE)
-        raw_2 = round((spool_2 - _SPOOL_OFFSET) / _SPOOL_SCALE)
-        if _SPOOL_LO <= raw_1 <= _SPOOL_HI and _SPOOL_LO <= raw_2 <= _SPOOL_HI:
-            table = _TABLE
-            byte1 = counter | mode._value_ << _CMD_SHIFT
-            c0 = table[_INIT ^ byte1]
-            c = table[table[c0 ^ (raw_1 & 0xFF)] ^ (raw_1 >> 8 & 0xFF)]
-            crc_1 = table[_PAD_3[table[c ^ sync_counter]] ^ _CMD_IDS_1[counter]] ^ _XOR_OUT
-            c = table[table[c0 ^ (raw_2 & 0xFF)] ^ (raw_2 >> 8 & 0xFF)]
-            crc_2 = table[_PAD_3[table[c ^ sync_counter]] ^ _CMD_IDS_2[counter]] ^ _XOR_OUT
-            return _TWO_COMMANDS.pack(
-                _CMD_1_ID, 8, crc_1, byte1, raw_1, sync_counter,
-                _CMD_2_ID, 8, crc_2, byte1, raw_2, sync_counter,
-            )  # fmt: skip
+    raws = (
+        None
+        if _TWO_COMMANDS is None
+        else _command_raws(mode, spool_1, spool_2, counter, sync_counter)
+    )
+    if raws is not None:
+        raw_1, raw_2 = raws
+        table = _TABLE
+        byte1 = counter | mode._value_ << _CMD_SHIFT
+        c0 = table[_INIT ^ byte1]
+        c = table[table[c0 ^ (raw_1 & 0xFF)] ^ (raw_1 >> 8 & 0xFF)]
+        crc_1 = table[_PAD_3[table[c ^ sync_counter]] ^ _CMD_IDS_1[counter]] ^ _XOR_OUT
+        c = table[table[c0 ^ (raw_2 & 0xFF)] ^ (raw_2 >> 8 & 0xFF)]
+        crc_2 = table[_PAD_3[table[c ^ sync_counter]] ^ _CMD_IDS_2[counter]] ^ _XOR_OUT
+        return _TWO_COMMANDS.pack(
+            _CMD_1_ID, 8, crc_1, byte1, raw_1, sync_counter,
+            _CMD_2_ID, 8, crc_2, byte1, raw_2, sync_counter,
+        )  # fmt: skip
     records = encode_command_records(mode, spool_1, spool_2, counter, sync_counter)
     (id_1, data_1), (id_2, data_2) = records
     return _TWO_RECORDS.pack(id_1, len(data_1), data_1, id_2, len(data_2), data_2)
