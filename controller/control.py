@@ -628,15 +628,7 @@ def robust_law_kernel(
     d1, d2, j11, j12, j21, j22, force_1, force_2 = inverse_dynamics_flat(
         dynamics, alpha, beta, alpha_dot, beta_dot, accel_a, accel_b
     )
-    # condition_number_2x2(j11, j12, j21, j22) <= JACOBIAN_CONDITION_LIMIT, written out
-    det = abs(j11 * j22 - j12 * j21)
-    well_conditioned = False
-    if det != 0.0:
-        frob2 = j11 * j11 + j12 * j12 + j21 * j21 + j22 * j22
-        radicand = frob2 * frob2 - 4.0 * det * det
-        if radicand < 0.0:
-            radicand = 0.0
-        well_conditioned = 0.5 * (frob2 + math.sqrt(radicand)) / det <= JACOBIAN_CONDITION_LIMIT
+    well_conditioned = _well_conditioned(j11, j12, j21, j22)
     flow_1 = area * (j11 * rate_a + j12 * rate_b)
     flow_2 = area * (j21 * rate_a + j22 * rate_b)
     if coulomb_on:  # _coulomb_forces
@@ -738,26 +730,9 @@ def robust_law_kernel(
     if half_min_drop > drop:
         drop = half_min_drop
     spool_2 = flow / (flow_gain * math.sqrt(drop))
-    # _saturated_output, written out
-    saturated_1 = abs(spool_1) > 1.0
-    saturated_2 = abs(spool_2) > 1.0
-    if saturated_1 or saturated_2:
-        if spool_1 < -1.0:
-            spool_1 = -1.0
-        if spool_1 > 1.0:
-            spool_1 = 1.0
-        if spool_2 < -1.0:
-            spool_2 = -1.0
-        if spool_2 > 1.0:
-            spool_2 = 1.0
-        if (saturated_1 and j11 * e_a * spool_1 > 0.0) or (
-            saturated_2 and j21 * e_a * spool_2 > 0.0
-        ):
-            integral_a = s[0]
-        if (saturated_1 and j12 * e_b * spool_1 > 0.0) or (
-            saturated_2 and j22 * e_b * spool_2 > 0.0
-        ):
-            integral_b = s[1]
+    spool_1, spool_2, saturated_1, saturated_2, integral_a, integral_b = _clamped_spools(
+        j11, j12, j21, j22, spool_1, spool_2, e_a, e_b, integral_a, integral_b, s[0], s[1]
+    )
     s[0] = integral_a
     s[1] = integral_b
     s[25] = spool_1
@@ -828,10 +803,42 @@ def _saturated_output(
     d1: float,
     d2: float,
 ) -> ControlOutput:
-    """Clamp the spools to full opening and store the integrals, keeping the old one
-    on an axis whose actuator is saturated and would be pushed further by a growing
-    integral (anti-windup), and build the output. The actuator Jacobian (j11 .. j22),
-    the errors and the integrals come as plain floats."""
+    """Clamp the spools and store the integrals (`_clamped_spools`), and build the
+    output. The actuator Jacobian (j11 .. j22), the errors and the integrals come as
+    plain floats."""
+    spool_1, spool_2, saturated_1, saturated_2, integral_a, integral_b = _clamped_spools(
+        j11, j12, j21, j22, spool_1, spool_2, e_a, e_b, integral_a, integral_b,
+        state.integral_alpha, state.integral_beta,
+    )  # fmt: skip
+    state.integral_alpha = integral_a
+    state.integral_beta = integral_b
+    return _new_output(  # type: ignore[no-any-return]
+        ControlOutput,
+        (
+            spool_1, spool_2, force_1, force_2, accel_a, accel_b, saturated_1, saturated_2,
+            well_conditioned, d1, d2,
+        ),
+    )  # fmt: skip
+
+
+def _clamped_spools(
+    j11: float,
+    j12: float,
+    j21: float,
+    j22: float,
+    spool_1: float,
+    spool_2: float,
+    e_a: float,
+    e_b: float,
+    integral_a: float,
+    integral_b: float,
+    previous_a: float,
+    previous_b: float,
+) -> tuple[float, float, bool, bool, float, float]:
+    """The spools clamped to full opening, whether each was saturated, and the
+    integrals to keep: the previous one on an axis whose actuator is saturated and
+    would be pushed further by a growing integral (anti-windup). Every law's (the
+    robust law's kernel compiles it with itself)."""
     saturated_1 = abs(spool_1) > 1.0
     saturated_2 = abs(spool_2) > 1.0
     if saturated_1 or saturated_2:
@@ -848,20 +855,12 @@ def _saturated_output(
         if (saturated_1 and j11 * e_a * spool_1 > 0.0) or (
             saturated_2 and j21 * e_a * spool_2 > 0.0
         ):
-            integral_a = state.integral_alpha
+            integral_a = previous_a
         if (saturated_1 and j12 * e_b * spool_1 > 0.0) or (
             saturated_2 and j22 * e_b * spool_2 > 0.0
         ):
-            integral_b = state.integral_beta
-    state.integral_alpha = integral_a
-    state.integral_beta = integral_b
-    return _new_output(  # type: ignore[no-any-return]
-        ControlOutput,
-        (
-            spool_1, spool_2, force_1, force_2, accel_a, accel_b, saturated_1, saturated_2,
-            well_conditioned, d1, d2,
-        ),
-    )  # fmt: skip
+            integral_b = previous_b
+    return spool_1, spool_2, saturated_1, saturated_2, integral_a, integral_b
 
 
 def _lowpass_coefficients(w_rad_s: float, period_s: float) -> tuple[float, float]:
