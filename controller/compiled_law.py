@@ -32,6 +32,7 @@ from controller.control import (
     _FORCE_RATE_VALID,
     ControlLawState,
     ControlOutput,
+    call_robust_kernel,
     control,
     law_constants,
     robust_kernel_constants,
@@ -76,9 +77,6 @@ LawStep = Callable[
 ]
 """What a Controller calls once a cycle: (alpha, beta, alpha_dot, beta_dot, ref,
 supply_pa, load_pressures_pa) -> the law's output, on the state it was made for."""
-
-# building the output through tuple.__new__ skips the NamedTuple's Python-level __new__
-_new_output = tuple.__new__
 
 
 @functools.cache
@@ -247,21 +245,9 @@ class CompiledRobustLaw:
         supply_pa: float,
         load_pressures_pa: tuple[float, float] | None,
     ) -> ControlOutput:
-        (q_a, q_b), (qd_a, qd_b), (qdd_a, qdd_b), (jerk_a, jerk_b) = (
-            ref.q_ref, ref.qd_ref, ref.qdd_ref, ref.jerk_ref
-        )  # fmt: skip
-        if load_pressures_pa is None:
-            have_pressures, load_1, load_2 = False, 0.0, 0.0
-        else:
-            have_pressures = True
-            load_1, load_2 = load_pressures_pa
-        return _new_output(  # type: ignore[no-any-return]
-            ControlOutput,
-            self._kernel(
-                self._dynamics, self._constants, self.state.flat, alpha, beta, alpha_dot,
-                beta_dot, q_a, q_b, qd_a, qd_b, qdd_a, qdd_b, jerk_a, jerk_b, supply_pa,
-                have_pressures, load_1, load_2,
-            ),
+        return call_robust_kernel(
+            self._kernel, self._dynamics, self._constants, self.state.flat, alpha, beta,
+            alpha_dot, beta_dot, ref, supply_pa, load_pressures_pa,
         )  # fmt: skip
 
 

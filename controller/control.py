@@ -74,7 +74,7 @@ function it mirrors are read, and changed, together.
 from __future__ import annotations
 
 import math
-from collections.abc import MutableSequence, Sequence
+from collections.abc import Callable, MutableSequence, Sequence
 from typing import NamedTuple
 
 from controller.trajectory.reference import Reference
@@ -527,22 +527,43 @@ def robust_control(
         k = state.constants = law_constants(model, hp, cfg, period_s)
         state.kernel_constants = robust_kernel_constants(k)
         state.flat[_FORCE_RATE_VALID] = 0.0  # of another rig's dynamics, perhaps
+    if load_pressures_pa is not None and state.pressure_gain is None:
+        state.pressure_gain = k.pressure_gain  # the state serves one rig: derived once
+    return call_robust_kernel(
+        robust_law_kernel, k.dynamics, state.kernel_constants, state.flat, alpha, beta,
+        alpha_dot, beta_dot, ref, supply_pa, load_pressures_pa,
+    )  # fmt: skip
+
+
+def call_robust_kernel(
+    kernel: Callable[..., tuple],
+    dynamics: Sequence[float],
+    constants: Sequence[float],
+    flat: MutableSequence[float],
+    alpha: float,
+    beta: float,
+    alpha_dot: float,
+    beta_dot: float,
+    ref: Reference,
+    supply_pa: float,
+    load_pressures_pa: tuple[float, float] | None,
+) -> ControlOutput:
+    """`kernel` (`robust_law_kernel`, or it compiled) on one cycle's inputs as the law
+    takes them: the reference's 8 floats and the load pressures unpacked, the output
+    built from what it returns. Plain and compiled paths share it."""
     (q_a, q_b), (qd_a, qd_b), (qdd_a, qdd_b), (jerk_a, jerk_b) = (
         ref.q_ref, ref.qd_ref, ref.qdd_ref, ref.jerk_ref
     )  # fmt: skip
     if load_pressures_pa is None:
         have_pressures, load_1, load_2 = False, 0.0, 0.0
     else:
-        if state.pressure_gain is None:  # the state serves one rig: derived once
-            state.pressure_gain = k.pressure_gain
         have_pressures = True
         load_1, load_2 = load_pressures_pa
     return _new_output(  # type: ignore[no-any-return]
         ControlOutput,
-        robust_law_kernel(
-            k.dynamics, state.kernel_constants, state.flat, alpha, beta, alpha_dot,
-            beta_dot, q_a, q_b, qd_a, qd_b, qdd_a, qdd_b, jerk_a, jerk_b, supply_pa,
-            have_pressures, load_1, load_2,
+        kernel(
+            dynamics, constants, flat, alpha, beta, alpha_dot, beta_dot, q_a, q_b, qd_a,
+            qd_b, qdd_a, qdd_b, jerk_a, jerk_b, supply_pa, have_pressures, load_1, load_2,
         ),
     )  # fmt: skip
 
