@@ -122,75 +122,62 @@ def fuse_and_predict_pair(
     innovation variances ``s_alpha``, ``s_beta`` (p_aa + R of each), `update_axis` of
     each with its sample, then `predict_axis` of each with its acceleration: the same
     float operations in the same order (tests/test_estimator_fast.py holds them equal,
-    bit for bit), without the five calls and four tuples between them (the steady
-    cycle's share of the estimator: ~2.8 us through those, ~1.3 us here, side by side).
+    bit for bit), with one call per axis (`_fuse_and_predict_axis`) instead of the
+    five calls and four tuples between them.
 
     Returns the two predicted states and the two fused angles (before the prediction:
     the estimator's bound is checked on both).
     """
     det = s_alpha * s_beta
-    x, v, paa, par, pra, prr = alpha
-    # update_axis(alpha, z_alpha_rad, r_rad2, s_beta / det)
-    s_inverse = s_beta / det
-    y = z_alpha_rad - x
-    k0 = paa * s_inverse
-    k1 = pra * s_inverse
-    i00 = 1.0 - k0
-    i10 = -k1
-    a00 = i00 * paa
-    a01 = i00 * par
-    a10 = i10 * paa + pra
-    a11 = i10 * par + prr
-    kr0 = k0 * r_rad2
-    kr1 = k1 * r_rad2
-    fused_alpha = x + k0 * y
-    v = v + k1 * y
-    paa = a00 * i00 + kr0 * k0
-    par = (a00 * i10 + a01) + kr0 * k1
-    pra = a10 * i00 + kr1 * k0
-    prr = (a10 * i10 + a11) + kr1 * k1
-    # predict_axis(..., accel_alpha_rad_s2, dt_s, b_alpha, q_alpha)
-    b_angle, b_rate = b_alpha
-    q_aa, q_ar, q_ra, q_rr = q_alpha
-    fp01 = par + dt_s * prr
-    alpha = (
-        (fused_alpha + dt_s * v) + b_angle * accel_alpha_rad_s2,
-        v + b_rate * accel_alpha_rad_s2,
-        ((paa + dt_s * pra) + dt_s * fp01) + q_aa,
-        fp01 + q_ar,
-        (pra + dt_s * prr) + q_ra,
-        prr + q_rr,
+    alpha, fused_alpha = _fuse_and_predict_axis(
+        alpha, z_alpha_rad, r_rad2, s_beta / det, accel_alpha_rad_s2, dt_s, b_alpha, q_alpha
     )
-    x, v, paa, par, pra, prr = beta
-    # update_axis(beta, z_beta_rad, r_rad2, s_alpha / det)
-    s_inverse = s_alpha / det
-    y = z_beta_rad - x
-    k0 = paa * s_inverse
-    k1 = pra * s_inverse
-    i00 = 1.0 - k0
-    i10 = -k1
-    a00 = i00 * paa
-    a01 = i00 * par
-    a10 = i10 * paa + pra
-    a11 = i10 * par + prr
-    kr0 = k0 * r_rad2
-    kr1 = k1 * r_rad2
-    fused_beta = x + k0 * y
-    v = v + k1 * y
-    paa = a00 * i00 + kr0 * k0
-    par = (a00 * i10 + a01) + kr0 * k1
-    pra = a10 * i00 + kr1 * k0
-    prr = (a10 * i10 + a11) + kr1 * k1
-    # predict_axis(..., accel_beta_rad_s2, dt_s, b_beta, q_beta)
-    b_angle, b_rate = b_beta
-    q_aa, q_ar, q_ra, q_rr = q_beta
-    fp01 = par + dt_s * prr
-    beta = (
-        (fused_beta + dt_s * v) + b_angle * accel_beta_rad_s2,
-        v + b_rate * accel_beta_rad_s2,
-        ((paa + dt_s * pra) + dt_s * fp01) + q_aa,
-        fp01 + q_ar,
-        (pra + dt_s * prr) + q_ra,
-        prr + q_rr,
+    beta, fused_beta = _fuse_and_predict_axis(
+        beta, z_beta_rad, r_rad2, s_alpha / det, accel_beta_rad_s2, dt_s, b_beta, q_beta
     )
     return alpha, beta, fused_alpha, fused_beta
+
+
+def _fuse_and_predict_axis(
+    state: AxisState,
+    z_rad: float,
+    r_rad2: float,
+    s_inverse: float,
+    accel_rad_s2: float,
+    dt_s: float,
+    b: tuple[float, float],
+    q: tuple[float, float, float, float],
+) -> tuple[AxisState, float]:
+    """`update_axis(state, z_rad, r_rad2, s_inverse)` then `predict_axis` of it, the
+    same operations in the same order, in one call: the predicted state and the fused
+    angle (before the prediction)."""
+    x, v, paa, par, pra, prr = state
+    y = z_rad - x
+    k0 = paa * s_inverse
+    k1 = pra * s_inverse
+    i00 = 1.0 - k0
+    i10 = -k1
+    a00 = i00 * paa
+    a01 = i00 * par
+    a10 = i10 * paa + pra
+    a11 = i10 * par + prr
+    kr0 = k0 * r_rad2
+    kr1 = k1 * r_rad2
+    fused = x + k0 * y
+    v = v + k1 * y
+    paa = a00 * i00 + kr0 * k0
+    par = (a00 * i10 + a01) + kr0 * k1
+    pra = a10 * i00 + kr1 * k0
+    prr = (a10 * i10 + a11) + kr1 * k1
+    b_angle, b_rate = b
+    q_aa, q_ar, q_ra, q_rr = q
+    fp01 = par + dt_s * prr
+    predicted = (
+        (fused + dt_s * v) + b_angle * accel_rad_s2,
+        v + b_rate * accel_rad_s2,
+        ((paa + dt_s * pra) + dt_s * fp01) + q_aa,
+        fp01 + q_ar,
+        (pra + dt_s * prr) + q_ra,
+        prr + q_rr,
+    )
+    return predicted, fused
