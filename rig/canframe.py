@@ -157,17 +157,11 @@ def encode_record(msg: can.Message) -> bytes:
         CAN_EFF_MASK if msg.is_extended_id or msg.is_error_frame else CAN_SFF_MASK
     ):
         raise ValueError(f"canframe: id 0x{arbitration_id:X} out of range")
-    can_id = arbitration_id
-    if msg.is_extended_id:
-        can_id |= CAN_EFF_FLAG
-    if msg.is_remote_frame:
-        can_id |= CAN_RTR_FLAG
-    if msg.is_error_frame:
-        can_id |= CAN_ERR_FLAG
+    can_id, data = as_record(msg)  # the id with its flags, as a record's
     dlc = msg.dlc
-    if not 0 <= dlc <= 8 or len(msg.data) > 8:
+    if not 0 <= dlc <= 8 or len(data) > 8:
         raise ValueError(f"canframe: a classic frame has 0..8 bytes, got dlc {dlc}")
-    return FRAME.pack(can_id, dlc, bytes(msg.data))
+    return FRAME.pack(can_id, dlc, data)
 
 
 def decode_record(
