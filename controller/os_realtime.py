@@ -1,12 +1,16 @@
 """The OS side of a hard loop: what the loop's thread asks of Linux, and its report.
 
 - `setup_realtime(config)` asks the OS for what a hard loop wants (SCHED_FIFO, CPU
-  affinity, locked memory, a short GIL switch interval, 1 ns timer slack), best effort:
+  affinity, locked memory, a short GIL switch interval, 1 ns timer slack, its CPU kept
+  out of idle), best effort:
   each item is tried, its outcome reported, nothing raises. `restore(report)` undoes it.
   With the loop pinned to a CPU, the process's other threads (Zenoh's, the repliers',
   the recorder's writer) are moved to the other CPUs it may use (`others_elsewhere`):
   they then neither take the loop's CPU between its cycles nor empty its caches, which
   cost it ~15-20 % of its compute time, p50 and p99, on the 2-core host.
+- `[controller.realtime] idle_poll`: with the loop pinned, its CPU is kept out of idle
+  between cycles by a spinner process at SCHED_IDLE on it (controller/idle_poll.py's
+  `IdlePoller`, why there), as the kernel's ``idle=poll`` does for a whole host.
   Call both from the thread that runs the loop: on Linux the scheduler, the affinity and
   the timer slack belong to the calling thread, the memory lock, the switch interval and
   the garbage collector to the process.
@@ -29,6 +33,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from controller.idle_poll import IdlePoller, IdlePollerError
 from rig.config import RealtimeConfig
 
 logger = logging.getLogger(__name__)
@@ -73,6 +78,7 @@ class _Saved:
     memory_locked: bool = False
     switch_interval_s: float | None = None
     timer_slack_ns: int | None = None
+    idle_poller: IdlePoller | None = None  # running: stopped by `restore`
 
 
 @dataclass(frozen=True, slots=True)
@@ -84,6 +90,7 @@ class RealtimeReport:
     memory_lock: ItemReport
     switch_interval: ItemReport
     timer_slack: ItemReport
+    idle_poll: ItemReport
     summary: str
     saved: _Saved = field(repr=False, compare=False)
 
@@ -95,6 +102,7 @@ class RealtimeReport:
             self.memory_lock,
             self.switch_interval,
             self.timer_slack,
+            self.idle_poll,
         )
 
     @property
@@ -255,8 +263,27 @@ def _setup_timer_slack() -> tuple[ItemReport, int | None]:
     return ItemReport(name, Outcome.GRANTED, f"{_TIMER_SLACK_NS} ns (was {previous} ns)"), previous
 
 
+def _setup_idle_poll(
+    idle_poll: bool, cpu: int, affinity: ItemReport
+) -> tuple[ItemReport, IdlePoller | None]:
+    name = "idle_poll"
+    if not idle_poll:
+        return ItemReport(name, Outcome.SKIPPED, "idle_poll false"), None
+    if affinity.outcome is not Outcome.GRANTED:
+        # unpinned, the loop may wake on any CPU: no one CPU to keep awake for it
+        return ItemReport(name, Outcome.SKIPPED, "the loop is not pinned to a CPU"), None
+    poller = IdlePoller(cpu)
+    try:
+        poller.start()
+    except IdlePollerError as exc:
+        logger.warning("idle poll on cpu %d refused (%s): the CPU idles", cpu, exc)
+        return ItemReport(name, Outcome.FAILED, f"cpu {cpu}: {exc}"), None
+    detail = f"cpu {cpu} kept out of idle: a SCHED_IDLE spinner, pid {poller.pid}"
+    return ItemReport(name, Outcome.GRANTED, detail), poller
+
+
 def _summary(items: tuple[ItemReport, ...], config: RealtimeConfig) -> str:
-    scheduler, affinity, memory, switch, slack = items
+    scheduler, affinity, memory, switch, slack, idle_poll = items
     parts = []
     if scheduler.outcome is Outcome.GRANTED:
         parts.append(f"SCHED_FIFO {config.priority}")
@@ -286,6 +313,10 @@ def _summary(items: tuple[ItemReport, ...], config: RealtimeConfig) -> str:
         parts.append(f"timer slack {_TIMER_SLACK_NS} ns")
     else:
         parts.append("timer slack unchanged (refused)")
+    if idle_poll.outcome is Outcome.GRANTED:
+        parts.append(f"cpu {config.cpu} kept out of idle")
+    elif idle_poll.outcome is Outcome.FAILED:
+        parts.append(f"cpu {config.cpu} idles (idle poll refused)")
     return "realtime: " + ", ".join(parts)
 
 
@@ -303,9 +334,11 @@ def setup_realtime(config: RealtimeConfig, others_elsewhere: bool = True) -> Rea
     slack, saved_slack = _setup_timer_slack()
     scheduler, saved_scheduler = _setup_scheduler(config.priority)
     affinity, saved_affinity, others = _setup_affinity(config.cpu, others_elsewhere)
+    # before the memory lock: the spinner's fork and exec then copy no locked pages
+    idle_poll, poller = _setup_idle_poll(config.idle_poll, config.cpu, affinity)
     memory, locked = _setup_memory_lock(config.lock_memory)
     switch, saved_switch = _setup_switch_interval(config.switch_interval_s)
-    items = (scheduler, affinity, memory, switch, slack)
+    items = (scheduler, affinity, memory, switch, slack, idle_poll)
     saved = _Saved(
         native_thread_id=threading.get_native_id(),
         thread_ident=threading.get_ident(),
@@ -315,6 +348,7 @@ def setup_realtime(config: RealtimeConfig, others_elsewhere: bool = True) -> Rea
         memory_locked=locked,
         switch_interval_s=saved_switch,
         timer_slack_ns=saved_slack,
+        idle_poller=poller,
     )
     report = RealtimeReport(*items, summary=_summary(items, config), saved=saved)
     logger.info("%s", report.summary)
@@ -345,6 +379,8 @@ def restore(report: RealtimeReport) -> None:
     saved = report.saved
     tid = 0 if saved.thread_ident == threading.get_ident() else saved.native_thread_id
     steps: list[tuple[str, Callable[[], None]]] = []
+    if saved.idle_poller is not None:
+        steps.append(("idle poll", saved.idle_poller.stop))  # first: the CPU is freed
     if saved.scheduler is not None:
         policy, priority = saved.scheduler
         steps.append(

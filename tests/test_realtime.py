@@ -342,7 +342,8 @@ def process_state():
 
 
 def test_setup_realtime_reports_every_item_and_restores(config, process_state):
-    wanted = dataclasses.replace(config.controller.realtime, cpu=0)
+    # (its spinner, a process: tests/test_idle_poll.py)
+    wanted = dataclasses.replace(config.controller.realtime, cpu=0, idle_poll=False)
     report = setup_realtime(wanted)
     try:
         assert [item.name for item in report.items] == [
@@ -351,6 +352,7 @@ def test_setup_realtime_reports_every_item_and_restores(config, process_state):
             "mlockall",
             "switch_interval",
             "timer_slack",
+            "idle_poll",
         ]
         assert all(item.outcome in tuple(Outcome) and item.detail for item in report.items)
         assert report.summary.startswith("realtime: ") and "\n" not in report.summary
@@ -394,7 +396,10 @@ def test_setup_realtime_never_raises_on_refusals(config, process_state, monkeypa
     with caplog.at_level(logging.WARNING):
         report = setup_realtime(wanted)
     try:
-        assert all(item.outcome is Outcome.FAILED for item in report.items)
+        *asked, idle_poll = report.items
+        assert all(item.outcome is Outcome.FAILED for item in asked)
+        # refused a CPU, the loop has none to keep awake: not tried, said why
+        assert idle_poll.outcome is Outcome.SKIPPED and "not pinned" in idle_poll.detail
         assert "EPERM" in report.scheduler.detail
         assert "normal scheduling" in report.scheduler.detail
         assert "not supported" in report.affinity.detail
@@ -477,7 +482,9 @@ def test_the_loops_cpu_is_its_own_and_restored(config, process_state):
     other.start()
     try:
         before = os.sched_getaffinity(other.native_id)
-        wanted = dataclasses.replace(config.controller.realtime, priority=0, lock_memory=False)
+        wanted = dataclasses.replace(
+            config.controller.realtime, priority=0, lock_memory=False, idle_poll=False
+        )
         cpu = min(os.sched_getaffinity(0))
         report = setup_realtime(dataclasses.replace(wanted, cpu=cpu))
         try:

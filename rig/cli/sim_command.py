@@ -134,6 +134,9 @@ def _prepare(config: RigConfig, scenario: Scenario) -> tuple[Simulator, str]:
             priority=max(0, wanted.priority - 1),
             lock_memory=wanted.lock_memory,
             cpu=config.plant.cpu,
+            # its CPU idles: with both CPUs of the 2-core VM kept busy, the host held
+            # them more (one 20 s run each, 2026-12-18: misses 2 -> 15, steal 20 -> 60 ms)
+            idle_poll=False,
         ),
         # its server threads stay off the controller's CPU
         others_elsewhere=False,

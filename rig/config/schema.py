@@ -280,6 +280,9 @@ class RealtimeConfig:
     lock_memory: bool = field(metadata=_spec(""))
     spin_margin_s: float = _nonnegative("s")
     switch_interval_s: float = _positive("s")
+    # keep the loop's CPU out of idle between cycles (controller.idle_poll): a halted
+    # CPU wakes the loop with cold caches
+    idle_poll: bool = field(metadata=_spec(""))
 
 
 @dataclass(frozen=True, slots=True)
