@@ -23,8 +23,9 @@ hands them over; nothing here is thread-safe, nothing needs to be).
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -80,7 +81,46 @@ class CycleRecord:
     """The latched faults, 'KIND: cause' each (empty when none)."""
 
 
+def _record_builder() -> Callable[..., CycleRecord]:
+    """`CycleRecord(...)` by position, built through its slots' own setters: the frozen
+    dataclass's `__init__` sets each field with `object.__setattr__` (1.9 us hot for the
+    13, every cycle), the slots' bound setters cost half that (a test holds the two
+    equal, field by field and in type)."""
+    names = CycleRecord.__slots__
+    assert names == tuple(f.name for f in dataclasses.fields(CycleRecord))
+    new = object.__new__
+    cls = CycleRecord
+    s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12 = (
+        getattr(CycleRecord, name).__set__ for name in names
+    )
+
+    def build(
+        seq: int, t_s: float, mode: Mode, segment: str,
+        q_meas: tuple[float | None, float | None], q_est: Pair, qd_est: Pair, q_ref: Pair,
+        qd_ref: Pair, force_n: Pair, spool: Pair, d_m: Pair, faults: tuple[str, ...],
+    ) -> CycleRecord:  # fmt: skip
+        record = new(cls)
+        s0(record, seq)
+        s1(record, t_s)
+        s2(record, mode)
+        s3(record, segment)
+        s4(record, q_meas)
+        s5(record, q_est)
+        s6(record, qd_est)
+        s7(record, q_ref)
+        s8(record, qd_ref)
+        s9(record, force_n)
+        s10(record, spool)
+        s11(record, d_m)
+        s12(record, faults)
+        return record
+
+    return build
+
+
 Pair = tuple[float, float]
+_new_record = _record_builder()
+"""`CycleRecord(...)` by position, the cycle's (`_record_builder`)."""
 _ZERO = (0.0, 0.0)
 _MOTION_MODES = (Mode.ARMED, Mode.RUNNING)
 # beyond this many skipped periods the safety layer has faulted (20 in a row) anyway
@@ -467,7 +507,7 @@ class Controller:
         self._seq += 1
         ref = motion.ref
         # by position, in the fields' order
-        return CycleRecord(
+        return _new_record(
             self._seq,  # seq
             t_s,  # t_s
             decision.mode,  # mode

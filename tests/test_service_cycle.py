@@ -96,3 +96,24 @@ def test_a_law_without_pressure_feedback_uses_none(config, bus):
     controller = Controller(dataclasses.replace(config, controller=cfg), bus)
     assert controller.uses_pressures is False
     assert controller.load_pressures_pa is None
+
+
+def test_the_cycle_s_record_builder_makes_what_cycle_record_makes():
+    """`_new_record` (the slots' setters) against `CycleRecord(...)` (the dataclass's own
+    `__init__`): equal, the same type, every field the same object, still frozen."""
+    from controller.service import _new_record
+    from rig.modes import Mode
+
+    values = (
+        7, 0.007, Mode.RUNNING, "2 cone_sweep", (0.01, None), (0.011, 0.02), (0.1, -0.2),
+        (0.012, 0.021), (0.3, 0.4), (120.0, -80.0), (0.05, -0.06), (0.41, 0.42),
+        ("SENSOR_TIMEOUT: alpha",),
+    )  # fmt: skip
+    built = _new_record(*values)
+    reference = CycleRecord(*values)
+    assert type(built) is CycleRecord
+    assert built == reference
+    for field in dataclasses.fields(CycleRecord):
+        assert getattr(built, field.name) is getattr(reference, field.name)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        built.seq = 8  # type: ignore[misc]
