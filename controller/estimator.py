@@ -817,13 +817,19 @@ class Estimator:
     def valid(self) -> bool:
         """True if initialised and no axis has gone longer than ``max_prediction_s``
         without a fused sample (predict-only through shorter dropouts)."""
+        return self.estimate()[2]
+
+    def estimate(self) -> tuple[tuple[float, float], tuple[float, float], bool]:
+        """(:attr:`position`, :attr:`velocity`, :attr:`valid`) in one call: what the
+        control cycle reads after :meth:`cycle` (three properties are three Python
+        calls, every cycle)."""
         m = self._max_cycles
-        return (
-            self._initialised[0]
-            and self._initialised[1]
-            and self._since_fused[0] <= m
-            and self._since_fused[1] <= m
-        )
+        initialised, since = self._initialised, self._since_fused
+        valid = initialised[0] and initialised[1] and since[0] <= m and since[1] <= m
+        if self._scalars:
+            state_alpha, state_beta = self._axes
+            return (state_alpha[0], state_beta[0]), (state_alpha[1], state_beta[1]), valid
+        return self.position, self.velocity, valid
 
     @property
     def invalid_reason(self) -> str | None:

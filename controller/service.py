@@ -458,12 +458,10 @@ class Controller:
         meas = estimator.cycle(
             fresh, late_angles, inbox.late_age_periods * self.period_s, self._accel, periods
         )
-        q_est = estimator.position
-        qd_est = estimator.velocity
+        q_est, qd_est, valid = estimator.estimate()
 
         safety = self.safety
         motion = _NO_MOTION
-        valid = estimator.valid
         if valid and safety.motion_allowed:
             motion = self._move(q_est, qd_est, periods)
             if motion.done and safety.mode is Mode.RUNNING and not safety.stopping:

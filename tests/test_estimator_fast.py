@@ -152,7 +152,7 @@ def test_fast_path_computes_filterpys_equations_over_a_long_run(cfg: EstimatorCo
     every cycle the fast estimator's angles, rates and covariance are filterpy's within
     1e-12 (relative for values above 1; a covariance entry relative to its own scale
     sqrt(P_ii P_jj)), and every decision of the gate, re-acquisition, validity and
-    settling is the same."""
+    settling is the same; `estimate()` is (position, velocity, valid) on both."""
     fast = Estimator(cfg, DT, angle_bound_rad=(0.5, 0.5))
     reference = Estimator(cfg, DT, angle_bound_rad=(0.5, 0.5), fast_path=False)
     seen_invalid = seen_following = 0
@@ -166,6 +166,8 @@ def test_fast_path_computes_filterpys_equations_over_a_long_run(cfg: EstimatorCo
         assert got == want, cycle  # the same angles fused (a late one carried forward)
         assert decisions(fast) == decisions(reference), cycle
         assert_same_estimate(fast, reference, cycle)
+        for est in (fast, reference):  # the cycle's one call: the three properties
+            assert est.estimate() == (est.position, est.velocity, est.valid), cycle
         # the reference's P: the axes never coupled (what the fast path relies on)
         p = reference.kalman_filter.P
         assert not np.any(p[0:2, 2:4]) and not np.any(p[2:4, 0:2]), cycle
