@@ -19,6 +19,11 @@ the spools to null: the last frames a run sends.
 
 Commands are plain calls made between cycles on the loop's thread (the Zenoh service
 hands them over; nothing here is thread-safe, nothing needs to be).
+
+One block at this size (~630 lines): the Controller's commands and its cycle, with the
+cycle's glue written out where a Python call a cycle is spared (the tuples built by
+position, `CycleRecord` built through its slots' setters, `_record_builder`); what the
+blocks compute lives in theirs.
 """
 
 from __future__ import annotations
