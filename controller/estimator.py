@@ -71,8 +71,10 @@ scalar math (`controller.kalman_fast`: the same equations in filterpy's order). 
 estimator's update + predict then cost about a sixth of what they cost through filterpy
 (~5 us against ~31 us, measured side by side); a steady cycle (both samples through
 the gate, one period, no estimate beyond the bound) runs in one pass in `Estimator.cycle`
-with one call of `controller.kalman_fast.fuse_and_predict_pair` (~2.9 us against ~4.6 us
-warm, side by side). filterpy's filter stays the model and the
+with `controller.kalman_fast.fuse_and_predict_pair`'s two parts (~2.9 us against ~4.6 us
+warm, side by side), the covariance part (`covariance_pair`) reused from the last cycle
+while the covariances sit at their fixed point (the same floats: the same result).
+filterpy's filter stays the model and the
 reference: it runs every other cycle (start-up and starting over, one axis or none
 fused, rejections, re-acquisition, the bound), and ``fast_path=False`` runs it on all
 (tests/test_estimator_fast.py holds the two to each other within 1e-12; they differ in
@@ -103,8 +105,10 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 
 from controller.kalman_fast import (
+    AxisGains,
     AxisState,
-    fuse_and_predict_pair,
+    advance_pair,
+    covariance_pair,
     joint_inverse_variances,
     predict_axis,
     update_axis,
@@ -303,6 +307,15 @@ class Estimator:
         # the state while the fast path holds it (`_scalars` True): per axis an AxisState
         self._axes: list[AxisState] = [(0.0,) * 6, (0.0,) * 6]  # type: ignore[list-item]
         self._scalars = False
+        # the steady cycle's last `covariance_pair`, by what it was computed from (the two
+        # covariance blocks and Q's pair; R and the period are the estimator's own): on a
+        # steady run the covariances stay at a fixed point, the same floats every cycle
+        # (99.5 % of the demo's steady cycles), and the same inputs give the same result.
+        # Kept only for covariances all finite and non-zero, where equal floats are the
+        # same bits (0.0 == -0.0 would not be). None: none kept
+        self._gains_memo: (
+            tuple[tuple[float, ...], tuple[float, ...], object, AxisGains, AxisGains] | None
+        ) = None
 
         # measurement sets, indexed by axis for one axis; z buffers are columns
         self._h1 = (measurement_matrix(True, False), measurement_matrix(False, True))
@@ -428,9 +441,27 @@ class Estimator:
                 uncontrolled = self._uncontrolled_cycles > 0
                 q = self._q_axis[uncontrolled]
                 b = self._b_axis
-                new_alpha, new_beta, fused_alpha, fused_beta = fuse_and_predict_pair(
-                    state_alpha, state_beta, alpha, beta, r, s_alpha, s_beta, ua, ub,
-                    self._period_s, b[ALPHA], b[BETA], q[ALPHA], q[BETA],
+                dt = self._period_s
+                # `kalman_fast.fuse_and_predict_pair`, its covariance part reused when
+                # computed from the same floats last (`_gains_memo`)
+                p_alpha = state_alpha[2:]
+                p_beta = state_beta[2:]
+                memo = self._gains_memo
+                if memo is not None and memo[2] is q and memo[0] == p_alpha and memo[1] == p_beta:
+                    gains_alpha, gains_beta = memo[3], memo[4]
+                else:
+                    gains_alpha, gains_beta = covariance_pair(
+                        state_alpha, state_beta, r, s_alpha, s_beta, dt, q[ALPHA], q[BETA]
+                    )
+                    key = p_alpha + p_beta
+                    self._gains_memo = (
+                        (p_alpha, p_beta, q, gains_alpha, gains_beta)
+                        if 0.0 not in key and _isfinite(sum(key))
+                        else None
+                    )
+                new_alpha, new_beta, fused_alpha, fused_beta = advance_pair(
+                    state_alpha, state_beta, alpha, beta, ua, ub, dt, b[ALPHA], b[BETA],
+                    gains_alpha, gains_beta,
                 )  # fmt: skip
                 bound_alpha, bound_beta = self._bound
                 if (

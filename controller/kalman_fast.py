@@ -23,7 +23,10 @@ where both axes' samples passed the gate; every other cycle is filterpy's own.
 from __future__ import annotations
 
 __all__ = [
+    "AxisGains",
     "AxisState",
+    "advance_pair",
+    "covariance_pair",
     "fuse_and_predict_pair",
     "joint_inverse_variances",
     "predict_axis",
@@ -102,6 +105,12 @@ def update_axis(s: AxisState, z_rad: float, r_rad2: float, s_inverse: float) -> 
     )
 
 
+AxisGains = tuple[float, float, float, float, float, float]
+"""(k0, k1, p_aa, p_ar, p_ra, p_rr): one axis's Kalman gain for its angle measured (on
+the angle, on the rate) and its covariance after that update and the predict after it:
+what a steady cycle computes from the covariance alone (no sample, no state)."""
+
+
 def fuse_and_predict_pair(
     alpha: AxisState,
     beta: AxisState,
@@ -118,41 +127,57 @@ def fuse_and_predict_pair(
     q_alpha: tuple[float, float, float, float],
     q_beta: tuple[float, float, float, float],
 ) -> tuple[AxisState, AxisState, float, float]:
-    """A steady cycle of both axes in one call: `joint_inverse_variances` of the
-    innovation variances ``s_alpha``, ``s_beta`` (p_aa + R of each), `update_axis` of
-    each with its sample, then `predict_axis` of each with its acceleration: the same
-    float operations in the same order (tests/test_estimator_fast.py holds them equal,
-    bit for bit), with one call per axis (`_fuse_and_predict_axis`) instead of the
-    five calls and four tuples between them.
+    """A steady cycle of both axes: `joint_inverse_variances` of the innovation
+    variances ``s_alpha``, ``s_beta`` (p_aa + R of each), `update_axis` of each with its
+    sample, then `predict_axis` of each with its acceleration: the same float operations
+    in the same order (tests/test_estimator_fast.py holds them equal, bit for bit), as
+    `covariance_pair` (what depends on the covariances only) then `advance_pair` (the
+    angles and rates), instead of the five calls and four tuples between them.
 
     Returns the two predicted states and the two fused angles (before the prediction:
     the estimator's bound is checked on both).
     """
+    gains_alpha, gains_beta = covariance_pair(
+        alpha, beta, r_rad2, s_alpha, s_beta, dt_s, q_alpha, q_beta
+    )
+    return advance_pair(
+        alpha, beta, z_alpha_rad, z_beta_rad, accel_alpha_rad_s2, accel_beta_rad_s2, dt_s,
+        b_alpha, b_beta, gains_alpha, gains_beta,
+    )  # fmt: skip
+
+
+def covariance_pair(
+    alpha: AxisState,
+    beta: AxisState,
+    r_rad2: float,
+    s_alpha: float,
+    s_beta: float,
+    dt_s: float,
+    q_alpha: tuple[float, float, float, float],
+    q_beta: tuple[float, float, float, float],
+) -> tuple[AxisGains, AxisGains]:
+    """`fuse_and_predict_pair`'s part that reads the covariances only (and R, dt, Q):
+    each axis's gains and its covariance after the update and the predict. A function
+    of its inputs alone: on a steady run the covariances sit at a fixed point (the same
+    floats cycle after cycle), so the estimator keeps the last result and reuses it
+    while its inputs are the same (`controller.estimator`)."""
     det = s_alpha * s_beta
-    alpha, fused_alpha = _fuse_and_predict_axis(
-        alpha, z_alpha_rad, r_rad2, s_beta / det, accel_alpha_rad_s2, dt_s, b_alpha, q_alpha
+    return (
+        _covariance_axis(alpha, r_rad2, s_beta / det, dt_s, q_alpha),
+        _covariance_axis(beta, r_rad2, s_alpha / det, dt_s, q_beta),
     )
-    beta, fused_beta = _fuse_and_predict_axis(
-        beta, z_beta_rad, r_rad2, s_alpha / det, accel_beta_rad_s2, dt_s, b_beta, q_beta
-    )
-    return alpha, beta, fused_alpha, fused_beta
 
 
-def _fuse_and_predict_axis(
+def _covariance_axis(
     state: AxisState,
-    z_rad: float,
     r_rad2: float,
     s_inverse: float,
-    accel_rad_s2: float,
     dt_s: float,
-    b: tuple[float, float],
     q: tuple[float, float, float, float],
-) -> tuple[AxisState, float]:
-    """`update_axis(state, z_rad, r_rad2, s_inverse)` then `predict_axis` of it, the
-    same operations in the same order, in one call: the predicted state and the fused
-    angle (before the prediction)."""
-    x, v, paa, par, pra, prr = state
-    y = z_rad - x
+) -> AxisGains:
+    """`update_axis`'s gain and Joseph-form covariance then `predict_axis`'s covariance,
+    the same operations in the same order, for one axis."""
+    _, _, paa, par, pra, prr = state
     k0 = paa * s_inverse
     k1 = pra * s_inverse
     i00 = 1.0 - k0
@@ -163,21 +188,70 @@ def _fuse_and_predict_axis(
     a11 = i10 * par + prr
     kr0 = k0 * r_rad2
     kr1 = k1 * r_rad2
-    fused = x + k0 * y
-    v = v + k1 * y
     paa = a00 * i00 + kr0 * k0
     par = (a00 * i10 + a01) + kr0 * k1
     pra = a10 * i00 + kr1 * k0
     prr = (a10 * i10 + a11) + kr1 * k1
-    b_angle, b_rate = b
     q_aa, q_ar, q_ra, q_rr = q
     fp01 = par + dt_s * prr
-    predicted = (
-        (fused + dt_s * v) + b_angle * accel_rad_s2,
-        v + b_rate * accel_rad_s2,
+    return (
+        k0,
+        k1,
         ((paa + dt_s * pra) + dt_s * fp01) + q_aa,
         fp01 + q_ar,
         (pra + dt_s * prr) + q_ra,
         prr + q_rr,
+    )
+
+
+def advance_pair(
+    alpha: AxisState,
+    beta: AxisState,
+    z_alpha_rad: float,
+    z_beta_rad: float,
+    accel_alpha_rad_s2: float,
+    accel_beta_rad_s2: float,
+    dt_s: float,
+    b_alpha: tuple[float, float],
+    b_beta: tuple[float, float],
+    gains_alpha: AxisGains,
+    gains_beta: AxisGains,
+) -> tuple[AxisState, AxisState, float, float]:
+    """`fuse_and_predict_pair`'s part on the angles and rates, given `covariance_pair`'s
+    gains and covariances: each axis's sample fused and predicted (`_advance_axis`).
+    Returns the two predicted states and the two fused angles."""
+    new_alpha, fused_alpha = _advance_axis(
+        alpha, z_alpha_rad, accel_alpha_rad_s2, dt_s, b_alpha, gains_alpha
+    )
+    new_beta, fused_beta = _advance_axis(
+        beta, z_beta_rad, accel_beta_rad_s2, dt_s, b_beta, gains_beta
+    )
+    return new_alpha, new_beta, fused_alpha, fused_beta
+
+
+def _advance_axis(
+    state: AxisState,
+    z_rad: float,
+    accel_rad_s2: float,
+    dt_s: float,
+    b: tuple[float, float],
+    gains: AxisGains,
+) -> tuple[AxisState, float]:
+    """One axis's sample fused (x + k0 y, v + k1 y, `update_axis`'s) and the result
+    predicted (x + dt v + b u, v + b u, `predict_axis`'s), with `gains`' covariance:
+    the predicted state and the fused angle (before the prediction)."""
+    k0, k1, paa, par, pra, prr = gains
+    x, v = state[0], state[1]
+    y = z_rad - x
+    fused = x + k0 * y
+    v = v + k1 * y
+    b_angle, b_rate = b
+    predicted = (
+        (fused + dt_s * v) + b_angle * accel_rad_s2,
+        v + b_rate * accel_rad_s2,
+        paa,
+        par,
+        pra,
+        prr,
     )
     return predicted, fused

@@ -15,6 +15,8 @@ import pytest
 
 from controller.estimator import Estimator
 from controller.kalman_fast import (
+    advance_pair,
+    covariance_pair,
     fuse_and_predict_pair,
     joint_inverse_variances,
     predict_axis,
@@ -299,3 +301,73 @@ def test_a_steady_cycle_that_leaves_the_bound_is_filterpys(
             left += 1
             assert cycle == 300, cycle
     assert left == 1
+
+
+def test_the_steady_cycles_kept_covariance_part_changes_no_bit(cfg: EstimatorConfig) -> None:
+    """The long run's 20 000 cycles at 1 ms (dropouts, a spike, a NaN, a re-acquired
+    step, late samples, a null-and-ring, a skipped deadline), two fast estimators side
+    by side: one reusing its last `covariance_pair` while the covariances are the same
+    floats (`_gains_memo`), one made to compute it every cycle. After every cycle both
+    hold the same state, bit for bit (float.hex, so a zero's sign counts), and the
+    same decisions; and the reuse is what most steady cycles did."""
+    kept = Estimator(cfg, DT, angle_bound_rad=(0.5, 0.5))
+    computed = Estimator(cfg, DT, angle_bound_rad=(0.5, 0.5))
+    reused = 0
+    for cycle, (fresh, late, age_s, accel, periods, null) in enumerate(inputs(cfg, seed=15)):
+        if null:
+            kept.follow_samples()
+            computed.follow_samples()
+        memo = kept._gains_memo
+        steady_before = kept.fast_updates
+        computed._gains_memo = None
+        assert kept.cycle(fresh, late, age_s, accel, periods) == computed.cycle(
+            fresh, late, age_s, accel, periods
+        ), cycle
+        reused += (
+            memo is not None and kept._gains_memo is memo and kept.fast_updates > steady_before
+        )
+        assert [[x.hex() for x in axis] for axis in kept._axes] == [
+            [x.hex() for x in axis] for axis in computed._axes
+        ], cycle
+        assert decisions(kept) == decisions(computed), cycle
+        assert kept.estimate() == computed.estimate(), cycle
+    assert kept.fast_updates == computed.fast_updates > 0.99 * CYCLES
+    assert reused > 0.9 * CYCLES
+
+
+def test_the_covariance_and_the_state_parts_are_the_pairs_call() -> None:
+    """`covariance_pair` then `advance_pair` is `fuse_and_predict_pair`, bit for bit
+    (float.hex), over seeded random states; `covariance_pair` reads no angle or rate."""
+    rng = np.random.default_rng(12)
+    b_axis = ((DT * DT / 2.0, DT), (DT * DT / 2.0, DT))
+    q = process_noise(DT, 20.0)
+    q_axis = (
+        (float(q[0, 0]), float(q[0, 1]), float(q[1, 0]), float(q[1, 1])),
+        (float(q[2, 2]), float(q[2, 3]), float(q[3, 2]), float(q[3, 3])),
+    )
+    r = 3.6e-9
+    for _ in range(2_000):
+        states = []
+        for _axis in range(2):
+            paa, prr = 10.0 ** rng.uniform(-10, -6), 10.0 ** rng.uniform(-6, -2)
+            par = rng.uniform(-0.9, 0.9) * math.sqrt(paa * prr)
+            states.append((rng.uniform(-0.3, 0.3), rng.uniform(-2, 2), paa, par, par, prr))
+        alpha, beta = states
+        z = (alpha[0] + rng.normal(0, 1e-4), beta[0] + rng.normal(0, 1e-4))
+        u = (rng.uniform(-50, 50), rng.uniform(-50, 50))
+        s_alpha, s_beta = alpha[2] + r, beta[2] + r
+        want = fuse_and_predict_pair(
+            alpha, beta, z[0], z[1], r, s_alpha, s_beta, u[0], u[1], DT,
+            b_axis[0], b_axis[1], q_axis[0], q_axis[1],
+        )  # fmt: skip
+        gains = covariance_pair(alpha, beta, r, s_alpha, s_beta, DT, q_axis[0], q_axis[1])
+        moved = ((9.0, 9.0, *alpha[2:]), (-9.0, 9.0, *beta[2:]))  # other angles, rates
+        assert gains == covariance_pair(*moved, r, s_alpha, s_beta, DT, q_axis[0], q_axis[1])
+        got = advance_pair(
+            alpha, beta, z[0], z[1], u[0], u[1], DT, b_axis[0], b_axis[1], *gains
+        )  # fmt: skip
+
+        def bits(result):
+            return [x.hex() for x in (*result[0], *result[1], result[2], result[3])]
+
+        assert bits(got) == bits(want)
