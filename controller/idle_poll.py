@@ -3,9 +3,12 @@
 Why: a CPU with nothing to run halts (``hlt``); in a virtual machine the hypervisor then
 gives the physical core to other work, and a thread that wakes on it a millisecond later
 finds the caches and the TLB it left cold. The control loop sleeps most of each period,
-so every cycle paid that: on the 2-core VM this project runs on, `rigctl bench timing`
-gave 175 us p50 of compute a cycle with its CPU halting between cycles and 124 us with
-it kept awake (2026-12-18, `[controller.realtime] idle_poll`). Linux's ``idle=poll``
+so every cycle paid that: on the 2-core VM this project runs on, `rigctl bench timing
+--seconds 30` with `[controller.realtime] idle_poll` false and true in turn, twice
+(2026-12-18, 09:58-10:02 UTC, nothing else running), gave 224 and 212 us p50 of compute
+a cycle with its CPU halting between cycles, 146 and 142 us with it kept awake. How much
+it gives depends on what else the physical host runs: on a quieter one the same day,
+111 against 107. Linux's ``idle=poll``
 (a boot parameter, for the whole host) does the same; this is the one CPU's, asked for
 at run time.
 
