@@ -142,6 +142,11 @@ class CompiledPlant:
     ) -> None:
         self._advance(self._flat, state, command_1, command_2, supply_pa, step_s, steps)
 
+    def bound_advance(self) -> Callable[..., None]:
+        """`advance` as one C-level call (the compiled entry with its flat parameters
+        bound): what the simulator calls on every physics advance, a Python call fewer."""
+        return functools.partial(self._advance, self._flat)
+
 
 class ReferencePlant:
     """`plant_advance` for one set of parameters, plain Python (slow; the reference)."""
@@ -159,6 +164,10 @@ class ReferencePlant:
         steps: int,
     ) -> None:
         plant_advance(self.params, state, command_1, command_2, supply_pa, step_s, steps)
+
+    def bound_advance(self) -> Callable[..., None]:
+        """`advance` with the parameters bound (as `CompiledPlant.bound_advance`)."""
+        return functools.partial(plant_advance, self.params)
 
 
 def compiled_plant_advance() -> Callable[..., None]:

@@ -1,11 +1,29 @@
 """The plant as the bus sees it: mechanics and hydraulics, the two angle transducers,
 the two valve nodes and the power unit's node, with fault injection.
 
-`Simulator` is a block with one input, the CAN frames the controller sends
-(`receive`), one output, the frames the plant's nodes send (`advance_to` returns
-them, time-stamped in simulated time), and its state. It knows nothing of how frames
-travel: the endpoints (plant_sim/endpoints.py) put it on a python-can virtual bus in
-lockstep, or behind a socketcand server in real time.
+`Simulator` is a block with one input, the CAN frames the controller sends, one
+output, the frames the plant's nodes send (time-stamped in simulated time), and its
+state. It knows nothing of how frames travel: the endpoints (plant_sim/endpoints.py)
+put it on an in-process bus in lockstep, or behind its servers in real time. Frames
+come and go in either of two forms, the same frames:
+
+- as raw Linux `struct can_frame` records (`rig.protocol.raw.RECORD`, 16 bytes each,
+  what `rig.canframe` and `rig.lockstep_bus` carry): `receive_raw(records)` and
+  `advance_raw(t) -> (records, time stamps)`; no `can.Message`, no message object per
+  frame (the lockstep plant's path);
+- as python-can's `can.Message`: `receive(frame)` and `advance_to(t) -> frames`, built
+  on the same code (socketcand, the real-time servers and the tests use them).
+
+Speed (the plant is what every test and campaign runs on): the nodes keep the fields of
+what they will send in a heap outbox as plain tuples, encoded as the frame leaves
+(`plant_sim.frames`: straight into data bytes with the CRC's word tables, held to
+`protocol.encode`); received frames are decoded by `rig.protocol.fast`'s decoders
+(held to `protocol.decode`) into tuples; the compiled physics is called with its
+parameters bound once. The node layer as it was first written, with a dataclass, a
+closure, `protocol.encode` and a `can.Message` per frame, is kept as the reference
+(plant_sim/simulator_reference.py): tests/test_simulator_fast.py holds this one to
+it, frame for frame (ids, bytes, time stamps) and state for state, over seeded runs
+of every shipped scenario.
 
 One module at this size: the one block, with the node models only it drives (the
 transducers, pressure sensors and valve nodes are its private parts, not blocks of
@@ -33,16 +51,18 @@ Node behaviour (what a controller can rely on):
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import itertools
 import math
 import random
 from collections import Counter
-from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import can
 
+from plant_sim.frames import ENCODERS, RECORDS, FieldsEncoder
 from plant_sim.plant import (
     ALPHA,
     BETA,
@@ -81,19 +101,20 @@ from plant_sim.scenario import (
 from rig import protocol
 from rig.config import RigConfig, SamplingMode
 from rig.protocol import (
+    FIELD_DECODERS,
+    MESSAGE_TYPES,
+    RECORD,
     Axis,
     FrameFault,
+    FrameFaultKind,
     HpuState,
-    HpuStatus,
-    Sync,
-    TransducerSample,
     TransducerStatus,
-    ValveCommand,
     ValveMode,
-    ValvePressure,
     ValveState,
-    ValveStatus,
+    decode_fields,
+    decode_record_fields,
 )
+from rig.protocol.fast import CAN_EFF_FLAG, CAN_ERR_FLAG
 
 _AXIS = {SensorAxis.ALPHA: Axis.ALPHA, SensorAxis.BETA: Axis.BETA}
 _TRANSDUCER_MESSAGE = {
@@ -104,6 +125,31 @@ _VALVE_STATUS_MESSAGE = {1: PlantMessage.VALVE_STATUS_1, 2: PlantMessage.VALVE_S
 _VALVE_PRESSURE_MESSAGE = {1: PlantMessage.VALVE_PRESSURE_1, 2: PlantMessage.VALVE_PRESSURE_2}
 _VALVE_PRESSURES = {1: (P_A_1, P_B_1), 2: (P_A_2, P_B_2)}  # state indices per valve
 _PRESSURE_RANGE_PA = (0.0, 5.0e7)  # the DBC's [min|max]: the transducers saturate there
+
+# what a received frame is to the plant, by id (bound once: no lookup by name per frame)
+_SYNC_ID = protocol.SYNC_ID
+_COMMAND_IDS = frozenset(protocol.VALVE_CMD_IDS.values())
+_VALVE_OF_COMMAND_ID = {frame_id: valve for valve, frame_id in protocol.VALVE_CMD_IDS.items()}
+_TYPE_NAME = {frame_id: message.__name__ for frame_id, message in MESSAGE_TYPES.items()}
+_TYPE_ID = {message: frame_id for frame_id, message in MESSAGE_TYPES.items()}
+_REJECTED = {kind: f"rejected: {kind.value}" for kind in FrameFaultKind}
+_ID_FLAGS = CAN_EFF_FLAG | CAN_ERR_FLAG
+_EFF_MASK, _SFF_MASK = 0x1FFFFFFF, 0x7FF
+_PACK_RECORD, _ITER_RECORDS = RECORD.pack, RECORD.iter_unpack
+_ACTIVE, _READY, _FAILSAFE = ValveState.ACTIVE, ValveState.READY, ValveState.FAILSAFE
+_NULL = ValveMode.NULL
+_OK, _ERROR = TransducerStatus.OK, TransducerStatus.ERROR
+_COUNTER_MODULUS = protocol.COUNTER_MODULUS
+_COMMAND_DECODERS = {frame_id: FIELD_DECODERS[frame_id] for frame_id in _COMMAND_IDS}
+
+
+def _command_fields(can_id: int, data: bytes) -> Any:
+    """`decode_record_fields` of a valve command's id with no flag: its decoder's
+    answer, called straight (the same function, one call fewer)."""
+    try:
+        return _COMMAND_DECODERS[can_id](data, len(data))
+    except Exception:  # (none is known to raise: as decode_record_fields, to be sure)
+        return decode_record_fields(can_id, data)
 
 
 # Event times are compared with this tolerance: times on the step grid are products of
@@ -126,9 +172,12 @@ class _Windows:
         return any(start <= t_s < end for start, end in self.spans)
 
 
+_PI, _TWO_PI = math.pi, 2.0 * math.pi
+
+
 def _wrap_angle(angle_rad: float) -> float:
     """Into [-pi, pi): a rotary sensor reports the angle within one turn."""
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
+    return (angle_rad + _PI) % _TWO_PI - _PI
 
 
 @dataclass
@@ -147,11 +196,13 @@ class _Transducer:
     out_of_range_rad: float = 0.0
 
     def sample(self, t_s: float, true_angle_rad: float) -> tuple[float, TransducerStatus]:
-        if self.last_angle_rad is not None and self.frozen.active(t_s):
+        if self.last_angle_rad is not None and self.frozen.spans and self.frozen.active(t_s):
             angle = self.last_angle_rad
         else:
             measured = true_angle_rad + self.offset_rad + self.rng.gauss(0.0, self.noise_std_rad)
-            angle = _wrap_angle(round(measured / self.lsb_rad) * self.lsb_rad)
+            lsb = self.lsb_rad
+            # _wrap_angle(round(measured / lsb) * lsb), its arithmetic inline
+            angle = (round(measured / lsb) * lsb + _PI) % _TWO_PI - _PI
             self.last_angle_rad = angle
         if self.spikes_left:
             self.spikes_left -= 1
@@ -159,8 +210,9 @@ class _Transducer:
         if self.out_of_range_left:
             self.out_of_range_left -= 1
             angle = self.out_of_range_rad
-        status = TransducerStatus.ERROR if self.error.active(t_s) else TransducerStatus.OK
-        return angle, status
+        if self.error.spans and self.error.active(t_s):
+            return angle, _ERROR
+        return angle, _OK
 
 
 @dataclass
@@ -178,7 +230,7 @@ class _PressureSensors:
         gauss, std = self.rng.gauss, self.noise_std_pa
         a = min(max(p_a_pa + gauss(0.0, std), lo), hi)
         b = min(max(p_b_pa + gauss(0.0, std), lo), hi)
-        status = TransducerStatus.ERROR if self.error.active(t_s) else TransducerStatus.OK
+        status = _ERROR if self.error.spans and self.error.active(t_s) else _OK
         return a, b, status
 
 
@@ -199,34 +251,37 @@ class _ValveNode:
     def silent(self, t_s: float) -> bool:
         return self.silence.active(t_s)
 
-    def on_command(self, t_s: float, command: ValveCommand) -> None:
-        if self.silent(t_s):
+    def on_command(self, t_s: float, mode: ValveMode, spool: float, counter: int) -> None:
+        """A valid VALVE_CMD (its fields; CRC and ranges checked by the decoder)."""
+        if self.silence.spans and self.silence.active(t_s):
             return
-        check, _ = protocol.check_counter(self.last_counter, command.counter)
-        if check is protocol.CounterCheck.REPEATED:
+        previous = self.last_counter  # protocol.check_counter's REPEATED, inline
+        if previous is not None and (counter - previous) % _COUNTER_MODULUS == 0:
             self.rejected["repeated counter"] += 1
             return
-        self.last_counter = command.counter
-        if self.state is ValveState.FAILSAFE and command.mode is not ValveMode.NULL:
+        self.last_counter = counter
+        if self.state is _FAILSAFE and mode is not _NULL:
             self.rejected["active command while in failsafe"] += 1
             return
         self.last_command_s = t_s
-        self.last_mode = command.mode
-        if command.mode is ValveMode.NULL:
-            self.state, self.spool_command = ValveState.READY, 0.0
+        self.last_mode = mode
+        if mode is _NULL:
+            self.state, self.spool_command = _READY, 0.0
         else:
-            self.state, self.spool_command = ValveState.ACTIVE, command.spool
+            self.state, self.spool_command = _ACTIVE, spool
 
     def timeout_due_s(self) -> float:
-        return self.last_command_s + self.timeout_s if self.state is ValveState.ACTIVE else math.inf
+        return self.last_command_s + self.timeout_s if self.state is _ACTIVE else math.inf
 
     def check_timeout(self, t_s: float) -> None:
-        if self.state is ValveState.ACTIVE and t_s >= self.timeout_due_s() - _EPS_S:
-            self.state, self.spool_command = ValveState.FAILSAFE, self.fail_safe_spool
+        if self.state is _ACTIVE and t_s >= self.timeout_due_s() - _EPS_S:
+            self.state, self.spool_command = _FAILSAFE, self.fail_safe_spool
 
     def drive(self, t_s: float) -> float:
         """The spool command the node applies now."""
-        return self.fail_safe_spool if self.silent(t_s) else self.spool_command
+        if self.silence.spans and self.silence.active(t_s):
+            return self.fail_safe_spool
+        return self.spool_command
 
 
 @dataclass(slots=True)
@@ -235,6 +290,8 @@ class _Stream:
 
     message: PlantMessage
     frame_id: int
+    encode: FieldsEncoder  # (counter, fields) -> the data
+    record: FieldsEncoder  # (counter, fields) -> the whole RECORD, when no fault touches it
     valve: int = 0  # the valve node sending it, 0 for the others
     counter: int = 0
     last_data: bytes | None = None  # what the last frame carried, for stale replays
@@ -275,6 +332,10 @@ class Simulator:
         from plant_sim.compiled import CompiledPlant, ReferencePlant
 
         self.plant = CompiledPlant(self.params) if compiled else ReferencePlant(self.params)
+        # the physics' call with what never changes bound once (the compiled entry and
+        # its flat parameters: one Python call fewer per advance)
+        self._physics = self.plant.bound_advance()
+        self._rated_supply_pa = self.params.actuator_1.supply_pressure_pa
         seed = config.plant.seed if seed is None else seed
         tr = config.transducers
         lsb = 2.0 * math.pi / 2**tr.resolution_bits
@@ -302,7 +363,9 @@ class Simulator:
         valve_of = {m: v for v, m in _VALVE_STATUS_MESSAGE.items()}
         valve_of |= {m: v for v, m in _VALVE_PRESSURE_MESSAGE.items()}
         self._streams = {
-            m: _Stream(m, protocol.LAYOUTS[m.value].frame_id, valve_of.get(m, 0))
+            m: _Stream(
+                m, protocol.LAYOUTS[m.value].frame_id, ENCODERS[m], RECORDS[m], valve_of.get(m, 0)
+            )
             for m in PlantMessage
         }
         self._burst = _Windows()
@@ -316,22 +379,50 @@ class Simulator:
         self._sample_events: list[Injection] = []
         for event in scenario.events:
             self._register(event)
-        # (time, order, stream, content without its counter: counter -> message)
-        self._outbox: list[tuple[float, int, _Stream, Callable[[int], protocol.Decoded]]] = []
+        # no fault of the frames as they leave (none of a count, no window of the bus or
+        # a node's): each leaves as `_encode` would send it then, its counter moved on,
+        # in one pack (`_emit_until`'s first loop); else every frame goes through `_encode`
+        self._direct = not (
+            self._frame_events
+            or self._burst.spans
+            or self._silent_bus.spans
+            or any(v.silence.spans for v in self.valves.values())
+        )
+        # (time, order, stream, the frame's fields without its counter): encoded as it
+        # leaves, with the counter the stream has then
+        self._outbox: list[tuple[float, int, _Stream, tuple[Any, ...]]] = []
         self._sequence = itertools.count()
         self._sync_counter = 0
+        # what a sample reads and queues, bound once: (axis, state index, transducer,
+        # stream) per axis and (valve, node, state indices, stream) per valve node, in order
+        self._sampled = tuple(
+            (axis, axis.value, t, self._streams[_TRANSDUCER_MESSAGE[axis]])
+            for axis, t in self.transducers.items()
+        )
+        self._pressured = tuple(
+            (v, node, *_VALVE_PRESSURES[v], self._streams[_VALVE_PRESSURE_MESSAGE[v]])
+            for v, node in self.valves.items()
+        )
+        self._valve_list = tuple(self.valves.values())
+        self._latency_s = tr.latency_s
+        self._pressure_latency_s = vn.pressure_latency_s
         # periodic nodes: the second valve node is offset by half a period, as two
-        # free-running nodes never transmit in step
-        self._next_status_tick = {
-            PlantMessage.VALVE_STATUS_1: self._ticks(vn.status_period_s),
-            PlantMessage.VALVE_STATUS_2: self._ticks(1.5 * vn.status_period_s),
-            PlantMessage.HPU_STATUS: self._ticks(config.hpu.status_period_s),
-        }
-        self._status_period_ticks = {
-            PlantMessage.VALVE_STATUS_1: self._ticks(vn.status_period_s),
-            PlantMessage.VALVE_STATUS_2: self._ticks(vn.status_period_s),
-            PlantMessage.HPU_STATUS: self._ticks(config.hpu.status_period_s),
-        }
+        # free-running nodes never transmit in step; in this order (the reference's)
+        self._status_messages = (
+            PlantMessage.VALVE_STATUS_1,
+            PlantMessage.VALVE_STATUS_2,
+            PlantMessage.HPU_STATUS,
+        )
+        self._status_due = [
+            self._ticks(vn.status_period_s),
+            self._ticks(1.5 * vn.status_period_s),
+            self._ticks(config.hpu.status_period_s),
+        ]
+        self._status_period = (
+            self._ticks(vn.status_period_s),
+            self._ticks(vn.status_period_s),
+            self._ticks(config.hpu.status_period_s),
+        )
         self._free_running = tr.sampling is SamplingMode.FREE_RUNNING
         self._sample_period_ticks = self._ticks(1.0 / tr.free_running_rate_hz)
         self._next_sample_tick = self._sample_period_ticks if self._free_running else None
@@ -369,171 +460,250 @@ class Simulator:
 
     def receive(self, frame: can.Message) -> None:
         """A frame from the bus, handled at the current simulated time."""
-        t = self.t_s
-        if self._silent_bus.active(t):
+        t = self.tick * self.step_s
+        if self._silent_bus.spans and self._silent_bus.active(t):
             self.received["lost on a silent bus"] += 1
             return
+        frame_id = getattr(frame, "arbitration_id", None)
+        if type(frame_id) is int:
+            self._take(t, decode_fields(frame), frame_id)
+            return
+        # not python-can's (an id that is no int): what decode makes of it, as it is
         decoded = protocol.decode(frame)
         if isinstance(decoded, FrameFault):
-            self.received[f"rejected: {decoded.kind.value}"] += 1
-            for valve, frame_id in protocol.VALVE_CMD_IDS.items():
-                if decoded.arbitration_id == frame_id:
-                    self.valves[valve].rejected[decoded.kind.value] += 1
+            self._take(t, decoded.kind, decoded.arbitration_id)
+        else:
+            fields = tuple(getattr(decoded, f.name) for f in dataclasses.fields(decoded))
+            self._take(t, fields, _TYPE_ID[type(decoded)])
+
+    def receive_raw(self, records: bytes | bytearray | memoryview) -> None:
+        """Frames from the bus as `struct can_frame` records (`RECORD`, 16 bytes each,
+        whole ones), oldest first, each handled as `receive` handles the `can.Message`
+        `rig.canframe.decode_record` makes of it, at the current simulated time. A
+        record whose ``len`` is over 8 is no classic frame: an error frame (as
+        rig.canframe hands it on)."""
+        if not records:
             return
-        self.received[type(decoded).__name__] += 1
-        if isinstance(decoded, Sync):
-            self._sync_counter = decoded.counter
+        t = self.tick * self.step_s
+        silent = bool(self._silent_bus.spans) and self._silent_bus.active(t)
+        take, received = self._take, self.received
+        for can_id, length, data in _ITER_RECORDS(records):
+            if silent:
+                received["lost on a silent bus"] += 1
+                continue
+            if can_id == _SYNC_ID and length == 1:  # the usual SYNC: its decoder's answer
+                received["Sync"] += 1
+                self._sync_counter = data[0]
+                if not self._free_running:
+                    self._sample_sensors(t)
+            elif can_id in _COMMAND_IDS and length <= 8:
+                take(t, _command_fields(can_id, data[:length]), can_id)
+            elif not can_id & _ID_FLAGS:
+                if length > 8:
+                    take(t, FrameFaultKind.ERROR_FRAME, can_id & _SFF_MASK)
+                else:  # (an RTR flag alone: the decoder says REMOTE_FRAME)
+                    take(t, decode_record_fields(can_id, data[:length]), can_id & _SFF_MASK)
+            else:
+                kind = (
+                    FrameFaultKind.ERROR_FRAME
+                    if length > 8
+                    else decode_record_fields(can_id, data[:length])
+                )
+                take(t, kind, can_id & _EFF_MASK)
+
+    def _take(self, t: float, fields: Any, frame_id: int) -> None:
+        """One frame decoded: its fields (`decode_fields`' tuple; `frame_id` the id it
+        decoded from) or the kind of its fault (`frame_id` the id as received)."""
+        if type(fields) is not tuple:
+            self.received[_REJECTED[fields]] += 1
+            valve = _VALVE_OF_COMMAND_ID.get(frame_id)
+            if valve is not None:
+                self.valves[valve].rejected[fields.value] += 1
+            return
+        self.received[_TYPE_NAME[frame_id]] += 1
+        if frame_id == _SYNC_ID:
+            self._sync_counter = fields[0]
             if not self._free_running:
                 self._sample_sensors(t)
-        elif isinstance(decoded, ValveCommand):
-            self.valves[decoded.valve].on_command(t, decoded)
+        elif frame_id in _COMMAND_IDS:
+            valve, mode, spool, counter, _ = fields
+            self.valves[valve].on_command(t, mode, spool, counter)
 
     # --- output ---------------------------------------------------------------
 
+    def advance_raw(self, t_s: float) -> tuple[bytes, list[float]]:
+        """Integrate to t_s (rounded to the step grid); the frames sent meanwhile, as
+        `struct can_frame` records (one bytes object, 16 bytes each) and, in the same
+        order, their time stamps (simulated time, s)."""
+        self._advance(t_s)
+        records: list[bytes] = []
+        stamps: list[float] = []
+        if self._outbox:
+            self._emit_until(self.tick * self.step_s, records, stamps)
+        return b"".join(records), stamps
+
     def advance_to(self, t_s: float) -> list[can.Message]:
         """Integrate to t_s (rounded to the step grid); return the frames sent meanwhile."""
-        end_tick = round(t_s / self.step_s)
+        blob, stamps = self.advance_raw(t_s)
+        return [
+            can.Message(
+                timestamp=when,
+                arbitration_id=can_id,
+                is_extended_id=False,
+                dlc=length,
+                data=bytearray(data[:length]),
+            )
+            for (can_id, length, data), when in zip(_ITER_RECORDS(blob), stamps, strict=True)
+        ]
+
+    def _advance(self, t_s: float) -> None:
+        step = self.step_s
+        end_tick = round(t_s / step)
+        valve_1, valve_2 = self._valve_list
         while self.tick < end_tick:
             target = min(end_tick, self._next_boundary_tick())
-            t = self.t_s
-            self.plant.advance(
+            t = self.tick * step
+            # (drive and supply_pressure_pa, their usual case inline: nothing scheduled)
+            self._physics(
                 self.state,
-                self.valves[1].drive(t),
-                self.valves[2].drive(t),
-                self.supply_pressure_pa(t),
-                self.step_s,
+                valve_1.drive(t) if valve_1.silence.spans else valve_1.spool_command,
+                valve_2.drive(t) if valve_2.silence.spans else valve_2.spool_command,
+                self._rated_supply_pa if self._supply_loss is None else self.supply_pressure_pa(t),
+                step,
                 target - self.tick,
             )
             self.tick = target
             self._on_boundary()
-        return self._emit_until(self.t_s)
 
     def _next_boundary_tick(self) -> int:
-        candidates = list(self._next_status_tick.values())
-        if self._next_sample_tick is not None:
-            candidates.append(self._next_sample_tick)
-        for valve in self.valves.values():
-            due = valve.timeout_due_s()
-            if due < math.inf:
-                candidates.append(math.ceil(due / self.step_s - 1e-9))
+        """The next tick something happens at: the reference's candidates, its min."""
+        tick = self.tick
+        nxt = min(self._status_due)
+        if self._next_sample_tick is not None and self._next_sample_tick < nxt:
+            nxt = self._next_sample_tick
+        step = self.step_s
+        for valve in self._valve_list:
+            if valve.state is _ACTIVE:
+                due = math.ceil((valve.last_command_s + valve.timeout_s) / step - 1e-9)
+                if due < nxt:
+                    nxt = due
         if self._node_events:
-            candidates.append(math.ceil(self._node_events[0].at_s / self.step_s - 1e-6))
+            nxt = min(nxt, math.ceil(self._node_events[0].at_s / step - 1e-6))
         loss = self._supply_loss
         if loss is not None:
-            if self.t_s < loss.at_s - _EPS_S:
-                candidates.append(math.ceil(loss.at_s / self.step_s - 1e-6))
-            elif self.t_s < loss.at_s + loss.ramp_s:
-                candidates.append(self.tick + self._ticks(1e-3))  # the ramp, piecewise constant
-        return max(self.tick + 1, min(candidates))
+            t = tick * step
+            if t < loss.at_s - _EPS_S:
+                nxt = min(nxt, math.ceil(loss.at_s / step - 1e-6))
+            elif t < loss.at_s + loss.ramp_s:
+                nxt = min(nxt, tick + self._ticks(1e-3))  # the ramp, piecewise constant
+        return max(tick + 1, nxt)
 
     def _on_boundary(self) -> None:
-        t = self.t_s
-        self._start_due(self._node_events, t)
-        for valve in self.valves.values():
-            valve.check_timeout(t)
+        t = self.tick * self.step_s
+        if self._node_events:
+            self._start_due(self._node_events, t)
+        for valve in self._valve_list:
+            if valve.state is _ACTIVE:
+                valve.check_timeout(t)
         if self._next_sample_tick is not None and self.tick >= self._next_sample_tick:
             self._next_sample_tick += self._sample_period_ticks
             self._sync_counter = (self._sync_counter + 1) % protocol.SYNC_COUNTER_MODULUS
             self._sample_sensors(t)
-        for message, due in self._next_status_tick.items():
-            if self.tick >= due:
-                self._next_status_tick[message] = due + self._status_period_ticks[message]
-                self._queue(t, message, self._status(message, t))
+        due = self._status_due
+        if self.tick >= min(due):
+            for i, message in enumerate(self._status_messages):
+                if self.tick >= due[i]:
+                    due[i] += self._status_period[i]
+                    self._queue(t, self._streams[message], self._status(message, t))
 
-    def _status(self, message: PlantMessage, t_s: float) -> Callable[[int], protocol.Decoded]:
+    def _status(self, message: PlantMessage, t_s: float) -> tuple[Any, ...]:
         s = self.state
         if message is PlantMessage.HPU_STATUS:
             running = self._supply_loss is None or t_s < self._supply_loss.at_s - _EPS_S
             state = HpuState.RUNNING if running else HpuState.FAULT
             supply = self.supply_pressure_pa(t_s)
             tank = self.params.actuator_1.tank_pressure_pa
-            temperature = self.config.hpu.oil_temperature_c
-            return lambda counter: HpuStatus(state, supply, tank, temperature, counter)
+            return (state, supply, tank, self.config.hpu.oil_temperature_c)
         valve = 1 if message is PlantMessage.VALVE_STATUS_1 else 2
         spool, pa, pb = (SPOOL_1, P_A_1, P_B_1) if valve == 1 else (SPOOL_2, P_A_2, P_B_2)
-        values = (self.valves[valve].state, float(s[spool]), float(s[pa]), float(s[pb]))
-        return lambda counter: ValveStatus(valve, *values, counter)
+        return (valve, self.valves[valve].state, float(s[spool]), float(s[pa]), float(s[pb]))
 
     def _sample_sensors(self, t_s: float) -> None:
         """The angle transducers and both valve nodes' pressure transducers sample now."""
-        self._start_due(self._sample_events, t_s)
-        latency = self.config.transducers.latency_s
+        if self._sample_events:
+            self._start_due(self._sample_events, t_s)
         sync = self._sync_counter
-        for axis, transducer in self.transducers.items():
-            angle, status = transducer.sample(t_s, float(self.state[axis.value]))
-            self._queue(
-                t_s + latency,
-                _TRANSDUCER_MESSAGE[axis],
-                lambda counter, a=axis, x=angle, st=status: TransducerSample(
-                    a, x, st, counter, sync
-                ),
-            )
+        state = self.state
+        outbox, sequence, push = self._outbox, self._sequence, heapq.heappush
+        when = t_s + self._latency_s
+        for axis, index, transducer, stream in self._sampled:
+            angle, status = transducer.sample(t_s, float(state[index]))
+            push(outbox, (when, next(sequence), stream, (axis, angle, status, sync)))
         # (a silent node samples too, and its frame is dropped as it leaves (`_encode`):
         # the noise streams do not depend on when a node was off)
-        pressure_latency = self.config.valve_nodes.pressure_latency_s
-        for valve, node in self.valves.items():
-            ia, ib = _VALVE_PRESSURES[valve]
-            pa, pb, status = node.pressures.sample(
-                t_s, float(self.state[ia]), float(self.state[ib])
-            )
-            self._queue(
-                t_s + pressure_latency,
-                _VALVE_PRESSURE_MESSAGE[valve],
-                lambda counter, v=valve, a=pa, b=pb, st=status: ValvePressure(
-                    v, st, a, b, counter, sync
-                ),
-            )
+        when = t_s + self._pressure_latency_s
+        for valve, node, ia, ib, stream in self._pressured:
+            pa, pb, status = node.pressures.sample(t_s, float(state[ia]), float(state[ib]))
+            push(outbox, (when, next(sequence), stream, (valve, status, pa, pb, sync)))
 
-    def _queue(
-        self, t_s: float, message: PlantMessage, content: Callable[[int], protocol.Decoded]
-    ) -> None:
-        heapq.heappush(self._outbox, (t_s, next(self._sequence), self._streams[message], content))
+    def _queue(self, t_s: float, stream: _Stream, fields: tuple[Any, ...]) -> None:
+        heapq.heappush(self._outbox, (t_s, next(self._sequence), stream, fields))
 
-    def _emit_until(self, t_s: float) -> list[can.Message]:
-        frames = []
-        while self._outbox and self._outbox[0][0] <= t_s + 1e-12:
-            when, _, stream, content = heapq.heappop(self._outbox)
-            frame = self._encode(when, stream, content)
-            if frame is not None:
-                frame.timestamp = when
-                frames.append(frame)
-        return frames
+    def _emit_until(self, t_s: float, records: list[bytes], stamps: list[float]) -> None:
+        outbox, pop, encode = self._outbox, heapq.heappop, self._encode
+        limit = t_s + 1e-12
+        if self._direct:
+            # `_encode` with nothing scheduled to touch a frame: the counter moves on,
+            # the frame is its fields' record (the data kept for `last_data`, as there)
+            while outbox and outbox[0][0] <= limit:
+                when, _, stream, fields = pop(outbox)
+                stream.counter = counter = (stream.counter + 1) % _COUNTER_MODULUS
+                record = stream.record(counter, fields)
+                stream.last_data = record[8 : 8 + record[4]]
+                records.append(record)
+                stamps.append(when)
+            return
+        while outbox and outbox[0][0] <= limit:
+            when, _, stream, fields = pop(outbox)
+            data = encode(when, stream, fields)
+            if data is not None:
+                records.append(_PACK_RECORD(stream.frame_id, len(data), data))
+                stamps.append(when)
 
-    def _encode(
-        self, t_s: float, stream: _Stream, content: Callable[[int], protocol.Decoded]
-    ) -> can.Message | None:
-        """The frame as it leaves the node, with the output faults applied."""
-        self._start_due(self._frame_events, t_s)
+    def _encode(self, t_s: float, stream: _Stream, fields: tuple[Any, ...]) -> bytes | None:
+        """The frame's data as it leaves the node, with the output faults applied."""
+        if self._frame_events:
+            self._start_due(self._frame_events, t_s)
         if t_s >= stream.restart_at_s - _EPS_S:
             stream.counter, stream.restart_at_s = 0, math.inf
-        if stream.valve and self.valves[stream.valve].silent(t_s):
-            return None  # the node is off: it sends nothing, its counter does not move
+        if stream.valve:
+            silence = self.valves[stream.valve].silence
+            if silence.spans and silence.active(t_s):
+                return None  # the node is off: it sends nothing, its counter does not move
         if stream.stale_left and stream.last_data is not None:
             stream.stale_left -= 1
-            return can.Message(
-                arbitration_id=stream.frame_id, is_extended_id=False, data=stream.last_data
-            )
+            return stream.last_data
         if stream.repeat_counter_left:
             stream.repeat_counter_left -= 1  # the previous frame's counter, again
         else:
-            stream.counter = protocol.next_counter(stream.counter)
+            stream.counter = (stream.counter + 1) % _COUNTER_MODULUS
         # a frame lost on the bus was still sent: it has used up its counter
-        if self._silent_bus.active(t_s) or self._burst.active(t_s):
+        if (self._silent_bus.spans and self._silent_bus.active(t_s)) or (
+            self._burst.spans and self._burst.active(t_s)
+        ):
             return None
         if stream.drop_left:
             stream.drop_left -= 1
             return None
-        frame = protocol.encode(content(stream.counter), check_range=False)
-        stream.last_data = bytes(frame.data)
+        data = stream.encode(stream.counter, fields)
+        stream.last_data = data
         if stream.bad_crc_left:
             stream.bad_crc_left -= 1
-            frame.data[0] ^= 0xFF
+            data = bytes((data[0] ^ 0xFF,)) + data[1:]
         if stream.wrong_length_left:
             stream.wrong_length_left -= 1
-            dlc = stream.wrong_length_dlc
-            frame.data = bytearray((bytes(frame.data) + bytes(8))[:dlc])
-            frame.dlc = dlc
-        return frame
+            data = (data + bytes(8))[: stream.wrong_length_dlc]
+        return data
 
     # --- fault events ---------------------------------------------------------
 
@@ -568,19 +738,19 @@ class Simulator:
             self._start(events.pop(0))
 
     def _start(self, event: Injection | _SilenceEnds) -> None:
-        stream = self._streams.get(getattr(event, "message", None))
+        stream = self._streams.get(getattr(event, "message", None))  # type: ignore[arg-type]
         match event:
             case DropFrames():
-                stream.drop_left += event.count
+                stream.drop_left += event.count  # type: ignore[union-attr]
             case RepeatedCounter():
-                stream.repeat_counter_left += event.count
+                stream.repeat_counter_left += event.count  # type: ignore[union-attr]
             case StaleFrame():
-                stream.stale_left += event.count
+                stream.stale_left += event.count  # type: ignore[union-attr]
             case BadCrc():
-                stream.bad_crc_left += event.count
+                stream.bad_crc_left += event.count  # type: ignore[union-attr]
             case WrongLength():
-                stream.wrong_length_left += event.count
-                stream.wrong_length_dlc = event.dlc
+                stream.wrong_length_left += event.count  # type: ignore[union-attr]
+                stream.wrong_length_dlc = event.dlc  # type: ignore[union-attr]
             case OutOfRangeAngle():
                 transducer = self.transducers[_AXIS[event.axis]]
                 transducer.out_of_range_left += event.count
@@ -608,3 +778,5 @@ class _SilenceEnds:
 
     at_s: float
     valve: int
+
+

@@ -1,0 +1,299 @@
+"""The fast plant held to the reference: `plant_sim.simulator.Simulator`, on its record
+path (`receive_raw` / `advance_raw`) and on its `can.Message` path (`receive` /
+`advance_to`), against `plant_sim.simulator_reference.ReferenceSimulator` (the node
+layer as it was first written), and `plant_sim.frames`' encoders against
+`protocol.encode`.
+
+Each run plays one seeded controller stand-in to all three each millisecond: SYNC and
+both valve commands (ACTIVE, a slow sine each), with what a controller or another node
+can put on the bus besides: a 30 ms gap in the commands (the valve nodes time out to
+fail-safe), NULL commands after it (they re-arm), a repeated counter, a corrupted CRC,
+a short command, an unknown id, an extended id, an error frame, a remote frame, a plant
+frame from elsewhere. After every millisecond the three sent the same frames (id, data,
+length, time stamp, compared exactly); at the end they hold the same state (the state
+vector bit for bit, tick, what they received and rejected, every node's and stream's
+state, the noise streams' states). Every shipped scenario runs (and no fault at all,
+and free-running sampling), each with its events moved to start at 0.1 s (their times
+apart kept: the same faults in a shorter run).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import random
+from typing import Any
+
+import can
+import pytest
+
+from plant_sim.frames import ENCODERS, RECORDS
+from plant_sim.scenario import NO_FAULTS, PlantMessage, Scenario, load_scenario
+from plant_sim.simulator import Simulator
+from plant_sim.simulator_reference import ReferenceSimulator
+from rig import protocol
+from rig.canframe import encode_record
+from rig.config import RigConfig, SamplingMode
+from rig.protocol import (
+    RECORD,
+    Axis,
+    HpuState,
+    HpuStatus,
+    Sync,
+    TransducerSample,
+    TransducerStatus,
+    ValveCommand,
+    ValveMode,
+    ValvePressure,
+    ValveState,
+    ValveStatus,
+)
+from rig.shipped import SCENARIOS
+
+PERIOD_S = 1e-3
+SHIFT_TO_S = 0.1
+TAIL_S = 0.25
+
+
+def _shifted(scenario: Scenario) -> tuple[Scenario, float]:
+    """The scenario with its first event at SHIFT_TO_S, and how long a run covers it."""
+    if not scenario.events:
+        return scenario, 0.5
+    shift = min(e.at_s for e in scenario.events) - SHIFT_TO_S
+    events = tuple(dataclasses.replace(e, at_s=e.at_s - shift) for e in scenario.events)
+    end = max(
+        e.at_s + getattr(e, "duration_s", 0.0) + getattr(e, "ramp_s", 0.0) for e in events
+    )
+    return dataclasses.replace(scenario, events=events), max(0.5, end + TAIL_S)
+
+
+def _frames(k: int, rng: random.Random) -> list[can.Message]:
+    """The controller stand-in's frames of millisecond k."""
+    t = k * PERIOD_S
+    counter = k % 16
+    sync = k % 256
+    out = [protocol.encode(Sync(sync))]
+    if 200 <= k < 230:
+        return out  # no commands for 30 ms: the valve nodes time out
+    mode = ValveMode.NULL if 230 <= k < 240 else ValveMode.ACTIVE
+    spool = 0.2 * math.sin(2 * math.pi * 3.0 * t) + rng.uniform(-0.01, 0.01)
+    commands = [
+        protocol.encode(ValveCommand(1, mode, spool if mode is ValveMode.ACTIVE else 0.0, counter, sync)),
+        protocol.encode(ValveCommand(2, mode, -spool if mode is ValveMode.ACTIVE else 0.0, counter, sync)),
+    ]  # fmt: skip
+    out += commands
+    if k % 97 == 5:  # the same command again: a repeated counter
+        out.append(commands[0])
+    if k % 89 == 7:  # a corrupted CRC
+        bad = protocol.encode(ValveCommand(2, mode, 0.0, (counter + 1) % 16, sync))
+        bad.data[0] ^= 0x5A
+        out.append(bad)
+    if k % 83 == 11:  # a command cut short
+        out.append(can.Message(arbitration_id=0x201, is_extended_id=False, data=commands[0].data[:5]))
+    if k % 79 == 13:
+        out.append(can.Message(arbitration_id=0x123, is_extended_id=False, data=bytes(8)))
+    if k % 73 == 17:  # a valve command's id, extended
+        out.append(can.Message(arbitration_id=0x201, is_extended_id=True, data=bytes(8)))
+    if k % 71 == 19:
+        out.append(
+            can.Message(is_error_frame=True, arbitration_id=0x008, is_extended_id=True, data=bytes(8))
+        )
+    if k % 67 == 23:
+        out.append(can.Message(arbitration_id=0x202, is_remote_frame=True, dlc=8))
+    if k % 61 == 29:  # a plant frame, from another node on the bus
+        sample = TransducerSample(Axis.ALPHA, 0.01, TransducerStatus.OK, 3, sync)
+        out.append(protocol.encode(sample))
+    return out
+
+
+def _message_key(frame: can.Message) -> tuple[Any, ...]:
+    return (
+        frame.arbitration_id,
+        frame.is_extended_id,
+        frame.is_error_frame,
+        frame.is_remote_frame,
+        frame.dlc,
+        bytes(frame.data),
+        frame.timestamp,
+    )
+
+
+def _record_keys(records: bytes, stamps: list[float]) -> list[tuple[Any, ...]]:
+    return [
+        (can_id, False, False, False, length, data[:length], stamp)
+        for (can_id, length, data), stamp in zip(RECORD.iter_unpack(records), stamps, strict=True)
+    ]
+
+
+def _node_state(sim: Any) -> dict[str, Any]:
+    """Everything a simulator's nodes hold, in plain values."""
+    return {
+        "state": sim.state.tobytes(),
+        "tick": sim.tick,
+        "received": dict(sim.received),
+        "sync": sim._sync_counter,
+        "next_due": sim.next_frame_due_s(),
+        "outbox": len(sim._outbox),
+        "transducers": [
+            (
+                t.rng.getstate(),
+                t.last_angle_rad,
+                t.offset_rad,
+                t.spikes_left,
+                t.out_of_range_left,
+                t.frozen.spans,
+                t.error.spans,
+            )
+            for t in sim.transducers.values()
+        ],
+        "valves": [
+            (
+                v.state,
+                v.spool_command,
+                v.last_command_s,
+                v.last_counter,
+                v.last_mode,
+                dict(v.rejected),
+                v.pressures.rng.getstate(),
+                v.silence.spans,
+            )
+            for v in sim.valves.values()
+        ],
+        "streams": [
+            (
+                s.message,
+                s.frame_id,
+                s.valve,
+                s.counter,
+                s.last_data,
+                s.drop_left,
+                s.bad_crc_left,
+                s.stale_left,
+                s.repeat_counter_left,
+                s.wrong_length_left,
+                s.restart_at_s,
+            )
+            for s in sim._streams.values()
+        ],
+    }
+
+
+def _run_all_three(config: RigConfig, scenario: Scenario, seconds: float) -> int:
+    """Runs the reference and the fast simulator on both paths in step; returns the
+    number of frames the plant sent (asserting equality all along)."""
+    reference = ReferenceSimulator(config, scenario)
+    on_messages = Simulator(config, scenario)
+    on_records = Simulator(config, scenario)
+    rng = random.Random(16)
+    sent = 0
+    for k in range(round(seconds / PERIOD_S)):
+        frames = _frames(k, rng)
+        for frame in frames:
+            reference.receive(frame)
+            on_messages.receive(frame)
+        on_records.receive_raw(b"".join(encode_record(f) for f in frames))
+        t = (k + 1) * PERIOD_S
+        expected = [_message_key(f) for f in reference.advance_to(t)]
+        assert [_message_key(f) for f in on_messages.advance_to(t)] == expected, f"at {t} s"
+        assert _record_keys(*on_records.advance_raw(t)) == expected, f"at {t} s"
+        sent += len(expected)
+    state = _node_state(reference)
+    assert _node_state(on_messages) == state
+    assert _node_state(on_records) == state
+    return sent
+
+
+_SHIPPED = sorted(SCENARIOS.glob("*.toml"))
+
+
+@pytest.mark.parametrize("path", _SHIPPED, ids=[p.stem for p in _SHIPPED])
+def test_the_fast_plant_sends_what_the_reference_sends_in_every_scenario(
+    config: RigConfig, path: Any
+) -> None:
+    scenario, seconds = _shifted(load_scenario(path, config.plant.mismatch))
+    sent = _run_all_three(config, scenario, seconds)
+    assert sent > seconds / PERIOD_S  # (frames flowed: more than one a millisecond)
+
+
+def test_the_fast_plant_sends_what_the_reference_sends_without_faults(config: RigConfig) -> None:
+    _run_all_three(config, NO_FAULTS, 0.6)
+
+
+def test_the_fast_plant_sends_what_the_reference_sends_free_running(config: RigConfig) -> None:
+    tr = dataclasses.replace(config.transducers, sampling=SamplingMode.FREE_RUNNING)
+    _run_all_three(dataclasses.replace(config, transducers=tr), NO_FAULTS, 0.3)
+
+
+def test_the_scenarios_cover_the_fault_kinds(config: RigConfig) -> None:
+    """What the runs above exercise: the shipped scenarios between them inject nearly
+    every kind (so a fast path that mishandled one would have been compared)."""
+    kinds = {type(e).__name__ for p in _SHIPPED for e in load_scenario(p, config.plant.mismatch).events}
+    assert len(kinds) >= 14, sorted(kinds)
+
+
+# --- the encoders, against protocol.encode -----------------------------------------------
+
+
+def _encoded(message: Any) -> bytes | str:
+    try:
+        return bytes(protocol.encode(message, check_range=False).data)
+    except ValueError as exc:
+        return f"ValueError: {exc}"
+
+
+def _fast(stream: PlantMessage, counter: int, fields: tuple[Any, ...]) -> bytes | str:
+    """The data encoder's answer, after checking the record encoder agrees with it."""
+    try:
+        data = ENCODERS[stream](counter, fields)
+    except ValueError as exc:
+        data = f"ValueError: {exc}"
+    try:
+        record = RECORDS[stream](counter, fields)
+    except ValueError as exc:
+        assert data == f"ValueError: {exc}"
+    else:
+        frame_id = protocol.LAYOUTS[stream.value].frame_id
+        assert record == RECORD.pack(frame_id, len(data), data)
+    return data
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_every_encoder_is_protocol_encode(seed: int) -> None:
+    """Random values, in range and far out of it (a raw value the field cannot carry, a
+    NaN, an infinity): the same bytes, or the same ValueError."""
+    rng = random.Random(seed)
+
+    def value(typical: float) -> float:
+        pick = rng.random()
+        if pick < 0.02:
+            return rng.choice([math.nan, math.inf, -math.inf])
+        if pick < 0.1:
+            return rng.uniform(-3.0, 3.0) * typical * 100.0  # often beyond the field
+        return rng.uniform(-1.2, 1.2) * typical
+
+    for _ in range(400):
+        counter, sync = rng.randrange(16), rng.randrange(256)
+        status = rng.choice(list(TransducerStatus))
+        axis = rng.choice(list(Axis))
+        angle = value(math.pi)
+        name = PlantMessage.TRANSDUCER_ALPHA if axis is Axis.ALPHA else PlantMessage.TRANSDUCER_BETA
+        assert _fast(name, counter, (axis, angle, status, sync)) == _encoded(
+            TransducerSample(axis, angle, status, counter, sync)
+        )
+        valve = rng.choice((1, 2))
+        a, b = abs(value(3e7)), abs(value(3e7))
+        name = PlantMessage.VALVE_PRESSURE_1 if valve == 1 else PlantMessage.VALVE_PRESSURE_2
+        assert _fast(name, counter, (valve, status, a, b, sync)) == _encoded(
+            ValvePressure(valve, status, a, b, counter, sync)
+        )
+        state = rng.choice(list(ValveState))
+        spool = value(1.0)
+        name = PlantMessage.VALVE_STATUS_1 if valve == 1 else PlantMessage.VALVE_STATUS_2
+        assert _fast(name, counter, (valve, state, spool, a, b)) == _encoded(
+            ValveStatus(valve, state, spool, a, b, counter)
+        )
+        hpu = rng.choice(list(HpuState))
+        temperature = rng.uniform(-60.0, 250.0)
+        assert _fast(PlantMessage.HPU_STATUS, counter, (hpu, a, b, temperature)) == _encoded(
+            HpuStatus(hpu, a, b, temperature, counter)
+        )
