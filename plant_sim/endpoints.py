@@ -1,8 +1,11 @@
 """The two ways the simulator meets a controller, both over the real CAN frames.
 
-- `LockstepPlant`: in the same process, on a python-can `virtual` bus, stepped by the
-  caller on simulated time: deterministic (seeded noise, no wall clock anywhere) and
-  as fast as the computer allows.
+- `LockstepPlant`: in the same process, on an in-process bus (`rig.lockstep_bus`, the
+  python-can interface ``rig_lockstep``, by default; any python-can interface by name,
+  python-can's ``virtual`` too), stepped by the caller on simulated time:
+  deterministic (seeded noise, no wall clock anywhere) and as fast as the computer
+  allows. On a bus that moves raw `struct can_frame` records (`drain_raw`, `send_raw`,
+  as ``rig_lockstep``'s does) the simulator's record path is used: no `can.Message`.
 - `serve_realtime`: in its own process, behind its servers on loopback (socketcand,
   and `struct can_frame` records for `rigctl run --sim`), on the wall clock:
   `rigctl sim --listen 127.0.0.1:PORT [--listen-canframe ADDRESS]`.
@@ -17,18 +20,29 @@ from collections.abc import Callable
 import can
 
 from plant_sim.simulator import Simulator
+from rig.lockstep_bus import INTERFACE as LOCKSTEP_INTERFACE
 
 
 class LockstepPlant:
-    """The simulator on a python-can virtual bus channel, advanced by `step_to`.
+    """The simulator on a bus channel in this process, advanced by `step_to`.
 
-    The controller opens its own `can.Bus(interface="virtual", channel=...,
+    The controller opens its own `can.Bus(interface=interface, channel=...,
     preserve_timestamps=True)` on the same channel; frames carry simulated time.
+    interface: python-can's name of the bus (``rig_lockstep``, the default, or
+    ``virtual``, python-can's, which copies every frame: the bench's baseline).
     """
 
-    def __init__(self, simulator: Simulator, channel: str) -> None:
+    def __init__(
+        self, simulator: Simulator, channel: str, interface: str = LOCKSTEP_INTERFACE
+    ) -> None:
         self.simulator = simulator
-        self.bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+        self.interface = interface
+        self.bus = can.Bus(interface=interface, channel=channel, preserve_timestamps=True)
+        # a bus of raw records (rig_lockstep's): the simulator's record path, bound once
+        drain_raw = getattr(self.bus, "drain_raw", None)
+        send_raw = getattr(self.bus, "send_raw", None)
+        both = drain_raw is not None and send_raw is not None
+        self._raw = (drain_raw, send_raw) if both else None
 
     def step_to(self, t_s: float) -> int:
         """Hand the plant every frame on the bus, advance it to t_s, send its frames.
@@ -37,9 +51,17 @@ class LockstepPlant:
         caller steps plant and controller alternately), so the plant handles them now.
         Returns the number of frames the plant sent.
         """
+        simulator = self.simulator
+        if self._raw is not None:
+            drain_raw, send_raw = self._raw
+            simulator.receive_raw(drain_raw())
+            records, stamps = simulator.advance_raw(t_s)
+            if stamps:
+                send_raw(records, stamps)
+            return len(stamps)
         while (frame := self.bus.recv(timeout=0.0)) is not None:
-            self.simulator.receive(frame)
-        frames = self.simulator.advance_to(t_s)
+            simulator.receive(frame)
+        frames = simulator.advance_to(t_s)
         for frame in frames:
             self.bus.send(frame)
         return len(frames)

@@ -92,7 +92,7 @@ class Cycle:
 
 
 class Bench:
-    """A `Lockstep` run plus a second handle on its virtual bus (the `sniffer`), which
+    """A `Lockstep` run plus a second handle on its bus (the `sniffer`), which
     sees every frame controller and plant exchange and can put frames of its own on it.
 
     `tap(bench, plant_frames)`, when set, is called after each period with the frames the
@@ -109,7 +109,9 @@ class Bench:
         self.controller = self.lockstep.controller
         self.simulator = self.lockstep.simulator
         self.sniffer = can.Bus(
-            interface="virtual", channel=self.lockstep.bus.channel_id, preserve_timestamps=True
+            interface=self.lockstep.interface,
+            channel=self.lockstep.channel,
+            preserve_timestamps=True,
         )
         self.cycles: list[Cycle] = []
         self.tap: Callable[[Bench, list[can.Message]], None] | None = None

@@ -119,7 +119,7 @@ def test_an_out_of_workspace_target_is_refused_and_nothing_moves(config):
     simulator = Simulator(config)
     with (
         LockstepPlant(simulator, channel) as plant,
-        can.Bus(interface="virtual", channel=channel, preserve_timestamps=True) as bus,
+        can.Bus(interface="rig_lockstep", channel=channel, preserve_timestamps=True) as bus,
     ):
         controller = Controller(config, bus)
         period = controller.period_s

@@ -530,18 +530,19 @@ def test_same_seed_same_frames_other_seed_other_noise(config: RigConfig) -> None
     assert [f for f in first if f[1] not in sensors] == [f for f in other if f[1] not in sensors]
 
 
-# --- lockstep on a python-can virtual bus -----------------------------------------------
+# --- lockstep on an in-process bus: rig_lockstep (records), python-can's virtual (Messages)
 
 
 @pytest.mark.lockstep
-def test_lockstep_plant_on_a_virtual_bus(config: RigConfig) -> None:
-    channel = "test_simulator-lockstep"
+@pytest.mark.parametrize("interface", ["rig_lockstep", "virtual"])
+def test_lockstep_plant_on_an_in_process_bus(config: RigConfig, interface: str) -> None:
+    channel = f"test_simulator-lockstep-{interface}"
     sim = new_sim(config)
     received: list[can.Message] = []
     sent_by_plant = 0
     with (
-        can.Bus(interface="virtual", channel=channel, preserve_timestamps=True) as bus,
-        LockstepPlant(sim, channel) as plant,
+        can.Bus(interface=interface, channel=channel, preserve_timestamps=True) as bus,
+        LockstepPlant(sim, channel, interface) as plant,
     ):
         for k in range(50):
             bus.send(protocol.encode(Sync(k % 256)))

@@ -1,6 +1,7 @@
 """The lockstep harness: controller and simulator in one process on simulated time,
-over a python-can virtual bus (`Lockstep`, and `run_lockstep` for a whole run). Tests
-and tools step it; `rigctl run --sim --lockstep` runs it.
+over an in-process bus (`rig.lockstep_bus`, python-can's interface `rig_lockstep`):
+`Lockstep`, and `run_lockstep` for a whole run. Tests and tools step it; `rigctl run
+--sim --lockstep` runs it.
 
 This module assembles controller and simulator; it imports them inside functions only
 (the layout rule: rig/ is the ground floor)."""
@@ -32,13 +33,15 @@ if TYPE_CHECKING:
 
 
 class Lockstep:
-    """Controller and simulator in one process on simulated time, over a virtual bus.
+    """Controller and simulator in one process on simulated time, over an in-process bus.
 
     A context manager for tests and tools: `step()` runs one control period (the
     controller's cycle, then the plant up to the next period), `run_for(s)` many;
     between steps, commands are plain calls on `controller` (or `node`). recorder: a
     `controller.recorder.FlightRecorder`, or None; one without a config hash gets this
     configuration's (`rig.config.config_hash`), as `rigctl run` gives its own.
+    interface: the bus, by its python-can interface name (None: `rig_lockstep`, which
+    hands frames over as raw records; `virtual`, python-can's, copies each one).
     """
 
     def __init__(
@@ -53,6 +56,7 @@ class Lockstep:
         zenoh: TelemetryPort | None = None,
         can_log: str | Path | None = None,
         compiled: bool = True,
+        interface: str | None = None,
     ) -> None:
         import can
 
@@ -67,10 +71,15 @@ class Lockstep:
         # compiled=False: the plain-Python plant, no numba compile (~10 s a process)
         # for tests that need wall time more than fast simulation
         self.simulator = Simulator(config, scenario or NO_FAULTS, compiled=compiled)
-        self.plant = LockstepPlant(self.simulator, channel)
+        from rig.lockstep_bus import INTERFACE
+
+        # (what a third party opens to join the bus: a test's sniffer)
+        self.interface = INTERFACE if interface is None else interface
+        self.channel = channel
+        self.plant = LockstepPlant(self.simulator, channel, self.interface)
         self.plant.__enter__()
         self.bus: can.BusABC = can.Bus(
-            interface="virtual", channel=channel, preserve_timestamps=True
+            interface=self.interface, channel=channel, preserve_timestamps=True
         )
         self.k = 0  # before the log's clock (which reads it) is running
         self.can_log: CanLogWriter | None = None
@@ -145,9 +154,11 @@ def run_lockstep(
     log: Callable[[str], None] | None = None,
     can_log: str | Path | None = None,
     stop_at_first_fault: bool = False,
+    interface: str | None = None,
 ) -> RunResult:
     """The simulation demo on simulated time: armed automatically, then `program`;
-    `stop_at_first_fault`: end with the cycle that latched the run's first fault.
+    `stop_at_first_fault`: end with the cycle that latched the run's first fault;
+    `interface`: the lockstep bus (`Lockstep`'s; None: rig_lockstep).
 
     Raises ValueError when the program is refused (checked before anything runs).
     """
@@ -166,7 +177,9 @@ def run_lockstep(
         raise ValueError(f"program refused: {refusal}")
     result = RunResult(error_source="truth")
     start = time.perf_counter()
-    with Lockstep(config, scenario, autostart=list(program), log=log, can_log=can_log) as lockstep:
+    with Lockstep(
+        config, scenario, autostart=list(program), log=log, can_log=can_log, interface=interface
+    ) as lockstep:
         simulator = lockstep.simulator
         for _ in range(round(duration_s / period)):
             actual = simulator.true_angles()
