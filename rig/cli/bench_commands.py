@@ -57,26 +57,9 @@ def cmd_bench_model(args: argparse.Namespace, config: RigConfig) -> int:
 
 @with_config
 def cmd_bench_plant(args: argparse.Namespace, config: RigConfig) -> int:
-    from rig.cli.bench_plant import bench_plant
+    from rig.cli.bench_plant import bench_plant, print_plant_bench
 
-    b = bench_plant(config, args.seconds)
-    print(
-        f"plant in lockstep, open loop, {b.simulated_s:g} s simulated"
-        f" ({b.frames} frames sent, 1 kHz SYNC and commands):"
-    )
-    print(
-        f"  whole plant (physics, nodes, CAN encoding): {b.plant_wall_s * 1e3:8.1f} ms wall"
-        f"  -> {b.plant_rtf:6.1f}x real time (target >= 50x);"
-        f" per 1 ms step p50 {b.step_p50_us:.1f} us, p99 {b.step_p99_us:.1f} us"
-    )
-    print(
-        f"  baseline, physics alone (same commands):    {b.physics_wall_s * 1e3:8.1f} ms wall"
-        f"  -> {b.physics_rtf:6.1f}x real time"
-    )
-    print(
-        f"  plant behind a python-can virtual bus:      {b.lockstep_wall_s * 1e3:8.1f} ms wall"
-        f"  -> {b.lockstep_rtf:6.1f}x real time"
-    )
+    print_plant_bench(bench_plant(config, args.seconds))
     return EXIT_OK
 
 
@@ -124,21 +107,9 @@ def cmd_bench_robustness(args: argparse.Namespace, config: RigConfig) -> int:
 
 @with_config
 def cmd_bench_lockstep(args: argparse.Namespace, config: RigConfig) -> int:
-    from rig.cli.bench_control import bench_lockstep_speed
+    from rig.cli.bench_control import bench_lockstep_speed, print_lockstep_speed
 
-    f = bench_lockstep_speed(config, args.seconds)
-    print(
-        f"lockstep, controller + plant over a python-can virtual bus, demo program,"
-        f" {args.seconds:g} s simulated:"
-    )
-    print(
-        f"  closed loop: {f['closed_loop_rtf']:.1f}x real time"
-        f" ({f['closed_loop_cycle_us']:.0f} us per 1 ms cycle; target >= 10x)"
-    )
-    print(
-        f"  baselines in the same run: plant alone {f['plant_alone_rtf']:.1f}x,"
-        f" plant behind the virtual bus {f['plant_on_virtual_bus_rtf']:.1f}x"
-    )
+    print_lockstep_speed(bench_lockstep_speed(config, args.seconds), args.seconds)
     return EXIT_OK
 
 
@@ -369,9 +340,12 @@ def _add_plant(bench_sub: argparse._SubParsersAction) -> None:
         help="real-time factor of the plant simulator",
         description=(
             "The plant simulator's real-time factor in lockstep, open loop (1 kHz SYNC"
-            " and controller commands): the whole plant (physics, nodes, CAN encoding),"
-            " the physics alone, and the plant behind a python-can virtual bus. Runs in"
-            " this process; the physics is compiled first, outside the timed runs."
+            " and controller commands): the whole plant (physics, nodes, CAN encoding) on"
+            " its record path and on can.Message, the node layer as it was (the"
+            " reference), the physics alone, and the plant behind the in-process"
+            " rig_lockstep bus and behind a python-can virtual bus; the fastest of three"
+            " rounds, the rows in turn. Runs in this process; the physics is compiled"
+            " first, outside the timed runs."
         ),
         exits=BENCH_EXITS,
     )
@@ -515,9 +489,11 @@ def _add_lockstep(bench_sub: argparse._SubParsersAction) -> None:
         help="real-time factor of the closed loop",
         description=(
             "The real-time factor of the controller and the plant together in lockstep"
-            " over a python-can virtual bus, running the demo program, beside the plant"
-            " alone and the plant behind the same bus, measured in the same run. Runs in"
-            " this process."
+            " on the in-process rig_lockstep bus, running the demo program, beside the"
+            " same on a python-can virtual bus and the plant alone and behind each bus,"
+            " measured in the same run; then where a step's time goes (the controller's"
+            " node step and its bus I/O, the plant's receive, advance and physics), each"
+            " row timed on the live objects. Runs in this process."
         ),
         exits=BENCH_EXITS,
     )

@@ -117,22 +117,140 @@ def bench_tracking(config: RigConfig, scenario: Any) -> list[Tracking]:
     return out
 
 
-def bench_lockstep_speed(config: RigConfig, seconds: float) -> dict[str, float]:
-    """Real-time factor of controller + plant in lockstep, with the plant alone (same
-    bus, open loop) as the baseline measured in the same run."""
+LOCKSTEP_SPEED_STAGES = (
+    ("lockstep: one step (whole)", "lockstep", "step"),
+    ("controller: ControllerNode.step", "node", "step"),
+    ("controller: bus read (drain + decode)", "controller.io", "read"),
+    ("controller: bus write, SYNC", "controller.io", "send_sync"),
+    ("controller: bus write, valve commands", "controller.io", "send_commands"),
+    ("plant: LockstepPlant.step_to", "plant", "step_to"),
+    ("plant: receive (the controller's frames)", "simulator", "receive_raw"),
+    ("plant: advance (physics, nodes, encoding)", "simulator", "advance_raw"),
+    ("plant: the physics (compiled)", "simulator", "_physics"),
+)
+"""`rigctl bench lockstep`'s breakdown (row, object, method): what one lockstep step
+spends where, each nested in the row above it that calls it (the controller's node step
+holds its bus I/O; the plant's step_to holds its receive and advance, which hold the
+physics)."""
+
+
+@dataclass(frozen=True)
+class StageShare:
+    """One row of the breakdown: its time per simulated millisecond (the mean over the
+    run: all its calls' time / simulated ms), and its median call."""
+
+    row: str
+    calls: int
+    us_per_ms: float
+    p50_us: float
+
+
+def _closed_loop_rtf(config: RigConfig, seconds: float, interface: str | None) -> float:
+    from rig.cli.lockstep import run_lockstep
+    from rig.cli.run import demo_program
+
+    result = run_lockstep(config, demo_program(), seconds, keep_records=False, interface=interface)
+    return result.simulated_s / result.wall_s
+
+
+def lockstep_breakdown(config: RigConfig, seconds: float) -> tuple[StageShare, ...]:
+    """The demo program in lockstep (as `run_lockstep` runs it) with a timer on each of
+    `LOCKSTEP_SPEED_STAGES` (rig.cli.bench_cycle's timers, on the live instances)."""
+    from rig.cli.bench_cycle import Stage, figures_of, install_timers
+    from rig.cli.lockstep import Lockstep
+    from rig.cli.run import demo_program
+
+    stages = tuple(Stage(row, path, method) for row, path, method in LOCKSTEP_SPEED_STAGES)
+    samples: dict[str, list[int]] = {stage.row: [] for stage in stages}
+    with (
+        Lockstep(config, autostart=demo_program(), log=lambda _line: None) as lockstep,
+        contextlib.ExitStack() as timers,
+    ):
+        roots = {
+            "lockstep": lockstep,
+            "node": lockstep.node,
+            "controller": lockstep.controller,
+            "plant": lockstep.plant,
+            "simulator": lockstep.simulator,
+        }
+        install_timers(timers, stages, roots, samples)
+        cycles = round(seconds / lockstep.period_s)
+        for _ in range(cycles):
+            lockstep.step()
+    simulated_ms = cycles * lockstep.period_s * 1e3
+    out = []
+    for stage in stages:
+        taken = samples[stage.row]
+        out.append(
+            StageShare(
+                stage.row,
+                len(taken),
+                sum(taken) / 1e3 / simulated_ms,
+                figures_of(stage.row, taken).p50_us,
+            )
+        )
+    return tuple(out)
+
+
+def bench_lockstep_speed(config: RigConfig, seconds: float, rounds: int = 3) -> dict[str, Any]:
+    """Real-time factor of controller + plant in lockstep on the in-process records bus
+    (`rig_lockstep`, what lockstep runs on), beside the same on python-can's virtual
+    bus (what it ran on before) and the plant alone (same buses, open loop) as the
+    baselines measured in the same run; the closed loops run `rounds` times, in turn,
+    the fastest kept. Then where the time goes (`lockstep_breakdown`)."""
     from rig.cli.bench_plant import bench_plant
     from rig.cli.lockstep import run_lockstep
     from rig.cli.run import demo_program
 
     run_lockstep(config, demo_program(), 0.05)  # compile outside the timed runs
-    result = run_lockstep(config, demo_program(), seconds, keep_records=False)
-    plant = bench_plant(config, seconds)
+    best = {"rig_lockstep": math.inf, "virtual": math.inf}
+    for r in range(max(1, rounds)):
+        for interface in list(best)[r % 2 :] + list(best)[: r % 2]:
+            best[interface] = min(
+                best[interface], 1.0 / _closed_loop_rtf(config, seconds, interface)
+            )
+    plant = bench_plant(config, seconds, rounds=1)
+    period_us = 1e6 / config.controller.rate_hz
     return {
-        "closed_loop_rtf": result.simulated_s / result.wall_s,
-        "closed_loop_cycle_us": result.wall_s / result.cycles * 1e6,
+        "closed_loop_rtf": 1.0 / best["rig_lockstep"],
+        "closed_loop_cycle_us": best["rig_lockstep"] * period_us,
+        "closed_loop_virtual_rtf": 1.0 / best["virtual"],
+        "closed_loop_virtual_cycle_us": best["virtual"] * period_us,
         "plant_alone_rtf": plant.plant_rtf,
+        "plant_on_lockstep_bus_rtf": plant.lockstep_bus_rtf,
         "plant_on_virtual_bus_rtf": plant.lockstep_rtf,
+        "rounds": max(1, rounds),
+        "stages": lockstep_breakdown(config, seconds),
     }
+
+
+def print_lockstep_speed(f: dict[str, Any], seconds: float) -> None:
+    """`rigctl bench lockstep`'s figures."""
+    print(
+        f"lockstep, controller + plant, demo program, {seconds:g} s simulated, the fastest"
+        f" of {f['rounds']} rounds:"
+    )
+    print(
+        f"  closed loop on the rig_lockstep bus (records): {f['closed_loop_rtf']:.1f}x real"
+        f" time ({f['closed_loop_cycle_us']:.0f} us per 1 ms cycle; target >= 10x)"
+    )
+    print(
+        f"  closed loop on python-can's virtual bus:       {f['closed_loop_virtual_rtf']:.1f}x"
+        f" real time ({f['closed_loop_virtual_cycle_us']:.0f} us per 1 ms cycle)"
+    )
+    print(
+        f"  baselines in the same run: plant alone {f['plant_alone_rtf']:.1f}x,"
+        f" plant behind the rig_lockstep bus {f['plant_on_lockstep_bus_rtf']:.1f}x,"
+        f" behind the virtual bus {f['plant_on_virtual_bus_rtf']:.1f}x"
+    )
+    print(
+        "  where a step's time goes on the rig_lockstep bus (a timer on each row, nested"
+        " rows inside the one above; each timer adds ~0.3 us a call to the rows around it):"
+    )
+    print(f"    {'':<46}{'us per ms':>10}{'p50 us':>9}{'calls':>8}")
+    for s in f["stages"]:
+        indent = "" if s.row.startswith("lockstep") else "  "
+        print(f"    {indent + s.row:<46}{s.us_per_ms:10.1f}{s.p50_us:9.1f}{s.calls:8d}")
 
 
 def empty_cycle(t_s: float, k: int) -> None:
