@@ -52,16 +52,20 @@ Node behaviour (what a controller can rely on):
 from __future__ import annotations
 
 import dataclasses
+import functools
 import heapq
 import itertools
 import math
 import random
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import can
+import numpy as np
 
+from plant_sim import node_kernel as nk
 from plant_sim.frames import ENCODERS, RECORDS, FieldsEncoder
 from plant_sim.plant import (
     ALPHA,
@@ -115,6 +119,7 @@ from rig.protocol import (
     decode_record_fields,
 )
 from rig.protocol.fast import CAN_EFF_FLAG, CAN_ERR_FLAG
+from rig.protocol.raw import CRC_TABLE, CRC_XOR_OUT, PRESSURE_READ
 
 _AXIS = {SensorAxis.ALPHA: Axis.ALPHA, SensorAxis.BETA: Axis.BETA}
 _TRANSDUCER_MESSAGE = {
@@ -141,6 +146,16 @@ _NULL = ValveMode.NULL
 _OK, _ERROR = TransducerStatus.OK, TransducerStatus.ERROR
 _COUNTER_MODULUS = protocol.COUNTER_MODULUS
 _COMMAND_DECODERS = {frame_id: FIELD_DECODERS[frame_id] for frame_id in _COMMAND_IDS}
+# the four frames the node kernel samples and encodes, in its order
+_SAMPLE_MESSAGES = (
+    PlantMessage.TRANSDUCER_ALPHA,
+    PlantMessage.TRANSDUCER_BETA,
+    PlantMessage.VALVE_PRESSURE_1,
+    PlantMessage.VALVE_PRESSURE_2,
+)
+_NOISE_BLOCK = 256  # noise values drawn ahead per stream (whole pairs)
+# the kernel writes records in the DBC's little-endian order: RECORD's native one here
+_LITTLE_ENDIAN = RECORD.pack(1, 0, b"")[:4] == b"\x01\x00\x00\x00"
 
 
 def _command_fields(can_id: int, data: bytes) -> Any:
@@ -194,12 +209,14 @@ class _Transducer:
     spike_rad: float = 0.0
     out_of_range_left: int = 0
     out_of_range_rad: float = 0.0
+    draw: Callable[[], float] | None = None  # the noise drawn ahead (node kernel), or None
 
     def sample(self, t_s: float, true_angle_rad: float) -> tuple[float, TransducerStatus]:
         if self.last_angle_rad is not None and self.frozen.spans and self.frozen.active(t_s):
             angle = self.last_angle_rad
         else:
-            measured = true_angle_rad + self.offset_rad + self.rng.gauss(0.0, self.noise_std_rad)
+            noise = self.rng.gauss(0.0, self.noise_std_rad) if self.draw is None else self.draw()
+            measured = true_angle_rad + self.offset_rad + noise
             lsb = self.lsb_rad
             # _wrap_angle(round(measured / lsb) * lsb), its arithmetic inline
             angle = (round(measured / lsb) * lsb + _PI) % _TWO_PI - _PI
@@ -222,14 +239,19 @@ class _PressureSensors:
     noise_std_pa: float
     rng: random.Random
     error: _Windows = field(default_factory=_Windows)
+    draw: Callable[[], float] | None = None  # the noise drawn ahead (node kernel), or None
 
     def sample(
         self, t_s: float, p_a_pa: float, p_b_pa: float
     ) -> tuple[float, float, TransducerStatus]:
         lo, hi = _PRESSURE_RANGE_PA
-        gauss, std = self.rng.gauss, self.noise_std_pa
-        a = min(max(p_a_pa + gauss(0.0, std), lo), hi)
-        b = min(max(p_b_pa + gauss(0.0, std), lo), hi)
+        if self.draw is None:
+            gauss, std = self.rng.gauss, self.noise_std_pa
+            a = min(max(p_a_pa + gauss(0.0, std), lo), hi)
+            b = min(max(p_b_pa + gauss(0.0, std), lo), hi)
+        else:
+            a = min(max(p_a_pa + self.draw(), lo), hi)
+            b = min(max(p_b_pa + self.draw(), lo), hi)
         status = _ERROR if self.error.spans and self.error.active(t_s) else _OK
         return a, b, status
 
@@ -427,7 +449,127 @@ class Simulator:
         self._sample_period_ticks = self._ticks(1.0 / tr.free_running_rate_hz)
         self._next_sample_tick = self._sample_period_ticks if self._free_running else None
         self.received: Counter = Counter()  # frames from the controller, by outcome
+        self._kernel: Callable[..., int] | None = None
+        plain_sensors = not (
+            self._sample_events
+            or any(t.frozen.spans or t.error.spans for t in self.transducers.values())
+            or any(v.pressures.error.spans for v in self.valves.values())
+        )
+        if compiled and self._direct and plain_sensors and _LITTLE_ENDIAN:
+            self._start_kernel()
         self._start_due(self._node_events, 0.0)
+
+    # --- the sensors' plain sample, compiled (plant_sim/node_kernel.py) -------
+
+    def _start_kernel(self) -> None:
+        """With nothing scheduled on a sensor or a frame, each SYNC's four samples are
+        taken and encoded in one compiled call, their noise drawn ahead in blocks from
+        the same seeded streams (the same values in the same order)."""
+        from plant_sim.compiled import node_kernel
+
+        self._kernel, self._gauss_block = node_kernel()
+        tr, lay = self.config.transducers, protocol.LAYOUTS
+        names = [m.value for m in _SAMPLE_MESSAGES]
+        angle, pressure = lay[names[0]].signals["angle"], lay[names[2]].signals["pressure_a"]
+        floats = np.zeros(nk.FLOATS)
+        floats[nk.OFFSET] = self.transducers[Axis.ALPHA].offset_rad
+        floats[nk.OFFSET + 1] = self.transducers[Axis.BETA].offset_rad
+        floats[nk.LSB] = self.transducers[Axis.ALPHA].lsb_rad
+        floats[nk.ANGLE_SCALE], floats[nk.ANGLE_OFFSET] = angle.scale, angle.offset
+        floats[nk.PRESSURE_SCALE], floats[nk.PRESSURE_OFFSET] = pressure.scale, pressure.offset
+        floats[nk.PRESSURE_LO], floats[nk.PRESSURE_HI] = _PRESSURE_RANGE_PA
+        ints = np.zeros(nk.INTS, dtype=np.int64)
+        ints[nk.FRAME_ID : nk.FRAME_ID + 4] = [lay[n].frame_id for n in names]
+        ints[nk.STATUS_OK] = TransducerStatus.OK.value
+        ints[nk.ANGLE_RAW : nk.ANGLE_RAW + 2] = angle.raw_min, angle.raw_max
+        ints[nk.PRESSURE_RAW : nk.PRESSURE_RAW + 2] = pressure.raw_min, pressure.raw_max
+        ints[nk.CRC_INIT], ints[nk.CRC_XOR] = PRESSURE_READ.crc_start, CRC_XOR_OUT
+        table = np.zeros(nk.TABLE, dtype=np.uint8)
+        table[: nk.DATA_IDS] = CRC_TABLE
+        for i, name in enumerate(names):
+            table[nk.DATA_IDS + 16 * i : nk.DATA_IDS + 16 * (i + 1)] = lay[name].data_ids
+        scaled = [
+            (s.scale, s.offset, s.raw_min, s.raw_max)
+            for n in names[2:]
+            for s in (lay[n].signals["pressure_a"], lay[n].signals["pressure_b"])
+        ]
+        if lay[names[1]].signals["angle"] != angle or set(scaled) != {
+            (pressure.scale, pressure.offset, pressure.raw_min, pressure.raw_max)
+        }:
+            raise ValueError("node kernel: the sampled streams' layouts differ")
+        # the four noise rows (alpha, beta, valve 1, valve 2), each a stream of its own
+        self._noise_rows = (
+            (self.transducers[Axis.ALPHA].rng, tr.noise_std_rad, 1),
+            (self.transducers[Axis.BETA].rng, tr.noise_std_rad, 1),
+            (self.valves[1].pressures.rng, self.valves[1].pressures.noise_std_pa, 2),
+            (self.valves[2].pressures.rng, self.valves[2].pressures.noise_std_pa, 2),
+        )
+        for rng, _, _ in self._noise_rows:
+            if rng.gauss_next is not None:  # (fresh streams: never, but the pairs must hold)
+                raise ValueError("node kernel: a noise stream is half way through a pair")
+        self._noise = np.zeros((4, _NOISE_BLOCK))
+        self._noise_end = [0, 0, 0, 0]
+        self._kernel_floats, self._kernel_ints, self._kernel_table = floats, ints, table
+        self._kernel_out = np.zeros(64, dtype=np.uint8)
+        self._samples_left = 0  # samples the blocks hold for every row (0: top them up)
+        self._sample_streams = tuple(self._streams[m] for m in _SAMPLE_MESSAGES)
+        self._alpha, self._beta = self.transducers[Axis.ALPHA], self.transducers[Axis.BETA]
+        # the Python sample (a value the kernel refused) takes the same noise
+        for row, sensor in enumerate(
+            (*(self.transducers[a] for a in Axis), *(v.pressures for v in self.valves.values()))
+        ):
+            sensor.draw = functools.partial(self._next_noise, row)
+
+    def _top_up_noise(self) -> None:
+        """Every row's block topped up with whole pairs drawn from its stream."""
+        ints = self._kernel_ints
+        left = []
+        for row, (rng, std, need) in enumerate(self._noise_rows):
+            pos, end = int(ints[nk.POS + row]), self._noise_end[row]
+            rest = self._noise[row, pos:end].copy()
+            pairs = (_NOISE_BLOCK - len(rest)) // 2
+            # rng.random() called 2 * pairs times in order, by C loops (iter with a
+            # sentinel it never returns: random() is in [0, 1))
+            uniforms = np.fromiter(iter(rng.random, -1.0), dtype=np.float64, count=2 * pairs)
+            fresh = np.empty(2 * pairs)
+            self._gauss_block(uniforms, std, fresh)
+            self._noise[row, : len(rest)] = rest
+            self._noise[row, len(rest) : len(rest) + 2 * pairs] = fresh
+            ints[nk.POS + row] = 0
+            self._noise_end[row] = len(rest) + 2 * pairs
+            left.append(self._noise_end[row] // need)
+        self._samples_left = min(left)
+
+    def _next_noise(self, row: int) -> float:
+        """The row's next noise value (the Python sample's draw)."""
+        ints = self._kernel_ints
+        if int(ints[nk.POS + row]) >= self._noise_end[row]:
+            self._top_up_noise()
+        value = float(self._noise[row, ints[nk.POS + row]])
+        ints[nk.POS + row] += 1
+        return value
+
+    def noise_ahead(self, count: int) -> list[list[float]]:
+        """The next `count` noise values of each sensor stream (alpha, beta, valve 1,
+        valve 2), drawn from copies: nothing here moves. Whether or not the kernel draws
+        ahead, the sequence is the stream's `gauss(0.0, std)`."""
+        rows = [
+            (self.transducers[Axis.ALPHA].rng, self.transducers[Axis.ALPHA].noise_std_rad),
+            (self.transducers[Axis.BETA].rng, self.transducers[Axis.BETA].noise_std_rad),
+            (self.valves[1].pressures.rng, self.valves[1].pressures.noise_std_pa),
+            (self.valves[2].pressures.rng, self.valves[2].pressures.noise_std_pa),
+        ]
+        out = []
+        for row, (rng, std) in enumerate(rows):
+            values: list[float] = []
+            if self._kernel is not None or hasattr(self, "_noise"):
+                pos, end = int(self._kernel_ints[nk.POS + row]), self._noise_end[row]
+                values = [float(v) for v in self._noise[row, pos:end]]
+            copy = random.Random()
+            copy.setstate(rng.getstate())
+            values += [copy.gauss(0.0, std) for _ in range(count)]
+            out.append(values[:count])
+        return out
 
     # --- time -----------------------------------------------------------------
 
@@ -497,7 +639,12 @@ class Simulator:
                 if not self._free_running:
                     self._sample_sensors(t)
             elif can_id in _COMMAND_IDS and length <= 8:
-                take(t, _command_fields(can_id, data[:length]), can_id)
+                fields = _command_fields(can_id, data[:length])
+                if type(fields) is tuple:  # `_take`'s valid command, inline
+                    received["ValveCommand"] += 1
+                    self.valves[fields[0]].on_command(t, fields[1], fields[2], fields[3])
+                else:
+                    take(t, fields, can_id)
             elif not can_id & _ID_FLAGS:
                 if length > 8:
                     take(t, FrameFaultKind.ERROR_FRAME, can_id & _SFF_MASK)
@@ -635,6 +782,38 @@ class Simulator:
         sync = self._sync_counter
         state = self.state
         outbox, sequence, push = self._outbox, self._sequence, heapq.heappush
+        kernel = self._kernel
+        if kernel is not None:
+            if self._samples_left <= 0:
+                self._top_up_noise()
+            ints, out = self._kernel_ints, self._kernel_out
+            ints[nk.SYNC] = sync
+            if kernel(state, self._noise, self._kernel_floats, ints, self._kernel_table, out) == 0:
+                self._samples_left -= 1
+                blob = out.tobytes()
+                # with what their streams hold once they have left (set as they leave);
+                # both angles, then both pressures (consecutive in the order, at one time
+                # each: they leave together, as four entries would)
+                counters = ints[4:8].tolist()
+                datas = (blob[8:16], blob[24:32], blob[40:47], blob[56:63])
+                streams = self._sample_streams
+                if self._latency_s == self._pressure_latency_s:
+                    push(outbox, (t_s + self._latency_s, next(sequence), None,
+                                  (blob, streams, counters, datas)))  # fmt: skip
+                else:
+                    push(outbox, (t_s + self._latency_s, next(sequence), None,
+                                  (blob[:32], streams[:2], counters[:2], datas[:2])))  # fmt: skip
+                    push(outbox, (t_s + self._pressure_latency_s, next(sequence), None,
+                                  (blob[32:], streams[2:], counters[2:], datas[2:])))  # fmt: skip
+                # (the transducers' last reading is theirs at once, as in `sample`)
+                self._alpha.last_angle_rad, self._beta.last_angle_rad = self._kernel_floats[
+                    nk.ANGLE : nk.ANGLE + 2
+                ].tolist()
+                return
+            # a value the kernel refused: the Python sample (same noise) from now on,
+            # which raises what the reference raises or sends what it sends
+            self._samples_left -= 1
+            self._kernel = None
         when = t_s + self._latency_s
         for axis, index, transducer, stream in self._sampled:
             angle, status = transducer.sample(t_s, float(state[index]))
@@ -657,6 +836,13 @@ class Simulator:
             # the frame is its fields' record (the data kept for `last_data`, as there)
             while outbox and outbox[0][0] <= limit:
                 when, _, stream, fields = pop(outbox)
+                if stream is None:  # records the node kernel made, and their streams' state
+                    blob, streams, counters, datas = fields
+                    for s, c, d in zip(streams, counters, datas, strict=True):
+                        s.counter, s.last_data = c, d
+                    records.append(blob)
+                    stamps += [when] * len(streams)
+                    continue
                 stream.counter = counter = (stream.counter + 1) % _COUNTER_MODULUS
                 record = stream.record(counter, fields)
                 stream.last_data = record[8 : 8 + record[4]]

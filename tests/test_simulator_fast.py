@@ -25,6 +25,7 @@ import random
 from typing import Any
 
 import can
+import numpy as np
 import pytest
 
 from plant_sim.frames import ENCODERS, RECORDS
@@ -125,6 +126,21 @@ def _record_keys(records: bytes, stamps: list[float]) -> list[tuple[Any, ...]]:
     ]
 
 
+def _noise_ahead(sim: Any, count: int) -> list[list[float]]:
+    """The next `count` values of each noise stream (the fast simulator draws ahead in
+    blocks: its streams' states are ahead, their sequences the same)."""
+    if isinstance(sim, Simulator):
+        return sim.noise_ahead(count)
+    out = []
+    sensors = [*sim.transducers.values(), *(v.pressures for v in sim.valves.values())]
+    for sensor in sensors:
+        copy = random.Random()
+        copy.setstate(sensor.rng.getstate())
+        std = getattr(sensor, "noise_std_rad", None) or sensor.noise_std_pa
+        out.append([copy.gauss(0.0, std) for _ in range(count)])
+    return out
+
+
 def _node_state(sim: Any) -> dict[str, Any]:
     """Everything a simulator's nodes hold, in plain values."""
     return {
@@ -133,10 +149,11 @@ def _node_state(sim: Any) -> dict[str, Any]:
         "received": dict(sim.received),
         "sync": sim._sync_counter,
         "next_due": sim.next_frame_due_s(),
-        "outbox": len(sim._outbox),
+        # frames in flight, by time (the node kernel queues its frames two to an entry)
+        "outbox": [e[0] for e in sorted(sim._outbox) for _ in range(len(e[3][1]) if e[2] is None else 1)],
+        "noise": _noise_ahead(sim, 300),
         "transducers": [
             (
-                t.rng.getstate(),
                 t.last_angle_rad,
                 t.offset_rad,
                 t.spikes_left,
@@ -154,7 +171,6 @@ def _node_state(sim: Any) -> dict[str, Any]:
                 v.last_counter,
                 v.last_mode,
                 dict(v.rejected),
-                v.pressures.rng.getstate(),
                 v.silence.spans,
             )
             for v in sim.valves.values()
@@ -297,3 +313,18 @@ def test_every_encoder_is_protocol_encode(seed: int) -> None:
         assert _fast(PlantMessage.HPU_STATUS, counter, (hpu, a, b, temperature)) == _encoded(
             HpuStatus(hpu, a, b, temperature, counter)
         )
+
+
+@pytest.mark.parametrize("seed", [0, 16, "7/valve 2"])
+def test_the_compiled_noise_block_is_random_gauss(seed: Any) -> None:
+    """`gauss_block` on a stream's uniforms is that stream's `gauss(0.0, std)`, value for
+    value (the same Box-Muller, the same libm): 20000 values each."""
+    from plant_sim.compiled import node_kernel
+
+    _, gauss_block = node_kernel()
+    for std in (1.5e-5, 2.0e4, 1.0):
+        ours, theirs = random.Random(seed), random.Random(seed)
+        uniforms = np.array([ours.random() for _ in range(20000)])
+        out = np.empty(20000)
+        gauss_block(uniforms, std, out)
+        assert out.tolist() == [theirs.gauss(0.0, std) for _ in range(20000)]
