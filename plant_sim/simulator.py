@@ -639,7 +639,7 @@ class Simulator:
                 if not self._free_running:
                     self._sample_sensors(t)
             elif can_id in _COMMAND_IDS and length <= 8:
-                fields = _command_fields(can_id, data[:length])
+                fields = _command_fields(can_id, data if length == 8 else data[:length])
                 if type(fields) is tuple:  # `_take`'s valid command, inline
                     received["ValveCommand"] += 1
                     self.valves[fields[0]].on_command(t, fields[1], fields[2], fields[3])
@@ -749,9 +749,9 @@ class Simulator:
         t = self.tick * self.step_s
         if self._node_events:
             self._start_due(self._node_events, t)
-        for valve in self._valve_list:
-            if valve.state is _ACTIVE:
-                valve.check_timeout(t)
+        for valve in self._valve_list:  # (check_timeout, inline: its test first)
+            if valve.state is _ACTIVE and t >= valve.last_command_s + valve.timeout_s - _EPS_S:
+                valve.state, valve.spool_command = _FAILSAFE, valve.fail_safe_spool
         if self._next_sample_tick is not None and self.tick >= self._next_sample_tick:
             self._next_sample_tick += self._sample_period_ticks
             self._sync_counter = (self._sync_counter + 1) % protocol.SYNC_COUNTER_MODULUS
@@ -838,10 +838,16 @@ class Simulator:
                 when, _, stream, fields = pop(outbox)
                 if stream is None:  # records the node kernel made, and their streams' state
                     blob, streams, counters, datas = fields
-                    for s, c, d in zip(streams, counters, datas, strict=True):
-                        s.counter, s.last_data = c, d
+                    if len(streams) == 4:
+                        s0, s1, s2, s3 = streams
+                        s0.counter, s1.counter, s2.counter, s3.counter = counters
+                        s0.last_data, s1.last_data, s2.last_data, s3.last_data = datas
+                        stamps += (when, when, when, when)
+                    else:
+                        for s, c, d in zip(streams, counters, datas, strict=True):
+                            s.counter, s.last_data = c, d
+                        stamps += [when] * len(streams)
                     records.append(blob)
-                    stamps += [when] * len(streams)
                     continue
                 stream.counter = counter = (stream.counter + 1) % _COUNTER_MODULUS
                 record = stream.record(counter, fields)

@@ -26,7 +26,8 @@ import math
 import time
 import uuid
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import TypeAlias
 
 import can
 
@@ -35,6 +36,8 @@ from rig.config import RigConfig
 from rig.protocol import Sync, ValveCommand, ValveMode
 
 PERIOD_S = 1e-3
+Row: TypeAlias = Callable[[], tuple[float, float]]
+"""A row of the bench: one timed run, (wall, CPU) seconds."""
 
 
 @dataclass(frozen=True)
@@ -55,6 +58,9 @@ class PlantBench:
     lockstep_bus_wall_s: float = math.nan
     """The plant behind the in-process `rig_lockstep` bus."""
     rounds: int = 1
+    cpu_s: dict[str, float] = field(default_factory=dict)
+    """Each row's CPU time in its fastest round (keys: plant, physics, messages,
+    reference, lockstep_bus, virtual)."""
 
     @property
     def plant_rtf(self) -> float:
@@ -83,6 +89,16 @@ class PlantBench:
     def nodes_us_per_ms(self, wall_s: float) -> float:
         """What a row costs beyond the physics alone, per simulated millisecond (us)."""
         return (wall_s - self.physics_wall_s) / (self.simulated_s / PERIOD_S) * 1e6
+
+
+def _now() -> tuple[float, float]:
+    return time.perf_counter(), time.process_time()
+
+
+def _since(start: tuple[float, float]) -> tuple[float, float]:
+    """(wall, CPU) seconds since `start` (`_now`): the CPU time is this process's, what
+    the run cost whatever else the host ran meanwhile."""
+    return time.perf_counter() - start[0], time.process_time() - start[1]
 
 
 def _command(k: int) -> float:
@@ -120,48 +136,48 @@ def bench_plant(config: RigConfig, seconds: float = 5.0, rounds: int = 3) -> Pla
     durations: list[int] = []
     frames = 0
 
-    def whole_plant_records() -> float:
+    def whole_plant_records() -> tuple[float, float]:
         nonlocal frames, durations
         sim = Simulator(config)
         steps: list[int] = []
         sent = 0
         clock = time.perf_counter_ns
-        start = time.perf_counter()
+        start = _now()
         for k in range(cycles):
             begin = clock()
             sim.receive_raw(records[k])
             sent += len(sim.advance_raw((k + 1) * PERIOD_S)[1])
             steps.append(clock() - begin)
-        wall = time.perf_counter() - start
-        if not durations or wall < best["plant"]:
+        wall = _since(start)
+        if not durations or wall[0] < best["plant"][0]:
             durations, frames = steps, sent
         return wall
 
-    def whole_plant_messages(simulator: Callable[[RigConfig], object]) -> Callable[[], float]:
-        def run() -> float:
+    def whole_plant_messages(simulator: Callable[[RigConfig], object]) -> Row:
+        def run() -> tuple[float, float]:
             sim = simulator(config)
-            start = time.perf_counter()
+            start = _now()
             for k in range(cycles):
                 for frame in inputs[k]:
                     sim.receive(frame)  # type: ignore[attr-defined]
                 sim.advance_to((k + 1) * PERIOD_S)  # type: ignore[attr-defined]
-            return time.perf_counter() - start
+            return _since(start)
 
         return run
 
-    def physics() -> float:
+    def physics() -> tuple[float, float]:
         sim = Simulator(config)
         plant, state = sim.plant, sim.state
         steps = round(PERIOD_S / sim.step_s)
         supply = sim.params.actuator_1.supply_pressure_pa
-        start = time.perf_counter()
+        start = _now()
         for k in range(cycles):
             spool = _command(k)
             plant.advance(state, spool, -spool, supply, sim.step_s, steps)
-        return time.perf_counter() - start
+        return _since(start)
 
-    def behind(interface: str) -> Callable[[], float]:
-        def run() -> float:
+    def behind(interface: str) -> Row:
+        def run() -> tuple[float, float]:
             channel = f"bench-{uuid.uuid4().hex}"
             with (
                 LockstepPlant(Simulator(config), channel, interface) as plant,
@@ -169,7 +185,7 @@ def bench_plant(config: RigConfig, seconds: float = 5.0, rounds: int = 3) -> Pla
             ):
                 send_raw = getattr(bus, "send_raw", None)
                 drain_raw = getattr(bus, "drain_raw", None)
-                start = time.perf_counter()
+                start = _now()
                 if send_raw is not None and drain_raw is not None:
                     # as the controller's bus I/O uses a bus of records
                     for k in range(cycles):
@@ -183,11 +199,11 @@ def bench_plant(config: RigConfig, seconds: float = 5.0, rounds: int = 3) -> Pla
                         plant.step_to((k + 1) * PERIOD_S)
                         while bus.recv(timeout=0.0) is not None:
                             pass
-                return time.perf_counter() - start
+                return _since(start)
 
         return run
 
-    rows: dict[str, Callable[[], float]] = {
+    rows: dict[str, Row] = {
         "plant": whole_plant_records,
         "physics": physics,
         "messages": whole_plant_messages(Simulator),
@@ -195,52 +211,60 @@ def bench_plant(config: RigConfig, seconds: float = 5.0, rounds: int = 3) -> Pla
         "lockstep_bus": behind(INTERFACE),
         "virtual": behind("virtual"),
     }
-    best = {name: math.inf for name in rows}
+    best = {name: (math.inf, math.inf) for name in rows}
     names = list(rows)
     for r in range(max(1, rounds)):
         for name in names[r % len(names) :] + names[: r % len(names)]:  # a turn each first
-            best[name] = min(best[name], rows[name]())
+            best[name] = min(best[name], rows[name]())  # the fastest round by wall time
 
     durations.sort()
     return PlantBench(
         simulated_s=cycles * PERIOD_S,
-        plant_wall_s=best["plant"],
-        physics_wall_s=best["physics"],
-        lockstep_wall_s=best["virtual"],
+        plant_wall_s=best["plant"][0],
+        physics_wall_s=best["physics"][0],
+        lockstep_wall_s=best["virtual"][0],
         step_p50_us=durations[len(durations) // 2] / 1e3,
         step_p99_us=durations[min(len(durations) - 1, int(0.99 * len(durations)))] / 1e3,
         frames=frames,
-        message_wall_s=best["messages"],
-        reference_wall_s=best["reference"],
-        lockstep_bus_wall_s=best["lockstep_bus"],
+        message_wall_s=best["messages"][0],
+        reference_wall_s=best["reference"][0],
+        lockstep_bus_wall_s=best["lockstep_bus"][0],
         rounds=max(1, rounds),
+        cpu_s={name: cpu for name, (_, cpu) in best.items()},
     )
 
 
 def print_plant_bench(b: PlantBench) -> None:
-    """`rigctl bench plant`'s table."""
+    """`rigctl bench plant`'s table: per row the wall time and the real-time factor, the
+    CPU time this process spent (on a shared host, what the row costs whatever else
+    ran) and what the row costs beyond the physics alone, per simulated millisecond."""
     print(
         f"plant in lockstep, open loop, {b.simulated_s:g} s simulated"
         f" ({b.frames} frames sent, 1 kHz SYNC and commands); the fastest of"
         f" {b.rounds} rounds, the rows in turn:"
     )
     rows = (
-        ("whole plant, records (physics, nodes, CAN codec)", b.plant_wall_s, " (target >= 50x)"),
-        ("whole plant, can.Message in and out", b.message_wall_s, ""),
-        ("node layer as it was (ReferenceSimulator)", b.reference_wall_s, ""),
-        ("baseline, physics alone (same commands)", b.physics_wall_s, ""),
-        ("plant behind the rig_lockstep bus (records)", b.lockstep_bus_wall_s, ""),
-        ("plant behind a python-can virtual bus", b.lockstep_wall_s, ""),
+        ("whole plant, records (physics, nodes, CAN codec)", "plant", b.plant_wall_s),
+        ("whole plant, can.Message in and out", "messages", b.message_wall_s),
+        ("node layer as it was (ReferenceSimulator)", "reference", b.reference_wall_s),
+        ("baseline, physics alone (same commands)", "physics", b.physics_wall_s),
+        ("plant behind the rig_lockstep bus (records)", "lockstep_bus", b.lockstep_bus_wall_s),
+        ("plant behind a python-can virtual bus", "virtual", b.lockstep_wall_s),
     )
-    for name, wall, note in rows:
-        extra = (
+    ms = b.simulated_s / PERIOD_S
+    for name, key, wall in rows:
+        cpu = b.cpu_s.get(key, math.nan)
+        note = " (target >= 50x)" if key == "plant" else ""
+        beyond = (
             ""
-            if wall is b.physics_wall_s
+            if key == "physics"
             else f"; beyond the physics {b.nodes_us_per_ms(wall):5.1f} us per ms"
+            f" ({(cpu - b.cpu_s.get('physics', math.nan)) / ms * 1e6:.1f} CPU)"
         )
         print(
-            f"  {name:<50}{wall * 1e3:8.1f} ms wall  -> {b.simulated_s / wall:6.1f}x"
-            f" real time{note}{extra}"
+            f"  {name:<50}{wall * 1e3:8.1f} ms wall (CPU {cpu * 1e3:6.1f})"
+            f"  -> {b.simulated_s / wall:6.1f}x real time"
+            f" ({b.simulated_s / cpu:.1f}x on its CPU time){note}{beyond}"
         )
     print(
         f"  whole plant (records) per 1 ms step: p50 {b.step_p50_us:.1f} us,"
