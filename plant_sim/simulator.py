@@ -357,7 +357,6 @@ class Simulator:
         # the physics' call with what never changes bound once (the compiled entry and
         # its flat parameters: one Python call fewer per advance)
         self._physics = self.plant.bound_advance()
-        self._rated_supply_pa = self.params.actuator_1.supply_pressure_pa
         seed = config.plant.seed if seed is None else seed
         tr = config.transducers
         lsb = 2.0 * math.pi / 2**tr.resolution_bits
@@ -710,12 +709,13 @@ class Simulator:
         while self.tick < end_tick:
             target = min(end_tick, self._next_boundary_tick())
             t = self.tick * step
-            # (drive and supply_pressure_pa, their usual case inline: nothing scheduled)
+            # (drive, its usual case inline: nothing scheduled; supply_pressure_pa called,
+            # as the reference calls it, so that a bench may stand in its own supply)
             self._physics(
                 self.state,
                 valve_1.drive(t) if valve_1.silence.spans else valve_1.spool_command,
                 valve_2.drive(t) if valve_2.silence.spans else valve_2.spool_command,
-                self._rated_supply_pa if self._supply_loss is None else self.supply_pressure_pa(t),
+                self.supply_pressure_pa(t),
                 step,
                 target - self.tick,
             )
