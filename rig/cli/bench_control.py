@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import gc
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -149,6 +150,7 @@ def _closed_loop_rtf(config: RigConfig, seconds: float, interface: str | None) -
     from rig.cli.lockstep import run_lockstep
     from rig.cli.run import demo_program
 
+    gc.collect()  # (a heap left by what ran before must not be collected in the run)
     result = run_lockstep(config, demo_program(), seconds, keep_records=False, interface=interface)
     return result.simulated_s / result.wall_s
 

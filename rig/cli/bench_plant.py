@@ -22,6 +22,7 @@ the fastest round is shown:
 
 from __future__ import annotations
 
+import gc
 import math
 import time
 import uuid
@@ -215,6 +216,7 @@ def bench_plant(config: RigConfig, seconds: float = 5.0, rounds: int = 3) -> Pla
     names = list(rows)
     for r in range(max(1, rounds)):
         for name in names[r % len(names) :] + names[: r % len(names)]:  # a turn each first
+            gc.collect()  # (a heap left by what ran before must not be collected in a row)
             best[name] = min(best[name], rows[name]())  # the fastest round by wall time
 
     durations.sort()
