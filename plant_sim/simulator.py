@@ -510,6 +510,11 @@ class Simulator:
         self._noise_end = [0, 0, 0, 0]
         self._kernel_floats, self._kernel_ints, self._kernel_table = floats, ints, table
         self._kernel_out = np.zeros(64, dtype=np.uint8)
+        # compiled (or loaded from the disk cache) now, on copies, not at the first SYNC
+        # (a real-time simulator must not stall there)
+        self._kernel(self.state.copy(), self._noise.copy(), floats.copy(), ints.copy(),
+                     table, self._kernel_out.copy())  # fmt: skip
+        self._gauss_block(np.zeros(2), 1.0, np.zeros(2))
         self._samples_left = 0  # samples the blocks hold for every row (0: top them up)
         self._sample_streams = tuple(self._streams[m] for m in _SAMPLE_MESSAGES)
         self._alpha, self._beta = self.transducers[Axis.ALPHA], self.transducers[Axis.BETA]
