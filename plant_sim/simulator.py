@@ -1,11 +1,29 @@
 """The plant as the bus sees it: mechanics and hydraulics, the two angle transducers,
 the two valve nodes and the power unit's node, with fault injection.
 
-`Simulator` is a block with one input, the CAN frames the controller sends
-(`receive`), one output, the frames the plant's nodes send (`advance_to` returns
-them, time-stamped in simulated time), and its state. It knows nothing of how frames
-travel: the endpoints (plant_sim/endpoints.py) put it on a python-can virtual bus in
-lockstep, or behind a socketcand server in real time.
+`Simulator` is a block with one input, the CAN frames the controller sends, one
+output, the frames the plant's nodes send (time-stamped in simulated time), and its
+state. It knows nothing of how frames travel: the endpoints (plant_sim/endpoints.py)
+put it on an in-process bus in lockstep, or behind its servers in real time. Frames
+come and go in either of two forms, the same frames:
+
+- as raw Linux `struct can_frame` records (`rig.protocol.raw.RECORD`, 16 bytes each,
+  what `rig.canframe` and `rig.lockstep_bus` carry): `receive_raw(records)` and
+  `advance_raw(t) -> (records, time stamps)`; no `can.Message`, no message object per
+  frame (the lockstep plant's path);
+- as python-can's `can.Message`: `receive(frame)` and `advance_to(t) -> frames`, built
+  on the same code (socketcand, the real-time servers and the tests use them).
+
+Speed (the plant is what every test and campaign runs on): the nodes keep the fields of
+what they will send in a heap outbox as plain tuples, encoded as the frame leaves
+(`plant_sim.frames`: straight into data bytes with the CRC's word tables, held to
+`protocol.encode`); received frames are decoded by `rig.protocol.fast`'s decoders
+(held to `protocol.decode`) into tuples; the compiled physics is called with its
+parameters bound once. The node layer as it was first written, with a dataclass, a
+closure, `protocol.encode` and a `can.Message` per frame, is kept as the reference
+(plant_sim/simulator_reference.py): tests/test_simulator_fast.py holds this one to
+it, frame for frame (ids, bytes, time stamps) and state for state, over seeded runs
+of every shipped scenario.
 
 One module at this size: the one block, with the node models only it drives (the
 transducers, pressure sensors and valve nodes are its private parts, not blocks of
@@ -33,6 +51,8 @@ Node behaviour (what a controller can rely on):
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import heapq
 import itertools
 import math
@@ -40,9 +60,13 @@ import random
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import can
+import numpy as np
 
+from plant_sim import node_kernel as nk
+from plant_sim.frames import ENCODERS, RECORDS, FieldsEncoder
 from plant_sim.plant import (
     ALPHA,
     BETA,
@@ -81,19 +105,21 @@ from plant_sim.scenario import (
 from rig import protocol
 from rig.config import RigConfig, SamplingMode
 from rig.protocol import (
+    FIELD_DECODERS,
+    MESSAGE_TYPES,
+    RECORD,
     Axis,
     FrameFault,
+    FrameFaultKind,
     HpuState,
-    HpuStatus,
-    Sync,
-    TransducerSample,
     TransducerStatus,
-    ValveCommand,
     ValveMode,
-    ValvePressure,
     ValveState,
-    ValveStatus,
+    decode_fields,
+    decode_record_fields,
 )
+from rig.protocol.fast import CAN_EFF_FLAG, CAN_ERR_FLAG
+from rig.protocol.raw import CRC_TABLE, CRC_XOR_OUT, PRESSURE_READ
 
 _AXIS = {SensorAxis.ALPHA: Axis.ALPHA, SensorAxis.BETA: Axis.BETA}
 _TRANSDUCER_MESSAGE = {
@@ -104,6 +130,41 @@ _VALVE_STATUS_MESSAGE = {1: PlantMessage.VALVE_STATUS_1, 2: PlantMessage.VALVE_S
 _VALVE_PRESSURE_MESSAGE = {1: PlantMessage.VALVE_PRESSURE_1, 2: PlantMessage.VALVE_PRESSURE_2}
 _VALVE_PRESSURES = {1: (P_A_1, P_B_1), 2: (P_A_2, P_B_2)}  # state indices per valve
 _PRESSURE_RANGE_PA = (0.0, 5.0e7)  # the DBC's [min|max]: the transducers saturate there
+
+# what a received frame is to the plant, by id (bound once: no lookup by name per frame)
+_SYNC_ID = protocol.SYNC_ID
+_COMMAND_IDS = frozenset(protocol.VALVE_CMD_IDS.values())
+_VALVE_OF_COMMAND_ID = {frame_id: valve for valve, frame_id in protocol.VALVE_CMD_IDS.items()}
+_TYPE_NAME = {frame_id: message.__name__ for frame_id, message in MESSAGE_TYPES.items()}
+_TYPE_ID = {message: frame_id for frame_id, message in MESSAGE_TYPES.items()}
+_REJECTED = {kind: f"rejected: {kind.value}" for kind in FrameFaultKind}
+_ID_FLAGS = CAN_EFF_FLAG | CAN_ERR_FLAG
+_EFF_MASK, _SFF_MASK = 0x1FFFFFFF, 0x7FF
+_PACK_RECORD, _ITER_RECORDS = RECORD.pack, RECORD.iter_unpack
+_ACTIVE, _READY, _FAILSAFE = ValveState.ACTIVE, ValveState.READY, ValveState.FAILSAFE
+_NULL = ValveMode.NULL
+_OK, _ERROR = TransducerStatus.OK, TransducerStatus.ERROR
+_COUNTER_MODULUS = protocol.COUNTER_MODULUS
+_COMMAND_DECODERS = {frame_id: FIELD_DECODERS[frame_id] for frame_id in _COMMAND_IDS}
+# the four frames the node kernel samples and encodes, in its order
+_SAMPLE_MESSAGES = (
+    PlantMessage.TRANSDUCER_ALPHA,
+    PlantMessage.TRANSDUCER_BETA,
+    PlantMessage.VALVE_PRESSURE_1,
+    PlantMessage.VALVE_PRESSURE_2,
+)
+_NOISE_BLOCK = 256  # noise values drawn ahead per stream (whole pairs)
+# the kernel writes records in the DBC's little-endian order: RECORD's native one here
+_LITTLE_ENDIAN = RECORD.pack(1, 0, b"")[:4] == b"\x01\x00\x00\x00"
+
+
+def _command_fields(can_id: int, data: bytes) -> Any:
+    """`decode_record_fields` of a valve command's id with no flag: its decoder's
+    answer, called straight (the same function, one call fewer)."""
+    try:
+        return _COMMAND_DECODERS[can_id](data, len(data))
+    except Exception:  # (none is known to raise: as decode_record_fields, to be sure)
+        return decode_record_fields(can_id, data)
 
 
 # Event times are compared with this tolerance: times on the step grid are products of
@@ -126,9 +187,12 @@ class _Windows:
         return any(start <= t_s < end for start, end in self.spans)
 
 
+_PI, _TWO_PI = math.pi, 2.0 * math.pi
+
+
 def _wrap_angle(angle_rad: float) -> float:
     """Into [-pi, pi): a rotary sensor reports the angle within one turn."""
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
+    return (angle_rad + _PI) % _TWO_PI - _PI
 
 
 @dataclass
@@ -145,13 +209,17 @@ class _Transducer:
     spike_rad: float = 0.0
     out_of_range_left: int = 0
     out_of_range_rad: float = 0.0
+    draw: Callable[[], float] | None = None  # the noise drawn ahead (node kernel), or None
 
     def sample(self, t_s: float, true_angle_rad: float) -> tuple[float, TransducerStatus]:
-        if self.last_angle_rad is not None and self.frozen.active(t_s):
+        if self.last_angle_rad is not None and self.frozen.spans and self.frozen.active(t_s):
             angle = self.last_angle_rad
         else:
-            measured = true_angle_rad + self.offset_rad + self.rng.gauss(0.0, self.noise_std_rad)
-            angle = _wrap_angle(round(measured / self.lsb_rad) * self.lsb_rad)
+            noise = self.rng.gauss(0.0, self.noise_std_rad) if self.draw is None else self.draw()
+            measured = true_angle_rad + self.offset_rad + noise
+            lsb = self.lsb_rad
+            # _wrap_angle(round(measured / lsb) * lsb), its arithmetic inline
+            angle = (round(measured / lsb) * lsb + _PI) % _TWO_PI - _PI
             self.last_angle_rad = angle
         if self.spikes_left:
             self.spikes_left -= 1
@@ -159,8 +227,9 @@ class _Transducer:
         if self.out_of_range_left:
             self.out_of_range_left -= 1
             angle = self.out_of_range_rad
-        status = TransducerStatus.ERROR if self.error.active(t_s) else TransducerStatus.OK
-        return angle, status
+        if self.error.spans and self.error.active(t_s):
+            return angle, _ERROR
+        return angle, _OK
 
 
 @dataclass
@@ -170,15 +239,20 @@ class _PressureSensors:
     noise_std_pa: float
     rng: random.Random
     error: _Windows = field(default_factory=_Windows)
+    draw: Callable[[], float] | None = None  # the noise drawn ahead (node kernel), or None
 
     def sample(
         self, t_s: float, p_a_pa: float, p_b_pa: float
     ) -> tuple[float, float, TransducerStatus]:
         lo, hi = _PRESSURE_RANGE_PA
-        gauss, std = self.rng.gauss, self.noise_std_pa
-        a = min(max(p_a_pa + gauss(0.0, std), lo), hi)
-        b = min(max(p_b_pa + gauss(0.0, std), lo), hi)
-        status = TransducerStatus.ERROR if self.error.active(t_s) else TransducerStatus.OK
+        if self.draw is None:
+            gauss, std = self.rng.gauss, self.noise_std_pa
+            a = min(max(p_a_pa + gauss(0.0, std), lo), hi)
+            b = min(max(p_b_pa + gauss(0.0, std), lo), hi)
+        else:
+            a = min(max(p_a_pa + self.draw(), lo), hi)
+            b = min(max(p_b_pa + self.draw(), lo), hi)
+        status = _ERROR if self.error.spans and self.error.active(t_s) else _OK
         return a, b, status
 
 
@@ -199,34 +273,37 @@ class _ValveNode:
     def silent(self, t_s: float) -> bool:
         return self.silence.active(t_s)
 
-    def on_command(self, t_s: float, command: ValveCommand) -> None:
-        if self.silent(t_s):
+    def on_command(self, t_s: float, mode: ValveMode, spool: float, counter: int) -> None:
+        """A valid VALVE_CMD (its fields; CRC and ranges checked by the decoder)."""
+        if self.silence.spans and self.silence.active(t_s):
             return
-        check, _ = protocol.check_counter(self.last_counter, command.counter)
-        if check is protocol.CounterCheck.REPEATED:
+        previous = self.last_counter  # protocol.check_counter's REPEATED, inline
+        if previous is not None and (counter - previous) % _COUNTER_MODULUS == 0:
             self.rejected["repeated counter"] += 1
             return
-        self.last_counter = command.counter
-        if self.state is ValveState.FAILSAFE and command.mode is not ValveMode.NULL:
+        self.last_counter = counter
+        if self.state is _FAILSAFE and mode is not _NULL:
             self.rejected["active command while in failsafe"] += 1
             return
         self.last_command_s = t_s
-        self.last_mode = command.mode
-        if command.mode is ValveMode.NULL:
-            self.state, self.spool_command = ValveState.READY, 0.0
+        self.last_mode = mode
+        if mode is _NULL:
+            self.state, self.spool_command = _READY, 0.0
         else:
-            self.state, self.spool_command = ValveState.ACTIVE, command.spool
+            self.state, self.spool_command = _ACTIVE, spool
 
     def timeout_due_s(self) -> float:
-        return self.last_command_s + self.timeout_s if self.state is ValveState.ACTIVE else math.inf
+        return self.last_command_s + self.timeout_s if self.state is _ACTIVE else math.inf
 
     def check_timeout(self, t_s: float) -> None:
-        if self.state is ValveState.ACTIVE and t_s >= self.timeout_due_s() - _EPS_S:
-            self.state, self.spool_command = ValveState.FAILSAFE, self.fail_safe_spool
+        if self.state is _ACTIVE and t_s >= self.timeout_due_s() - _EPS_S:
+            self.state, self.spool_command = _FAILSAFE, self.fail_safe_spool
 
     def drive(self, t_s: float) -> float:
         """The spool command the node applies now."""
-        return self.fail_safe_spool if self.silent(t_s) else self.spool_command
+        if self.silence.spans and self.silence.active(t_s):
+            return self.fail_safe_spool
+        return self.spool_command
 
 
 @dataclass(slots=True)
@@ -235,6 +312,8 @@ class _Stream:
 
     message: PlantMessage
     frame_id: int
+    encode: FieldsEncoder  # (counter, fields) -> the data
+    record: FieldsEncoder  # (counter, fields) -> the whole RECORD, when no fault touches it
     valve: int = 0  # the valve node sending it, 0 for the others
     counter: int = 0
     last_data: bytes | None = None  # what the last frame carried, for stale replays
@@ -275,6 +354,9 @@ class Simulator:
         from plant_sim.compiled import CompiledPlant, ReferencePlant
 
         self.plant = CompiledPlant(self.params) if compiled else ReferencePlant(self.params)
+        # the physics' call with what never changes bound once (the compiled entry and
+        # its flat parameters: one Python call fewer per advance)
+        self._physics = self.plant.bound_advance()
         seed = config.plant.seed if seed is None else seed
         tr = config.transducers
         lsb = 2.0 * math.pi / 2**tr.resolution_bits
@@ -302,7 +384,9 @@ class Simulator:
         valve_of = {m: v for v, m in _VALVE_STATUS_MESSAGE.items()}
         valve_of |= {m: v for v, m in _VALVE_PRESSURE_MESSAGE.items()}
         self._streams = {
-            m: _Stream(m, protocol.LAYOUTS[m.value].frame_id, valve_of.get(m, 0))
+            m: _Stream(
+                m, protocol.LAYOUTS[m.value].frame_id, ENCODERS[m], RECORDS[m], valve_of.get(m, 0)
+            )
             for m in PlantMessage
         }
         self._burst = _Windows()
@@ -316,27 +400,180 @@ class Simulator:
         self._sample_events: list[Injection] = []
         for event in scenario.events:
             self._register(event)
-        # (time, order, stream, content without its counter: counter -> message)
-        self._outbox: list[tuple[float, int, _Stream, Callable[[int], protocol.Decoded]]] = []
+        # no fault of the frames as they leave (none of a count, no window of the bus or
+        # a node's): each leaves as `_encode` would send it then, its counter moved on,
+        # in one pack (`_emit_until`'s first loop); else every frame goes through `_encode`
+        self._direct = not (
+            self._frame_events
+            or self._burst.spans
+            or self._silent_bus.spans
+            or any(v.silence.spans for v in self.valves.values())
+        )
+        # (time, order, stream, the frame's fields without its counter): encoded as it
+        # leaves, with the counter the stream has then
+        self._outbox: list[tuple[float, int, _Stream, tuple[Any, ...]]] = []
         self._sequence = itertools.count()
         self._sync_counter = 0
+        # what a sample reads and queues, bound once: (axis, state index, transducer,
+        # stream) per axis and (valve, node, state indices, stream) per valve node, in order
+        self._sampled = tuple(
+            (axis, axis.value, t, self._streams[_TRANSDUCER_MESSAGE[axis]])
+            for axis, t in self.transducers.items()
+        )
+        self._pressured = tuple(
+            (v, node, *_VALVE_PRESSURES[v], self._streams[_VALVE_PRESSURE_MESSAGE[v]])
+            for v, node in self.valves.items()
+        )
+        self._valve_list = tuple(self.valves.values())
+        self._latency_s = tr.latency_s
+        self._pressure_latency_s = vn.pressure_latency_s
         # periodic nodes: the second valve node is offset by half a period, as two
-        # free-running nodes never transmit in step
-        self._next_status_tick = {
-            PlantMessage.VALVE_STATUS_1: self._ticks(vn.status_period_s),
-            PlantMessage.VALVE_STATUS_2: self._ticks(1.5 * vn.status_period_s),
-            PlantMessage.HPU_STATUS: self._ticks(config.hpu.status_period_s),
-        }
-        self._status_period_ticks = {
-            PlantMessage.VALVE_STATUS_1: self._ticks(vn.status_period_s),
-            PlantMessage.VALVE_STATUS_2: self._ticks(vn.status_period_s),
-            PlantMessage.HPU_STATUS: self._ticks(config.hpu.status_period_s),
-        }
+        # free-running nodes never transmit in step; in this order (the reference's)
+        self._status_messages = (
+            PlantMessage.VALVE_STATUS_1,
+            PlantMessage.VALVE_STATUS_2,
+            PlantMessage.HPU_STATUS,
+        )
+        self._status_due = [
+            self._ticks(vn.status_period_s),
+            self._ticks(1.5 * vn.status_period_s),
+            self._ticks(config.hpu.status_period_s),
+        ]
+        self._status_period = (
+            self._ticks(vn.status_period_s),
+            self._ticks(vn.status_period_s),
+            self._ticks(config.hpu.status_period_s),
+        )
         self._free_running = tr.sampling is SamplingMode.FREE_RUNNING
         self._sample_period_ticks = self._ticks(1.0 / tr.free_running_rate_hz)
         self._next_sample_tick = self._sample_period_ticks if self._free_running else None
         self.received: Counter = Counter()  # frames from the controller, by outcome
+        self._kernel: Callable[..., int] | None = None
+        plain_sensors = not (
+            self._sample_events
+            or any(t.frozen.spans or t.error.spans for t in self.transducers.values())
+            or any(v.pressures.error.spans for v in self.valves.values())
+        )
+        if compiled and self._direct and plain_sensors and _LITTLE_ENDIAN:
+            self._start_kernel()
         self._start_due(self._node_events, 0.0)
+
+    # --- the sensors' plain sample, compiled (plant_sim/node_kernel.py) -------
+
+    def _start_kernel(self) -> None:
+        """With nothing scheduled on a sensor or a frame, each SYNC's four samples are
+        taken and encoded in one compiled call, their noise drawn ahead in blocks from
+        the same seeded streams (the same values in the same order)."""
+        from plant_sim.compiled import node_kernel
+
+        self._kernel, self._gauss_block = node_kernel()
+        tr, lay = self.config.transducers, protocol.LAYOUTS
+        names = [m.value for m in _SAMPLE_MESSAGES]
+        angle, pressure = lay[names[0]].signals["angle"], lay[names[2]].signals["pressure_a"]
+        floats = np.zeros(nk.FLOATS)
+        floats[nk.OFFSET] = self.transducers[Axis.ALPHA].offset_rad
+        floats[nk.OFFSET + 1] = self.transducers[Axis.BETA].offset_rad
+        floats[nk.LSB] = self.transducers[Axis.ALPHA].lsb_rad
+        floats[nk.ANGLE_SCALE], floats[nk.ANGLE_OFFSET] = angle.scale, angle.offset
+        floats[nk.PRESSURE_SCALE], floats[nk.PRESSURE_OFFSET] = pressure.scale, pressure.offset
+        floats[nk.PRESSURE_LO], floats[nk.PRESSURE_HI] = _PRESSURE_RANGE_PA
+        ints = np.zeros(nk.INTS, dtype=np.int64)
+        ints[nk.FRAME_ID : nk.FRAME_ID + 4] = [lay[n].frame_id for n in names]
+        ints[nk.STATUS_OK] = TransducerStatus.OK.value
+        ints[nk.ANGLE_RAW : nk.ANGLE_RAW + 2] = angle.raw_min, angle.raw_max
+        ints[nk.PRESSURE_RAW : nk.PRESSURE_RAW + 2] = pressure.raw_min, pressure.raw_max
+        ints[nk.CRC_INIT], ints[nk.CRC_XOR] = PRESSURE_READ.crc_start, CRC_XOR_OUT
+        table = np.zeros(nk.TABLE, dtype=np.uint8)
+        table[: nk.DATA_IDS] = CRC_TABLE
+        for i, name in enumerate(names):
+            table[nk.DATA_IDS + 16 * i : nk.DATA_IDS + 16 * (i + 1)] = lay[name].data_ids
+        scaled = [
+            (s.scale, s.offset, s.raw_min, s.raw_max)
+            for n in names[2:]
+            for s in (lay[n].signals["pressure_a"], lay[n].signals["pressure_b"])
+        ]
+        if lay[names[1]].signals["angle"] != angle or set(scaled) != {
+            (pressure.scale, pressure.offset, pressure.raw_min, pressure.raw_max)
+        }:
+            raise ValueError("node kernel: the sampled streams' layouts differ")
+        # the four noise rows (alpha, beta, valve 1, valve 2), each a stream of its own
+        self._noise_rows = (
+            (self.transducers[Axis.ALPHA].rng, tr.noise_std_rad, 1),
+            (self.transducers[Axis.BETA].rng, tr.noise_std_rad, 1),
+            (self.valves[1].pressures.rng, self.valves[1].pressures.noise_std_pa, 2),
+            (self.valves[2].pressures.rng, self.valves[2].pressures.noise_std_pa, 2),
+        )
+        for rng, _, _ in self._noise_rows:
+            if rng.gauss_next is not None:  # (fresh streams: never, but the pairs must hold)
+                raise ValueError("node kernel: a noise stream is half way through a pair")
+        self._noise = np.zeros((4, _NOISE_BLOCK))
+        self._noise_end = [0, 0, 0, 0]
+        self._kernel_floats, self._kernel_ints, self._kernel_table = floats, ints, table
+        self._kernel_out = np.zeros(64, dtype=np.uint8)
+        # compiled (or loaded from the disk cache) now, on copies, not at the first SYNC
+        # (a real-time simulator must not stall there)
+        self._kernel(self.state.copy(), self._noise.copy(), floats.copy(), ints.copy(),
+                     table, self._kernel_out.copy())  # fmt: skip
+        self._gauss_block(np.zeros(2), 1.0, np.zeros(2))
+        self._samples_left = 0  # samples the blocks hold for every row (0: top them up)
+        self._sample_streams = tuple(self._streams[m] for m in _SAMPLE_MESSAGES)
+        self._alpha, self._beta = self.transducers[Axis.ALPHA], self.transducers[Axis.BETA]
+        # the Python sample (a value the kernel refused) takes the same noise
+        for row, sensor in enumerate(
+            (*(self.transducers[a] for a in Axis), *(v.pressures for v in self.valves.values()))
+        ):
+            sensor.draw = functools.partial(self._next_noise, row)
+
+    def _top_up_noise(self) -> None:
+        """Every row's block topped up with whole pairs drawn from its stream."""
+        ints = self._kernel_ints
+        left = []
+        for row, (rng, std, need) in enumerate(self._noise_rows):
+            pos, end = int(ints[nk.POS + row]), self._noise_end[row]
+            rest = self._noise[row, pos:end].copy()
+            pairs = (_NOISE_BLOCK - len(rest)) // 2
+            # rng.random() called 2 * pairs times in order, by C loops (iter with a
+            # sentinel it never returns: random() is in [0, 1))
+            uniforms = np.fromiter(iter(rng.random, -1.0), dtype=np.float64, count=2 * pairs)
+            fresh = np.empty(2 * pairs)
+            self._gauss_block(uniforms, std, fresh)
+            self._noise[row, : len(rest)] = rest
+            self._noise[row, len(rest) : len(rest) + 2 * pairs] = fresh
+            ints[nk.POS + row] = 0
+            self._noise_end[row] = len(rest) + 2 * pairs
+            left.append(self._noise_end[row] // need)
+        self._samples_left = min(left)
+
+    def _next_noise(self, row: int) -> float:
+        """The row's next noise value (the Python sample's draw)."""
+        ints = self._kernel_ints
+        if int(ints[nk.POS + row]) >= self._noise_end[row]:
+            self._top_up_noise()
+        value = float(self._noise[row, ints[nk.POS + row]])
+        ints[nk.POS + row] += 1
+        return value
+
+    def noise_ahead(self, count: int) -> list[list[float]]:
+        """The next `count` noise values of each sensor stream (alpha, beta, valve 1,
+        valve 2), drawn from copies: nothing here moves. Whether or not the kernel draws
+        ahead, the sequence is the stream's `gauss(0.0, std)`."""
+        rows = [
+            (self.transducers[Axis.ALPHA].rng, self.transducers[Axis.ALPHA].noise_std_rad),
+            (self.transducers[Axis.BETA].rng, self.transducers[Axis.BETA].noise_std_rad),
+            (self.valves[1].pressures.rng, self.valves[1].pressures.noise_std_pa),
+            (self.valves[2].pressures.rng, self.valves[2].pressures.noise_std_pa),
+        ]
+        out = []
+        for row, (rng, std) in enumerate(rows):
+            values: list[float] = []
+            if self._kernel is not None or hasattr(self, "_noise"):
+                pos, end = int(self._kernel_ints[nk.POS + row]), self._noise_end[row]
+                values = [float(v) for v in self._noise[row, pos:end]]
+            copy = random.Random()
+            copy.setstate(rng.getstate())
+            values += [copy.gauss(0.0, std) for _ in range(count)]
+            out.append(values[:count])
+        return out
 
     # --- time -----------------------------------------------------------------
 
@@ -369,171 +606,301 @@ class Simulator:
 
     def receive(self, frame: can.Message) -> None:
         """A frame from the bus, handled at the current simulated time."""
-        t = self.t_s
-        if self._silent_bus.active(t):
+        t = self.tick * self.step_s
+        if self._silent_bus.spans and self._silent_bus.active(t):
             self.received["lost on a silent bus"] += 1
             return
+        frame_id = getattr(frame, "arbitration_id", None)
+        if type(frame_id) is int:
+            self._take(t, decode_fields(frame), frame_id)
+            return
+        # not python-can's (an id that is no int): what decode makes of it, as it is
         decoded = protocol.decode(frame)
         if isinstance(decoded, FrameFault):
-            self.received[f"rejected: {decoded.kind.value}"] += 1
-            for valve, frame_id in protocol.VALVE_CMD_IDS.items():
-                if decoded.arbitration_id == frame_id:
-                    self.valves[valve].rejected[decoded.kind.value] += 1
+            self._take(t, decoded.kind, decoded.arbitration_id)
+        else:
+            fields = tuple(getattr(decoded, f.name) for f in dataclasses.fields(decoded))
+            self._take(t, fields, _TYPE_ID[type(decoded)])
+
+    def receive_raw(self, records: bytes | bytearray | memoryview) -> None:
+        """Frames from the bus as `struct can_frame` records (`RECORD`, 16 bytes each,
+        whole ones), oldest first, each handled as `receive` handles the `can.Message`
+        `rig.canframe.decode_record` makes of it, at the current simulated time. A
+        record whose ``len`` is over 8 is no classic frame: an error frame (as
+        rig.canframe hands it on)."""
+        if not records:
             return
-        self.received[type(decoded).__name__] += 1
-        if isinstance(decoded, Sync):
-            self._sync_counter = decoded.counter
+        t = self.tick * self.step_s
+        silent = bool(self._silent_bus.spans) and self._silent_bus.active(t)
+        take, received = self._take, self.received
+        for can_id, length, data in _ITER_RECORDS(records):
+            if silent:
+                received["lost on a silent bus"] += 1
+                continue
+            if can_id == _SYNC_ID and length == 1:  # the usual SYNC: its decoder's answer
+                received["Sync"] += 1
+                self._sync_counter = data[0]
+                if not self._free_running:
+                    self._sample_sensors(t)
+            elif can_id in _COMMAND_IDS and length <= 8:
+                fields = _command_fields(can_id, data if length == 8 else data[:length])
+                if type(fields) is tuple:  # `_take`'s valid command, inline
+                    received["ValveCommand"] += 1
+                    self.valves[fields[0]].on_command(t, fields[1], fields[2], fields[3])
+                else:
+                    take(t, fields, can_id)
+            elif not can_id & _ID_FLAGS:
+                if length > 8:
+                    take(t, FrameFaultKind.ERROR_FRAME, can_id & _SFF_MASK)
+                else:  # (an RTR flag alone: the decoder says REMOTE_FRAME)
+                    take(t, decode_record_fields(can_id, data[:length]), can_id & _SFF_MASK)
+            else:
+                kind = (
+                    FrameFaultKind.ERROR_FRAME
+                    if length > 8
+                    else decode_record_fields(can_id, data[:length])
+                )
+                take(t, kind, can_id & _EFF_MASK)
+
+    def _take(self, t: float, fields: Any, frame_id: int) -> None:
+        """One frame decoded: its fields (`decode_fields`' tuple; `frame_id` the id it
+        decoded from) or the kind of its fault (`frame_id` the id as received)."""
+        if type(fields) is not tuple:
+            self.received[_REJECTED[fields]] += 1
+            valve = _VALVE_OF_COMMAND_ID.get(frame_id)
+            if valve is not None:
+                self.valves[valve].rejected[fields.value] += 1
+            return
+        self.received[_TYPE_NAME[frame_id]] += 1
+        if frame_id == _SYNC_ID:
+            self._sync_counter = fields[0]
             if not self._free_running:
                 self._sample_sensors(t)
-        elif isinstance(decoded, ValveCommand):
-            self.valves[decoded.valve].on_command(t, decoded)
+        elif frame_id in _COMMAND_IDS:
+            valve, mode, spool, counter, _ = fields
+            self.valves[valve].on_command(t, mode, spool, counter)
 
     # --- output ---------------------------------------------------------------
 
+    def advance_raw(self, t_s: float) -> tuple[bytes, list[float]]:
+        """Integrate to t_s (rounded to the step grid); the frames sent meanwhile, as
+        `struct can_frame` records (one bytes object, 16 bytes each) and, in the same
+        order, their time stamps (simulated time, s)."""
+        self._advance(t_s)
+        records: list[bytes] = []
+        stamps: list[float] = []
+        if self._outbox:
+            self._emit_until(self.tick * self.step_s, records, stamps)
+        return b"".join(records), stamps
+
     def advance_to(self, t_s: float) -> list[can.Message]:
         """Integrate to t_s (rounded to the step grid); return the frames sent meanwhile."""
-        end_tick = round(t_s / self.step_s)
+        blob, stamps = self.advance_raw(t_s)
+        return [
+            can.Message(
+                timestamp=when,
+                arbitration_id=can_id,
+                is_extended_id=False,
+                dlc=length,
+                data=bytearray(data[:length]),
+            )
+            for (can_id, length, data), when in zip(_ITER_RECORDS(blob), stamps, strict=True)
+        ]
+
+    def _advance(self, t_s: float) -> None:
+        step = self.step_s
+        end_tick = round(t_s / step)
+        valve_1, valve_2 = self._valve_list
         while self.tick < end_tick:
             target = min(end_tick, self._next_boundary_tick())
-            t = self.t_s
-            self.plant.advance(
+            t = self.tick * step
+            # (drive, its usual case inline: nothing scheduled; supply_pressure_pa called,
+            # as the reference calls it, so that a bench may stand in its own supply)
+            self._physics(
                 self.state,
-                self.valves[1].drive(t),
-                self.valves[2].drive(t),
+                valve_1.drive(t) if valve_1.silence.spans else valve_1.spool_command,
+                valve_2.drive(t) if valve_2.silence.spans else valve_2.spool_command,
                 self.supply_pressure_pa(t),
-                self.step_s,
+                step,
                 target - self.tick,
             )
             self.tick = target
             self._on_boundary()
-        return self._emit_until(self.t_s)
 
     def _next_boundary_tick(self) -> int:
-        candidates = list(self._next_status_tick.values())
-        if self._next_sample_tick is not None:
-            candidates.append(self._next_sample_tick)
-        for valve in self.valves.values():
-            due = valve.timeout_due_s()
-            if due < math.inf:
-                candidates.append(math.ceil(due / self.step_s - 1e-9))
+        """The next tick something happens at: the reference's candidates, its min."""
+        tick = self.tick
+        nxt = min(self._status_due)
+        if self._next_sample_tick is not None and self._next_sample_tick < nxt:
+            nxt = self._next_sample_tick
+        step = self.step_s
+        for valve in self._valve_list:
+            if valve.state is _ACTIVE:
+                due = math.ceil((valve.last_command_s + valve.timeout_s) / step - 1e-9)
+                if due < nxt:
+                    nxt = due
         if self._node_events:
-            candidates.append(math.ceil(self._node_events[0].at_s / self.step_s - 1e-6))
+            nxt = min(nxt, math.ceil(self._node_events[0].at_s / step - 1e-6))
         loss = self._supply_loss
         if loss is not None:
-            if self.t_s < loss.at_s - _EPS_S:
-                candidates.append(math.ceil(loss.at_s / self.step_s - 1e-6))
-            elif self.t_s < loss.at_s + loss.ramp_s:
-                candidates.append(self.tick + self._ticks(1e-3))  # the ramp, piecewise constant
-        return max(self.tick + 1, min(candidates))
+            t = tick * step
+            if t < loss.at_s - _EPS_S:
+                nxt = min(nxt, math.ceil(loss.at_s / step - 1e-6))
+            elif t < loss.at_s + loss.ramp_s:
+                nxt = min(nxt, tick + self._ticks(1e-3))  # the ramp, piecewise constant
+        return max(tick + 1, nxt)
 
     def _on_boundary(self) -> None:
-        t = self.t_s
-        self._start_due(self._node_events, t)
-        for valve in self.valves.values():
-            valve.check_timeout(t)
+        t = self.tick * self.step_s
+        if self._node_events:
+            self._start_due(self._node_events, t)
+        for valve in self._valve_list:  # (check_timeout, inline: its test first)
+            if valve.state is _ACTIVE and t >= valve.last_command_s + valve.timeout_s - _EPS_S:
+                valve.state, valve.spool_command = _FAILSAFE, valve.fail_safe_spool
         if self._next_sample_tick is not None and self.tick >= self._next_sample_tick:
             self._next_sample_tick += self._sample_period_ticks
             self._sync_counter = (self._sync_counter + 1) % protocol.SYNC_COUNTER_MODULUS
             self._sample_sensors(t)
-        for message, due in self._next_status_tick.items():
-            if self.tick >= due:
-                self._next_status_tick[message] = due + self._status_period_ticks[message]
-                self._queue(t, message, self._status(message, t))
+        due = self._status_due
+        if self.tick >= min(due):
+            for i, message in enumerate(self._status_messages):
+                if self.tick >= due[i]:
+                    due[i] += self._status_period[i]
+                    self._queue(t, self._streams[message], self._status(message, t))
 
-    def _status(self, message: PlantMessage, t_s: float) -> Callable[[int], protocol.Decoded]:
+    def _status(self, message: PlantMessage, t_s: float) -> tuple[Any, ...]:
         s = self.state
         if message is PlantMessage.HPU_STATUS:
             running = self._supply_loss is None or t_s < self._supply_loss.at_s - _EPS_S
             state = HpuState.RUNNING if running else HpuState.FAULT
             supply = self.supply_pressure_pa(t_s)
             tank = self.params.actuator_1.tank_pressure_pa
-            temperature = self.config.hpu.oil_temperature_c
-            return lambda counter: HpuStatus(state, supply, tank, temperature, counter)
+            return (state, supply, tank, self.config.hpu.oil_temperature_c)
         valve = 1 if message is PlantMessage.VALVE_STATUS_1 else 2
         spool, pa, pb = (SPOOL_1, P_A_1, P_B_1) if valve == 1 else (SPOOL_2, P_A_2, P_B_2)
-        values = (self.valves[valve].state, float(s[spool]), float(s[pa]), float(s[pb]))
-        return lambda counter: ValveStatus(valve, *values, counter)
+        return (valve, self.valves[valve].state, float(s[spool]), float(s[pa]), float(s[pb]))
 
     def _sample_sensors(self, t_s: float) -> None:
         """The angle transducers and both valve nodes' pressure transducers sample now."""
-        self._start_due(self._sample_events, t_s)
-        latency = self.config.transducers.latency_s
+        if self._sample_events:
+            self._start_due(self._sample_events, t_s)
         sync = self._sync_counter
-        for axis, transducer in self.transducers.items():
-            angle, status = transducer.sample(t_s, float(self.state[axis.value]))
-            self._queue(
-                t_s + latency,
-                _TRANSDUCER_MESSAGE[axis],
-                lambda counter, a=axis, x=angle, st=status: TransducerSample(
-                    a, x, st, counter, sync
-                ),
-            )
+        state = self.state
+        outbox, sequence, push = self._outbox, self._sequence, heapq.heappush
+        kernel = self._kernel
+        if kernel is not None:
+            if self._samples_left <= 0:
+                self._top_up_noise()
+            ints, out = self._kernel_ints, self._kernel_out
+            ints[nk.SYNC] = sync
+            if kernel(state, self._noise, self._kernel_floats, ints, self._kernel_table, out) == 0:
+                self._samples_left -= 1
+                blob = out.tobytes()
+                # with what their streams hold once they have left (set as they leave);
+                # both angles, then both pressures (consecutive in the order, at one time
+                # each: they leave together, as four entries would)
+                counters = ints[4:8].tolist()
+                datas = (blob[8:16], blob[24:32], blob[40:47], blob[56:63])
+                streams = self._sample_streams
+                if self._latency_s == self._pressure_latency_s:
+                    push(outbox, (t_s + self._latency_s, next(sequence), None,
+                                  (blob, streams, counters, datas)))  # fmt: skip
+                else:
+                    push(outbox, (t_s + self._latency_s, next(sequence), None,
+                                  (blob[:32], streams[:2], counters[:2], datas[:2])))  # fmt: skip
+                    push(outbox, (t_s + self._pressure_latency_s, next(sequence), None,
+                                  (blob[32:], streams[2:], counters[2:], datas[2:])))  # fmt: skip
+                # (the transducers' last reading is theirs at once, as in `sample`)
+                self._alpha.last_angle_rad, self._beta.last_angle_rad = self._kernel_floats[
+                    nk.ANGLE : nk.ANGLE + 2
+                ].tolist()
+                return
+            # a value the kernel refused: the Python sample (same noise) from now on,
+            # which raises what the reference raises or sends what it sends
+            self._samples_left -= 1
+            self._kernel = None
+        when = t_s + self._latency_s
+        for axis, index, transducer, stream in self._sampled:
+            angle, status = transducer.sample(t_s, float(state[index]))
+            push(outbox, (when, next(sequence), stream, (axis, angle, status, sync)))
         # (a silent node samples too, and its frame is dropped as it leaves (`_encode`):
         # the noise streams do not depend on when a node was off)
-        pressure_latency = self.config.valve_nodes.pressure_latency_s
-        for valve, node in self.valves.items():
-            ia, ib = _VALVE_PRESSURES[valve]
-            pa, pb, status = node.pressures.sample(
-                t_s, float(self.state[ia]), float(self.state[ib])
-            )
-            self._queue(
-                t_s + pressure_latency,
-                _VALVE_PRESSURE_MESSAGE[valve],
-                lambda counter, v=valve, a=pa, b=pb, st=status: ValvePressure(
-                    v, st, a, b, counter, sync
-                ),
-            )
+        when = t_s + self._pressure_latency_s
+        for valve, node, ia, ib, stream in self._pressured:
+            pa, pb, status = node.pressures.sample(t_s, float(state[ia]), float(state[ib]))
+            push(outbox, (when, next(sequence), stream, (valve, status, pa, pb, sync)))
 
-    def _queue(
-        self, t_s: float, message: PlantMessage, content: Callable[[int], protocol.Decoded]
-    ) -> None:
-        heapq.heappush(self._outbox, (t_s, next(self._sequence), self._streams[message], content))
+    def _queue(self, t_s: float, stream: _Stream, fields: tuple[Any, ...]) -> None:
+        heapq.heappush(self._outbox, (t_s, next(self._sequence), stream, fields))
 
-    def _emit_until(self, t_s: float) -> list[can.Message]:
-        frames = []
-        while self._outbox and self._outbox[0][0] <= t_s + 1e-12:
-            when, _, stream, content = heapq.heappop(self._outbox)
-            frame = self._encode(when, stream, content)
-            if frame is not None:
-                frame.timestamp = when
-                frames.append(frame)
-        return frames
+    def _emit_until(self, t_s: float, records: list[bytes], stamps: list[float]) -> None:
+        outbox, pop, encode = self._outbox, heapq.heappop, self._encode
+        limit = t_s + 1e-12
+        if self._direct:
+            # `_encode` with nothing scheduled to touch a frame: the counter moves on,
+            # the frame is its fields' record (the data kept for `last_data`, as there)
+            while outbox and outbox[0][0] <= limit:
+                when, _, stream, fields = pop(outbox)
+                if stream is None:  # records the node kernel made, and their streams' state
+                    blob, streams, counters, datas = fields
+                    if len(streams) == 4:
+                        s0, s1, s2, s3 = streams
+                        s0.counter, s1.counter, s2.counter, s3.counter = counters
+                        s0.last_data, s1.last_data, s2.last_data, s3.last_data = datas
+                        stamps += (when, when, when, when)
+                    else:
+                        for s, c, d in zip(streams, counters, datas, strict=True):
+                            s.counter, s.last_data = c, d
+                        stamps += [when] * len(streams)
+                    records.append(blob)
+                    continue
+                stream.counter = counter = (stream.counter + 1) % _COUNTER_MODULUS
+                record = stream.record(counter, fields)
+                stream.last_data = record[8 : 8 + record[4]]
+                records.append(record)
+                stamps.append(when)
+            return
+        while outbox and outbox[0][0] <= limit:
+            when, _, stream, fields = pop(outbox)
+            data = encode(when, stream, fields)
+            if data is not None:
+                records.append(_PACK_RECORD(stream.frame_id, len(data), data))
+                stamps.append(when)
 
-    def _encode(
-        self, t_s: float, stream: _Stream, content: Callable[[int], protocol.Decoded]
-    ) -> can.Message | None:
-        """The frame as it leaves the node, with the output faults applied."""
-        self._start_due(self._frame_events, t_s)
+    def _encode(self, t_s: float, stream: _Stream, fields: tuple[Any, ...]) -> bytes | None:
+        """The frame's data as it leaves the node, with the output faults applied."""
+        if self._frame_events:
+            self._start_due(self._frame_events, t_s)
         if t_s >= stream.restart_at_s - _EPS_S:
             stream.counter, stream.restart_at_s = 0, math.inf
-        if stream.valve and self.valves[stream.valve].silent(t_s):
-            return None  # the node is off: it sends nothing, its counter does not move
+        if stream.valve:
+            silence = self.valves[stream.valve].silence
+            if silence.spans and silence.active(t_s):
+                return None  # the node is off: it sends nothing, its counter does not move
         if stream.stale_left and stream.last_data is not None:
             stream.stale_left -= 1
-            return can.Message(
-                arbitration_id=stream.frame_id, is_extended_id=False, data=stream.last_data
-            )
+            return stream.last_data
         if stream.repeat_counter_left:
             stream.repeat_counter_left -= 1  # the previous frame's counter, again
         else:
-            stream.counter = protocol.next_counter(stream.counter)
+            stream.counter = (stream.counter + 1) % _COUNTER_MODULUS
         # a frame lost on the bus was still sent: it has used up its counter
-        if self._silent_bus.active(t_s) or self._burst.active(t_s):
+        if (self._silent_bus.spans and self._silent_bus.active(t_s)) or (
+            self._burst.spans and self._burst.active(t_s)
+        ):
             return None
         if stream.drop_left:
             stream.drop_left -= 1
             return None
-        frame = protocol.encode(content(stream.counter), check_range=False)
-        stream.last_data = bytes(frame.data)
+        data = stream.encode(stream.counter, fields)
+        stream.last_data = data
         if stream.bad_crc_left:
             stream.bad_crc_left -= 1
-            frame.data[0] ^= 0xFF
+            data = bytes((data[0] ^ 0xFF,)) + data[1:]
         if stream.wrong_length_left:
             stream.wrong_length_left -= 1
-            dlc = stream.wrong_length_dlc
-            frame.data = bytearray((bytes(frame.data) + bytes(8))[:dlc])
-            frame.dlc = dlc
-        return frame
+            data = (data + bytes(8))[: stream.wrong_length_dlc]
+        return data
 
     # --- fault events ---------------------------------------------------------
 
@@ -568,19 +935,19 @@ class Simulator:
             self._start(events.pop(0))
 
     def _start(self, event: Injection | _SilenceEnds) -> None:
-        stream = self._streams.get(getattr(event, "message", None))
+        stream = self._streams.get(getattr(event, "message", None))  # type: ignore[arg-type]
         match event:
             case DropFrames():
-                stream.drop_left += event.count
+                stream.drop_left += event.count  # type: ignore[union-attr]
             case RepeatedCounter():
-                stream.repeat_counter_left += event.count
+                stream.repeat_counter_left += event.count  # type: ignore[union-attr]
             case StaleFrame():
-                stream.stale_left += event.count
+                stream.stale_left += event.count  # type: ignore[union-attr]
             case BadCrc():
-                stream.bad_crc_left += event.count
+                stream.bad_crc_left += event.count  # type: ignore[union-attr]
             case WrongLength():
-                stream.wrong_length_left += event.count
-                stream.wrong_length_dlc = event.dlc
+                stream.wrong_length_left += event.count  # type: ignore[union-attr]
+                stream.wrong_length_dlc = event.dlc  # type: ignore[union-attr]
             case OutOfRangeAngle():
                 transducer = self.transducers[_AXIS[event.axis]]
                 transducer.out_of_range_left += event.count
@@ -608,3 +975,5 @@ class _SilenceEnds:
 
     at_s: float
     valve: int
+
+
