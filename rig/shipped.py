@@ -1,8 +1,9 @@
-"""The files the rig ships: the default configuration, the CAN database, the scenarios.
+"""The files the rig ships: the default configuration, the CAN database, the scenarios,
+the test campaigns.
 
 Their one copy is the repository's config/ folder (config/rig.toml, config/rig.dbc,
-config/scenarios/*.toml: the paths the README and docs/design.md name), which
-pyproject.toml installs as the package `rig._data`. Read through importlib.resources,
+config/scenarios/*.toml, config/campaigns/: the paths the README and docs/design.md
+name), which pyproject.toml installs as the package `rig._data`. Read through importlib.resources,
 they are the clone's files under an editable install and the installed copies under a
 wheel's, so every path into config/ is built here and nowhere else.
 """
@@ -33,6 +34,9 @@ DBC: Path = FOLDER / "rig.dbc"
 """The CAN database of the rig's bus."""
 SCENARIOS: Path = FOLDER / "scenarios"
 """The folder of the simulator's shipped scenarios (*.toml)."""
+CAMPAIGNS: Path = FOLDER / "campaigns"
+"""The folder of the shipped test campaigns (*.toml, `rigctl campaign`; their programs in
+programs/)."""
 
 
 def shown(path: Path) -> str:
@@ -44,4 +48,4 @@ def shown(path: Path) -> str:
     return str(path)
 
 
-__all__ = ["CONFIG", "DBC", "FOLDER", "SCENARIOS", "shown"]
+__all__ = ["CAMPAIGNS", "CONFIG", "DBC", "FOLDER", "SCENARIOS", "shown"]

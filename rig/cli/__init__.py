@@ -3,7 +3,7 @@
 This module holds only the parser's top (its description, its exit statuses, the
 commands by task, `--version`) and `main`; each command lives in a module of its own,
 with its parser, its handler and its exit statuses: `offline` (check-config, paper),
-`bench_commands`, `run_command`, `sim_command`, `client` (arm ... status), `monitor`,
+`bench_commands`, `campaign`, `run_command`, `sim_command`, `client` (arm ... status), `monitor`,
 `record`, `plot`, `replay`, `can_info`. Each imports what it needs inside its handler,
 so that `rigctl check-config` does not pay for matplotlib, a client command for none of
 the others (`build_parser(clients_only=True)`), and so that `rig` never imports the
@@ -45,7 +45,7 @@ COMMAND_GROUPS = (
     ("run the rig", ("run", "sim")),
     ("command a running controller", ("arm", "disarm", "estop", "reset", "target", "program")),
     ("watch it", ("status", "monitor", "record")),
-    ("offline", ("plot", "replay", "check-config", "can-info", "paper", "bench")),
+    ("offline", ("plot", "replay", "check-config", "can-info", "paper", "bench", "campaign")),
 )
 
 """The commands as `rigctl --help` introduces them (each named once: a test holds this
@@ -87,6 +87,7 @@ def build_parser(clients_only: bool = False) -> argparse.ArgumentParser:
     # imported here, not above: a client command builds none of them (clients_only)
     from rig.cli import (
         bench_commands,
+        campaign,
         can_info,
         client,
         monitor,
@@ -100,6 +101,7 @@ def build_parser(clients_only: bool = False) -> argparse.ArgumentParser:
 
     offline.register(sub)
     bench_commands.register(sub)
+    campaign.register(sub)
     run_command.register(sub)
     sim_command.register(sub)
     can_info.register(sub)
