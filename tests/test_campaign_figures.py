@@ -187,7 +187,7 @@ def test_the_report_puts_the_failing_cases_first_in_every_table(config, tmp_path
     )  # fmt: skip
     results = [good, bad]
     assert failing_first(results) == [bad, good]
-    header = ReportHeader("c", "a campaign", "c.toml", "abc", "this process", 1.5, 3)
+    header = ReportHeader("c", "a campaign", "c.toml", "abc", "in this process", 1.5, 3)
     paths = write_report(tmp_path / "out", header, results)
     assert [p.name for p in paths] == ["cases.csv", "cases.json", "summary.md"]
     rows = list(csv.DictReader(paths[0].open()))

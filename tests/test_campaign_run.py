@@ -105,7 +105,7 @@ def test_a_failing_case_exits_1_and_is_named_first(tiny, tmp_path, capfd):
     alone = tmp_path / "alone"
     assert main([*wrong["reproduce"].split()[1:], "--out", str(alone)]) == 1
     assert cases(alone) == {FAILING: wrong}
-    assert "1 case in lockstep on this process" in capfd.readouterr().out
+    assert "1 case in lockstep in this process" in capfd.readouterr().out
 
 
 @pytest.mark.realtime

@@ -20,7 +20,6 @@ DEMO = "demo"
 """The program `rigctl run --sim` runs when told nothing (`rig.cli.run.demo_program`)."""
 
 
-
 class PlantSet(enum.Enum):
     """A named set of plants a campaign's `plants` may list; the command expands it."""
 

@@ -29,7 +29,7 @@ class ReportHeader:
     description: str
     file: str
     config_hash: str
-    engine: str  # "this process", "2 local worker processes", "dask tcp://..."
+    engine: str  # where: "in this process", "on the Dask cluster at tcp://...", ...
     wall_s: float
     cases_planned: int
 
@@ -93,7 +93,7 @@ def markdown(header: ReportHeader, ordered: Sequence[CaseResult]) -> str:
         header.description,
         "",
         f"- file: `{header.file}`; configuration hash `{header.config_hash}`",
-        f"- ran on {header.engine}, {header.wall_s:.1f} s wall",
+        f"- ran {header.engine}, {header.wall_s:.1f} s wall",
         f"- **{len(passed)} of {len(ordered)} cases pass**, {len(failed)} fail"
         + (
             f"; {header.cases_planned - len(ordered)} not run (interrupted)"

@@ -192,7 +192,7 @@ def _run(
             return EXIT_USAGE
         writer.line(
             f"campaign {campaign.name!r}: {len(jobs)} case{'' if len(jobs) == 1 else 's'}"
-            f" in lockstep on {engine.label}"
+            f" in lockstep {engine.label}"
         )
         progress = Progress(len(jobs), engine.workers, writer)
         results: list[CaseResult | None] = [None] * len(jobs)

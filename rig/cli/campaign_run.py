@@ -270,11 +270,12 @@ class Engine:
 
     @property
     def label(self) -> str:
+        """Where, as a phrase: 'in this process', 'on the Dask cluster at ...'."""
         if self.where is Where.HERE:
-            return "this process"
+            return "in this process"
         if self.where is Where.PROCESSES:
-            return f"{self.workers} local worker processes"
-        return f"the Dask cluster at {self.scheduler} ({self.workers} worker threads)"
+            return f"in {self.workers} local worker processes"
+        return f"on the Dask cluster at {self.scheduler} ({self.workers} worker threads)"
 
     def start(self) -> None:
         if self.where is not Where.DASK:
