@@ -25,6 +25,7 @@ import pytest
 from controller.trajectory import Target
 from plant_sim.scenario import parse_scenario
 from rig import canlog, protocol
+from rig.cli import main
 from rig.cli.lockstep import Lockstep
 from rig.cli.replay import replay
 from rig.config import config_hash
@@ -259,7 +260,7 @@ sys.exit(main(sys.argv[1:]))
 
 
 @pytest.mark.realtime
-def test_a_real_time_run_replays_exactly(tmp_path) -> None:
+def test_a_real_time_run_replays_exactly(tmp_path, capsys) -> None:
     """On the wall clock: missed deadlines (this host has many), the checker thread
     starting the demo when its check is done, the nulls at shutdown. Whatever the run
     did, however late, the replay repeats it (a run that faulted on a stall too). The
@@ -283,11 +284,12 @@ def test_a_real_time_run_replays_exactly(tmp_path) -> None:
     sidecars = [json.loads(p.read_text()) for p in (tmp_path / "flight").glob("*.json")]
     assert sidecars and {s["config_hash"] for s in sidecars} == {header.get("config_hash")}
     assert header.get("config_hash") == config_hash(header.get("config"))
-    out = subprocess.run(
-        [*RIGCTL, "replay", str(path), "--json"], capture_output=True, text=True, timeout=120
-    )
-    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-2000:]
-    body = json.loads(out.stdout)
+    # the replay in this process: `rigctl replay`'s main, without a second interpreter's
+    # start-up (imports and compiled code loaded again: seconds on this host)
+    status = main(["replay", str(path), "--json"])
+    out = capsys.readouterr()
+    assert status == 0, out.out[-3000:] + out.err[-2000:]
+    body = json.loads(out.out)
     assert body["reproduced"] and body["difference_count"] == 0
     assert body["cycles"] > 500 and body["frames_compared"] >= 3 * body["cycles"]
     assert body["run_faults"] == body["replay_faults"]
@@ -338,8 +340,8 @@ def test_a_replay_writes_its_cycles_as_a_recording_for_plot(config, tmp_path) ->
 # --- what the review found (each was a false verdict or a crash before) -------------
 
 
-@pytest.mark.realtime
-def test_a_cut_log_is_replayed_up_to_the_cut_and_never_called_reproduced(config, tmp_path):
+@pytest.mark.lockstep
+def test_a_cut_log_is_replayed_up_to_the_cut_and_never_called_reproduced(config, tmp_path, capsys):
     """The post-mortem case: the run died, its log is shorter than its journal."""
     path = tmp_path / "run.log"
     _record(config, path)
@@ -351,10 +353,9 @@ def test_a_cut_log_is_replayed_up_to_the_cut_and_never_called_reproduced(config,
     assert result.difference_count == 0  # up to the cut, the same
     assert 200 < result.cycles < 300 and result.journal_cycles == 600
     assert any("SENSOR_TIMEOUT" in line for line in result.beyond_log)
-    out = subprocess.run(
-        [*RIGCTL, "replay", str(path)], capture_output=True, text=True, timeout=120
-    )
-    assert out.returncode == 1 and f"reproduced up to cycle {result.cycles}" in out.stdout
+    capsys.readouterr()
+    status = main(["replay", str(path)])  # `rigctl replay`, in this process
+    assert status == 1 and f"reproduced up to cycle {result.cycles}" in capsys.readouterr().out
 
 
 def test_every_frame_is_logged_on_one_channel_whatever_the_bus_calls_itself(tmp_path):
@@ -477,16 +478,14 @@ def test_the_journal_keeps_no_password(config, tmp_path) -> None:
     assert replay(path).reproduced
 
 
-@pytest.mark.realtime
-def test_replay_mcap_never_overwrites_and_run_never_reuses_a_log(config, tmp_path):
+@pytest.mark.lockstep
+def test_replay_mcap_never_overwrites_and_run_never_reuses_a_log(config, tmp_path, capsys):
     path = tmp_path / "run.log"
     _record(config, path, seconds=0.05, scenario=None)
     for target in (path, canlog.journal_path(path)):
-        out = subprocess.run(
-            [*RIGCTL, "replay", str(path), "--mcap", str(target)],
-            capture_output=True, text=True, timeout=60,
-        )  # fmt: skip
-        assert out.returncode == 2 and "exists" in out.stderr, out.stderr
+        status = main(["replay", str(path), "--mcap", str(target)])  # in this process
+        err = capsys.readouterr().err
+        assert status == 2 and "exists" in err, err
     assert canlog.read_can_log(path).cycles  # the log is still a log
     with pytest.raises(canlog.CanLogError, match="exists"):
         canlog.check_log_path(path)

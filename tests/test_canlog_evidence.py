@@ -14,8 +14,6 @@ import json
 import math
 import os
 import re
-import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -25,12 +23,12 @@ import pytest
 
 from controller.trajectory import Target
 from rig import canlog, canlog_read, protocol
+from rig.cli import main
 from rig.cli.lockstep import Lockstep
 from rig.cli.replay import fill_missing_keys, replay
 from rig.config import ConfigError, config_to_mapping, load_config
 from rig.journal import JOURNAL_VERSION, Call, End, Header, Lost, Order, RecvFailed, Retimed, encode
 
-RIGCTL = [sys.executable, "-m", "rig.cli"]
 WAIT_S = 30.0  # bounds on waiting for the log's thread; no timing is asserted
 
 
@@ -378,7 +376,7 @@ def _run_with_a_hole(config, path: Path) -> dict[str, Any]:
 
 
 @pytest.mark.realtime
-def test_a_replay_over_lost_frames_is_not_reproduced(config, tmp_path) -> None:
+def test_a_replay_over_lost_frames_is_not_reproduced(config, tmp_path, capsys) -> None:
     path = tmp_path / "hole.log"
     hole = _run_with_a_hole(config, path)
     log = canlog.read_can_log(path)
@@ -390,17 +388,18 @@ def test_a_replay_over_lost_frames_is_not_reproduced(config, tmp_path) -> None:
     assert result.lost_frames == hole["lost"] > 0
     assert "No space left on device" in (result.lost_error or "")
 
-    out = subprocess.run([*RIGCTL, "replay", str(path)], capture_output=True, text=True,
-                         timeout=120)  # fmt: skip
-    assert out.returncode == 1, out.stdout + out.stderr
+    # `rigctl replay`, in this process (no second interpreter's start-up)
+    capsys.readouterr()
+    status = main(["replay", str(path)])
+    out = capsys.readouterr()
+    assert status == 1, out.out + out.err
     assert (
         f"reproduced up to cycle {whole_cycles}; the log lost {hole['lost']} frames after it"
         " (write errors in the run: OSError: No space left on device)"
-    ) in out.stdout
-    out = subprocess.run([*RIGCTL, "replay", str(path), "--json"], capture_output=True,
-                         text=True, timeout=120)  # fmt: skip
-    assert out.returncode == 1
-    body = json.loads(out.stdout)
+    ) in out.out
+    status = main(["replay", str(path), "--json"])
+    assert status == 1
+    body = json.loads(capsys.readouterr().out)
     assert body["reproduced"] is False and body["lost_frames"] == hole["lost"]
     assert body["lost_after_cycle"] == whole_cycles
 
