@@ -103,6 +103,12 @@ def _one_run(tmp_path: Path) -> tuple[str | None, str]:
             sub.undeclare()
     finally:
         session.close()
+        # the checks are done: the run is ended as an operator ends one (SIGTERM: null
+        # spools, a clean close, exit 0), not waited for to the end of its 8 s, which
+        # only bound how long the checks may take (a run ending at its --duration with
+        # exit 0: tests/test_closed_loop.py's real-time run, among others)
+        if process.poll() is None:
+            process.send_signal(signal.SIGTERM)
     code, out, err = _finish(process)
     if failure is None and code != 0:
         failure = f"exit status {code}"
