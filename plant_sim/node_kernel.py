@@ -45,7 +45,19 @@ ANGLE_RAW = 14  # 14, 15: the angle's raw range (the field's, not the DBC's)
 PRESSURE_RAW = 16  # 16, 17: the pressure's raw range
 CRC_INIT = 18
 CRC_XOR = 19
-INTS = 20
+SYNC_ID = 20  # the SYNC's frame id
+COMMAND_ID = 21  # 21, 22: the valve commands' frame ids (VALVE_CMD_1, _2)
+SPOOL_RAW = 23  # 23, 24: the spool's allowed raw range
+COMMAND = 25  # out: 25..: (valve, mode raw, counter) of each command `receive_records`
+# decoded, in the order received (at most MAX_COMMANDS)
+MAX_COMMANDS = 4
+INTS = COMMAND + 3 * MAX_COMMANDS
+
+# `receive_records`' answer: (sync counter + 1) << SYNC_SHIFT (0 without a SYNC) | the
+# number of commands; -1 for none
+SYNC_SHIFT = 3
+COUNT_MASK = (1 << SYNC_SHIFT) - 1
+SAMPLED = 1 << SYNC_SHIFT  # an answer at or over this: a SYNC came, and was sampled
 
 # the layout of the kernel's float array (`floats`)
 OFFSET = 0  # 0, 1: each transducer's mounting offset (rad)
@@ -54,12 +66,17 @@ ANGLE_SCALE, ANGLE_OFFSET = 3, 4
 PRESSURE_SCALE, PRESSURE_OFFSET = 5, 6
 PRESSURE_LO, PRESSURE_HI = 7, 8  # the transducers saturate there (Pa)
 ANGLE = 9  # 9, 10: the angles sampled (out: each transducer's last reading)
-FLOATS = 11
+SPOOL_SCALE, SPOOL_OFFSET = 11, 12
+SPOOL = 13  # out: 13..16: each command's spool (in COMMAND's order)
+FLOATS = SPOOL + MAX_COMMANDS
 
 # the layout of the kernel's byte table (`table`): the CRC's 256 steps, then each
-# stream's 16 data ids (by alive counter)
+# stream's 16 data ids (by alive counter), then both valve commands' 16 data ids, then
+# 16 flags: a command's mode raw value that is a `ValveMode` (1) or none (0)
 DATA_IDS = 256
-TABLE = 256 + 4 * 16
+COMMAND_DATA_IDS = DATA_IDS + 4 * 16
+MODE_VALID = COMMAND_DATA_IDS + 2 * 16
+TABLE = MODE_VALID + 16
 
 # where each of the four state values sampled sits in the plant's state vector
 _STATE = (0, 1, 6, 7, 10, 11)  # alpha, beta, p_a_1, p_b_1, p_a_2, p_b_2
@@ -184,3 +201,80 @@ def sample_records(
     ints[POS + 2] += 2
     ints[POS + 3] += 2
     return 0
+
+
+def receive_records(
+    state: np.ndarray,
+    noise: np.ndarray,
+    floats: np.ndarray,
+    ints: np.ndarray,
+    table: np.ndarray,
+    out: np.ndarray,
+    records: bytes,
+) -> int:
+    """The usual frames of a millisecond from the controller, as `struct can_frame`
+    records (16 bytes each, little-endian: this host's): at most one SYNC (length 1)
+    and valid valve commands (length 8, CRC right, mode a `ValveMode`, spool in its
+    range: what `rig.protocol.fast`'s decoder takes, its checks in its order, the
+    spool ``raw * scale + offset``), at most MAX_COMMANDS of them. The SYNC's counter
+    goes to ints[SYNC] and the sensors sample on it (`sample_records`); each command's
+    fields go to ints[COMMAND ...] and floats[SPOOL ...]. Returns ``(sync counter + 1)
+    << SYNC_SHIFT | commands`` (0 for no SYNC); or -1 having changed nothing but those
+    out slots (any other frame, a command the decoder would reject, a second SYNC, a
+    sample `sample_records` refuses: the caller takes the frames in Python)."""
+    count = len(records) // 16
+    if count * 16 != len(records):
+        return -1
+    commands = 0
+    sync = -1
+    for k in range(count):
+        at = 16 * k
+        can_id = (
+            np.int64(records[at])
+            | np.int64(records[at + 1]) << 8
+            | np.int64(records[at + 2]) << 16
+            | np.int64(records[at + 3]) << 24
+        )
+        length = records[at + 4]
+        d = at + 8
+        if can_id == ints[SYNC_ID] and length == 1:
+            if sync >= 0:
+                return -1
+            sync = records[d]
+            continue
+        if length != 8 or commands >= MAX_COMMANDS:
+            return -1
+        if can_id == ints[COMMAND_ID]:
+            valve = 1
+        elif can_id == ints[COMMAND_ID + 1]:
+            valve = 2
+        else:
+            return -1
+        c = ints[CRC_INIT]
+        for i in range(d + 1, d + 8):
+            c = table[c ^ records[i]]
+        byte1 = records[d + 1]
+        counter = byte1 & 0x0F
+        ids = COMMAND_DATA_IDS + 16 * (valve - 1)
+        if table[c ^ table[ids + counter]] ^ ints[CRC_XOR] != records[d]:
+            return -1
+        mode = (byte1 >> 4) & 0x0F
+        if table[MODE_VALID + mode] == 0:
+            return -1
+        raw = np.int64(records[d + 2]) | np.int64(records[d + 3]) << 8
+        if raw >= 32768:
+            raw -= 65536
+        if raw < ints[SPOOL_RAW] or raw > ints[SPOOL_RAW + 1]:
+            return -1
+        ints[COMMAND + 3 * commands] = valve
+        ints[COMMAND + 3 * commands + 1] = mode
+        ints[COMMAND + 3 * commands + 2] = counter
+        floats[SPOOL + commands] = raw * floats[SPOOL_SCALE] + floats[SPOOL_OFFSET]
+        commands += 1
+    if sync >= 0:
+        previous = ints[SYNC]
+        ints[SYNC] = sync
+        if sample_records(state, noise, floats, ints, table, out) != 0:
+            ints[SYNC] = previous
+            return -1
+    return (sync + 1) << SYNC_SHIFT | commands

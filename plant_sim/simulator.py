@@ -145,6 +145,7 @@ _ACTIVE, _READY, _FAILSAFE = ValveState.ACTIVE, ValveState.READY, ValveState.FAI
 _NULL = ValveMode.NULL
 _OK, _ERROR = TransducerStatus.OK, TransducerStatus.ERROR
 _COUNTER_MODULUS = protocol.COUNTER_MODULUS
+_MODE_OF_RAW = {mode.value: mode for mode in ValveMode}
 _COMMAND_DECODERS = {frame_id: FIELD_DECODERS[frame_id] for frame_id in _COMMAND_IDS}
 # the four frames the node kernel samples and encodes, in its order
 _SAMPLE_MESSAGES = (
@@ -439,6 +440,7 @@ class Simulator:
             self._ticks(1.5 * vn.status_period_s),
             self._ticks(config.hpu.status_period_s),
         ]
+        self._status_next = min(self._status_due)  # (kept as they move)
         self._status_period = (
             self._ticks(vn.status_period_s),
             self._ticks(vn.status_period_s),
@@ -449,6 +451,9 @@ class Simulator:
         self._next_sample_tick = self._sample_period_ticks if self._free_running else None
         self.received: Counter = Counter()  # frames from the controller, by outcome
         self._kernel: Callable[..., int] | None = None
+        # the SYNC and valid valve commands of a millisecond decoded, and the sample
+        # taken, in one compiled call (`receive_raw`), with the kernel: or None
+        self._receive: Callable[..., int] | None = None
         plain_sensors = not (
             self._sample_events
             or any(t.frozen.spans or t.error.spans for t in self.transducers.values())
@@ -477,16 +482,38 @@ class Simulator:
         floats[nk.ANGLE_SCALE], floats[nk.ANGLE_OFFSET] = angle.scale, angle.offset
         floats[nk.PRESSURE_SCALE], floats[nk.PRESSURE_OFFSET] = pressure.scale, pressure.offset
         floats[nk.PRESSURE_LO], floats[nk.PRESSURE_HI] = _PRESSURE_RANGE_PA
+        command = lay["VALVE_CMD_1"]
+        spool = command.signals["spool"]
+        floats[nk.SPOOL_SCALE], floats[nk.SPOOL_OFFSET] = spool.scale, spool.offset
         ints = np.zeros(nk.INTS, dtype=np.int64)
         ints[nk.FRAME_ID : nk.FRAME_ID + 4] = [lay[n].frame_id for n in names]
         ints[nk.STATUS_OK] = TransducerStatus.OK.value
         ints[nk.ANGLE_RAW : nk.ANGLE_RAW + 2] = angle.raw_min, angle.raw_max
         ints[nk.PRESSURE_RAW : nk.PRESSURE_RAW + 2] = pressure.raw_min, pressure.raw_max
         ints[nk.CRC_INIT], ints[nk.CRC_XOR] = PRESSURE_READ.crc_start, CRC_XOR_OUT
+        ints[nk.SYNC_ID] = _SYNC_ID
+        ints[nk.COMMAND_ID : nk.COMMAND_ID + 2] = [protocol.VALVE_CMD_IDS[v] for v in (1, 2)]
+        ints[nk.SPOOL_RAW : nk.SPOOL_RAW + 2] = spool.allowed_min, spool.allowed_max
         table = np.zeros(nk.TABLE, dtype=np.uint8)
         table[: nk.DATA_IDS] = CRC_TABLE
         for i, name in enumerate(names):
             table[nk.DATA_IDS + 16 * i : nk.DATA_IDS + 16 * (i + 1)] = lay[name].data_ids
+        commands = [lay[f"VALVE_CMD_{v}"] for v in (1, 2)]
+        for i, layout in enumerate(commands):
+            at = nk.COMMAND_DATA_IDS + 16 * i
+            table[at : at + 16] = layout.data_ids
+        for mode in ValveMode:
+            table[nk.MODE_VALID + mode.value] = 1
+        mode_signal = command.signals["mode"]
+        if (
+            commands[1].signals != command.signals
+            or commands[1].length != 8
+            or command.length != 8
+            or command.struct.format != "<BBhBxxx"
+            or (mode_signal.slot, mode_signal.shift, mode_signal.mask) != (1, 4, 0x0F)
+            or (command.signals["counter"].slot, command.signals["counter"].mask) != (1, 0x0F)
+        ):
+            raise ValueError("node kernel: the valve commands' layout is not the one it reads")
         scaled = [
             (s.scale, s.offset, s.raw_min, s.raw_max)
             for n in names[2:]
@@ -510,11 +537,22 @@ class Simulator:
         self._noise_end = [0, 0, 0, 0]
         self._kernel_floats, self._kernel_ints, self._kernel_table = floats, ints, table
         self._kernel_out = np.zeros(64, dtype=np.uint8)
+        # what is read back after each call, as views made once
+        self._counters_out = ints[nk.COUNTER : nk.COUNTER + 4]
+        self._angles_out = floats[nk.ANGLE : nk.ANGLE + 2]
+        self._commands_out = ints[nk.COMMAND : nk.COMMAND + 3 * nk.MAX_COMMANDS]
+        self._spools_out = floats[nk.SPOOL : nk.SPOOL + nk.MAX_COMMANDS]
         # compiled (or loaded from the disk cache) now, on copies, not at the first SYNC
         # (a real-time simulator must not stall there)
         self._kernel(self.state.copy(), self._noise.copy(), floats.copy(), ints.copy(),
                      table, self._kernel_out.copy())  # fmt: skip
         self._gauss_block(np.zeros(2), 1.0, np.zeros(2))
+        if not self._free_running:  # (free running, a SYNC samples nothing)
+            from plant_sim.compiled import receive_kernel
+
+            self._receive = receive_kernel()
+            self._receive(self.state.copy(), self._noise.copy(), floats.copy(), ints.copy(),
+                          table, self._kernel_out.copy(), b"")  # fmt: skip
         self._samples_left = 0  # samples the blocks hold for every row (0: top them up)
         self._sample_streams = tuple(self._streams[m] for m in _SAMPLE_MESSAGES)
         self._alpha, self._beta = self.transducers[Axis.ALPHA], self.transducers[Axis.BETA]
@@ -631,6 +669,32 @@ class Simulator:
         if not records:
             return
         t = self.tick * self.step_s
+        receive = self._receive
+        if receive is not None and type(records) is bytes:
+            # the usual millisecond (a SYNC, valid commands), compiled: as the loop
+            # below takes it (the sample and the commands at one time do not touch
+            # each other's state: their order within the frames does not matter)
+            if self._samples_left <= 0:
+                self._top_up_noise()
+            code = receive(self.state, self._noise, self._kernel_floats, self._kernel_ints,
+                           self._kernel_table, self._kernel_out, records)  # fmt: skip
+            if code >= 0:
+                received = self.received
+                if code >= nk.SAMPLED:
+                    received["Sync"] += 1
+                    self._sync_counter = (code >> nk.SYNC_SHIFT) - 1
+                    self._samples_left -= 1
+                    self._queue_kernel_sample(t)
+                count = code & nk.COUNT_MASK
+                if count:
+                    received["ValveCommand"] += count
+                    fields = self._commands_out.tolist()
+                    spools = self._spools_out.tolist()
+                    valves = self.valves
+                    for i in range(count):
+                        valve, mode, counter = fields[3 * i : 3 * i + 3]
+                        valves[valve].on_command(t, _MODE_OF_RAW[mode], spools[i], counter)
+                return
         silent = bool(self._silent_bus.spans) and self._silent_bus.active(t)
         take, received = self._take, self.received
         for can_id, length, data in _ITER_RECORDS(records):
@@ -712,7 +776,7 @@ class Simulator:
         end_tick = round(t_s / step)
         valve_1, valve_2 = self._valve_list
         while self.tick < end_tick:
-            target = min(end_tick, self._next_boundary_tick())
+            target = self._next_boundary_tick(end_tick)
             t = self.tick * step
             # (drive, its usual case inline: nothing scheduled; supply_pressure_pa called,
             # as the reference calls it, so that a bench may stand in its own supply)
@@ -727,18 +791,25 @@ class Simulator:
             self.tick = target
             self._on_boundary()
 
-    def _next_boundary_tick(self) -> int:
-        """The next tick something happens at: the reference's candidates, its min."""
+    def _next_boundary_tick(self, end_tick: int) -> int:
+        """The next tick something happens at, or `end_tick` if sooner (> self.tick):
+        the reference's candidates, its min."""
         tick = self.tick
-        nxt = min(self._status_due)
+        nxt = self._status_next
+        if end_tick < nxt:
+            nxt = end_tick
         if self._next_sample_tick is not None and self._next_sample_tick < nxt:
             nxt = self._next_sample_tick
         step = self.step_s
+        # (a timeout past this is a tick after nxt, whatever the rounding: not the min)
+        horizon = (nxt + 1) * step
         for valve in self._valve_list:
             if valve.state is _ACTIVE:
-                due = math.ceil((valve.last_command_s + valve.timeout_s) / step - 1e-9)
-                if due < nxt:
-                    nxt = due
+                due_s = valve.last_command_s + valve.timeout_s
+                if due_s <= horizon:
+                    due = math.ceil(due_s / step - 1e-9)
+                    if due < nxt:
+                        nxt = due
         if self._node_events:
             nxt = min(nxt, math.ceil(self._node_events[0].at_s / step - 1e-6))
         loss = self._supply_loss
@@ -762,11 +833,12 @@ class Simulator:
             self._sync_counter = (self._sync_counter + 1) % protocol.SYNC_COUNTER_MODULUS
             self._sample_sensors(t)
         due = self._status_due
-        if self.tick >= min(due):
+        if self.tick >= self._status_next:
             for i, message in enumerate(self._status_messages):
                 if self.tick >= due[i]:
                     due[i] += self._status_period[i]
                     self._queue(t, self._streams[message], self._status(message, t))
+            self._status_next = min(due)
 
     def _status(self, message: PlantMessage, t_s: float) -> tuple[Any, ...]:
         s = self.state
@@ -795,30 +867,12 @@ class Simulator:
             ints[nk.SYNC] = sync
             if kernel(state, self._noise, self._kernel_floats, ints, self._kernel_table, out) == 0:
                 self._samples_left -= 1
-                blob = out.tobytes()
-                # with what their streams hold once they have left (set as they leave);
-                # both angles, then both pressures (consecutive in the order, at one time
-                # each: they leave together, as four entries would)
-                counters = ints[4:8].tolist()
-                datas = (blob[8:16], blob[24:32], blob[40:47], blob[56:63])
-                streams = self._sample_streams
-                if self._latency_s == self._pressure_latency_s:
-                    push(outbox, (t_s + self._latency_s, next(sequence), None,
-                                  (blob, streams, counters, datas)))  # fmt: skip
-                else:
-                    push(outbox, (t_s + self._latency_s, next(sequence), None,
-                                  (blob[:32], streams[:2], counters[:2], datas[:2])))  # fmt: skip
-                    push(outbox, (t_s + self._pressure_latency_s, next(sequence), None,
-                                  (blob[32:], streams[2:], counters[2:], datas[2:])))  # fmt: skip
-                # (the transducers' last reading is theirs at once, as in `sample`)
-                self._alpha.last_angle_rad, self._beta.last_angle_rad = self._kernel_floats[
-                    nk.ANGLE : nk.ANGLE + 2
-                ].tolist()
+                self._queue_kernel_sample(t_s)
                 return
             # a value the kernel refused: the Python sample (same noise) from now on,
             # which raises what the reference raises or sends what it sends
             self._samples_left -= 1
-            self._kernel = None
+            self._kernel = self._receive = None
         when = t_s + self._latency_s
         for axis, index, transducer, stream in self._sampled:
             angle, status = transducer.sample(t_s, float(state[index]))
@@ -829,6 +883,27 @@ class Simulator:
         for valve, node, ia, ib, stream in self._pressured:
             pa, pb, status = node.pressures.sample(t_s, float(state[ia]), float(state[ib]))
             push(outbox, (when, next(sequence), stream, (valve, status, pa, pb, sync)))
+
+    def _queue_kernel_sample(self, t_s: float) -> None:
+        """The four records the node kernel has just made (in its `out`) into the outbox."""
+        outbox, sequence, push = self._outbox, self._sequence, heapq.heappush
+        blob = self._kernel_out.tobytes()
+        # with what their streams hold once they have left (set as they leave);
+        # both angles, then both pressures (consecutive in the order, at one time
+        # each: they leave together, as four entries would)
+        counters = self._counters_out.tolist()
+        datas = (blob[8:16], blob[24:32], blob[40:47], blob[56:63])
+        streams = self._sample_streams
+        if self._latency_s == self._pressure_latency_s:
+            push(outbox, (t_s + self._latency_s, next(sequence), None,
+                          (blob, streams, counters, datas)))  # fmt: skip
+        else:
+            push(outbox, (t_s + self._latency_s, next(sequence), None,
+                          (blob[:32], streams[:2], counters[:2], datas[:2])))  # fmt: skip
+            push(outbox, (t_s + self._pressure_latency_s, next(sequence), None,
+                          (blob[32:], streams[2:], counters[2:], datas[2:])))  # fmt: skip
+        # (the transducers' last reading is theirs at once, as in `sample`)
+        self._alpha.last_angle_rad, self._beta.last_angle_rad = self._angles_out.tolist()
 
     def _queue(self, t_s: float, stream: _Stream, fields: tuple[Any, ...]) -> None:
         heapq.heappush(self._outbox, (t_s, next(self._sequence), stream, fields))
