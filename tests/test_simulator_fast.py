@@ -49,6 +49,7 @@ from rig.protocol import (
     ValveState,
     ValveStatus,
 )
+from rig.protocol.raw import CRC_TABLE, CRC_XOR_OUT
 from rig.shipped import SCENARIOS
 
 PERIOD_S = 1e-3
@@ -328,3 +329,86 @@ def test_the_compiled_noise_block_is_random_gauss(seed: Any) -> None:
         out = np.empty(20000)
         gauss_block(uniforms, std, out)
         assert out.tolist() == [theirs.gauss(0.0, std) for _ in range(20000)]
+
+
+def _command_record(rng: random.Random) -> bytes:
+    """A valve command's record, valid or not in one of the ways the decoder checks: its
+    CRC right (mostly) over random fields (a mode nibble that may be no mode, a spool
+    raw value that may be out of range), or a length, id or CRC that is wrong."""
+    valve = rng.choice((1, 2))
+    frame_id = protocol.VALVE_CMD_IDS[valve]
+    layout = protocol.LAYOUTS[f"VALVE_CMD_{valve}"]
+    counter = rng.randrange(16)
+    mode = rng.choice((0, 1, 0, 1, rng.randrange(16)))
+    spool = rng.choice((rng.randrange(-32767, 32768), -32768, 32767, -32767, 0))
+    body = bytes((counter | mode << 4,)) + spool.to_bytes(2, "little", signed=True)
+    body += bytes((rng.randrange(256),)) + bytes(3)
+    c = 0xFF  # (the CRC's initial value: were it not, no command would be taken below)
+    for byte in body:
+        c = CRC_TABLE[c ^ byte]
+    crc = CRC_TABLE[c ^ layout.data_ids[counter]] ^ CRC_XOR_OUT
+    data = bytes((crc,)) + body
+    pick = rng.random()
+    if pick < 0.05:
+        data = bytes((crc ^ (1 << rng.randrange(8)),)) + body  # a corrupted CRC
+    elif pick < 0.08:
+        data = data[: rng.randrange(8)]  # cut short
+    elif pick < 0.1:
+        frame_id = rng.choice((0x123, frame_id | 0x80000000, protocol.SYNC_ID))
+    return RECORD.pack(frame_id, len(data), data)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_compiled_receive_decodes_what_the_decoder_decodes(
+    config: RigConfig, seed: int
+) -> None:
+    """`node_kernel.receive_records` (the record path's SYNC and valve commands, compiled)
+    against `rig.protocol.fast`'s decoders: a millisecond's records it takes are the ones
+    the decoders take (a SYNC, valid commands), with the same fields; it refuses any
+    other (the simulator then takes them in Python)."""
+    from plant_sim import node_kernel as nk
+    from plant_sim.compiled import receive_kernel
+    from rig.protocol import decode_record_fields
+
+    sim = Simulator(config)
+    receive = receive_kernel()
+    rng = random.Random(seed)
+    taken = refused = commands = 0
+    for _ in range(1500):
+        records = [_command_record(rng) for _ in range(rng.choice((0, 1, 2, 2, 3, 5)))]
+        syncs = rng.choice((0, 1, 1, 1, 2))
+        for _ in range(syncs):
+            sync_record = encode_record(protocol.encode(Sync(rng.randrange(256))))
+            records.insert(rng.randrange(len(records) + 1), sync_record)
+        expected: list[Any] = []
+        sync = None
+        plain = syncs <= 1 and len(records) - syncs <= nk.MAX_COMMANDS
+        for can_id, length, data in RECORD.iter_unpack(b"".join(records)):
+            fields = decode_record_fields(can_id, data[:length])
+            if can_id == protocol.SYNC_ID and type(fields) is tuple:
+                sync = fields[0]
+            elif can_id in protocol.VALVE_CMD_IDS.values() and type(fields) is tuple:
+                valve, mode, spool, counter, _ = fields
+                expected.append((valve, mode.value, counter, spool))
+            else:
+                plain = False
+        ints, floats = sim._kernel_ints.copy(), sim._kernel_floats.copy()
+        before = ints.copy()
+        code = receive(sim.state.copy(), sim._noise.copy(), floats, ints, sim._kernel_table,
+                       sim._kernel_out.copy(), b"".join(records))  # fmt: skip
+        if not plain:
+            assert code == -1
+            # nothing changed but the out slots
+            assert ints[: nk.COMMAND].tolist() == before[: nk.COMMAND].tolist()
+            refused += 1
+            continue
+        taken += 1
+        count = code & nk.COUNT_MASK
+        assert (code >> nk.SYNC_SHIFT) - 1 == (-1 if sync is None else sync)
+        fields = ints[nk.COMMAND : nk.COMMAND + 3 * count].tolist()
+        spools = floats[nk.SPOOL : nk.SPOOL + count].tolist()
+        got = [(*fields[3 * i : 3 * i + 3], spools[i]) for i in range(count)]
+        assert got == expected
+        commands += count
+    # both ways, many times (and valid commands among them: the CRC above is the DBC's)
+    assert taken > 300 and refused > 300 and commands > 500, (taken, refused, commands)
