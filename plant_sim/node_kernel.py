@@ -1,6 +1,8 @@
 """The sensor nodes' plain sample, compiled: both angle transducers and both valve
 nodes' chamber pressures sampled and encoded into their four `struct can_frame`
-records in one call, and the seeded noise they add drawn ahead in blocks.
+records in one call, and the seeded noise they add drawn ahead in blocks; and
+`receive_records`, a millisecond's usual frames from the controller (its SYNC and
+valid valve commands) decoded, and the sample the SYNC asks for taken, in one call.
 
 What `Simulator` runs when nothing is scheduled to touch a sample or a frame (no
 sensor fault, no frame fault, no window of the bus or a node): the same arithmetic as
@@ -48,10 +50,10 @@ CRC_XOR = 19
 SYNC_ID = 20  # the SYNC's frame id
 COMMAND_ID = 21  # 21, 22: the valve commands' frame ids (VALVE_CMD_1, _2)
 SPOOL_RAW = 23  # 23, 24: the spool's allowed raw range
-COMMAND = 25  # out: 25..: (valve, mode raw, counter) of each command `receive_records`
-# decoded, in the order received (at most MAX_COMMANDS)
+COMMAND = 25  # out: 25..: (valve, mode raw, counter, spool raw) of each command
+# `receive_records` decoded, in the order received (at most MAX_COMMANDS)
 MAX_COMMANDS = 4
-INTS = COMMAND + 3 * MAX_COMMANDS
+INTS = COMMAND + 4 * MAX_COMMANDS
 
 # `receive_records`' answer: (sync counter + 1) << SYNC_SHIFT (0 without a SYNC) | the
 # number of commands; -1 for none
@@ -66,9 +68,7 @@ ANGLE_SCALE, ANGLE_OFFSET = 3, 4
 PRESSURE_SCALE, PRESSURE_OFFSET = 5, 6
 PRESSURE_LO, PRESSURE_HI = 7, 8  # the transducers saturate there (Pa)
 ANGLE = 9  # 9, 10: the angles sampled (out: each transducer's last reading)
-SPOOL_SCALE, SPOOL_OFFSET = 11, 12
-SPOOL = 13  # out: 13..16: each command's spool (in COMMAND's order)
-FLOATS = SPOOL + MAX_COMMANDS
+FLOATS = 11
 
 # the layout of the kernel's byte table (`table`): the CRC's 256 steps, then each
 # stream's 16 data ids (by alive counter), then both valve commands' 16 data ids, then
@@ -215,10 +215,10 @@ def receive_records(
     """The usual frames of a millisecond from the controller, as `struct can_frame`
     records (16 bytes each, little-endian: this host's): at most one SYNC (length 1)
     and valid valve commands (length 8, CRC right, mode a `ValveMode`, spool in its
-    range: what `rig.protocol.fast`'s decoder takes, its checks in its order, the
-    spool ``raw * scale + offset``), at most MAX_COMMANDS of them. The SYNC's counter
-    goes to ints[SYNC] and the sensors sample on it (`sample_records`); each command's
-    fields go to ints[COMMAND ...] and floats[SPOOL ...]. Returns ``(sync counter + 1)
+    range: what `rig.protocol.fast`'s decoder takes, its checks in its order), at most
+    MAX_COMMANDS of them. The SYNC's counter goes to ints[SYNC] and the sensors sample
+    on it (`sample_records`); each command's fields go to ints[COMMAND ...], its spool
+    as the raw value (the caller scales it, as the decoder does). Returns ``(sync counter + 1)
     << SYNC_SHIFT | commands`` (0 for no SYNC); or -1 having changed nothing but those
     out slots (any other frame, a command the decoder would reject, a second SYNC, a
     sample `sample_records` refuses: the caller takes the frames in Python)."""
@@ -266,10 +266,10 @@ def receive_records(
             raw -= 65536
         if raw < ints[SPOOL_RAW] or raw > ints[SPOOL_RAW + 1]:
             return -1
-        ints[COMMAND + 3 * commands] = valve
-        ints[COMMAND + 3 * commands + 1] = mode
-        ints[COMMAND + 3 * commands + 2] = counter
-        floats[SPOOL + commands] = raw * floats[SPOOL_SCALE] + floats[SPOOL_OFFSET]
+        ints[COMMAND + 4 * commands] = valve
+        ints[COMMAND + 4 * commands + 1] = mode
+        ints[COMMAND + 4 * commands + 2] = counter
+        ints[COMMAND + 4 * commands + 3] = raw
         commands += 1
     if sync >= 0:
         previous = ints[SYNC]

@@ -19,7 +19,10 @@ what they will send in a heap outbox as plain tuples, encoded as the frame leave
 (`plant_sim.frames`: straight into data bytes with the CRC's word tables, held to
 `protocol.encode`); received frames are decoded by `rig.protocol.fast`'s decoders
 (held to `protocol.decode`) into tuples; the compiled physics is called with its
-parameters bound once. The node layer as it was first written, with a dataclass, a
+parameters bound once. With nothing scheduled on a sensor or a frame, the node kernel
+(plant_sim/node_kernel.py) samples and encodes each SYNC's four frames in one compiled
+call, and on the record path the same call decodes the SYNC and the valid valve
+commands that came with it (anything else, the records go through Python as before). The node layer as it was first written, with a dataclass, a
 closure, `protocol.encode` and a `can.Message` per frame, is kept as the reference
 (plant_sim/simulator_reference.py): tests/test_simulator_fast.py holds this one to
 it, frame for frame (ids, bytes, time stamps) and state for state, over seeded runs
@@ -146,6 +149,7 @@ _NULL = ValveMode.NULL
 _OK, _ERROR = TransducerStatus.OK, TransducerStatus.ERROR
 _COUNTER_MODULUS = protocol.COUNTER_MODULUS
 _MODE_OF_RAW = {mode.value: mode for mode in ValveMode}
+_COMMANDS_OUT = nk.COMMAND - nk.COUNTER  # where the commands start in `_ints_out`
 _COMMAND_DECODERS = {frame_id: FIELD_DECODERS[frame_id] for frame_id in _COMMAND_IDS}
 # the four frames the node kernel samples and encodes, in its order
 _SAMPLE_MESSAGES = (
@@ -484,7 +488,8 @@ class Simulator:
         floats[nk.PRESSURE_LO], floats[nk.PRESSURE_HI] = _PRESSURE_RANGE_PA
         command = lay["VALVE_CMD_1"]
         spool = command.signals["spool"]
-        floats[nk.SPOOL_SCALE], floats[nk.SPOOL_OFFSET] = spool.scale, spool.offset
+        # a command's spool from its raw value, as its decoder has it (`raw * scale + offset`)
+        self._spool_scale, self._spool_offset = spool.scale, spool.offset
         ints = np.zeros(nk.INTS, dtype=np.int64)
         ints[nk.FRAME_ID : nk.FRAME_ID + 4] = [lay[n].frame_id for n in names]
         ints[nk.STATUS_OK] = TransducerStatus.OK.value
@@ -540,8 +545,7 @@ class Simulator:
         # what is read back after each call, as views made once
         self._counters_out = ints[nk.COUNTER : nk.COUNTER + 4]
         self._angles_out = floats[nk.ANGLE : nk.ANGLE + 2]
-        self._commands_out = ints[nk.COMMAND : nk.COMMAND + 3 * nk.MAX_COMMANDS]
-        self._spools_out = floats[nk.SPOOL : nk.SPOOL + nk.MAX_COMMANDS]
+        self._ints_out = ints[nk.COUNTER :]  # the counters, ..., the commands
         # compiled (or loaded from the disk cache) now, on copies, not at the first SYNC
         # (a real-time simulator must not stall there)
         self._kernel(self.state.copy(), self._noise.copy(), floats.copy(), ints.copy(),
@@ -680,20 +684,20 @@ class Simulator:
                            self._kernel_table, self._kernel_out, records)  # fmt: skip
             if code >= 0:
                 received = self.received
+                out = self._ints_out.tolist()
                 if code >= nk.SAMPLED:
                     received["Sync"] += 1
                     self._sync_counter = (code >> nk.SYNC_SHIFT) - 1
                     self._samples_left -= 1
-                    self._queue_kernel_sample(t)
+                    self._queue_kernel_sample(t, out[:4])
                 count = code & nk.COUNT_MASK
                 if count:
                     received["ValveCommand"] += count
-                    fields = self._commands_out.tolist()
-                    spools = self._spools_out.tolist()
-                    valves = self.valves
-                    for i in range(count):
-                        valve, mode, counter = fields[3 * i : 3 * i + 3]
-                        valves[valve].on_command(t, _MODE_OF_RAW[mode], spools[i], counter)
+                    valves, scale, offset = self.valves, self._spool_scale, self._spool_offset
+                    for at in range(_COMMANDS_OUT, _COMMANDS_OUT + 4 * count, 4):
+                        valve, mode, counter, raw = out[at : at + 4]
+                        spool = raw * scale + offset
+                        valves[valve].on_command(t, _MODE_OF_RAW[mode], spool, counter)
                 return
         silent = bool(self._silent_bus.spans) and self._silent_bus.active(t)
         take, received = self._take, self.received
@@ -867,7 +871,7 @@ class Simulator:
             ints[nk.SYNC] = sync
             if kernel(state, self._noise, self._kernel_floats, ints, self._kernel_table, out) == 0:
                 self._samples_left -= 1
-                self._queue_kernel_sample(t_s)
+                self._queue_kernel_sample(t_s, self._counters_out.tolist())
                 return
             # a value the kernel refused: the Python sample (same noise) from now on,
             # which raises what the reference raises or sends what it sends
@@ -884,14 +888,14 @@ class Simulator:
             pa, pb, status = node.pressures.sample(t_s, float(state[ia]), float(state[ib]))
             push(outbox, (when, next(sequence), stream, (valve, status, pa, pb, sync)))
 
-    def _queue_kernel_sample(self, t_s: float) -> None:
-        """The four records the node kernel has just made (in its `out`) into the outbox."""
+    def _queue_kernel_sample(self, t_s: float, counters: list[int]) -> None:
+        """The four records the node kernel has just made (in its `out`) into the outbox,
+        with their streams' alive counters (`ints[COUNTER ...]`)."""
         outbox, sequence, push = self._outbox, self._sequence, heapq.heappush
         blob = self._kernel_out.tobytes()
         # with what their streams hold once they have left (set as they leave);
         # both angles, then both pressures (consecutive in the order, at one time
         # each: they leave together, as four entries would)
-        counters = self._counters_out.tolist()
         datas = (blob[8:16], blob[24:32], blob[40:47], blob[56:63])
         streams = self._sample_streams
         if self._latency_s == self._pressure_latency_s:

@@ -405,9 +405,12 @@ def test_the_compiled_receive_decodes_what_the_decoder_decodes(
         taken += 1
         count = code & nk.COUNT_MASK
         assert (code >> nk.SYNC_SHIFT) - 1 == (-1 if sync is None else sync)
-        fields = ints[nk.COMMAND : nk.COMMAND + 3 * count].tolist()
-        spools = floats[nk.SPOOL : nk.SPOOL + count].tolist()
-        got = [(*fields[3 * i : 3 * i + 3], spools[i]) for i in range(count)]
+        fields = ints[nk.COMMAND : nk.COMMAND + 4 * count].tolist()
+        spool = protocol.LAYOUTS["VALVE_CMD_1"].signals["spool"]
+        got = [
+            (*fields[at : at + 3], fields[at + 3] * spool.scale + spool.offset)
+            for at in range(0, 4 * count, 4)
+        ]
         assert got == expected
         commands += count
     # both ways, many times (and valid commands among them: the CRC above is the DBC's)
