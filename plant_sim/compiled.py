@@ -17,6 +17,7 @@ import time
 import types
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -148,6 +149,13 @@ class CompiledPlant:
         bound): what the simulator calls on every physics advance, a Python call fewer."""
         return functools.partial(self._advance, self._flat)
 
+    def bound_entry(self, state: np.ndarray, step_s: float) -> Callable[..., None] | None:
+        """`bound_advance` without numba's type dispatch on each call (`entry_point`),
+        for this very state array, float commands, supply and step and an int count of
+        steps, once compiled (after a first advance); None before."""
+        entry = entry_point(self._advance, self._flat, state, 0.0, 0.0, 0.0, step_s, 1)
+        return None if entry is self._advance else functools.partial(entry, self._flat)
+
 
 class ReferencePlant:
     """`plant_advance` for one set of parameters, plain Python (slow; the reference)."""
@@ -244,3 +252,15 @@ def receive_kernel() -> Callable[..., int]:
     `node_kernel`'s)."""
     module, cache = _nodes_module()
     return compile_entry(module.receive_entry, cache)
+
+
+def entry_point(dispatcher: Any, *args: Any) -> Any:
+    """The compiled overload's own entry for the types of `args` (compiled or loaded
+    already), which skips numba's type dispatch on each call (~0.1 us an array): the
+    caller must pass exactly those types (its own arrays, made once). `dispatcher`
+    itself when there is no such overload (not compiled by numba)."""
+    try:
+        signature = tuple(dispatcher.typeof_pyval(a) for a in args)
+        return dispatcher.overloads[signature].entry_point
+    except (AttributeError, KeyError):
+        return dispatcher

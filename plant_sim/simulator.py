@@ -22,11 +22,11 @@ what they will send in a heap outbox as plain tuples, encoded as the frame leave
 parameters bound once. With nothing scheduled on a sensor or a frame, the node kernel
 (plant_sim/node_kernel.py) samples and encodes each SYNC's four frames in one compiled
 call, and on the record path the same call decodes the SYNC and the valid valve
-commands that came with it (anything else, the records go through Python as before). The node layer as it was first written, with a dataclass, a
-closure, `protocol.encode` and a `can.Message` per frame, is kept as the reference
-(plant_sim/simulator_reference.py): tests/test_simulator_fast.py holds this one to
-it, frame for frame (ids, bytes, time stamps) and state for state, over seeded runs
-of every shipped scenario.
+commands that came with it (anything else, the records go through Python as before).
+The node layer as it was first written, with a dataclass, a closure, `protocol.encode`
+and a `can.Message` per frame, is kept as the reference (plant_sim/simulator_reference.py):
+tests/test_simulator_fast.py holds this one to it, frame for frame (ids, bytes, time
+stamps) and state for state, over seeded runs of every shipped scenario.
 
 One module at this size: the one block, with the node models only it drives (the
 transducers, pressure sensors and valve nodes are its private parts, not blocks of
@@ -362,6 +362,10 @@ class Simulator:
         # the physics' call with what never changes bound once (the compiled entry and
         # its flat parameters: one Python call fewer per advance)
         self._physics = self.plant.bound_advance()
+        # the same, without numba's type dispatch per call, for `_physics_state` only
+        # (set after the first advance, when it is compiled: `_advance`)
+        self._physics_entry: Callable[..., None] | None = None
+        self._physics_state: np.ndarray | None = None
         seed = config.plant.seed if seed is None else seed
         tr = config.transducers
         lsb = 2.0 * math.pi / 2**tr.resolution_bits
@@ -552,11 +556,17 @@ class Simulator:
                      table, self._kernel_out.copy())  # fmt: skip
         self._gauss_block(np.zeros(2), 1.0, np.zeros(2))
         if not self._free_running:  # (free running, a SYNC samples nothing)
-            from plant_sim.compiled import receive_kernel
+            from plant_sim.compiled import entry_point, receive_kernel
 
-            self._receive = receive_kernel()
-            self._receive(self.state.copy(), self._noise.copy(), floats.copy(), ints.copy(),
-                          table, self._kernel_out.copy(), b"")  # fmt: skip
+            receive = receive_kernel()
+            receive(self.state.copy(), self._noise.copy(), floats.copy(), ints.copy(), table,
+                    self._kernel_out.copy(), b"")  # fmt: skip
+            # called with these arrays only, and bytes (`receive_raw` checks the state is
+            # still this one): its entry without numba's type dispatch per call
+            self._receive = entry_point(
+                receive, self.state, self._noise, floats, ints, table, self._kernel_out, b""
+            )
+            self._kernel_state = self.state
         self._samples_left = 0  # samples the blocks hold for every row (0: top them up)
         self._sample_streams = tuple(self._streams[m] for m in _SAMPLE_MESSAGES)
         self._alpha, self._beta = self.transducers[Axis.ALPHA], self.transducers[Axis.BETA]
@@ -674,7 +684,7 @@ class Simulator:
             return
         t = self.tick * self.step_s
         receive = self._receive
-        if receive is not None and type(records) is bytes:
+        if receive is not None and type(records) is bytes and self.state is self._kernel_state:
             # the usual millisecond (a SYNC, valid commands), compiled: as the loop
             # below takes it (the sample and the commands at one time do not touch
             # each other's state: their order within the frames does not matter)
@@ -779,13 +789,15 @@ class Simulator:
         step = self.step_s
         end_tick = round(t_s / step)
         valve_1, valve_2 = self._valve_list
+        state = self.state
+        physics = self._physics_entry if state is self._physics_state else self._physics
         while self.tick < end_tick:
             target = self._next_boundary_tick(end_tick)
             t = self.tick * step
             # (drive, its usual case inline: nothing scheduled; supply_pressure_pa called,
             # as the reference calls it, so that a bench may stand in its own supply)
-            self._physics(
-                self.state,
+            physics(
+                state,
                 valve_1.drive(t) if valve_1.silence.spans else valve_1.spool_command,
                 valve_2.drive(t) if valve_2.silence.spans else valve_2.spool_command,
                 self.supply_pressure_pa(t),
@@ -794,6 +806,11 @@ class Simulator:
             )
             self.tick = target
             self._on_boundary()
+        if state is not self._physics_state and self.tick > 0:
+            bound_entry = getattr(self.plant, "bound_entry", None)  # (CompiledPlant's)
+            entry = None if bound_entry is None else bound_entry(state, step)
+            # (none: the dispatching call, for this state too; asked once per state)
+            self._physics_entry, self._physics_state = entry or self._physics, state
 
     def _next_boundary_tick(self, end_tick: int) -> int:
         """The next tick something happens at, or `end_tick` if sooner (> self.tick):
