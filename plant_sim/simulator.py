@@ -163,6 +163,22 @@ _NOISE_BLOCK = 256  # noise values drawn ahead per stream (whole pairs)
 _LITTLE_ENDIAN = RECORD.pack(1, 0, b"")[:4] == b"\x01\x00\x00\x00"
 
 
+def uniforms_of(rng: random.Random, count: int) -> np.ndarray:
+    """`count` values of ``rng.random()``, in order, with `rng` moved on past them as
+    those calls move it, drawn at once. CPython's random() is two 32-bit outputs of the
+    Mersenne Twister, ``(a >> 5) * 67108864.0 + (b >> 6)`` times 2**-53 (exact in
+    float64), and ``getrandbits(64 * count)`` is the next 2 * count outputs, the first
+    the least significant word on a little-endian host (the node kernel runs on one
+    only); tests/test_simulator_fast.py holds the two equal."""
+    if count <= 0:
+        return np.empty(0)
+    bits = rng.getrandbits(64 * count).to_bytes(8 * count, "little")
+    words = np.frombuffer(bits, dtype="<u4")
+    high = (words[0::2] >> 5).astype(np.float64)
+    low = (words[1::2] >> 6).astype(np.float64)
+    return (high * 67108864.0 + low) * (1.0 / 9007199254740992.0)
+
+
 def _command_fields(can_id: int, data: bytes) -> Any:
     """`decode_record_fields` of a valve command's id with no flag: its decoder's
     answer, called straight (the same function, one call fewer)."""
@@ -584,9 +600,7 @@ class Simulator:
             pos, end = int(ints[nk.POS + row]), self._noise_end[row]
             rest = self._noise[row, pos:end].copy()
             pairs = (_NOISE_BLOCK - len(rest)) // 2
-            # rng.random() called 2 * pairs times in order, by C loops (iter with a
-            # sentinel it never returns: random() is in [0, 1))
-            uniforms = np.fromiter(iter(rng.random, -1.0), dtype=np.float64, count=2 * pairs)
+            uniforms = uniforms_of(rng, 2 * pairs)
             fresh = np.empty(2 * pairs)
             self._gauss_block(uniforms, std, fresh)
             self._noise[row, : len(rest)] = rest

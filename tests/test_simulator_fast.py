@@ -415,3 +415,16 @@ def test_the_compiled_receive_decodes_what_the_decoder_decodes(
         commands += count
     # both ways, many times (and valid commands among them: the CRC above is the DBC's)
     assert taken > 300 and refused > 300 and commands > 500, (taken, refused, commands)
+
+
+@pytest.mark.parametrize("seed", [0, 16, "7/valve 2"])
+def test_the_uniforms_drawn_at_once_are_random_random(seed: Any) -> None:
+    """`uniforms_of` (the node kernel's uniforms, from getrandbits) is the stream's
+    ``random()``, value for value, and leaves the stream where those calls leave it."""
+    from plant_sim.simulator import uniforms_of
+
+    ours, theirs = random.Random(seed), random.Random(seed)
+    for count in (0, 1, 2, 255, 5000):
+        assert uniforms_of(ours, count).tolist() == [theirs.random() for _ in range(count)]
+        assert ours.getstate() == theirs.getstate()
+    assert ours.gauss(0.0, 1.0) == theirs.gauss(0.0, 1.0)
