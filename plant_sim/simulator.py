@@ -19,11 +19,14 @@ what they will send in a heap outbox as plain tuples, encoded as the frame leave
 (`plant_sim.frames`: straight into data bytes with the CRC's word tables, held to
 `protocol.encode`); received frames are decoded by `rig.protocol.fast`'s decoders
 (held to `protocol.decode`) into tuples; the compiled physics is called with its
-parameters bound once. The node layer as it was first written, with a dataclass, a
-closure, `protocol.encode` and a `can.Message` per frame, is kept as the reference
-(plant_sim/simulator_reference.py): tests/test_simulator_fast.py holds this one to
-it, frame for frame (ids, bytes, time stamps) and state for state, over seeded runs
-of every shipped scenario.
+parameters bound once. With nothing scheduled on a sensor or a frame, the node kernel
+(plant_sim/node_kernel.py) samples and encodes each SYNC's four frames in one compiled
+call, and on the record path the same call decodes the SYNC and the valid valve
+commands that came with it (anything else, the records go through Python as before).
+The node layer as it was first written, with a dataclass, a closure, `protocol.encode`
+and a `can.Message` per frame, is kept as the reference (plant_sim/simulator_reference.py):
+tests/test_simulator_fast.py holds this one to it, frame for frame (ids, bytes, time
+stamps) and state for state, over seeded runs of every shipped scenario.
 
 One module at this size: the one block, with the node models only it drives (the
 transducers, pressure sensors and valve nodes are its private parts, not blocks of
@@ -145,6 +148,8 @@ _ACTIVE, _READY, _FAILSAFE = ValveState.ACTIVE, ValveState.READY, ValveState.FAI
 _NULL = ValveMode.NULL
 _OK, _ERROR = TransducerStatus.OK, TransducerStatus.ERROR
 _COUNTER_MODULUS = protocol.COUNTER_MODULUS
+_MODE_OF_RAW = {mode.value: mode for mode in ValveMode}
+_COMMANDS_OUT = nk.COMMAND - nk.COUNTER  # where the commands start in `_ints_out`
 _COMMAND_DECODERS = {frame_id: FIELD_DECODERS[frame_id] for frame_id in _COMMAND_IDS}
 # the four frames the node kernel samples and encodes, in its order
 _SAMPLE_MESSAGES = (
@@ -156,6 +161,22 @@ _SAMPLE_MESSAGES = (
 _NOISE_BLOCK = 256  # noise values drawn ahead per stream (whole pairs)
 # the kernel writes records in the DBC's little-endian order: RECORD's native one here
 _LITTLE_ENDIAN = RECORD.pack(1, 0, b"")[:4] == b"\x01\x00\x00\x00"
+
+
+def uniforms_of(rng: random.Random, count: int) -> np.ndarray:
+    """`count` values of ``rng.random()``, in order, with `rng` moved on past them as
+    those calls move it, drawn at once. CPython's random() is two 32-bit outputs of the
+    Mersenne Twister, ``(a >> 5) * 67108864.0 + (b >> 6)`` times 2**-53 (exact in
+    float64), and ``getrandbits(64 * count)`` is the next 2 * count outputs, the first
+    the least significant word on a little-endian host (the node kernel runs on one
+    only); tests/test_simulator_fast.py holds the two equal."""
+    if count <= 0:
+        return np.empty(0)
+    bits = rng.getrandbits(64 * count).to_bytes(8 * count, "little")
+    words = np.frombuffer(bits, dtype="<u4")
+    high = (words[0::2] >> 5).astype(np.float64)
+    low = (words[1::2] >> 6).astype(np.float64)
+    return (high * 67108864.0 + low) * (1.0 / 9007199254740992.0)
 
 
 def _command_fields(can_id: int, data: bytes) -> Any:
@@ -357,6 +378,10 @@ class Simulator:
         # the physics' call with what never changes bound once (the compiled entry and
         # its flat parameters: one Python call fewer per advance)
         self._physics = self.plant.bound_advance()
+        # the same, without numba's type dispatch per call, for `_physics_state` only
+        # (set after the first advance, when it is compiled: `_advance`)
+        self._physics_entry: Callable[..., None] | None = None
+        self._physics_state: np.ndarray | None = None
         seed = config.plant.seed if seed is None else seed
         tr = config.transducers
         lsb = 2.0 * math.pi / 2**tr.resolution_bits
@@ -439,6 +464,7 @@ class Simulator:
             self._ticks(1.5 * vn.status_period_s),
             self._ticks(config.hpu.status_period_s),
         ]
+        self._status_next = min(self._status_due)  # (kept as they move)
         self._status_period = (
             self._ticks(vn.status_period_s),
             self._ticks(vn.status_period_s),
@@ -449,6 +475,9 @@ class Simulator:
         self._next_sample_tick = self._sample_period_ticks if self._free_running else None
         self.received: Counter = Counter()  # frames from the controller, by outcome
         self._kernel: Callable[..., int] | None = None
+        # the SYNC and valid valve commands of a millisecond decoded, and the sample
+        # taken, in one compiled call (`receive_raw`), with the kernel: or None
+        self._receive: Callable[..., int] | None = None
         plain_sensors = not (
             self._sample_events
             or any(t.frozen.spans or t.error.spans for t in self.transducers.values())
@@ -477,16 +506,39 @@ class Simulator:
         floats[nk.ANGLE_SCALE], floats[nk.ANGLE_OFFSET] = angle.scale, angle.offset
         floats[nk.PRESSURE_SCALE], floats[nk.PRESSURE_OFFSET] = pressure.scale, pressure.offset
         floats[nk.PRESSURE_LO], floats[nk.PRESSURE_HI] = _PRESSURE_RANGE_PA
+        command = lay["VALVE_CMD_1"]
+        spool = command.signals["spool"]
+        # a command's spool from its raw value, as its decoder has it (`raw * scale + offset`)
+        self._spool_scale, self._spool_offset = spool.scale, spool.offset
         ints = np.zeros(nk.INTS, dtype=np.int64)
         ints[nk.FRAME_ID : nk.FRAME_ID + 4] = [lay[n].frame_id for n in names]
         ints[nk.STATUS_OK] = TransducerStatus.OK.value
         ints[nk.ANGLE_RAW : nk.ANGLE_RAW + 2] = angle.raw_min, angle.raw_max
         ints[nk.PRESSURE_RAW : nk.PRESSURE_RAW + 2] = pressure.raw_min, pressure.raw_max
         ints[nk.CRC_INIT], ints[nk.CRC_XOR] = PRESSURE_READ.crc_start, CRC_XOR_OUT
+        ints[nk.SYNC_ID] = _SYNC_ID
+        ints[nk.COMMAND_ID : nk.COMMAND_ID + 2] = [protocol.VALVE_CMD_IDS[v] for v in (1, 2)]
+        ints[nk.SPOOL_RAW : nk.SPOOL_RAW + 2] = spool.allowed_min, spool.allowed_max
         table = np.zeros(nk.TABLE, dtype=np.uint8)
         table[: nk.DATA_IDS] = CRC_TABLE
         for i, name in enumerate(names):
             table[nk.DATA_IDS + 16 * i : nk.DATA_IDS + 16 * (i + 1)] = lay[name].data_ids
+        commands = [lay[f"VALVE_CMD_{v}"] for v in (1, 2)]
+        for i, layout in enumerate(commands):
+            at = nk.COMMAND_DATA_IDS + 16 * i
+            table[at : at + 16] = layout.data_ids
+        for mode in ValveMode:
+            table[nk.MODE_VALID + mode.value] = 1
+        mode_signal = command.signals["mode"]
+        if (
+            commands[1].signals != command.signals
+            or commands[1].length != 8
+            or command.length != 8
+            or command.struct.format != "<BBhBxxx"
+            or (mode_signal.slot, mode_signal.shift, mode_signal.mask) != (1, 4, 0x0F)
+            or (command.signals["counter"].slot, command.signals["counter"].mask) != (1, 0x0F)
+        ):
+            raise ValueError("node kernel: the valve commands' layout is not the one it reads")
         scaled = [
             (s.scale, s.offset, s.raw_min, s.raw_max)
             for n in names[2:]
@@ -510,11 +562,27 @@ class Simulator:
         self._noise_end = [0, 0, 0, 0]
         self._kernel_floats, self._kernel_ints, self._kernel_table = floats, ints, table
         self._kernel_out = np.zeros(64, dtype=np.uint8)
+        # what is read back after each call, as views made once
+        self._counters_out = ints[nk.COUNTER : nk.COUNTER + 4]
+        self._angles_out = floats[nk.ANGLE : nk.ANGLE + 2]
+        self._ints_out = ints[nk.COUNTER :]  # the counters, ..., the commands
         # compiled (or loaded from the disk cache) now, on copies, not at the first SYNC
         # (a real-time simulator must not stall there)
         self._kernel(self.state.copy(), self._noise.copy(), floats.copy(), ints.copy(),
                      table, self._kernel_out.copy())  # fmt: skip
         self._gauss_block(np.zeros(2), 1.0, np.zeros(2))
+        if not self._free_running:  # (free running, a SYNC samples nothing)
+            from plant_sim.compiled import entry_point, receive_kernel
+
+            receive = receive_kernel()
+            receive(self.state.copy(), self._noise.copy(), floats.copy(), ints.copy(), table,
+                    self._kernel_out.copy(), b"")  # fmt: skip
+            # called with these arrays only, and bytes (`receive_raw` checks the state is
+            # still this one): its entry without numba's type dispatch per call
+            self._receive = entry_point(
+                receive, self.state, self._noise, floats, ints, table, self._kernel_out, b""
+            )
+            self._kernel_state = self.state
         self._samples_left = 0  # samples the blocks hold for every row (0: top them up)
         self._sample_streams = tuple(self._streams[m] for m in _SAMPLE_MESSAGES)
         self._alpha, self._beta = self.transducers[Axis.ALPHA], self.transducers[Axis.BETA]
@@ -532,9 +600,7 @@ class Simulator:
             pos, end = int(ints[nk.POS + row]), self._noise_end[row]
             rest = self._noise[row, pos:end].copy()
             pairs = (_NOISE_BLOCK - len(rest)) // 2
-            # rng.random() called 2 * pairs times in order, by C loops (iter with a
-            # sentinel it never returns: random() is in [0, 1))
-            uniforms = np.fromiter(iter(rng.random, -1.0), dtype=np.float64, count=2 * pairs)
+            uniforms = uniforms_of(rng, 2 * pairs)
             fresh = np.empty(2 * pairs)
             self._gauss_block(uniforms, std, fresh)
             self._noise[row, : len(rest)] = rest
@@ -631,6 +697,32 @@ class Simulator:
         if not records:
             return
         t = self.tick * self.step_s
+        receive = self._receive
+        if receive is not None and type(records) is bytes and self.state is self._kernel_state:
+            # the usual millisecond (a SYNC, valid commands), compiled: as the loop
+            # below takes it (the sample and the commands at one time do not touch
+            # each other's state: their order within the frames does not matter)
+            if self._samples_left <= 0:
+                self._top_up_noise()
+            code = receive(self.state, self._noise, self._kernel_floats, self._kernel_ints,
+                           self._kernel_table, self._kernel_out, records)  # fmt: skip
+            if code >= 0:
+                received = self.received
+                out = self._ints_out.tolist()
+                if code >= nk.SAMPLED:
+                    received["Sync"] += 1
+                    self._sync_counter = (code >> nk.SYNC_SHIFT) - 1
+                    self._samples_left -= 1
+                    self._queue_kernel_sample(t, out[:4])
+                count = code & nk.COUNT_MASK
+                if count:
+                    received["ValveCommand"] += count
+                    valves, scale, offset = self.valves, self._spool_scale, self._spool_offset
+                    for at in range(_COMMANDS_OUT, _COMMANDS_OUT + 4 * count, 4):
+                        valve, mode, counter, raw = out[at : at + 4]
+                        spool = raw * scale + offset
+                        valves[valve].on_command(t, _MODE_OF_RAW[mode], spool, counter)
+                return
         silent = bool(self._silent_bus.spans) and self._silent_bus.active(t)
         take, received = self._take, self.received
         for can_id, length, data in _ITER_RECORDS(records):
@@ -711,13 +803,15 @@ class Simulator:
         step = self.step_s
         end_tick = round(t_s / step)
         valve_1, valve_2 = self._valve_list
+        state = self.state
+        physics = self._physics_entry if state is self._physics_state else self._physics
         while self.tick < end_tick:
-            target = min(end_tick, self._next_boundary_tick())
+            target = self._next_boundary_tick(end_tick)
             t = self.tick * step
             # (drive, its usual case inline: nothing scheduled; supply_pressure_pa called,
             # as the reference calls it, so that a bench may stand in its own supply)
-            self._physics(
-                self.state,
+            physics(
+                state,
                 valve_1.drive(t) if valve_1.silence.spans else valve_1.spool_command,
                 valve_2.drive(t) if valve_2.silence.spans else valve_2.spool_command,
                 self.supply_pressure_pa(t),
@@ -726,19 +820,31 @@ class Simulator:
             )
             self.tick = target
             self._on_boundary()
+        if state is not self._physics_state and self.tick > 0:
+            bound_entry = getattr(self.plant, "bound_entry", None)  # (CompiledPlant's)
+            entry = None if bound_entry is None else bound_entry(state, step)
+            # (none: the dispatching call, for this state too; asked once per state)
+            self._physics_entry, self._physics_state = entry or self._physics, state
 
-    def _next_boundary_tick(self) -> int:
-        """The next tick something happens at: the reference's candidates, its min."""
+    def _next_boundary_tick(self, end_tick: int) -> int:
+        """The next tick something happens at, or `end_tick` if sooner (> self.tick):
+        the reference's candidates, its min."""
         tick = self.tick
-        nxt = min(self._status_due)
+        nxt = self._status_next
+        if end_tick < nxt:
+            nxt = end_tick
         if self._next_sample_tick is not None and self._next_sample_tick < nxt:
             nxt = self._next_sample_tick
         step = self.step_s
+        # (a timeout past this is a tick after nxt, whatever the rounding: not the min)
+        horizon = (nxt + 1) * step
         for valve in self._valve_list:
             if valve.state is _ACTIVE:
-                due = math.ceil((valve.last_command_s + valve.timeout_s) / step - 1e-9)
-                if due < nxt:
-                    nxt = due
+                due_s = valve.last_command_s + valve.timeout_s
+                if due_s <= horizon:
+                    due = math.ceil(due_s / step - 1e-9)
+                    if due < nxt:
+                        nxt = due
         if self._node_events:
             nxt = min(nxt, math.ceil(self._node_events[0].at_s / step - 1e-6))
         loss = self._supply_loss
@@ -762,11 +868,12 @@ class Simulator:
             self._sync_counter = (self._sync_counter + 1) % protocol.SYNC_COUNTER_MODULUS
             self._sample_sensors(t)
         due = self._status_due
-        if self.tick >= min(due):
+        if self.tick >= self._status_next:
             for i, message in enumerate(self._status_messages):
                 if self.tick >= due[i]:
                     due[i] += self._status_period[i]
                     self._queue(t, self._streams[message], self._status(message, t))
+            self._status_next = min(due)
 
     def _status(self, message: PlantMessage, t_s: float) -> tuple[Any, ...]:
         s = self.state
@@ -795,30 +902,12 @@ class Simulator:
             ints[nk.SYNC] = sync
             if kernel(state, self._noise, self._kernel_floats, ints, self._kernel_table, out) == 0:
                 self._samples_left -= 1
-                blob = out.tobytes()
-                # with what their streams hold once they have left (set as they leave);
-                # both angles, then both pressures (consecutive in the order, at one time
-                # each: they leave together, as four entries would)
-                counters = ints[4:8].tolist()
-                datas = (blob[8:16], blob[24:32], blob[40:47], blob[56:63])
-                streams = self._sample_streams
-                if self._latency_s == self._pressure_latency_s:
-                    push(outbox, (t_s + self._latency_s, next(sequence), None,
-                                  (blob, streams, counters, datas)))  # fmt: skip
-                else:
-                    push(outbox, (t_s + self._latency_s, next(sequence), None,
-                                  (blob[:32], streams[:2], counters[:2], datas[:2])))  # fmt: skip
-                    push(outbox, (t_s + self._pressure_latency_s, next(sequence), None,
-                                  (blob[32:], streams[2:], counters[2:], datas[2:])))  # fmt: skip
-                # (the transducers' last reading is theirs at once, as in `sample`)
-                self._alpha.last_angle_rad, self._beta.last_angle_rad = self._kernel_floats[
-                    nk.ANGLE : nk.ANGLE + 2
-                ].tolist()
+                self._queue_kernel_sample(t_s, self._counters_out.tolist())
                 return
             # a value the kernel refused: the Python sample (same noise) from now on,
             # which raises what the reference raises or sends what it sends
             self._samples_left -= 1
-            self._kernel = None
+            self._kernel = self._receive = None
         when = t_s + self._latency_s
         for axis, index, transducer, stream in self._sampled:
             angle, status = transducer.sample(t_s, float(state[index]))
@@ -829,6 +918,27 @@ class Simulator:
         for valve, node, ia, ib, stream in self._pressured:
             pa, pb, status = node.pressures.sample(t_s, float(state[ia]), float(state[ib]))
             push(outbox, (when, next(sequence), stream, (valve, status, pa, pb, sync)))
+
+    def _queue_kernel_sample(self, t_s: float, counters: list[int]) -> None:
+        """The four records the node kernel has just made (in its `out`) into the outbox,
+        with their streams' alive counters (`ints[COUNTER ...]`)."""
+        outbox, sequence, push = self._outbox, self._sequence, heapq.heappush
+        blob = self._kernel_out.tobytes()
+        # with what their streams hold once they have left (set as they leave);
+        # both angles, then both pressures (consecutive in the order, at one time
+        # each: they leave together, as four entries would)
+        datas = (blob[8:16], blob[24:32], blob[40:47], blob[56:63])
+        streams = self._sample_streams
+        if self._latency_s == self._pressure_latency_s:
+            push(outbox, (t_s + self._latency_s, next(sequence), None,
+                          (blob, streams, counters, datas)))  # fmt: skip
+        else:
+            push(outbox, (t_s + self._latency_s, next(sequence), None,
+                          (blob[:32], streams[:2], counters[:2], datas[:2])))  # fmt: skip
+            push(outbox, (t_s + self._pressure_latency_s, next(sequence), None,
+                          (blob[32:], streams[2:], counters[2:], datas[2:])))  # fmt: skip
+        # (the transducers' last reading is theirs at once, as in `sample`)
+        self._alpha.last_angle_rad, self._beta.last_angle_rad = self._angles_out.tolist()
 
     def _queue(self, t_s: float, stream: _Stream, fields: tuple[Any, ...]) -> None:
         heapq.heappush(self._outbox, (t_s, next(self._sequence), stream, fields))
