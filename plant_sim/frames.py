@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Callable, Mapping
+from functools import partial
 from typing import Any, TypeAlias
 
 from plant_sim.scenario import PlantMessage
@@ -205,61 +206,52 @@ def _pressure(message: PlantMessage) -> tuple[FieldsEncoder, FieldsEncoder]:
     return pressure_data, pressure_record
 
 
-def _valve_status(message: PlantMessage) -> tuple[FieldsEncoder, FieldsEncoder]:
+def _status(
+    message: PlantMessage,
+    signals: tuple[str, str, str],
+    build: Callable[..., protocol.Decoded],
+    state_at: int,
+) -> tuple[FieldsEncoder, FieldsEncoder]:
+    """A periodic status frame's encoders (the valve nodes' and the power unit's): a state
+    nibble beside the counter and three scaled values in slots 2-4. `fields` holds the
+    state at `state_at` and the three values right after it; `build(*fields, counter)`
+    is the message, for the reference encoder when a value does not fit."""
     lay = LAYOUTS[message.value]
-    _checked(lay, {"spool_position": 2, "pressure_a": 3, "pressure_b": 4}, "state")
+    _checked(lay, {name: slot for slot, name in enumerate(signals, start=2)}, "state")
     pack, crc = lay.struct.pack, _crc(lay)
     shift = lay.signals["state"].shift
-    x_scale, x_offset, x_lo, x_hi = _scale(lay, "spool_position")
-    a_scale, a_offset, a_lo, a_hi = _scale(lay, "pressure_a")
-    b_scale, b_offset, b_lo, b_hi = _scale(lay, "pressure_b")
+    (x_scale, x_offset, x_lo, x_hi), (y_scale, y_offset, y_lo, y_hi), (
+        z_scale, z_offset, z_lo, z_hi
+    ) = (_scale(lay, name) for name in signals)
 
-    def valve_status_data(counter: int, fields: tuple[Any, ...]) -> bytes:
-        valve, state, spool, a, b = fields
+    def status_data(counter: int, fields: tuple[Any, ...]) -> bytes:
+        state = fields[state_at]
+        x, y, z = fields[state_at + 1 : state_at + 4]
         try:
-            raw_x = round((spool - x_offset) / x_scale)
-            raw_a = round((a - a_offset) / a_scale)
-            raw_b = round((b - b_offset) / b_scale)
-            fits = x_lo <= raw_x <= x_hi and a_lo <= raw_a <= a_hi and b_lo <= raw_b <= b_hi
+            raw_x = round((x - x_offset) / x_scale)
+            raw_y = round((y - y_offset) / y_scale)
+            raw_z = round((z - z_offset) / z_scale)
+            fits = x_lo <= raw_x <= x_hi and y_lo <= raw_y <= y_hi and z_lo <= raw_z <= z_hi
         except (TypeError, ValueError, OverflowError):
             fits = False
         if not fits:
-            message = ValveStatus(valve, state, spool, a, b, counter)
-            return bytes(protocol.encode(message, check_range=False).data)
+            return bytes(protocol.encode(build(*fields, counter), check_range=False).data)
         byte1 = counter | state._value_ << shift
-        body = pack(0, byte1, raw_x, raw_a, raw_b)
+        body = pack(0, byte1, raw_x, raw_y, raw_z)
         return bytes((crc(body, counter),)) + body[1:]
 
-    return valve_status_data, _as_record(lay, valve_status_data)
+    return status_data, _as_record(lay, status_data)
 
 
-def _hpu_status(message: PlantMessage) -> tuple[FieldsEncoder, FieldsEncoder]:
-    lay = LAYOUTS[message.value]
-    _checked(lay, {"supply_pressure": 2, "return_pressure": 3, "oil_temperature": 4}, "state")
-    pack, crc = lay.struct.pack, _crc(lay)
-    shift = lay.signals["state"].shift
-    s_scale, s_offset, s_lo, s_hi = _scale(lay, "supply_pressure")
-    r_scale, r_offset, r_lo, r_hi = _scale(lay, "return_pressure")
-    t_scale, t_offset, t_lo, t_hi = _scale(lay, "oil_temperature")
-
-    def hpu_status_data(counter: int, fields: tuple[Any, ...]) -> bytes:
-        state, supply, tank, temperature = fields
-        try:
-            raw_s = round((supply - s_offset) / s_scale)
-            raw_r = round((tank - r_offset) / r_scale)
-            raw_t = round((temperature - t_offset) / t_scale)
-            fits = s_lo <= raw_s <= s_hi and r_lo <= raw_r <= r_hi and t_lo <= raw_t <= t_hi
-        except (TypeError, ValueError, OverflowError):
-            fits = False
-        if not fits:
-            message = HpuStatus(state, supply, tank, temperature, counter)
-            return bytes(protocol.encode(message, check_range=False).data)
-        byte1 = counter | state._value_ << shift
-        body = pack(0, byte1, raw_s, raw_r, raw_t)
-        return bytes((crc(body, counter),)) + body[1:]
-
-    return hpu_status_data, _as_record(lay, hpu_status_data)
-
+_valve_status = partial(
+    _status, signals=("spool_position", "pressure_a", "pressure_b"), build=ValveStatus, state_at=1
+)
+_hpu_status = partial(
+    _status,
+    signals=("supply_pressure", "return_pressure", "oil_temperature"),
+    build=HpuStatus,
+    state_at=0,
+)
 
 _BOTH = {
     PlantMessage.TRANSDUCER_ALPHA: _transducer(PlantMessage.TRANSDUCER_ALPHA),
