@@ -163,6 +163,32 @@ def test_the_hold_settles_on_the_true_angles_peak_to_peak_over_its_tail(config):
     assert run(config, Criteria(), records, truth).hold_pp_mrad is None  # not asked
 
 
+def test_a_hold_disturbed_in_steps_is_judged_before_each_of_its_ends(config):
+    """With ends_s, the tail_s before each listed time: each at rest and under the bound,
+    the worst of them the figure; a tail reaching past the run, or into a move, fails
+    naming its end."""
+    records = [Record(i * PERIOD, "0 move" if i < 100 else "0 dwell") for i in range(400)]
+    # alpha 0.1 mrad p-p in [150, 200), 0.2 in [250, 300) (disturbed between), 0 after
+    truth = [(0.0001 * (i % 2) if 150 <= i < 200 else 0.0002 * (i % 2) if 250 <= i < 300 else 0.0, 0.0) for i in range(400)]  # fmt: skip
+    steps = Criteria(hold=HoldSettling(0.05, 0.25, ends_s=(200 * PERIOD, 300 * PERIOD)))
+    result = run(config, steps, records, truth)
+    assert result.passed and result.hold_pp_mrad == pytest.approx(0.2)
+    tight = replace(steps, hold=HoldSettling(0.05, 0.15, ends_s=(200 * PERIOD, 300 * PERIOD)))
+    assert run(config, tight, records, truth).why == (
+        f"hold: peak-to-peak 0.2000 mrad over the 0.05 s before {300 * PERIOD:g} s (expected < 0.15)"
+    )
+    # judged at the run's end instead, the same hold passes: the disturbance is over
+    assert run(config, replace(steps, hold=HoldSettling(0.05, 0.15)), records, truth).passed
+    early = replace(steps, hold=HoldSettling(0.05, 0.25, ends_s=(120 * PERIOD,)))
+    assert run(config, early, records, truth).why == (
+        f"hold: the 0.05 s before {120 * PERIOD:g} s are not at rest (0 move)"
+    )
+    late = replace(steps, hold=HoldSettling(0.05, 0.25, ends_s=(500 * PERIOD,)))
+    assert run(config, late, records, truth).why == (
+        f"hold: the run ({400 * PERIOD:g} s) does not hold the 0.05 s before {500 * PERIOD:g} s"
+    )
+
+
 def test_a_case_result_is_its_columns_and_its_figures_leave_out_the_wall_time(config):
     result = run(
         config, Criteria(), [Record(0.0, "idle")], segments=[SegmentFigure("idle", 1, 0.0, 0.0)]

@@ -136,6 +136,75 @@ def test_the_envelope_corners_are_bench_robustness_corners(config):
     assert envelope_corners(config)[0].label == "corner00"
 
 
+def test_the_full_regression_campaign_judges_every_corner_as_bench_robustness_does(config):
+    """The 64 corners are run here, in the full campaign (before a rig session), not in
+    the test suite: regression.toml's envelope matrices give every corner and the
+    nominal plant the bench's demo and its cone and hold, each with the bench's sensor
+    steps at the bench's times, and judge them by the bench's bounds (cone RMS after
+    its first turn, the hold's peak-to-peak over its tail before each next step and at
+    the end). The fast campaign gives two opposite corners the same cone and hold."""
+    import math
+
+    from controller.trajectory import ConeSweep, Target
+    from plant_sim.scenario import SensorOffsetStep, load_scenario
+    from rig.cli.bench_robustness import (
+        CONE_RATE_RAD_S,
+        CONE_RMS_LIMIT_RAD,
+        CONE_THETA_DEG,
+        DEMO_STEP_AT_S,
+        DEMO_STEP_RAD,
+        HOLD_DEG,
+        HOLD_STEPS_RAD,
+        SETTLED_PP_RAD,
+        SETTLED_TAIL_S,
+        STEP_SETTLE_S,
+        hold_start_s,
+    )
+    from rig.cli.client.commands import read_program_file
+
+    campaign = load(shipped.CAMPAIGNS / "regression.toml", config)
+    matrices = {m.name: m for m in campaign.matrices}
+    bounds = (("cone_sweep", SegmentBound(rms_mrad=CONE_RMS_LIMIT_RAD * 1e3, after_s=1.0)),)
+    assert 2.0 * math.pi / CONE_RATE_RAD_S == 1.0  # after_s: the cone's first turn
+    cone = ConeSweep(math.radians(CONE_THETA_DEG), CONE_RATE_RAD_S, 3.0)
+    hold = Target(math.radians(HOLD_DEG[0]), math.radians(HOLD_DEG[1]), 60.0)
+    steps_at = hold_start_s(config, [cone, hold]) + 0.3
+    steps = [(steps_at + i * STEP_SETTLE_S, step) for i, step in enumerate(HOLD_STEPS_RAD)]
+    ends = tuple(at + STEP_SETTLE_S for at, _ in steps)
+    for name, program, events, duration, hold_ends in (
+        ("envelope-demo", None, [(DEMO_STEP_AT_S, DEMO_STEP_RAD)], 12.0, None),
+        ("envelope-cone", [cone, hold], steps, ends[-1], ends),
+    ):
+        matrix = matrices[name]
+        labels = [p if isinstance(p, PlantSet) else p.label for p in matrix.plants]
+        assert labels == ["nominal", PlantSet.ENVELOPE_CORNERS], matrix.plants
+        assert matrix.duration_s == pytest.approx(duration, abs=1e-9)
+        assert matrix.criteria == Criteria(
+            tracking=bounds,
+            hold=HoldSettling(SETTLED_TAIL_S, SETTLED_PP_RAD * 1e3, hold_ends),
+        ), matrix.criteria
+        assert [p.path for p in matrix.programs] == [
+            None if program is None else shipped.CAMPAIGNS / "programs" / "cone_hold.toml"
+        ]
+        if program is not None:
+            assert read_program_file(matrix.programs[0].path)[1] == program
+        (scenario,) = matrix.scenarios
+        loaded = load_scenario(scenario.path, config.plant.mismatch)
+        found = [(e.at_s, e.offset_rad, str(e.axis.value)) for e in loaded.events]
+        assert all(isinstance(e, SensorOffsetStep) for e in loaded.events)
+        assert found == [(pytest.approx(at, abs=1e-9), step, "alpha") for at, step in events]
+    fast = {m.name: m for m in load(shipped.CAMPAIGNS / "regression_fast.toml", config).matrices}
+    for axis in ("scenarios", "programs"):  # the same files (the keys naming them differ)
+        paths = [
+            [r.path for r in getattr(m, axis)]
+            for m in (fast["envelope"], matrices["envelope-cone"])
+        ]
+        assert paths[0] == paths[1], axis
+    assert fast["envelope"].duration_s == matrices["envelope-cone"].duration_s
+    assert fast["envelope"].criteria == matrices["envelope-cone"].criteria
+    assert len(fast["envelope"].plants) == 2
+
+
 @pytest.mark.parametrize(
     ("name", "cases"), [("regression_fast.toml", 13), ("regression.toml", 166)]
 )
@@ -145,7 +214,8 @@ def test_the_shipped_campaigns_load_with_every_file_they_name(config, name, case
     assert len(expanded) == cases
     shipped_scenarios = {p.stem for p in shipped.SCENARIOS.glob("*.toml")}
     named = {s.label for m in campaign.matrices for s in m.scenarios}
-    assert named == shipped_scenarios | {"nominal"}, "every shipped scenario, and no fault"
+    own = {p.stem for p in (shipped.CAMPAIGNS / "scenarios").glob("*.toml")}
+    assert named - own == shipped_scenarios | {"nominal"}, "every shipped scenario, and no fault"
 
 
 # --- every error, named ----------------------------------------------------------------
@@ -308,6 +378,26 @@ scenarios = []
             'duration_s = 1.0\n[pass]\nhold = { tail_s = 1, peak_to_peak_mrad = -1 }\n[[matrix]]\nscenarios = ["nominal"]\n',
             "pass.hold.peak_to_peak_mrad",
             "-1.0: expected a bound > 0 (mrad)",
+        ),
+        (
+            'duration_s = 1.0\n[pass]\nhold = { tail_s = 0.3, peak_to_peak_mrad = 1, ends_s = 2 }\n[[matrix]]\nscenarios = ["nominal"]\n',
+            "pass.hold.ends_s",
+            "2: expected a list of one or more run times (s), each > 0, rising",
+        ),
+        (
+            'duration_s = 1.0\n[pass]\nhold = { tail_s = 0.3, peak_to_peak_mrad = 1, ends_s = [1, "2"] }\n[[matrix]]\nscenarios = ["nominal"]\n',
+            "pass.hold.ends_s[1]",
+            "'2': expected a time > 0 (s)",
+        ),
+        (
+            'duration_s = 1.0\n[pass]\nhold = { tail_s = 0.3, peak_to_peak_mrad = 1, ends_s = [2, 1] }\n[[matrix]]\nscenarios = ["nominal"]\n',
+            "pass.hold.ends_s",
+            "[2, 1]: expected a list of one or more run times (s), each > 0, rising",
+        ),
+        (
+            'duration_s = 1.0\n[pass]\nhold = { tail_s = 0.3, peak_to_peak_mrad = 1, ends_s = [0.2] }\n[[matrix]]\nscenarios = ["nominal"]\n',
+            "pass.hold.ends_s[0]",
+            "0.2: expected a time >= tail_s (0.3 s)",
         ),
         (
             'duration_s = 1.0\n[pass]\nhold = 3\n[[matrix]]\nscenarios = ["nominal"]\n',

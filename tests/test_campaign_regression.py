@@ -1,7 +1,8 @@
 """The regression campaign's small form (config/campaigns/regression_fast.toml), what
 CI runs: every shipped scenario once with its expected outcome to the cycle, two
-envelope corners holding a step; in this process, every case passes (its full form,
-regression.toml, is for people to run before a rig session: README, "Test campaigns")."""
+envelope corners in the cone and disturbed hold; in this process, every case passes
+(its full form, regression.toml, is for people to run before a rig session: README,
+"Test campaigns")."""
 
 from __future__ import annotations
 

@@ -25,7 +25,6 @@ from controller.safety import Mode
 from controller.trajectory import Target
 from plant_sim.scenario import load_scenario
 from rig.cli.bench_robustness import (
-    CONE_RMS_LIMIT_RAD,
     NOMINAL,
     SETTLED_PP_RAD,
     Plant,
@@ -34,7 +33,6 @@ from rig.cli.bench_robustness import (
     offset_steps,
     plant_config,
     previous_law,
-    run_cells,
 )
 from rig.cli.lockstep import Lockstep, run_lockstep
 from rig.shipped import SCENARIOS
@@ -86,24 +84,6 @@ def test_the_demo_holds_a_sensor_step_in_its_final_hold(config):
     pp, faults = demo_with_step(plant_config(config, NOMINAL))
     assert faults == ()
     assert pp < SETTLED_PP_RAD, f"true alpha {pp * 1e3:.3f} mrad peak-to-peak at the end"
-
-
-@pytest.fixture(scope="module")
-def corner_results(config):
-    """The 64 corners, each a 15 deg cone at 1 Hz (2 turns) then the hold at (3, -2) deg
-    with a +1.5 and a -3 mrad sensor step (rig.cli.bench_robustness.cone_and_hold); two
-    processes (deterministic: each cell is its own seeded run)."""
-    return run_cells(config, CORNERS, turns=2.0, with_demo=False, jobs=2)
-
-
-@pytest.mark.parametrize("index", range(len(CORNERS)), ids=[p.label() for p in CORNERS])
-@pytest.mark.realtime  # seeded lockstep cells, run in two worker processes
-def test_every_corner_of_the_envelope_holds(corner_results, index):
-    r = corner_results[index]
-    assert r.plant == CORNERS[index]
-    assert r.faults == ()
-    assert r.cone_rms_mrad <= CONE_RMS_LIMIT_RAD * 1e3, r
-    assert all(pp < SETTLED_PP_RAD * 1e3 for pp in r.hold_pp_mrad), r
 
 
 @pytest.mark.lockstep

@@ -272,24 +272,39 @@ def _hold(
     truth: Sequence[tuple[float, float]],
     period_s: float,
 ) -> tuple[float | None, str]:
-    """(the true angles' peak-to-peak over the tail, mrad, or None; why it fails, or '')."""
+    """(the true angles' largest peak-to-peak over the judged tails, mrad, or None; why
+    it fails, or ''). The tails: the run's last `tail_s`, or the `tail_s` before each of
+    `ends_s` (records[i] is cycle i, at i * period)."""
     hold = criteria.hold
     assert hold is not None
     n = round(hold.tail_s / period_s)
-    tail = records[-n:] if n <= len(records) else []
-    if not tail:
-        return None, f"hold: the run is shorter than the {hold.tail_s:g} s tail"
-    moving = sorted({r.segment for r in tail if r.segment.rsplit(" ", 1)[-1] not in AT_REST_PHASES})
-    angles = truth[-n:]
-    pp = max(max(a[i] for a in angles) - min(a[i] for a in angles) for i in (0, 1)) * 1e3
-    if moving:
-        return pp, f"hold: the last {hold.tail_s:g} s are not at rest ({', '.join(moving)})"
-    if not pp < hold.peak_to_peak_mrad:
-        return pp, (
-            f"hold: peak-to-peak {pp:.4f} mrad over the last {hold.tail_s:g} s"
-            f" (expected < {hold.peak_to_peak_mrad:g})"
+    ends = [len(records)] if hold.ends_s is None else [round(t / period_s) for t in hold.ends_s]
+    worst: float | None = None
+    for end in ends:
+        where = (
+            f"the last {hold.tail_s:g} s"
+            if hold.ends_s is None
+            else (f"the {hold.tail_s:g} s before {end * period_s:g} s")
         )
-    return pp, ""
+        if hold.ends_s is None and (n > len(records) or n == 0):
+            return worst, f"hold: the run is shorter than the {hold.tail_s:g} s tail"
+        if end > len(records) or end < n:
+            return worst, f"hold: the run ({len(records) * period_s:g} s) does not hold {where}"
+        tail = records[end - n : end]
+        angles = truth[end - n : end]
+        pp = max(max(a[i] for a in angles) - min(a[i] for a in angles) for i in (0, 1)) * 1e3
+        worst = pp if worst is None else max(worst, pp)
+        moving = sorted(
+            {r.segment for r in tail if r.segment.rsplit(" ", 1)[-1] not in AT_REST_PHASES}
+        )
+        if moving:
+            return worst, f"hold: {where} are not at rest ({', '.join(moving)})"
+        if not pp < hold.peak_to_peak_mrad:
+            return worst, (
+                f"hold: peak-to-peak {pp:.4f} mrad over {where}"
+                f" (expected < {hold.peak_to_peak_mrad:g})"
+            )
+    return worst, ""
 
 
 def segment_figures(segments: Any) -> list[SegmentFigure]:

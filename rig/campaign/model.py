@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import enum
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from rig.config import ConfigError, ConfigIssue, MismatchConfig
@@ -68,10 +68,15 @@ class SegmentBound:
 
 @dataclass(frozen=True, slots=True)
 class HoldSettling:
-    """The run's last `tail_s` at rest, true angles' peak-to-peak under the bound."""
+    """The run's last `tail_s` at rest, true angles' peak-to-peak under the bound; or,
+    with `ends_s`, the `tail_s` before each of those run times (a hold disturbed in
+    steps, settled before each next one)."""
 
     tail_s: float
     peak_to_peak_mrad: float
+    # parsed apart from the two above (`rig.campaign.parse`): a list, optional; the
+    # metadata lets the shared table builder leave it out when absent
+    ends_s: tuple[float, ...] | None = field(default=None, metadata={"optional_section": True})
 
 
 @dataclass(frozen=True, slots=True)

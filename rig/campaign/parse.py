@@ -44,7 +44,9 @@ by phase):
   (max), mrad, after its first T seconds (default 0: all of it).
 - `hold = { tail_s = T, peak_to_peak_mrad = P }`: the run's last T seconds are at rest
   in a dwell or hold, and the true angles' peak-to-peak there (the larger axis) is
-  under P.
+  under P. With `ends_s = [t1, t2, ...]` (run times, s, rising), the T seconds before
+  each of those times instead: a hold disturbed in steps (a scenario's sensor offset
+  steps), settled before each next one.
 
 Every error names its key, the value found and what was expected, and all of a file's
 errors are reported at once (`ConfigError`, as a configuration's). Parsing is pure: the
@@ -55,6 +57,7 @@ files a campaign names are checked to exist here and read by the command
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import re
 from collections.abc import Callable, Collection, Iterable, Sequence
@@ -427,12 +430,45 @@ class _Reader:
             elif key == "tracking":
                 out[key] = self.tracking(value, where)
             elif key == "hold":
+                ends = None
+                if isinstance(value, dict):  # a copy: the file's mapping stays as read
+                    value = dict(value)
+                    ends = value.pop("ends_s", None)
                 hold = build_table(HoldSettling, value, f"{where}.", self.issues)
+                if ends is not None:
+                    ends = self.hold_ends(ends, f"{where}.ends_s")
                 if hold is not None:
-                    out[key] = self.checked_hold(hold, where)
+                    hold = self.checked_hold(dataclasses.replace(hold, ends_s=ends), where)
+                    if hold is not None and hold.ends_s is not None:
+                        self.check_ends_after_tail(hold, where)
+                    out[key] = hold
             else:
                 self.issues.append(_unknown(where, value, _PASS_KEYS))
         return out
+
+    def hold_ends(self, raw: Any, where: str) -> tuple[float, ...] | None:
+        """`ends_s`: a list of run times, rising, each > 0 (s)."""
+        expected = "a list of one or more run times (s), each > 0, rising"
+        if not isinstance(raw, list) or not raw:
+            self.problem(where, raw, expected)
+            return None
+        ends = []
+        for j, entry in enumerate(raw):
+            number = self.number(entry, f"{where}[{j}]", lambda v: v > 0, "a time > 0 (s)")
+            if number is None:
+                return None
+            ends.append(number)
+        if any(b <= a for a, b in itertools.pairwise(ends)):
+            self.problem(where, raw, expected)
+            return None
+        return tuple(ends)
+
+    def check_ends_after_tail(self, hold: HoldSettling, where: str) -> None:
+        assert hold.ends_s is not None
+        if hold.ends_s[0] < hold.tail_s:
+            self.problem(
+                f"{where}.ends_s[0]", hold.ends_s[0], f"a time >= tail_s ({hold.tail_s:g} s)"
+            )
 
     def checked_hold(self, hold: HoldSettling, where: str) -> HoldSettling | None:
         if hold.tail_s <= 0:
