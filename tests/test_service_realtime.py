@@ -257,11 +257,13 @@ def _running_service(tmp_path: Path) -> tuple[subprocess.Popen, str]:
     modes: list[str] = []
     session = _session(endpoint)
     try:
-        if wait_connected(session, 15.0):
+        # patient: two interpreters' start-up on a 2-core host beside other tests' work
+        # has taken over 15 s; a quick start ends the waits at once
+        if wait_connected(session, 30.0):
             session.declare_subscriber(
                 "rig/tvc/state", lambda s: modes.append(json.loads(s.payload.to_bytes())["mode"])
             )
-            _wait(lambda: bool(modes) and modes[-1] == "armed", 8.0)
+            _wait(lambda: bool(modes) and modes[-1] == "armed", 15.0)
     finally:
         session.close()
     return process, modes[-1] if modes else "no state"
@@ -278,6 +280,12 @@ def test_sigterm_nulls_the_spools_closes_and_exits_0(tmp_path):
         code, out, err = _finish(process)
         detail = f"mode before: {mode}\nstdout:\n{out[-1500:]}\nstderr:\n{err[-1500:]}"
         assert code == (1 if "\nrun ended in " in out else 0), detail  # 1: a fault latched
+        if "rigctl: SIGTERM during start-up: stopped before the loop ran" in err:
+            # signalled before its loop ran (a starved host's start-up): nothing was
+            # commanded, and it said so and exited 0; another run
+            assert mode == "no state" and code == 0, detail
+            outcomes.append(detail)
+            continue
         # the simulator's valve nodes took null as the controller's last command
         assert re.search(r"last commands: valve 1 NULL at t = [\d.]+ s, valve 2 NULL", out), detail
         assert "real time:" in out and "timing:" in out, detail
