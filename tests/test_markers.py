@@ -130,7 +130,8 @@ def test_the_rule_fails_every_test_whose_markers_do_not_say_what_it_does(tmp_pat
     report = tmp_path / "report.xml"
     done = subprocess.run(
         [sys.executable, "-m", "pytest", "-c", str(ROOT / "pyproject.toml"), f"--confcutdir={tmp_path}",
-         "-p", "no:cacheprovider", "-q", f"--junitxml={report}", str(tmp_path / "test_suite.py")],
+         "-p", "no:cacheprovider", "-n", "0", "-q", f"--junitxml={report}",
+         str(tmp_path / "test_suite.py")],
         cwd=ROOT, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert report.is_file(), done.stdout + done.stderr
