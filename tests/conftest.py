@@ -42,6 +42,7 @@ from __future__ import annotations
 import collections
 import functools
 import multiprocessing.process
+import os
 import random
 import sys
 import threading
@@ -49,13 +50,24 @@ import time
 from collections.abc import Callable, Iterable
 from typing import Any
 
-import pytest
-import zenoh
+# Bytecode is cached, whatever the environment says: the suite starts some 150
+# interpreters (`rigctl` runs, simulators, the workers), and where PYTHONDONTWRITEBYTECODE
+# is set (as on this project's CI host) each of them compiled every module of rig/,
+# controller/ and plant_sim/ from source again, ~0.3 s a start, and every test worker
+# rewrote every test module's asserts again (~4 s of a collection's 10-19 s).
+# __pycache__/ is in .gitignore. Set here, before the workers and the tests' processes
+# start, which inherit it.
+os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+sys.dont_write_bytecode = False
 
-from plant_sim.endpoints import LockstepPlant
-from rig.config import RigConfig, load_config
-from rig.kinematics import in_workspace
-from rig.model import RigModel
+# (imported after it: they obey it)
+import pytest  # noqa: E402
+import zenoh  # noqa: E402
+
+from plant_sim.endpoints import LockstepPlant  # noqa: E402
+from rig.config import RigConfig, load_config  # noqa: E402
+from rig.kinematics import in_workspace  # noqa: E402
+from rig.model import RigModel  # noqa: E402
 
 # --- the doors (see the module docstring) ----------------------------------------------
 
