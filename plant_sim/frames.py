@@ -243,15 +243,12 @@ def _status(
     return status_data, _as_record(lay, status_data)
 
 
-_valve_status = partial(
-    _status, signals=("spool_position", "pressure_a", "pressure_b"), build=ValveStatus, state_at=1
-)
-_hpu_status = partial(
-    _status,
-    signals=("supply_pressure", "return_pressure", "oil_temperature"),
-    build=HpuStatus,
-    state_at=0,
-)
+VALVE_STATUS_SIGNALS = ("spool_position", "pressure_a", "pressure_b")
+"""The valve nodes' status frames' three scaled signals, in their slots' order."""
+HPU_STATUS_SIGNALS = ("supply_pressure", "return_pressure", "oil_temperature")
+"""The power unit's status frame's three scaled signals, in their slots' order."""
+_valve_status = partial(_status, signals=VALVE_STATUS_SIGNALS, build=ValveStatus, state_at=1)
+_hpu_status = partial(_status, signals=HPU_STATUS_SIGNALS, build=HpuStatus, state_at=0)
 
 _BOTH = {
     PlantMessage.TRANSDUCER_ALPHA: _transducer(PlantMessage.TRANSDUCER_ALPHA),

@@ -2,7 +2,9 @@
 nodes' chamber pressures sampled and encoded into their four `struct can_frame`
 records in one call, and the seeded noise they add drawn ahead in blocks; and
 `receive_records`, a millisecond's usual frames from the controller (its SYNC and
-valid valve commands) decoded, and the sample the SYNC asks for taken, in one call.
+valid valve commands) decoded, and the sample the SYNC asks for taken, in one call;
+and `status_record`, a valve node's or the power unit's status frame made from the
+state (or the supply) as its record.
 
 What `Simulator` runs when nothing is scheduled to touch a sample or a frame (no
 sensor fault, no frame fault, no window of the bus or a node): the same arithmetic as
@@ -19,12 +21,14 @@ same bits:
   sign), then ``round((angle - offset) / scale)``;
 - a pressure: ``min(max(p + noise, lo), hi)`` (with Python's min and max on a NaN),
   then ``round((p - offset) / scale)``;
+- a status value: ``round((value - offset) / scale)`` (the spool signed, the rest
+  unsigned, in the DBC's slots);
 - the record: DBC slots little-endian, CRC-8 byte by byte over the data after the CRC
   and the data id (the table the protocol's is).
 
 A raw value outside its field, or a NaN, makes the call return -1 having changed
-nothing: the simulator then samples in Python (which raises what the reference
-raises). tests/test_simulator_fast.py holds the simulator with this kernel to the
+nothing: the simulator then samples (or encodes the status) in Python (which raises
+what the reference raises). tests/test_simulator_fast.py holds the simulator with this kernel to the
 reference over seeded runs, and `gauss_block` to `random.gauss` over many values.
 
 These functions are pure and plain Python (numba-compilable); `Simulator` calls them
@@ -53,7 +57,8 @@ SPOOL_RAW = 23  # 23, 24: the spool's allowed raw range
 COMMAND = 25  # out: 25..: (valve, mode raw, counter, spool raw) of each command
 # `receive_records` decoded, in the order received (at most MAX_COMMANDS)
 MAX_COMMANDS = 4
-INTS = COMMAND + 4 * MAX_COMMANDS
+STATUS_ID = COMMAND + 4 * MAX_COMMANDS  # 41..43: the status frames' ids (`status_record`)
+INTS = STATUS_ID + 3
 
 # `receive_records`' answer: (sync counter + 1) << SYNC_SHIFT (0 without a SYNC) | the
 # number of commands; -1 for none
@@ -68,7 +73,11 @@ ANGLE_SCALE, ANGLE_OFFSET = 3, 4
 PRESSURE_SCALE, PRESSURE_OFFSET = 5, 6
 PRESSURE_LO, PRESSURE_HI = 7, 8  # the transducers saturate there (Pa)
 ANGLE = 9  # 9, 10: the angles sampled (out: each transducer's last reading)
-FLOATS = 11
+# `status_record`'s: per status stream (VALVE_STATUS_1, _2, HPU_STATUS) and value (its
+# three scaled signals, in their slots' order) the signal's scale, offset, raw min, max
+STATUS_SCALED = 11
+TANK, OIL = STATUS_SCALED + 36, STATUS_SCALED + 37  # the power unit's return pressure, oil
+FLOATS = STATUS_SCALED + 38
 
 # the layout of the kernel's byte table (`table`): the CRC's 256 steps, then each
 # stream's 16 data ids (by alive counter), then both valve commands' 16 data ids, then
@@ -76,10 +85,13 @@ FLOATS = 11
 DATA_IDS = 256
 COMMAND_DATA_IDS = DATA_IDS + 4 * 16
 MODE_VALID = COMMAND_DATA_IDS + 2 * 16
-TABLE = MODE_VALID + 16
+STATUS_DATA_IDS = MODE_VALID + 16  # then the three status streams' 16 data ids each
+TABLE = STATUS_DATA_IDS + 3 * 16
 
 # where each of the four state values sampled sits in the plant's state vector
 _STATE = (0, 1, 6, 7, 10, 11)  # alpha, beta, p_a_1, p_b_1, p_a_2, p_b_2
+# what each valve node's status reports, where it sits: spool, p_a, p_b (valve 1, 2)
+_STATUS_STATE = (4, 6, 7, 8, 10, 11)
 
 
 def gauss_block(uniforms: np.ndarray, std: float, out: np.ndarray) -> None:
@@ -278,3 +290,52 @@ def receive_records(
             ints[SYNC] = previous
             return -1
     return (sync + 1) << SYNC_SHIFT | commands
+
+
+def status_record(
+    state: np.ndarray,
+    floats: np.ndarray,
+    ints: np.ndarray,
+    table: np.ndarray,
+    out: np.ndarray,
+    stream: int,
+    counter: int,
+    state_raw: int,
+    supply_pa: float,
+) -> int:
+    """A status frame's record in ``out[:16]``: `stream` 0 and 1 the valve nodes'
+    (VALVE_STATUS_1, _2: their spool and chamber pressures read from `state` now), 2
+    the power unit's (HPU_STATUS: `supply_pa`, the return pressure and the oil
+    temperature), with the alive `counter` and the state nibble `state_raw`, as
+    `plant_sim.frames`' encoder makes it: ``round((value - offset) / scale)`` each,
+    the struct's slots little-endian (a signed spool, unsigned pressures, a byte of
+    oil temperature and a pad byte), the CRC byte by byte. 0; or -1 with nothing
+    written (a raw value outside its field, a NaN: the caller encodes in Python)."""
+    values = np.empty(3, dtype=np.float64)
+    if stream < 2:
+        for v in range(3):
+            values[v] = state[_STATUS_STATE[3 * stream + v]]
+    else:
+        values[0] = supply_pa
+        values[1] = floats[TANK]
+        values[2] = floats[OIL]
+    raws = np.empty(3, dtype=np.int64)
+    for v in range(3):
+        at = STATUS_SCALED + 12 * stream + 4 * v
+        raw = np.rint((values[v] - floats[at + 1]) / floats[at])
+        if not _in(raw, floats[at + 2], floats[at + 3]):
+            return -1
+        raws[v] = np.int64(raw)
+    _put_head(out, 0, ints[STATUS_ID + stream], 8)
+    out[9] = counter | state_raw << 4
+    for v in range(2):
+        out[10 + 2 * v] = raws[v] & 0xFF  # (two's complement: a negative spool too)
+        out[11 + 2 * v] = (raws[v] >> 8) & 0xFF
+    if stream < 2:
+        out[14] = raws[2] & 0xFF
+        out[15] = (raws[2] >> 8) & 0xFF
+    else:
+        out[14] = raws[2] & 0xFF  # (then the pad byte: 0)
+    _put_crc(out, 0, 8, table, STATUS_DATA_IDS + 16 * stream, counter, ints[CRC_INIT],
+             ints[CRC_XOR])  # fmt: skip
+    return 0

@@ -22,7 +22,11 @@ what they will send in a heap outbox as plain tuples, encoded as the frame leave
 parameters bound once. With nothing scheduled on a sensor or a frame, the node kernel
 (plant_sim/node_kernel.py) samples and encodes each SYNC's four frames in one compiled
 call, and on the record path the same call decodes the SYNC and the valid valve
-commands that came with it (anything else, the records go through Python as before).
+commands that came with it (anything else, the records go through Python as before),
+whose fields the valve nodes take inline; with no node event, supply loss or timer
+sampling either, an advance is the physics in one call to the next status frame or
+the end (`_advance`'s shortcut: the loop's boundaries where nothing else happens
+skipped), and each status frame is made by one compiled call too (`status_record`).
 The node layer as it was first written, with a dataclass, a closure, `protocol.encode`
 and a `can.Message` per frame, is kept as the reference (plant_sim/simulator_reference.py):
 tests/test_simulator_fast.py holds this one to it, frame for frame (ids, bytes, time
@@ -69,7 +73,13 @@ import can
 import numpy as np
 
 from plant_sim import node_kernel as nk
-from plant_sim.frames import ENCODERS, RECORDS, FieldsEncoder
+from plant_sim.frames import (
+    ENCODERS,
+    HPU_STATUS_SIGNALS,
+    RECORDS,
+    VALVE_STATUS_SIGNALS,
+    FieldsEncoder,
+)
 from plant_sim.plant import (
     ALPHA,
     BETA,
@@ -149,6 +159,8 @@ _NULL = ValveMode.NULL
 _OK, _ERROR = TransducerStatus.OK, TransducerStatus.ERROR
 _COUNTER_MODULUS = protocol.COUNTER_MODULUS
 _MODE_OF_RAW = {mode.value: mode for mode in ValveMode}
+_NULL_RAW = ValveMode.NULL.value
+_HPU_RUNNING = HpuState.RUNNING.value
 _COMMANDS_OUT = nk.COMMAND - nk.COUNTER  # where the commands start in `_ints_out`
 _COMMAND_DECODERS = {frame_id: FIELD_DECODERS[frame_id] for frame_id in _COMMAND_IDS}
 # the four frames the node kernel samples and encodes, in its order
@@ -459,6 +471,7 @@ class Simulator:
             PlantMessage.VALVE_STATUS_2,
             PlantMessage.HPU_STATUS,
         )
+        self._status_streams = tuple(self._streams[m] for m in self._status_messages)
         self._status_due = [
             self._ticks(vn.status_period_s),
             self._ticks(1.5 * vn.status_period_s),
@@ -475,6 +488,9 @@ class Simulator:
         self._next_sample_tick = self._sample_period_ticks if self._free_running else None
         self.received: Counter = Counter()  # frames from the controller, by outcome
         self._kernel: Callable[..., int] | None = None
+        # the status frames' records made in one compiled call each (in `_advance`'s
+        # shortcut), with the kernel: or None
+        self._status_entry: Callable[..., int] | None = None
         # the SYNC and valid valve commands of a millisecond decoded, and the sample
         # taken, in one compiled call (`receive_raw`), with the kernel: or None
         self._receive: Callable[..., int] | None = None
@@ -485,6 +501,16 @@ class Simulator:
         )
         if compiled and self._direct and plain_sensors and _LITTLE_ENDIAN:
             self._start_kernel()
+        # `_advance`'s shortcut may apply: nothing on a timer but the status frames and
+        # SYNC's samples, the supply steady, no node's window (what may still happen: the
+        # status frames, a command's timeout, checked on each advance)
+        self._plain = (
+            compiled
+            and not self._free_running
+            and self._supply_loss is None
+            and not any(v.silence.spans for v in self.valves.values())
+        )
+        self._supply_pa = float(self.params.actuator_1.supply_pressure_pa)
         self._start_due(self._node_events, 0.0)
 
     # --- the sensors' plain sample, compiled (plant_sim/node_kernel.py) -------
@@ -558,6 +584,33 @@ class Simulator:
         for rng, _, _ in self._noise_rows:
             if rng.gauss_next is not None:  # (fresh streams: never, but the pairs must hold)
                 raise ValueError("node kernel: a noise stream is half way through a pair")
+        # the status frames (`status_record`), in `_status_messages`' order
+        status_signals = (VALVE_STATUS_SIGNALS, VALVE_STATUS_SIGNALS, HPU_STATUS_SIGNALS)
+        for i, (message, signals) in enumerate(
+            zip(self._status_messages, status_signals, strict=True)
+        ):
+            layout = lay[message.value]
+            ints[nk.STATUS_ID + i] = layout.frame_id
+            table[nk.STATUS_DATA_IDS + 16 * i : nk.STATUS_DATA_IDS + 16 * (i + 1)] = layout.data_ids
+            state_signal, counter_signal = layout.signals["state"], layout.signals["counter"]
+            if (
+                layout.length != 8
+                or layout.struct.format != ("<BBhHH" if i < 2 else "<BBHHBx")
+                or (state_signal.slot, state_signal.shift, state_signal.mask) != (1, 4, 0x0F)
+                or (counter_signal.slot, counter_signal.mask) != (1, 0x0F)
+                or [layout.signals[n].slot for n in signals] != [2, 3, 4]
+            ):
+                raise ValueError(f"node kernel: {layout.name}'s layout is not the one it writes")
+            for v, name in enumerate(signals):
+                signal = layout.signals[name]
+                at = nk.STATUS_SCALED + 12 * i + 4 * v
+                floats[at : at + 4] = signal.scale, signal.offset, signal.raw_min, signal.raw_max
+        floats[nk.TANK] = self.params.actuator_1.tank_pressure_pa
+        floats[nk.OIL] = self.config.hpu.oil_temperature_c
+        if nk._STATE != (ALPHA, BETA, P_A_1, P_B_1, P_A_2, P_B_2) or nk._STATUS_STATE != (
+            SPOOL_1, P_A_1, P_B_1, SPOOL_2, P_A_2, P_B_2
+        ):
+            raise ValueError("node kernel: the plant's state vector is not laid out as it reads")
         self._noise = np.zeros((4, _NOISE_BLOCK))
         self._noise_end = [0, 0, 0, 0]
         self._kernel_floats, self._kernel_ints, self._kernel_table = floats, ints, table
@@ -571,8 +624,19 @@ class Simulator:
         self._kernel(self.state.copy(), self._noise.copy(), floats.copy(), ints.copy(),
                      table, self._kernel_out.copy())  # fmt: skip
         self._gauss_block(np.zeros(2), 1.0, np.zeros(2))
+        from plant_sim.compiled import entry_point, status_kernel
+
+        status = status_kernel()
+        self._status_out = np.zeros(16, dtype=np.uint8)
+        status(self.state.copy(), floats.copy(), ints.copy(), table, self._status_out.copy(),
+               0, 0, 0, 0.0)  # fmt: skip
+        # called with these arrays only (`_advance` checks the state is still this one),
+        # three ints and a float
+        self._status_entry = entry_point(
+            status, self.state, floats, ints, table, self._status_out, 0, 0, 0, 0.0
+        )
         if not self._free_running:  # (free running, a SYNC samples nothing)
-            from plant_sim.compiled import entry_point, receive_kernel
+            from plant_sim.compiled import receive_kernel
 
             receive = receive_kernel()
             receive(self.state.copy(), self._noise.copy(), floats.copy(), ints.copy(), table,
@@ -720,8 +784,24 @@ class Simulator:
                     valves, scale, offset = self.valves, self._spool_scale, self._spool_offset
                     for at in range(_COMMANDS_OUT, _COMMANDS_OUT + 4 * count, 4):
                         valve, mode, counter, raw = out[at : at + 4]
-                        spool = raw * scale + offset
-                        valves[valve].on_command(t, _MODE_OF_RAW[mode], spool, counter)
+                        # `on_command`, inline, less its window (the kernel runs with no
+                        # node's window: `_direct`)
+                        node = valves[valve]
+                        previous = node.last_counter
+                        if previous is not None and (counter - previous) % _COUNTER_MODULUS == 0:
+                            node.rejected["repeated counter"] += 1
+                            continue
+                        node.last_counter = counter
+                        if mode == _NULL_RAW:
+                            node.state, node.spool_command = _READY, 0.0
+                            node.last_mode = _NULL
+                        elif node.state is _FAILSAFE:
+                            node.rejected["active command while in failsafe"] += 1
+                            continue
+                        else:
+                            node.state, node.spool_command = _ACTIVE, raw * scale + offset
+                            node.last_mode = _MODE_OF_RAW[mode]
+                        node.last_command_s = t
                 return
         silent = bool(self._silent_bus.spans) and self._silent_bus.active(t)
         take, received = self._take, self.received
@@ -804,6 +884,42 @@ class Simulator:
         end_tick = round(t_s / step)
         valve_1, valve_2 = self._valve_list
         state = self.state
+        horizon = (end_tick + 1) * step
+        tick = self.tick
+        if (
+            self._plain
+            and state is self._physics_state
+            and tick < end_tick
+            and tick < self._status_next
+            and (valve_1.state is not _ACTIVE
+                 or valve_1.last_command_s + valve_1.timeout_s > horizon)
+            and (valve_2.state is not _ACTIVE
+                 or valve_2.last_command_s + valve_2.timeout_s > horizon)
+            and not self._node_events
+            and "supply_pressure_pa" not in self.__dict__
+        ):  # fmt: skip
+            # the loop below when nothing but status frames happens before end_tick
+            # (`_plain`: no sampling on a timer, no supply loss, no node's window; no
+            # node event left; no timeout due within a step of end_tick, and none can
+            # come due meanwhile: the commands come in `receive`, between advances):
+            # its boundaries are the status frames' and end_tick, where nothing else
+            # happens; the same advances, the same frames queued in the same order
+            entry = self._physics_entry
+            spool_1, spool_2 = valve_1.spool_command, valve_2.spool_command
+            supply = self._supply_pa
+            due = self._status_due
+            if self._status_next <= end_tick:
+                self._ahead = [0, 0, 0]
+            while self._status_next <= end_tick:
+                target = self._status_next
+                entry(state, spool_1, spool_2, supply, step, target - tick)  # type: ignore[misc]
+                self.tick = tick = target
+                self._queue_status(tick * step, state)
+                self._status_next = min(due)
+            if tick < end_tick:
+                entry(state, spool_1, spool_2, supply, step, end_tick - tick)  # type: ignore[misc]
+                self.tick = end_tick
+            return
         physics = self._physics_entry if state is self._physics_state else self._physics
         while self.tick < end_tick:
             target = self._next_boundary_tick(end_tick)
@@ -825,6 +941,34 @@ class Simulator:
             entry = None if bound_entry is None else bound_entry(state, step)
             # (none: the dispatching call, for this state too; asked once per state)
             self._physics_entry, self._physics_state = entry or self._physics, state
+
+    def _queue_status(self, t_s: float, state: np.ndarray) -> None:
+        """`_on_boundary`'s status frames, in `_advance`'s shortcut (the supply steady,
+        the power unit RUNNING): each made by the compiled `status_record` with the
+        alive counter it will leave with, and queued as the node kernel's records are
+        (a value it refuses: queued as `_on_boundary` queues it, encoded as it leaves).
+        Every status frame queued before has left by now (`advance_raw` sends all up
+        to its time, and status frames leave when they are made) but those queued in
+        this advance, counted in `_ahead`."""
+        due, status, ahead = self._status_due, self._status_entry, self._ahead
+        tick = self.tick
+        for i, message in enumerate(self._status_messages):
+            if tick >= due[i]:
+                due[i] += self._status_period[i]
+                stream = self._status_streams[i]
+                if status is not None:
+                    counter = (stream.counter + 1 + ahead[i]) % _COUNTER_MODULUS
+                    nibble = self._valve_list[i].state._value_ if i < 2 else _HPU_RUNNING
+                    out = self._status_out
+                    if status(state, self._kernel_floats, self._kernel_ints, self._kernel_table,
+                              out, i, counter, nibble, self._supply_pa) == 0:  # fmt: skip
+                        blob = out.tobytes()
+                        entry = (blob, (stream,), (counter,), (blob[8:16],))
+                        heapq.heappush(self._outbox, (t_s, next(self._sequence), None, entry))
+                        ahead[i] += 1
+                        continue
+                self._queue(t_s, stream, self._status(message, t_s))
+                ahead[i] += 1  # (its counter, as it leaves, is the one after those ahead)
 
     def _next_boundary_tick(self, end_tick: int) -> int:
         """The next tick something happens at, or `end_tick` if sooner (> self.tick):
@@ -958,6 +1102,10 @@ class Simulator:
                         s0.counter, s1.counter, s2.counter, s3.counter = counters
                         s0.last_data, s1.last_data, s2.last_data, s3.last_data = datas
                         stamps += (when, when, when, when)
+                    elif len(streams) == 1:  # a status frame (`_queue_status`)
+                        s0 = streams[0]
+                        s0.counter, s0.last_data = counters[0], datas[0]
+                        stamps.append(when)
                     else:
                         for s, c, d in zip(streams, counters, datas, strict=True):
                             s.counter, s.last_data = c, d

@@ -14,7 +14,10 @@ length, time stamp, compared exactly); at the end they hold the same state (the 
 vector bit for bit, tick, what they received and rejected, every node's and stream's
 state, the noise streams' states). Every shipped scenario runs (and no fault at all,
 and free-running sampling), each with its events moved to start at 0.1 s (their times
-apart kept: the same faults in a shorter run).
+apart kept: the same faults in a shorter run). A second stand-in walks the valve nodes
+through every transition on the usual millisecond alone (the compiled path), with
+advances of many milliseconds among them; the compiled status frame is held to the
+encoder.
 """
 
 from __future__ import annotations
@@ -198,22 +201,34 @@ def _node_state(sim: Any) -> dict[str, Any]:
 def _run_all_three(config: RigConfig, scenario: Scenario, seconds: float) -> int:
     """Runs the reference and the fast simulator on both paths in step; returns the
     number of frames the plant sent (asserting equality all along)."""
+    rng = random.Random(16)
+    steps = ((_frames(k, rng), (k + 1) * PERIOD_S) for k in range(round(seconds / PERIOD_S)))
+    return _run_steps(config, scenario, steps)
+
+
+def _run_steps(
+    config: RigConfig,
+    scenario: Scenario,
+    steps: Any,
+    check: Any = None,
+) -> int:
+    """`_run_all_three` over `steps`: (frames received, then the time advanced to) each;
+    `check(reference, on_records)` called after each step."""
     reference = ReferenceSimulator(config, scenario)
     on_messages = Simulator(config, scenario)
     on_records = Simulator(config, scenario)
-    rng = random.Random(16)
     sent = 0
-    for k in range(round(seconds / PERIOD_S)):
-        frames = _frames(k, rng)
+    for frames, t in steps:
         for frame in frames:
             reference.receive(frame)
             on_messages.receive(frame)
         on_records.receive_raw(b"".join(encode_record(f) for f in frames))
-        t = (k + 1) * PERIOD_S
         expected = [_message_key(f) for f in reference.advance_to(t)]
         assert [_message_key(f) for f in on_messages.advance_to(t)] == expected, f"at {t} s"
         assert _record_keys(*on_records.advance_raw(t)) == expected, f"at {t} s"
         sent += len(expected)
+        if check is not None:
+            check(reference, on_records)
     state = _node_state(reference)
     assert _node_state(on_messages) == state
     assert _node_state(on_records) == state
@@ -239,6 +254,157 @@ def test_the_fast_plant_sends_what_the_reference_sends_without_faults(config: Ri
 def test_the_fast_plant_sends_what_the_reference_sends_free_running(config: RigConfig) -> None:
     tr = dataclasses.replace(config.transducers, sampling=SamplingMode.FREE_RUNNING)
     _run_all_three(dataclasses.replace(config, transducers=tr), NO_FAULTS, 0.3)
+
+
+def _commands(k: int, mode: ValveMode, counter: int, spool: float) -> list[can.Message]:
+    return [
+        protocol.encode(ValveCommand(1, mode, spool, counter, k % 256)),
+        protocol.encode(ValveCommand(2, mode, -spool, counter, k % 256)),
+    ]
+
+
+def _valve_node_steps() -> Any:
+    """A controller that walks the valve nodes through every transition on the usual
+    millisecond (a SYNC and valid commands only: what the node kernel takes): ACTIVE;
+    silent past the timeout (to FAILSAFE); ACTIVE refused in FAILSAFE; NULL (READY),
+    each again with its counter repeated (refused in READY and in FAILSAFE alike); ACTIVE
+    again; NULL while ACTIVE; each valve commanded alone; and advances of 1 to 37 ms at a
+    time (several status frames of one node, and a timeout, within one advance)."""
+    k, t = 0, 0.0
+    rng = random.Random(5)
+    plan = (
+        [(ValveMode.ACTIVE, 1)] * 120
+        + [(None, 1)] * 30  # no commands: FAILSAFE after 20 ms
+        + [(ValveMode.ACTIVE, 1)] * 15  # refused while FAILSAFE
+        + [(ValveMode.NULL, 1)] * 10  # re-armed: READY
+        + [(ValveMode.ACTIVE, 1)] * 40
+        + [(ValveMode.NULL, 1)] * 5  # ACTIVE -> READY
+        + [(ValveMode.ACTIVE, 1)] * 20
+        + [(None, 37), (None, 1)]  # the timeout within one long advance
+        + [(ValveMode.ACTIVE, 1)] * 5  # refused while FAILSAFE
+        + [(ValveMode.NULL, 1)] * 3
+        + [(ValveMode.ACTIVE, 1), (ValveMode.ACTIVE, 23), (ValveMode.ACTIVE, 12)] * 6
+        + [(ValveMode.NULL, 1)] * 3  # (out of FAILSAFE, the 23 ms advance's)
+        + [(ValveMode.ACTIVE, 1)] * 20
+        + [("one", 1)] * 30  # valve 1 alone: valve 2 times out
+        + [(ValveMode.NULL, 1)] * 5
+        + [(ValveMode.ACTIVE, 1)] * 5
+        + [("two", 1)] * 30  # valve 2 alone: valve 1 times out
+        + [(ValveMode.NULL, 1)] * 5
+    )
+    for mode, ms in plan:
+        counter = k % 16
+        frames = [protocol.encode(Sync(k % 256))]
+        spool = 0.2 * math.sin(2 * math.pi * 3.0 * t) + rng.uniform(-0.01, 0.01)
+        if mode in ("one", "two"):
+            frames += _commands(k, ValveMode.ACTIVE, counter, spool)[(mode == "two") :][:1]
+        elif mode is not None:
+            commands = _commands(k, mode, counter, spool if mode is ValveMode.ACTIVE else 0.0)
+            frames += commands
+            if k % 7 == 3:  # the same command again: its counter repeated
+                frames.append(commands[k % 2])
+        k += ms
+        t = k * PERIOD_S
+        yield frames, t
+
+
+def test_the_fast_valve_nodes_take_every_transition_as_the_reference(
+    config: RigConfig,
+) -> None:
+    """`_valve_node_steps` against the reference (the frames each step, the nodes' state
+    after each, the whole state at the end), with the node kernel taking every step's
+    frames and the status frames made compiled throughout; every transition seen."""
+    seen: set[tuple[ValveState, ValveState]] = set()
+    last = [ValveState.READY, ValveState.READY]
+
+    def check(reference: Any, fast: Any) -> None:
+        for i, (theirs, ours) in enumerate(zip(reference.valves.values(), fast.valves.values(), strict=True)):
+            assert (ours.state, ours.spool_command, ours.last_command_s, ours.last_counter, ours.last_mode, dict(ours.rejected)) == (
+                theirs.state, theirs.spool_command, theirs.last_command_s, theirs.last_counter, theirs.last_mode, dict(theirs.rejected)
+            )  # fmt: skip
+            if ours.state is not last[i]:
+                seen.add((last[i], ours.state))
+                last[i] = ours.state
+        assert fast._receive is not None and fast._status_entry is not None  # still compiled
+
+    _run_steps(config, NO_FAULTS, _valve_node_steps(), check)
+    assert seen >= {
+        (ValveState.READY, ValveState.ACTIVE),
+        (ValveState.ACTIVE, ValveState.FAILSAFE),
+        (ValveState.FAILSAFE, ValveState.READY),
+        (ValveState.ACTIVE, ValveState.READY),
+    }, seen
+    reference = ReferenceSimulator(config)
+    for frames, t in _valve_node_steps():
+        for frame in frames:
+            reference.receive(frame)
+        reference.advance_to(t)
+    for node in reference.valves.values():  # (both refusals, on both nodes)
+        assert node.rejected["active command while in failsafe"] > 0
+        assert node.rejected["repeated counter"] > 0
+
+
+def test_the_compiled_status_frame_is_the_encoder(config: RigConfig) -> None:
+    """`node_kernel.status_record` against `plant_sim.frames`' record encoder (held to
+    `protocol.encode` above) over random states and counters, values in range and
+    beyond the field (a NaN, an infinity): the same record, or -1 exactly where the
+    encoder leaves its fast path (the simulator then queues the frame in Python)."""
+    from plant_sim.compiled import status_kernel
+    from plant_sim.plant import P_A_1, P_A_2, P_B_1, P_B_2, SPOOL_1, SPOOL_2
+
+    sim = Simulator(config)
+    status = status_kernel()
+    rng = random.Random(3)
+    out = np.zeros(16, dtype=np.uint8)
+    tank, oil = sim.params.actuator_1.tank_pressure_pa, config.hpu.oil_temperature_c
+    messages = (PlantMessage.VALVE_STATUS_1, PlantMessage.VALVE_STATUS_2, PlantMessage.HPU_STATUS)
+    places = ((SPOOL_1, P_A_1, P_B_1), (SPOOL_2, P_A_2, P_B_2))
+
+    def value(typical: float) -> float:
+        pick = rng.random()
+        if pick < 0.03:
+            return rng.choice([math.nan, math.inf, -math.inf])
+        if pick < 0.15:
+            return rng.uniform(-3.0, 3.0) * typical  # often beyond the field
+        return rng.uniform(-1.0, 1.0) * typical
+
+    made = refused = 0
+    for _ in range(3000):
+        stream, counter = rng.randrange(3), rng.randrange(16)
+        state = sim.state.copy()
+        if stream < 2:
+            nibble = rng.choice(list(ValveState))
+            spool, pa, pb = value(1.0), abs(value(6e8)), abs(value(6e8))
+            state[list(places[stream])] = spool, pa, pb
+            fields: tuple[Any, ...] = (stream + 1, nibble, spool, pa, pb)
+            supply = 0.0
+        else:
+            nibble = HpuState.RUNNING
+            supply = abs(value(6e8))
+            fields = (nibble, supply, tank, oil)
+        layout = protocol.LAYOUTS[messages[stream].value]
+        names = ("spool_position", "pressure_a", "pressure_b") if stream < 2 else (
+            "supply_pressure", "return_pressure", "oil_temperature")  # fmt: skip
+        values = fields[2:] if stream < 2 else fields[1:]
+        fits = True
+        for name, v in zip(names, values, strict=True):
+            signal = layout.signals[name]
+            try:
+                raw = round((v - signal.offset) / signal.scale)
+            except (ValueError, OverflowError):
+                fits = False
+                continue
+            fits = fits and signal.raw_min <= raw <= signal.raw_max
+        got = status(state, sim._kernel_floats, sim._kernel_ints, sim._kernel_table, out,
+                     stream, counter, nibble.value, supply)  # fmt: skip
+        if not fits:
+            assert got == -1
+            refused += 1
+            continue
+        assert got == 0
+        assert out.tobytes() == RECORDS[messages[stream]](counter, fields)
+        made += 1
+    assert made > 1000 and refused > 200, (made, refused)
 
 
 def test_the_scenarios_cover_the_fault_kinds(config: RigConfig) -> None:
