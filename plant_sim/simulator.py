@@ -161,7 +161,6 @@ _COUNTER_MODULUS = protocol.COUNTER_MODULUS
 _MODE_OF_RAW = {mode.value: mode for mode in ValveMode}
 _NULL_RAW = ValveMode.NULL.value
 _HPU_RUNNING = HpuState.RUNNING.value
-_COMMANDS_OUT = nk.COMMAND - nk.COUNTER  # where the commands start in `_ints_out`
 _COMMAND_DECODERS = {frame_id: FIELD_DECODERS[frame_id] for frame_id in _COMMAND_IDS}
 # the four frames the node kernel samples and encodes, in its order
 _SAMPLE_MESSAGES = (
@@ -618,7 +617,7 @@ class Simulator:
         # what is read back after each call, as views made once
         self._counters_out = ints[nk.COUNTER : nk.COUNTER + 4]
         self._angles_out = floats[nk.ANGLE : nk.ANGLE + 2]
-        self._ints_out = ints[nk.COUNTER :]  # the counters, ..., the commands
+        self._commands_out = ints[nk.COMMAND : nk.COMMAND + 4 * nk.MAX_COMMANDS]
         # compiled (or loaded from the disk cache) now, on copies, not at the first SYNC
         # (a real-time simulator must not stall there)
         self._kernel(self.state.copy(), self._noise.copy(), floats.copy(), ints.copy(),
@@ -772,17 +771,18 @@ class Simulator:
                            self._kernel_table, self._kernel_out, records)  # fmt: skip
             if code >= 0:
                 received = self.received
-                out = self._ints_out.tolist()
                 if code >= nk.SAMPLED:
                     received["Sync"] += 1
                     self._sync_counter = (code >> nk.SYNC_SHIFT) - 1
                     self._samples_left -= 1
-                    self._queue_kernel_sample(t, out[:4])
+                    self._queue_kernel_sample(t, self._counters_out.tolist())
                 count = code & nk.COUNT_MASK
                 if count:
                     received["ValveCommand"] += count
                     valves, scale, offset = self.valves, self._spool_scale, self._spool_offset
-                    for at in range(_COMMANDS_OUT, _COMMANDS_OUT + 4 * count, 4):
+                    # (only the slots read: a numpy int to a Python one costs)
+                    out = self._commands_out.tolist()
+                    for at in range(0, 4 * count, 4):
                         valve, mode, counter, raw = out[at : at + 4]
                         # `on_command`, inline, less its window (the kernel runs with no
                         # node's window: `_direct`)
