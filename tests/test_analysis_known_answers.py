@@ -129,6 +129,29 @@ def test_the_fit_takes_out_an_offset_and_a_drift():
     assert fit.residual_rms < 1e-12
 
 
+def test_the_stated_bound_is_three_standard_errors():
+    """The bound is calibrated, neither loose nor tight: over 200 seeded records of a
+    10 Hz sine in white noise (SNR ~11 dB), the gain and the phase fall outside their
+    3-sigma bounds about as often as a Gaussian does (0.27 %: here at most 2 %), and
+    the median error is about 0.674/3 of the bound (a Gaussian's median |x| is 0.674σ)."""
+    rng = np.random.default_rng(23)
+    t = np.arange(1000) / RATE_HZ
+    omega = 2.0 * math.pi * 10.0
+    reference = np.sin(omega * t)
+    clean = 0.7 * np.sin(omega * t - math.radians(60.0))
+    outside = 0
+    ratios = []
+    for _ in range(200):
+        measured = clean + rng.normal(0.0, 0.2, t.size)
+        found = sine_response(t, reference, measured, frequency_hz=10.0, settle_cycles=0)
+        error_db = abs(found.gain_db - 20.0 * math.log10(0.7))
+        error_deg = abs(found.phase_deg + 60.0)
+        outside += (error_db > found.gain_error_db) + (error_deg > found.phase_error_deg)
+        ratios += [error_db / found.gain_error_db, error_deg / found.phase_error_deg]
+    assert outside <= 8  # of 400 figures
+    assert 0.674 / 3.0 * 0.8 < np.median(ratios) < 0.674 / 3.0 * 1.2
+
+
 def test_the_confidence_falls_with_the_noise():
     """More noise: a smaller power fraction, a larger residual and wider bounds."""
     t = np.arange(4000) / RATE_HZ
