@@ -93,6 +93,18 @@ def test_a_sweep_on_broken_samples_is_refused(args, kwargs, message):
         swept_response(*args, **kwargs)
 
 
+def test_a_sweep_leaves_out_the_bins_its_reference_does_not_excite():
+    """A noise-free 5 Hz sine against itself halved: coherence 1 in every bin (window
+    leakage relates the two exactly), but only the bins near 5 Hz (within the Hann
+    window's side lobes down to -60 dB, 2 Hz bins) are excited, and only they are kept,
+    each with the true gain."""
+    found = swept_response(T, SINE, 0.5 * SINE, segment_s=0.5)
+    assert found.frequencies_hz.min() >= 2.0 and found.frequencies_hz.max() <= 20.0  # Hann's lobes
+    assert np.allclose(found.gain_db, 20.0 * math.log10(0.5))
+    everything = swept_response(T, SINE, 0.5 * SINE, segment_s=0.5, excitation_floor_db=-400.0)
+    assert everything.frequencies_hz.max() == 500.0
+
+
 def test_figures_not_reached_are_none():
     f = np.array([1.0, 2.0, 4.0, 8.0])
     assert bandwidth_hz(f, [0.0, -0.5, -1.0, -2.9]) is None

@@ -306,7 +306,7 @@ def test_the_coherence_is_scipys(swept):
     rng = np.random.default_rng(8)
     reference = scipy.signal.chirp(t, f0=1.0, t1=20.0, f1=30.0)
     measured = simulate(reference) + rng.normal(0.0, 0.2, t.size)
-    found = swept_response(t, reference, measured, segment_s=2.0)
+    found = swept_response(t, reference, measured, segment_s=2.0, excitation_floor_db=-np.inf)
     frequencies, expected = scipy.signal.coherence(
         reference, measured, fs=RATE_HZ, window="hann", nperseg=2000, noverlap=1000,
         detrend="linear",

@@ -18,7 +18,10 @@ leaves the estimate). The resolution is 1 / segment_s: choose segments several t
 longer than the slowest period of interest, and short enough that the sweep gives
 several segments. A chirp is not stationary; each frequency is excited in only some
 segments, which the averaging weighs by their energy, so a point is as good as its
-coherence says: read the curve where the coherence is high.
+coherence says: read the curve where the coherence is high. Bins the reference hardly
+excites (its spectrum `excitation_floor_db` below its peak) are left out: there H1 is
+a ratio of window leakage, and a noise-free record (a simulation) shows a coherence of
+1 in them all the same.
 """
 
 from __future__ import annotations
@@ -46,12 +49,15 @@ def swept_response(
     *,
     segment_s: float,
     band_hz: tuple[float, float] | None = None,
+    excitation_floor_db: float = -60.0,
 ) -> FrequencyResponse:
     """H1 gain (dB), phase (degrees, measured minus reference, unwrapped over the band)
     and coherence of `measured` against `reference`, uniformly sampled at `t_s` (s).
 
     `segment_s` is the Welch segment's length (s); `band_hz` (low, high) the points
-    kept (None: every bin above DC), the phase unwrapped within it. ValueError, naming
+    kept (None: every bin above DC), the phase unwrapped within it; bins where the
+    reference's spectrum is more than -`excitation_floor_db` dB below its peak are left
+    out (the module's docstring says why). ValueError, naming
     what was wrong, for mismatched lengths, non-finite samples, a time base that is not
     uniform, or a record shorter than two segments.
     """
@@ -79,7 +85,9 @@ def swept_response(
     low, high = (0.0, math.inf) if band_hz is None else band_hz
     if not low < high:
         raise ValueError(f"band_hz: expected (low, high) with low < high, got {band_hz!r}")
-    keep = (frequencies > 0.0) & (frequencies >= low) & (frequencies <= high) & (pxx > 0.0)
+    floor = float(np.max(pxx)) * 10.0 ** (excitation_floor_db / 10.0)
+    keep = (frequencies > 0.0) & (frequencies >= low) & (frequencies <= high)
+    keep &= (pxx > 0.0) & (pxx >= floor)
     if not np.any(keep):
         raise ValueError(f"band_hz: no frequency bin with excitation within {band_hz!r}")
     h1 = pxy[keep] / pxx[keep]
