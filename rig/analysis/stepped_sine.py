@@ -2,8 +2,8 @@
 
 Method: linear least squares (numpy.linalg.lstsq) of each signal over a whole number
 of cycles onto cos(ωt), sin(ωt), a constant and a straight line in time. At a known
-frequency this is the optimal estimator of the fundamental (the sine-fit of IEEE 1057
-with the offset and the drift as two more regressors): over whole cycles the
+frequency this is the optimal estimator of the fundamental (IEEE 1057's three-parameter
+sine fit, cos, sin and offset, with the drift as a fourth regressor): over whole cycles the
 fundamental is orthogonal to the constant, to every harmonic and nearly to the drift,
 so neither a DC offset, a slow drift nor the harmonics a saturating valve adds bias
 the gain or the phase. A DFT bin (what a hand-written transform or scipy.signal would
