@@ -220,8 +220,10 @@ def _status(
     _checked(lay, {name: slot for slot, name in enumerate(signals, start=2)}, "state")
     pack, crc = lay.struct.pack, _crc(lay)
     shift = lay.signals["state"].shift
-    (x_scale, x_offset, x_lo, x_hi), (y_scale, y_offset, y_lo, y_hi), (
-        z_scale, z_offset, z_lo, z_hi
+    (
+        (x_scale, x_offset, x_lo, x_hi),
+        (y_scale, y_offset, y_lo, y_hi),
+        (z_scale, z_offset, z_lo, z_hi),
     ) = (_scale(lay, name) for name in signals)
 
     def status_data(counter: int, fields: tuple[Any, ...]) -> bytes:

@@ -607,7 +607,12 @@ class Simulator:
         floats[nk.TANK] = self.params.actuator_1.tank_pressure_pa
         floats[nk.OIL] = self.config.hpu.oil_temperature_c
         if nk._STATE != (ALPHA, BETA, P_A_1, P_B_1, P_A_2, P_B_2) or nk._STATUS_STATE != (
-            SPOOL_1, P_A_1, P_B_1, SPOOL_2, P_A_2, P_B_2
+            SPOOL_1,
+            P_A_1,
+            P_B_1,
+            SPOOL_2,
+            P_A_2,
+            P_B_2,
         ):
             raise ValueError("node kernel: the plant's state vector is not laid out as it reads")
         self._noise = np.zeros((4, _NOISE_BLOCK))
@@ -1233,5 +1238,3 @@ class _SilenceEnds:
 
     at_s: float
     valve: int
-
-

@@ -42,6 +42,7 @@ def test_every_lockstep_stage_is_timed(config) -> None:
     assert whole.calls == 50
     parts = ("controller: ControllerNode.step", "plant: LockstepPlant.step_to")
     assert sum(rows[p].us_per_ms for p in parts) <= whole.us_per_ms
-    assert rows["plant: the physics (compiled)"].us_per_ms <= rows[
-        "plant: advance (physics, nodes, encoding)"
-    ].us_per_ms
+    assert (
+        rows["plant: the physics (compiled)"].us_per_ms
+        <= rows["plant: advance (physics, nodes, encoding)"].us_per_ms
+    )

@@ -66,9 +66,7 @@ def _shifted(scenario: Scenario) -> tuple[Scenario, float]:
         return scenario, 0.5
     shift = min(e.at_s for e in scenario.events) - SHIFT_TO_S
     events = tuple(dataclasses.replace(e, at_s=e.at_s - shift) for e in scenario.events)
-    end = max(
-        e.at_s + getattr(e, "duration_s", 0.0) + getattr(e, "ramp_s", 0.0) for e in events
-    )
+    end = max(e.at_s + getattr(e, "duration_s", 0.0) + getattr(e, "ramp_s", 0.0) for e in events)
     return dataclasses.replace(scenario, events=events), max(0.5, end + TAIL_S)
 
 
@@ -94,14 +92,18 @@ def _frames(k: int, rng: random.Random) -> list[can.Message]:
         bad.data[0] ^= 0x5A
         out.append(bad)
     if k % 83 == 11:  # a command cut short
-        out.append(can.Message(arbitration_id=0x201, is_extended_id=False, data=commands[0].data[:5]))
+        out.append(
+            can.Message(arbitration_id=0x201, is_extended_id=False, data=commands[0].data[:5])
+        )
     if k % 79 == 13:
         out.append(can.Message(arbitration_id=0x123, is_extended_id=False, data=bytes(8)))
     if k % 73 == 17:  # a valve command's id, extended
         out.append(can.Message(arbitration_id=0x201, is_extended_id=True, data=bytes(8)))
     if k % 71 == 19:
         out.append(
-            can.Message(is_error_frame=True, arbitration_id=0x008, is_extended_id=True, data=bytes(8))
+            can.Message(
+                is_error_frame=True, arbitration_id=0x008, is_extended_id=True, data=bytes(8)
+            )
         )
     if k % 67 == 23:
         out.append(can.Message(arbitration_id=0x202, is_remote_frame=True, dlc=8))
@@ -154,7 +156,9 @@ def _node_state(sim: Any) -> dict[str, Any]:
         "sync": sim._sync_counter,
         "next_due": sim.next_frame_due_s(),
         # frames in flight, by time (the node kernel queues its frames two to an entry)
-        "outbox": [e[0] for e in sorted(sim._outbox) for _ in range(len(e[3][1]) if e[2] is None else 1)],
+        "outbox": [
+            e[0] for e in sorted(sim._outbox) for _ in range(len(e[3][1]) if e[2] is None else 1)
+        ],
         "noise": _noise_ahead(sim, 300),
         "transducers": [
             (
@@ -318,7 +322,9 @@ def test_the_fast_valve_nodes_take_every_transition_as_the_reference(
     last = [ValveState.READY, ValveState.READY]
 
     def check(reference: Any, fast: Any) -> None:
-        for i, (theirs, ours) in enumerate(zip(reference.valves.values(), fast.valves.values(), strict=True)):
+        for i, (theirs, ours) in enumerate(
+            zip(reference.valves.values(), fast.valves.values(), strict=True)
+        ):
             assert (ours.state, ours.spool_command, ours.last_command_s, ours.last_counter, ours.last_mode, dict(ours.rejected)) == (
                 theirs.state, theirs.spool_command, theirs.last_command_s, theirs.last_counter, theirs.last_mode, dict(theirs.rejected)
             )  # fmt: skip
@@ -410,7 +416,9 @@ def test_the_compiled_status_frame_is_the_encoder(config: RigConfig) -> None:
 def test_the_scenarios_cover_the_fault_kinds(config: RigConfig) -> None:
     """What the runs above exercise: the shipped scenarios between them inject nearly
     every kind (so a fast path that mishandled one would have been compared)."""
-    kinds = {type(e).__name__ for p in _SHIPPED for e in load_scenario(p, config.plant.mismatch).events}
+    kinds = {
+        type(e).__name__ for p in _SHIPPED for e in load_scenario(p, config.plant.mismatch).events
+    }
     assert len(kinds) >= 14, sorted(kinds)
 
 
