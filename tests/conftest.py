@@ -184,6 +184,25 @@ def pytest_configure(config: pytest.Config) -> None:
     config.pluginmanager.register(_KindCheck(), "rig-test-kinds")
 
 
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """The tests that share a module-scoped fixture run in one worker (pytest-xdist's
+    `--dist loadgroup`, pyproject's addopts): spread over two, each worker set the
+    fixture up again (the wheel test_install.py builds, 8 s; the 64 corners once took
+    60 s twice). Found from the fixtures, not listed, so a new one cannot be forgotten;
+    every other test goes to whichever worker is free."""
+    for item in items:
+        info = getattr(item, "_fixtureinfo", None)
+        if info is None:
+            continue
+        shared = any(
+            fixturedef.scope == "module"
+            for name in info.names_closure
+            for fixturedef in info.name2fixturedefs.get(name, ())
+        )
+        if shared:
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+
+
 # --- fixtures ----------------------------------------------------------------------------
 
 # the fault tests' bench and the runs that tests of several files share
