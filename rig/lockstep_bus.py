@@ -48,6 +48,20 @@ _CHANNELS: dict[str, list[LockstepBus]] = {}
 """Channel name -> the buses open on it, in the order they were opened."""
 _UNPACK_FROM = RECORD.unpack_from
 _SIZE: Final = RECORD.size
+_SHIFT: Final = _SIZE.bit_length() - 1  # a count of records is the length >> this
+_PART: Final = _SIZE - 1  # a length with any of these bits set is a part record
+if 1 << _SHIFT != _SIZE:
+    raise ValueError("rig_lockstep counts records by a shift: a record is 2**n bytes")
+_ZERO_STAMPS: Final = tuple((0.0,) * n for n in range(9))
+"""The time stamps of n records sent without any (0.0 each), made once (n < 9)."""
+
+
+def _retarget(peers: list[LockstepBus]) -> None:
+    """Each bus's `_targets`, whom its sends go to: the other buses on its channel (in
+    the order they were opened), itself too if it receives its own; again whenever a
+    bus opens on the channel or leaves it."""
+    for bus in peers:
+        bus._targets = [peer for peer in peers if peer is not bus or bus._own]
 
 
 class LockstepBus(can.BusABC):
@@ -73,6 +87,8 @@ class LockstepBus(can.BusABC):
         self._open = True
         self._peers = _CHANNELS.setdefault(self.channel_id, [])
         self._peers.append(self)
+        self._targets: list[LockstepBus] = []  # whom a send goes to (`_retarget`)
+        _retarget(self._peers)
         super().__init__(channel=self.channel_id, **kwargs)
 
     # ------------------------------------------------------------ python-can API
@@ -102,26 +118,37 @@ class LockstepBus(can.BusABC):
         order, with their time stamps (one each; None: 0.0 each, as a `can.Message`
         made without one has). ValueError for a part record or a count of stamps not
         the records'; nothing goes then."""
-        self._check_open()
-        count, part = divmod(len(records), _SIZE)
-        if part:
-            raise ValueError(f"rig_lockstep: {len(records)} bytes are no whole records")
+        # (the checks and the delivery written out: three sends a lockstep cycle)
+        if not self._open:
+            self._check_open()
+        size = len(records)
+        if size & _PART:
+            raise ValueError(f"rig_lockstep: {size} bytes are no whole records")
+        count = size >> _SHIFT
         if timestamps is None:
-            timestamps = [0.0] * count
+            timestamps = _ZERO_STAMPS[count] if count < len(_ZERO_STAMPS) else [0.0] * count
         elif len(timestamps) != count:
             raise ValueError(f"rig_lockstep: {count} records, {len(timestamps)} time stamps")
         if count:
-            self._deliver(records, timestamps)
+            for peer in self._targets:
+                peer._rx += records
+                peer._stamps += timestamps
 
     def drain_raw(self) -> bytes:
         """Every record waiting, oldest first, as one bytes object (16 bytes each); empty
         when none (python-can's filters do not apply)."""
-        self._check_open()
-        if not self._stamps:
+        if not self._open:
+            self._check_open()
+        stamps = self._stamps
+        if not stamps:
             return b""
-        start = self._next * _SIZE
-        blob = bytes(self._rx[start:]) if start else bytes(self._rx)
-        self._clear()
+        rx = self._rx
+        start = self._next
+        blob = bytes(rx[start * _SIZE :]) if start else bytes(rx)
+        # `_clear` written out (twice a lockstep cycle)
+        rx.clear()
+        stamps.clear()
+        self._next = 0
         return blob
 
     @property
@@ -134,6 +161,8 @@ class LockstepBus(can.BusABC):
         if self._open:
             self._open = False
             self._peers.remove(self)
+            _retarget(self._peers)
+            self._targets = []
             if not self._peers and _CHANNELS.get(self.channel_id) is self._peers:
                 del _CHANNELS[self.channel_id]
             self._clear()
@@ -142,10 +171,9 @@ class LockstepBus(can.BusABC):
     # ------------------------------------------------------------ the channel
 
     def _deliver(self, records: bytes, stamps: Sequence[float]) -> None:
-        for peer in self._peers:
-            if peer is not self or self._own:
-                peer._rx += records
-                peer._stamps += stamps
+        for peer in self._targets:
+            peer._rx += records
+            peer._stamps += stamps
 
     def _clear(self) -> None:
         self._rx.clear()
