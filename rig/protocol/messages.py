@@ -25,6 +25,11 @@ class Axis(Enum):
     ALPHA = 0
     BETA = 1
 
+    # the inbox's samples are keyed by axis, set and looked up four times a cycle: an
+    # Enum's own hash is a Python call (hash of its name, ~0.15 us), the identity hash
+    # a C slot. Members are singletons compared by identity, so the two agree with ==.
+    __hash__ = object.__hash__
+
 
 class TransducerStatus(Enum):
     OK = 0
