@@ -192,10 +192,10 @@ class ControllerNode:
             self.journal(CycleMark(self.cycles, k, t_s))
         controller = self.controller
         record = controller.cycle(t_s, missed if missed > 0 else 0)
-        cycle_us = (time.perf_counter_ns() - started_ns) * 1e-3
         self.last_record = record
         zenoh = self.zenoh
         if zenoh is not None:
+            cycle_us = (time.perf_counter_ns() - started_ns) * 1e-3  # (only Zenoh says it)
             zenoh.publish_state(record, lateness_us, cycle_us)
             self._publish_status(record)
             # every e-stop first, then a bounded number of the others (the rest wait)
