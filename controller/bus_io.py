@@ -468,7 +468,14 @@ class BusIO:
         except _BUS_FAILURES:
             self._sends_failed(1)
         else:
-            self.bus_load.add_plain(_SYNC_ID, record[8:9])
+            # `BusLoadMeter.add_plain` inline: the frame's data sliced only when it is
+            # kept to be measured (`plain_counting`)
+            load = self.bus_load
+            counts, every = load.plain_counting()
+            n = counts.get(_SYNC_ID, 0)
+            counts[_SYNC_ID] = n + 1
+            if not n % every:
+                load.sample_plain(_SYNC_ID, record[8:9])
 
     def send_commands(self, mode: ValveMode, spools: tuple[float, float]) -> None:
         """Both valves' commands for the cycle opened by the last SYNC; the next read
@@ -486,10 +493,18 @@ class BusIO:
             send_raw(records)
         except _BUS_FAILURES:
             self._sends_failed(2)
-        else:
-            add = self.bus_load.add_plain
-            add(_CMD_1_ID, records[8:16])
-            add(_CMD_2_ID, records[24:32])
+        else:  # `BusLoadMeter.add_plain` of each, inline (as `send_sync`)
+            load = self.bus_load
+            counts, every = load.plain_counting()
+            n = counts.get(_CMD_1_ID, 0)
+            counts[_CMD_1_ID] = n + 1
+            if not n % every:
+                load.sample_plain(_CMD_1_ID, records[8:16])
+                every = load.plain_counting()[1]  # (keeping it may have grown the stride)
+            n = counts.get(_CMD_2_ID, 0)
+            counts[_CMD_2_ID] = n + 1
+            if not n % every:
+                load.sample_plain(_CMD_2_ID, records[24:32])
 
     def _bind_raw_calls(self) -> None:
         """The bus's raw record calls (rig.canframe's), looked up once per bus, not per

@@ -297,3 +297,41 @@ def test_a_bus_with_batch_calls_is_drained_and_written_with_them():
         ours.fail = True
         io.send_commands(protocol.ValveMode.NULL, (0.0, 0.0))
         assert (io.send_errors, io.bus_errors) == (2, 2)
+
+
+@pytest.mark.parametrize("others, commands", [(0, 0), (1, 0), (2, 0), (1, 1)])
+def test_the_sends_count_for_the_bus_load_as_add_plain_does_as_the_sampling_slows(others, commands):
+    """The SYNC and both commands sent as records are counted inline (their data sliced
+    only for a frame kept to measure): the same counts, the same frames kept and the
+    same stride as `BusLoadMeter.add_plain` of each record as sent, across the sampling
+    slowing down (every frame kept at first: it halves after 4096), whichever of the
+    three frames it slows down on (frames of another id counted first: `others`), and
+    valve 2's command after it one to keep at the old stride only (`commands` of it
+    counted first: (1, 1) slows down on valve 1's with an odd count of valve 2's)."""
+    from rig.busload import BusLoadMeter
+    from rig.lockstep_bus import INTERFACE
+
+    channel = f"busio-load-{uuid.uuid4().hex}"
+    with (
+        can.Bus(interface=INTERFACE, channel=channel) as bus,
+        can.Bus(interface=INTERFACE, channel=channel) as node,
+    ):
+        io = BusIO(bus)
+        io.bus_load = BusLoadMeter(sample_every=1)
+        reference = BusLoadMeter(sample_every=1)
+        for meter in (io.bus_load, reference):
+            for _ in range(others):
+                meter.add_plain(0x7FF, b"")
+            for _ in range(commands):
+                meter.add_plain(protocol.VALVE_CMD_IDS[2], bytes(8))
+        for k in range(6000):
+            io.send_sync()
+            io.send_commands(protocol.ValveMode.ACTIVE, (0.001 * (k % 7), -0.25))
+            records = node.drain_raw()
+            assert len(records) == 48
+            for i in range(0, 48, 16):
+                can_id, length, data = protocol.RECORD.unpack_from(records, i)
+                reference.add_plain(can_id, data[:length])
+        assert io.bus_load._counts == reference._counts
+        assert io.bus_load._pending == reference._pending
+        assert io.bus_load._stride == reference._stride >= 4  # it slowed down, twice
