@@ -15,6 +15,15 @@ function (`BusIO._take`: the angles and chamber pressures decoded inline, the al
 counters checked inline, the bus load counted inline), the SYNC a record from a table,
 the commands packed straight into their two records (`encode_commands_raw`), each one
 write. Frames from any other bus are packed into records and read by the same pass.
+The pass starts with the usual cycle (`_USUAL`): when the first four records are the
+four samples that answer this SYNC, in the nodes' order, each valid and its counter one
+on, they are read from two unpacks of the 64 bytes and taken straight (checked first,
+nothing changed until all four pass); anything else is the pass's, from the first
+record.
+
+One module at this size (~700 lines): the read is one function on purpose (a call per
+frame costs what its checks do), written out for the usual cycle, beside the writes
+whose counters the read checks against.
 
 Decoding and encoding follow `rig.protocol.fast` (held to `protocol.decode` and
 `protocol.encode` by its tests; the read's inline decoding to `protocol.decode` by
@@ -48,6 +57,7 @@ What the bus itself says is sorted the same way for every backend:
 
 from __future__ import annotations
 
+import struct
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -73,6 +83,7 @@ from rig.protocol import (
     encode_commands,
     encode_sync,
 )
+from rig.protocol.dbc import LAYOUTS
 from rig.protocol.messages import message_builder
 from rig.protocol.raw import (
     ANGLE_READ,
@@ -98,6 +109,7 @@ _BUS_FAILURES = (can.CanError, OSError, ValueError)
 # what a frame id is to the read (`BusIO._plans`)
 _ANGLE, _PRESSURE, _STATUS, _FOREIGN = 0, 1, 2, 3
 _ITER_RECORDS = RECORD.iter_unpack
+_ALPHA, _BETA = Axis.ALPHA, Axis.BETA
 _SYNC_RECORDS, _SYNC_ID = SYNC_RAW_RECORDS, protocol.SYNC_ID
 _CMD_1_ID, _CMD_2_ID = protocol.VALVE_CMD_IDS[1], protocol.VALVE_CMD_IDS[2]
 if RECORD.size != 16 or len(encode_commands_raw(ValveMode.NULL, 0.0, 0.0, 0, 0)) != 32:
@@ -113,6 +125,50 @@ _ANGLES_AS, _PRESSURES_AS = (
      r.offset, r.length)
     for r in (ANGLE_READ, PRESSURE_READ)
 )  # fmt: skip
+
+
+def _usual_cycle_structs() -> tuple[Any, Any] | None:
+    """A cycle's usual read, the four samples that answer SYNC first, in the order the
+    nodes answer it (alpha, beta, then valve 1's and 2's pressures), read from one
+    64-byte run of records at once (`BusIO._take`'s first step): the slots of all four
+    (id, length and the layout's slots each) in one unpack, their CRC words in another.
+    Derived from `RECORD` and the samples' layouts (`ANGLE_READ`, `PRESSURE_READ`);
+    None, and every read the one pass, where they do not line up (a big-endian host: a
+    record's header is native, the data's slots little-endian)."""
+    angle = LAYOUTS["TRANSDUCER_ALPHA"]
+    pressure = LAYOUTS["VALVE_PRESSURE_1"]
+    slots, words = "<", ">"
+    for lay, read in ((angle, ANGLE_READ), (angle, ANGLE_READ), (pressure, PRESSURE_READ),
+                      (pressure, PRESSURE_READ)):  # fmt: skip
+        data = lay.struct.format
+        word = read.crc_words.__self__.format  # (">x" and the words after the CRC byte)
+        if data[0] != "<" or not word.startswith(">x"):
+            return None
+        slots += "IB3x" + data[1:] + "x" * (8 - lay.length)
+        words += "9x" + word[2:] + "x" * (8 - lay.length)
+    fields, crc_words = struct.Struct(slots), struct.Struct(words)
+    if (
+        RECORD.format != "=IB3x8s"
+        or struct.pack("=I", 1) != struct.pack("<I", 1)
+        or fields.size != 4 * RECORD.size
+        or crc_words.size != 4 * RECORD.size
+    ):
+        return None
+    return fields.unpack_from, crc_words.unpack_from
+
+
+_USUAL = _usual_cycle_structs()
+_USUAL_IDS = (
+    protocol.TRANSDUCER_IDS[Axis.ALPHA],
+    protocol.TRANSDUCER_IDS[Axis.BETA],
+    protocol.VALVE_PRESSURE_IDS[1],
+    protocol.VALVE_PRESSURE_IDS[2],
+)
+_STATUS_OK_RAW = _STATUS_OK.value
+if ANGLE_READ.statuses.get(_STATUS_OK_RAW) is not _STATUS_OK or (
+    PRESSURE_READ.statuses.get(_STATUS_OK_RAW) is not _STATUS_OK
+):
+    raise ValueError("the usual read takes status OK by its raw value")
 
 
 @dataclass(slots=True)
@@ -204,6 +260,8 @@ class BusIO:
         self._plan(frame_id, _STATUS, None, FIELD_DECODERS[frame_id], "HPU_STATUS")
         for frame_id in (protocol.SYNC_ID, *protocol.VALVE_CMD_IDS.values()):
             self._plans[frame_id] = (_FOREIGN, frame_id, FIELD_DECODERS[frame_id], *[None] * 5)
+        # the usual read's four streams' counter tallies (`_take`), in _USUAL_IDS' order
+        self._usual_tallies = tuple(self._plans[i][3] for i in _USUAL_IDS)
 
     def _plan(self, frame_id: int, kind: int, key: Any, ids_or_decoder: Any, stream: str) -> None:
         build = {
@@ -314,7 +372,8 @@ class BusIO:
         its tally as `CounterMonitor.checker` does; a typed message built only for what
         the inbox keeps; `count`: each frame counted for the bus load here too
         (`BusLoadMeter.plain_counting`). Held to the `protocol.decode`-based read it
-        replaced by tests/test_bus_io_reference.py."""
+        replaced by tests/test_bus_io_reference.py, and the usual cycle's first step
+        to the pass without it and to that reference too."""
         plans = self._plans
         steps, table, xor_out = CRC_WORD_STEPS, CRC_TABLE, CRC_XOR_OUT
         a_words, a_start, a_unpack, a_status, a_lo, a_hi, a_scale, a_off, a_length = _ANGLES_AS
@@ -324,6 +383,85 @@ class BusIO:
         before = -1 if expected is None else (expected - 1) % _SYNC_MODULUS
         load = self.bus_load
         counts, every = load.plain_counting()
+        if _USUAL is not None and len(records) >= 64 and expected is not None:
+            # the usual cycle: first the four samples that answer this SYNC, each valid,
+            # fresh and its counter one on. All of that is checked first, with nothing
+            # changed; then taken as the pass below takes them, in the same order. Any
+            # other start (a check that fails, another id, a late sample) is read by the
+            # pass below from the first record, as if this were not here.
+            (
+                i0, n0, crc0, b0, raw0, sync0, i1, n1, crc1, b1, raw1, sync1,
+                i2, n2, crc2, b2, pa2, pb2, sync2, i3, n3, crc3, b3, pa3, pb3, sync3,
+            ) = _USUAL[0](records)  # fmt: skip
+            t0, t1, t2, t3 = self._usual_tallies
+            if (
+                (i0, i1, i2, i3) == _USUAL_IDS
+                and n0 == a_length and n1 == a_length and n2 == p_length and n3 == p_length
+                and sync0 == expected and sync1 == expected
+                and sync2 == expected and sync3 == expected
+                and b0 >> 4 == _STATUS_OK_RAW and b1 >> 4 == _STATUS_OK_RAW
+                and b2 >> 4 == _STATUS_OK_RAW and b3 >> 4 == _STATUS_OK_RAW
+                and a_lo <= raw0 <= a_hi and a_lo <= raw1 <= a_hi
+                and p_lo <= pa2 <= p_hi and p_lo <= pb2 <= p_hi
+                and p_lo <= pa3 <= p_hi and p_lo <= pb3 <= p_hi
+                # (each counter one on from its stream's last: the tally's delta == 1)
+                and t0[0] is not None and (b0 - t0[0]) % 16 == 1
+                and t1[0] is not None and (b1 - t1[0]) % 16 == 1
+                and t2[0] is not None and (b2 - t2[0]) % 16 == 1
+                and t3[0] is not None and (b3 - t3[0]) % 16 == 1
+            ):  # fmt: skip
+                (w00, w01, w02, w03, w10, w11, w12, w13, w20, w21, w22, w30, w31, w32) = _USUAL[1](
+                    records
+                )
+                c0, c1, c2, c3 = b0 & 0x0F, b1 & 0x0F, b2 & 0x0F, b3 & 0x0F
+                ok = (
+                    table[steps[steps[steps[steps[a_start << 8 ^ w00] << 8 ^ w01] << 8 ^ w02]
+                                << 8 ^ w03] ^ plans[i0][2][c0]] ^ xor_out == crc0
+                    and table[steps[steps[steps[steps[a_start << 8 ^ w10] << 8 ^ w11] << 8
+                                          ^ w12] << 8 ^ w13] ^ plans[i1][2][c1]] ^ xor_out == crc1
+                    and table[steps[steps[steps[p_start << 8 ^ w20] << 8 ^ w21] << 8 ^ w22]
+                              ^ plans[i2][2][c2]] ^ xor_out == crc2
+                    and table[steps[steps[steps[p_start << 8 ^ w30] << 8 ^ w31] << 8 ^ w32]
+                              ^ plans[i3][2][c3]] ^ xor_out == crc3
+                )  # fmt: skip
+                if ok:
+                    status = _STATUS_OK
+                    fresh, late = inbox.samples, inbox.late
+                    for can_id, dlc, tally, start, key, value, counter in (
+                        (i0, n0, t0, 8, _ALPHA, raw0, c0), (i1, n1, t1, 24, _BETA, raw1, c1),
+                    ):  # fmt: skip
+                        if count:
+                            n = counts.get(can_id, 0)
+                            counts[can_id] = n + 1
+                            if not n % every:
+                                load.sample_plain(can_id, records[start : start + dlc])
+                        tally[0] = counter
+                        tally[1] += 1
+                        fresh[key] = _BUILD_SAMPLE(
+                            key, value * a_scale + a_off, status, counter, expected
+                        )
+                        if late:
+                            late.pop(key, None)
+                    fresh, late = inbox.pressures, inbox.late_pressures
+                    for can_id, dlc, tally, start, key, a, b, counter in (
+                        (i2, n2, t2, 40, 1, pa2, pb2, c2), (i3, n3, t3, 56, 2, pa3, pb3, c3),
+                    ):  # fmt: skip
+                        if count:
+                            n = counts.get(can_id, 0)
+                            counts[can_id] = n + 1
+                            if not n % every:
+                                load.sample_plain(can_id, records[start : start + dlc])
+                        tally[0] = counter
+                        tally[1] += 1
+                        fresh[key] = _BUILD_PRESSURE(
+                            key, status, float(a * p_scale + p_off), float(b * p_scale + p_off),
+                            counter, expected,
+                        )  # fmt: skip
+                        if late:
+                            late.pop(key, None)
+                    if len(records) == 64:
+                        return
+                    records = records[64:]  # (status frames, every tenth cycle)
         for can_id, dlc, data in _ITER_RECORDS(records):
             plan = plans.get(can_id)
             if plan is None:  # a flag (an error frame ...), an id not the rig's

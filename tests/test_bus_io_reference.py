@@ -10,6 +10,7 @@ set by hand as `send_commands` sets it."""
 
 from __future__ import annotations
 
+import contextlib
 import uuid
 from dataclasses import replace
 
@@ -17,6 +18,7 @@ import can
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from controller import bus_io
 from controller.bus_io import BusIO, Inbox
 from rig import protocol
 from rig.protocol import (
@@ -31,7 +33,7 @@ from rig.protocol import (
     ValveStatus,
 )
 from rig.protocol.raw import RECORD
-from tests.test_protocol import frame_kwargs, protected
+from tests.test_protocol import frame_kwargs, hpu_statuses, protected, valve_statuses
 
 
 class ReferenceBusIO(BusIO):
@@ -271,3 +273,155 @@ def test_the_reference_comparison_sees_every_outcome():
         assert io.rejected["ALPHA: repeated counter"] == 1 and io.e2e_errors == 1
         assert io.lost_frames["ALPHA"] == 2
         assert io.counters.counts("ALPHA")[CounterCheck.REPEATED] == 1
+
+
+# --- the usual cycle's read (BusIO._take's first step, `controller.bus_io._USUAL`)
+
+
+@contextlib.contextmanager
+def _usual_step(on: bool, taken: list[int]):
+    """The read with its usual-cycle step (each time it is taken counted in `taken`),
+    or without it (`_USUAL` None: the one pass alone)."""
+    own = bus_io._USUAL
+    assert own is not None  # (a little-endian host: the step is there to test)
+
+    def counted(records):
+        taken[0] += 1
+        return own[1](records)
+
+    bus_io._USUAL = (own[0], counted) if on else None
+    try:
+        yield
+    finally:
+        bus_io._USUAL = own
+
+
+def _usual_cycle(
+    draw, k: int, sync: int, counters: list[int], changes: bool = True
+) -> list[can.Message]:
+    """One cycle's traffic as the nodes send it: alpha, beta, valve 1's and 2's pressures
+    answering this SYNC, each stream's counter one on; now and then one thing changed
+    (a repeated or skipped counter, another SYNC, a status not OK, a bit flipped, an
+    order swapped, a frame left out, status or other frames after them); `changes`
+    False: never."""
+
+    def sample(i: int):
+        counters[i] = (counters[i] + 1) % 16
+        if i < 2:
+            angle = draw(st.floats(-0.5, 0.5))
+            return TransducerSample(Axis(i), angle, TransducerStatus.OK, counters[i], sync)
+        pa, pb = draw(st.floats(1e5, 2e7)), draw(st.floats(1e5, 2e7))
+        return ValvePressure(i - 1, TransducerStatus.OK, pa, pb, counters[i], sync)
+
+    messages = [sample(i) for i in range(4)]
+    change = draw(st.integers(0, 14), label=f"change {k}") if changes else 0  # 0, 11+: none
+    i = draw(st.integers(0, 3))
+    m = messages[i]
+    if change == 1:
+        messages[i] = replace(m, counter=(m.counter - 1) % 16)  # repeated
+    elif change == 2:
+        counters[i] = (counters[i] + 2) % 16
+        messages[i] = replace(m, counter=counters[i])  # two lost
+    elif change == 3:
+        messages[i] = replace(m, sync_counter=draw(_near_sync((sync - 1) % 256)))
+    elif change == 4:
+        messages[i] = replace(m, status=draw(st.sampled_from(list(TransducerStatus)[1:])))
+    elif change == 5:
+        messages[i], messages[(i + 1) % 4] = messages[(i + 1) % 4], messages[i]
+    elif change == 6:
+        del messages[i]
+    frames = [protocol.encode(m) for m in messages]
+    if change == 7:  # one bit flipped
+        data = bytearray(frames[i].data)
+        bit = draw(st.integers(0, 8 * len(data) - 1))
+        data[bit // 8] ^= 1 << (bit % 8)
+        frames[i] = can.Message(
+            arbitration_id=frames[i].arbitration_id, is_extended_id=False, data=data
+        )
+    elif change in (8, 9):  # the status frames after the samples (every tenth cycle)
+        frames.append(protocol.encode(draw(st.one_of(valve_statuses, hpu_statuses))))
+    elif change == 10:  # anything after them
+        frames += draw(cycle_frames(sync))
+    return frames
+
+
+def _kept(io: BusIO) -> list[tuple]:
+    """The frames its bus load keeps to measure, as (key, id, data) (the frame-by-frame
+    read keeps python-can's frames, stamped and named by their bus)."""
+    return [
+        (e[0], e[1], bytes(e[2])) if len(e) == 3 else (e[0], e[1].arbitration_id, bytes(e[1].data))
+        for e in io.bus_load._pending
+    ]
+
+
+def _read_alike(
+    draw, first_sync: int, cycles: int, records: bool, taken: list[int], changes: bool = True
+) -> None:
+    """Usual cycles read three ways: with the usual step, by the one pass alone, by the
+    reference; the same inbox and counts each cycle, and the same bus load counted and
+    kept to measure by the first two."""
+    channel = f"busio-usual-{uuid.uuid4().hex}"
+
+    def bus(name: str) -> can.BusABC:
+        if records:
+            return RecordsBus(f"{channel}-{name}")
+        return can.Bus(interface="virtual", channel=f"{channel}-{name}")
+
+    with (
+        bus("usual") as usual_bus,
+        bus("pass") as pass_bus,
+        can.Bus(interface="virtual", channel=f"{channel}-ref") as theirs,
+        can.Bus(interface="virtual", channel=f"{channel}-usual") as node_1,
+        can.Bus(interface="virtual", channel=f"{channel}-pass") as node_2,
+        can.Bus(interface="virtual", channel=f"{channel}-ref") as node_3,
+    ):
+        usual, one_pass, reference = BusIO(usual_bus), BusIO(pass_bus), ReferenceBusIO(theirs)
+        counters = [draw(st.integers(0, 15)) for _ in range(4)]
+        for k in range(cycles):
+            sync = (first_sync + k) % 256
+            for frame in _usual_cycle(draw, k, sync, counters, changes):
+                if records and not _carried_by_records(frame):
+                    continue
+                for node in (node_1, node_2, node_3):
+                    node.send(frame)
+            expected = None if k == 0 else sync
+            for io in (usual, one_pass, reference):
+                io.last_sync_counter = expected
+            with _usual_step(False, taken):
+                passed = _state(one_pass, one_pass.read())
+            with _usual_step(True, taken):
+                got = _state(usual, usual.read())
+            assert got == passed == _state(reference, reference.read())
+            assert usual.take_e2e_errors() == reference.take_e2e_errors()
+            assert usual.take_bus_errors() == reference.take_bus_errors()
+            assert usual.bus_load._counts == one_pass.bus_load._counts
+            assert _kept(usual) == _kept(one_pass)
+
+
+@settings(deadline=None, max_examples=150)
+@given(
+    data=st.data(),
+    first_sync=st.integers(0, 255),
+    cycles=st.integers(1, 12),
+    records=st.booleans(),
+)
+def test_the_usual_cycles_read_is_the_one_pass_and_the_reference(data, first_sync, cycles, records):
+    """The usual traffic, now and then changed: the read with its usual-cycle step keeps
+    and counts what the one pass alone does, and what the reference does."""
+    _read_alike(data.draw, first_sync, cycles, records, [0])
+
+
+@settings(deadline=None, max_examples=30)
+@given(
+    data=st.data(),
+    first_sync=st.integers(0, 255),
+    cycles=st.integers(2, 12),
+    records=st.booleans(),
+)
+def test_the_usual_step_is_taken_on_every_usual_cycle(data, first_sync, cycles, records):
+    """Unchanged usual cycles (each stream's counter one on, all answering the SYNC
+    expected): every read after the first (which expects no SYNC) takes the usual step,
+    and reads as the one pass and the reference do."""
+    taken = [0]
+    _read_alike(data.draw, first_sync, cycles, records, taken, changes=False)
+    assert taken[0] == cycles - 1
