@@ -211,6 +211,19 @@ def _fallback_text(failure: str) -> str:
     )
 
 
+def direct_entry(kernel: Any) -> Callable[..., Any]:
+    """The compiled kernel's one overload's own entry, which skips numba's dispatch on
+    each call (the types of 19 arguments resolved, ~0.4 us a cycle): `_compile` made
+    that one overload (float64 arrays, floats, a bool) and disabled compiling others,
+    so every call runs it anyway, an int converted to a float as the dispatcher
+    converts it (tests/test_control_law_compiled.py holds the two equal). The kernel
+    itself where it has not exactly one overload (a plain function, say)."""
+    overloads = getattr(kernel, "overloads", None)
+    if not overloads or len(overloads) != 1:
+        return kernel  # type: ignore[no-any-return]
+    return next(iter(overloads.values())).entry_point  # type: ignore[no-any-return]
+
+
 class CompiledRobustLaw:
     """The robust law on one rig and one `ControlLawState`, its kernel compiled: the
     constants as float64 arrays derived once, the state's `flat` made a float64 array
@@ -231,7 +244,7 @@ class CompiledRobustLaw:
         state.flat = np.array(state.flat, dtype=np.float64)
         state.flat[_FORCE_RATE_VALID] = 0.0  # the cache is of these constants from now on
         self.state = state
-        self._kernel = kernel
+        self._kernel = direct_entry(kernel)
         self._dynamics = np.array(k.dynamics, dtype=np.float64)
         self._constants = np.array(state.kernel_constants, dtype=np.float64)
 

@@ -17,7 +17,11 @@ import struct
 import numpy as np
 import pytest
 
-from controller.compiled_law import compiled_robust_law_kernel
+from controller.compiled_law import (
+    CompiledRobustLaw,
+    compiled_robust_law_kernel,
+    direct_entry,
+)
 from controller.control import ControlLawState, ControlOutput, robust_control
 from rig.config import ControlLaw
 from rig.hydraulics import hydraulic_params
@@ -108,3 +112,35 @@ def test_a_reset_state_is_the_same_for_both(config, model, hp, inputs):
         )  # fmt: skip
         assert _bits(out) == _bits(compiled)
         assert _bits(plain.flat) == flat.tobytes()
+
+
+def test_the_direct_entry_is_the_dispatcher_bit_for_bit(config, model, hp, inputs):
+    """What a Controller's compiled law calls (`direct_entry`: the one overload's own
+    entry, no type dispatch) gives the dispatcher's bits, output and state, cycle after
+    cycle; an int where a float goes (a supply pressure written without a point) is
+    converted as the dispatcher converts it; and it is what `CompiledRobustLaw` calls."""
+    cfg = config.controller
+    kernel = compiled_robust_law_kernel()
+    entry = direct_entry(kernel)
+    assert entry is not kernel and len(kernel.overloads) == 1
+    plain = ControlLawState()
+    robust_control(model, hp, cfg, plain, *inputs[0])
+    dynamics = np.array(plain.constants.dynamics, dtype=np.float64)
+    constants = np.array(plain.kernel_constants, dtype=np.float64)
+    flat_d = np.array(plain.flat, dtype=np.float64)
+    flat_e = flat_d.copy()
+    for k, (_, alpha, beta, alpha_dot, beta_dot, ref, supply, pressures) in enumerate(
+        inputs[1:3000], 1
+    ):
+        have, (load_1, load_2) = pressures is not None, pressures or (0.0, 0.0)
+        supply = round(supply) if k % 3 == 0 else supply  # an int now and then
+        args = (
+            alpha, beta, alpha_dot, beta_dot, *ref.q_ref, *ref.qd_ref, *ref.qdd_ref,
+            *ref.jerk_ref, supply, have, load_1, load_2,
+        )  # fmt: skip
+        by_dispatch = kernel(dynamics, constants, flat_d, *args)
+        by_entry = entry(dynamics, constants, flat_e, *args)
+        assert _bits(by_dispatch) == _bits(by_entry), k
+        assert flat_d.tobytes() == flat_e.tobytes(), k
+    law = CompiledRobustLaw(kernel, model, hp, cfg, ControlLawState(), 1.0 / cfg.rate_hz)
+    assert law._kernel is entry
