@@ -164,6 +164,13 @@ _USUAL_IDS = (
     protocol.VALVE_PRESSURE_IDS[1],
     protocol.VALVE_PRESSURE_IDS[2],
 )
+_USUAL_DATA = tuple(
+    (frame_id, 16 * i + 8, 16 * i + 8 + length)
+    for i, (frame_id, length) in enumerate(
+        zip(_USUAL_IDS, (ANGLE_READ.length,) * 2 + (PRESSURE_READ.length,) * 2, strict=True)
+    )
+)
+"""Each usual record's id and where its data lies in the 64 bytes (for the bus load)."""
 _STATUS_OK_RAW = _STATUS_OK.value
 if ANGLE_READ.statuses.get(_STATUS_OK_RAW) is not _STATUS_OK or (
     PRESSURE_READ.statuses.get(_STATUS_OK_RAW) is not _STATUS_OK
@@ -386,7 +393,7 @@ class BusIO:
         if _USUAL is not None and len(records) >= 64 and expected is not None:
             # the usual cycle: first the four samples that answer this SYNC, each valid,
             # fresh and its counter one on. All of that is checked first, with nothing
-            # changed; then taken as the pass below takes them, in the same order. Any
+            # changed; then taken as the pass below takes them, to the same state. Any
             # other start (a check that fails, another id, a late sample) is read by the
             # pass below from the first record, as if this were not here.
             (
@@ -425,40 +432,48 @@ class BusIO:
                               ^ plans[i3][2][c3]] ^ xor_out == crc3
                 )  # fmt: skip
                 if ok:
+                    # counted for the bus load (each as the pass counts it, in order),
+                    # then each stream's counter and sample: what the pass does frame by
+                    # frame, as the two touch nothing of each other's
+                    if count:
+                        for can_id, start, stop in _USUAL_DATA:
+                            n = counts.get(can_id, 0)
+                            counts[can_id] = n + 1
+                            if not n % every:
+                                load.sample_plain(can_id, records[start:stop])
+                    t0[0] = c0
+                    t0[1] += 1
+                    t1[0] = c1
+                    t1[1] += 1
+                    t2[0] = c2
+                    t2[1] += 1
+                    t3[0] = c3
+                    t3[1] += 1
                     status = _STATUS_OK
-                    fresh, late = inbox.samples, inbox.late
-                    for can_id, dlc, tally, start, key, value, counter in (
-                        (i0, n0, t0, 8, _ALPHA, raw0, c0), (i1, n1, t1, 24, _BETA, raw1, c1),
-                    ):  # fmt: skip
-                        if count:
-                            n = counts.get(can_id, 0)
-                            counts[can_id] = n + 1
-                            if not n % every:
-                                load.sample_plain(can_id, records[start : start + dlc])
-                        tally[0] = counter
-                        tally[1] += 1
-                        fresh[key] = _BUILD_SAMPLE(
-                            key, value * a_scale + a_off, status, counter, expected
-                        )
-                        if late:
-                            late.pop(key, None)
-                    fresh, late = inbox.pressures, inbox.late_pressures
-                    for can_id, dlc, tally, start, key, a, b, counter in (
-                        (i2, n2, t2, 40, 1, pa2, pb2, c2), (i3, n3, t3, 56, 2, pa3, pb3, c3),
-                    ):  # fmt: skip
-                        if count:
-                            n = counts.get(can_id, 0)
-                            counts[can_id] = n + 1
-                            if not n % every:
-                                load.sample_plain(can_id, records[start : start + dlc])
-                        tally[0] = counter
-                        tally[1] += 1
-                        fresh[key] = _BUILD_PRESSURE(
-                            key, status, float(a * p_scale + p_off), float(b * p_scale + p_off),
-                            counter, expected,
-                        )  # fmt: skip
-                        if late:
-                            late.pop(key, None)
+                    fresh = inbox.samples
+                    fresh[_ALPHA] = _BUILD_SAMPLE(
+                        _ALPHA, raw0 * a_scale + a_off, status, c0, expected
+                    )
+                    fresh[_BETA] = _BUILD_SAMPLE(
+                        _BETA, raw1 * a_scale + a_off, status, c1, expected
+                    )
+                    late = inbox.late
+                    if late:
+                        late.pop(_ALPHA, None)
+                        late.pop(_BETA, None)
+                    fresh = inbox.pressures
+                    fresh[1] = _BUILD_PRESSURE(
+                        1, status, float(pa2 * p_scale + p_off), float(pb2 * p_scale + p_off),
+                        c2, expected,
+                    )  # fmt: skip
+                    fresh[2] = _BUILD_PRESSURE(
+                        2, status, float(pa3 * p_scale + p_off), float(pb3 * p_scale + p_off),
+                        c3, expected,
+                    )  # fmt: skip
+                    late = inbox.late_pressures
+                    if late:
+                        late.pop(1, None)
+                        late.pop(2, None)
                     if len(records) == 64:
                         return
                     records = records[64:]  # (status frames, every tenth cycle)
