@@ -15,6 +15,15 @@ function (`BusIO._take`: the angles and chamber pressures decoded inline, the al
 counters checked inline, the bus load counted inline), the SYNC a record from a table,
 the commands packed straight into their two records (`encode_commands_raw`), each one
 write. Frames from any other bus are packed into records and read by the same pass.
+The pass starts with the usual cycle (`_USUAL`): when the first four records are the
+four samples that answer this SYNC, in the nodes' order, each valid and its counter one
+on, they are read from two unpacks of the 64 bytes and taken straight (checked first,
+nothing changed until all four pass); anything else is the pass's, from the first
+record.
+
+One module at this size (~700 lines): the read is one function on purpose (a call per
+frame costs what its checks do), written out for the usual cycle, beside the writes
+whose counters the read checks against.
 
 Decoding and encoding follow `rig.protocol.fast` (held to `protocol.decode` and
 `protocol.encode` by its tests; the read's inline decoding to `protocol.decode` by
@@ -48,6 +57,7 @@ What the bus itself says is sorted the same way for every backend:
 
 from __future__ import annotations
 
+import struct
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -73,6 +83,7 @@ from rig.protocol import (
     encode_commands,
     encode_sync,
 )
+from rig.protocol.dbc import LAYOUTS
 from rig.protocol.messages import message_builder
 from rig.protocol.raw import (
     ANGLE_READ,
@@ -98,6 +109,7 @@ _BUS_FAILURES = (can.CanError, OSError, ValueError)
 # what a frame id is to the read (`BusIO._plans`)
 _ANGLE, _PRESSURE, _STATUS, _FOREIGN = 0, 1, 2, 3
 _ITER_RECORDS = RECORD.iter_unpack
+_ALPHA, _BETA = Axis.ALPHA, Axis.BETA
 _SYNC_RECORDS, _SYNC_ID = SYNC_RAW_RECORDS, protocol.SYNC_ID
 _CMD_1_ID, _CMD_2_ID = protocol.VALVE_CMD_IDS[1], protocol.VALVE_CMD_IDS[2]
 if RECORD.size != 16 or len(encode_commands_raw(ValveMode.NULL, 0.0, 0.0, 0, 0)) != 32:
@@ -113,6 +125,57 @@ _ANGLES_AS, _PRESSURES_AS = (
      r.offset, r.length)
     for r in (ANGLE_READ, PRESSURE_READ)
 )  # fmt: skip
+
+
+def _usual_cycle_structs() -> tuple[Any, Any] | None:
+    """A cycle's usual read, the four samples that answer SYNC first, in the order the
+    nodes answer it (alpha, beta, then valve 1's and 2's pressures), read from one
+    64-byte run of records at once (`BusIO._take`'s first step): the slots of all four
+    (id, length and the layout's slots each) in one unpack, their CRC words in another.
+    Derived from `RECORD` and the samples' layouts (`ANGLE_READ`, `PRESSURE_READ`);
+    None, and every read the one pass, where they do not line up (a big-endian host: a
+    record's header is native, the data's slots little-endian)."""
+    angle = LAYOUTS["TRANSDUCER_ALPHA"]
+    pressure = LAYOUTS["VALVE_PRESSURE_1"]
+    slots, words = "<", ">"
+    for lay, read in ((angle, ANGLE_READ), (angle, ANGLE_READ), (pressure, PRESSURE_READ),
+                      (pressure, PRESSURE_READ)):  # fmt: skip
+        data = lay.struct.format
+        word = read.crc_words.__self__.format  # (">x" and the words after the CRC byte)
+        if data[0] != "<" or not word.startswith(">x"):
+            return None
+        slots += "IB3x" + data[1:] + "x" * (8 - lay.length)
+        words += "9x" + word[2:] + "x" * (8 - lay.length)
+    fields, crc_words = struct.Struct(slots), struct.Struct(words)
+    if (
+        RECORD.format != "=IB3x8s"
+        or struct.pack("=I", 1) != struct.pack("<I", 1)
+        or fields.size != 4 * RECORD.size
+        or crc_words.size != 4 * RECORD.size
+    ):
+        return None
+    return fields.unpack_from, crc_words.unpack_from
+
+
+_USUAL = _usual_cycle_structs()
+_USUAL_IDS = (
+    protocol.TRANSDUCER_IDS[Axis.ALPHA],
+    protocol.TRANSDUCER_IDS[Axis.BETA],
+    protocol.VALVE_PRESSURE_IDS[1],
+    protocol.VALVE_PRESSURE_IDS[2],
+)
+_USUAL_DATA = tuple(
+    (frame_id, 16 * i + 8, 16 * i + 8 + length)
+    for i, (frame_id, length) in enumerate(
+        zip(_USUAL_IDS, (ANGLE_READ.length,) * 2 + (PRESSURE_READ.length,) * 2, strict=True)
+    )
+)
+"""Each usual record's id and where its data lies in the 64 bytes (for the bus load)."""
+_STATUS_OK_RAW = _STATUS_OK.value
+if ANGLE_READ.statuses.get(_STATUS_OK_RAW) is not _STATUS_OK or (
+    PRESSURE_READ.statuses.get(_STATUS_OK_RAW) is not _STATUS_OK
+):
+    raise ValueError("the usual read takes status OK by its raw value")
 
 
 @dataclass(slots=True)
@@ -204,6 +267,8 @@ class BusIO:
         self._plan(frame_id, _STATUS, None, FIELD_DECODERS[frame_id], "HPU_STATUS")
         for frame_id in (protocol.SYNC_ID, *protocol.VALVE_CMD_IDS.values()):
             self._plans[frame_id] = (_FOREIGN, frame_id, FIELD_DECODERS[frame_id], *[None] * 5)
+        # the usual read's four streams' counter tallies (`_take`), in _USUAL_IDS' order
+        self._usual_tallies = tuple(self._plans[i][3] for i in _USUAL_IDS)
 
     def _plan(self, frame_id: int, kind: int, key: Any, ids_or_decoder: Any, stream: str) -> None:
         build = {
@@ -314,7 +379,8 @@ class BusIO:
         its tally as `CounterMonitor.checker` does; a typed message built only for what
         the inbox keeps; `count`: each frame counted for the bus load here too
         (`BusLoadMeter.plain_counting`). Held to the `protocol.decode`-based read it
-        replaced by tests/test_bus_io_reference.py."""
+        replaced by tests/test_bus_io_reference.py, and the usual cycle's first step
+        to the pass without it and to that reference too."""
         plans = self._plans
         steps, table, xor_out = CRC_WORD_STEPS, CRC_TABLE, CRC_XOR_OUT
         a_words, a_start, a_unpack, a_status, a_lo, a_hi, a_scale, a_off, a_length = _ANGLES_AS
@@ -324,6 +390,93 @@ class BusIO:
         before = -1 if expected is None else (expected - 1) % _SYNC_MODULUS
         load = self.bus_load
         counts, every = load.plain_counting()
+        if _USUAL is not None and len(records) >= 64 and expected is not None:
+            # the usual cycle: first the four samples that answer this SYNC, each valid,
+            # fresh and its counter one on. All of that is checked first, with nothing
+            # changed; then taken as the pass below takes them, to the same state. Any
+            # other start (a check that fails, another id, a late sample) is read by the
+            # pass below from the first record, as if this were not here.
+            (
+                i0, n0, crc0, b0, raw0, sync0, i1, n1, crc1, b1, raw1, sync1,
+                i2, n2, crc2, b2, pa2, pb2, sync2, i3, n3, crc3, b3, pa3, pb3, sync3,
+            ) = _USUAL[0](records)  # fmt: skip
+            t0, t1, t2, t3 = self._usual_tallies
+            if (
+                (i0, i1, i2, i3) == _USUAL_IDS
+                and n0 == a_length and n1 == a_length and n2 == p_length and n3 == p_length
+                and sync0 == expected and sync1 == expected
+                and sync2 == expected and sync3 == expected
+                and b0 >> 4 == _STATUS_OK_RAW and b1 >> 4 == _STATUS_OK_RAW
+                and b2 >> 4 == _STATUS_OK_RAW and b3 >> 4 == _STATUS_OK_RAW
+                and a_lo <= raw0 <= a_hi and a_lo <= raw1 <= a_hi
+                and p_lo <= pa2 <= p_hi and p_lo <= pb2 <= p_hi
+                and p_lo <= pa3 <= p_hi and p_lo <= pb3 <= p_hi
+                # (each counter one on from its stream's last: the tally's delta == 1)
+                and t0[0] is not None and (b0 - t0[0]) % 16 == 1
+                and t1[0] is not None and (b1 - t1[0]) % 16 == 1
+                and t2[0] is not None and (b2 - t2[0]) % 16 == 1
+                and t3[0] is not None and (b3 - t3[0]) % 16 == 1
+            ):  # fmt: skip
+                (w00, w01, w02, w03, w10, w11, w12, w13, w20, w21, w22, w30, w31, w32) = _USUAL[1](
+                    records
+                )
+                c0, c1, c2, c3 = b0 & 0x0F, b1 & 0x0F, b2 & 0x0F, b3 & 0x0F
+                ok = (
+                    table[steps[steps[steps[steps[a_start << 8 ^ w00] << 8 ^ w01] << 8 ^ w02]
+                                << 8 ^ w03] ^ plans[i0][2][c0]] ^ xor_out == crc0
+                    and table[steps[steps[steps[steps[a_start << 8 ^ w10] << 8 ^ w11] << 8
+                                          ^ w12] << 8 ^ w13] ^ plans[i1][2][c1]] ^ xor_out == crc1
+                    and table[steps[steps[steps[p_start << 8 ^ w20] << 8 ^ w21] << 8 ^ w22]
+                              ^ plans[i2][2][c2]] ^ xor_out == crc2
+                    and table[steps[steps[steps[p_start << 8 ^ w30] << 8 ^ w31] << 8 ^ w32]
+                              ^ plans[i3][2][c3]] ^ xor_out == crc3
+                )  # fmt: skip
+                if ok:
+                    # counted for the bus load (each as the pass counts it, in order),
+                    # then each stream's counter and sample: what the pass does frame by
+                    # frame, as the two touch nothing of each other's
+                    if count:
+                        for can_id, start, stop in _USUAL_DATA:
+                            n = counts.get(can_id, 0)
+                            counts[can_id] = n + 1
+                            if not n % every:
+                                load.sample_plain(can_id, records[start:stop])
+                    t0[0] = c0
+                    t0[1] += 1
+                    t1[0] = c1
+                    t1[1] += 1
+                    t2[0] = c2
+                    t2[1] += 1
+                    t3[0] = c3
+                    t3[1] += 1
+                    status = _STATUS_OK
+                    fresh = inbox.samples
+                    fresh[_ALPHA] = _BUILD_SAMPLE(
+                        _ALPHA, raw0 * a_scale + a_off, status, c0, expected
+                    )
+                    fresh[_BETA] = _BUILD_SAMPLE(
+                        _BETA, raw1 * a_scale + a_off, status, c1, expected
+                    )
+                    late = inbox.late
+                    if late:
+                        late.pop(_ALPHA, None)
+                        late.pop(_BETA, None)
+                    fresh = inbox.pressures
+                    fresh[1] = _BUILD_PRESSURE(
+                        1, status, float(pa2 * p_scale + p_off), float(pb2 * p_scale + p_off),
+                        c2, expected,
+                    )  # fmt: skip
+                    fresh[2] = _BUILD_PRESSURE(
+                        2, status, float(pa3 * p_scale + p_off), float(pb3 * p_scale + p_off),
+                        c3, expected,
+                    )  # fmt: skip
+                    late = inbox.late_pressures
+                    if late:
+                        late.pop(1, None)
+                        late.pop(2, None)
+                    if len(records) == 64:
+                        return
+                    records = records[64:]  # (status frames, every tenth cycle)
         for can_id, dlc, data in _ITER_RECORDS(records):
             plan = plans.get(can_id)
             if plan is None:  # a flag (an error frame ...), an id not the rig's
@@ -468,7 +621,14 @@ class BusIO:
         except _BUS_FAILURES:
             self._sends_failed(1)
         else:
-            self.bus_load.add_plain(_SYNC_ID, record[8:9])
+            # `BusLoadMeter.add_plain` inline: the frame's data sliced only when it is
+            # kept to be measured (`plain_counting`)
+            load = self.bus_load
+            counts, every = load.plain_counting()
+            n = counts.get(_SYNC_ID, 0)
+            counts[_SYNC_ID] = n + 1
+            if not n % every:
+                load.sample_plain(_SYNC_ID, record[8:9])
 
     def send_commands(self, mode: ValveMode, spools: tuple[float, float]) -> None:
         """Both valves' commands for the cycle opened by the last SYNC; the next read
@@ -486,10 +646,18 @@ class BusIO:
             send_raw(records)
         except _BUS_FAILURES:
             self._sends_failed(2)
-        else:
-            add = self.bus_load.add_plain
-            add(_CMD_1_ID, records[8:16])
-            add(_CMD_2_ID, records[24:32])
+        else:  # `BusLoadMeter.add_plain` of each, inline (as `send_sync`)
+            load = self.bus_load
+            counts, every = load.plain_counting()
+            n = counts.get(_CMD_1_ID, 0)
+            counts[_CMD_1_ID] = n + 1
+            if not n % every:
+                load.sample_plain(_CMD_1_ID, records[8:16])
+                every = load.plain_counting()[1]  # (keeping it may have grown the stride)
+            n = counts.get(_CMD_2_ID, 0)
+            counts[_CMD_2_ID] = n + 1
+            if not n % every:
+                load.sample_plain(_CMD_2_ID, records[24:32])
 
     def _bind_raw_calls(self) -> None:
         """The bus's raw record calls (rig.canframe's), looked up once per bus, not per
