@@ -11,9 +11,11 @@ import pytest
 from rig.analysis import (
     FrequencyResponse,
     bandwidth_hz,
+    drift_at_hold,
     peak_abs,
     phase_crossing_hz,
     sine_response,
+    slew_rate,
     step_figures,
     stepped_curve,
     swept_response,
@@ -177,3 +179,45 @@ def test_a_peak_is_signed_and_timed():
     assert (found.value, found.time_s) == (-3.0, 0.1)
     with pytest.raises(ValueError, match=r"values: 2 samples, but the time base has 3"):
         peak_abs([0.0, 0.1, 0.2], [1.0, 2.0])
+
+
+# --- slew rate, drift at hold ----------------------------------------------------------
+
+RAMP = 0.1 * T
+
+
+@pytest.mark.parametrize(
+    ("args", "kwargs", "message"),
+    [
+        ((T, RAMP, RAMP[1:]), {}, r"measured_rad: 1999 samples, but the time base has 2000"),
+        ((T, _with_nan(RAMP, 5), RAMP), {}, r"reference_rad: 1 non-finite samples \(NaN or inf\), the first at index 5"),
+        ((np.r_[T[:1000], T[1000:] + 0.0005], RAMP, RAMP), {}, r"t_s: not uniformly sampled"),
+        ((T, RAMP, RAMP), {"window_s": 0.001}, r"window_s: 0.001 s is 1 samples at 1000 Hz, at least 3 needed"),
+        ((T, RAMP, RAMP), {"window_s": 3.0}, r"window_s: 3 s \(3001 samples\) is longer than the record \(2000 samples\)"),
+        ((T, RAMP, RAMP), {"window_s": -1.0}, r"window_s: expected a positive time, got -1.0"),
+        ((T, RAMP, RAMP), {"start_s": 5.0}, r"start_s, end_s: \(5.0, None\) select no samples of the record \(0 s to 1.999 s\)"),
+        ((T, RAMP, RAMP), {"start_s": 1.0, "end_s": 0.5}, r"start_s, end_s: \(1.0, 0.5\) select no samples"),
+    ],
+)  # fmt: skip
+def test_a_broken_slew_record_is_refused(args, kwargs, message):
+    kwargs = {"window_s": 0.02, **kwargs}
+    with pytest.raises(ValueError, match=message):
+        slew_rate(*args, **kwargs)
+
+
+@pytest.mark.parametrize(
+    ("args", "kwargs", "message"),
+    [
+        ((T, RAMP[:-2]), {}, r"measured_rad: 1998 samples, but the time base has 2000"),
+        ((T, _with_nan(RAMP, 0)), {}, r"measured_rad: 1 non-finite samples \(NaN or inf\), the first at index 0"),
+        ((T, RAMP), {"hold_s": 0.0}, r"hold_s: expected a positive time, got 0.0"),
+        ((T, RAMP), {"hold_s": 5.0}, r"hold_s: the hold 0.5 s to 5.5 s is not within the record \(0 s to 1.999 s\)"),
+        ((T, RAMP), {"start_s": -1.0}, r"hold_s: the hold -1 s to 0 s is not within the record"),
+        ((T, RAMP), {"start_s": math.nan}, r"start_s: expected a finite time, got nan"),
+        ((T, RAMP), {"hold_s": 0.0011}, r"too few samples: 2 in the hold, at least 3 needed"),
+    ],
+)  # fmt: skip
+def test_a_broken_hold_is_refused(args, kwargs, message):
+    kwargs = {"start_s": 0.5, "hold_s": 1.0, **kwargs}
+    with pytest.raises(ValueError, match=message):
+        drift_at_hold(*args, **kwargs)

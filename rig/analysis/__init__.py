@@ -1,4 +1,4 @@
-"""Analysis of characterisation runs: frequency response and step response.
+"""Analysis of characterisation runs: frequency and step response, slew, drift.
 
 Pure functions of explicit arrays and parameters (units in the names), frozen
 dataclasses for results, ValueError naming what was wrong for bad input. The ground
@@ -8,9 +8,12 @@ floor: numpy and scipy only, nothing of controller/ or plant_sim/.
 - `swept_sine`: H1 and coherence over a band from a chirp (scipy.signal Welch spectra);
 - `response`: a curve, and its -3 dB bandwidth and -90° frequency;
 - `step`: rise time, overshoot, settling time, steady-state error; peak of |signal|;
+- `slew`: the peak rates of the measured angle and the reference (least-squares slope);
+- `drift`: drift rate, peak-to-peak and RMS about the trend over a hold;
 - `samples`: the input checks and their messages.
 """
 
+from rig.analysis.drift import DriftFigures, drift_at_hold
 from rig.analysis.response import (
     FrequencyResponse,
     bandwidth_hz,
@@ -18,19 +21,25 @@ from rig.analysis.response import (
     stepped_curve,
     unwrap_phase_deg,
 )
+from rig.analysis.slew import Rate, SlewRate, slew_rate
 from rig.analysis.step import Peak, StepFigures, peak_abs, step_figures
 from rig.analysis.stepped_sine import SineResponse, sine_response
 from rig.analysis.swept_sine import swept_response
 
 __all__ = [
+    "DriftFigures",
     "FrequencyResponse",
     "Peak",
+    "Rate",
     "SineResponse",
+    "SlewRate",
     "StepFigures",
     "bandwidth_hz",
+    "drift_at_hold",
     "peak_abs",
     "phase_crossing_hz",
     "sine_response",
+    "slew_rate",
     "step_figures",
     "stepped_curve",
     "swept_response",
