@@ -12,6 +12,7 @@ from rig.analysis import (
     FrequencyResponse,
     bandwidth_hz,
     drift_at_hold,
+    hysteresis,
     peak_abs,
     phase_crossing_hz,
     sine_response,
@@ -181,9 +182,10 @@ def test_a_peak_is_signed_and_timed():
         peak_abs([0.0, 0.1, 0.2], [1.0, 2.0])
 
 
-# --- slew rate, drift at hold ----------------------------------------------------------
+# --- slew rate, hysteresis, drift at hold ----------------------------------------------
 
 RAMP = 0.1 * T
+TRIANGLE = np.abs(np.mod(T, 1.0) - 0.5)  # down for 0.5 s, up for 0.5 s, twice
 
 
 @pytest.mark.parametrize(
@@ -203,6 +205,33 @@ def test_a_broken_slew_record_is_refused(args, kwargs, message):
     kwargs = {"window_s": 0.02, **kwargs}
     with pytest.raises(ValueError, match=message):
         slew_rate(*args, **kwargs)
+
+
+@pytest.mark.parametrize(
+    ("args", "kwargs", "message"),
+    [
+        ((T, TRIANGLE, TRIANGLE[:3]), {}, r"measured_rad: 3 samples, but the time base has 2000"),
+        ((T, RAMP, RAMP), {}, r"reference_rad: expected both an up and a down stroke \(a triangle or a sine\), found 2000 samples rising and 0 falling"),
+        ((T, np.zeros_like(T), RAMP), {}, r"found 0 samples rising and 0 falling"),
+        ((T, TRIANGLE, TRIANGLE), {"levels": 3}, r"levels: expected a whole number of at least 4, got 3"),
+        ((T, TRIANGLE, TRIANGLE), {"levels": 10.0}, r"levels: expected a whole number of at least 4, got 10.0"),
+        ((T, TRIANGLE, TRIANGLE), {"levels": 2000}, r"levels: 2000 levels leave the (up|down) stroke [01] samples at level \d+ .* at least 2 needed; use fewer levels or a slower triangle"),
+        ((T, TRIANGLE, _with_nan(TRIANGLE, 1500)), {}, r"measured_rad: 1 non-finite samples"),
+    ],
+)  # fmt: skip
+def test_a_broken_hysteresis_record_is_refused(args, kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        hysteresis(*args, **kwargs)
+
+
+def test_a_loop_without_hysteresis_has_no_width():
+    found = hysteresis(T, TRIANGLE, 2.0 * TRIANGLE - 0.1, levels=20)
+    assert found.width_rad < 1e-12 and found.dead_band_rad < 1e-12
+    assert found.gain == pytest.approx(2.0)
+    # the two samples at the bottom (t = 0.5 s, 1.5 s) lie below the up stroke's lowest
+    assert found.up_samples + found.down_samples == T.size - 2
+    with pytest.raises(ValueError, match="read-only"):
+        found.up_rad[0] = 1.0
 
 
 @pytest.mark.parametrize(

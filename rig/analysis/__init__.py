@@ -1,4 +1,4 @@
-"""Analysis of characterisation runs: frequency and step response, slew, drift.
+"""Analysis of characterisation runs: frequency and step response, slew, hysteresis, drift.
 
 Pure functions of explicit arrays and parameters (units in the names), frozen
 dataclasses for results, ValueError naming what was wrong for bad input. The ground
@@ -9,11 +9,13 @@ floor: numpy and scipy only, nothing of controller/ or plant_sim/.
 - `response`: a curve, and its -3 dB bandwidth and -90° frequency;
 - `step`: rise time, overshoot, settling time, steady-state error; peak of |signal|;
 - `slew`: the peak rates of the measured angle and the reference (least-squares slope);
+- `hysteresis`: a triangle's loop: its width, dead band and gain;
 - `drift`: drift rate, peak-to-peak and RMS about the trend over a hold;
 - `samples`: the input checks and their messages.
 """
 
 from rig.analysis.drift import DriftFigures, drift_at_hold
+from rig.analysis.hysteresis import Hysteresis, hysteresis
 from rig.analysis.response import (
     FrequencyResponse,
     bandwidth_hz,
@@ -29,6 +31,7 @@ from rig.analysis.swept_sine import swept_response
 __all__ = [
     "DriftFigures",
     "FrequencyResponse",
+    "Hysteresis",
     "Peak",
     "Rate",
     "SineResponse",
@@ -36,6 +39,7 @@ __all__ = [
     "StepFigures",
     "bandwidth_hz",
     "drift_at_hold",
+    "hysteresis",
     "peak_abs",
     "phase_crossing_hz",
     "sine_response",
