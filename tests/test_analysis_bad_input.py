@@ -11,9 +11,12 @@ import pytest
 from rig.analysis import (
     FrequencyResponse,
     bandwidth_hz,
+    drift_at_hold,
+    hysteresis,
     peak_abs,
     phase_crossing_hz,
     sine_response,
+    slew_rate,
     step_figures,
     stepped_curve,
     swept_response,
@@ -177,3 +180,73 @@ def test_a_peak_is_signed_and_timed():
     assert (found.value, found.time_s) == (-3.0, 0.1)
     with pytest.raises(ValueError, match=r"values: 2 samples, but the time base has 3"):
         peak_abs([0.0, 0.1, 0.2], [1.0, 2.0])
+
+
+# --- slew rate, hysteresis, drift at hold ----------------------------------------------
+
+RAMP = 0.1 * T
+TRIANGLE = np.abs(np.mod(T, 1.0) - 0.5)  # down for 0.5 s, up for 0.5 s, twice
+
+
+@pytest.mark.parametrize(
+    ("args", "kwargs", "message"),
+    [
+        ((T, RAMP, RAMP[1:]), {}, r"measured_rad: 1999 samples, but the time base has 2000"),
+        ((T, _with_nan(RAMP, 5), RAMP), {}, r"reference_rad: 1 non-finite samples \(NaN or inf\), the first at index 5"),
+        ((np.r_[T[:1000], T[1000:] + 0.0005], RAMP, RAMP), {}, r"t_s: not uniformly sampled"),
+        ((T, RAMP, RAMP), {"window_s": 0.001}, r"window_s: 0.001 s is 1 samples at 1000 Hz, at least 3 needed"),
+        ((T, RAMP, RAMP), {"window_s": 3.0}, r"window_s: 3 s \(3001 samples\) is longer than the record \(2000 samples\)"),
+        ((T, RAMP, RAMP), {"window_s": -1.0}, r"window_s: expected a positive time, got -1.0"),
+        ((T, RAMP, RAMP), {"start_s": 5.0}, r"start_s, end_s: \(5.0, None\) select no samples of the record \(0 s to 1.999 s\)"),
+        ((T, RAMP, RAMP), {"start_s": 1.0, "end_s": 0.5}, r"start_s, end_s: \(1.0, 0.5\) select no samples"),
+    ],
+)  # fmt: skip
+def test_a_broken_slew_record_is_refused(args, kwargs, message):
+    kwargs = {"window_s": 0.02, **kwargs}
+    with pytest.raises(ValueError, match=message):
+        slew_rate(*args, **kwargs)
+
+
+@pytest.mark.parametrize(
+    ("args", "kwargs", "message"),
+    [
+        ((T, TRIANGLE, TRIANGLE[:3]), {}, r"measured_rad: 3 samples, but the time base has 2000"),
+        ((T, RAMP, RAMP), {}, r"reference_rad: expected both an up and a down stroke \(a triangle or a sine\), found 2000 samples rising and 0 falling"),
+        ((T, np.zeros_like(T), RAMP), {}, r"found 0 samples rising and 0 falling"),
+        ((T, TRIANGLE, TRIANGLE), {"levels": 3}, r"levels: expected a whole number of at least 4, got 3"),
+        ((T, TRIANGLE, TRIANGLE), {"levels": 10.0}, r"levels: expected a whole number of at least 4, got 10.0"),
+        ((T, TRIANGLE, TRIANGLE), {"levels": 2000}, r"levels: 2000 levels leave the (up|down) stroke [01] samples at level \d+ .* at least 2 needed; use fewer levels or a slower triangle"),
+        ((T, TRIANGLE, _with_nan(TRIANGLE, 1500)), {}, r"measured_rad: 1 non-finite samples"),
+    ],
+)  # fmt: skip
+def test_a_broken_hysteresis_record_is_refused(args, kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        hysteresis(*args, **kwargs)
+
+
+def test_a_loop_without_hysteresis_has_no_width():
+    found = hysteresis(T, TRIANGLE, 2.0 * TRIANGLE - 0.1, levels=20)
+    assert found.width_rad < 1e-12 and found.dead_band_rad < 1e-12
+    assert found.gain == pytest.approx(2.0)
+    # the two samples at the bottom (t = 0.5 s, 1.5 s) lie below the up stroke's lowest
+    assert found.up_samples + found.down_samples == T.size - 2
+    with pytest.raises(ValueError, match="read-only"):
+        found.up_rad[0] = 1.0
+
+
+@pytest.mark.parametrize(
+    ("args", "kwargs", "message"),
+    [
+        ((T, RAMP[:-2]), {}, r"measured_rad: 1998 samples, but the time base has 2000"),
+        ((T, _with_nan(RAMP, 0)), {}, r"measured_rad: 1 non-finite samples \(NaN or inf\), the first at index 0"),
+        ((T, RAMP), {"hold_s": 0.0}, r"hold_s: expected a positive time, got 0.0"),
+        ((T, RAMP), {"hold_s": 5.0}, r"hold_s: the hold 0.5 s to 5.5 s is not within the record \(0 s to 1.999 s\)"),
+        ((T, RAMP), {"start_s": -1.0}, r"hold_s: the hold -1 s to 0 s is not within the record"),
+        ((T, RAMP), {"start_s": math.nan}, r"start_s: expected a finite time, got nan"),
+        ((T, RAMP), {"hold_s": 0.0011}, r"too few samples: 2 in the hold, at least 3 needed"),
+    ],
+)  # fmt: skip
+def test_a_broken_hold_is_refused(args, kwargs, message):
+    kwargs = {"start_s": 0.5, "hold_s": 1.0, **kwargs}
+    with pytest.raises(ValueError, match=message):
+        drift_at_hold(*args, **kwargs)
