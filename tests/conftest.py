@@ -185,12 +185,21 @@ def pytest_configure(config: pytest.Config) -> None:
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """The tests that share a module-scoped fixture run in one worker (pytest-xdist's
-    `--dist loadgroup`, pyproject's addopts): spread over two, each worker set the
-    fixture up again (the wheel test_install.py builds, 8 s; the 64 corners once took
-    60 s twice). Found from the fixtures, not listed, so a new one cannot be forgotten;
-    every other test goes to whichever worker is free."""
+    """Which tests share a pytest-xdist worker (`--dist loadgroup`, pyproject's addopts);
+    found from the markers and fixtures, not listed, so a new test cannot be forgotten.
+
+    - Every `realtime` test runs in one worker, one after another: two real-time runs at
+      once pin both their loops to the same CPU at SCHED_FIFO and make each other miss
+      deadlines (and their simulators fight for the other CPU); beside a unit or lockstep
+      test, which runs at normal priority, the loop preempts it.
+    - The tests that share a module-scoped fixture run in one worker: spread over two,
+      each worker set the fixture up again (the corners' 60 s twice, once).
+    - Every other test goes to whichever worker is free.
+    """
     for item in items:
+        if item.get_closest_marker("realtime") is not None:
+            item.add_marker(pytest.mark.xdist_group("realtime"))
+            continue
         info = getattr(item, "_fixtureinfo", None)
         if info is None:
             continue
