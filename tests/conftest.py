@@ -136,6 +136,8 @@ def _verdict(item: pytest.Item, doors: frozenset[str]) -> str | None:
         return "it is marked lockstep but runs no closed loop (no lockstep plant)"
     if "realtime" in marked and not wall:
         return "it is marked realtime but opens none of the wall clock's doors"
+    if "loop_free" in marked and "realtime" not in marked:
+        return "it is marked loop_free, which only a realtime test is"
     return None
 
 
@@ -191,13 +193,16 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     - Every `realtime` test runs in one worker, one after another: two real-time runs at
       once pin both their loops to the same CPU at SCHED_FIFO and make each other miss
       deadlines (and their simulators fight for the other CPU); beside a unit or lockstep
-      test, which runs at normal priority, the loop preempts it.
+      test, which runs at normal priority, the loop preempts it. A `realtime` test marked
+      `loop_free` too (processes that compile, build, or run lockstep cases: no control
+      loop on the wall clock) may run beside them, as a unit test does.
     - The tests that share a module-scoped fixture run in one worker: spread over two,
       each worker set the fixture up again (the corners' 60 s twice, once).
     - Every other test goes to whichever worker is free.
     """
     for item in items:
-        if item.get_closest_marker("realtime") is not None:
+        marked = {mark.name for mark in item.iter_markers()}
+        if "realtime" in marked and "loop_free" not in marked:
             item.add_marker(pytest.mark.xdist_group("realtime"))
             continue
         info = getattr(item, "_fixtureinfo", None)

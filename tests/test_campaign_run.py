@@ -109,6 +109,7 @@ def test_a_failing_case_exits_1_and_is_named_first(tiny, tmp_path, capfd):
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_a_dask_cluster_on_loopback_gives_the_same_results_case_by_case(tiny, tmp_path):
     """`--scheduler tcp://127.0.0.1:PORT` of a LocalCluster started here (two worker
     processes, no dashboard), `rigctl campaign` in its own process as a user runs it;
@@ -138,6 +139,7 @@ def test_a_dask_cluster_on_loopback_gives_the_same_results_case_by_case(tiny, tm
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_a_scheduler_that_does_not_answer_is_an_engine_error(monkeypatch):
     """Nothing listens on the port: `--scheduler` gives up after its connect timeout
     (made short here) with one line naming the address (the command: exit 2)."""

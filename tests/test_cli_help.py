@@ -131,6 +131,7 @@ def test_an_exit_status_table_refuses_a_code_twice_and_wraps_under_its_code():
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_rigctl_run_help_shows_the_description_the_options_and_the_exit_statuses():
     done = subprocess.run(
         [sys.executable, "-m", "rig.cli", "run", "--help"],
@@ -189,6 +190,7 @@ def test_a_bad_number_is_refused_in_one_line_naming_the_option(argv, option, cap
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_a_bad_number_is_refused_by_rigctl_itself():
     done = subprocess.run(
         [sys.executable, "-m", "rig.cli", "bench", "robustness", "--jobs", "0"],

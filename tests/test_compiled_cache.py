@@ -62,6 +62,7 @@ def _advance_in_a_process(cache: str) -> dict:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_a_second_process_loads_what_the_first_compiled(tmp_path):
     first = _advance_in_a_process(str(tmp_path / "cache"))
     second = _advance_in_a_process(str(tmp_path / "cache"))
@@ -87,6 +88,7 @@ def test_a_second_process_loads_what_the_first_compiled(tmp_path):
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_off_compiles_in_memory_and_caches_nothing(tmp_path):
     result = _advance_in_a_process("off")
     assert result["compiled"] is True and result["directory"] is None

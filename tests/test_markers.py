@@ -11,7 +11,8 @@ from xml.etree import ElementTree
 
 import pytest
 
-pytestmark = pytest.mark.realtime  # the check runs a child pytest: a process
+# the check runs a child pytest: a process, but no real-time control loop
+pytestmark = [pytest.mark.realtime, pytest.mark.loop_free]
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -99,6 +100,11 @@ def test_marked_lockstep_but_no_loop():
     pass
 
 
+@pytest.mark.loop_free
+def test_marked_loop_free_but_not_realtime():
+    pass
+
+
 def test_failing_is_judged_by_its_failure():
     time.sleep(0)
     raise AssertionError("its own failure")
@@ -118,6 +124,7 @@ EXPECTED = {  # None: passes; else what its failure says
     "test_closed_loop_unmarked": "it runs a closed loop (a lockstep plant) but is not marked lockstep",
     "test_closed_loop_marked": None,
     "test_marked_lockstep_but_no_loop": "it is marked lockstep but runs no closed loop (no lockstep plant)",
+    "test_marked_loop_free_but_not_realtime": "it is marked loop_free, which only a realtime test is",
     "test_failing_is_judged_by_its_failure": "AssertionError: its own failure",
 }
 
