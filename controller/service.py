@@ -53,6 +53,7 @@ from controller.trajectory import (
     ConeSweep,
     Reference,
     Segment,
+    Sine,
     Target,
     TrajectoryFault,
     TrajectoryGenerator,
@@ -361,7 +362,7 @@ class Controller:
         """Go to (alpha, beta) and hold there; needs ARMED (or RUNNING: replaces)."""
         return self.run_program([Target(alpha_rad, beta_rad, 0.0)])
 
-    def run_program(self, items: list[Target | ConeSweep]) -> str | None:
+    def run_program(self, items: list[Target | ConeSweep | Sine]) -> str | None:
         """Run `items` from the current reference; the refusal, or None when started.
 
         Checked whole before anything changes (workspace, path, limits); refused
@@ -376,7 +377,7 @@ class Controller:
         return self.safety.start_motion()
 
     def start_checked_program(
-        self, items: Sequence[Target | ConeSweep], checked_from: tuple
+        self, items: Sequence[Target | ConeSweep | Sine], checked_from: tuple
     ) -> str | None:
         """Run `items`, already accepted by `TrajectoryGenerator.check_program` from the
         reference state `checked_from` (off the loop); the refusal, or None when started.

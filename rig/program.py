@@ -5,6 +5,9 @@ A program is a sequence of items, each one of:
 - `Target`: go to (alpha, beta) and arrive at rest, then stay there `dwell_s`.
 - `ConeSweep`: the platform axis sweeps a cone of half-angle theta for `turns` turns
   at an azimuth rate, then comes to rest at the last point.
+- `Sine`: a sine on alpha, beta or both (one frequency, whole cycles, an amplitude,
+  offset and phase per axis), approached from wherever the platform is, then brought
+  to rest at its end point.
 
 Everyone speaks these types: the command parser builds them (`rig.telemetry.
 parse_program`, the Zenoh command JSON and the program files), the trajectory generator
@@ -97,27 +100,126 @@ class ConeSweep:
         return None
 
 
-ProgramItem = Target | ConeSweep
+@dataclass(frozen=True, slots=True)
+class Sine:
+    """A sine on each axis: q(s) = offset + amplitude * sin(2 pi f s + phase), rad, for
+    s in [0, cycles / f] (s: seconds on the sine), the same frequency_hz f (Hz, > 0) and
+    whole `cycles` (an integer >= 1) on both axes; an amplitude 0 leaves that axis at its
+    offset. Amplitudes (rad) are >= 0 and not both 0 (a lag is a phase, rad). It ends
+    where it began, at offset + amplitude * sin(phase) per axis, moving; then the
+    reference comes to rest at that point.
+    """
+
+    alpha_amplitude_rad: float
+    beta_amplitude_rad: float
+    frequency_hz: float
+    cycles: int
+    alpha_offset_rad: float = 0.0
+    beta_offset_rad: float = 0.0
+    alpha_phase_rad: float = 0.0
+    beta_phase_rad: float = 0.0
+
+    @property
+    def duration_s(self) -> float:
+        """Time on the sine, s: cycles / frequency."""
+        return self.cycles / self.frequency_hz
+
+    @property
+    def omega_rad_s(self) -> float:
+        """The angular frequency 2 pi f, rad/s."""
+        return 2.0 * math.pi * self.frequency_hz
+
+    def state_at(self, s: float) -> tuple[float, float, float, float, float, float]:
+        """(alpha, beta, alpha_dot, beta_dot, alpha_ddot, beta_ddot) at s seconds on the
+        sine (rad, rad/s, rad/s^2): the formula, nothing else."""
+        w = 2.0 * math.pi * self.frequency_hz
+        xa = w * s + self.alpha_phase_rad
+        xb = w * s + self.beta_phase_rad
+        aa, ab = self.alpha_amplitude_rad, self.beta_amplitude_rad
+        sa, sb = math.sin(xa), math.sin(xb)
+        return (
+            self.alpha_offset_rad + aa * sa,
+            self.beta_offset_rad + ab * sb,
+            aa * w * math.cos(xa),
+            ab * w * math.cos(xb),
+            -aa * w * w * sa,
+            -ab * w * w * sb,
+        )
+
+    @property
+    def end_point(self) -> tuple[float, float]:
+        """(alpha, beta), rad, where the sine begins and (whole cycles) ends."""
+        return (
+            self.alpha_offset_rad + self.alpha_amplitude_rad * math.sin(self.alpha_phase_rad),
+            self.beta_offset_rad + self.beta_amplitude_rad * math.sin(self.beta_phase_rad),
+        )
+
+    def not_finite(self) -> str | None:
+        """None when every field is a finite number (a bool is not), else what is not."""
+        values = (
+            self.alpha_amplitude_rad, self.beta_amplitude_rad, self.frequency_hz,
+            self.cycles, self.alpha_offset_rad, self.beta_offset_rad,
+            self.alpha_phase_rad, self.beta_phase_rad,
+        )  # fmt: skip
+        if all(_is_finite_number(x) for x in values):
+            return None
+        return (
+            f"amplitude = ({self.alpha_amplitude_rad!r}, {self.beta_amplitude_rad!r}),"
+            f" frequency = {self.frequency_hz!r} Hz, cycles = {self.cycles!r},"
+            f" offset = ({self.alpha_offset_rad!r}, {self.beta_offset_rad!r}),"
+            f" phase = ({self.alpha_phase_rad!r}, {self.beta_phase_rad!r}):"
+            " expected finite numbers"
+        )
+
+    def out_of_domain(self) -> str | None:
+        """None when the (finite) fields make a sine, else why not."""
+        if self.alpha_amplitude_rad < 0.0 or self.beta_amplitude_rad < 0.0:
+            return (
+                f"amplitude ({self.alpha_amplitude_rad}, {self.beta_amplitude_rad}) rad:"
+                " negative (a sign is a phase of pi)"
+            )
+        if self.alpha_amplitude_rad == 0.0 and self.beta_amplitude_rad == 0.0:
+            return "amplitude is 0 on both axes"
+        if self.frequency_hz <= 0.0:
+            return f"frequency {self.frequency_hz} Hz is not positive"
+        if self.cycles != int(self.cycles) or self.cycles < 1:
+            return f"cycles {self.cycles} is not a whole number >= 1"
+        return None
+
+
+ProgramItem = Target | ConeSweep | Sine
 
 
 def item_row(item: ProgramItem) -> tuple[float, ...]:
     """A program item as plain floats, what crosses a process boundary cheaply:
     (0, alpha, beta, dwell) for a Target, (1, theta, phi_rate, turns, phi_start) for a
-    ConeSweep (`item_from_row` gives it back). Raises TypeError for anything else."""
+    ConeSweep, (2, its eight fields in order) for a Sine (`item_from_row` gives it
+    back). Raises TypeError for anything else."""
     if isinstance(item, Target):
         return (0.0, item.alpha_rad, item.beta_rad, item.dwell_s)
     if isinstance(item, ConeSweep):
         return (1.0, item.theta_rad, item.phi_rate_rad_s, item.turns, item.phi_start_rad)
-    raise TypeError(f"not a Target or ConeSweep: {item!r}")
+    if isinstance(item, Sine):
+        return (
+            2.0, item.alpha_amplitude_rad, item.beta_amplitude_rad, item.frequency_hz,
+            float(item.cycles), item.alpha_offset_rad, item.beta_offset_rad,
+            item.alpha_phase_rad, item.beta_phase_rad,
+        )  # fmt: skip
+    raise TypeError(f"not a Target, ConeSweep or Sine: {item!r}")
 
 
 def item_from_row(row: tuple[float, ...]) -> ProgramItem:
     """The program item of `item_row`'s row."""
     if row[0] == 0.0:
         return Target(row[1], row[2], row[3])
+    if row[0] == 2.0:
+        cycles = int(row[4]) if row[4] == int(row[4]) else row[4]  # (a bad one stays bad)
+        return Sine(row[1], row[2], row[3], cycles, row[5], row[6], row[7], row[8])
     return ConeSweep(row[1], row[2], row[3], row[4])
 
 
 def item_kind(item: ProgramItem) -> str:
-    """ "target" or "cone_sweep": how messages name an item's kind."""
-    return "cone_sweep" if isinstance(item, ConeSweep) else "target"
+    """ "target", "cone_sweep" or "sine": how messages name an item's kind."""
+    if isinstance(item, ConeSweep):
+        return "cone_sweep"
+    return "sine" if isinstance(item, Sine) else "target"

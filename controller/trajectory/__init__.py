@@ -74,7 +74,15 @@ from controller.trajectory.limits import AxisLimits, Envelope, WorkspaceBand
 from controller.trajectory.reference import Pair, Reference, Segment, TrajectoryFault
 from controller.trajectory.snapshot import TrajectorySnapshot
 from controller.trajectory.stopping import STOP_CHECK_POINTS, STOP_SCALES, StopShaper
-from rig.program import ConeSweep, ProgramItem, Target, item_from_row, item_kind, item_row
+from rig.program import (
+    ConeSweep,
+    ProgramItem,
+    Sine,
+    Target,
+    item_from_row,
+    item_kind,
+    item_row,
+)
 
 __all__ = [
     "CONE_CHECK_POINTS",
@@ -98,6 +106,7 @@ __all__ = [
     "Refusal",
     "RefusalKind",
     "Segment",
+    "Sine",
     "StopShaper",
     "StrokeLimit",
     "Target",

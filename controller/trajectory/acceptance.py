@@ -32,7 +32,7 @@ from controller.trajectory.forces import (
 from controller.trajectory.limits import Envelope
 from controller.trajectory.reference import Pair
 from rig.kinematics import actuator_lengths, cone_motion, workspace_violation
-from rig.program import ConeSweep, Target, item_kind
+from rig.program import ConeSweep, Sine, Target, item_kind
 from rig.protocol import Axis
 
 CONE_CHECK_POINTS = 72  # points of a cone checked against the workspace and the limits
@@ -43,6 +43,9 @@ PATH_CHECK_SPACING_S = 0.005  # at most this far apart in time, within the bound
 _JERK_DPHI_RAD = 1e-4  # central difference of the cone's acceleration over phi
 _AXES = ("alpha", "beta")
 CONE_FORCE_MAX_POINTS = 2000  # a turn's force samples: one per period up to this many
+SINE_CHECK_POINTS = 72  # points of a sine's cycle checked against the workspace (and
+# each axis's extremes, where its sine is +-1); its limits are its analytic peaks
+SINE_FORCE_MAX_POINTS = 2000  # a cycle's force samples: one per period up to this many
 
 
 class RefusalKind(enum.Enum):
@@ -126,10 +129,12 @@ class ProgramChecks:
                 refusal, end, need = self._check_target(i, item, label, named, start)
             elif isinstance(item, ConeSweep):
                 refusal, end, need = self._check_cone(i, item, label, named, start)
+            elif isinstance(item, Sine):
+                refusal, end, need = self._check_sine(i, item, label, named, start)
             else:
                 return Refusal(
                     RefusalKind.INVALID_ITEM,
-                    f"{label}: not a Target or ConeSweep: {item!r}",
+                    f"{label}: not a Target, ConeSweep or Sine: {item!r}",
                     item_index=i,
                 )
             if refusal is None and need is not None:
@@ -241,6 +246,108 @@ class ProgramChecks:
         stop_t0 = approach_s + item.sweep_duration_s
         need = harder(need, self._path_need(i, named, stop_t0, "in the stop after the cone"))
         return None, end, need
+
+    def _check_sine(self, i: int, item: Sine, label: str, named: str, start) -> tuple:
+        """A sine: its points (a cycle's, and each axis's extremes) in the workspace, its
+        analytic peaks (amplitude x (2 pi f)^1, ^2, ^3) within CONE_LIMIT_FRACTION of the
+        per-axis limits, the approach to its start and the stop from its end planned
+        and inside, and the force along all three."""
+        refusal = _invalid(i, item, label)
+        if refusal is None:
+            refusal = self._sine_limits(i, item, label)
+        if refusal is not None:
+            return refusal, None, None
+        w = item.omega_rad_s
+        times = [k / (SINE_CHECK_POINTS * item.frequency_hz) for k in range(SINE_CHECK_POINTS)]
+        for phase in (item.alpha_phase_rad, item.beta_phase_rad):
+            for x in (0.5 * math.pi, 1.5 * math.pi):  # where this axis's sine is +-1
+                times.append(((x - phase) % (2.0 * math.pi)) / w)
+        for k, s in enumerate(times):
+            alpha, beta = item.state_at(s)[:2]
+            where = (
+                f"{label}: sine point at t = {s:.4f} s of its cycle"
+                f" (alpha = {alpha:.4f} rad, beta = {beta:.4f} rad)"
+            )
+            refusal = self._check_point(
+                alpha, beta, RefusalKind.OUTSIDE_WORKSPACE, where + " ", i, k
+            )
+            if refusal is not None:
+                return refusal, None, None
+        on = item.state_at(0.0)
+        on_sine = ((on[0], on[1]), (on[2], on[3]), (on[4], on[5]))
+        refusal = self._check_path(start, on_sine, label, "approach to the sine", i)
+        if refusal is not None:
+            return refusal, None, None
+        approach_s = self._trajectory.duration
+        need = self._path_need(i, named, 0.0, "in the approach to the sine")
+        need = harder(need, self._sine_need(i, named, item, approach_s))
+        end = item.end_point  # where it began: whole cycles
+        leaving = (end, on_sine[1], on_sine[2])
+        refusal = self._check_path(leaving, (end, (0.0, 0.0), (0.0, 0.0)), label, "stop", i)
+        if refusal is not None:
+            return refusal, end, None
+        stop_t0 = approach_s + item.duration_s
+        need = harder(need, self._path_need(i, named, stop_t0, "in the stop after the sine"))
+        return None, end, need
+
+    def _sine_limits(self, i: int, item: Sine, label: str) -> Refusal | None:
+        """The sine's peak velocity, acceleration and jerk per axis, A w, A w^2, A w^3
+        (and, as for a cone, the velocity ruckig must reach at the start state), each
+        within CONE_LIMIT_FRACTION of its limit. A refusal names the limit it exceeds
+        most (as a multiple of the limit: a fast sine of small amplitude breaks jerk
+        first) with its figures, then any others it exceeds."""
+        w = item.omega_rad_s
+        frac = CONE_LIMIT_FRACTION
+        start = item.state_at(0.0)
+        limits = self._limits
+        over = []
+        for axis in Axis:
+            j = axis.value
+            amp = (item.alpha_amplitude_rad, item.beta_amplitude_rad)[j]
+            acc0 = start[4 + j]
+            reach = abs(start[2 + j]) + acc0 * acc0 / (2.0 * limits.jerk[j])
+            needs = (
+                ("velocity", max(amp * w, reach), limits.velocity[j], "rad/s"),
+                ("acceleration", amp * w * w, limits.acceleration[j], "rad/s^2"),
+                ("jerk", amp * w * w * w, limits.jerk[j], "rad/s^3"),
+            )
+            for what, value, limit, unit in needs:
+                if value > frac * limit:
+                    over.append((value / limit, axis, amp, what, value, limit, unit))
+        if not over:
+            return None
+        over.sort(key=lambda o: -o[0])
+        ratio, axis, amp, what, value, limit, unit = over[0]
+        text = (
+            f"{label}: a sine of {amp:.4g} rad at {item.frequency_hz:g} Hz on"
+            f" {_AXES[axis.value]} needs peak {what} {value:.4g} {unit}, {ratio:.2f} x its"
+            f" limit {limit:g} {unit} (at most {frac:.0%} of it allowed)"
+        )
+        if len(over) > 1:
+            text += "; also " + ", ".join(
+                f"{o[3]} {o[4]:.4g} {o[6]} on {_AXES[o[1].value]} ({o[0]:.2f} x {o[5]:g})"
+                for o in over[1:]
+            )
+        return Refusal(RefusalKind.EXCEEDS_LIMITS, text, item_index=i, axis=axis)
+
+    def _sine_need(self, i: int, named: str, sine: Sine, t0_s: float) -> ForceNeed | None:
+        """The worst force on the sine: it repeats every cycle, so one cycle, at one
+        sample a period (at most SINE_FORCE_MAX_POINTS, ends included)."""
+        if self._capacity is None:
+            return None
+        period = 1.0 / sine.frequency_hz
+        count = max(8, min(math.ceil(period * self._inv_dt), SINE_FORCE_MAX_POINTS))
+        s = np.arange(count + 1) * (period / count)
+        w = sine.omega_rad_s
+        xa = w * s + sine.alpha_phase_rad
+        xb = w * s + sine.beta_phase_rad
+        aa, ab = sine.alpha_amplitude_rad, sine.beta_amplitude_rad
+        sa, sb = np.sin(xa), np.sin(xb)
+        return self._worst_need(
+            i, named, "on the sine", t0_s + s,
+            sine.alpha_offset_rad + aa * sa, sine.beta_offset_rad + ab * sb,
+            aa * w * np.cos(xa), ab * w * np.cos(xb), -aa * w * w * sa, -ab * w * w * sb,
+        )  # fmt: skip
 
     def _path_need(self, i: int, named: str, t0_s: float, phase: str) -> ForceNeed | None:
         """The worst force of the path just planned (`_check_path`), at every step the
@@ -367,7 +474,7 @@ class ProgramChecks:
         return None
 
 
-def _invalid(i: int, item: Target | ConeSweep, label: str) -> Refusal | None:
+def _invalid(i: int, item: Target | ConeSweep | Sine, label: str) -> Refusal | None:
     """NOT_FINITE or INVALID_ITEM, from what the item says of its own fields."""
     problem = item.not_finite()
     if problem is not None:

@@ -47,7 +47,7 @@ from rig.config import ControllerConfig
 from rig.hydraulics import HydraulicParams
 from rig.kinematics import alpha_beta_from_theta_phi, cone_motion
 from rig.model import RigModel
-from rig.program import ConeSweep, ProgramItem, Target
+from rig.program import ConeSweep, ProgramItem, Sine, Target
 
 _FAULT_OF_RESULT = {
     ruckig.Result.ErrorInvalidInput: TrajectoryFault.INVALID_INPUT,
@@ -67,6 +67,9 @@ _DWELL = Segment.DWELL
 _CONE_APPROACH = Segment.CONE_APPROACH
 _CONE_SWEEP = Segment.CONE_SWEEP
 _CONE_STOP = Segment.CONE_STOP
+_SINE_APPROACH = Segment.SINE_APPROACH
+_SINE = Segment.SINE
+_SINE_STOP = Segment.SINE_STOP
 _HOLD = Segment.HOLD
 _IDLE = Segment.IDLE
 _STOP = Segment.STOP
@@ -75,6 +78,7 @@ _STOPPED = Segment.STOPPED
 # more than the tuple's own constructor, which takes all the fields, in their order
 _new_tuple = tuple.__new__
 _ZERO = (0.0, 0.0)
+_SINE_SEGMENTS = (Segment.SINE_APPROACH, Segment.SINE, Segment.SINE_STOP)
 
 
 class TrajectoryGenerator:
@@ -135,6 +139,7 @@ class TrajectoryGenerator:
         self._dwell_left = 0
         self._cone: ConeSweep | None = None
         self._track: ConeTrack | None = None  # the running cone's (its constants)
+        self._sine: Sine | None = None  # the running sine (its end point: _cone_end)
         # where ruckig's input rests at its target, or None (step() then asks ruckig)
         self._rest: Pair | None = None
         self._cone_end: Pair = (0.0, 0.0)
@@ -250,7 +255,7 @@ class TrajectoryGenerator:
             fault=self._fault,
             fault_message=self._fault_message,
             dwell_left=self._dwell_left,
-            cone=self._cone,
+            cone=self._sine if self._segment in _SINE_SEGMENTS else self._cone,
             cone_end=self._cone_end,
             sweep_time=self._sweep_time,
             prev_acc=(self._prev_acc[0], self._prev_acc[1]),
@@ -288,8 +293,12 @@ class TrajectoryGenerator:
         self._fault = snap.fault
         self._fault_message = snap.fault_message
         self._dwell_left = snap.dwell_left
-        self._cone = snap.cone
-        self._track = None if snap.cone is None else ConeTrack.of(snap.cone)
+        moving = snap.cone
+        if isinstance(moving, Sine):
+            self._sine, self._cone, self._track = moving, None, None
+        else:
+            self._sine, self._cone = None, moving
+            self._track = None if moving is None else ConeTrack.of(moving)
         self._cone_end = snap.cone_end
         self._sweep_time = snap.sweep_time
         self._prev_acc = list(snap.prev_acc)
@@ -418,8 +427,23 @@ class TrajectoryGenerator:
             if segment is _CONE_SWEEP:
                 self._advance_sweep()
                 segment = self._segment
+            elif segment is _SINE:
+                segment = self._advance_sine()
             rest = self._rest
-            if rest is None:
+            if segment is _SINE:
+                # on the sine: the formula at this cycle's time, ruckig's input kept at
+                # it (a stop, a new program or the sine's own stop start from here)
+                result = _WORKING
+                sine = self._sine
+                assert sine is not None
+                pa, pb, va, vb, a_a, a_b = sine.state_at(self._sweep_time)
+                q, qd, qdd = (pa, pb), (va, vb), (a_a, a_b)
+                a = qdd
+                inp = self._input
+                inp.current_position = q
+                inp.current_velocity = qd
+                inp.current_acceleration = qdd
+            elif rest is None:
                 inp = self._input
                 out = self._output
                 result = self._update(inp, out)
@@ -454,6 +478,8 @@ class TrajectoryGenerator:
                 or segment is _CONE_APPROACH
                 or segment is _CONE_STOP
                 or segment is _STOP
+                or segment is _SINE_APPROACH
+                or segment is _SINE_STOP
             ):
                 self._finished(segment, out)
             elif segment is _DWELL:
@@ -499,9 +525,13 @@ class TrajectoryGenerator:
             # started that long ago
             self._segment = _CONE_SWEEP
             self._sweep_time = out.time - out.trajectory.duration
-        elif segment is _CONE_STOP:
+        elif segment is _CONE_STOP or segment is _SINE_STOP:
             self._settle(True)
             self._enter(self._index + 1)
+        elif segment is _SINE_APPROACH:
+            # as the cone's: the sine started (time - duration) before this sample
+            self._segment = _SINE
+            self._sweep_time = out.time - out.trajectory.duration
         elif segment is _STOP:
             self._settle(False)
             self._segment = _STOPPED
@@ -538,6 +568,20 @@ class TrajectoryGenerator:
         inp.target_velocity = tv
         inp.target_acceleration = ta
 
+    def _advance_sine(self) -> Segment:
+        """The sine's time at this cycle's sample; past its last cycle, its stop: ruckig
+        from the last sample (its input holds it) to rest at the end point."""
+        sine = self._sine
+        assert sine is not None
+        s = self._sweep_time + self._dt
+        if s >= sine.duration_s:
+            self._set_target(self._cone_end[0], self._cone_end[1], 0.0, 0.0, 0.0, 0.0)
+            self._ruckig.reset()  # the input's current state is the sine's, not ruckig's
+            self._segment = _SINE_STOP
+            return _SINE_STOP
+        self._sweep_time = s
+        return _SINE
+
     def _set_target(self, pa: float, pb: float, va: float, vb: float, aa: float, ab: float):
         tp, tv, ta = self._tp, self._tv, self._ta
         tp[0], tp[1], tv[0], tv[1], ta[0], ta[1] = pa, pb, va, vb, aa, ab
@@ -562,6 +606,13 @@ class TrajectoryGenerator:
             self._set_target(item.alpha_rad, item.beta_rad, 0.0, 0.0, 0.0, 0.0)
             self._dwell_left = round(item.dwell_s * self._inv_dt)
             self._segment = Segment.MOVE
+        elif isinstance(item, Sine):
+            pa, pb, va, vb, a_a, a_b = item.state_at(0.0)
+            self._set_target(pa, pb, va, vb, a_a, a_b)
+            self._sine = item
+            self._cone_end = item.end_point
+            self._sweep_time = 0.0
+            self._segment = Segment.SINE_APPROACH
         else:
             m = cone_motion(item.theta_rad, item.phi_start_rad, item.phi_rate_rad_s)
             self._set_target(m.alpha, m.beta, m.alpha_dot, m.beta_dot, m.alpha_ddot, m.beta_ddot)

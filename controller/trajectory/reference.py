@@ -19,6 +19,9 @@ class Segment(enum.Enum):
     CONE_APPROACH = "cone_approach"  # to the cone's start point, arriving at the cone's rate
     CONE_SWEEP = "cone_sweep"  # on the cone (moving target)
     CONE_STOP = "cone_stop"  # after the last turn, to rest at the last point
+    SINE_APPROACH = "sine_approach"  # to the sine's start, arriving with its velocity, acc.
+    SINE = "sine"  # on the sine: the formula, every cycle (ruckig not asked)
+    SINE_STOP = "sine_stop"  # after the last cycle, to rest at the sine's end point
     HOLD = "hold"  # the program is done: at rest at its last point
     STOP = "stop"  # stop(): jerk-limited braking to rest
     STOPPED = "stopped"  # at rest where stop() ended

@@ -10,7 +10,7 @@ import ruckig
 
 from controller.trajectory.forces import ForceNeed
 from controller.trajectory.reference import Pair, Reference, Segment, TrajectoryFault, is_done
-from rig.program import ConeSweep, ProgramItem
+from rig.program import ConeSweep, ProgramItem, Sine
 
 
 @dataclass(frozen=True, slots=True)
@@ -25,6 +25,8 @@ class TrajectorySnapshot:
     the same course and fewer steps is the generator's past. needs: the running
     program's `CheckedProgram.needs`; supply_pa (Pa abs) and supply_measured: the supply
     the checks take (`set_supply`); limits_scale: a shaped stop's s (1 otherwise).
+    cone, cone_end, sweep_time: the running cone's or sine's item, end point and time
+    on it (s).
     """
 
     steps: int
@@ -38,7 +40,7 @@ class TrajectorySnapshot:
     fault: TrajectoryFault
     fault_message: str
     dwell_left: int
-    cone: ConeSweep | None
+    cone: ConeSweep | Sine | None  # the running cone's or sine's (the item with a clock)
     cone_end: Pair
     sweep_time: float
     prev_acc: Pair

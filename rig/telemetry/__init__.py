@@ -38,11 +38,15 @@ in every command and, when given, must equal `SCHEMA_VERSION`):
 - `arm`, `disarm`, `estop`, `reset`: empty payload or `{}` (`parse_empty`).
 - `target`: `{"alpha": 0.1, "beta": -0.05}`, rad (`parse_target`: a `rig.program.Target`).
 - `program`: a JSON list of items, or `{"v": 1, "items": [...]}` (`parse_program`: the
-  `rig.program` items, `Target` and `ConeSweep`). An item is exactly one of::
+  `rig.program` items, `Target`, `ConeSweep` and `Sine`). An item is exactly one of::
 
       {"target": {"alpha": rad, "beta": rad}, "dwell_s": s}      # dwell_s optional, 0
       {"cone": {"theta": rad, "phi_rate": rad/s, "turns": n,     # phi_start optional, 0
                 "phi_start": rad}}
+      {"sine": {"alpha_amplitude": rad, "beta_amplitude": rad,   # one amplitude > 0;
+                "frequency_hz": Hz, "cycles": n,                 # the rest optional, 0
+                "alpha_offset": rad, "beta_offset": rad,
+                "alpha_phase": rad, "beta_phase": rad}}
 
   Example, a step, a 2 s dwell, then two turns of a 10 degree cone at 1 rad/s::
 

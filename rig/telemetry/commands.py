@@ -12,13 +12,19 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
-from rig.program import ConeSweep, ProgramItem, Target
+from rig.program import ConeSweep, ProgramItem, Sine, Target
 from rig.telemetry.contract import SCHEMA_VERSION
 from rig.telemetry.state import sanitize
 
 MAX_ANGLE_RAD = 0.5 * math.pi  # |alpha|, |beta| and theta: a sanity bound, not the workspace
 MAX_DWELL_S = 3600.0
 MAX_TURNS = 10000.0
+MAX_SINE_HZ = 1000.0  # a sanity bound: the trajectory limits refuse far lower ones
+MAX_SINE_CYCLES = 1_000_000
+_SINE_FIELDS = (
+    "alpha_amplitude", "beta_amplitude", "frequency_hz", "cycles",
+    "alpha_offset", "beta_offset", "alpha_phase", "beta_phase",
+)  # fmt: skip
 MAX_PROGRAM_ITEMS = 10000  # the defaults of [commands] max_program_items, max_payload_bytes
 MAX_COMMAND_BYTES = 1 << 20
 
@@ -317,7 +323,8 @@ def parse_program(
     max_items: int = MAX_PROGRAM_ITEMS,
     max_bytes: int = MAX_COMMAND_BYTES,
 ) -> list[ProgramItem] | CommandError:
-    """A program (see the module docstring) -> its `rig.program` items (Target, ConeSweep).
+    """A program (see the module docstring) -> its `rig.program` items (Target, ConeSweep,
+    Sine).
 
     Errors name the item, e.g. `program[1].cone.turns = -1: not positive`. The service
     passes the limits of `[commands]`: a payload over max_bytes is refused unread, one of more
@@ -379,8 +386,13 @@ def parse_program(
                     )
                 phi_start = _number(c, cw, "phi_start", "rad", 0.0)
                 items.append(ConeSweep(theta, rate, turns, phi_start))
+            elif "sine" in item:
+                _object(item, at, ("sine",), ("sine",))
+                items.append(_sine(item["sine"], f"{at}.sine", max_angle_rad))
             else:
-                raise _Invalid(at, f"{at}: expected a 'target' or a 'cone' item, got {_show(item)}")
+                raise _Invalid(
+                    at, f"{at}: expected a 'target', a 'cone' or a 'sine' item, got {_show(item)}"
+                )
         return items
     except _Invalid as exc:
         if where and exc.field is None:
@@ -390,13 +402,53 @@ def parse_program(
         return CommandError(f"program: {exc}")
 
 
+def _sine(value: Any, sw: str, max_angle_rad: float) -> Sine:
+    """A program item's `{"sine": {...}}` body -> a `rig.program.Sine` (form only)."""
+    c = _object(value, sw, _SINE_FIELDS, ("frequency_hz", "cycles"))
+    amplitudes = []
+    for name in ("alpha_amplitude", "beta_amplitude"):
+        x = _number(c, sw, name, "rad", 0.0)
+        if not 0.0 <= x <= max_angle_rad:
+            raise _Invalid(
+                f"{sw}.{name}", f"{sw}.{name} = {x!r} rad: outside [0, {max_angle_rad:.6g}] rad"
+            )
+        amplitudes.append(x)
+    if amplitudes == [0.0, 0.0]:
+        raise _Invalid(sw, f"{sw}: alpha_amplitude and beta_amplitude both 0 (or missing)")
+    f = _number(c, sw, "frequency_hz", "Hz")
+    if not 0.0 < f <= MAX_SINE_HZ:
+        raise _Invalid(
+            f"{sw}.frequency_hz", f"{sw}.frequency_hz = {f!r} Hz: outside (0, {MAX_SINE_HZ:g}] Hz"
+        )
+    n = _number(c, sw, "cycles", "cycles")
+    if not (n == int(n) and 1 <= n <= MAX_SINE_CYCLES):
+        raise _Invalid(
+            f"{sw}.cycles",
+            f"{sw}.cycles = {n!r}: expected a whole number in [1, {MAX_SINE_CYCLES}]",
+        )
+    offsets = [_angle(c, sw, name, max_angle_rad) if name in c else 0.0
+               for name in ("alpha_offset", "beta_offset")]  # fmt: skip
+    phases = [_number(c, sw, name, "rad", 0.0) for name in ("alpha_phase", "beta_phase")]
+    return Sine(amplitudes[0], amplitudes[1], f, int(n), *offsets, *phases)
+
+
 def program_items(items: Iterable[ProgramItem]) -> list[dict[str, Any]]:
-    """Program items (`rig.program`'s Target / ConeSweep) as the JSON `parse_program`
+    """Program items (`rig.program`'s Target / ConeSweep / Sine) as the JSON `parse_program`
     reads: parse_program(json.dumps(program_items(items))) gives them back exactly
     (floats round-trip through JSON's shortest repr)."""
     out: list[dict[str, Any]] = []
     for item in items:
-        if isinstance(item, ConeSweep):
+        if isinstance(item, Sine):
+            out.append(
+                {"sine": {"alpha_amplitude": item.alpha_amplitude_rad,
+                          "beta_amplitude": item.beta_amplitude_rad,
+                          "frequency_hz": item.frequency_hz, "cycles": item.cycles,
+                          "alpha_offset": item.alpha_offset_rad,
+                          "beta_offset": item.beta_offset_rad,
+                          "alpha_phase": item.alpha_phase_rad,
+                          "beta_phase": item.beta_phase_rad}}
+            )  # fmt: skip
+        elif isinstance(item, ConeSweep):
             out.append(
                 {"cone": {"theta": item.theta_rad, "phi_rate": item.phi_rate_rad_s,
                           "turns": item.turns, "phi_start": item.phi_start_rad}}

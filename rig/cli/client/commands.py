@@ -96,7 +96,7 @@ def read_program_file(path: Path) -> tuple[bytes, list[ProgramItem]]:
 
 
 def load_program_file(path: Path) -> list[ProgramItem] | str:
-    """A program file as `rig.program` Target / ConeSweep items (for `rigctl run
+    """A program file as `rig.program` Target / ConeSweep / Sine items (for `rigctl run
     --program`), or the reason it is refused, naming the file and the field."""
     try:
         return read_program_file(Path(path))[1]

@@ -96,8 +96,13 @@ rig/<id>/cmd/program, see rig/telemetry/__init__.py):
     [[items]]
     cone = {theta = 0.1745, phi_rate = 1.0, turns = 2}
 
+    [[items]]
+    sine = {alpha_amplitude = 0.01, frequency_hz = 2.0, cycles = 5}
+
   target: alpha, beta (rad), dwell_s optional (s, default 0); cone: theta (rad),
-  phi_rate (rad/s, sign = direction), turns, phi_start optional (rad, default 0).
+  phi_rate (rad/s, sign = direction), turns, phi_start optional (rad, default 0);
+  sine: alpha_amplitude, beta_amplitude (rad, >= 0, one > 0, default 0), frequency_hz,
+  cycles (whole), alpha_offset, beta_offset, alpha_phase, beta_phase optional (rad, 0).
   Errors name the item counting from 0: program[1].cone.turns is the second item.
 
 """
