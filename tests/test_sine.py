@@ -427,3 +427,33 @@ def test_a_small_2_hz_sine_is_tracked_in_lockstep(config: RigConfig) -> None:
     one = sine_response(t, ref, alpha, frequency_hz=2.0, settle_cycles=1)
     print(f"gain {one.gain_db:+.4f} dB, phase {one.phase_deg:+.4f} deg")
     assert abs(one.gain_db) < 0.1 and abs(one.phase_deg) < 0.5
+
+
+def test_a_campaign_reads_a_sine_program_file_and_bounds_its_tracking(config, tmp_path) -> None:
+    """A campaign's program file with a sine is read as `rigctl program` reads it and
+    checked as a run would be; `pass.tracking.sine` is a phase it may bound; a 40 Hz
+    sine is refused under the key that names its file, naming the jerk limit."""
+    from rig.cli.campaign_run import load
+    from rig.config import ConfigError
+
+    (tmp_path / "sine.toml").write_text(
+        "[[items]]\nsine = {alpha_amplitude = 0.01, frequency_hz = 2.0, cycles = 4}\n"
+    )
+    (tmp_path / "fast.toml").write_text(
+        "[[items]]\nsine = {alpha_amplitude = 0.002, frequency_hz = 40.0, cycles = 4}\n"
+    )
+    campaign = tmp_path / "c.toml"
+    campaign.write_text(
+        'duration_s = 3.0\n[[matrix]]\nscenarios = ["nominal"]\nprograms = ["sine.toml"]\n'
+        "pass.tracking.sine = { rms_mrad = 0.1, max_mrad = 0.5 }\n"
+    )
+    loaded = load(campaign, config)
+    (matrix,) = loaded.matrices
+    assert matrix.programs[0].path == tmp_path / "sine.toml"
+    assert [phase for phase, _ in matrix.criteria.tracking] == ["sine"]
+    campaign.write_text(campaign.read_text().replace("sine.toml", "fast.toml"))
+    with pytest.raises(ConfigError) as caught:
+        load(campaign, config)
+    (issue,) = caught.value.issues
+    assert issue.key == "matrix[0].programs[0]"
+    assert "a program the rig accepts (" in str(issue) and "peak jerk 3.175e+04" in str(issue)
