@@ -18,15 +18,24 @@ The program items (`rig.program`, re-exported here):
   point of the cone (it overshoots along the tangent by the stopping distance and
   comes back; that path is checked against the workspace when the program is
   accepted).
+- `Sine`: offset + amplitude * sin(2 pi f s + phase) per axis for whole cycles. First
+  a state-to-state trajectory to its start that arrives with its velocity and
+  acceleration (as the cone's approach); then the formula itself every cycle
+  (`Sine.state_at`: ruckig is not asked, and its input is kept at the sine's state, so
+  a stop or a new program starts from it); after the last cycle a jerk-limited stop
+  to rest at the end point (where it began). The jerk steps where ruckig hands over,
+  by at most the limit plus the sine's peak (checked below 98 % of the limit): no more
+  than a ruckig profile's own switches from +limit to -limit.
 
 Force feasibility (with the actuators' `HydraulicParams`): along every item's path the
 inverse-dynamics force of each actuator (`rig.dynamics.inverse_dynamics`: inertia,
 velocity coupling, gravity and the viscous b_a d_dot the actuator must overcome) stays
 within `max_force_share` of what it can make at the supply, A (p_supply - p_tank) less
 its Coulomb friction. The path is taken at every reference step the generator will
-produce: a move, a cone's approach and its stop at every period from their start (the
-loop's ruckig samples the very trajectory planned here, at k * period), the sweep
-over one turn (it repeats) at the azimuth one period advances; a dwell and the hold
+produce: a move, a cone's or sine's approach and its stop at every period from their
+start (the loop's ruckig samples the very trajectory planned here, at k * period), the
+sweep over one turn (it repeats) at the azimuth one period advances, a sine over one
+cycle at a sample a period; a dwell and the hold
 after the program are the last sample (at rest). The supply is the last measured one
 (`set_supply`, the HPU's frames; the rated supply until one came). An accepted program
 keeps, per item, the lowest supply at which the rest of the program from that item on

@@ -23,7 +23,8 @@ would read 0 while the cone's jerk is theta * phi_rate^3.
 The cycle's cost (issue 15): at rest (a dwell, the hold, stopped, idle) step() asks
 ruckig nothing, its sample being the rest state bit for bit (`_settle`); a move samples
 ruckig's trajectory (one update); a cone sweep re-plans every cycle (one update that
-calculates, most of the sweep's step). What is Python around them is kept to globals,
+calculates, most of the sweep's step); on a sine step() evaluates its formula and
+asks ruckig nothing. What is Python around them is kept to globals,
 bound methods and one tuple per field (`Reference` is a NamedTuple for this).
 
 All methods are for the control loop's thread.
