@@ -9,7 +9,7 @@ import pytest
 
 import controller.trajectory
 from rig import program, telemetry
-from rig.program import ConeSweep, Target
+from rig.program import ConeSweep, Sine, Target
 
 
 def test_the_controller_runs_the_types_the_parser_builds() -> None:
@@ -17,15 +17,21 @@ def test_the_controller_runs_the_types_the_parser_builds() -> None:
     command parser builds exactly those."""
     assert controller.trajectory.Target is Target
     assert controller.trajectory.ConeSweep is ConeSweep
+    assert controller.trajectory.Sine is Sine
     parsed = telemetry.parse_program(
         b'[{"target": {"alpha": 0.1, "beta": 0}}, {"cone": {"theta": 0.2, "phi_rate": 1,'
-        b' "turns": 2}}]'
+        b' "turns": 2}}, {"sine": {"beta_amplitude": 0.01, "frequency_hz": 2, "cycles": 3}}]'
     )
-    assert [type(item) for item in parsed] == [Target, ConeSweep]
+    assert [type(item) for item in parsed] == [Target, ConeSweep, Sine]
 
 
 @pytest.mark.parametrize(
-    "item", [Target(0.1 / 3, -0.07, 1.25), ConeSweep(math.radians(10.0), -1 / 7, 2.5, 1.0)]
+    "item",
+    [
+        Target(0.1 / 3, -0.07, 1.25),
+        ConeSweep(math.radians(10.0), -1 / 7, 2.5, 1.0),
+        Sine(0.01 / 3, 0.0, 2.5, 7, 0.1 / 7, -0.02, 1 / 3, -2.0),
+    ],
 )
 def test_an_item_crosses_as_a_row_and_comes_back_equal(item) -> None:
     """item_row -> item_from_row gives the same item (the checker's process boundary)."""
@@ -33,7 +39,7 @@ def test_an_item_crosses_as_a_row_and_comes_back_equal(item) -> None:
 
 
 def test_item_row_refuses_what_is_not_an_item() -> None:
-    with pytest.raises(TypeError, match="not a Target or ConeSweep"):
+    with pytest.raises(TypeError, match="not a Target, ConeSweep or Sine"):
         program.item_row((0.1, 0.2))  # type: ignore[arg-type]
 
 
@@ -51,6 +57,22 @@ def test_an_item_names_its_own_bad_fields() -> None:
     )
     assert ConeSweep(0.2, 0.0, 1.0).out_of_domain() == "phi_rate is 0"
     assert ConeSweep(0.2, 1.0, 0.0).out_of_domain() == "turns 0.0 is not positive"
+
+
+def test_a_sine_names_its_own_bad_fields_and_knows_its_duration_and_end() -> None:
+    sine = Sine(0.02, 0.01, 4.0, 3, 0.05, -0.02, 0.5 * math.pi, 0.0)
+    assert sine.not_finite() is None and sine.out_of_domain() is None
+    assert sine.duration_s == 0.75 and sine.omega_rad_s == 8.0 * math.pi
+    assert sine.end_point == (0.07, -0.02)
+    assert sine.state_at(sine.duration_s)[:2] == pytest.approx(sine.end_point, abs=1e-15)
+    assert (
+        Sine(0.01, 0.0, 1.0, 2, beta_phase_rad=math.nan)
+        .not_finite()
+        .endswith(": expected finite numbers")
+    )
+    assert Sine(0.0, 0.0, 1.0, 1).out_of_domain() == "amplitude is 0 on both axes"
+    assert Sine(0.01, 0.0, -1.0, 1).out_of_domain() == "frequency -1.0 Hz is not positive"
+    assert Sine(0.01, 0.0, 1.0, 1.5).out_of_domain() == "cycles 1.5 is not a whole number >= 1"
 
 
 def test_a_cone_knows_its_duration_and_last_azimuth() -> None:

@@ -157,6 +157,20 @@ def test_a_sine_too_fast_for_the_velocity_limit_is_refused_naming_it(
     assert "on beta needs peak velocity 3.77 rad/s, 1.26 x its limit 3 rad/s" in str(refusal)
 
 
+def test_a_sine_at_or_above_half_the_loop_s_rate_is_refused(
+    model: RigModel, cfg: ControllerConfig
+) -> None:
+    """A 1 nrad sine at 600 Hz is within the jerk limit (8.8 rad/s^3), but sampled at
+    1 kHz it is no sine."""
+    gen = make(model, cfg)
+    refusal = gen.run_program([Sine(1e-9, 0.0, 600.0, 3)])
+    assert refusal is not None and refusal.kind is RefusalKind.EXCEEDS_LIMITS
+    assert str(refusal) == (
+        "item 0 (Sine): frequency 600 Hz is at or above half the loop's rate, 500 Hz (1.20 x it)"
+    )
+    assert gen.run_program([Sine(1e-9, 0.0, 400.0, 3)]) is None
+
+
 def test_a_sine_leaving_the_workspace_is_refused_naming_the_actuator_and_the_point(
     model: RigModel, cfg: ControllerConfig
 ) -> None:

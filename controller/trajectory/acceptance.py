@@ -293,9 +293,18 @@ class ProgramChecks:
     def _sine_limits(self, i: int, item: Sine, label: str) -> Refusal | None:
         """The sine's peak velocity, acceleration and jerk per axis, A w, A w^2, A w^3
         (and, as for a cone, the velocity ruckig must reach at the start state), each
-        within CONE_LIMIT_FRACTION of its limit. A refusal names the limit it exceeds
-        most (as a multiple of the limit: a fast sine of small amplitude breaks jerk
-        first) with its figures, then any others it exceeds."""
+        within CONE_LIMIT_FRACTION of its limit; its frequency below half the loop's
+        rate. A refusal names the limit it exceeds most (as a multiple of the limit: a
+        fast sine of small amplitude breaks jerk first) with its figures, then any
+        others it exceeds."""
+        nyquist_hz = 0.5 * self._inv_dt
+        if item.frequency_hz >= nyquist_hz:  # sampled once a period it is no sine
+            return Refusal(
+                RefusalKind.EXCEEDS_LIMITS,
+                f"{label}: frequency {item.frequency_hz:g} Hz is at or above half the"
+                f" loop's rate, {nyquist_hz:g} Hz ({item.frequency_hz / nyquist_hz:.2f} x it)",
+                item_index=i,
+            )
         w = item.omega_rad_s
         frac = CONE_LIMIT_FRACTION
         start = item.state_at(0.0)
