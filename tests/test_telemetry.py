@@ -253,7 +253,11 @@ def test_parse_program_valid() -> None:
             "program[1]",
             ["program[1]", "expected an object"],
         ),
-        (b'[{"targte": {}}]', "program[0]", ["program[0]", "'target' or a 'cone'"]),
+        (
+            b'[{"targte": {}}]',
+            "program[0]",
+            ["program[0]", "a 'target', a 'cone' or a 'sine' item"],
+        ),
         (
             b'[{"target": {"alpha": 0.1, "beta": 0}, "dwell": 1}]',
             "program[0].dwell",
