@@ -105,9 +105,13 @@ def rig(config, tmp_path: Path) -> Iterator[tuple[Lockstep, Client]]:
 def test_arm_target_and_refusals_over_zenoh(rig):
     ls, client = rig
     ls.run_for(0.05)
-    # too early: fewer than 100 healthy cycles; the refusal says why and nothing moves
-    ((ok, body),) = serve_until_answered(ls, client.ask("arm"))
-    assert not ok and "cycles since the last missed deadline" in body["error"]
+    # too early: fewer than 100 healthy cycles; the refusal says why and nothing moves.
+    # The loop is held while the query crosses the network (milliseconds on loopback):
+    # stepped meanwhile, it once passed 100 cycles first on a busy host, and armed
+    asked = client.ask("arm")
+    time.sleep(0.5)
+    ((ok, body),) = serve_until_answered(ls, asked)
+    assert not ok and "cycles since the last missed deadline" in body["error"], body
     assert ls.controller.mode is Mode.IDLE
     ls.run_for(0.1)
     ((ok, body),) = serve_until_answered(ls, client.ask("arm"))
