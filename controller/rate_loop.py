@@ -57,7 +57,8 @@ class RateLoop:
     `clock_ns` and `sleep` are injectable for tests (a fake clock, a fake sleep that
     advances it). After `warm_up_cycles` cycles, `freeze_gc()` is called if
     `freeze_gc_after_warm_up`, and the statistics restart if `reset_stats_after_warm_up`
-    (deadlines passed meanwhile are then skipped without being counted).
+    (deadlines passed meanwhile are then skipped without being counted, and the run's
+    end moves on by as much: its statistics cover the deadlines it was asked for).
 
     An exception from `cycle` stops the loop; it is recorded (`failure`, the statistics,
     a log line) and re-raised by `run`.
@@ -181,8 +182,12 @@ class RateLoop:
                         freeze_gc()
                     if self.reset_stats_after_warm_up:
                         stats.reset()
-                        # Skip, uncounted, the deadlines the warm-up's end took.
+                        # Skip, uncounted, the deadlines the warm-up's end took (a gc
+                        # freeze: ~190 ms once on a busy host), and end that much later:
+                        # the statistics cover as many deadlines as the run was asked for
                         j = max(k, -(-(clock() - t0 + 1) * den // num))
+                        if end_ns is not None:
+                            end_ns += (t0 + (j * num) // den) - deadline
                         k = j
                         deadline = t0 + (k * num) // den
         return stats.snapshot()

@@ -286,6 +286,21 @@ def test_warm_up_freezes_gc_and_restarts_the_statistics(monkeypatch):
     assert snap.cycles == len(cycle.calls) - 3
 
 
+def test_a_long_warm_up_end_still_leaves_the_asked_for_deadlines_measured(monkeypatch):
+    """1 ms deadlines, 3 warm-up cycles, then the gc freeze takes 50 ms (a busy host):
+    the 50 deadlines it takes are skipped uncounted, and the run ends 50 ms later, so
+    the statistics cover the 17 deadlines of the 20 ms asked for after the warm-up."""
+    fake = FakeTime()
+    cycle = Recorder(fake)
+    monkeypatch.setattr(rate_loop, "freeze_gc", lambda: setattr(fake, "now", fake.now + 50 * MS))
+    loop = _loop(
+        fake, cycle, warm_up_cycles=3, freeze_gc_after_warm_up=True, reset_stats_after_warm_up=True
+    )
+    snap = loop.run(duration_s=0.020)
+    assert snap.cycles + snap.misses == 17 and snap.misses == 0
+    assert [k for k, _, _ in cycle.calls][3:] == list(range(53, 70))
+
+
 def test_from_config_takes_rate_and_spin_margin(config):
     loop = RateLoop.from_config(empty_cycle, config.controller)
     assert loop.rate_hz == config.controller.rate_hz
