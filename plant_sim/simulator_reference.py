@@ -82,7 +82,6 @@ from plant_sim.scenario import (
     PressureSensorError,
     RepeatedCounter,
     Scenario,
-    SensorAxis,
     SensorOffsetStep,
     SilentBus,
     SilentValveNode,
@@ -90,6 +89,22 @@ from plant_sim.scenario import (
     SupplyLoss,
     TransducerError,
     WrongLength,
+)
+
+# what is data, not node behaviour, is the fast simulator's own: the message and
+# state-index maps, the pressure field's range, the time tolerance, the fault windows
+# and the node event (the behaviour below is what tests/test_simulator_fast.py holds
+# the fast layer to)
+from plant_sim.simulator import (
+    _AXIS,
+    _EPS_S,
+    _PRESSURE_RANGE_PA,
+    _TRANSDUCER_MESSAGE,
+    _VALVE_PRESSURE_MESSAGE,
+    _VALVE_PRESSURES,
+    _VALVE_STATUS_MESSAGE,
+    _SilenceEnds,
+    _Windows,
 )
 from rig import protocol
 from rig.config import RigConfig, SamplingMode
@@ -107,36 +122,6 @@ from rig.protocol import (
     ValveState,
     ValveStatus,
 )
-
-_AXIS = {SensorAxis.ALPHA: Axis.ALPHA, SensorAxis.BETA: Axis.BETA}
-_TRANSDUCER_MESSAGE = {
-    Axis.ALPHA: PlantMessage.TRANSDUCER_ALPHA,
-    Axis.BETA: PlantMessage.TRANSDUCER_BETA,
-}
-_VALVE_STATUS_MESSAGE = {1: PlantMessage.VALVE_STATUS_1, 2: PlantMessage.VALVE_STATUS_2}
-_VALVE_PRESSURE_MESSAGE = {1: PlantMessage.VALVE_PRESSURE_1, 2: PlantMessage.VALVE_PRESSURE_2}
-_VALVE_PRESSURES = {1: (P_A_1, P_B_1), 2: (P_A_2, P_B_2)}  # state indices per valve
-_PRESSURE_RANGE_PA = (0.0, 5.0e7)  # the DBC's [min|max]: the transducers saturate there
-
-
-# Event times are compared with this tolerance: times on the step grid are products of
-# floats (k * step_s), and a window [2.0, 2.07) must not gain or lose a sample by rounding.
-_EPS_S = 1e-9
-
-
-@dataclass
-class _Windows:
-    """Time windows [start, end) during which a fault is active; overlaps simply add."""
-
-    spans: list[tuple[float, float]] = field(default_factory=list)
-
-    def add(self, start_s: float, end_s: float) -> None:
-        self.spans.append((start_s - _EPS_S, end_s - _EPS_S))
-
-    def active(self, t_s: float) -> bool:
-        if not self.spans:  # the usual case, and this runs for every frame
-            return False
-        return any(start <= t_s < end for start, end in self.spans)
 
 
 def _wrap_angle(angle_rad: float) -> float:
@@ -613,11 +598,3 @@ class ReferenceSimulator:
                     self._streams[message[event.valve]].restart_at_s = event.at_s
             case _SilenceEnds():
                 pass  # only a boundary: the node drives its (null) command again
-
-
-@dataclass(frozen=True, slots=True)
-class _SilenceEnds:
-    """Internal node event: a silent valve node powers up again."""
-
-    at_s: float
-    valve: int
