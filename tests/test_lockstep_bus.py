@@ -13,7 +13,9 @@ from rig.lockstep_bus import INTERFACE, LockstepBus
 from rig.protocol import RECORD, Sync, ValveCommand, ValveMode
 
 
-def _key(frame: can.Message) -> tuple:
+def frame_key(frame: can.Message) -> tuple:
+    """What a frame is, time stamp included: the fields two frames are compared by
+    (tests/test_simulator_fast.py too)."""
     return (
         frame.arbitration_id,
         frame.is_extended_id,
@@ -58,7 +60,7 @@ def test_frames_cross_as_on_pythons_virtual_bus(interface: str) -> None:
             a.send(frame)
         for bus in (b, c):
             got = _all(bus)
-            assert [_key(f) for f in got] == [_key(f) for f in _frames()]
+            assert [frame_key(f) for f in got] == [frame_key(f) for f in _frames()]
             assert all(f.channel == channel for f in got)
         assert a.recv(timeout=0.0) is None  # not its own frames
 
@@ -88,7 +90,7 @@ def test_raw_records_both_ways_with_their_time_stamps() -> None:
         assert first is not None and first.timestamp == 0.5 and first.arbitration_id == 0x080
         rest = _all(controller)
         assert [f.timestamp for f in rest] == [1.5, 0.0]
-        assert [_key(f)[:6] for f in rest] == [_key(f)[:6] for f in frames[1:3]]
+        assert [frame_key(f)[:6] for f in rest] == [frame_key(f)[:6] for f in frames[1:3]]
         controller.send_raw(records[:16])
         assert plant.pending == 1 and controller.pending == 0
 

@@ -54,6 +54,7 @@ from rig.protocol import (
 )
 from rig.protocol.raw import CRC_TABLE, CRC_XOR_OUT
 from rig.shipped import SCENARIOS
+from tests.test_lockstep_bus import frame_key
 
 PERIOD_S = 1e-3
 SHIFT_TO_S = 0.1
@@ -111,18 +112,6 @@ def _frames(k: int, rng: random.Random) -> list[can.Message]:
         sample = TransducerSample(Axis.ALPHA, 0.01, TransducerStatus.OK, 3, sync)
         out.append(protocol.encode(sample))
     return out
-
-
-def _message_key(frame: can.Message) -> tuple[Any, ...]:
-    return (
-        frame.arbitration_id,
-        frame.is_extended_id,
-        frame.is_error_frame,
-        frame.is_remote_frame,
-        frame.dlc,
-        bytes(frame.data),
-        frame.timestamp,
-    )
 
 
 def _record_keys(records: bytes, stamps: list[float]) -> list[tuple[Any, ...]]:
@@ -227,8 +216,8 @@ def _run_steps(
             reference.receive(frame)
             on_messages.receive(frame)
         on_records.receive_raw(b"".join(encode_record(f) for f in frames))
-        expected = [_message_key(f) for f in reference.advance_to(t)]
-        assert [_message_key(f) for f in on_messages.advance_to(t)] == expected, f"at {t} s"
+        expected = [frame_key(f) for f in reference.advance_to(t)]
+        assert [frame_key(f) for f in on_messages.advance_to(t)] == expected, f"at {t} s"
         assert _record_keys(*on_records.advance_raw(t)) == expected, f"at {t} s"
         sent += len(expected)
         if check is not None:
