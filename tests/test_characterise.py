@@ -280,6 +280,33 @@ def test_fr_from_the_runs_recording_gives_the_runs_figures_exactly(lockstep_fr):
 
 
 @pytest.mark.lockstep
+def test_fr_from_a_recording_without_its_plan_takes_the_tests_options(
+    lockstep_fr, tmp_path, capsys
+):
+    """A recording as `rigctl record` writes it carries no plan: the options say what it
+    holds, and give the run's figures; without them the command says which is missing."""
+    from mcap.reader import make_reader
+
+    from rig.recording import RecordingWriter
+
+    base = lockstep_fr[0]
+    plain = tmp_path / "plain.mcap"
+    with (
+        open(base / "run" / "run.mcap", "rb") as stream,
+        RecordingWriter.create(plain, "tvc") as writer,
+    ):
+        for _, channel, message in make_reader(stream).iter_messages():
+            writer.write(channel.topic, message.data, message.log_time, message.publish_time)
+    assert main(["fr", "--from", str(plain), "--out", str(tmp_path / "bare")]) == 2
+    assert "--axis alpha|beta is required" in capsys.readouterr().err
+    assert main(["fr", *FR_OPTIONS, "--from", str(plain), "--out", str(tmp_path / "o")]) == 0
+    assert (tmp_path / "o" / "fr.csv").read_text() == (base / "run" / "fr.csv").read_text()
+    given = ["fr", *FR_OPTIONS, "--from", str(base / "run" / "run.mcap"), "--out", str(tmp_path)]
+    assert main(given) == 2
+    assert "carries its test; give no --axis" in capsys.readouterr().err
+
+
+@pytest.mark.lockstep
 def test_a_step_test_in_lockstep(tmp_path, capsys):
     """5 mrad steps on the nominal plant: a rise of ~19.5 ms, a few % overshoot, settled
     to 5 % within 60 ms, no steady-state error beyond a transducer count, the spool and
@@ -341,4 +368,138 @@ def test_fr_live_against_rigctl_run_sim_is_close_to_lockstep(tmp_path, lockstep_
         assert (a["amplitude_mrad"], a["frequency_hz"]) == (b["amplitude_mrad"], b["frequency_hz"])
         assert b["gain_db"] == pytest.approx(a["gain_db"], abs=0.5)
         assert b["phase_deg"] == pytest.approx(a["phase_deg"], abs=4.0)
-    time.sleep(0)  # (the test opened its doors above: a process, a socket)
+
+
+# --- swept, against stepped --------------------------------------------------------------
+
+
+def test_the_swept_segment_tiles_the_record_so_its_top_frequencies_are_analysed():
+    """scipy.signal.welch drops a last segment the record does not fill: of a chirp,
+    its top frequencies. The segment used is the nearest whose half-overlapping
+    segments end within a few samples of the record's end."""
+    from rig.characterise.fr import tiled_segment_s
+
+    t = np.arange(19_999) / 1000.0
+    used = tiled_segment_s(5.0, t)
+    samples = round(used * 1000)
+    assert samples % 2 == 0 and abs(used - 5.0) < 0.5
+    segments = (t.size - samples // 2) // (samples // 2)
+    assert 0 <= t.size - (segments + 1) * samples // 2 < segments + 1
+
+
+def _sim(endpoint: str, config, tmp_path) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "rig.cli", "run", "--sim", "--no-demo", "--zenoh-listen",
+         endpoint, "--config", str(config), "--flight-dir", str(tmp_path / "flight")],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+
+
+def _stop(process: subprocess.Popen) -> str:
+    """Ends the controller; the tail of its output (for a failure's message)."""
+    process.terminate()
+    try:
+        out, err = process.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        out, err = process.communicate()
+    return f"controller stdout:\n{out[-1500:]}\ncontroller stderr:\n{err[-1500:]}"
+
+
+@pytest.mark.realtime
+def test_live_fr_refuses_a_decimated_stream_and_disarms_on_ctrl_c(tmp_path):
+    """Against a controller publishing every 2nd cycle, nothing moves: exit 2 naming the
+    stream's rate and its Nyquist frequency. Against one publishing every cycle, Ctrl-C
+    during the test ends it with 130 and the controller disarmed (idle)."""
+    import re
+
+    from rig.config import DEFAULT_CONFIG_PATH
+    from rig.zenoh_session import free_loopback_endpoint
+    from tests.host_tolerant import tolerant_config, tolerant_text
+
+    text = re.sub(
+        r"(?m)^state_decimation = 1", "state_decimation = 2", DEFAULT_CONFIG_PATH.read_text()
+    )
+    assert "state_decimation = 2" in text
+    sparse = tolerant_config(tmp_path / "sparse", tolerant_text(text))
+    endpoint = free_loopback_endpoint()
+    sim = _sim(endpoint, sparse, tmp_path / "sparse")
+    fr = [sys.executable, "-m", "rig.cli", "fr", "--axis", "alpha", "--amplitude", "2",
+          "--stepped", "1,2", "--cycles", "20", "--timeout", "120"]  # fmt: skip
+    try:
+        refused = subprocess.run(
+            [*fr, "--zenoh-connect", endpoint, "--config", str(sparse), "--out", str(tmp_path / "o1")],
+            capture_output=True, text=True, timeout=180,
+        )  # fmt: skip
+    finally:
+        told = _stop(sim)
+    assert refused.returncode == 2, refused.stderr[-2000:] + told
+    assert "state_decimation = 2" in refused.stderr and "500 samples/s" in refused.stderr
+    assert "Nyquist frequency is 250 Hz" in refused.stderr
+
+    outcomes = []
+    for attempt in range(3):  # a run the host stalled into a fault before the signal: again
+        outcome = _interrupted_run(fr, tmp_path / f"full{attempt}")
+        if outcome is None:
+            return
+        outcomes.append(outcome)
+    pytest.fail("\n\n".join(outcomes))
+
+
+def _interrupted_run(fr: list[str], folder) -> str | None:
+    """One live test Ctrl-C'd once its first sine runs: None when it exited 130 with the
+    controller back in idle and no results written; else what happened."""
+    import signal
+
+    import zenoh
+
+    from rig.config import load_config
+    from rig.zenoh_session import (
+        ZenohConfig,
+        free_loopback_endpoint,
+        session_config,
+        wait_connected,
+    )
+    from tests.host_tolerant import tolerant_config
+
+    config = tolerant_config(folder)
+    endpoint = free_loopback_endpoint()
+    sim = _sim(endpoint, config, folder)
+    states: list[tuple[str, str]] = []
+    session = zenoh.open(
+        session_config(ZenohConfig.from_rig(load_config(config), listen=(), connect=(endpoint,)))
+    )
+    try:
+        assert wait_connected(session, 120.0), _stop(sim)
+        subscriber = session.declare_subscriber(  # noqa: F841 (kept: undeclared when freed)
+            "rig/tvc/state",
+            lambda sample: states.append(
+                (lambda b: (b["mode"], b["segment"]))(json.loads(sample.payload.to_bytes()))
+            ),
+        )
+        live = subprocess.Popen(
+            [*fr, "--zenoh-connect", endpoint, "--config", str(config), "--out", str(folder / "o")],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        )  # fmt: skip
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and live.poll() is None:
+            if states and states[-1][1].endswith(" sine"):
+                break  # moving: the first sine runs
+            time.sleep(0.05)
+        signalled = live.poll() is None
+        if signalled:
+            live.send_signal(signal.SIGINT)
+        _, err = live.communicate(timeout=60)
+        if live.returncode != 130:
+            return f"exit {live.returncode} (signalled: {signalled}): {err[-1500:]}\n{_stop(sim)}"
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and states[-1][0] != "idle":
+            time.sleep(0.05)
+        assert states[-1][0] == "idle", f"{states[-5:]}\n{_stop(sim)}"  # disarmed
+        assert not (folder / "o" / "fr.csv").exists()  # no results from a cut test
+        return None
+    finally:
+        session.close()
+        if sim.poll() is None:
+            _stop(sim)

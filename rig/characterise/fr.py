@@ -204,8 +204,9 @@ def analyse_fr(plan: FrPlan, samples: Samples, *, segment_s: float | None = None
             if bad.any():
                 meas = meas.copy()
                 meas[bad] = np.interp(t[bad], t[~bad], meas[~bad])
+            used = tiled_segment_s(segment, t)
             curve = swept_response(
-                t, ref, meas, segment_s=segment, band_hz=(plan.start_hz, plan.end_hz)
+                t, ref, meas, segment_s=used, band_hz=(plan.start_hz, plan.end_hz)
             )
             curves.append(curve)
             for k in range(curve.frequencies_hz.size):
@@ -217,8 +218,31 @@ def analyse_fr(plan: FrPlan, samples: Samples, *, segment_s: float | None = None
                         math.nan,
                     )
                 )  # fmt: skip
-            summaries.append(_summary(plan, amplitude, curve))
+            # the figures where the coherence says the curve is read (the band's edges,
+            # excited by a part of a segment only, are not)
+            trusted = curve.above(SWEPT_MIN_COHERENCE)
+            summaries.append(
+                _summary(plan, amplitude, trusted if trusted.frequencies_hz.size else curve)
+            )
     return FrResult(plan, tuple(points), tuple(summaries), tuple(curves), filled)
+
+
+SWEPT_MIN_COHERENCE = 0.9
+"""A swept curve's bandwidth and -90° frequency are read from its points of at least
+this coherence (the Bode figure draws those)."""
+
+
+def tiled_segment_s(segment_s: float, t: np.ndarray) -> float:
+    """The Welch segment nearest `segment_s` whose half-overlapping segments tile the
+    record: scipy.signal drops a last segment the record does not fill, and of a chirp
+    that is its top frequencies. An even number of samples (the overlap exactly half),
+    at least two segments."""
+    rate = 1.0 / float(np.median(np.diff(t)))
+    n = t.size
+    wanted = max(segment_s * rate, 8.0)
+    segments = max(round(2.0 * n / wanted) - 1, 2)
+    samples = 2 * (n // (segments + 1))
+    return samples / rate
 
 
 def default_segment_s(plan: FrPlan) -> float:

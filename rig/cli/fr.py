@@ -216,14 +216,14 @@ def summary_lines(result) -> list[str]:
                 f" {p.coherence:9.4f} {p.gain_error_db:6.3f} {p.phase_error_deg:6.2f}"
             )
     for s in result.summaries:
-        above = f"above {s.highest_hz:g} Hz (not reached)"
+        above = f"above {s.highest_hz:.4g} Hz (not reached)"
         bandwidth = above if s.bandwidth_hz is None else _figure(s.bandwidth_hz, "Hz")
         minus90 = above if s.minus90_hz is None else _figure(s.minus90_hz, "Hz")
         notes = [n for n in s.note.split("; ") if n.startswith(("bandwidth:", "-90 deg:", "one"))]
         lines.append(
             f"  {s.amplitude_mrad:g} mrad: -3 dB bandwidth {bandwidth}, -90 deg {minus90};"
-            f" low-frequency gain {s.low_frequency_gain_db:.3f} dB, {s.lowest_hz:g}-"
-            f"{s.highest_hz:g} Hz, coherence >= {s.min_coherence:.4f}"
+            f" low-frequency gain {s.low_frequency_gain_db:.3f} dB, {s.lowest_hz:.4g}-"
+            f"{s.highest_hz:.4g} Hz, coherence >= {s.min_coherence:.4f}"
             + (f" ({'; '.join(notes)})" if notes else "")
         )
     return lines
