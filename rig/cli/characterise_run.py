@@ -247,7 +247,8 @@ def run_live_test(
                 mode[0] = str(body.get("mode", ""))
                 if body.get("faults"):
                     faults[:] = [str(f) for f in body["faults"]]
-                watch.see(str(body.get("segment", "")), float(body.get("t") or 0.0))
+                if following:  # (before the program: someone else's segments)
+                    watch.see(str(body.get("segment", "")), float(body.get("t") or 0.0))
             n += 1
             try:
                 item = arrived.get_nowait()
@@ -255,6 +256,7 @@ def run_live_test(
                 return n
 
     armed = False
+    following: list[bool] = []  # [True] once the program is accepted
     try:
         with _connected(args) as session:
             subscriber = session.declare_subscriber(keys.state, on_sample)
@@ -292,6 +294,7 @@ def run_live_test(
                 ok, why = _ask(session, args, keys.program, payload)
                 if not ok:
                     raise _Fail(EXIT_REFUSED, f"program refused: {why}")
+                following.append(True)
                 end = time.monotonic() + bound_s(plan, program)
                 while not watch.done:
                     drain(0.1)
