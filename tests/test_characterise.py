@@ -23,7 +23,9 @@ from rig.characterise import (
     Samples,
     StepPlan,
     analyse_fr,
+    compare,
     plan_from_json,
+    read_curves,
     segment_runs,
     to_json,
 )
@@ -269,6 +271,12 @@ def test_a_short_stepped_fr_in_lockstep_gives_the_nominal_plants_figures(lockste
     assert csv_lines[0].split(",") == list(body["points"][0])  # one schema
     assert len(csv_lines) == 5
     assert (base / "run" / "bode.png").stat().st_size > 10_000
+    curves = read_curves(base / "run" / "fr.json")  # what compare() holds tests against
+    assert sorted(curves) == [0.5, 2.0]
+    assert curves[2.0].gain_db.tolist() == [points[(2.0, f)]["gain_db"] for f in (5.0, 10.0)]
+    assert [(f, g, p) for f, g, p, _ in compare(curves[2.0], curves[2.0])] == [
+        (5.0, 0.0, 0.0), (10.0, 0.0, 0.0)
+    ]  # fmt: skip
 
 
 @pytest.mark.lockstep

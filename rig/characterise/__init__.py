@@ -19,6 +19,7 @@ from rig.characterise.fr import (
     compare,
     default_segment_s,
 )
+from rig.characterise.output import read_curves
 from rig.characterise.plan import Axis, Excitation, FrPlan, Plan, StepPlan, plan_from_json, to_json
 from rig.characterise.samples import Samples, segment_runs
 from rig.characterise.step import StepResult, StepRow, analyse_steps
@@ -42,6 +43,7 @@ __all__ = [
     "compare",
     "default_segment_s",
     "plan_from_json",
+    "read_curves",
     "segment_runs",
     "to_json",
 ]

@@ -114,3 +114,28 @@ def step_figure(path: Path, result: Any, samples: Any, title: str) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def read_curves(path: Path) -> dict[float, Any]:
+    """An `fr.json`'s curves, one `rig.analysis.FrequencyResponse` per amplitude (mrad):
+    what `rig.characterise.compare` takes, to hold one test against another."""
+    import numpy as np
+
+    from rig.analysis import FrequencyResponse
+
+    body = json.loads(Path(path).read_text())
+    rows: dict[float, list[dict[str, Any]]] = {}
+    for point in body["points"]:
+        rows.setdefault(point["amplitude_mrad"], []).append(point)
+
+    def column(points: list[dict[str, Any]], name: str) -> Any:
+        return np.array([np.nan if p[name] is None else p[name] for p in points], float)
+
+    curves = {}
+    for amplitude, points in rows.items():
+        points.sort(key=lambda p: p["frequency_hz"])
+        curves[amplitude] = FrequencyResponse(
+            column(points, "frequency_hz"), column(points, "gain_db"),
+            column(points, "phase_deg"), column(points, "coherence"),
+        )  # fmt: skip
+    return curves
