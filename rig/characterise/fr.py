@@ -252,21 +252,41 @@ def default_segment_s(plan: FrPlan) -> float:
 
 
 def compare(
-    stepped: FrequencyResponse, swept: FrequencyResponse, *, min_coherence: float = 0.9
+    stepped: FrequencyResponse,
+    swept: FrequencyResponse,
+    *,
+    min_coherence: float = 0.9,
+    smoothing_octaves: float = 1.0 / 12.0,
 ) -> list[tuple[float, float, float, float]]:
-    """(frequency, gain difference dB, phase difference deg, swept coherence there) at
-    each stepped frequency inside the swept band where the swept coherence (interpolated
-    in log frequency) is at least `min_coherence`: swept minus stepped."""
+    """(frequency, gain difference dB, phase difference deg, swept coherence there):
+    swept minus stepped at each stepped frequency inside the swept band where the
+    swept curve's coherence is at least `min_coherence`.
+
+    The swept curve is read there as the mean of its bins within `smoothing_octaves`
+    about the frequency (a fractional-octave smoothing, 1/12 by default: ~6 % of the
+    frequency; the lowest coherence among those bins is the one returned and judged),
+    or, where no bin falls within, interpolated in log frequency between the two that
+    bracket it. A Welch estimate's bins scatter as sqrt((1 - coherence) / (2 ·
+    coherence · segments)) in relative magnitude: with a few segments, a coherence of
+    0.99 still leaves ~0.3 dB from bin to bin, which the smoothing averages down."""
     out = []
-    logf = np.log10(swept.frequencies_hz)
+    fs = swept.frequencies_hz
+    logf = np.log10(fs)
+    half = 2.0 ** (0.5 * smoothing_octaves)
     for f, g, p in zip(stepped.frequencies_hz, stepped.gain_db, stepped.phase_deg, strict=True):
-        if not swept.frequencies_hz[0] <= f <= swept.frequencies_hz[-1]:
+        if not fs[0] <= f <= fs[-1]:
             continue
-        x = math.log10(f)
-        coherence = float(np.interp(x, logf, swept.coherence))
+        near = (fs >= f / half) & (fs <= f * half)
+        if np.any(near):
+            coherence = float(np.min(swept.coherence[near]))
+            gs = float(np.mean(swept.gain_db[near]))
+            ps = float(np.mean(swept.phase_deg[near]))
+        else:
+            x = math.log10(f)
+            coherence = float(np.interp(x, logf, swept.coherence))
+            gs = float(np.interp(x, logf, swept.gain_db))
+            ps = float(np.interp(x, logf, swept.phase_deg))
         if coherence < min_coherence:
             continue
-        gs = float(np.interp(x, logf, swept.gain_db))
-        ps = float(np.interp(x, logf, swept.phase_deg))
         out.append((float(f), gs - float(g), ps - float(p), coherence))
     return out
