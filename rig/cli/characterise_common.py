@@ -55,7 +55,9 @@ where it runs (one of):
                     (state_decimation must be 1), disarmed at the end and on Ctrl-C
   --from FILE       a recording (run.mcap of an earlier run, or rigctl record's: then
                     the test's options say what it holds)
-lockstep and live runs write DIR/run.mcap, which --from reads back to the same figures."""
+lockstep and live runs write DIR/run.mcap, which --from reads back to the same figures.
+--config: the rig's configuration: lockstep's controller and plant, the check of the
+program before anything moves, and live the [zenoh] defaults (rig id, endpoint)."""
 
 
 def add_where(parser: argparse.ArgumentParser) -> None:

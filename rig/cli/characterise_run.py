@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any
 
 from rig.characterise.plan import Plan, plan_from_json, to_json
 from rig.characterise.samples import Samples, item_of, phase_of
-from rig.cli.client.common import EXIT_NO_CONTROLLER, EXIT_REFUSED, _Fail
+from rig.cli.client.common import EXIT_NO_CONTROLLER, EXIT_REFUSED, PROGRAM_TIMEOUT_S, _Fail
 from rig.cli.usage import EXIT_USAGE
 from rig.config import RigConfig
 
@@ -170,12 +170,15 @@ STREAM_CHECK_SAMPLES = 50
 """State samples looked at before anything moves: the stream's decimation from their seqs."""
 
 
-def _ask(session: Any, args: argparse.Namespace, key: str, payload: bytes) -> tuple[bool, str]:
-    """One command query: (ok, the reply's error or fields)."""
+def _ask(
+    session: Any, args: argparse.Namespace, key: str, payload: bytes, timeout_s: float = 0.0
+) -> tuple[bool, str]:
+    """One command query, its reply waited for --timeout (or `timeout_s`, if longer):
+    (ok, the reply's error)."""
     from rig.cli.client.common import _POLL_S
     from rig.cli.client.session import _no_reply, _query_options, _queryable_known
 
-    deadline = time.monotonic() + args.timeout
+    deadline = time.monotonic() + max(args.timeout, timeout_s)
     if not _queryable_known(session, key, deadline):
         raise _Fail(EXIT_NO_CONTROLLER, _no_reply(args, key))
     replies = session.get(
@@ -291,7 +294,8 @@ def run_live_test(
                     raise _Fail(EXIT_REFUSED, f"arm refused: {why}")
                 armed = True
                 payload = json.dumps(telemetry.program_items(program)).encode()
-                ok, why = _ask(session, args, keys.program, payload)
+                # answered once checked and started, as `rigctl program`'s
+                ok, why = _ask(session, args, keys.program, payload, PROGRAM_TIMEOUT_S)
                 if not ok:
                     raise _Fail(EXIT_REFUSED, f"program refused: {why}")
                 following.append(True)
