@@ -1,6 +1,6 @@
 """State estimator: a Kalman filter on [alpha, alpha_dot, beta, beta_dot].
 
-One block at this size (~930 lines, a sixth of them this docstring): the gate, re-acquisition,
+One block at this size (~980 lines, a sixth of them this docstring): the gate, re-acquisition,
 starting over, the bound and the settling after a null all read and write the one
 filter's state and covariance in the same cycle, so they stay with it; its model's
 matrices are apart, in `controller.kalman_model`.
@@ -14,7 +14,8 @@ period. The two transducers measure alpha and beta directly, with noise
 
 The numerics are pure functions of explicit parameters (``transition``,
 ``control_matrix``, ``process_noise``, ``measurement_matrix``); :class:`Estimator` is
-a thin wrapper around filterpy's :class:`~filterpy.kalman.KalmanFilter` that adds what
+a thin wrapper around filterpy's :class:`~filterpy.kalman.KalmanFilter` (its equations:
+`controller.kalman_matrix`, below) that adds what
 the loop needs: initialisation from the first sample of each axis, a per-axis
 innovation gate, re-acquisition of an axis after a step in its measurement,
 predict-only cycles through dropouts and a validity flag.
@@ -74,16 +75,21 @@ the gate, one period, no estimate beyond the bound) runs in one pass in `Estimat
 with `controller.kalman_fast.fuse_and_predict_pair`'s two parts (~2.9 us against ~4.6 us
 warm, side by side), the covariance part (`covariance_pair`) reused from the last cycle
 while the covariances sit at their fixed point (the same floats: the same result).
-filterpy's filter stays the model and the
-reference: it runs every other cycle (start-up and starting over, one axis or none
-fused, rejections, re-acquisition, the bound), and ``fast_path=False`` runs it on all
+filterpy's equations on 4x4 matrices stay the model and the
+reference: they run every other cycle (start-up and starting over, one axis or none
+fused, rejections, re-acquisition, the bound), and ``fast_path=False`` runs them on all
 (tests/test_estimator_fast.py holds the two to each other within 1e-12; they differ in
 the last bits, as OpenBLAS's products use fused multiply-adds and Python's float math
-does not). One of the two holds the state at a time: the fast path takes it over from
-filterpy's x and P on its first steady cycle and hands it back (written into them) on
-the first cycle that is not, or when `Estimator.kalman_filter` is read. While the fast
-path runs, filterpy's x and P are not updated, nor its other attributes (x_prior, K, S,
-...); writing them every cycle would cost ~2 us for no reader (only tests read them).
+does not). On the controller's path those matrix cycles are
+`controller.kalman_matrix.MatrixKalman`, filterpy's predict and update as the same
+numpy operations (bit for bit: tests/test_kalman_matrix.py), because importing
+filterpy costs ~1 s of every start (it imports scipy.stats); with ``fast_path=False``
+they are filterpy's own `KalmanFilter`. One of the two holds the state at a time: the
+fast path takes it over from the matrices' x and P on its first steady cycle and hands
+it back (written into them) on the first cycle that is not, or when
+`Estimator.kalman_filter` is read. While the fast path runs, the matrices' x and P are
+not updated, nor the other attributes (x_prior, K, S, ...); writing them every cycle
+would cost ~2 us for no reader (only tests read them).
 
 filterpy quirks handled here:
 
@@ -99,10 +105,9 @@ filterpy quirks handled here:
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 
 from controller.kalman_fast import (
     AxisGains,
@@ -113,6 +118,7 @@ from controller.kalman_fast import (
     predict_axis,
     update_axis,
 )
+from controller.kalman_matrix import MatrixKalman
 from controller.kalman_model import (
     ALPHA,
     BETA,
@@ -125,6 +131,9 @@ from controller.kalman_model import (
     transition,
 )
 from rig.config import EstimatorConfig
+
+if TYPE_CHECKING:
+    from filterpy.kalman import KalmanFilter
 
 UNCONTROLLED_ACCELERATION_STD_RAD_S2 = 300.0
 """Process noise while the platform is not under control (spools just nulled)."""
@@ -221,8 +230,10 @@ class Estimator:
         None: unbounded.
     fast_path:
         Run the cycles on which both axes' samples pass the gate in scalar math
-        (`controller.kalman_fast`, the same equations as filterpy's); False: every
-        cycle through filterpy (the reference the fast path is tested against).
+        (`controller.kalman_fast`, the same equations as filterpy's) and the others in
+        `controller.kalman_matrix` (filterpy's, bit for bit, without its import);
+        False: every cycle through filterpy's own filter (the reference both are
+        tested against).
     """
 
     def __init__(
@@ -280,17 +291,27 @@ class Estimator:
         # valid while (cycles since the last fused sample) * period <= max_prediction_s
         self._max_cycles = math.floor(config.max_prediction_s / self._period_s + 1e-9)
 
-        kf = KalmanFilter(dim_x=4, dim_z=2, dim_u=2)
-        kf.F = transition(self._period_s)
-        kf.B = control_matrix(self._period_s)  # never None: filterpy would ignore u
-        kf.Q = process_noise(self._period_s, config.acceleration_std_rad_s2)
+        f = transition(self._period_s)
+        b = control_matrix(self._period_s)
+        q = process_noise(self._period_s, config.acceleration_std_rad_s2)
+        kf: KalmanFilter | MatrixKalman
+        if fast_path:
+            kf = MatrixKalman(f, b, q, inverse_small)
+        else:
+            # the reference: filterpy's own filter (its import is the one that costs)
+            from filterpy.kalman import KalmanFilter
+
+            kf = KalmanFilter(dim_x=4, dim_z=2, dim_u=2)
+            kf.F = f
+            kf.B = b  # never None: filterpy would ignore u
+            kf.Q = q
+            kf.R = np.eye(2) * self._r
+            kf.H = measurement_matrix(True, True)
+            kf.inv = inverse_small
         # spools just nulled in motion: the actuators lock hydraulically and the platform
         # rings on the oil springs (~50 Hz, 4 mrad after 1.5 rad/s: ~400 rad/s^2), an
         # acceleration no command describes: the filter must follow the samples then
         self._q_uncontrolled = process_noise(self._period_s, UNCONTROLLED_ACCELERATION_STD_RAD_S2)
-        kf.R = np.eye(2) * self._r
-        kf.H = measurement_matrix(True, True)
-        kf.inv = inverse_small
         self._kf = kf
 
         # the fast path (module docstring): per axis, B's column and Q's block as Python
@@ -377,7 +398,7 @@ class Estimator:
         kf.P_prior = kf.P.copy()
         kf.x_post = kf.x.copy()
         kf.P_post = kf.P.copy()
-        self._scalars = False  # filterpy's arrays hold the state
+        self._scalars = False  # the matrices hold the state
         self._initialised = [False, False]
         self._beyond: list[float | None] = [None, None]  # the angle that left the bound
         self._since_fused = [0, 0]  # cycles since each axis's last fused sample
@@ -672,13 +693,13 @@ class Estimator:
             kf.update(z2, self._r2, self._h2)
             fused[ALPHA] = fused[BETA] = True
         elif accept[ALPHA] or accept[BETA]:
-            self._to_filterpy()
+            self._to_matrices()
             axis = ALPHA if accept[ALPHA] else BETA
             self._z1[0, 0] = alpha_rad if axis == ALPHA else beta_rad
             kf.update(self._z1, self._r1, self._h1[axis])
             fused[axis] = True
         else:
-            self._to_filterpy()  # a dropout or rejection: filterpy predicts through it
+            self._to_matrices()  # a dropout or rejection: the matrices predict through it
 
         since = self._since_fused
         refused = self._rejected_since_fused
@@ -753,12 +774,12 @@ class Estimator:
         if self._scalars:
             alpha, beta = self._axes[ALPHA][0], self._axes[BETA][0]
         else:
-            x = self._kf.x  # filterpy's predict and update rebind it: fetched here
+            x = self._kf.x  # predict and update rebind it: fetched here
             alpha, beta = x[0, 0], x[2, 0]
         bound_alpha, bound_beta = self._bound
         if abs(alpha) <= bound_alpha and abs(beta) <= bound_beta:
             return
-        self._to_filterpy()
+        self._to_matrices()
         x = self._kf.x
         for axis, angle, bound in ((ALPHA, alpha, bound_alpha), (BETA, beta, bound_beta)):
             if self._initialised[axis] and not abs(angle) <= bound:
@@ -784,7 +805,7 @@ class Estimator:
             e = ring[(first + j) % n] - newest
             if e * e > base[j] + t2[j] * p_vv:
                 return False
-        self._to_filterpy()
+        self._to_matrices()
         x, p = self._kf.x, self._kf.P
         x[k, 0] += newest  # = the sample: the prior plus its innovation
         p[k, :] = 0.0
@@ -793,7 +814,7 @@ class Estimator:
         return True
 
     def _to_scalars(self) -> None:
-        """The fast path takes the state over from filterpy's arrays (module docstring)."""
+        """The fast path takes the state over from the matrices (module docstring)."""
         if self._scalars:
             return
         x = self._kf.x[:, 0].tolist()
@@ -803,8 +824,8 @@ class Estimator:
             self._axes[axis] = (x[k], x[v], p[k][k], p[k][v], p[v][k], p[v][v])
         self._scalars = True
 
-    def _to_filterpy(self) -> None:
-        """filterpy's arrays take the state back from the fast path (module docstring);
+    def _to_matrices(self) -> None:
+        """The matrices take the state back from the fast path (module docstring);
         the cross-axis covariance, exactly zero, is left as it is."""
         if not self._scalars:
             return
@@ -815,7 +836,7 @@ class Estimator:
         self._scalars = False
 
     def _initialise_axis(self, axis: int, angle: float) -> None:
-        self._to_filterpy()
+        self._to_matrices()
         kf = self._kf
         k, v = _POS[axis], _VEL[axis]
         kf.x[k, 0] = angle
@@ -920,7 +941,7 @@ class Estimator:
     @property
     def covariance(self) -> np.ndarray:
         """A copy of the 4x4 covariance of [alpha, alpha_dot, beta, beta_dot], from
-        whichever holds the state (filterpy's P or the fast path's)."""
+        whichever holds the state (the matrices' P or the fast path's)."""
         if not self._scalars:
             return self._kf.P.copy()
         p = np.zeros((4, 4))
@@ -957,9 +978,11 @@ class Estimator:
         return self._predict_only
 
     @property
-    def kalman_filter(self) -> KalmanFilter:
-        """The underlying filterpy filter (for diagnostics and tests), its x and P the
-        estimate's: fetch it again after a cycle (the fast path may have held the state).
+    def kalman_filter(self) -> KalmanFilter | MatrixKalman:
+        """The underlying filter (for diagnostics and tests): filterpy's own with
+        ``fast_path=False``, else `controller.kalman_matrix.MatrixKalman`, which computes
+        filterpy's floats under filterpy's names. Its x and P are the estimate's: fetch
+        it again after a cycle (the fast path may have held the state).
         """
-        self._to_filterpy()
+        self._to_matrices()
         return self._kf

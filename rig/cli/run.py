@@ -306,8 +306,9 @@ def _status_line(record: CycleRecord, timing: TimingStats) -> str:
 
 
 def import_controller(config: RigConfig, say: Callable[[str], None] | None = None) -> None:
-    """Imports what the real-time run needs, ahead of it: 1-2 s on a 2-core host (filterpy
-    alone pulls in scipy.stats), spent while `rigctl run --sim`'s simulator starts in its
+    """Imports what the real-time run needs, ahead of it: ~0.4 s on a 2-core host (1-2 s
+    while the estimator imported filterpy, which pulls in scipy.stats:
+    `controller.kalman_matrix`), spent while `rigctl run --sim`'s simulator starts in its
     own process instead of after it; and the compiled control law, loaded or (the first
     time after a change of its code, a few seconds) compiled, which `say` is told."""
     import zenoh  # noqa: F401
