@@ -3,6 +3,8 @@ scripted server, the link lost and back against the plant's real server, the pro
 
 Every server runs in the test on 127.0.0.1 with an OS-picked port. Timing is asserted
 only as "does not block" (loose bounds); figures: ``python -m tests.fake_socketcand``.
+No control loop runs here, so the wall-clock tests are `loop_free`: they may run beside
+a real-time run (tests/conftest.py).
 """
 
 from __future__ import annotations
@@ -302,6 +304,7 @@ MALFORMED = {
 @pytest.mark.parametrize("writes", ["one write", "two writes"])
 @pytest.mark.parametrize("bad", MALFORMED.values(), ids=MALFORMED.keys())
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_malformed_line_is_one_error_frame_then_the_next_line_reads(
     fake: FakeSocketcand, make_bus, bad: bytes, writes: str
 ) -> None:
@@ -326,6 +329,7 @@ def test_malformed_line_is_one_error_frame_then_the_next_line_reads(
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_garbage_between_lines_counts_each_run_once(fake: FakeSocketcand, make_bus) -> None:
     bus = make_bus(fake.port)
     fake.wait_ready()
@@ -359,6 +363,7 @@ def test_garbage_between_lines_counts_each_run_once(fake: FakeSocketcand, make_b
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_line_split_across_writes_at_every_position(fake: FakeSocketcand, make_bus) -> None:
     bus = make_bus(fake.port)
     fake.wait_ready()
@@ -373,6 +378,7 @@ def test_line_split_across_writes_at_every_position(fake: FakeSocketcand, make_b
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_frames_in_the_same_read_as_the_last_ok_are_kept(make_bus) -> None:
     with FakeSocketcand(after_rawmode=GOOD + GOOD) as server:
         bus = make_bus(server.port)
@@ -382,6 +388,7 @@ def test_frames_in_the_same_read_as_the_last_ok_are_kept(make_bus) -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_recv_timeout_zero_reads_without_poll_or_logging(
     fake: FakeSocketcand, make_bus, caplog: pytest.LogCaptureFixture
 ) -> None:
@@ -410,6 +417,7 @@ def test_recv_timeout_zero_reads_without_poll_or_logging(
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_recv_with_timeout_waits_for_data(fake: FakeSocketcand, make_bus) -> None:
     bus = make_bus(fake.port)
     fake.wait_ready()
@@ -421,6 +429,7 @@ def test_recv_with_timeout_waits_for_data(fake: FakeSocketcand, make_bus) -> Non
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_sends_reach_the_server_in_order(fake: FakeSocketcand, make_bus) -> None:
     bus = make_bus(fake.port)
     fake.wait_ready()
@@ -434,6 +443,7 @@ def test_sends_reach_the_server_in_order(fake: FakeSocketcand, make_bus) -> None
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_partial_writes_keep_the_stream_well_formed(make_bus) -> None:
     with FakeSocketcand(rcvbuf=4096) as server:
         bus = make_bus(server.port)
@@ -465,6 +475,7 @@ def test_partial_writes_keep_the_stream_well_formed(make_bus) -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_server_not_reading_is_a_lost_link_then_back(make_bus) -> None:
     with FakeSocketcand(rcvbuf=4096) as server:
         bus = make_bus(server.port, reconnect_initial_s=0.01)
@@ -494,6 +505,7 @@ def test_server_not_reading_is_a_lost_link_then_back(make_bus) -> None:
     [(False, "connection closed by the server"), (True, "connection reset by the server")],
 )
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_frames_read_before_a_lost_link_are_returned_first(
     fake: FakeSocketcand, make_bus, reset: bool, cause: str
 ) -> None:
@@ -517,6 +529,7 @@ def test_frames_read_before_a_lost_link_are_returned_first(
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_reconnection_attempts_are_bounded_and_back_off(make_bus) -> None:
     with FakeSocketcand() as server:
         port = server.port
@@ -544,6 +557,7 @@ def test_reconnection_attempts_are_bounded_and_back_off(make_bus) -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_nothing_listening_fails_at_once_in_one_line(caplog: pytest.LogCaptureFixture) -> None:
     caplog.set_level(logging.DEBUG)
     port = free_port()
@@ -559,6 +573,7 @@ def test_nothing_listening_fails_at_once_in_one_line(caplog: pytest.LogCaptureFi
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_silent_server_times_out_within_connect_timeout(
     caplog: pytest.LogCaptureFixture,
 ) -> None:
@@ -591,6 +606,7 @@ def test_silent_server_times_out_within_connect_timeout(
     ],
 )
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_handshake_failures_name_the_reply(
     script: dict, reason: str, caplog: pytest.LogCaptureFixture
 ) -> None:
@@ -620,6 +636,7 @@ def test_bad_arguments_are_named(kwargs: dict, match: str) -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_python_can_resolves_the_interface_name(plant: SocketcandServer) -> None:
     bus = can.Bus(interface="rig_socketcand", host=HOST, port=plant.port, channel="can0")
     try:
@@ -635,6 +652,7 @@ def test_python_can_resolves_the_interface_name(plant: SocketcandServer) -> None
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_frames_both_ways_with_the_plant_server(plant: SocketcandServer, make_bus) -> None:
     bus = make_bus(plant.port)
     assert plant.wait_for_clients(1, timeout=2.0)
@@ -675,6 +693,7 @@ def test_frames_both_ways_with_the_plant_server(plant: SocketcandServer, make_bu
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_server_restart_link_lost_then_back_by_itself(
     make_bus, caplog: pytest.LogCaptureFixture
 ) -> None:
@@ -720,6 +739,7 @@ def test_server_restart_link_lost_then_back_by_itself(
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_reconnect_false_stays_down(make_bus) -> None:
     first = SocketcandServer(HOST, 0, join_delay=0.01)
     port = first.port
@@ -740,6 +760,7 @@ def test_reconnect_false_stays_down(make_bus) -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_proxy_injects_between_frames(plant: SocketcandServer, make_bus) -> None:
     with InjectingProxy(HOST, plant.port) as proxy:
         bus = make_bus(proxy.port)
@@ -785,6 +806,7 @@ def test_proxy_injects_between_frames(plant: SocketcandServer, make_bus) -> None
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_proxy_drop_connections_is_a_lost_link(plant: SocketcandServer, make_bus) -> None:
     with InjectingProxy(HOST, plant.port) as proxy:
         bus = make_bus(proxy.port, reconnect_initial_s=0.01)

@@ -41,7 +41,9 @@ from tests.test_zenoh_service import _record
 
 RIG = load_config()  # the rig's own settings, overridden where a test says so
 
-pytestmark = pytest.mark.realtime  # every test here runs on the wall clock (tests/conftest.py)
+# every test here runs on the wall clock (tests/conftest.py), and none runs a control
+# loop (the service is driven from the test): they may run beside a real-time run
+pytestmark = [pytest.mark.realtime, pytest.mark.loop_free]
 
 zenoh.init_log_from_env_or("error")
 

@@ -2,6 +2,9 @@
 
 Each test opens its own sessions (multicast scouting off): the service listens, a
 client session connects. Timing figures are printed, bounds are loose (shared machine).
+No control loop runs here (the test drives the service), so the wall-clock tests are
+`loop_free` and may run beside a real-time run (tests/conftest.py), except
+`test_stalled_subscriber_does_not_slow_publish_state`, whose bound is a put()'s time.
 Access control and TLS: tests/test_zenoh_access.py; the command intake's limits:
 tests/test_command_intake.py.
 """
@@ -286,6 +289,7 @@ def test_config_validation() -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_state_samples_increasing_seq_valid_json(service, client) -> None:
     sink = _Sink()
     sub = _subscribe_until_flowing(service, client, service.keys.state, sink)
@@ -314,6 +318,7 @@ def test_state_samples_increasing_seq_valid_json(service, client) -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_state_decimation(endpoint: str) -> None:
     svc = ZenohService(ServiceConfig.from_rig(RIG, listen=(endpoint,), state_decimation=3))
     session = None
@@ -330,6 +335,7 @@ def test_state_decimation(endpoint: str) -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_status_on_change_and_period(service, client) -> None:
     sink = _Sink()
     sub = client.declare_subscriber(service.keys.status, sink)
@@ -368,6 +374,7 @@ def test_status_on_change_and_period(service, client) -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_liveliness_token_visible_and_withdrawn(endpoint: str) -> None:
     svc = ZenohService(ServiceConfig.from_rig(RIG, listen=(endpoint,)))
     session = None
@@ -402,6 +409,7 @@ def test_liveliness_token_visible_and_withdrawn(endpoint: str) -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_valid_target_reaches_the_loop_and_gets_its_reply(service, client) -> None:
     handler = _get(client, "rig/tvc/cmd/target", b'{"alpha": 0.1, "beta": -0.05}')
     cmd = _serve_one(service)
@@ -425,6 +433,7 @@ def test_valid_target_reaches_the_loop_and_gets_its_reply(service, client) -> No
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_reply_cost_printed(service, client) -> None:
     """reply_ok from the loop: figures over 50 commands (printed, loosely bounded)."""
     costs = []
@@ -454,6 +463,7 @@ def test_reply_cost_printed(service, client) -> None:
     ],
 )
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_malformed_target_error_reply_nothing_reaches_the_loop(
     service, client, payload, words
 ) -> None:
@@ -467,6 +477,7 @@ def test_malformed_target_error_reply_nothing_reaches_the_loop(
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_program_and_empty_commands(service, client) -> None:
     program = b"""[{"target": {"alpha": 0.1, "beta": 0.0}, "dwell_s": 0.5},
                    {"cone": {"theta": 0.17, "phi_rate": 1.0, "turns": 1}}]"""
@@ -501,6 +512,7 @@ def _refused_by(replies: list[tuple[bool, dict]]) -> list[str]:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_wildcard_command_query_refused_but_the_estop_never_answers_it(service, client) -> None:
     """The e-stop's queryable drops a wildcard (its thread is for e-stops alone); the
     others refuse it, so the querier still learns why."""
@@ -517,6 +529,7 @@ def test_wildcard_command_query_refused_but_the_estop_never_answers_it(service, 
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_wildcard_command_query_polled_is_dropped_by_the_estop_too(endpoint: str) -> None:
     svc = ZenohService(ServiceConfig.from_rig(RIG, listen=(endpoint,), command_callbacks=False))
     session = None
@@ -539,6 +552,7 @@ def test_wildcard_command_query_polled_is_dropped_by_the_estop_too(endpoint: str
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_flood_is_refused_busy_and_close_answers_pending(endpoint: str) -> None:
     svc = ZenohService(ServiceConfig.from_rig(RIG, listen=(endpoint,), **UNLIMITED))
     session = None
@@ -578,6 +592,7 @@ def test_flood_is_refused_busy_and_close_answers_pending(endpoint: str) -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_polled_commands_without_python_callbacks(endpoint: str) -> None:
     svc = ZenohService(ServiceConfig.from_rig(RIG, listen=(endpoint,), command_callbacks=False))
     session = None
@@ -652,6 +667,7 @@ def test_stalled_subscriber_does_not_slow_publish_state(service, client) -> None
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_usrpwd_auth_and_operator_acl(tmp_path: Path, endpoint: str) -> None:
     creds = tmp_path / "credentials.txt"
     creds.write_text("operator:s3cret\nviewer:look\n")
@@ -706,6 +722,7 @@ def test_usrpwd_auth_and_operator_acl(tmp_path: Path, endpoint: str) -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_callback_thread_is_not_the_callers(service, client) -> None:
     """Evidence for the module doc: zenoh-python runs callbacks on its own Python thread."""
     seen: list[str] = []
@@ -749,6 +766,7 @@ def _status_replies(session: zenoh.Session) -> list[tuple[bool, str, bytes]]:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_status_query_answers_with_the_latest_status_published(service, client) -> None:
     """Answered from zenoh's callback: the loop (take_commands) is never called here."""
     no_status = telemetry.reply_payload(False, error="no status yet")
@@ -768,6 +786,7 @@ def test_status_query_answers_with_the_latest_status_published(service, client) 
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_status_query_polled_on_the_loop_without_callbacks(endpoint: str) -> None:
     svc = ZenohService(ServiceConfig.from_rig(RIG, listen=(endpoint,), command_callbacks=False))
     session = None
@@ -794,6 +813,7 @@ def test_status_query_polled_on_the_loop_without_callbacks(endpoint: str) -> Non
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_the_loops_replies_go_out_on_the_replier_thread(service, client, monkeypatch) -> None:
     """zenoh's reply waits for the querier's transmit queue (BLOCK is the querier's
     choice; measured: 5 s to a session whose subscriber callback stalls): the loop's
@@ -834,6 +854,7 @@ def test_the_loops_replies_go_out_on_the_replier_thread(service, client, monkeyp
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_refusals_and_status_replies_are_sent_by_their_own_replier(
     service, client, monkeypatch
 ) -> None:
@@ -863,6 +884,7 @@ def test_refusals_and_status_replies_are_sent_by_their_own_replier(
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_an_estop_is_taken_and_acked_while_every_other_reply_is_stuck(
     service, client, monkeypatch
 ) -> None:
@@ -911,6 +933,7 @@ def test_an_estop_is_taken_and_acked_while_every_other_reply_is_stuck(
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_refusals_beyond_the_bound_are_let_go_unanswered(service, client, monkeypatch) -> None:
     """A stalled replier holds at most MAX_QUEUED_REFUSALS queries (each holds its
     payload); the next ones are finalized without a reply, and counted."""
