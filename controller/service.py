@@ -628,7 +628,7 @@ def _segment_name(step: Reference) -> str:
         if segment in (Segment.IDLE, Segment.HOLD, Segment.STOPPED, Segment.STOP):
             name = segment.value
         else:
-            name = f"{step.program_index} {segment.value}"
+            name = f"{step.program_index} {segment.phase}"
         _SEGMENT_NAMES[key] = name
     return name
 

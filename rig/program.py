@@ -8,6 +8,8 @@ A program is a sequence of items, each one of:
 - `Sine`: a sine on alpha, beta or both (one frequency, whole cycles, an amplitude,
   offset and phase per axis), approached from wherever the platform is, then brought
   to rest at its end point.
+- `Hold`: go to (alpha, beta), arrive at rest and hold there `duration_s` (a Target
+  with a dwell, under its own segment names: a drift test reads its `hold`).
 
 Everyone speaks these types: the command parser builds them (`rig.telemetry.
 parse_program`, the Zenoh command JSON and the program files), the trajectory generator
@@ -187,14 +189,45 @@ class Sine:
         return None
 
 
-ProgramItem = Target | ConeSweep | Sine
+@dataclass(frozen=True, slots=True)
+class Hold:
+    """Go to (alpha_rad, beta_rad), rad, arriving at rest, and hold there duration_s
+    (s, > 0): a drift test's item. It is a `Target` with a dwell in all but its
+    segments' names (`hold_approach`, `hold`), and runs and is checked as that Target
+    (`as_target`)."""
+
+    alpha_rad: float
+    beta_rad: float
+    duration_s: float
+
+    def as_target(self) -> Target:
+        """The Target it runs as: the same point, dwell_s = duration_s."""
+        return Target(self.alpha_rad, self.beta_rad, self.duration_s)
+
+    def not_finite(self) -> str | None:
+        """None when every field is a finite number (a bool is not), else what is not."""
+        if all(_is_finite_number(x) for x in (self.alpha_rad, self.beta_rad, self.duration_s)):
+            return None
+        return (
+            f"alpha = {self.alpha_rad!r}, beta = {self.beta_rad!r},"
+            f" duration = {self.duration_s!r} s: expected finite numbers"
+        )
+
+    def out_of_domain(self) -> str | None:
+        """None when the (finite) fields make a hold, else why not."""
+        if self.duration_s <= 0.0:
+            return f"duration {self.duration_s} s is not positive"
+        return None
+
+
+ProgramItem = Target | ConeSweep | Sine | Hold
 
 
 def item_row(item: ProgramItem) -> tuple[float, ...]:
     """A program item as plain floats, what crosses a process boundary cheaply:
     (0, alpha, beta, dwell) for a Target, (1, theta, phi_rate, turns, phi_start) for a
-    ConeSweep, (2, its eight fields in order) for a Sine (`item_from_row` gives it
-    back). Raises TypeError for anything else."""
+    ConeSweep, (2, its eight fields in order) for a Sine, (6, alpha, beta, duration)
+    for a Hold (`item_from_row` gives it back). Raises TypeError for anything else."""
     if isinstance(item, Target):
         return (0.0, item.alpha_rad, item.beta_rad, item.dwell_s)
     if isinstance(item, ConeSweep):
@@ -205,7 +238,9 @@ def item_row(item: ProgramItem) -> tuple[float, ...]:
             float(item.cycles), item.alpha_offset_rad, item.beta_offset_rad,
             item.alpha_phase_rad, item.beta_phase_rad,
         )  # fmt: skip
-    raise TypeError(f"not a Target, ConeSweep or Sine: {item!r}")
+    if isinstance(item, Hold):
+        return (6.0, item.alpha_rad, item.beta_rad, item.duration_s)
+    raise TypeError(f"not a program item: {item!r}")
 
 
 def item_from_row(row: tuple[float, ...]) -> ProgramItem:
@@ -215,11 +250,14 @@ def item_from_row(row: tuple[float, ...]) -> ProgramItem:
     if row[0] == 2.0:
         cycles = int(row[4]) if row[4] == int(row[4]) else row[4]  # (a bad one stays bad)
         return Sine(row[1], row[2], row[3], cycles, row[5], row[6], row[7], row[8])
+    if row[0] == 6.0:
+        return Hold(row[1], row[2], row[3])
     return ConeSweep(row[1], row[2], row[3], row[4])
 
 
 def item_kind(item: ProgramItem) -> str:
-    """ "target", "cone_sweep" or "sine": how messages name an item's kind."""
-    if isinstance(item, ConeSweep):
-        return "cone_sweep"
-    return "sine" if isinstance(item, Sine) else "target"
+    """ "target", "cone_sweep", "sine", "hold", ...: how messages name an item's kind."""
+    return _KINDS.get(type(item), "target")
+
+
+_KINDS = {ConeSweep: "cone_sweep", Sine: "sine", Hold: "hold"}

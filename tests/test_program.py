@@ -39,7 +39,7 @@ def test_an_item_crosses_as_a_row_and_comes_back_equal(item) -> None:
 
 
 def test_item_row_refuses_what_is_not_an_item() -> None:
-    with pytest.raises(TypeError, match="not a Target, ConeSweep or Sine"):
+    with pytest.raises(TypeError, match="not a program item"):
         program.item_row((0.1, 0.2))  # type: ignore[arg-type]
 
 

@@ -85,6 +85,7 @@ from controller.trajectory.snapshot import TrajectorySnapshot
 from controller.trajectory.stopping import STOP_CHECK_POINTS, STOP_SCALES, StopShaper
 from rig.program import (
     ConeSweep,
+    Hold,
     ProgramItem,
     Sine,
     Target,
@@ -108,6 +109,7 @@ __all__ = [
     "Envelope",
     "ForceCapacity",
     "ForceNeed",
+    "Hold",
     "Pair",
     "ProgramChecks",
     "ProgramItem",

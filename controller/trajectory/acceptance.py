@@ -32,7 +32,7 @@ from controller.trajectory.forces import (
 from controller.trajectory.limits import Envelope
 from controller.trajectory.reference import Pair
 from rig.kinematics import actuator_lengths, cone_motion, workspace_violation
-from rig.program import ConeSweep, Sine, Target, item_kind
+from rig.program import ConeSweep, Hold, ProgramItem, Sine, Target, item_kind
 from rig.protocol import Axis
 
 CONE_CHECK_POINTS = 72  # points of a cone checked against the workspace and the limits
@@ -131,10 +131,14 @@ class ProgramChecks:
                 refusal, end, need = self._check_cone(i, item, label, named, start)
             elif isinstance(item, Sine):
                 refusal, end, need = self._check_sine(i, item, label, named, start)
+            elif isinstance(item, Hold):  # a Target with a dwell, checked as one
+                if (refusal := _invalid(i, item, label)) is not None:
+                    return refusal
+                refusal, end, need = self._check_target(i, item.as_target(), label, named, start)
             else:
                 return Refusal(
                     RefusalKind.INVALID_ITEM,
-                    f"{label}: not a Target, ConeSweep or Sine: {item!r}",
+                    f"{label}: not a program item: {item!r}",
                     item_index=i,
                 )
             if refusal is None and need is not None:
@@ -483,7 +487,7 @@ class ProgramChecks:
         return None
 
 
-def _invalid(i: int, item: Target | ConeSweep | Sine, label: str) -> Refusal | None:
+def _invalid(i: int, item: ProgramItem, label: str) -> Refusal | None:
     """NOT_FINITE or INVALID_ITEM, from what the item says of its own fields."""
     problem = item.not_finite()
     if problem is not None:

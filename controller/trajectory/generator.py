@@ -48,7 +48,7 @@ from rig.config import ControllerConfig
 from rig.hydraulics import HydraulicParams
 from rig.kinematics import alpha_beta_from_theta_phi, cone_motion
 from rig.model import RigModel
-from rig.program import ConeSweep, ProgramItem, Sine, Target
+from rig.program import ConeSweep, Hold, ProgramItem, Sine, Target
 
 _FAULT_OF_RESULT = {
     ruckig.Result.ErrorInvalidInput: TrajectoryFault.INVALID_INPUT,
@@ -72,6 +72,8 @@ _SINE_APPROACH = Segment.SINE_APPROACH
 _SINE = Segment.SINE
 _SINE_STOP = Segment.SINE_STOP
 _HOLD = Segment.HOLD
+_HOLD_APPROACH = Segment.HOLD_APPROACH
+_HOLD_ITEM = Segment.HOLD_ITEM
 _IDLE = Segment.IDLE
 _STOP = Segment.STOP
 _STOPPED = Segment.STOPPED
@@ -476,6 +478,7 @@ class TrajectoryGenerator:
             # dwell, the sweep and the resting ones see Finished every cycle)
             if result == _FINISHED and (
                 segment is _MOVE
+                or segment is _HOLD_APPROACH
                 or segment is _CONE_APPROACH
                 or segment is _CONE_STOP
                 or segment is _STOP
@@ -483,7 +486,7 @@ class TrajectoryGenerator:
                 or segment is _SINE_STOP
             ):
                 self._finished(segment, out)
-            elif segment is _DWELL:
+            elif segment is _DWELL or segment is _HOLD_ITEM:
                 self._dwell_left -= 1
                 if self._dwell_left <= 0:
                     self._enter(index + 1)
@@ -515,10 +518,10 @@ class TrajectoryGenerator:
     def _finished(self, segment: Segment, out: ruckig.OutputParameter) -> None:
         """The current state-to-state trajectory of a move, a cone's approach or stop,
         or a stop ended within this cycle."""
-        if segment is _MOVE:
+        if segment is _MOVE or segment is _HOLD_APPROACH:
             self._settle(True)
             if self._dwell_left > 0:
-                self._segment = _DWELL
+                self._segment = _DWELL if segment is _MOVE else _HOLD_ITEM
             else:
                 self._enter(self._index + 1)
         elif segment is _CONE_APPROACH:
@@ -607,6 +610,10 @@ class TrajectoryGenerator:
             self._set_target(item.alpha_rad, item.beta_rad, 0.0, 0.0, 0.0, 0.0)
             self._dwell_left = round(item.dwell_s * self._inv_dt)
             self._segment = Segment.MOVE
+        elif isinstance(item, Hold):  # a Target with a dwell, under its own names
+            self._set_target(item.alpha_rad, item.beta_rad, 0.0, 0.0, 0.0, 0.0)
+            self._dwell_left = round(item.duration_s * self._inv_dt)
+            self._segment = Segment.HOLD_APPROACH
         elif isinstance(item, Sine):
             pa, pb, va, vb, a_a, a_b = item.state_at(0.0)
             self._set_target(pa, pb, va, vb, a_a, a_b)

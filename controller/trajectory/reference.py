@@ -22,9 +22,19 @@ class Segment(enum.Enum):
     SINE_APPROACH = "sine_approach"  # to the sine's start, arriving with its velocity, acc.
     SINE = "sine"  # on the sine: the formula, every cycle (ruckig not asked)
     SINE_STOP = "sine_stop"  # after the last cycle, to rest at the sine's end point
+    HOLD_APPROACH = "hold_approach"  # a Hold item's move to its point (a Target's MOVE)
+    # a Hold item at rest at its point for its duration (a Target's DWELL); telemetry
+    # and summaries name it "<item> hold" (`phase`): HOLD's value is taken
+    HOLD_ITEM = "hold_item"
     HOLD = "hold"  # the program is done: at rest at its last point
     STOP = "stop"  # stop(): jerk-limited braking to rest
     STOPPED = "stopped"  # at rest where stop() ended
+
+    @property
+    def phase(self) -> str:
+        """The segment's name in telemetry and summaries after the item's index: its
+        value, but "hold" for a Hold item's hold (the program's end, HOLD, has no index)."""
+        return "hold" if self is Segment.HOLD_ITEM else self.value
 
 
 def is_done(segment: Segment) -> bool:

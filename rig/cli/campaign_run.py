@@ -51,7 +51,7 @@ def segment_phases() -> frozenset[str]:
     """The phases a `tracking` bound may name: the trajectory's segments."""
     from controller.trajectory.reference import Segment
 
-    return frozenset(s.value for s in Segment)
+    return frozenset(s.phase for s in Segment)
 
 
 def load(path: Path, config: RigConfig) -> Campaign:

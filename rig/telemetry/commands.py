@@ -12,7 +12,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
-from rig.program import ConeSweep, ProgramItem, Sine, Target
+from rig.program import ConeSweep, Hold, ProgramItem, Sine, Target
 from rig.telemetry.contract import SCHEMA_VERSION
 from rig.telemetry.state import sanitize
 
@@ -386,13 +386,15 @@ def parse_program(
                     )
                 phi_start = _number(c, cw, "phi_start", "rad", 0.0)
                 items.append(ConeSweep(theta, rate, turns, phi_start))
-            elif "sine" in item:
-                _object(item, at, ("sine",), ("sine",))
-                items.append(_sine(item["sine"], f"{at}.sine", max_angle_rad))
             else:
-                raise _Invalid(
-                    at, f"{at}: expected a 'target', a 'cone' or a 'sine' item, got {_show(item)}"
-                )
+                for key, parse in _ITEM_PARSERS.items():
+                    if key in item:
+                        _object(item, at, (key,), (key,))
+                        items.append(parse(item[key], f"{at}.{key}", max_angle_rad))
+                        break
+                else:
+                    kinds = ", ".join(f"'{k}'" for k in ("target", "cone", *_ITEM_PARSERS))
+                    raise _Invalid(at, f"{at}: expected one of {kinds}, got {_show(item)}")
         return items
     except _Invalid as exc:
         if where and exc.field is None:
@@ -432,6 +434,23 @@ def _sine(value: Any, sw: str, max_angle_rad: float) -> Sine:
     return Sine(amplitudes[0], amplitudes[1], f, int(n), *offsets, *phases)
 
 
+def _hold(value: Any, hw: str, max_angle_rad: float) -> Hold:
+    """A program item's `{"hold": {...}}` body -> a `rig.program.Hold` (form only)."""
+    c = _object(value, hw, ("alpha", "beta", "duration_s"), ("alpha", "beta", "duration_s"))
+    alpha = _angle(c, hw, "alpha", max_angle_rad)
+    beta = _angle(c, hw, "beta", max_angle_rad)
+    duration = _number(c, hw, "duration_s", "s")
+    if not 0.0 < duration <= MAX_DWELL_S:
+        raise _Invalid(
+            f"{hw}.duration_s", f"{hw}.duration_s = {duration!r} s: outside (0, {MAX_DWELL_S:g}] s"
+        )
+    return Hold(alpha, beta, duration)
+
+
+# the items after target and cone: their payload key -> their body's parser
+_ITEM_PARSERS = {"sine": _sine, "hold": _hold}
+
+
 def program_items(items: Iterable[ProgramItem]) -> list[dict[str, Any]]:
     """Program items (`rig.program`'s Target / ConeSweep / Sine) as the JSON `parse_program`
     reads: parse_program(json.dumps(program_items(items))) gives them back exactly
@@ -447,6 +466,11 @@ def program_items(items: Iterable[ProgramItem]) -> list[dict[str, Any]]:
                           "beta_offset": item.beta_offset_rad,
                           "alpha_phase": item.alpha_phase_rad,
                           "beta_phase": item.beta_phase_rad}}
+            )  # fmt: skip
+        elif isinstance(item, Hold):
+            out.append(
+                {"hold": {"alpha": item.alpha_rad, "beta": item.beta_rad,
+                          "duration_s": item.duration_s}}
             )  # fmt: skip
         elif isinstance(item, ConeSweep):
             out.append(
