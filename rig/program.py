@@ -8,6 +8,8 @@ A program is a sequence of items, each one of:
 - `Sine`: a sine on alpha, beta or both (one frequency, whole cycles, an amplitude,
   offset and phase per axis), approached from wherever the platform is, then brought
   to rest at its end point.
+- `SteppedSine`: a series of Sines, one per frequency (settling + measuring cycles
+  each), run as exactly those Sine items in order.
 - `Hold`: go to (alpha, beta), arrive at rest and hold there `duration_s` (a Target
   with a dwell, under its own segment names: a drift test reads its `hold`).
 
@@ -220,14 +222,91 @@ class Hold:
         return None
 
 
-ProgramItem = Target | ConeSweep | Sine | Hold
+@dataclass(frozen=True, slots=True)
+class SteppedSine:
+    """A stepped-sine series: one `Sine` per frequency (`sines`), in the order given
+    (any order; a frequency may repeat), each of settling_cycles (an integer >= 0) +
+    measuring_cycles (an integer >= 1) whole cycles, the same amplitude, offset and
+    phase per axis as a Sine's. It runs and is checked as exactly those Sine items in
+    order, each approached from rest at the previous one's end point and stopped there
+    (segments sine_approach, sine, sine_stop each): the n-th `sine` segment is the
+    n-th frequency, and the references are the program of its sines', bit for bit.
+    """
+
+    alpha_amplitude_rad: float
+    beta_amplitude_rad: float
+    frequencies_hz: tuple[float, ...]
+    settling_cycles: int
+    measuring_cycles: int
+    alpha_offset_rad: float = 0.0
+    beta_offset_rad: float = 0.0
+    alpha_phase_rad: float = 0.0
+    beta_phase_rad: float = 0.0
+
+    def sines(self) -> tuple[Sine, ...]:
+        """Its Sine items, one per frequency, in order."""
+        cycles = self.settling_cycles + self.measuring_cycles
+        shape = (self.alpha_offset_rad, self.beta_offset_rad,
+                 self.alpha_phase_rad, self.beta_phase_rad)  # fmt: skip
+        amplitudes = (self.alpha_amplitude_rad, self.beta_amplitude_rad)
+        return tuple(Sine(*amplitudes, f, cycles, *shape) for f in self.frequencies_hz)
+
+    @property
+    def end_point(self) -> tuple[float, float]:
+        """(alpha, beta), rad, where each of its sines begins and ends."""
+        return Sine(self.alpha_amplitude_rad, self.beta_amplitude_rad, 1.0, 1,
+                    self.alpha_offset_rad, self.beta_offset_rad,
+                    self.alpha_phase_rad, self.beta_phase_rad).end_point  # fmt: skip
+
+    def not_finite(self) -> str | None:
+        """None when every field is a finite number (a bool is not) and the frequencies
+        a tuple of them, else what is not."""
+        values = (
+            self.alpha_amplitude_rad, self.beta_amplitude_rad, self.settling_cycles,
+            self.measuring_cycles, self.alpha_offset_rad, self.beta_offset_rad,
+            self.alpha_phase_rad, self.beta_phase_rad,
+        )  # fmt: skip
+        freqs = self.frequencies_hz
+        if (
+            all(_is_finite_number(x) for x in values)
+            and isinstance(freqs, tuple)
+            and all(_is_finite_number(f) for f in freqs)
+        ):
+            return None
+        return (
+            f"amplitude = ({self.alpha_amplitude_rad!r}, {self.beta_amplitude_rad!r}),"
+            f" frequencies = {freqs!r} Hz, settling_cycles = {self.settling_cycles!r},"
+            f" measuring_cycles = {self.measuring_cycles!r},"
+            f" offset = ({self.alpha_offset_rad!r}, {self.beta_offset_rad!r}),"
+            f" phase = ({self.alpha_phase_rad!r}, {self.beta_phase_rad!r}):"
+            " expected finite numbers (the frequencies a tuple of them)"
+        )
+
+    def out_of_domain(self) -> str | None:
+        """None when the (finite) fields make a stepped sine, else why not."""
+        if not self.frequencies_hz:
+            return "no frequencies"
+        if self.settling_cycles != int(self.settling_cycles) or self.settling_cycles < 0:
+            return f"settling_cycles {self.settling_cycles} is not a whole number >= 0"
+        if self.measuring_cycles != int(self.measuring_cycles) or self.measuring_cycles < 1:
+            return f"measuring_cycles {self.measuring_cycles} is not a whole number >= 1"
+        for k, sine in enumerate(self.sines()):
+            problem = sine.out_of_domain()
+            if problem is not None:
+                return f"frequency {k} ({sine.frequency_hz} Hz): {problem}"
+        return None
+
+
+ProgramItem = Target | ConeSweep | Sine | Hold | SteppedSine
 
 
 def item_row(item: ProgramItem) -> tuple[float, ...]:
     """A program item as plain floats, what crosses a process boundary cheaply:
     (0, alpha, beta, dwell) for a Target, (1, theta, phi_rate, turns, phi_start) for a
-    ConeSweep, (2, its eight fields in order) for a Sine, (6, alpha, beta, duration)
-    for a Hold (`item_from_row` gives it back). Raises TypeError for anything else."""
+    ConeSweep, (2, its eight fields in order) for a Sine, (3, amplitudes, settling and
+    measuring cycles, offsets, phases, then the frequencies: as many as the row is
+    longer than 9) for a SteppedSine, (6, alpha, beta, duration) for a Hold
+    (`item_from_row` gives it back). Raises TypeError for anything else."""
     if isinstance(item, Target):
         return (0.0, item.alpha_rad, item.beta_rad, item.dwell_s)
     if isinstance(item, ConeSweep):
@@ -240,6 +319,13 @@ def item_row(item: ProgramItem) -> tuple[float, ...]:
         )  # fmt: skip
     if isinstance(item, Hold):
         return (6.0, item.alpha_rad, item.beta_rad, item.duration_s)
+    if isinstance(item, SteppedSine):
+        return (
+            3.0, item.alpha_amplitude_rad, item.beta_amplitude_rad,
+            float(item.settling_cycles), float(item.measuring_cycles),
+            item.alpha_offset_rad, item.beta_offset_rad,
+            item.alpha_phase_rad, item.beta_phase_rad, *item.frequencies_hz,
+        )  # fmt: skip
     raise TypeError(f"not a program item: {item!r}")
 
 
@@ -252,6 +338,9 @@ def item_from_row(row: tuple[float, ...]) -> ProgramItem:
         return Sine(row[1], row[2], row[3], cycles, row[5], row[6], row[7], row[8])
     if row[0] == 6.0:
         return Hold(row[1], row[2], row[3])
+    if row[0] == 3.0:
+        settling, measuring = (int(x) if x == int(x) else x for x in row[3:5])
+        return SteppedSine(row[1], row[2], tuple(row[9:]), settling, measuring, *row[5:9])
     return ConeSweep(row[1], row[2], row[3], row[4])
 
 
@@ -260,4 +349,4 @@ def item_kind(item: ProgramItem) -> str:
     return _KINDS.get(type(item), "target")
 
 
-_KINDS = {ConeSweep: "cone_sweep", Sine: "sine", Hold: "hold"}
+_KINDS = {ConeSweep: "cone_sweep", Sine: "sine", Hold: "hold", SteppedSine: "stepped_sine"}

@@ -32,7 +32,7 @@ from controller.trajectory.forces import (
 from controller.trajectory.limits import Envelope
 from controller.trajectory.reference import Pair
 from rig.kinematics import actuator_lengths, cone_motion, workspace_violation
-from rig.program import ConeSweep, Hold, ProgramItem, Sine, Target, item_kind
+from rig.program import ConeSweep, Hold, ProgramItem, Sine, SteppedSine, Target, item_kind
 from rig.protocol import Axis
 
 CONE_CHECK_POINTS = 72  # points of a cone checked against the workspace and the limits
@@ -107,6 +107,7 @@ class ProgramChecks:
         self._ruckig = ruckig.Ruckig(2, period_s)
         self._input = envelope.limits.new_input()
         self._trajectory = ruckig.Trajectory(2)
+        self._elapsed_s = 0.0  # the last sine checked: its time, approach to stop (s)
 
     def check_all(
         self,
@@ -135,6 +136,8 @@ class ProgramChecks:
                 if (refusal := _invalid(i, item, label)) is not None:
                     return refusal
                 refusal, end, need = self._check_target(i, item.as_target(), label, named, start)
+            elif isinstance(item, SteppedSine):
+                refusal, end, need = self._check_stepped(i, item, label, named, start)
             else:
                 return Refusal(
                     RefusalKind.INVALID_ITEM,
@@ -251,11 +254,33 @@ class ProgramChecks:
         need = harder(need, self._path_need(i, named, stop_t0, "in the stop after the cone"))
         return None, end, need
 
-    def _check_sine(self, i: int, item: Sine, label: str, named: str, start) -> tuple:
+    def _check_stepped(self, i: int, item: SteppedSine, label: str, named: str, start):
+        """A stepped sine: its sines (`SteppedSine.sines`) checked as Sine items in order,
+        each from rest at the previous one's end point; a refusal names the frequency."""
+        refusal = _invalid(i, item, label)
+        if refusal is not None:
+            return refusal, None, None
+        sines = item.sines()
+        need, t0_s, end = None, 0.0, None
+        for k, sine in enumerate(sines):
+            which = f", frequency {k} of {len(sines)} ({sine.frequency_hz:g} Hz)"
+            refusal, end, part = self._check_sine(i, sine, label + which, named + which,
+                                                  start, t0_s)  # fmt: skip
+            if refusal is not None:
+                return refusal, end, None
+            need = harder(need, part)
+            t0_s += self._elapsed_s
+            start = (end, (0.0, 0.0), (0.0, 0.0))
+        return None, end, need
+
+    def _check_sine(
+        self, i: int, item: Sine, label: str, named: str, start, t0_s: float = 0.0
+    ) -> tuple:
         """A sine: its points (a cycle's, and each axis's extremes) in the workspace, its
         analytic peaks (amplitude x (2 pi f)^1, ^2, ^3) within CONE_LIMIT_FRACTION of the
         per-axis limits, the approach to its start and the stop from its end planned
-        and inside, and the force along all three."""
+        and inside, and the force along all three. t0_s: when in its item it starts
+        (s, a stepped sine's); `_elapsed_s` is then its time, approach to stop."""
         refusal = _invalid(i, item, label)
         if refusal is None:
             refusal = self._sine_limits(i, item, label)
@@ -283,15 +308,16 @@ class ProgramChecks:
         if refusal is not None:
             return refusal, None, None
         approach_s = self._trajectory.duration
-        need = self._path_need(i, named, 0.0, "in the approach to the sine")
-        need = harder(need, self._sine_need(i, named, item, approach_s))
+        need = self._path_need(i, named, t0_s, "in the approach to the sine")
+        need = harder(need, self._sine_need(i, named, item, t0_s + approach_s))
         end = item.end_point  # where it began: whole cycles
         leaving = (end, on_sine[1], on_sine[2])
         refusal = self._check_path(leaving, (end, (0.0, 0.0), (0.0, 0.0)), label, "stop", i)
         if refusal is not None:
             return refusal, end, None
         stop_t0 = approach_s + item.duration_s
-        need = harder(need, self._path_need(i, named, stop_t0, "in the stop after the sine"))
+        need = harder(need, self._path_need(i, named, t0_s + stop_t0, "in the stop after the sine"))
+        self._elapsed_s = stop_t0 + self._trajectory.duration
         return None, end, need
 
     def _sine_limits(self, i: int, item: Sine, label: str) -> Refusal | None:

@@ -48,7 +48,7 @@ from rig.config import ControllerConfig
 from rig.hydraulics import HydraulicParams
 from rig.kinematics import alpha_beta_from_theta_phi, cone_motion
 from rig.model import RigModel
-from rig.program import ConeSweep, Hold, ProgramItem, Sine, Target
+from rig.program import ConeSweep, Hold, ProgramItem, Sine, SteppedSine, Target
 
 _FAULT_OF_RESULT = {
     ruckig.Result.ErrorInvalidInput: TrajectoryFault.INVALID_INPUT,
@@ -143,6 +143,9 @@ class TrajectoryGenerator:
         self._cone: ConeSweep | None = None
         self._track: ConeTrack | None = None  # the running cone's (its constants)
         self._sine: Sine | None = None  # the running sine (its end point: _cone_end)
+        # a stepped sine's sines and the one running (SteppedSine.sines: run in turn)
+        self._parts: tuple[Sine, ...] = ()
+        self._part = 0
         # where ruckig's input rests at its target, or None (step() then asks ruckig)
         self._rest: Pair | None = None
         self._cone_end: Pair = (0.0, 0.0)
@@ -267,6 +270,7 @@ class TrajectoryGenerator:
             supply_pa=self._supply_pa,
             supply_measured=self._supply_measured,
             limits_scale=self._limits_scale,
+            part=self._part,
         )
 
     def restore(self, snap: TrajectorySnapshot) -> None:
@@ -302,6 +306,9 @@ class TrajectoryGenerator:
         else:
             self._sine, self._cone = None, moving
             self._track = None if moving is None else ConeTrack.of(moving)
+        self._part = snap.part
+        running = self.active_item
+        self._parts = running.sines() if isinstance(running, SteppedSine) else ()
         self._cone_end = snap.cone_end
         self._sweep_time = snap.sweep_time
         self._prev_acc = list(snap.prev_acc)
@@ -529,9 +536,17 @@ class TrajectoryGenerator:
             # started that long ago
             self._segment = _CONE_SWEEP
             self._sweep_time = out.time - out.trajectory.duration
-        elif segment is _CONE_STOP or segment is _SINE_STOP:
+        elif segment is _CONE_STOP:
             self._settle(True)
             self._enter(self._index + 1)
+        elif segment is _SINE_STOP:
+            self._settle(True)
+            part = self._part + 1
+            if part < len(self._parts):  # a stepped sine's next: as the next item would
+                self._part = part
+                self._enter_sine(self._parts[part])
+            else:
+                self._enter(self._index + 1)
         elif segment is _SINE_APPROACH:
             # as the cone's: the sine started (time - duration) before this sample
             self._segment = _SINE
@@ -603,6 +618,7 @@ class TrajectoryGenerator:
             return
         self._index = index
         item = self._program[index]
+        self._parts, self._part = (), 0
         if self._limits_scale != 1.0:  # from a shaped stop's rest: the configured limits
             self._set_live_limits(1.0)
         self._input.control_interface = ruckig.ControlInterface.Position
@@ -615,12 +631,11 @@ class TrajectoryGenerator:
             self._dwell_left = round(item.duration_s * self._inv_dt)
             self._segment = Segment.HOLD_APPROACH
         elif isinstance(item, Sine):
-            pa, pb, va, vb, a_a, a_b = item.state_at(0.0)
-            self._set_target(pa, pb, va, vb, a_a, a_b)
-            self._sine = item
-            self._cone_end = item.end_point
-            self._sweep_time = 0.0
-            self._segment = Segment.SINE_APPROACH
+            self._enter_sine(item)
+        elif isinstance(item, SteppedSine):  # its sines in turn (_finished)
+            self._parts = item.sines()
+            self._part = 0
+            self._enter_sine(self._parts[0])
         else:
             m = cone_motion(item.theta_rad, item.phi_start_rad, item.phi_rate_rad_s)
             self._set_target(m.alpha, m.beta, m.alpha_dot, m.beta_dot, m.alpha_ddot, m.beta_ddot)
@@ -629,6 +644,14 @@ class TrajectoryGenerator:
             self._cone_end = alpha_beta_from_theta_phi(item.theta_rad, item.phi_end_rad)
             self._sweep_time = 0.0
             self._segment = Segment.CONE_APPROACH
+
+    def _enter_sine(self, item: Sine) -> None:
+        pa, pb, va, vb, a_a, a_b = item.state_at(0.0)
+        self._set_target(pa, pb, va, vb, a_a, a_b)
+        self._sine = item
+        self._cone_end = item.end_point
+        self._sweep_time = 0.0
+        self._segment = Segment.SINE_APPROACH
 
     def _supply_fault(self, need: ForceNeed) -> Reference:
         capacity = self._capacity

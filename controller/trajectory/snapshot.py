@@ -26,7 +26,7 @@ class TrajectorySnapshot:
     program's `CheckedProgram.needs`; supply_pa (Pa abs) and supply_measured: the supply
     the checks take (`set_supply`); limits_scale: a shaped stop's s (1 otherwise).
     cone, cone_end, sweep_time: the running cone's or sine's item, end point and time
-    on it (s).
+    on it (s); part: which of a stepped sine's sines runs (0 otherwise).
     """
 
     steps: int
@@ -49,6 +49,7 @@ class TrajectorySnapshot:
     supply_pa: float = math.nan
     supply_measured: bool = False
     limits_scale: float = 1.0
+    part: int = 0  # a stepped sine's: which of its sines runs
 
     @property
     def settled(self) -> bool:

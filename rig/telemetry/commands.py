@@ -12,7 +12,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
-from rig.program import ConeSweep, Hold, ProgramItem, Sine, Target
+from rig.program import ConeSweep, Hold, ProgramItem, Sine, SteppedSine, Target
 from rig.telemetry.contract import SCHEMA_VERSION
 from rig.telemetry.state import sanitize
 
@@ -24,6 +24,11 @@ MAX_SINE_CYCLES = 1_000_000
 _SINE_FIELDS = (
     "alpha_amplitude", "beta_amplitude", "frequency_hz", "cycles",
     "alpha_offset", "beta_offset", "alpha_phase", "beta_phase",
+)  # fmt: skip
+MAX_STEPPED_FREQUENCIES = 1000
+_STEPPED_SINE_FIELDS = (
+    "alpha_amplitude", "beta_amplitude", "frequencies_hz", "settling_cycles",
+    "measuring_cycles", "alpha_offset", "beta_offset", "alpha_phase", "beta_phase",
 )  # fmt: skip
 MAX_PROGRAM_ITEMS = 10000  # the defaults of [commands] max_program_items, max_payload_bytes
 MAX_COMMAND_BYTES = 1 << 20
@@ -407,6 +412,37 @@ def parse_program(
 def _sine(value: Any, sw: str, max_angle_rad: float) -> Sine:
     """A program item's `{"sine": {...}}` body -> a `rig.program.Sine` (form only)."""
     c = _object(value, sw, _SINE_FIELDS, ("frequency_hz", "cycles"))
+    amplitudes = _amplitudes(c, sw, max_angle_rad)
+    f = _frequency(c, sw, "frequency_hz")
+    n = _whole(c, sw, "cycles", 1, MAX_SINE_CYCLES)
+    return Sine(*amplitudes, f, n, *_offsets(c, sw, max_angle_rad), *_phases(c, sw))
+
+
+def _stepped_sine(value: Any, sw: str, max_angle_rad: float) -> SteppedSine:
+    """A program item's `{"stepped_sine": {...}}` body -> a `rig.program.SteppedSine`
+    (form only): its frequencies a JSON list (a TOML array) of 1 to
+    MAX_STEPPED_FREQUENCIES numbers, each named by its index when bad."""
+    c = _object(value, sw, _STEPPED_SINE_FIELDS, ("frequencies_hz", "measuring_cycles"))
+    amplitudes = _amplitudes(c, sw, max_angle_rad)
+    listed = c["frequencies_hz"]
+    field = f"{sw}.frequencies_hz"
+    if not isinstance(listed, list) or not 1 <= len(listed) <= MAX_STEPPED_FREQUENCIES:
+        raise _Invalid(
+            field,
+            f"{field} = {_show(listed)}: expected a list of 1 to {MAX_STEPPED_FREQUENCIES}"
+            " frequencies (Hz)",
+        )
+    freqs = tuple(
+        _frequency({f"frequencies_hz[{k}]": f}, sw, f"frequencies_hz[{k}]")
+        for k, f in enumerate(listed)
+    )
+    settling = _whole(c, sw, "settling_cycles", 0, MAX_SINE_CYCLES, default=0)
+    measuring = _whole(c, sw, "measuring_cycles", 1, MAX_SINE_CYCLES)
+    return SteppedSine(*amplitudes, freqs, settling, measuring,
+                       *_offsets(c, sw, max_angle_rad), *_phases(c, sw))  # fmt: skip
+
+
+def _amplitudes(c: dict, sw: str, max_angle_rad: float) -> tuple[float, float]:
     amplitudes = []
     for name in ("alpha_amplitude", "beta_amplitude"):
         x = _number(c, sw, name, "rad", 0.0)
@@ -417,21 +453,34 @@ def _sine(value: Any, sw: str, max_angle_rad: float) -> Sine:
         amplitudes.append(x)
     if amplitudes == [0.0, 0.0]:
         raise _Invalid(sw, f"{sw}: alpha_amplitude and beta_amplitude both 0 (or missing)")
-    f = _number(c, sw, "frequency_hz", "Hz")
+    return amplitudes[0], amplitudes[1]
+
+
+def _frequency(c: dict, sw: str, name: str) -> float:
+    f = _number(c, sw, name, "Hz")
     if not 0.0 < f <= MAX_SINE_HZ:
+        raise _Invalid(f"{sw}.{name}", f"{sw}.{name} = {f!r} Hz: outside (0, {MAX_SINE_HZ:g}] Hz")
+    return f
+
+
+def _whole(c: dict, sw: str, name: str, low: int, high: int, default: int | None = None) -> int:
+    if default is not None and name not in c:
+        return default
+    n = _number(c, sw, name, "cycles")
+    if not (n == int(n) and low <= n <= high):
         raise _Invalid(
-            f"{sw}.frequency_hz", f"{sw}.frequency_hz = {f!r} Hz: outside (0, {MAX_SINE_HZ:g}] Hz"
+            f"{sw}.{name}", f"{sw}.{name} = {n!r}: expected a whole number in [{low}, {high}]"
         )
-    n = _number(c, sw, "cycles", "cycles")
-    if not (n == int(n) and 1 <= n <= MAX_SINE_CYCLES):
-        raise _Invalid(
-            f"{sw}.cycles",
-            f"{sw}.cycles = {n!r}: expected a whole number in [1, {MAX_SINE_CYCLES}]",
-        )
-    offsets = [_angle(c, sw, name, max_angle_rad) if name in c else 0.0
-               for name in ("alpha_offset", "beta_offset")]  # fmt: skip
-    phases = [_number(c, sw, name, "rad", 0.0) for name in ("alpha_phase", "beta_phase")]
-    return Sine(amplitudes[0], amplitudes[1], f, int(n), *offsets, *phases)
+    return int(n)
+
+
+def _offsets(c: dict, sw: str, max_angle_rad: float) -> list[float]:
+    return [_angle(c, sw, name, max_angle_rad) if name in c else 0.0
+            for name in ("alpha_offset", "beta_offset")]  # fmt: skip
+
+
+def _phases(c: dict, sw: str) -> list[float]:
+    return [_number(c, sw, name, "rad", 0.0) for name in ("alpha_phase", "beta_phase")]
 
 
 def _hold(value: Any, hw: str, max_angle_rad: float) -> Hold:
@@ -448,7 +497,7 @@ def _hold(value: Any, hw: str, max_angle_rad: float) -> Hold:
 
 
 # the items after target and cone: their payload key -> their body's parser
-_ITEM_PARSERS = {"sine": _sine, "hold": _hold}
+_ITEM_PARSERS = {"sine": _sine, "stepped_sine": _stepped_sine, "hold": _hold}
 
 
 def program_items(items: Iterable[ProgramItem]) -> list[dict[str, Any]]:
@@ -466,6 +515,18 @@ def program_items(items: Iterable[ProgramItem]) -> list[dict[str, Any]]:
                           "beta_offset": item.beta_offset_rad,
                           "alpha_phase": item.alpha_phase_rad,
                           "beta_phase": item.beta_phase_rad}}
+            )  # fmt: skip
+        elif isinstance(item, SteppedSine):
+            out.append(
+                {"stepped_sine": {"alpha_amplitude": item.alpha_amplitude_rad,
+                                  "beta_amplitude": item.beta_amplitude_rad,
+                                  "frequencies_hz": list(item.frequencies_hz),
+                                  "settling_cycles": item.settling_cycles,
+                                  "measuring_cycles": item.measuring_cycles,
+                                  "alpha_offset": item.alpha_offset_rad,
+                                  "beta_offset": item.beta_offset_rad,
+                                  "alpha_phase": item.alpha_phase_rad,
+                                  "beta_phase": item.beta_phase_rad}}
             )  # fmt: skip
         elif isinstance(item, Hold):
             out.append(
