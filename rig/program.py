@@ -10,6 +10,8 @@ A program is a sequence of items, each one of:
   to rest at its end point.
 - `SteppedSine`: a series of Sines, one per frequency (settling + measuring cycles
   each), run as exactly those Sine items in order.
+- `SweptSine`: a chirp from a start to an end frequency over a duration, linear or
+  logarithmic, on alpha, beta or both.
 - `Hold`: go to (alpha, beta), arrive at rest and hold there `duration_s` (a Target
   with a dwell, under its own segment names: a drift test reads its `hold`).
 
@@ -25,6 +27,7 @@ names.
 
 from __future__ import annotations
 
+import enum
 import math
 import numbers
 from dataclasses import dataclass
@@ -297,7 +300,143 @@ class SteppedSine:
         return None
 
 
-ProgramItem = Target | ConeSweep | Sine | Hold | SteppedSine
+class SweepSpacing(enum.Enum):
+    """How a swept sine's frequency moves from its start to its end."""
+
+    LINEAR = "linear"  # f(s) = f0 + (f1 - f0) s / T
+    LOGARITHMIC = "logarithmic"  # f(s) = f0 (f1 / f0)^(s / T): equal time per octave
+
+
+@dataclass(frozen=True, slots=True)
+class SweptSine:
+    """A swept sine (a chirp) on each axis: q(s) = offset + amplitude * sin(phase +
+    theta(s)), theta(s) = 2 pi int_0^s f(u) du, rad, for s in [0, duration_s], the
+    frequency f (Hz) moving from start_frequency_hz to end_frequency_hz (each > 0;
+    either way, or equal) linearly or exponentially in s (`spacing`), the same on
+    both axes. Amplitudes as a Sine's (>= 0, not both 0). It is approached as a sine
+    is, arriving with its start state, and after duration_s brought to rest at its
+    end point, state_at(duration_s)'s position.
+    """
+
+    alpha_amplitude_rad: float
+    beta_amplitude_rad: float
+    start_frequency_hz: float
+    end_frequency_hz: float
+    duration_s: float
+    spacing: SweepSpacing = SweepSpacing.LINEAR
+    alpha_offset_rad: float = 0.0
+    beta_offset_rad: float = 0.0
+    alpha_phase_rad: float = 0.0
+    beta_phase_rad: float = 0.0
+
+    @property
+    def rate(self) -> float:
+        """df/ds, Hz/s (linear), or d ln f / ds, 1/s (logarithmic)."""
+        f0, f1, t = self.start_frequency_hz, self.end_frequency_hz, self.duration_s
+        if self.spacing is SweepSpacing.LINEAR:
+            return (f1 - f0) / t
+        return math.log(f1 / f0) / t
+
+    def frequency_at(self, s: float) -> float:
+        """The instantaneous frequency at s seconds on the sweep, Hz."""
+        if self.spacing is SweepSpacing.LINEAR:
+            return self.start_frequency_hz + self.rate * s
+        return self.start_frequency_hz * math.exp(self.rate * s)
+
+    def sweep_phase_at(self, s: float) -> float:
+        """theta(s) = 2 pi int_0^s f(u) du, rad (the axes' phases not included)."""
+        f0, c = self.start_frequency_hz, self.rate
+        if self.spacing is SweepSpacing.LINEAR:
+            return 2.0 * math.pi * (f0 * s + 0.5 * c * s * s)
+        if c == 0.0:
+            return 2.0 * math.pi * f0 * s
+        return 2.0 * math.pi * f0 * math.expm1(c * s) / c
+
+    def derivatives_at(self, s: float) -> tuple[float, float, float]:
+        """(theta', theta'', theta''') at s: 2 pi (f, df/ds, d2f/ds2), rad/s^1..3, the
+        chirp-rate terms of the velocity, acceleration and jerk."""
+        f, c = self.frequency_at(s), self.rate
+        w = 2.0 * math.pi
+        if self.spacing is SweepSpacing.LINEAR:
+            return w * f, w * c, 0.0
+        return w * f, w * c * f, w * c * c * f
+
+    def state_at(self, s: float) -> tuple[float, float, float, float, float, float]:
+        """(alpha, beta, alpha_dot, beta_dot, alpha_ddot, beta_ddot) at s seconds on the
+        sweep (rad, rad/s, rad/s^2): offset + A sin x, A theta' cos x and A (theta''
+        cos x - theta'^2 sin x), x = phase + theta(s): the formula, nothing else."""
+        th = self.sweep_phase_at(s)
+        d1, d2, _ = self.derivatives_at(s)
+        xa = self.alpha_phase_rad + th
+        xb = self.beta_phase_rad + th
+        aa, ab = self.alpha_amplitude_rad, self.beta_amplitude_rad
+        sa, sb, ca, cb = math.sin(xa), math.sin(xb), math.cos(xa), math.cos(xb)
+        return (
+            self.alpha_offset_rad + aa * sa,
+            self.beta_offset_rad + ab * sb,
+            aa * d1 * ca,
+            ab * d1 * cb,
+            aa * (d2 * ca - d1 * d1 * sa),
+            ab * (d2 * cb - d1 * d1 * sb),
+        )
+
+    def peaks_at(self, s: float) -> tuple[float, float, float]:
+        """The peak |velocity|, |acceleration| and |jerk| over the phase at s, per unit
+        amplitude: theta', sqrt(theta'^4 + theta''^2) and sqrt((theta''' - theta'^3)^2
+        + 9 theta'^2 theta''^2) (the jerk is (theta''' - theta'^3) cos x - 3 theta'
+        theta'' sin x)."""
+        d1, d2, d3 = self.derivatives_at(s)
+        return (
+            d1,
+            math.hypot(d1 * d1, d2),
+            math.hypot(d3 - d1 * d1 * d1, 3.0 * d1 * d2),
+        )
+
+    @property
+    def end_point(self) -> tuple[float, float]:
+        """(alpha, beta), rad, at the sweep's end, where it comes to rest."""
+        q = self.state_at(self.duration_s)
+        return (q[0], q[1])
+
+    def not_finite(self) -> str | None:
+        """None when every field is a finite number (a bool is not) and spacing a
+        SweepSpacing, else what is not."""
+        values = (
+            self.alpha_amplitude_rad, self.beta_amplitude_rad, self.start_frequency_hz,
+            self.end_frequency_hz, self.duration_s, self.alpha_offset_rad,
+            self.beta_offset_rad, self.alpha_phase_rad, self.beta_phase_rad,
+        )  # fmt: skip
+        if all(_is_finite_number(x) for x in values) and isinstance(self.spacing, SweepSpacing):
+            return None
+        return (
+            f"amplitude = ({self.alpha_amplitude_rad!r}, {self.beta_amplitude_rad!r}),"
+            f" frequency = {self.start_frequency_hz!r} to {self.end_frequency_hz!r} Hz,"
+            f" duration = {self.duration_s!r} s, spacing = {self.spacing!r},"
+            f" offset = ({self.alpha_offset_rad!r}, {self.beta_offset_rad!r}),"
+            f" phase = ({self.alpha_phase_rad!r}, {self.beta_phase_rad!r}):"
+            " expected finite numbers and a SweepSpacing"
+        )
+
+    def out_of_domain(self) -> str | None:
+        """None when the (finite) fields make a swept sine, else why not."""
+        if self.alpha_amplitude_rad < 0.0 or self.beta_amplitude_rad < 0.0:
+            return (
+                f"amplitude ({self.alpha_amplitude_rad}, {self.beta_amplitude_rad}) rad:"
+                " negative (a sign is a phase of pi)"
+            )
+        if self.alpha_amplitude_rad == 0.0 and self.beta_amplitude_rad == 0.0:
+            return "amplitude is 0 on both axes"
+        if self.start_frequency_hz <= 0.0 or self.end_frequency_hz <= 0.0:
+            return (
+                f"frequency {self.start_frequency_hz} to {self.end_frequency_hz} Hz:"
+                " not both positive"
+            )
+        if self.duration_s <= 0.0:
+            return f"duration {self.duration_s} s is not positive"
+        return None
+
+
+ProgramItem = Target | ConeSweep | Sine | Hold | SteppedSine | SweptSine
 
 
 def item_row(item: ProgramItem) -> tuple[float, ...]:
@@ -305,7 +444,9 @@ def item_row(item: ProgramItem) -> tuple[float, ...]:
     (0, alpha, beta, dwell) for a Target, (1, theta, phi_rate, turns, phi_start) for a
     ConeSweep, (2, its eight fields in order) for a Sine, (3, amplitudes, settling and
     measuring cycles, offsets, phases, then the frequencies: as many as the row is
-    longer than 9) for a SteppedSine, (6, alpha, beta, duration) for a Hold
+    longer than 9) for a SteppedSine, (4, amplitudes, start and end frequency,
+    duration, spacing 0 linear / 1 logarithmic, offsets, phases) for a SweptSine, (6,
+    alpha, beta, duration) for a Hold
     (`item_from_row` gives it back). Raises TypeError for anything else."""
     if isinstance(item, Target):
         return (0.0, item.alpha_rad, item.beta_rad, item.dwell_s)
@@ -319,6 +460,14 @@ def item_row(item: ProgramItem) -> tuple[float, ...]:
         )  # fmt: skip
     if isinstance(item, Hold):
         return (6.0, item.alpha_rad, item.beta_rad, item.duration_s)
+    if isinstance(item, SweptSine):
+        return (
+            4.0, item.alpha_amplitude_rad, item.beta_amplitude_rad, item.start_frequency_hz,
+            item.end_frequency_hz, item.duration_s,
+            0.0 if item.spacing is SweepSpacing.LINEAR else 1.0,
+            item.alpha_offset_rad, item.beta_offset_rad,
+            item.alpha_phase_rad, item.beta_phase_rad,
+        )  # fmt: skip
     if isinstance(item, SteppedSine):
         return (
             3.0, item.alpha_amplitude_rad, item.beta_amplitude_rad,
@@ -338,6 +487,9 @@ def item_from_row(row: tuple[float, ...]) -> ProgramItem:
         return Sine(row[1], row[2], row[3], cycles, row[5], row[6], row[7], row[8])
     if row[0] == 6.0:
         return Hold(row[1], row[2], row[3])
+    if row[0] == 4.0:
+        spacing = SweepSpacing.LINEAR if row[6] == 0.0 else SweepSpacing.LOGARITHMIC
+        return SweptSine(*row[1:6], spacing, *row[7:11])
     if row[0] == 3.0:
         settling, measuring = (int(x) if x == int(x) else x for x in row[3:5])
         return SteppedSine(row[1], row[2], tuple(row[9:]), settling, measuring, *row[5:9])
@@ -349,4 +501,7 @@ def item_kind(item: ProgramItem) -> str:
     return _KINDS.get(type(item), "target")
 
 
-_KINDS = {ConeSweep: "cone_sweep", Sine: "sine", Hold: "hold", SteppedSine: "stepped_sine"}
+_KINDS = {
+    ConeSweep: "cone_sweep", Sine: "sine", Hold: "hold", SteppedSine: "stepped_sine",
+    SweptSine: "swept_sine",
+}  # fmt: skip

@@ -32,7 +32,17 @@ from controller.trajectory.forces import (
 from controller.trajectory.limits import Envelope
 from controller.trajectory.reference import Pair
 from rig.kinematics import actuator_lengths, cone_motion, workspace_violation
-from rig.program import ConeSweep, Hold, ProgramItem, Sine, SteppedSine, Target, item_kind
+from rig.program import (
+    ConeSweep,
+    Hold,
+    ProgramItem,
+    Sine,
+    SteppedSine,
+    SweepSpacing,
+    SweptSine,
+    Target,
+    item_kind,
+)
 from rig.protocol import Axis
 
 CONE_CHECK_POINTS = 72  # points of a cone checked against the workspace and the limits
@@ -46,6 +56,8 @@ CONE_FORCE_MAX_POINTS = 2000  # a turn's force samples: one per period up to thi
 SINE_CHECK_POINTS = 72  # points of a sine's cycle checked against the workspace (and
 # each axis's extremes, where its sine is +-1); its limits are its analytic peaks
 SINE_FORCE_MAX_POINTS = 2000  # a cycle's force samples: one per period up to this many
+SWEEP_LIMIT_POINTS = 4001  # times across a sweep its peaks are taken at (ends included)
+SWEEP_FORCE_MAX_POINTS = 200_000  # a sweep's force samples: one per period up to this many
 
 
 class RefusalKind(enum.Enum):
@@ -136,6 +148,8 @@ class ProgramChecks:
                 if (refusal := _invalid(i, item, label)) is not None:
                     return refusal
                 refusal, end, need = self._check_target(i, item.as_target(), label, named, start)
+            elif isinstance(item, SweptSine):
+                refusal, end, need = self._check_sweep(i, item, label, named, start)
             elif isinstance(item, SteppedSine):
                 refusal, end, need = self._check_stepped(i, item, label, named, start)
             else:
@@ -319,6 +333,115 @@ class ProgramChecks:
         need = harder(need, self._path_need(i, named, t0_s + stop_t0, "in the stop after the sine"))
         self._elapsed_s = stop_t0 + self._trajectory.duration
         return None, end, need
+
+    def _check_sweep(self, i: int, item: SweptSine, label: str, named: str, start) -> tuple:
+        """A swept sine: its peaks (`_sweep_limits`), its points in the workspace (one
+        cycle of its phase: the path of every cycle of the sweep), the approach to its
+        start and the stop from its end planned and inside, the force along all three
+        (on the sweep at every step the generator takes, `_sweep_states`)."""
+        refusal = _invalid(i, item, label)
+        if refusal is None:
+            refusal = self._sweep_limits(i, item, label)
+        if refusal is not None:
+            return refusal, None, None
+        xs = [2.0 * math.pi * k / SINE_CHECK_POINTS for k in range(SINE_CHECK_POINTS)]
+        for phase in (item.alpha_phase_rad, item.beta_phase_rad):
+            xs += [0.5 * math.pi - phase, 1.5 * math.pi - phase]  # each axis's extremes
+        for k, x in enumerate(xs):
+            alpha = item.alpha_offset_rad + item.alpha_amplitude_rad * math.sin(
+                item.alpha_phase_rad + x
+            )
+            beta = item.beta_offset_rad + item.beta_amplitude_rad * math.sin(
+                item.beta_phase_rad + x
+            )
+            where = (
+                f"{label}: sweep point at phase {x % (2.0 * math.pi):.4f} rad of a cycle"
+                f" (alpha = {alpha:.4f} rad, beta = {beta:.4f} rad)"
+            )
+            refusal = self._check_point(
+                alpha, beta, RefusalKind.OUTSIDE_WORKSPACE, where + " ", i, k
+            )
+            if refusal is not None:
+                return refusal, None, None
+        on = item.state_at(0.0)
+        on_sweep = ((on[0], on[1]), (on[2], on[3]), (on[4], on[5]))
+        refusal = self._check_path(start, on_sweep, label, "approach to the sweep", i)
+        if refusal is not None:
+            return refusal, None, None
+        approach_s = self._trajectory.duration
+        need = self._path_need(i, named, 0.0, "in the approach to the sweep")
+        if self._capacity is not None:
+            count = max(8, min(math.ceil(item.duration_s * self._inv_dt), SWEEP_FORCE_MAX_POINTS))
+            s = np.arange(count + 1) * (item.duration_s / count)
+            need = harder(
+                need,
+                self._worst_need(i, named, "on the sweep", approach_s + s, *_sweep_states(item, s)),
+            )
+        last = item.state_at(item.duration_s)
+        end = (last[0], last[1])
+        leaving = (end, (last[2], last[3]), (last[4], last[5]))
+        refusal = self._check_path(leaving, (end, (0.0, 0.0), (0.0, 0.0)), label, "stop", i)
+        if refusal is not None:
+            return refusal, end, None
+        stop_t0 = approach_s + item.duration_s
+        need = harder(need, self._path_need(i, named, stop_t0, "in the stop after the sweep"))
+        return None, end, need
+
+    def _sweep_limits(self, i: int, item: SweptSine, label: str) -> Refusal | None:
+        """The sweep's peak velocity, acceleration and jerk per axis: the analytic peak
+        over the phase at each time (`SweptSine.peaks_at`, the chirp-rate terms in), the
+        largest over SWEEP_LIMIT_POINTS times across it, ends included (each peak is a
+        smooth function of the frequency alone, no oscillation to miss between them),
+        and the velocity ruckig must reach at its start; each within
+        CONE_LIMIT_FRACTION of its limit; its highest frequency below half the loop's
+        rate. A refusal names the limit exceeded most, as a multiple, then the others."""
+        nyquist_hz = 0.5 * self._inv_dt
+        top_hz = max(item.start_frequency_hz, item.end_frequency_hz)
+        if top_hz >= nyquist_hz:
+            return Refusal(
+                RefusalKind.EXCEEDS_LIMITS,
+                f"{label}: frequency {top_hz:g} Hz is at or above half the loop's rate,"
+                f" {nyquist_hz:g} Hz ({top_hz / nyquist_hz:.2f} x it)",
+                item_index=i,
+            )
+        times = np.linspace(0.0, item.duration_s, SWEEP_LIMIT_POINTS)
+        peaks = np.array([item.peaks_at(float(s)) for s in times])  # (n, 3) per unit amp.
+        worst = peaks.argmax(axis=0)
+        frac = CONE_LIMIT_FRACTION
+        start = item.state_at(0.0)
+        limits = self._limits
+        over = []
+        for axis in Axis:
+            j = axis.value
+            amp = (item.alpha_amplitude_rad, item.beta_amplitude_rad)[j]
+            acc0 = start[4 + j]
+            reach = abs(start[2 + j]) + acc0 * acc0 / (2.0 * limits.jerk[j])
+            needs = (
+                ("velocity", max(amp * peaks[worst[0], 0], reach), limits.velocity[j], "rad/s",
+                 times[worst[0]]),
+                ("acceleration", amp * peaks[worst[1], 1], limits.acceleration[j], "rad/s^2",
+                 times[worst[1]]),
+                ("jerk", amp * peaks[worst[2], 2], limits.jerk[j], "rad/s^3", times[worst[2]]),
+            )  # fmt: skip
+            for what, value, limit, unit, at in needs:
+                if value > frac * limit:
+                    over.append((value / limit, axis, amp, what, value, limit, unit, at))
+        if not over:
+            return None
+        over.sort(key=lambda o: -o[0])
+        ratio, axis, amp, what, value, limit, unit, at = over[0]
+        text = (
+            f"{label}: a sweep of {amp:.4g} rad from {item.start_frequency_hz:g} to"
+            f" {item.end_frequency_hz:g} Hz on {_AXES[axis.value]} needs peak {what}"
+            f" {value:.4g} {unit} (at t = {at:.3f} s, {item.frequency_at(float(at)):.4g} Hz),"
+            f" {ratio:.2f} x its limit {limit:g} {unit} (at most {frac:.0%} of it allowed)"
+        )
+        if len(over) > 1:
+            text += "; also " + ", ".join(
+                f"{o[3]} {o[4]:.4g} {o[6]} on {_AXES[o[1].value]} ({o[0]:.2f} x {o[5]:g})"
+                for o in over[1:]
+            )
+        return Refusal(RefusalKind.EXCEEDS_LIMITS, text, item_index=i, axis=axis)
 
     def _sine_limits(self, i: int, item: Sine, label: str) -> Refusal | None:
         """The sine's peak velocity, acceleration and jerk per axis, A w, A w^2, A w^3
@@ -511,6 +634,31 @@ class ProgramChecks:
                 k,
             )
         return None
+
+
+def _sweep_states(item: SweptSine, s: np.ndarray) -> tuple:
+    """`SweptSine.state_at` at the times s (s), vectorized: (alpha, beta, alpha_dot,
+    beta_dot, alpha_ddot, beta_ddot), for the force need."""
+    f0, c = item.start_frequency_hz, item.rate
+    w = 2.0 * math.pi
+    if item.spacing is SweepSpacing.LINEAR:
+        f = f0 + c * s
+        theta = w * (f0 * s + 0.5 * c * s * s)
+        d1, d2 = w * f, np.full_like(s, w * c)
+    else:
+        f = f0 * np.exp(c * s)
+        theta = w * f0 * s if c == 0.0 else w * f0 * np.expm1(c * s) / c
+        d1, d2 = w * f, w * c * f
+    out = []
+    for amp, off, ph in (
+        (item.alpha_amplitude_rad, item.alpha_offset_rad, item.alpha_phase_rad),
+        (item.beta_amplitude_rad, item.beta_offset_rad, item.beta_phase_rad),
+    ):
+        x = ph + theta
+        sx, cx = np.sin(x), np.cos(x)
+        out.append((off + amp * sx, amp * d1 * cx, amp * (d2 * cx - d1 * d1 * sx)))
+    (pa, va, aa), (pb, vb, ab) = out
+    return pa, pb, va, vb, aa, ab
 
 
 def _invalid(i: int, item: ProgramItem, label: str) -> Refusal | None:

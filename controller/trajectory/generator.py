@@ -48,7 +48,7 @@ from rig.config import ControllerConfig
 from rig.hydraulics import HydraulicParams
 from rig.kinematics import alpha_beta_from_theta_phi, cone_motion
 from rig.model import RigModel
-from rig.program import ConeSweep, Hold, ProgramItem, Sine, SteppedSine, Target
+from rig.program import ConeSweep, Hold, ProgramItem, Sine, SteppedSine, SweptSine, Target
 
 _FAULT_OF_RESULT = {
     ruckig.Result.ErrorInvalidInput: TrajectoryFault.INVALID_INPUT,
@@ -71,6 +71,9 @@ _CONE_STOP = Segment.CONE_STOP
 _SINE_APPROACH = Segment.SINE_APPROACH
 _SINE = Segment.SINE
 _SINE_STOP = Segment.SINE_STOP
+_SWEEP_APPROACH = Segment.SWEEP_APPROACH
+_SWEEP = Segment.SWEEP
+_SWEEP_STOP = Segment.SWEEP_STOP
 _HOLD = Segment.HOLD
 _HOLD_APPROACH = Segment.HOLD_APPROACH
 _HOLD_ITEM = Segment.HOLD_ITEM
@@ -81,7 +84,14 @@ _STOPPED = Segment.STOPPED
 # more than the tuple's own constructor, which takes all the fields, in their order
 _new_tuple = tuple.__new__
 _ZERO = (0.0, 0.0)
-_SINE_SEGMENTS = (Segment.SINE_APPROACH, Segment.SINE, Segment.SINE_STOP)
+# the items run by their formula (`state_at`): their segments, approach, run, stop
+_FORMULA_SEGMENTS = {
+    Sine: (_SINE_APPROACH, _SINE, _SINE_STOP),
+    SweptSine: (_SWEEP_APPROACH, _SWEEP, _SWEEP_STOP),
+}
+_RUN_OF = {approach: run for approach, run, _ in _FORMULA_SEGMENTS.values()}
+_STOP_OF = {run: stop for _, run, stop in _FORMULA_SEGMENTS.values()}
+_ON_FORMULA = frozenset(x for segments in _FORMULA_SEGMENTS.values() for x in segments)
 
 
 class TrajectoryGenerator:
@@ -142,7 +152,8 @@ class TrajectoryGenerator:
         self._dwell_left = 0
         self._cone: ConeSweep | None = None
         self._track: ConeTrack | None = None  # the running cone's (its constants)
-        self._sine: Sine | None = None  # the running sine (its end point: _cone_end)
+        # the running item of a formula (a sine, a sweep; its end point: _cone_end)
+        self._sine: Sine | SweptSine | None = None
         # a stepped sine's sines and the one running (SteppedSine.sines: run in turn)
         self._parts: tuple[Sine, ...] = ()
         self._part = 0
@@ -261,7 +272,7 @@ class TrajectoryGenerator:
             fault=self._fault,
             fault_message=self._fault_message,
             dwell_left=self._dwell_left,
-            cone=self._sine if self._segment in _SINE_SEGMENTS else self._cone,
+            cone=self._sine if self._segment in _ON_FORMULA else self._cone,
             cone_end=self._cone_end,
             sweep_time=self._sweep_time,
             prev_acc=(self._prev_acc[0], self._prev_acc[1]),
@@ -301,7 +312,7 @@ class TrajectoryGenerator:
         self._fault_message = snap.fault_message
         self._dwell_left = snap.dwell_left
         moving = snap.cone
-        if isinstance(moving, Sine):
+        if isinstance(moving, Sine | SweptSine):
             self._sine, self._cone, self._track = moving, None, None
         else:
             self._sine, self._cone = None, moving
@@ -437,10 +448,10 @@ class TrajectoryGenerator:
             if segment is _CONE_SWEEP:
                 self._advance_sweep()
                 segment = self._segment
-            elif segment is _SINE:
-                segment = self._advance_sine()
+            elif segment is _SINE or segment is _SWEEP:
+                segment = self._advance_sine(segment)
             rest = self._rest
-            if segment is _SINE:
+            if segment is _SINE or segment is _SWEEP:
                 # on the sine: the formula at this cycle's time, ruckig's input kept at
                 # it (a stop, a new program or the sine's own stop start from here)
                 result = _WORKING
@@ -491,6 +502,8 @@ class TrajectoryGenerator:
                 or segment is _STOP
                 or segment is _SINE_APPROACH
                 or segment is _SINE_STOP
+                or segment is _SWEEP_APPROACH
+                or segment is _SWEEP_STOP
             ):
                 self._finished(segment, out)
             elif segment is _DWELL or segment is _HOLD_ITEM:
@@ -536,7 +549,7 @@ class TrajectoryGenerator:
             # started that long ago
             self._segment = _CONE_SWEEP
             self._sweep_time = out.time - out.trajectory.duration
-        elif segment is _CONE_STOP:
+        elif segment is _CONE_STOP or segment is _SWEEP_STOP:
             self._settle(True)
             self._enter(self._index + 1)
         elif segment is _SINE_STOP:
@@ -547,9 +560,9 @@ class TrajectoryGenerator:
                 self._enter_sine(self._parts[part])
             else:
                 self._enter(self._index + 1)
-        elif segment is _SINE_APPROACH:
+        elif segment is _SINE_APPROACH or segment is _SWEEP_APPROACH:
             # as the cone's: the sine started (time - duration) before this sample
-            self._segment = _SINE
+            self._segment = _RUN_OF[segment]
             self._sweep_time = out.time - out.trajectory.duration
         elif segment is _STOP:
             self._settle(False)
@@ -587,19 +600,20 @@ class TrajectoryGenerator:
         inp.target_velocity = tv
         inp.target_acceleration = ta
 
-    def _advance_sine(self) -> Segment:
-        """The sine's time at this cycle's sample; past its last cycle, its stop: ruckig
-        from the last sample (its input holds it) to rest at the end point."""
+    def _advance_sine(self, running: Segment) -> Segment:
+        """The sine's (or sweep's) time at this cycle's sample; past its end, its stop:
+        ruckig from the last sample (its input holds it) to rest at the end point."""
         sine = self._sine
         assert sine is not None
         s = self._sweep_time + self._dt
         if s >= sine.duration_s:
             self._set_target(self._cone_end[0], self._cone_end[1], 0.0, 0.0, 0.0, 0.0)
             self._ruckig.reset()  # the input's current state is the sine's, not ruckig's
-            self._segment = _SINE_STOP
-            return _SINE_STOP
+            stop = _STOP_OF[running]
+            self._segment = stop
+            return stop
         self._sweep_time = s
-        return _SINE
+        return running
 
     def _set_target(self, pa: float, pb: float, va: float, vb: float, aa: float, ab: float):
         tp, tv, ta = self._tp, self._tv, self._ta
@@ -630,7 +644,7 @@ class TrajectoryGenerator:
             self._set_target(item.alpha_rad, item.beta_rad, 0.0, 0.0, 0.0, 0.0)
             self._dwell_left = round(item.duration_s * self._inv_dt)
             self._segment = Segment.HOLD_APPROACH
-        elif isinstance(item, Sine):
+        elif isinstance(item, Sine | SweptSine):
             self._enter_sine(item)
         elif isinstance(item, SteppedSine):  # its sines in turn (_finished)
             self._parts = item.sines()
@@ -645,13 +659,14 @@ class TrajectoryGenerator:
             self._sweep_time = 0.0
             self._segment = Segment.CONE_APPROACH
 
-    def _enter_sine(self, item: Sine) -> None:
+    def _enter_sine(self, item: Sine | SweptSine) -> None:
+        """Start an item run by its formula: ruckig to its start state, then the formula."""
         pa, pb, va, vb, a_a, a_b = item.state_at(0.0)
         self._set_target(pa, pb, va, vb, a_a, a_b)
         self._sine = item
         self._cone_end = item.end_point
         self._sweep_time = 0.0
-        self._segment = Segment.SINE_APPROACH
+        self._segment = _FORMULA_SEGMENTS[type(item)][0]
 
     def _supply_fault(self, need: ForceNeed) -> Reference:
         capacity = self._capacity

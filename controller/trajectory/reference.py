@@ -22,6 +22,9 @@ class Segment(enum.Enum):
     SINE_APPROACH = "sine_approach"  # to the sine's start, arriving with its velocity, acc.
     SINE = "sine"  # on the sine: the formula, every cycle (ruckig not asked)
     SINE_STOP = "sine_stop"  # after the last cycle, to rest at the sine's end point
+    SWEEP_APPROACH = "sweep_approach"  # to a swept sine's start, arriving with its state
+    SWEEP = "sweep"  # on the swept sine: its formula, every cycle (ruckig not asked)
+    SWEEP_STOP = "sweep_stop"  # after the sweep, to rest at its end point
     HOLD_APPROACH = "hold_approach"  # a Hold item's move to its point (a Target's MOVE)
     # a Hold item at rest at its point for its duration (a Target's DWELL); telemetry
     # and summaries name it "<item> hold" (`phase`): HOLD's value is taken

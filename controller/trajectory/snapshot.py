@@ -10,7 +10,7 @@ import ruckig
 
 from controller.trajectory.forces import ForceNeed
 from controller.trajectory.reference import Pair, Reference, Segment, TrajectoryFault, is_done
-from rig.program import ConeSweep, ProgramItem, Sine
+from rig.program import ConeSweep, ProgramItem, Sine, SweptSine
 
 
 @dataclass(frozen=True, slots=True)
@@ -40,7 +40,7 @@ class TrajectorySnapshot:
     fault: TrajectoryFault
     fault_message: str
     dwell_left: int
-    cone: ConeSweep | Sine | None  # the running cone's or sine's (the item with a clock)
+    cone: ConeSweep | Sine | SweptSine | None  # the running cone's, sine's or sweep's
     cone_end: Pair
     sweep_time: float
     prev_acc: Pair

@@ -12,7 +12,16 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
-from rig.program import ConeSweep, Hold, ProgramItem, Sine, SteppedSine, Target
+from rig.program import (
+    ConeSweep,
+    Hold,
+    ProgramItem,
+    Sine,
+    SteppedSine,
+    SweepSpacing,
+    SweptSine,
+    Target,
+)
 from rig.telemetry.contract import SCHEMA_VERSION
 from rig.telemetry.state import sanitize
 
@@ -29,6 +38,11 @@ MAX_STEPPED_FREQUENCIES = 1000
 _STEPPED_SINE_FIELDS = (
     "alpha_amplitude", "beta_amplitude", "frequencies_hz", "settling_cycles",
     "measuring_cycles", "alpha_offset", "beta_offset", "alpha_phase", "beta_phase",
+)  # fmt: skip
+MAX_SWEEP_S = 3600.0
+_SWEPT_SINE_FIELDS = (
+    "alpha_amplitude", "beta_amplitude", "start_frequency_hz", "end_frequency_hz",
+    "duration_s", "spacing", "alpha_offset", "beta_offset", "alpha_phase", "beta_phase",
 )  # fmt: skip
 MAX_PROGRAM_ITEMS = 10000  # the defaults of [commands] max_program_items, max_payload_bytes
 MAX_COMMAND_BYTES = 1 << 20
@@ -442,6 +456,30 @@ def _stepped_sine(value: Any, sw: str, max_angle_rad: float) -> SteppedSine:
                        *_offsets(c, sw, max_angle_rad), *_phases(c, sw))  # fmt: skip
 
 
+def _swept_sine(value: Any, sw: str, max_angle_rad: float) -> SweptSine:
+    """A program item's `{"swept_sine": {...}}` body -> a `rig.program.SweptSine` (form
+    only); spacing "linear" (the default) or "logarithmic"."""
+    required = ("start_frequency_hz", "end_frequency_hz", "duration_s")
+    c = _object(value, sw, _SWEPT_SINE_FIELDS, required)
+    amplitudes = _amplitudes(c, sw, max_angle_rad)
+    f0 = _frequency(c, sw, "start_frequency_hz")
+    f1 = _frequency(c, sw, "end_frequency_hz")
+    duration = _number(c, sw, "duration_s", "s")
+    if not 0.0 < duration <= MAX_SWEEP_S:
+        raise _Invalid(
+            f"{sw}.duration_s", f"{sw}.duration_s = {duration!r} s: outside (0, {MAX_SWEEP_S:g}] s"
+        )
+    spacing = c.get("spacing", SweepSpacing.LINEAR.value)
+    names = [x.value for x in SweepSpacing]
+    if not isinstance(spacing, str) or spacing not in names:
+        raise _Invalid(
+            f"{sw}.spacing",
+            f"{sw}.spacing = {_show(spacing)}: expected one of {', '.join(map(repr, names))}",
+        )
+    return SweptSine(*amplitudes, f0, f1, duration, SweepSpacing(spacing),
+                     *_offsets(c, sw, max_angle_rad), *_phases(c, sw))  # fmt: skip
+
+
 def _amplitudes(c: dict, sw: str, max_angle_rad: float) -> tuple[float, float]:
     amplitudes = []
     for name in ("alpha_amplitude", "beta_amplitude"):
@@ -497,7 +535,9 @@ def _hold(value: Any, hw: str, max_angle_rad: float) -> Hold:
 
 
 # the items after target and cone: their payload key -> their body's parser
-_ITEM_PARSERS = {"sine": _sine, "stepped_sine": _stepped_sine, "hold": _hold}
+_ITEM_PARSERS = {
+    "sine": _sine, "stepped_sine": _stepped_sine, "swept_sine": _swept_sine, "hold": _hold,
+}  # fmt: skip
 
 
 def program_items(items: Iterable[ProgramItem]) -> list[dict[str, Any]]:
@@ -515,6 +555,19 @@ def program_items(items: Iterable[ProgramItem]) -> list[dict[str, Any]]:
                           "beta_offset": item.beta_offset_rad,
                           "alpha_phase": item.alpha_phase_rad,
                           "beta_phase": item.beta_phase_rad}}
+            )  # fmt: skip
+        elif isinstance(item, SweptSine):
+            out.append(
+                {"swept_sine": {"alpha_amplitude": item.alpha_amplitude_rad,
+                                "beta_amplitude": item.beta_amplitude_rad,
+                                "start_frequency_hz": item.start_frequency_hz,
+                                "end_frequency_hz": item.end_frequency_hz,
+                                "duration_s": item.duration_s,
+                                "spacing": item.spacing.value,
+                                "alpha_offset": item.alpha_offset_rad,
+                                "beta_offset": item.beta_offset_rad,
+                                "alpha_phase": item.alpha_phase_rad,
+                                "beta_phase": item.beta_phase_rad}}
             )  # fmt: skip
         elif isinstance(item, SteppedSine):
             out.append(
