@@ -12,6 +12,8 @@ A program is a sequence of items, each one of:
   each), run as exactly those Sine items in order.
 - `SweptSine`: a chirp from a start to an end frequency over a duration, linear or
   logarithmic, on alpha, beta or both.
+- `Triangle`: strokes at a constant rate between offset +- amplitude, with
+  jerk-limited turnarounds, for hysteresis and slew.
 - `Hold`: go to (alpha, beta), arrive at rest and hold there `duration_s` (a Target
   with a dwell, under its own segment names: a drift test reads its `hold`).
 
@@ -23,6 +25,10 @@ derived quantities (a cone's duration and last azimuth) and whether its fields a
 its domain (`not_finite`, `out_of_domain`). What it needs of the rig (the workspace,
 the limits, the forces) is the generator's acceptance check. SI units, in the field
 names.
+
+One thing at this size: the items' one definition, each a frozen dataclass with its
+formula and its own field checks, and their row form (`item_row`, `item_from_row`),
+which must name every kind.
 """
 
 from __future__ import annotations
@@ -436,7 +442,157 @@ class SweptSine:
         return None
 
 
-ProgramItem = Target | ConeSweep | Sine | Hold | SteppedSine | SweptSine
+@dataclass(frozen=True, slots=True)
+class Triangle:
+    """A triangle wave for hysteresis and slew: each axis strokes between offset -
+    amplitude and offset + amplitude (rad, >= 0, not both 0), the two in proportion
+    (a straight line, in phase), at a constant rate on each stroke: rate_rad_s (rad/s,
+    > 0) on the axis of the larger amplitude, the other's in proportion; for `cycles`
+    (an integer >= 1) whole periods. Its turnarounds are jerk-limited and analytic
+    (`profile`: constant jerk, then constant acceleration if the limit is reached,
+    then constant jerk back, symmetric about the apex at offset +- amplitude), at the
+    turnaround acceleration and jerk the generator gives it from its limits. It
+    starts and ends at the offset on an up-stroke, moving at the rate; it is approached
+    with that state, as a sine is, and brought to rest at the offset at its end.
+    """
+
+    alpha_amplitude_rad: float
+    beta_amplitude_rad: float
+    rate_rad_s: float
+    cycles: int
+    alpha_offset_rad: float = 0.0
+    beta_offset_rad: float = 0.0
+
+    @property
+    def end_point(self) -> tuple[float, float]:
+        """(alpha, beta), rad: the offset, where it starts and ends."""
+        return (self.alpha_offset_rad, self.beta_offset_rad)
+
+    def profile(self, acceleration: float, jerk: float) -> TriangleProfile:
+        """Its motion with turnarounds at this acceleration (rad/s^2) and jerk (rad/s^3),
+        both on the axis of the larger amplitude (positive)."""
+        v = self.rate_rad_s
+        t1 = math.sqrt(2.0 * v / jerk)
+        if jerk * t1 <= acceleration:  # the acceleration limit is not reached
+            a, t2 = jerk * t1, 0.0
+        else:
+            a, t1 = acceleration, acceleration / jerk
+            t2 = 2.0 * v / acceleration - t1
+        # from the turnaround's start (+v, 0 acceleration) to its apex, at half of it
+        x, _, _ = _turn(v, a, jerk, t1, t2, t1 + 0.5 * t2)
+        big = max(self.alpha_amplitude_rad, self.beta_amplitude_rad)
+        stroke_s = 2.0 * (big - x) / v
+        turn_s = 2.0 * t1 + t2
+        return TriangleProfile(
+            self, acceleration, jerk, t1, t2, x, stroke_s, turn_s, 2.0 * (stroke_s + turn_s)
+        )
+
+    def not_finite(self) -> str | None:
+        """None when every field is a finite number (a bool is not), else what is not."""
+        values = (
+            self.alpha_amplitude_rad, self.beta_amplitude_rad, self.rate_rad_s,
+            self.cycles, self.alpha_offset_rad, self.beta_offset_rad,
+        )  # fmt: skip
+        if all(_is_finite_number(x) for x in values):
+            return None
+        return (
+            f"amplitude = ({self.alpha_amplitude_rad!r}, {self.beta_amplitude_rad!r}),"
+            f" rate = {self.rate_rad_s!r} rad/s, cycles = {self.cycles!r},"
+            f" offset = ({self.alpha_offset_rad!r}, {self.beta_offset_rad!r}):"
+            " expected finite numbers"
+        )
+
+    def out_of_domain(self) -> str | None:
+        """None when the (finite) fields make a triangle, else why not."""
+        if self.alpha_amplitude_rad < 0.0 or self.beta_amplitude_rad < 0.0:
+            return (
+                f"amplitude ({self.alpha_amplitude_rad}, {self.beta_amplitude_rad}) rad: negative"
+            )
+        if self.alpha_amplitude_rad == 0.0 and self.beta_amplitude_rad == 0.0:
+            return "amplitude is 0 on both axes"
+        if self.rate_rad_s <= 0.0:
+            return f"rate {self.rate_rad_s} rad/s is not positive"
+        if self.cycles != int(self.cycles) or self.cycles < 1:
+            return f"cycles {self.cycles} is not a whole number >= 1"
+        return None
+
+
+def _turn(v: float, a: float, j: float, t1: float, t2: float, tau: float):
+    """A top turnaround's (x, v, acc) tau after its start, from (0, +v, 0): jerk -j for
+    t1, none for t2 (at -a), +j for t1, ending at (0, -v, 0)."""
+    if tau <= t1:
+        return v * tau - j * tau**3 / 6.0, v - 0.5 * j * tau * tau, -j * tau
+    x1, v1 = v * t1 - j * t1**3 / 6.0, v - 0.5 * j * t1 * t1
+    if tau <= t1 + t2:
+        u = tau - t1
+        return x1 + v1 * u - 0.5 * a * u * u, v1 - a * u, -a
+    u = 2.0 * t1 + t2 - tau  # the rest is the start's mirror, run backwards
+    return v * u - j * u**3 / 6.0, -(v - 0.5 * j * u * u), -j * u
+
+
+@dataclass(frozen=True, slots=True)
+class TriangleProfile:
+    """A `Triangle`'s motion at a turnaround acceleration and jerk (`Triangle.profile`),
+    on the axis of the larger amplitude (the other in proportion). Per period, from the
+    offset moving up: half an up-stroke, the top turnaround, a down-stroke, the bottom
+    turnaround, half an up-stroke. overshoot_rad: how far past a turnaround's start its
+    apex lies (the strokes run at the rate between offset +- (amplitude - it));
+    stroke_s, turn_s, period_s: the durations, s.
+    """
+
+    item: Triangle
+    acceleration: float
+    jerk: float
+    t1_s: float
+    t2_s: float
+    overshoot_rad: float
+    stroke_s: float
+    turn_s: float
+    period_s: float
+
+    @property
+    def duration_s(self) -> float:
+        """Time on the triangle, s: cycles periods."""
+        return self.item.cycles * self.period_s
+
+    @property
+    def end_point(self) -> tuple[float, float]:
+        return self.item.end_point
+
+    def state_at(self, s: float) -> tuple[float, float, float, float, float, float]:
+        """(alpha, beta, alpha_dot, beta_dot, alpha_ddot, beta_ddot) at s seconds on the
+        triangle (rad, rad/s, rad/s^2): the piecewise formula, nothing else."""
+        item = self.item
+        v = item.rate_rad_s
+        big = max(item.alpha_amplitude_rad, item.beta_amplitude_rad)
+        edge = big - self.overshoot_rad  # where the strokes end
+        half, turn = 0.5 * self.stroke_s, self.turn_s
+        r = s - math.floor(s / self.period_s) * self.period_s
+        if r < half:
+            x, xd, xdd = v * r, v, 0.0
+        elif r < half + turn:
+            x, xd, xdd = _turn(v, self.acceleration, self.jerk, self.t1_s, self.t2_s, r - half)
+            x += edge
+        elif r < half + turn + self.stroke_s:
+            x, xd, xdd = edge - v * (r - half - turn), -v, 0.0
+        elif r < half + 2.0 * turn + self.stroke_s:
+            u = r - half - turn - self.stroke_s
+            x, xd, xdd = _turn(v, self.acceleration, self.jerk, self.t1_s, self.t2_s, u)
+            x, xd, xdd = -edge - x, -xd, -xdd
+        else:
+            x, xd, xdd = -edge + v * (r - half - 2.0 * turn - self.stroke_s), v, 0.0
+        ka, kb = item.alpha_amplitude_rad / big, item.beta_amplitude_rad / big
+        return (
+            item.alpha_offset_rad + ka * x,
+            item.beta_offset_rad + kb * x,
+            ka * xd,
+            kb * xd,
+            ka * xdd,
+            kb * xdd,
+        )
+
+
+ProgramItem = Target | ConeSweep | Sine | Hold | SteppedSine | SweptSine | Triangle
 
 
 def item_row(item: ProgramItem) -> tuple[float, ...]:
@@ -445,7 +601,8 @@ def item_row(item: ProgramItem) -> tuple[float, ...]:
     ConeSweep, (2, its eight fields in order) for a Sine, (3, amplitudes, settling and
     measuring cycles, offsets, phases, then the frequencies: as many as the row is
     longer than 9) for a SteppedSine, (4, amplitudes, start and end frequency,
-    duration, spacing 0 linear / 1 logarithmic, offsets, phases) for a SweptSine, (6,
+    duration, spacing 0 linear / 1 logarithmic, offsets, phases) for a SweptSine, (5,
+    amplitudes, rate, cycles, offsets) for a Triangle, (6,
     alpha, beta, duration) for a Hold
     (`item_from_row` gives it back). Raises TypeError for anything else."""
     if isinstance(item, Target):
@@ -467,6 +624,11 @@ def item_row(item: ProgramItem) -> tuple[float, ...]:
             0.0 if item.spacing is SweepSpacing.LINEAR else 1.0,
             item.alpha_offset_rad, item.beta_offset_rad,
             item.alpha_phase_rad, item.beta_phase_rad,
+        )  # fmt: skip
+    if isinstance(item, Triangle):
+        return (
+            5.0, item.alpha_amplitude_rad, item.beta_amplitude_rad, item.rate_rad_s,
+            float(item.cycles), item.alpha_offset_rad, item.beta_offset_rad,
         )  # fmt: skip
     if isinstance(item, SteppedSine):
         return (
@@ -490,6 +652,9 @@ def item_from_row(row: tuple[float, ...]) -> ProgramItem:
     if row[0] == 4.0:
         spacing = SweepSpacing.LINEAR if row[6] == 0.0 else SweepSpacing.LOGARITHMIC
         return SweptSine(*row[1:6], spacing, *row[7:11])
+    if row[0] == 5.0:
+        cycles = int(row[4]) if row[4] == int(row[4]) else row[4]
+        return Triangle(row[1], row[2], row[3], cycles, row[5], row[6])
     if row[0] == 3.0:
         settling, measuring = (int(x) if x == int(x) else x for x in row[3:5])
         return SteppedSine(row[1], row[2], tuple(row[9:]), settling, measuring, *row[5:9])
@@ -503,5 +668,5 @@ def item_kind(item: ProgramItem) -> str:
 
 _KINDS = {
     ConeSweep: "cone_sweep", Sine: "sine", Hold: "hold", SteppedSine: "stepped_sine",
-    SweptSine: "swept_sine",
+    SweptSine: "swept_sine", Triangle: "triangle",
 }  # fmt: skip

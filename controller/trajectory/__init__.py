@@ -69,6 +69,7 @@ from controller.trajectory.acceptance import (
     Refusal,
     RefusalKind,
     StrokeLimit,
+    triangle_profile,
 )
 from controller.trajectory.forces import (
     CheckedProgram,
@@ -92,6 +93,8 @@ from rig.program import (
     SweepSpacing,
     SweptSine,
     Target,
+    Triangle,
+    TriangleProfile,
     item_from_row,
     item_kind,
     item_row,
@@ -130,6 +133,8 @@ __all__ = [
     "TrajectoryFault",
     "TrajectoryGenerator",
     "TrajectorySnapshot",
+    "Triangle",
+    "TriangleProfile",
     "WorkspaceBand",
     "actuator_forces",
     "cone_states",
@@ -137,4 +142,5 @@ __all__ = [
     "item_kind",
     "item_row",
     "remaining_needs",
+    "triangle_profile",
 ]

@@ -10,6 +10,10 @@ acceleration and jerk inside the per-axis limits; and, with a `ForceCapacity`, t
 force each actuator needs along every path within its share at the supply
 (`ForceNeed`, held again every cycle by the generator). A refusal is a `Refusal`
 naming the item, the point and the limit.
+
+One thing at this size: the check of every item kind (a target, a cone, the sines,
+the sweep, the triangle, the hold) is a method over the same planner, workspace band
+and force sampling (`_check_path`, `_check_point`, `_path_need`, `_worst_need`).
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ from controller.trajectory.forces import (
     harder,
     remaining_needs,
 )
-from controller.trajectory.limits import Envelope
+from controller.trajectory.limits import AxisLimits, Envelope
 from controller.trajectory.reference import Pair
 from rig.kinematics import actuator_lengths, cone_motion, workspace_violation
 from rig.program import (
@@ -41,6 +45,8 @@ from rig.program import (
     SweepSpacing,
     SweptSine,
     Target,
+    Triangle,
+    TriangleProfile,
     item_kind,
 )
 from rig.protocol import Axis
@@ -56,6 +62,7 @@ CONE_FORCE_MAX_POINTS = 2000  # a turn's force samples: one per period up to thi
 SINE_CHECK_POINTS = 72  # points of a sine's cycle checked against the workspace (and
 # each axis's extremes, where its sine is +-1); its limits are its analytic peaks
 SINE_FORCE_MAX_POINTS = 2000  # a cycle's force samples: one per period up to this many
+TRIANGLE_CHECK_POINTS = 9  # points of a triangle's line (its ends included) checked
 SWEEP_LIMIT_POINTS = 4001  # times across a sweep its peaks are taken at (ends included)
 SWEEP_FORCE_MAX_POINTS = 200_000  # a sweep's force samples: one per period up to this many
 
@@ -150,6 +157,8 @@ class ProgramChecks:
                 refusal, end, need = self._check_target(i, item.as_target(), label, named, start)
             elif isinstance(item, SweptSine):
                 refusal, end, need = self._check_sweep(i, item, label, named, start)
+            elif isinstance(item, Triangle):
+                refusal, end, need = self._check_triangle(i, item, label, named, start)
             elif isinstance(item, SteppedSine):
                 refusal, end, need = self._check_stepped(i, item, label, named, start)
             else:
@@ -443,6 +452,87 @@ class ProgramChecks:
             )
         return Refusal(RefusalKind.EXCEEDS_LIMITS, text, item_index=i, axis=axis)
 
+    def _check_triangle(self, i: int, item: Triangle, label: str, named: str, start) -> tuple:
+        """A triangle: its rate within the velocity limit and its turnarounds within its
+        amplitude (`_triangle_limits`), its line's ends and points between in the
+        workspace, the approach to its start and the stop from its end planned and
+        inside, the force along all three (one period on it: it repeats)."""
+        refusal = _invalid(i, item, label)
+        if refusal is None:
+            refusal = self._triangle_limits(i, item, label)
+        if refusal is not None:
+            return refusal, None, None
+        profile = triangle_profile(item, self._limits)
+        for k in range(TRIANGLE_CHECK_POINTS):
+            u = -1.0 + 2.0 * k / (TRIANGLE_CHECK_POINTS - 1)
+            alpha = item.alpha_offset_rad + u * item.alpha_amplitude_rad
+            beta = item.beta_offset_rad + u * item.beta_amplitude_rad
+            where = f"{label}: triangle point (alpha = {alpha:.4f} rad, beta = {beta:.4f} rad)"
+            refusal = self._check_point(
+                alpha, beta, RefusalKind.OUTSIDE_WORKSPACE, where + " ", i, k
+            )
+            if refusal is not None:
+                return refusal, None, None
+        on = profile.state_at(0.0)
+        on_line = ((on[0], on[1]), (on[2], on[3]), (on[4], on[5]))
+        refusal = self._check_path(start, on_line, label, "approach to the triangle", i)
+        if refusal is not None:
+            return refusal, None, None
+        approach_s = self._trajectory.duration
+        need = self._path_need(i, named, 0.0, "in the approach to the triangle")
+        if self._capacity is not None:
+            period = profile.period_s
+            count = max(8, min(math.ceil(period * self._inv_dt), SINE_FORCE_MAX_POINTS))
+            s = np.arange(count + 1) * (period / count)
+            states = np.array([profile.state_at(float(x)) for x in s]).T
+            need = harder(
+                need, self._worst_need(i, named, "on the triangle", approach_s + s, *states)
+            )
+        end = item.end_point
+        refusal = self._check_path((end, on_line[1], on_line[2]), (end, (0.0, 0.0), (0.0, 0.0)),
+                                   label, "stop", i)  # fmt: skip
+        if refusal is not None:
+            return refusal, end, None
+        stop_t0 = approach_s + profile.duration_s
+        need = harder(need, self._path_need(i, named, stop_t0, "in the stop after the triangle"))
+        return None, end, need
+
+    def _triangle_limits(self, i: int, item: Triangle, label: str) -> Refusal | None:
+        """Each axis's stroke rate within CONE_LIMIT_FRACTION of its velocity limit; the
+        turnaround (at the acceleration and jerk `triangle_profile` gives) turning
+        within the amplitude: its apex no farther than the amplitude past where the
+        strokes end, i.e. overshoot <= amplitude."""
+        frac = CONE_LIMIT_FRACTION
+        big = max(item.alpha_amplitude_rad, item.beta_amplitude_rad)
+        over = []
+        for axis in Axis:
+            j = axis.value
+            amp = (item.alpha_amplitude_rad, item.beta_amplitude_rad)[j]
+            rate = item.rate_rad_s * amp / big
+            limit = self._limits.velocity[j]
+            if rate > frac * limit:
+                over.append((rate / limit, axis, rate, limit))
+        if over:
+            ratio, axis, rate, limit = max(over, key=lambda o: o[0])
+            return Refusal(
+                RefusalKind.EXCEEDS_LIMITS,
+                f"{label}: a stroke at {rate:.4g} rad/s on {_AXES[axis.value]} needs velocity"
+                f" {ratio:.2f} x its limit {limit:g} rad/s (at most {frac:.0%} of it allowed)",
+                item_index=i,
+                axis=axis,
+            )
+        profile = triangle_profile(item, self._limits)
+        if profile.overshoot_rad > big:
+            return Refusal(
+                RefusalKind.EXCEEDS_LIMITS,
+                f"{label}: turning at {item.rate_rad_s:g} rad/s within the acceleration and"
+                f" jerk limits ({profile.acceleration:.4g} rad/s^2, {profile.jerk:.4g}"
+                f" rad/s^3 on the larger axis) takes {profile.overshoot_rad:.4g} rad, more"
+                f" than the amplitude {big:.4g} rad ({profile.overshoot_rad / big:.2f} x it)",
+                item_index=i,
+            )
+        return None
+
     def _sine_limits(self, i: int, item: Sine, label: str) -> Refusal | None:
         """The sine's peak velocity, acceleration and jerk per axis, A w, A w^2, A w^3
         (and, as for a cone, the velocity ruckig must reach at the start state), each
@@ -659,6 +749,19 @@ def _sweep_states(item: SweptSine, s: np.ndarray) -> tuple:
         out.append((off + amp * sx, amp * d1 * cx, amp * (d2 * cx - d1 * d1 * sx)))
     (pa, va, aa), (pb, vb, ab) = out
     return pa, pb, va, vb, aa, ab
+
+
+def triangle_profile(item: Triangle, limits: AxisLimits) -> TriangleProfile:
+    """The triangle's motion as the generator runs it: turnarounds at the largest
+    acceleration and jerk (on the axis of the larger amplitude) that keep every axis
+    within CONE_LIMIT_FRACTION of its limits, the other axis moving in proportion."""
+    big = max(item.alpha_amplitude_rad, item.beta_amplitude_rad)
+    acc, jerk = math.inf, math.inf
+    for j, amp in enumerate((item.alpha_amplitude_rad, item.beta_amplitude_rad)):
+        if amp > 0.0:
+            acc = min(acc, limits.acceleration[j] * big / amp)
+            jerk = min(jerk, limits.jerk[j] * big / amp)
+    return item.profile(CONE_LIMIT_FRACTION * acc, CONE_LIMIT_FRACTION * jerk)
 
 
 def _invalid(i: int, item: ProgramItem, label: str) -> Refusal | None:

@@ -37,7 +37,12 @@ from collections.abc import Iterable
 
 import ruckig
 
-from controller.trajectory.acceptance import ProgramChecks, Refusal, RefusalKind
+from controller.trajectory.acceptance import (
+    ProgramChecks,
+    Refusal,
+    RefusalKind,
+    triangle_profile,
+)
 from controller.trajectory.cone import ConeTrack
 from controller.trajectory.forces import CheckedProgram, ForceCapacity, ForceNeed
 from controller.trajectory.limits import AxisLimits, Envelope, WorkspaceBand
@@ -48,7 +53,17 @@ from rig.config import ControllerConfig
 from rig.hydraulics import HydraulicParams
 from rig.kinematics import alpha_beta_from_theta_phi, cone_motion
 from rig.model import RigModel
-from rig.program import ConeSweep, Hold, ProgramItem, Sine, SteppedSine, SweptSine, Target
+from rig.program import (
+    ConeSweep,
+    Hold,
+    ProgramItem,
+    Sine,
+    SteppedSine,
+    SweptSine,
+    Target,
+    Triangle,
+    TriangleProfile,
+)
 
 _FAULT_OF_RESULT = {
     ruckig.Result.ErrorInvalidInput: TrajectoryFault.INVALID_INPUT,
@@ -74,6 +89,9 @@ _SINE_STOP = Segment.SINE_STOP
 _SWEEP_APPROACH = Segment.SWEEP_APPROACH
 _SWEEP = Segment.SWEEP
 _SWEEP_STOP = Segment.SWEEP_STOP
+_TRIANGLE_APPROACH = Segment.TRIANGLE_APPROACH
+_TRIANGLE = Segment.TRIANGLE
+_TRIANGLE_STOP = Segment.TRIANGLE_STOP
 _HOLD = Segment.HOLD
 _HOLD_APPROACH = Segment.HOLD_APPROACH
 _HOLD_ITEM = Segment.HOLD_ITEM
@@ -88,6 +106,7 @@ _ZERO = (0.0, 0.0)
 _FORMULA_SEGMENTS = {
     Sine: (_SINE_APPROACH, _SINE, _SINE_STOP),
     SweptSine: (_SWEEP_APPROACH, _SWEEP, _SWEEP_STOP),
+    Triangle: (_TRIANGLE_APPROACH, _TRIANGLE, _TRIANGLE_STOP),
 }
 _RUN_OF = {approach: run for approach, run, _ in _FORMULA_SEGMENTS.values()}
 _STOP_OF = {run: stop for _, run, stop in _FORMULA_SEGMENTS.values()}
@@ -152,8 +171,10 @@ class TrajectoryGenerator:
         self._dwell_left = 0
         self._cone: ConeSweep | None = None
         self._track: ConeTrack | None = None  # the running cone's (its constants)
-        # the running item of a formula (a sine, a sweep; its end point: _cone_end)
-        self._sine: Sine | SweptSine | None = None
+        # the running item of a formula (a sine, a sweep; its end point: _cone_end) and
+        # what gives its state (the item; a triangle's profile at this one's limits)
+        self._formula_item: Sine | SweptSine | Triangle | None = None
+        self._sine: Sine | SweptSine | TriangleProfile | None = None
         # a stepped sine's sines and the one running (SteppedSine.sines: run in turn)
         self._parts: tuple[Sine, ...] = ()
         self._part = 0
@@ -272,7 +293,7 @@ class TrajectoryGenerator:
             fault=self._fault,
             fault_message=self._fault_message,
             dwell_left=self._dwell_left,
-            cone=self._sine if self._segment in _ON_FORMULA else self._cone,
+            cone=self._formula_item if self._segment in _ON_FORMULA else self._cone,
             cone_end=self._cone_end,
             sweep_time=self._sweep_time,
             prev_acc=(self._prev_acc[0], self._prev_acc[1]),
@@ -312,10 +333,11 @@ class TrajectoryGenerator:
         self._fault_message = snap.fault_message
         self._dwell_left = snap.dwell_left
         moving = snap.cone
-        if isinstance(moving, Sine | SweptSine):
-            self._sine, self._cone, self._track = moving, None, None
+        if isinstance(moving, Sine | SweptSine | Triangle):
+            self._formula_item, self._sine = moving, self._formula_of(moving)
+            self._cone, self._track = None, None
         else:
-            self._sine, self._cone = None, moving
+            self._formula_item, self._sine, self._cone = None, None, moving
             self._track = None if moving is None else ConeTrack.of(moving)
         self._part = snap.part
         running = self.active_item
@@ -448,10 +470,10 @@ class TrajectoryGenerator:
             if segment is _CONE_SWEEP:
                 self._advance_sweep()
                 segment = self._segment
-            elif segment is _SINE or segment is _SWEEP:
+            elif segment is _SINE or segment is _SWEEP or segment is _TRIANGLE:
                 segment = self._advance_sine(segment)
             rest = self._rest
-            if segment is _SINE or segment is _SWEEP:
+            if segment is _SINE or segment is _SWEEP or segment is _TRIANGLE:
                 # on the sine: the formula at this cycle's time, ruckig's input kept at
                 # it (a stop, a new program or the sine's own stop start from here)
                 result = _WORKING
@@ -504,6 +526,8 @@ class TrajectoryGenerator:
                 or segment is _SINE_STOP
                 or segment is _SWEEP_APPROACH
                 or segment is _SWEEP_STOP
+                or segment is _TRIANGLE_APPROACH
+                or segment is _TRIANGLE_STOP
             ):
                 self._finished(segment, out)
             elif segment is _DWELL or segment is _HOLD_ITEM:
@@ -549,7 +573,7 @@ class TrajectoryGenerator:
             # started that long ago
             self._segment = _CONE_SWEEP
             self._sweep_time = out.time - out.trajectory.duration
-        elif segment is _CONE_STOP or segment is _SWEEP_STOP:
+        elif segment is _CONE_STOP or segment is _SWEEP_STOP or segment is _TRIANGLE_STOP:
             self._settle(True)
             self._enter(self._index + 1)
         elif segment is _SINE_STOP:
@@ -560,7 +584,9 @@ class TrajectoryGenerator:
                 self._enter_sine(self._parts[part])
             else:
                 self._enter(self._index + 1)
-        elif segment is _SINE_APPROACH or segment is _SWEEP_APPROACH:
+        elif (
+            segment is _SINE_APPROACH or segment is _SWEEP_APPROACH or segment is _TRIANGLE_APPROACH
+        ):
             # as the cone's: the sine started (time - duration) before this sample
             self._segment = _RUN_OF[segment]
             self._sweep_time = out.time - out.trajectory.duration
@@ -644,7 +670,7 @@ class TrajectoryGenerator:
             self._set_target(item.alpha_rad, item.beta_rad, 0.0, 0.0, 0.0, 0.0)
             self._dwell_left = round(item.duration_s * self._inv_dt)
             self._segment = Segment.HOLD_APPROACH
-        elif isinstance(item, Sine | SweptSine):
+        elif isinstance(item, Sine | SweptSine | Triangle):
             self._enter_sine(item)
         elif isinstance(item, SteppedSine):  # its sines in turn (_finished)
             self._parts = item.sines()
@@ -659,11 +685,17 @@ class TrajectoryGenerator:
             self._sweep_time = 0.0
             self._segment = Segment.CONE_APPROACH
 
-    def _enter_sine(self, item: Sine | SweptSine) -> None:
+    def _formula_of(self, item: Sine | SweptSine | Triangle) -> Sine | SweptSine | TriangleProfile:
+        """What gives the item's state: itself, or a triangle's profile at the limits."""
+        return triangle_profile(item, self._limits) if isinstance(item, Triangle) else item
+
+    def _enter_sine(self, item: Sine | SweptSine | Triangle) -> None:
         """Start an item run by its formula: ruckig to its start state, then the formula."""
-        pa, pb, va, vb, a_a, a_b = item.state_at(0.0)
+        formula = self._formula_of(item)
+        pa, pb, va, vb, a_a, a_b = formula.state_at(0.0)
         self._set_target(pa, pb, va, vb, a_a, a_b)
-        self._sine = item
+        self._formula_item = item
+        self._sine = formula
         self._cone_end = item.end_point
         self._sweep_time = 0.0
         self._segment = _FORMULA_SEGMENTS[type(item)][0]

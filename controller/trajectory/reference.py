@@ -25,6 +25,9 @@ class Segment(enum.Enum):
     SWEEP_APPROACH = "sweep_approach"  # to a swept sine's start, arriving with its state
     SWEEP = "sweep"  # on the swept sine: its formula, every cycle (ruckig not asked)
     SWEEP_STOP = "sweep_stop"  # after the sweep, to rest at its end point
+    TRIANGLE_APPROACH = "triangle_approach"  # to a triangle's start (mid up-stroke, moving)
+    TRIANGLE = "triangle"  # on the triangle: its formula, every cycle (ruckig not asked)
+    TRIANGLE_STOP = "triangle_stop"  # after its last period, to rest at its offset
     HOLD_APPROACH = "hold_approach"  # a Hold item's move to its point (a Target's MOVE)
     # a Hold item at rest at its point for its duration (a Target's DWELL); telemetry
     # and summaries name it "<item> hold" (`phase`): HOLD's value is taken

@@ -10,7 +10,7 @@ import ruckig
 
 from controller.trajectory.forces import ForceNeed
 from controller.trajectory.reference import Pair, Reference, Segment, TrajectoryFault, is_done
-from rig.program import ConeSweep, ProgramItem, Sine, SweptSine
+from rig.program import ConeSweep, ProgramItem, Sine, SweptSine, Triangle
 
 
 @dataclass(frozen=True, slots=True)
@@ -40,7 +40,7 @@ class TrajectorySnapshot:
     fault: TrajectoryFault
     fault_message: str
     dwell_left: int
-    cone: ConeSweep | Sine | SweptSine | None  # the running cone's, sine's or sweep's
+    cone: ConeSweep | Sine | SweptSine | Triangle | None  # the running item with a clock
     cone_end: Pair
     sweep_time: float
     prev_acc: Pair

@@ -1,7 +1,11 @@
 """Command payloads: their form checked and parsed (`parse_empty`, `parse_target`,
 `parse_program` into `rig.program`'s items, each error a `CommandError` naming the
 field), the program's JSON written back (`program_items`) and the replies
-(`reply_payload`)."""
+(`reply_payload`).
+
+One thing at this size: the command payloads' one parser; every program item kind's
+body is a few lines of it, sharing its field readers (`_number`, `_angle`, `_whole`)
+and its error form."""
 
 from __future__ import annotations
 
@@ -21,6 +25,7 @@ from rig.program import (
     SweepSpacing,
     SweptSine,
     Target,
+    Triangle,
 )
 from rig.telemetry.contract import SCHEMA_VERSION
 from rig.telemetry.state import sanitize
@@ -43,6 +48,10 @@ MAX_SWEEP_S = 3600.0
 _SWEPT_SINE_FIELDS = (
     "alpha_amplitude", "beta_amplitude", "start_frequency_hz", "end_frequency_hz",
     "duration_s", "spacing", "alpha_offset", "beta_offset", "alpha_phase", "beta_phase",
+)  # fmt: skip
+MAX_TRIANGLE_RATE = 100.0  # rad/s: a sanity bound, the velocity limit refuses far lower
+_TRIANGLE_FIELDS = (
+    "alpha_amplitude", "beta_amplitude", "rate", "cycles", "alpha_offset", "beta_offset",
 )  # fmt: skip
 MAX_PROGRAM_ITEMS = 10000  # the defaults of [commands] max_program_items, max_payload_bytes
 MAX_COMMAND_BYTES = 1 << 20
@@ -480,6 +489,20 @@ def _swept_sine(value: Any, sw: str, max_angle_rad: float) -> SweptSine:
                      *_offsets(c, sw, max_angle_rad), *_phases(c, sw))  # fmt: skip
 
 
+def _triangle(value: Any, tw: str, max_angle_rad: float) -> Triangle:
+    """A program item's `{"triangle": {...}}` body -> a `rig.program.Triangle` (form
+    only)."""
+    c = _object(value, tw, _TRIANGLE_FIELDS, ("rate", "cycles"))
+    amplitudes = _amplitudes(c, tw, max_angle_rad)
+    rate = _number(c, tw, "rate", "rad/s")
+    if not 0.0 < rate <= MAX_TRIANGLE_RATE:
+        raise _Invalid(
+            f"{tw}.rate", f"{tw}.rate = {rate!r} rad/s: outside (0, {MAX_TRIANGLE_RATE:g}] rad/s"
+        )
+    n = _whole(c, tw, "cycles", 1, MAX_SINE_CYCLES)
+    return Triangle(*amplitudes, rate, n, *_offsets(c, tw, max_angle_rad))
+
+
 def _amplitudes(c: dict, sw: str, max_angle_rad: float) -> tuple[float, float]:
     amplitudes = []
     for name in ("alpha_amplitude", "beta_amplitude"):
@@ -536,7 +559,8 @@ def _hold(value: Any, hw: str, max_angle_rad: float) -> Hold:
 
 # the items after target and cone: their payload key -> their body's parser
 _ITEM_PARSERS = {
-    "sine": _sine, "stepped_sine": _stepped_sine, "swept_sine": _swept_sine, "hold": _hold,
+    "sine": _sine, "stepped_sine": _stepped_sine, "swept_sine": _swept_sine,
+    "triangle": _triangle, "hold": _hold,
 }  # fmt: skip
 
 
@@ -568,6 +592,14 @@ def program_items(items: Iterable[ProgramItem]) -> list[dict[str, Any]]:
                                 "beta_offset": item.beta_offset_rad,
                                 "alpha_phase": item.alpha_phase_rad,
                                 "beta_phase": item.beta_phase_rad}}
+            )  # fmt: skip
+        elif isinstance(item, Triangle):
+            out.append(
+                {"triangle": {"alpha_amplitude": item.alpha_amplitude_rad,
+                              "beta_amplitude": item.beta_amplitude_rad,
+                              "rate": item.rate_rad_s, "cycles": item.cycles,
+                              "alpha_offset": item.alpha_offset_rad,
+                              "beta_offset": item.beta_offset_rad}}
             )  # fmt: skip
         elif isinstance(item, SteppedSine):
             out.append(
