@@ -26,6 +26,14 @@ The program items (`rig.program`, re-exported here):
   to rest at the end point (where it began). The jerk steps where ruckig hands over,
   by at most the limit plus the sine's peak (checked below 98 % of the limit): no more
   than a ruckig profile's own switches from +limit to -limit.
+- `SteppedSine`: its `sines()` run as exactly those Sine items in order (the
+  snapshot's `part` says which), bit for bit the program of its sines.
+- `SweptSine` and `Triangle`: run as the sine is (approach, the formula every cycle,
+  stop; segments sweep_* and triangle_*). A triangle's formula is its `TriangleProfile`
+  at 98 % of the acceleration and jerk limits of the axis that binds
+  (`triangle_profile`: the check and the run take the same one).
+- `Hold`: its Target with a dwell (`as_target`), under segments hold_approach and
+  hold_item (named "<i> hold").
 
 Force feasibility (with the actuators' `HydraulicParams`): along every item's path the
 inverse-dynamics force of each actuator (`rig.dynamics.inverse_dynamics`: inertia,

@@ -38,7 +38,8 @@ in every command and, when given, must equal `SCHEMA_VERSION`):
 - `arm`, `disarm`, `estop`, `reset`: empty payload or `{}` (`parse_empty`).
 - `target`: `{"alpha": 0.1, "beta": -0.05}`, rad (`parse_target`: a `rig.program.Target`).
 - `program`: a JSON list of items, or `{"v": 1, "items": [...]}` (`parse_program`: the
-  `rig.program` items, `Target`, `ConeSweep` and `Sine`). An item is exactly one of::
+  `rig.program` items, `Target`, `ConeSweep`, `Sine`, `SteppedSine`, `SweptSine`,
+  `Triangle`, `Hold`). An item is exactly one of::
 
       {"target": {"alpha": rad, "beta": rad}, "dwell_s": s}      # dwell_s optional, 0
       {"cone": {"theta": rad, "phi_rate": rad/s, "turns": n,     # phi_start optional, 0
@@ -47,6 +48,15 @@ in every command and, when given, must equal `SCHEMA_VERSION`):
                 "frequency_hz": Hz, "cycles": n,                 # the rest optional, 0
                 "alpha_offset": rad, "beta_offset": rad,
                 "alpha_phase": rad, "beta_phase": rad}}
+      {"stepped_sine": {"frequencies_hz": [Hz, ...],             # settling_cycles
+                        "measuring_cycles": n, ...}}             # optional, 0; the rest
+                                                                 # as a sine's
+      {"swept_sine": {"start_frequency_hz": Hz,                  # spacing optional,
+                      "end_frequency_hz": Hz, "duration_s": s,   # "linear"; the rest
+                      "spacing": "logarithmic", ...}}            # as a sine's
+      {"triangle": {"alpha_amplitude": rad, "beta_amplitude": rad,  # offsets optional
+                    "rate": rad/s, "cycles": n}}
+      {"hold": {"alpha": rad, "beta": rad, "duration_s": s}}
 
   Example, a step, a 2 s dwell, then two turns of a 10 degree cone at 1 rad/s::
 

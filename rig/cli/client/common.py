@@ -99,10 +99,28 @@ rig/<id>/cmd/program, see rig/telemetry/__init__.py):
     [[items]]
     sine = {alpha_amplitude = 0.01, frequency_hz = 2.0, cycles = 5}
 
+    [[items]]
+    stepped_sine = {alpha_amplitude = 0.01, frequencies_hz = [1.0, 2.0], measuring_cycles = 5}
+
+    [[items]]
+    swept_sine = {alpha_amplitude = 0.005, start_frequency_hz = 0.5, end_frequency_hz = 10.0,
+                  duration_s = 30.0, spacing = "logarithmic"}
+
+    [[items]]
+    triangle = {alpha_amplitude = 0.02, rate = 0.05, cycles = 3}
+
+    [[items]]
+    hold = {alpha = 0.0, beta = 0.0, duration_s = 60.0}
+
   target: alpha, beta (rad), dwell_s optional (s, default 0); cone: theta (rad),
   phi_rate (rad/s, sign = direction), turns, phi_start optional (rad, default 0);
   sine: alpha_amplitude, beta_amplitude (rad, >= 0, one > 0, default 0), frequency_hz,
-  cycles (whole), alpha_offset, beta_offset, alpha_phase, beta_phase optional (rad, 0).
+  cycles (whole), alpha_offset, beta_offset, alpha_phase, beta_phase optional (rad, 0);
+  stepped_sine: frequencies_hz (a list), measuring_cycles, settling_cycles (0), the rest
+  as a sine's; swept_sine: start_frequency_hz, end_frequency_hz, duration_s, spacing
+  ("linear", or "logarithmic"), the rest as a sine's; triangle: alpha_amplitude,
+  beta_amplitude (rad), rate (rad/s), cycles, alpha_offset, beta_offset (rad, 0);
+  hold: alpha, beta (rad), duration_s (s).
   Errors name the item counting from 0: program[1].cone.turns is the second item.
 
 """
