@@ -147,3 +147,44 @@ def test_a_hold_is_held_in_lockstep_and_named_in_the_summary(config: RigConfig) 
     print(f"hold: max {np.max(np.abs(err)) * 1e3:.4f} mrad, after 0.2 s {late * 1e3:.4f} mrad,"
           f" drift {slope * 1e3:.4f} mrad/s")  # fmt: skip
     assert np.max(np.abs(err)) < 0.4e-3 and late < 0.08e-3 and abs(slope) < 0.02e-3
+
+
+def test_a_campaign_reads_the_characterisation_items_and_bounds_their_phases(
+    config, tmp_path
+) -> None:
+    """A campaign's program file with a stepped sine, a swept sine, a triangle and a
+    hold is read as `rigctl program` reads it and checked as a run would be; their
+    phases (`sweep`, `triangle`, `hold`, ...) are ones a tracking bound may name; a
+    triangle too fast is refused under the key naming its file, naming the limit."""
+    from rig.cli.campaign_run import load, segment_phases
+    from rig.config import ConfigError
+
+    phases = segment_phases()
+    assert {"sweep_approach", "sweep", "sweep_stop", "triangle_approach", "triangle",
+            "triangle_stop", "hold_approach", "hold"} <= phases  # fmt: skip
+    assert "hold_item" not in phases  # (named "<i> hold")
+    (tmp_path / "items.toml").write_text(
+        "[[items]]\nstepped_sine = {alpha_amplitude = 0.01, frequencies_hz = [1.0, 2.0],"
+        " measuring_cycles = 2}\n"
+        "[[items]]\nswept_sine = {alpha_amplitude = 0.01, start_frequency_hz = 0.5,"
+        ' end_frequency_hz = 4.0, duration_s = 4.0, spacing = "logarithmic"}\n'
+        "[[items]]\ntriangle = {alpha_amplitude = 0.02, rate = 0.05, cycles = 1}\n"
+        "[[items]]\nhold = {alpha = 0.0, beta = 0.0, duration_s = 2.0}\n"
+    )
+    (tmp_path / "fast.toml").write_text(
+        "[[items]]\ntriangle = {alpha_amplitude = 0.1, rate = 3.5, cycles = 1}\n"
+    )
+    campaign = tmp_path / "c.toml"
+    campaign.write_text(
+        'duration_s = 3.0\n[[matrix]]\nscenarios = ["nominal"]\nprograms = ["items.toml"]\n'
+        "pass.tracking.sweep = { rms_mrad = 0.1, max_mrad = 0.5 }\n"
+        "pass.tracking.triangle = { rms_mrad = 0.1, max_mrad = 0.5 }\n"
+        "pass.tracking.hold = { rms_mrad = 0.1, max_mrad = 0.5 }\n"
+    )
+    (matrix,) = load(campaign, config).matrices
+    assert sorted(phase for phase, _ in matrix.criteria.tracking) == ["hold", "sweep", "triangle"]
+    campaign.write_text(campaign.read_text().replace("items.toml", "fast.toml"))
+    with pytest.raises(ConfigError) as caught:
+        load(campaign, config)
+    (issue,) = caught.value.issues
+    assert issue.key == "matrix[0].programs[0]" and "velocity 1.17 x its limit" in str(issue)
