@@ -30,7 +30,7 @@ from rig.config import ControllerConfig, RigConfig
 from rig.model import RigModel
 from rig.telemetry import CommandError, parse_program, program_items
 from tests.test_stepped_sine import _run_with_times, within_limits
-from tests.test_trajectory import DT, make
+from tests.test_trajectory import DT, make, run_until_done
 
 TRI = Triangle(0.02, 0.01, 0.2, 2, 0.01, -0.005)
 
@@ -281,3 +281,30 @@ def test_a_triangle_beyond_the_force_share_is_refused_naming_the_item(model, con
     refusal = gen.run_program([Triangle(0.05, 0.0, 0.5, 2)])
     assert refusal is not None and refusal.kind is RefusalKind.EXCEEDS_FORCE, refusal
     assert refusal.message.startswith("program item 0 (triangle): actuator ")
+
+
+@pytest.mark.parametrize("segment", [Segment.TRIANGLE, Segment.SWEEP])
+def test_a_stop_in_a_triangle_s_or_sweep_s_middle_brakes_from_where_it_is(
+    model: RigModel, cfg: ControllerConfig, segment: Segment
+) -> None:
+    """400 steps into the run (the triangle's top turnaround near), stop(): braking
+    from the formula's state, continuous (no jump in position, velocity or
+    acceleration) and within the limits, to rest."""
+    from controller.trajectory import SweepSpacing, SweptSine
+
+    item = TRI if segment is Segment.TRIANGLE else SweptSine(0.01, 0.0, 1.0, 4.0, 2.0,
+                                                              SweepSpacing.LOGARITHMIC)  # fmt: skip
+    gen = make(model, cfg)
+    assert gen.run_program([item]) is None
+    refs = []
+    while len([r for r in refs if r.segment is segment]) < 400:
+        refs.append(gen.step())
+    last = refs[-1]
+    gen.stop()
+    refs += run_until_done(gen)
+    first = refs[[r.segment for r in refs].index(Segment.STOP)]
+    for j in (0, 1):
+        assert abs(first.q_ref[j] - last.q_ref[j]) <= abs(last.qd_ref[j]) * DT + 1e-9
+        assert abs(first.qd_ref[j] - last.qd_ref[j]) <= 40.0 * DT * (1 + 1e-9)
+    assert gen.segment is Segment.STOPPED and gen.step().qd_ref == (0.0, 0.0)
+    within_limits(refs, cfg)
