@@ -4,6 +4,8 @@ under its own segment names (`hold_approach`, `hold`), for a drift test."""
 from __future__ import annotations
 
 import json
+import time
+import types
 
 import numpy as np
 import pytest
@@ -188,3 +190,45 @@ def test_a_campaign_reads_the_characterisation_items_and_bounds_their_phases(
         load(campaign, config)
     (issue,) = caught.value.issues
     assert issue.key == "matrix[0].programs[0]" and "velocity 1.17 x its limit" in str(issue)
+
+
+@pytest.mark.realtime
+def test_the_checker_s_process_checks_from_a_snapshot_in_a_hold(config: RigConfig) -> None:
+    """A program sent while a hold holds: the snapshot crosses to the checker's
+    process, which steps a copy ahead and checks a new hold (parsed there from the
+    payload) from that state, the state this process gets; one outside the workspace
+    comes back refused naming the item."""
+    from controller.program_checker import CheckJob, ProgramChecker
+    from controller.trajectory import TrajectoryGenerator
+    from rig.hydraulics import hydraulic_params
+
+    period = 1.0 / config.controller.rate_hz
+    model = RigModel.from_config(config)
+    gen = TrajectoryGenerator(model, config.controller, period, hydraulic_params(config))
+    assert gen.reset(0.0, 0.0) is None and gen.run_program([HOLD]) is None
+    while gen.segment is not Segment.HOLD_ITEM:
+        gen.step()
+    snapshot, lead = gen.snapshot(), 50
+    for _ in range(lead):
+        gen.step()
+    expected = gen.current_state()
+    command = types.SimpleNamespace(command="program")
+    ok = json.dumps(program_items([Hold(0.0, 0.02, 3.0)])).encode()
+    bad = json.dumps(program_items([Hold(0.6, 0.0, 3.0)])).encode()
+    checker = ProgramChecker(config, period)
+    try:
+        assert checker.wait_ready(60.0)
+        for order, payload in enumerate((ok, bad)):
+            checker.submit(CheckJob(command, (), snapshot, lead, order, 0, payload=payload))
+        deadline = time.monotonic() + 30.0
+        while len(checker.results) < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        first, second = checker.results
+    finally:
+        checker.close()
+    assert first.refusal is None, first.refusal
+    assert first.start == expected and first.start_step == snapshot.steps + lead
+    assert tuple(first.items.items) == (Hold(0.0, 0.02, 3.0),)
+    assert (
+        second.refusal.startswith("item 0 (Hold): ") and "outside the workspace" in second.refusal
+    )
