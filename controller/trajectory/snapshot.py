@@ -10,7 +10,7 @@ import ruckig
 
 from controller.trajectory.forces import ForceNeed
 from controller.trajectory.reference import Pair, Reference, Segment, TrajectoryFault, is_done
-from rig.program import ConeSweep, ProgramItem, Sine
+from rig.program import ConeSweep, ProgramItem, Sine, SweptSine, Triangle
 
 
 @dataclass(frozen=True, slots=True)
@@ -26,7 +26,7 @@ class TrajectorySnapshot:
     program's `CheckedProgram.needs`; supply_pa (Pa abs) and supply_measured: the supply
     the checks take (`set_supply`); limits_scale: a shaped stop's s (1 otherwise).
     cone, cone_end, sweep_time: the running cone's or sine's item, end point and time
-    on it (s).
+    on it (s); part: which of a stepped sine's sines runs (0 otherwise).
     """
 
     steps: int
@@ -40,7 +40,7 @@ class TrajectorySnapshot:
     fault: TrajectoryFault
     fault_message: str
     dwell_left: int
-    cone: ConeSweep | Sine | None  # the running cone's or sine's (the item with a clock)
+    cone: ConeSweep | Sine | SweptSine | Triangle | None  # the running item with a clock
     cone_end: Pair
     sweep_time: float
     prev_acc: Pair
@@ -49,6 +49,7 @@ class TrajectorySnapshot:
     supply_pa: float = math.nan
     supply_measured: bool = False
     limits_scale: float = 1.0
+    part: int = 0  # a stepped sine's: which of its sines runs
 
     @property
     def settled(self) -> bool:
