@@ -31,7 +31,7 @@ from rig.characterise import (
 )
 from rig.cli import main
 from rig.cli.characterise_run import stream_decimation
-from rig.program import Sine, Target
+from rig.program import Sine, SteppedSine, SweepSpacing, SweptSine, Target
 
 
 def _fr(tmp_path, *options: str) -> list[str]:
@@ -41,14 +41,23 @@ def _fr(tmp_path, *options: str) -> list[str]:
 # --- plans, segments, the analysis on known signals -----------------------------------
 
 
-def test_a_stepped_plan_is_one_sine_per_amplitude_and_frequency_on_its_axis():
+def test_a_stepped_plan_is_a_stepped_sine_per_amplitude_on_its_axis():
     plan = FrPlan(Axis.BETA, (1e-3, 2e-3), Excitation.STEPPED, (5.0, 10.0), 1, 3)
     assert plan.program() == (
+        SteppedSine(0.0, 1e-3, (5.0, 10.0), 1, 3), SteppedSine(0.0, 2e-3, (5.0, 10.0), 1, 3)
+    )  # fmt: skip
+    sines = [sine for item in plan.program() for sine in item.sines()]
+    assert sines == [  # the n-th `sine` segment is the n-th measurement
         Sine(0.0, 1e-3, 5.0, 4), Sine(0.0, 1e-3, 10.0, 4),
         Sine(0.0, 2e-3, 5.0, 4), Sine(0.0, 2e-3, 10.0, 4),
-    )  # fmt: skip
+    ]  # fmt: skip
     assert plan.measurements() == [(1e-3, 5.0), (1e-3, 10.0), (2e-3, 5.0), (2e-3, 10.0)]
     assert plan_from_json(to_json(plan)) == plan
+    swept = FrPlan(Axis.ALPHA, (2e-3,), Excitation.SWEPT, start_hz=1.0, end_hz=15.0,
+                   duration_s=20.0, logarithmic=True)  # fmt: skip
+    assert swept.program() == (SweptSine(2e-3, 0.0, 1.0, 15.0, 20.0, SweepSpacing.LOGARITHMIC),)
+    assert swept.measurements() == [(2e-3, None)] and swept.segment_phase == "sweep"
+    assert plan_from_json(to_json(swept)) == swept
     steps = StepPlan(Axis.ALPHA, (5e-3, -2e-3), 0.05, 0.5)
     assert steps.program() == (
         Target(5e-3, 0.0, 0.5), Target(0.0, 0.0, 0.5),

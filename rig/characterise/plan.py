@@ -14,7 +14,7 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from rig.program import ProgramItem, Sine, Target
+from rig.program import ProgramItem, SteppedSine, SweepSpacing, SweptSine, Target
 
 
 class Axis(enum.Enum):
@@ -32,8 +32,8 @@ class Axis(enum.Enum):
 class Excitation(enum.Enum):
     """How a frequency response is excited."""
 
-    STEPPED = "stepped"  # a series of sines, one frequency each (segment `sine`)
-    SWEPT = "swept"  # one chirp over a band (segment `sweep`)
+    STEPPED = "stepped"  # a SteppedSine: a sine per frequency (segment `sine` each)
+    SWEPT = "swept"  # a SweptSine: one chirp over a band (segment `sweep`)
 
 
 def _positive(name: str, value: float, unit: str) -> float:
@@ -120,15 +120,19 @@ class FrPlan:
         return [(a, f) for a in self.amplitudes_rad for f in self.frequencies_hz]
 
     def program(self) -> tuple[ProgramItem, ...]:
-        """The program items, amplitude after amplitude."""
+        """The program items, amplitude after amplitude: a `SteppedSine` each (run as its
+        `sines()`, one `Sine` per frequency: the n-th `sine` segment is the n-th
+        frequency) or a `SweptSine` each."""
         if self.excitation is Excitation.STEPPED:
             return tuple(
-                Sine(*_pair(self.axis, a), f, self.cycles)
+                SteppedSine(
+                    *_pair(self.axis, a),
+                    self.frequencies_hz,
+                    self.settle_cycles,
+                    self.measure_cycles,
+                )
                 for a in self.amplitudes_rad
-                for f in self.frequencies_hz
             )
-        from rig.program import SweepSpacing, SweptSine  # type: ignore[attr-defined]
-
         spacing = SweepSpacing.LOGARITHMIC if self.logarithmic else SweepSpacing.LINEAR
         return tuple(
             SweptSine(
