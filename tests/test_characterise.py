@@ -404,6 +404,29 @@ def test_the_swept_segment_tiles_the_record_so_its_top_frequencies_are_analysed(
     assert 0 <= t.size - (segments + 1) * samples // 2 < segments + 1
 
 
+@pytest.mark.lockstep
+def test_swept_and_stepped_agree_where_the_coherence_is_high(tmp_path):
+    """2 mrad on the nominal plant: a 6 s linear sweep from 2 to 12 Hz against stepped
+    sines at 3, 5 and 8 Hz agree within 0.1 dB and 0.5 deg (measured: within 0.03 dB
+    and 0.02 deg) where the swept coherence is at least 0.9, and all three are compared;
+    the issue's bound is 0.5 dB and 5 deg."""
+    stepped, swept = tmp_path / "stepped", tmp_path / "swept"
+    common = ("--axis", "alpha", "--amplitude", "2", "--lockstep")
+    assert main(["fr", *common, "--stepped", "3,5,8", "--settle", "1", "--cycles", "3",
+                 "--out", str(stepped)]) == 0  # fmt: skip
+    assert main(["fr", *common, "--swept", "2", "12", "--duration", "6", "--out",
+                 str(swept)]) == 0  # fmt: skip
+    agreement = compare(read_curves(stepped / "fr.json")[2.0], read_curves(swept / "fr.json")[2.0])
+    assert [f for f, *_ in agreement] == [3.0, 5.0, 8.0]
+    for f, gain_db, phase_deg, coherence in agreement:
+        assert abs(gain_db) < 0.1 and abs(phase_deg) < 0.5, (f, gain_db, phase_deg)
+        assert coherence > 0.99
+    body = json.loads((swept / "fr.json").read_text())
+    (summary,) = body["summary"]
+    assert summary["excitation"] == "swept" and summary["min_coherence"] >= 0.9
+    assert summary["highest_hz"] > 11.0  # the band's top is analysed (tiled segments)
+
+
 def _sim(endpoint: str, config, tmp_path) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-m", "rig.cli", "run", "--sim", "--no-demo", "--zenoh-listen",
