@@ -402,6 +402,99 @@ def test_a_1000_item_program_sent_while_moving_is_taken_over_at_its_step(config)
         service.close()
 
 
+CHARACTERISATION_PROGRAM = [  # every characterisation item, small and slow (rad, Hz, s)
+    {"stepped_sine": {"alpha_amplitude": 0.002, "beta_amplitude": 0.0,
+                      "frequencies_hz": [2.0, 4.0], "settling_cycles": 1,
+                      "measuring_cycles": 1}},
+    {"swept_sine": {"alpha_amplitude": 0.0, "beta_amplitude": 0.002,
+                    "start_frequency_hz": 1.0, "end_frequency_hz": 4.0, "duration_s": 1.0,
+                    "spacing": "logarithmic"}},
+    {"triangle": {"alpha_amplitude": 0.01, "beta_amplitude": 0.0, "rate": 0.05,
+                  "cycles": 1}},
+    {"hold": {"alpha": 0.005, "beta": -0.005, "duration_s": 0.2}},
+    {"sine": {"alpha_amplitude": 0.002, "beta_amplitude": 0.002, "frequency_hz": 2.0,
+              "cycles": 1, "beta_phase": 1.5707963267948966}},
+]  # fmt: skip
+
+
+@pytest.mark.realtime
+def test_a_characterisation_program_sent_while_on_a_sine_is_checked_off_the_loop(config):
+    """A program of every characterisation item (a stepped sine, a swept sine, a
+    triangle, a hold, a sine) sent over Zenoh while the platform is on a sine (the
+    reference moving, 1 ms lockstep steps paced at about real time): checked in the
+    checker's process from the state the loop's reference reaches ahead, started at that
+    step from exactly that state without a jump, and then run through every item's
+    segments in order to the end, no fault."""
+    from controller.node import ControllerNode
+    from rig.program import Sine
+
+    endpoint = free_loopback_endpoint()
+    service = ZenohService(ServiceConfig.from_rig(RIG, listen=(endpoint,), command_callbacks=True))
+    service.open()
+    client = Client(endpoint)
+    journal: list[Event] = []
+    try:
+        with Lockstep(config, autostart=[]) as ls:
+            ls.node = ControllerNode(
+                ls.controller, zenoh=service, check_off_loop=True, journal=journal.append
+            )
+            assert ls.node.checker.wait_ready(60.0)
+            ls.run_for(0.15)
+            sine = Sine(0.02, 0.0, 1.0, 20)
+            assert ls.controller.arm() is None and ls.controller.run_program([sine]) is None
+            ls.run_for(1.0)  # on the sine: moving
+            assert ls.controller.trajectory.segment.value == "sine"
+            on_the_loop: list[int] = []
+            original_check = ls.controller.trajectory._check_all
+
+            def watched(*args):
+                on_the_loop.append(threading.get_ident())
+                return original_check(*args)
+
+            ls.controller.trajectory._check_all = watched
+            taken_over: list[tuple] = []
+            original_start = ls.controller.trajectory.start_checked
+
+            def start_checked(items):
+                taken_over.append(ls.controller.trajectory.current_state())
+                original_start(items)
+
+            ls.controller.trajectory.start_checked = start_checked
+            box = client.ask("program", json.dumps(CHARACTERISATION_PROGRAM).encode(), 30.0)
+            replies = _paced(ls, box)
+            assert replies[0][0], replies
+            assert on_the_loop == [] and ls.node.checker.pid != os.getpid()
+            started = [e for e in journal if isinstance(e, Call) and e.cmd == "start_checked"]
+            assert len(started) == 1 and started[0].refusal is None
+            (state,) = taken_over
+            assert abs(state[1][0]) > 0.01  # still moving then (the sine's peak 0.126 rad/s)
+            for now, planned in zip(state, started[0].details["start"], strict=True):
+                assert max(abs(a - b) for a, b in zip(now, planned, strict=True)) < 1e-9
+            before = ls.controller.trajectory.reference.q_ref
+            after = ls.step().q_ref
+            assert math.dist(before, after) < 3.0 * ls.period_s
+            phases: list[str] = []
+            for _ in range(20000):
+                record = ls.step()
+                phase = record.segment.split(" ", 1)[-1]
+                if not phases or phases[-1] != phase:
+                    phases.append(phase)
+                if ls.controller.trajectory.done:
+                    break
+            assert ls.controller.trajectory.done, phases
+            assert ls.controller.fault_history == []
+            wanted = ["sine_approach", "sine", "sine_stop", "sine_approach", "sine", "sine_stop",
+                      "sweep_approach", "sweep", "sweep_stop",
+                      "triangle_approach", "triangle", "triangle_stop",
+                      "hold_approach", "hold", "sine_approach", "sine", "sine_stop"]  # fmt: skip
+            seen = iter(phases)
+            assert all(w in seen for w in wanted), phases  # in this order
+            ls.node.close()
+    finally:
+        client.close()
+        service.close()
+
+
 def _within(condition, timeout_s: float = 5.0) -> bool:
     """Whether condition() holds within timeout_s (polled): for what travels over
     Zenoh, whose delivery time is the host's."""
