@@ -4,7 +4,7 @@ This module holds only the parser's top (its description, its exit statuses, the
 commands by task, `--version`) and `main`; each command lives in a module of its own,
 with its parser, its handler and its exit statuses: `offline` (check-config, paper),
 `bench_commands`, `campaign`, `run_command`, `sim_command`, `client` (arm ... status), `monitor`,
-`record`, `plot`, `replay`, `can_info`. Each imports what it needs inside its handler,
+`record`, `plot`, `replay`, `can_info`, `acceptance`. Each imports what it needs inside its handler,
 so that `rigctl check-config` does not pay for matplotlib, a client command for none of
 the others (`build_parser(clients_only=True)`), and so that `rig` never imports the
 controller or the simulator at module level (docs/design.md, layout and boundaries).
@@ -45,6 +45,7 @@ COMMAND_GROUPS = (
     ("run the rig", ("run", "sim")),
     ("command a running controller", ("arm", "disarm", "estop", "reset", "target", "program")),
     ("watch it", ("status", "monitor", "record")),
+    ("characterise the gimbal", ("acceptance",)),
     ("offline", ("plot", "replay", "check-config", "can-info", "paper", "bench", "campaign")),
 )
 
@@ -86,6 +87,7 @@ def build_parser(clients_only: bool = False) -> argparse.ArgumentParser:
         return parser
     # imported here, not above: a client command builds none of them (clients_only)
     from rig.cli import (
+        acceptance,
         bench_commands,
         campaign,
         can_info,
@@ -110,6 +112,7 @@ def build_parser(clients_only: bool = False) -> argparse.ArgumentParser:
     record.register(sub)
     plot.register(sub)
     replay.register(sub)
+    acceptance.register(sub)
     return parser
 
 
