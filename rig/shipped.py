@@ -3,9 +3,10 @@ the test campaigns, the acceptance procedures.
 
 Their one copy is the repository's config/ folder (config/rig.toml, config/rig.dbc,
 config/scenarios/*.toml, config/campaigns/, config/acceptance/: the paths the README and
-docs/design.md name), which pyproject.toml installs as the package `rig._data`. Read through importlib.resources,
-they are the clone's files under an editable install and the installed copies under a
-wheel's, so every path into config/ is built here and nowhere else.
+docs/design.md name), which pyproject.toml installs as the package `rig._data`. Read
+through importlib.resources, they are the clone's files under an editable install and
+the installed copies under a wheel's, so every path into config/ is built here and
+nowhere else.
 """
 
 from __future__ import annotations

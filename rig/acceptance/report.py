@@ -251,9 +251,12 @@ def terminal_lines(ordered: Sequence[TestResult]) -> list[str]:
     lines = []
     for r in ordered:
         mark = "pass" if r.passed else r.status.value
-        lines.append(f"{mark}  test[{r.index}] {r.name} ({r.kind.value}): {len(r.checks)} checks")
+        line = f"{mark}  test[{r.index}] {r.name} ({r.kind.value})"
         if r.status in (Status.REFUSED, Status.ERROR):
-            lines.append(f"      {r.message}")
+            lines += [line, f"      {r.message}"]
+            continue
+        failed = len(r.failed_checks)
+        lines.append(f"{line}: {len(r.checks)} checks" + (f", {failed} fail" if failed else ""))
         for check in r.failed_checks:
             lines.append(f"      {check.key}: {check.describe()}")
     return lines

@@ -127,6 +127,7 @@ def judge(
             limit.figure, at, unit, limit.bound, limit.value, limit.key, None, Measured.NONE,
             Verdict.FAIL, None, None, "not measured (never reached)",
         )  # fmt: skip
+    value = float(value)
     difference, percent = margin(limit.bound, value, limit.value)
     passed = difference >= 0.0
     note = ""
