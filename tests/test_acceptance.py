@@ -441,6 +441,11 @@ def test_the_example_passes_in_lockstep_and_writes_its_report(tmp_path, capfd, f
     assert _run(EXAMPLE, out) == 0
     stdout = capfd.readouterr().out
     assert "PASS: 6 of 6 tests pass" in stdout
+    # each passing test with the check closest to its limit
+    assert (
+        "pass  test[2] steps_alpha (step): 16 checks\n      closest: overshoot_pct (0 -> 5 mrad)"
+        " 6.005 %, limit <= 10 %: PASS margin 3.995 % (40 % of the limit)\n"
+    ) in stdout
     document = json.loads((out / JSON_NAME).read_text("utf-8"))
     header = document["header"]
     assert (header["rig_id"], header["mode"], header["git_commit"]) == ("tvc", "lockstep, seed 1",

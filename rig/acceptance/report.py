@@ -245,9 +245,19 @@ def to_html(header: ReportHeader, ordered: Sequence[TestResult]) -> str:
     return "\n".join(parts) + "\n"
 
 
+def closest(checks: Sequence[Check]) -> Check:
+    """The check with the smallest margin in % of its limit (in its unit for a limit
+    of 0)."""
+    return min(
+        checks,
+        key=lambda c: c.percent if c.percent is not None else c.difference or 0.0,
+    )
+
+
 def terminal_lines(ordered: Sequence[TestResult]) -> list[str]:
     """Per test, failing first: its status and name; for one that did not pass, why:
-    each failing check with its value, limit and margin, or the refusal or error."""
+    each failing check with its value, limit and margin, or the refusal or error; for
+    one that passed, the check closest to its limit."""
     lines = []
     for r in ordered:
         mark = "pass" if r.passed else r.status.value
@@ -257,6 +267,8 @@ def terminal_lines(ordered: Sequence[TestResult]) -> list[str]:
             continue
         failed = len(r.failed_checks)
         lines.append(f"{line}: {len(r.checks)} checks" + (f", {failed} fail" if failed else ""))
+        if not failed and r.checks:  # the one closest to its limit
+            lines.append(f"      closest: {closest(r.checks).describe()}")
         for check in r.failed_checks:
             lines.append(f"      {check.key}: {check.describe()}")
     return lines
