@@ -26,6 +26,14 @@ The program items (`rig.program`, re-exported here):
   to rest at the end point (where it began). The jerk steps where ruckig hands over,
   by at most the limit plus the sine's peak (checked below 98 % of the limit): no more
   than a ruckig profile's own switches from +limit to -limit.
+- `SteppedSine`: its `sines()` run as exactly those Sine items in order (the
+  snapshot's `part` says which), bit for bit the program of its sines.
+- `SweptSine` and `Triangle`: run as the sine is (approach, the formula every cycle,
+  stop; segments sweep_* and triangle_*). A triangle's formula is its `TriangleProfile`
+  at 98 % of the acceleration and jerk limits of the axis that binds
+  (`triangle_profile`: the check and the run take the same one).
+- `Hold`: its Target with a dwell (`as_target`), under segments hold_approach and
+  hold_item (named "<i> hold").
 
 Force feasibility (with the actuators' `HydraulicParams`): along every item's path the
 inverse-dynamics force of each actuator (`rig.dynamics.inverse_dynamics`: inertia,
@@ -69,6 +77,7 @@ from controller.trajectory.acceptance import (
     Refusal,
     RefusalKind,
     StrokeLimit,
+    triangle_profile,
 )
 from controller.trajectory.forces import (
     CheckedProgram,
@@ -85,9 +94,15 @@ from controller.trajectory.snapshot import TrajectorySnapshot
 from controller.trajectory.stopping import STOP_CHECK_POINTS, STOP_SCALES, StopShaper
 from rig.program import (
     ConeSweep,
+    Hold,
     ProgramItem,
     Sine,
+    SteppedSine,
+    SweepSpacing,
+    SweptSine,
     Target,
+    Triangle,
+    TriangleProfile,
     item_from_row,
     item_kind,
     item_row,
@@ -108,6 +123,7 @@ __all__ = [
     "Envelope",
     "ForceCapacity",
     "ForceNeed",
+    "Hold",
     "Pair",
     "ProgramChecks",
     "ProgramItem",
@@ -116,12 +132,17 @@ __all__ = [
     "RefusalKind",
     "Segment",
     "Sine",
+    "SteppedSine",
     "StopShaper",
     "StrokeLimit",
+    "SweepSpacing",
+    "SweptSine",
     "Target",
     "TrajectoryFault",
     "TrajectoryGenerator",
     "TrajectorySnapshot",
+    "Triangle",
+    "TriangleProfile",
     "WorkspaceBand",
     "actuator_forces",
     "cone_states",
@@ -129,4 +150,5 @@ __all__ = [
     "item_kind",
     "item_row",
     "remaining_needs",
+    "triangle_profile",
 ]

@@ -37,7 +37,12 @@ from collections.abc import Iterable
 
 import ruckig
 
-from controller.trajectory.acceptance import ProgramChecks, Refusal, RefusalKind
+from controller.trajectory.acceptance import (
+    ProgramChecks,
+    Refusal,
+    RefusalKind,
+    triangle_profile,
+)
 from controller.trajectory.cone import ConeTrack
 from controller.trajectory.forces import CheckedProgram, ForceCapacity, ForceNeed
 from controller.trajectory.limits import AxisLimits, Envelope, WorkspaceBand
@@ -48,7 +53,17 @@ from rig.config import ControllerConfig
 from rig.hydraulics import HydraulicParams
 from rig.kinematics import alpha_beta_from_theta_phi, cone_motion
 from rig.model import RigModel
-from rig.program import ConeSweep, ProgramItem, Sine, Target
+from rig.program import (
+    ConeSweep,
+    Hold,
+    ProgramItem,
+    Sine,
+    SteppedSine,
+    SweptSine,
+    Target,
+    Triangle,
+    TriangleProfile,
+)
 
 _FAULT_OF_RESULT = {
     ruckig.Result.ErrorInvalidInput: TrajectoryFault.INVALID_INPUT,
@@ -71,7 +86,15 @@ _CONE_STOP = Segment.CONE_STOP
 _SINE_APPROACH = Segment.SINE_APPROACH
 _SINE = Segment.SINE
 _SINE_STOP = Segment.SINE_STOP
+_SWEEP_APPROACH = Segment.SWEEP_APPROACH
+_SWEEP = Segment.SWEEP
+_SWEEP_STOP = Segment.SWEEP_STOP
+_TRIANGLE_APPROACH = Segment.TRIANGLE_APPROACH
+_TRIANGLE = Segment.TRIANGLE
+_TRIANGLE_STOP = Segment.TRIANGLE_STOP
 _HOLD = Segment.HOLD
+_HOLD_APPROACH = Segment.HOLD_APPROACH
+_HOLD_ITEM = Segment.HOLD_ITEM
 _IDLE = Segment.IDLE
 _STOP = Segment.STOP
 _STOPPED = Segment.STOPPED
@@ -79,7 +102,15 @@ _STOPPED = Segment.STOPPED
 # more than the tuple's own constructor, which takes all the fields, in their order
 _new_tuple = tuple.__new__
 _ZERO = (0.0, 0.0)
-_SINE_SEGMENTS = (Segment.SINE_APPROACH, Segment.SINE, Segment.SINE_STOP)
+# the items run by their formula (`state_at`): their segments, approach, run, stop
+_FORMULA_SEGMENTS = {
+    Sine: (_SINE_APPROACH, _SINE, _SINE_STOP),
+    SweptSine: (_SWEEP_APPROACH, _SWEEP, _SWEEP_STOP),
+    Triangle: (_TRIANGLE_APPROACH, _TRIANGLE, _TRIANGLE_STOP),
+}
+_RUN_OF = {approach: run for approach, run, _ in _FORMULA_SEGMENTS.values()}
+_STOP_OF = {run: stop for _, run, stop in _FORMULA_SEGMENTS.values()}
+_ON_FORMULA = frozenset(x for segments in _FORMULA_SEGMENTS.values() for x in segments)
 
 
 class TrajectoryGenerator:
@@ -140,7 +171,13 @@ class TrajectoryGenerator:
         self._dwell_left = 0
         self._cone: ConeSweep | None = None
         self._track: ConeTrack | None = None  # the running cone's (its constants)
-        self._sine: Sine | None = None  # the running sine (its end point: _cone_end)
+        # the running item of a formula (a sine, a sweep; its end point: _cone_end) and
+        # what gives its state (the item; a triangle's profile at this one's limits)
+        self._formula_item: Sine | SweptSine | Triangle | None = None
+        self._sine: Sine | SweptSine | TriangleProfile | None = None
+        # a stepped sine's sines and the one running (SteppedSine.sines: run in turn)
+        self._parts: tuple[Sine, ...] = ()
+        self._part = 0
         # where ruckig's input rests at its target, or None (step() then asks ruckig)
         self._rest: Pair | None = None
         self._cone_end: Pair = (0.0, 0.0)
@@ -256,7 +293,7 @@ class TrajectoryGenerator:
             fault=self._fault,
             fault_message=self._fault_message,
             dwell_left=self._dwell_left,
-            cone=self._sine if self._segment in _SINE_SEGMENTS else self._cone,
+            cone=self._formula_item if self._segment in _ON_FORMULA else self._cone,
             cone_end=self._cone_end,
             sweep_time=self._sweep_time,
             prev_acc=(self._prev_acc[0], self._prev_acc[1]),
@@ -265,6 +302,7 @@ class TrajectoryGenerator:
             supply_pa=self._supply_pa,
             supply_measured=self._supply_measured,
             limits_scale=self._limits_scale,
+            part=self._part,
         )
 
     def restore(self, snap: TrajectorySnapshot) -> None:
@@ -295,11 +333,15 @@ class TrajectoryGenerator:
         self._fault_message = snap.fault_message
         self._dwell_left = snap.dwell_left
         moving = snap.cone
-        if isinstance(moving, Sine):
-            self._sine, self._cone, self._track = moving, None, None
+        if isinstance(moving, Sine | SweptSine | Triangle):
+            self._formula_item, self._sine = moving, self._formula_of(moving)
+            self._cone, self._track = None, None
         else:
-            self._sine, self._cone = None, moving
+            self._formula_item, self._sine, self._cone = None, None, moving
             self._track = None if moving is None else ConeTrack.of(moving)
+        self._part = snap.part
+        running = self.active_item
+        self._parts = running.sines() if isinstance(running, SteppedSine) else ()
         self._cone_end = snap.cone_end
         self._sweep_time = snap.sweep_time
         self._prev_acc = list(snap.prev_acc)
@@ -428,10 +470,10 @@ class TrajectoryGenerator:
             if segment is _CONE_SWEEP:
                 self._advance_sweep()
                 segment = self._segment
-            elif segment is _SINE:
-                segment = self._advance_sine()
+            elif segment is _SINE or segment is _SWEEP or segment is _TRIANGLE:
+                segment = self._advance_sine(segment)
             rest = self._rest
-            if segment is _SINE:
+            if segment is _SINE or segment is _SWEEP or segment is _TRIANGLE:
                 # on the sine: the formula at this cycle's time, ruckig's input kept at
                 # it (a stop, a new program or the sine's own stop start from here)
                 result = _WORKING
@@ -476,14 +518,19 @@ class TrajectoryGenerator:
             # dwell, the sweep and the resting ones see Finished every cycle)
             if result == _FINISHED and (
                 segment is _MOVE
+                or segment is _HOLD_APPROACH
                 or segment is _CONE_APPROACH
                 or segment is _CONE_STOP
                 or segment is _STOP
                 or segment is _SINE_APPROACH
                 or segment is _SINE_STOP
+                or segment is _SWEEP_APPROACH
+                or segment is _SWEEP_STOP
+                or segment is _TRIANGLE_APPROACH
+                or segment is _TRIANGLE_STOP
             ):
                 self._finished(segment, out)
-            elif segment is _DWELL:
+            elif segment is _DWELL or segment is _HOLD_ITEM:
                 self._dwell_left -= 1
                 if self._dwell_left <= 0:
                     self._enter(index + 1)
@@ -515,10 +562,10 @@ class TrajectoryGenerator:
     def _finished(self, segment: Segment, out: ruckig.OutputParameter) -> None:
         """The current state-to-state trajectory of a move, a cone's approach or stop,
         or a stop ended within this cycle."""
-        if segment is _MOVE:
+        if segment is _MOVE or segment is _HOLD_APPROACH:
             self._settle(True)
             if self._dwell_left > 0:
-                self._segment = _DWELL
+                self._segment = _DWELL if segment is _MOVE else _HOLD_ITEM
             else:
                 self._enter(self._index + 1)
         elif segment is _CONE_APPROACH:
@@ -526,12 +573,22 @@ class TrajectoryGenerator:
             # started that long ago
             self._segment = _CONE_SWEEP
             self._sweep_time = out.time - out.trajectory.duration
-        elif segment is _CONE_STOP or segment is _SINE_STOP:
+        elif segment is _CONE_STOP or segment is _SWEEP_STOP or segment is _TRIANGLE_STOP:
             self._settle(True)
             self._enter(self._index + 1)
-        elif segment is _SINE_APPROACH:
+        elif segment is _SINE_STOP:
+            self._settle(True)
+            part = self._part + 1
+            if part < len(self._parts):  # a stepped sine's next: as the next item would
+                self._part = part
+                self._enter_sine(self._parts[part])
+            else:
+                self._enter(self._index + 1)
+        elif (
+            segment is _SINE_APPROACH or segment is _SWEEP_APPROACH or segment is _TRIANGLE_APPROACH
+        ):
             # as the cone's: the sine started (time - duration) before this sample
-            self._segment = _SINE
+            self._segment = _RUN_OF[segment]
             self._sweep_time = out.time - out.trajectory.duration
         elif segment is _STOP:
             self._settle(False)
@@ -569,19 +626,20 @@ class TrajectoryGenerator:
         inp.target_velocity = tv
         inp.target_acceleration = ta
 
-    def _advance_sine(self) -> Segment:
-        """The sine's time at this cycle's sample; past its last cycle, its stop: ruckig
-        from the last sample (its input holds it) to rest at the end point."""
+    def _advance_sine(self, running: Segment) -> Segment:
+        """The sine's (or sweep's) time at this cycle's sample; past its end, its stop:
+        ruckig from the last sample (its input holds it) to rest at the end point."""
         sine = self._sine
         assert sine is not None
         s = self._sweep_time + self._dt
         if s >= sine.duration_s:
             self._set_target(self._cone_end[0], self._cone_end[1], 0.0, 0.0, 0.0, 0.0)
             self._ruckig.reset()  # the input's current state is the sine's, not ruckig's
-            self._segment = _SINE_STOP
-            return _SINE_STOP
+            stop = _STOP_OF[running]
+            self._segment = stop
+            return stop
         self._sweep_time = s
-        return _SINE
+        return running
 
     def _set_target(self, pa: float, pb: float, va: float, vb: float, aa: float, ab: float):
         tp, tv, ta = self._tp, self._tv, self._ta
@@ -600,6 +658,7 @@ class TrajectoryGenerator:
             return
         self._index = index
         item = self._program[index]
+        self._parts, self._part = (), 0
         if self._limits_scale != 1.0:  # from a shaped stop's rest: the configured limits
             self._set_live_limits(1.0)
         self._input.control_interface = ruckig.ControlInterface.Position
@@ -607,13 +666,16 @@ class TrajectoryGenerator:
             self._set_target(item.alpha_rad, item.beta_rad, 0.0, 0.0, 0.0, 0.0)
             self._dwell_left = round(item.dwell_s * self._inv_dt)
             self._segment = Segment.MOVE
-        elif isinstance(item, Sine):
-            pa, pb, va, vb, a_a, a_b = item.state_at(0.0)
-            self._set_target(pa, pb, va, vb, a_a, a_b)
-            self._sine = item
-            self._cone_end = item.end_point
-            self._sweep_time = 0.0
-            self._segment = Segment.SINE_APPROACH
+        elif isinstance(item, Hold):  # a Target with a dwell, under its own names
+            self._set_target(item.alpha_rad, item.beta_rad, 0.0, 0.0, 0.0, 0.0)
+            self._dwell_left = round(item.duration_s * self._inv_dt)
+            self._segment = Segment.HOLD_APPROACH
+        elif isinstance(item, Sine | SweptSine | Triangle):
+            self._enter_sine(item)
+        elif isinstance(item, SteppedSine):  # its sines in turn (_finished)
+            self._parts = item.sines()
+            self._part = 0
+            self._enter_sine(self._parts[0])
         else:
             m = cone_motion(item.theta_rad, item.phi_start_rad, item.phi_rate_rad_s)
             self._set_target(m.alpha, m.beta, m.alpha_dot, m.beta_dot, m.alpha_ddot, m.beta_ddot)
@@ -622,6 +684,21 @@ class TrajectoryGenerator:
             self._cone_end = alpha_beta_from_theta_phi(item.theta_rad, item.phi_end_rad)
             self._sweep_time = 0.0
             self._segment = Segment.CONE_APPROACH
+
+    def _formula_of(self, item: Sine | SweptSine | Triangle) -> Sine | SweptSine | TriangleProfile:
+        """What gives the item's state: itself, or a triangle's profile at the limits."""
+        return triangle_profile(item, self._limits) if isinstance(item, Triangle) else item
+
+    def _enter_sine(self, item: Sine | SweptSine | Triangle) -> None:
+        """Start an item run by its formula: ruckig to its start state, then the formula."""
+        formula = self._formula_of(item)
+        pa, pb, va, vb, a_a, a_b = formula.state_at(0.0)
+        self._set_target(pa, pb, va, vb, a_a, a_b)
+        self._formula_item = item
+        self._sine = formula
+        self._cone_end = item.end_point
+        self._sweep_time = 0.0
+        self._segment = _FORMULA_SEGMENTS[type(item)][0]
 
     def _supply_fault(self, need: ForceNeed) -> Reference:
         capacity = self._capacity

@@ -1,7 +1,11 @@
 """Command payloads: their form checked and parsed (`parse_empty`, `parse_target`,
 `parse_program` into `rig.program`'s items, each error a `CommandError` naming the
 field), the program's JSON written back (`program_items`) and the replies
-(`reply_payload`)."""
+(`reply_payload`).
+
+One thing at this size: the command payloads' one parser; every program item kind's
+body is a few lines of it, sharing its field readers (`_number`, `_angle`, `_whole`)
+and its error form."""
 
 from __future__ import annotations
 
@@ -12,7 +16,17 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
-from rig.program import ConeSweep, ProgramItem, Sine, Target
+from rig.program import (
+    ConeSweep,
+    Hold,
+    ProgramItem,
+    Sine,
+    SteppedSine,
+    SweepSpacing,
+    SweptSine,
+    Target,
+    Triangle,
+)
 from rig.telemetry.contract import SCHEMA_VERSION
 from rig.telemetry.state import sanitize
 
@@ -24,6 +38,20 @@ MAX_SINE_CYCLES = 1_000_000
 _SINE_FIELDS = (
     "alpha_amplitude", "beta_amplitude", "frequency_hz", "cycles",
     "alpha_offset", "beta_offset", "alpha_phase", "beta_phase",
+)  # fmt: skip
+MAX_STEPPED_FREQUENCIES = 1000
+_STEPPED_SINE_FIELDS = (
+    "alpha_amplitude", "beta_amplitude", "frequencies_hz", "settling_cycles",
+    "measuring_cycles", "alpha_offset", "beta_offset", "alpha_phase", "beta_phase",
+)  # fmt: skip
+MAX_SWEEP_S = 3600.0
+_SWEPT_SINE_FIELDS = (
+    "alpha_amplitude", "beta_amplitude", "start_frequency_hz", "end_frequency_hz",
+    "duration_s", "spacing", "alpha_offset", "beta_offset", "alpha_phase", "beta_phase",
+)  # fmt: skip
+MAX_TRIANGLE_RATE = 100.0  # rad/s: a sanity bound, the velocity limit refuses far lower
+_TRIANGLE_FIELDS = (
+    "alpha_amplitude", "beta_amplitude", "rate", "cycles", "alpha_offset", "beta_offset",
 )  # fmt: skip
 MAX_PROGRAM_ITEMS = 10000  # the defaults of [commands] max_program_items, max_payload_bytes
 MAX_COMMAND_BYTES = 1 << 20
@@ -386,13 +414,15 @@ def parse_program(
                     )
                 phi_start = _number(c, cw, "phi_start", "rad", 0.0)
                 items.append(ConeSweep(theta, rate, turns, phi_start))
-            elif "sine" in item:
-                _object(item, at, ("sine",), ("sine",))
-                items.append(_sine(item["sine"], f"{at}.sine", max_angle_rad))
             else:
-                raise _Invalid(
-                    at, f"{at}: expected a 'target', a 'cone' or a 'sine' item, got {_show(item)}"
-                )
+                for key, parse in _ITEM_PARSERS.items():
+                    if key in item:
+                        _object(item, at, (key,), (key,))
+                        items.append(parse(item[key], f"{at}.{key}", max_angle_rad))
+                        break
+                else:
+                    kinds = ", ".join(f"'{k}'" for k in ("target", "cone", *_ITEM_PARSERS))
+                    raise _Invalid(at, f"{at}: expected one of {kinds}, got {_show(item)}")
         return items
     except _Invalid as exc:
         if where and exc.field is None:
@@ -405,6 +435,75 @@ def parse_program(
 def _sine(value: Any, sw: str, max_angle_rad: float) -> Sine:
     """A program item's `{"sine": {...}}` body -> a `rig.program.Sine` (form only)."""
     c = _object(value, sw, _SINE_FIELDS, ("frequency_hz", "cycles"))
+    amplitudes = _amplitudes(c, sw, max_angle_rad)
+    f = _frequency(c, sw, "frequency_hz")
+    n = _whole(c, sw, "cycles", 1, MAX_SINE_CYCLES)
+    return Sine(*amplitudes, f, n, *_offsets(c, sw, max_angle_rad), *_phases(c, sw))
+
+
+def _stepped_sine(value: Any, sw: str, max_angle_rad: float) -> SteppedSine:
+    """A program item's `{"stepped_sine": {...}}` body -> a `rig.program.SteppedSine`
+    (form only): its frequencies a JSON list (a TOML array) of 1 to
+    MAX_STEPPED_FREQUENCIES numbers, each named by its index when bad."""
+    c = _object(value, sw, _STEPPED_SINE_FIELDS, ("frequencies_hz", "measuring_cycles"))
+    amplitudes = _amplitudes(c, sw, max_angle_rad)
+    listed = c["frequencies_hz"]
+    field = f"{sw}.frequencies_hz"
+    if not isinstance(listed, list) or not 1 <= len(listed) <= MAX_STEPPED_FREQUENCIES:
+        raise _Invalid(
+            field,
+            f"{field} = {_show(listed)}: expected a list of 1 to {MAX_STEPPED_FREQUENCIES}"
+            " frequencies (Hz)",
+        )
+    freqs = tuple(
+        _frequency({f"frequencies_hz[{k}]": f}, sw, f"frequencies_hz[{k}]")
+        for k, f in enumerate(listed)
+    )
+    settling = _whole(c, sw, "settling_cycles", 0, MAX_SINE_CYCLES, default=0)
+    measuring = _whole(c, sw, "measuring_cycles", 1, MAX_SINE_CYCLES)
+    return SteppedSine(*amplitudes, freqs, settling, measuring,
+                       *_offsets(c, sw, max_angle_rad), *_phases(c, sw))  # fmt: skip
+
+
+def _swept_sine(value: Any, sw: str, max_angle_rad: float) -> SweptSine:
+    """A program item's `{"swept_sine": {...}}` body -> a `rig.program.SweptSine` (form
+    only); spacing "linear" (the default) or "logarithmic"."""
+    required = ("start_frequency_hz", "end_frequency_hz", "duration_s")
+    c = _object(value, sw, _SWEPT_SINE_FIELDS, required)
+    amplitudes = _amplitudes(c, sw, max_angle_rad)
+    f0 = _frequency(c, sw, "start_frequency_hz")
+    f1 = _frequency(c, sw, "end_frequency_hz")
+    duration = _number(c, sw, "duration_s", "s")
+    if not 0.0 < duration <= MAX_SWEEP_S:
+        raise _Invalid(
+            f"{sw}.duration_s", f"{sw}.duration_s = {duration!r} s: outside (0, {MAX_SWEEP_S:g}] s"
+        )
+    spacing = c.get("spacing", SweepSpacing.LINEAR.value)
+    names = [x.value for x in SweepSpacing]
+    if not isinstance(spacing, str) or spacing not in names:
+        raise _Invalid(
+            f"{sw}.spacing",
+            f"{sw}.spacing = {_show(spacing)}: expected one of {', '.join(map(repr, names))}",
+        )
+    return SweptSine(*amplitudes, f0, f1, duration, SweepSpacing(spacing),
+                     *_offsets(c, sw, max_angle_rad), *_phases(c, sw))  # fmt: skip
+
+
+def _triangle(value: Any, tw: str, max_angle_rad: float) -> Triangle:
+    """A program item's `{"triangle": {...}}` body -> a `rig.program.Triangle` (form
+    only)."""
+    c = _object(value, tw, _TRIANGLE_FIELDS, ("rate", "cycles"))
+    amplitudes = _amplitudes(c, tw, max_angle_rad)
+    rate = _number(c, tw, "rate", "rad/s")
+    if not 0.0 < rate <= MAX_TRIANGLE_RATE:
+        raise _Invalid(
+            f"{tw}.rate", f"{tw}.rate = {rate!r} rad/s: outside (0, {MAX_TRIANGLE_RATE:g}] rad/s"
+        )
+    n = _whole(c, tw, "cycles", 1, MAX_SINE_CYCLES)
+    return Triangle(*amplitudes, rate, n, *_offsets(c, tw, max_angle_rad))
+
+
+def _amplitudes(c: dict, sw: str, max_angle_rad: float) -> tuple[float, float]:
     amplitudes = []
     for name in ("alpha_amplitude", "beta_amplitude"):
         x = _number(c, sw, name, "rad", 0.0)
@@ -415,21 +514,54 @@ def _sine(value: Any, sw: str, max_angle_rad: float) -> Sine:
         amplitudes.append(x)
     if amplitudes == [0.0, 0.0]:
         raise _Invalid(sw, f"{sw}: alpha_amplitude and beta_amplitude both 0 (or missing)")
-    f = _number(c, sw, "frequency_hz", "Hz")
+    return amplitudes[0], amplitudes[1]
+
+
+def _frequency(c: dict, sw: str, name: str) -> float:
+    f = _number(c, sw, name, "Hz")
     if not 0.0 < f <= MAX_SINE_HZ:
+        raise _Invalid(f"{sw}.{name}", f"{sw}.{name} = {f!r} Hz: outside (0, {MAX_SINE_HZ:g}] Hz")
+    return f
+
+
+def _whole(c: dict, sw: str, name: str, low: int, high: int, default: int | None = None) -> int:
+    if default is not None and name not in c:
+        return default
+    n = _number(c, sw, name, "cycles")
+    if not (n == int(n) and low <= n <= high):
         raise _Invalid(
-            f"{sw}.frequency_hz", f"{sw}.frequency_hz = {f!r} Hz: outside (0, {MAX_SINE_HZ:g}] Hz"
+            f"{sw}.{name}", f"{sw}.{name} = {n!r}: expected a whole number in [{low}, {high}]"
         )
-    n = _number(c, sw, "cycles", "cycles")
-    if not (n == int(n) and 1 <= n <= MAX_SINE_CYCLES):
+    return int(n)
+
+
+def _offsets(c: dict, sw: str, max_angle_rad: float) -> list[float]:
+    return [_angle(c, sw, name, max_angle_rad) if name in c else 0.0
+            for name in ("alpha_offset", "beta_offset")]  # fmt: skip
+
+
+def _phases(c: dict, sw: str) -> list[float]:
+    return [_number(c, sw, name, "rad", 0.0) for name in ("alpha_phase", "beta_phase")]
+
+
+def _hold(value: Any, hw: str, max_angle_rad: float) -> Hold:
+    """A program item's `{"hold": {...}}` body -> a `rig.program.Hold` (form only)."""
+    c = _object(value, hw, ("alpha", "beta", "duration_s"), ("alpha", "beta", "duration_s"))
+    alpha = _angle(c, hw, "alpha", max_angle_rad)
+    beta = _angle(c, hw, "beta", max_angle_rad)
+    duration = _number(c, hw, "duration_s", "s")
+    if not 0.0 < duration <= MAX_DWELL_S:
         raise _Invalid(
-            f"{sw}.cycles",
-            f"{sw}.cycles = {n!r}: expected a whole number in [1, {MAX_SINE_CYCLES}]",
+            f"{hw}.duration_s", f"{hw}.duration_s = {duration!r} s: outside (0, {MAX_DWELL_S:g}] s"
         )
-    offsets = [_angle(c, sw, name, max_angle_rad) if name in c else 0.0
-               for name in ("alpha_offset", "beta_offset")]  # fmt: skip
-    phases = [_number(c, sw, name, "rad", 0.0) for name in ("alpha_phase", "beta_phase")]
-    return Sine(amplitudes[0], amplitudes[1], f, int(n), *offsets, *phases)
+    return Hold(alpha, beta, duration)
+
+
+# the items after target and cone: their payload key -> their body's parser
+_ITEM_PARSERS = {
+    "sine": _sine, "stepped_sine": _stepped_sine, "swept_sine": _swept_sine,
+    "triangle": _triangle, "hold": _hold,
+}  # fmt: skip
 
 
 def program_items(items: Iterable[ProgramItem]) -> list[dict[str, Any]]:
@@ -447,6 +579,44 @@ def program_items(items: Iterable[ProgramItem]) -> list[dict[str, Any]]:
                           "beta_offset": item.beta_offset_rad,
                           "alpha_phase": item.alpha_phase_rad,
                           "beta_phase": item.beta_phase_rad}}
+            )  # fmt: skip
+        elif isinstance(item, SweptSine):
+            out.append(
+                {"swept_sine": {"alpha_amplitude": item.alpha_amplitude_rad,
+                                "beta_amplitude": item.beta_amplitude_rad,
+                                "start_frequency_hz": item.start_frequency_hz,
+                                "end_frequency_hz": item.end_frequency_hz,
+                                "duration_s": item.duration_s,
+                                "spacing": item.spacing.value,
+                                "alpha_offset": item.alpha_offset_rad,
+                                "beta_offset": item.beta_offset_rad,
+                                "alpha_phase": item.alpha_phase_rad,
+                                "beta_phase": item.beta_phase_rad}}
+            )  # fmt: skip
+        elif isinstance(item, Triangle):
+            out.append(
+                {"triangle": {"alpha_amplitude": item.alpha_amplitude_rad,
+                              "beta_amplitude": item.beta_amplitude_rad,
+                              "rate": item.rate_rad_s, "cycles": item.cycles,
+                              "alpha_offset": item.alpha_offset_rad,
+                              "beta_offset": item.beta_offset_rad}}
+            )  # fmt: skip
+        elif isinstance(item, SteppedSine):
+            out.append(
+                {"stepped_sine": {"alpha_amplitude": item.alpha_amplitude_rad,
+                                  "beta_amplitude": item.beta_amplitude_rad,
+                                  "frequencies_hz": list(item.frequencies_hz),
+                                  "settling_cycles": item.settling_cycles,
+                                  "measuring_cycles": item.measuring_cycles,
+                                  "alpha_offset": item.alpha_offset_rad,
+                                  "beta_offset": item.beta_offset_rad,
+                                  "alpha_phase": item.alpha_phase_rad,
+                                  "beta_phase": item.beta_phase_rad}}
+            )  # fmt: skip
+        elif isinstance(item, Hold):
+            out.append(
+                {"hold": {"alpha": item.alpha_rad, "beta": item.beta_rad,
+                          "duration_s": item.duration_s}}
             )  # fmt: skip
         elif isinstance(item, ConeSweep):
             out.append(
