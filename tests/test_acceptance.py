@@ -310,7 +310,7 @@ def test_a_drift_is_judged_on_each_axis_over_the_hold_after_its_settling():
     alpha = 1e-3 + 4e-6 * t  # 0.004 mrad/s
     alpha[:300] += 5e-4  # an offset in the settling time, left out
     samples = an.Samples(
-        t=t, segment=("0 dwell",) * t.size, q_ref=np.zeros((t.size, 2)),
+        t=t, segment=("0 hold",) * t.size, q_ref=np.zeros((t.size, 2)),
         q_meas=np.column_stack((alpha, np.full_like(t, -2e-4))),
     )  # fmt: skip
     limits = (Limit("drift_rate_mrad_s", Bound.MAX, 0.005, "k"),
@@ -514,7 +514,10 @@ limits = { max_gain_error_db = 1.0 }
     document = json.loads((out / JSON_NAME).read_text("utf-8"))
     refused, steps = document["tests"]
     assert refused["status"] == "REFUSED" and refused["figures"] == []
-    assert refused["message"].startswith("program refused: item 1 (Sine): a sine of 0.002 rad at")
+    assert refused["message"].startswith(
+        "program refused: item 0 (SteppedSine), frequency 1 of 2 (40 Hz): a sine of 0.002 rad"
+        " at 40 Hz on alpha needs peak jerk 3.175e+04 rad/s^3, 15.88 x its limit 2000 rad/s^3"
+    )
     assert "jerk" in refused["message"] and "15.88 x its limit" in refused["message"]
     assert steps["status"] == "PASS"
     assert "## REFUSED: test[0] too_fast" in (out / MARKDOWN_NAME).read_text("utf-8")

@@ -8,25 +8,23 @@ followed in that cycle), read from the samples of the test's own trajectory segm
 (`<item> sine`, `<item> move` / `<item> dwell`, ...), never the approaches between
 them. Samples without a valid measurement (NaN) are left out.
 
-- frequency_response: one `Sine` per amplitude and frequency; `sine_response` over the
-  last `measure_cycles` whole cycles of each `sine` segment (the n-th is the n-th
-  frequency), `stepped_curve` per amplitude, its `bandwidth_hz` (against the lowest
-  frequency's gain) and `phase_crossing_hz`;
+- frequency_response: a `SteppedSine` per amplitude (run as one `Sine` per frequency);
+  `sine_response` over the last `measure_cycles` whole cycles of each `sine` segment
+  (the n-th is the n-th frequency), `stepped_curve` per amplitude, its `bandwidth_hz`
+  (against the lowest frequency's gain) and `phase_crossing_hz`;
 - step: per size a `Target` there held `hold_s`, then one back at 0: `step_figures` of
   each against the command, its steady-state error over the hold's last quarter (at
   most 0.25 s);
-- slew and hysteresis: a sine of the stated amplitude whose peak rate is the stated
-  rate (the triangle item, once on main, replaces it: the figures' definitions stay),
-  `slew_rate` over its segment (a 20 ms window) and `hysteresis` over its cycles after
-  the first;
-- drift: a `Target` at the point held `duration_s`; `drift_at_hold` on each axis over
-  the dwell after its first `settle_s`.
+- slew and hysteresis: a `Triangle` of the stated amplitude about 0 at the stated
+  rate; `slew_rate` over its `triangle` segment (a 20 ms window), `hysteresis` over
+  its cycles after the first (the transient after the approach);
+- drift: a `Hold` at the point for `duration_s`; `drift_at_hold` on each axis over its
+  `hold` segment after the first `settle_s`.
 """
 
 from __future__ import annotations
 
 import enum
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -53,7 +51,7 @@ from rig.analysis import (
     step_figures,
     stepped_curve,
 )
-from rig.program import ProgramItem, Sine, Target
+from rig.program import Hold, ProgramItem, SteppedSine, Target, Triangle
 
 MRAD = 1e-3
 SLEW_WINDOW_S = 0.02
@@ -126,11 +124,6 @@ def _pair(axis: int, value: float) -> tuple[float, float]:
     return (value, 0.0) if axis == 0 else (0.0, value)
 
 
-def _sine_for_rate(amplitude_rad: float, rate_rad_s: float) -> float:
-    """The frequency (Hz) of a sine of this amplitude whose peak rate is the rate."""
-    return rate_rad_s / (2.0 * math.pi * amplitude_rad)
-
-
 # --- the programs ----------------------------------------------------------------------
 
 
@@ -139,22 +132,20 @@ def program(test: AcceptanceTest) -> tuple[ProgramItem, ...]:
     p = test.parameters
     axis = test.axis.index if test.axis is not None else 0
     if isinstance(p, FrequencyResponseTest):
-        cycles = p.settle_cycles + p.measure_cycles
         return tuple(
-            Sine(*_pair(axis, a * MRAD), f, cycles)
+            SteppedSine(*_pair(axis, a * MRAD), p.frequencies_hz, p.settle_cycles,
+                        p.measure_cycles)
             for a in p.amplitudes_mrad
-            for f in p.frequencies_hz
-        )
+        )  # fmt: skip
     if isinstance(p, StepTest):
         items: list[ProgramItem] = []
         for size in p.sizes_mrad:
             items += [Target(*_pair(axis, size * MRAD), p.hold_s), Target(0.0, 0.0, p.hold_s)]
         return tuple(items)
     if isinstance(p, SlewTest | HysteresisTest):
-        a = p.amplitude_mrad * MRAD
-        return (Sine(*_pair(axis, a), _sine_for_rate(a, p.rate_rad_s), p.cycles),)
+        return (Triangle(*_pair(axis, p.amplitude_mrad * MRAD), p.rate_rad_s, p.cycles),)
     assert isinstance(p, DriftTest)
-    return (Target(p.alpha_mrad * MRAD, p.beta_mrad * MRAD, p.duration_s),)
+    return (Hold(p.alpha_mrad * MRAD, p.beta_mrad * MRAD, p.duration_s),)
 
 
 # --- the results -----------------------------------------------------------------------
@@ -381,7 +372,7 @@ def _segment(samples: Samples, phase: str) -> tuple[int, int]:
 def _slew(test: AcceptanceTest, samples: Samples, axis: int):
     p = test.parameters
     assert isinstance(p, SlewTest)
-    start, stop = _segment(samples, "sine")
+    start, stop = _segment(samples, "triangle")
     t, ref, meas = _axis_signals(samples, start, stop, axis)
     s = slew_rate(t, ref, meas, window_s=SLEW_WINDOW_S)
     rows = [
@@ -395,10 +386,9 @@ def _slew(test: AcceptanceTest, samples: Samples, axis: int):
 def _hysteresis(test: AcceptanceTest, samples: Samples, axis: int):
     p = test.parameters
     assert isinstance(p, HysteresisTest)
-    start, stop = _segment(samples, "sine")
+    start, stop = _segment(samples, "triangle")
     t, ref, meas = _axis_signals(samples, start, stop, axis)
-    a = p.amplitude_mrad * MRAD
-    period = 1.0 / _sine_for_rate(a, p.rate_rad_s)
+    period = (t[-1] - t[0]) / p.cycles  # whole periods of the formula
     if p.cycles >= 2:  # the first cycle left out: the transient after the approach
         keep = t >= t[0] + period
         t, ref, meas = t[keep], ref[keep], meas[keep]
@@ -414,7 +404,7 @@ def _hysteresis(test: AcceptanceTest, samples: Samples, axis: int):
 def _drift(test: AcceptanceTest, samples: Samples, axis: int):
     p = test.parameters
     assert isinstance(p, DriftTest)
-    start, stop = _segment(samples, "dwell")
+    start, stop = _segment(samples, "hold")
     rows, measured, traces = [], [], []
     for index, name in ((0, "alpha"), (1, "beta")):
         t, _, meas = _axis_signals(samples, start, stop, index)

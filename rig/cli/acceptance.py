@@ -121,8 +121,7 @@ def run_samples(
     from rig.cli.lockstep import Lockstep
 
     period = 1.0 / config.controller.rate_hz
-    nominal = sum(_nominal_s(item) for item in program)
-    limit = round((nominal + APPROACH_S * len(program) + 2.0) / period)
+    limit = round(bound_s(program) / period)
     records = []
     last, started = "", False
     with Lockstep(config, autostart=list(program)) as lockstep:
@@ -146,8 +145,23 @@ def run_samples(
     return Samples.from_records(records)
 
 
-def _nominal_s(item: ProgramItem) -> float:
-    return float(getattr(item, "duration_s", 0.0) or getattr(item, "dwell_s", 0.0))
+def bound_s(program: Sequence[ProgramItem]) -> float:
+    """How long a run of the program may take before it is taken for stuck: each
+    item's own time (a stepped sine's sines each), APPROACH_S for each approach and
+    stop on top, and 2 s more."""
+    from rig.program import SteppedSine, Triangle
+
+    total = 2.0
+    for item in program:
+        parts = item.sines() if isinstance(item, SteppedSine) else (item,)
+        for part in parts:
+            if isinstance(part, Triangle):  # a period: four quarter strokes, turns aside
+                amplitude = max(part.alpha_amplitude_rad, part.beta_amplitude_rad)
+                own = part.cycles * 4.0 * amplitude / part.rate_rad_s
+            else:
+                own = float(getattr(part, "duration_s", 0.0) or getattr(part, "dwell_s", 0.0))
+            total += own + APPROACH_S
+    return total
 
 
 def program_refusal(config: RigConfig, program: Sequence[ProgramItem]) -> str | None:
