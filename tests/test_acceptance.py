@@ -36,6 +36,7 @@ from rig.acceptance.report import (
     write_report,
 )
 from rig.acceptance.verdict import FIGURES, Measured, Verdict, judge, margin
+from rig.characterise import FrPoint, FrSummary, StepRow
 from rig.cli import acceptance as command
 from rig.cli import main
 from rig.config import ConfigError, IssueKind
@@ -244,11 +245,14 @@ def test_no_value_fails_with_no_margin():
 # --- the analysis on synthetic samples -------------------------------------------------
 
 
-def _samples(t, segments, ref, meas) -> an.Samples:
-    zero = np.zeros_like(t)
+def _samples(t, segments, ref, meas, other=None) -> an.Samples:
+    """Samples of a run on alpha (beta at `other`, default 0)."""
+    other = np.zeros_like(t) if other is None else other
+    pairs = np.zeros((t.size, 2))
     return an.Samples(
-        t=t, segment=tuple(segments), q_ref=np.column_stack((ref, zero)),
-        q_meas=np.column_stack((meas, zero)),
+        t=t, seq=np.arange(t.size), segment=tuple(segments), mode=("running",) * t.size,
+        q_ref=np.column_stack((ref, np.zeros_like(t))), q_meas=np.column_stack((meas, other)),
+        force=pairs, spool=pairs,
     )  # fmt: skip
 
 
@@ -286,12 +290,12 @@ def test_a_frequency_response_is_read_from_the_last_whole_cycles_of_each_sine_se
     test = _test(TestKind.FREQUENCY_RESPONSE,
                  FrequencyResponseTest((1.0,), (2.0, 5.0), 1, 2, (2.0, 5.0)), limits)  # fmt: skip
     result = an.analyse(test, samples)
-    rows = [r for r in result.rows if isinstance(r, an.FrRow)]
+    rows = [r for r in result.rows if isinstance(r, FrPoint)]
     for row, (f, (gain, phase)) in zip(rows, known.items(), strict=True):
         assert row.frequency_hz == f
         assert row.gain_db == pytest.approx(20 * math.log10(gain), abs=1e-9)
         assert row.phase_deg == pytest.approx(phase, abs=1e-7)
-    (summary,) = [r for r in result.rows if isinstance(r, an.FrSummaryRow)]
+    (summary,) = [r for r in result.rows if isinstance(r, FrSummary)]
     # -3 dB below 2 Hz's gain: interpolated in log f between 2 Hz (-1.94 dB) and 5 Hz (-6.02)
     level = 20 * math.log10(0.8) - 3.0
     fraction = (20 * math.log10(0.8) - level) / (20 * math.log10(0.8) - 20 * math.log10(0.5))
@@ -309,10 +313,7 @@ def test_a_drift_is_judged_on_each_axis_over_the_hold_after_its_settling():
     t = np.arange(2000) * 1e-3
     alpha = 1e-3 + 4e-6 * t  # 0.004 mrad/s
     alpha[:300] += 5e-4  # an offset in the settling time, left out
-    samples = an.Samples(
-        t=t, segment=("0 hold",) * t.size, q_ref=np.zeros((t.size, 2)),
-        q_meas=np.column_stack((alpha, np.full_like(t, -2e-4))),
-    )  # fmt: skip
+    samples = _samples(t, ("0 hold",) * t.size, np.zeros_like(t), alpha, np.full_like(t, -2e-4))
     limits = (Limit("drift_rate_mrad_s", Bound.MAX, 0.005, "k"),
               Limit("peak_to_peak_mrad", Bound.MAX, 0.005, "p"))  # fmt: skip
     result = an.analyse(_test(TestKind.DRIFT, DriftTest(1.0, -0.2, 2.0, 0.5), limits, None),
@@ -333,7 +334,7 @@ def test_samples_that_do_not_hold_the_test_are_an_analysis_error():
     samples = _samples(t, ["0 sine"] * 100, np.sin(t), np.sin(t))
     fr = _test(TestKind.FREQUENCY_RESPONSE, FrequencyResponseTest((1.0,), (2.0, 5.0), 1, 2, ()),
                (Limit("gain_error_db", Bound.MAX, 1.0, "k"),))  # fmt: skip
-    with pytest.raises(an.AnalysisError, match="1 sine segments in the run, 2 planned"):
+    with pytest.raises(an.AnalysisError, match="the samples hold 1 'sine' segments, the test 2"):
         an.analyse(fr, samples)
 
 
@@ -350,7 +351,7 @@ def _results():
     good = judge(Limit("rise_s", Bound.MAX, 0.1, "test[0].limits.max_rise_s"), "s", "0 -> 5", 0.04)
     bad = judge(Limit("overshoot_pct", Bound.MAX, 5.0, "test[1].limits.max_overshoot_pct"), "%",
                 "0 -> 5 mrad", 6.0)  # fmt: skip
-    row = an.StepRow("0 -> 5 mrad", 5.0, 0.04, 6.0, None, 0.01)
+    row = StepRow(0, 0.0, 5.0, 5.0, 40.0, 6.0, None, 5.0, 0.01, 120.0, -80.0, 0.2, -0.1)
     return [
         an.TestResult(0, "quick", TestKind.STEP, "alpha", an.Status.PASS, "", (good,), (row,)),
         an.TestResult(
@@ -411,9 +412,12 @@ def test_the_report_names_its_header_and_puts_the_failing_tests_first(tmp_path):
     # the dataclass's fields (but its plot), the rows tagged with their type
     assert set(tight) == {"index", "name", "kind", "axis", "status", "message", "checks", "rows",
                           "figures", "passed"}  # fmt: skip
-    assert tight["rows"][0] == {"type": "StepRow", "step": "0 -> 5 mrad", "size_mrad": 5.0,
-                                "rise_s": 0.04, "overshoot_pct": 6.0, "settling_s": None,
-                                "steady_state_error_mrad": 0.01}  # fmt: skip
+    assert tight["rows"][0] == {
+        "type": "StepRow", "item": 0, "from_mrad": 0.0, "to_mrad": 5.0, "step_mrad": 5.0,
+        "rise_time_ms": 40.0, "overshoot_percent": 6.0, "settling_time_ms": None,
+        "band_percent": 5.0, "steady_state_error_mrad": 0.01, "force_1_peak_n": 120.0,
+        "force_2_peak_n": -80.0, "spool_1_peak": 0.2, "spool_2_peak": -0.1,
+    }  # fmt: skip
     check = tight["checks"][0]
     assert (check["value"], check["limit"], check["difference"], check["percent"]) == (
         6.0, 5.0, -1.0, -20.0,
@@ -444,7 +448,7 @@ def test_the_example_passes_in_lockstep_and_writes_its_report(tmp_path, capfd, f
     # each passing test with the check closest to its limit
     assert (
         "pass  test[2] steps_alpha (step): 16 checks\n      closest: overshoot_pct (0 -> 5 mrad)"
-        " 6.005 %, limit <= 10 %: PASS margin 3.995 % (40 % of the limit)\n"
+        " 5.431 %, limit <= 10 %: PASS margin 4.569 % (45.7 % of the limit)\n"
     ) in stdout
     document = json.loads((out / JSON_NAME).read_text("utf-8"))
     header = document["header"]
@@ -474,8 +478,8 @@ def test_a_limit_too_tight_exits_1_naming_the_test_and_by_how_much(tmp_path, cap
     stdout = capfd.readouterr().out
     assert "FAIL: 5 of 6 tests pass" in stdout
     failing = (
-        "test[2].limits.max_overshoot_pct: overshoot_pct (0 -> 5 mrad) 6.005 %, limit <= 5 %:"
-        " FAIL by 1.005 % (20.1 % of the limit)"
+        "test[2].limits.max_overshoot_pct: overshoot_pct (0 -> 5 mrad) 5.431 %, limit <= 5 %:"
+        " FAIL by 0.4313 % (8.63 % of the limit)"
     )
     assert f"      {failing}" in stdout
     assert "FAIL  test[2] steps_alpha (step): 16 checks, 1 fail\n" in stdout
@@ -485,7 +489,7 @@ def test_a_limit_too_tight_exits_1_naming_the_test_and_by_how_much(tmp_path, cap
     steps = document["tests"][2]
     (check,) = [c for c in steps["checks"] if c["verdict"] == "FAIL"]
     assert (check["at"], check["limit"]) == ("0 -> 5 mrad", 5.0)
-    assert check["difference"] == pytest.approx(-1.005, abs=5e-4)
+    assert check["difference"] == pytest.approx(-0.4313, abs=5e-5)
 
 
 @pytest.mark.lockstep
@@ -552,3 +556,91 @@ def test_the_software_version_is_the_package_s_and_the_checkout_s_commit():
     head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
                           text=True, check=True).stdout.strip()  # fmt: skip
     assert commit is not None and commit.removesuffix("+dirty") == head
+
+
+# --- live, over Zenoh --------------------------------------------------------------------
+
+LIVE = (
+    """
+rig_id = "tvc"
+
+[[test]]
+name = "fr"
+kind = "frequency_response"
+axis = "alpha"
+amplitudes_mrad = [0.5]
+frequencies_hz = [2, 5]
+settle_cycles = 1
+measure_cycles = 3
+limits = { max_gain_error_db = 1.0, max_phase_lag_deg = 15.0 }
+"""
+    + STEP
+)
+
+
+def test_live_refuses_the_kinds_it_cannot_record_before_anything_moves(tmp_path, capfd):
+    out = tmp_path / "out"
+    code = main(["acceptance", str(EXAMPLE), "--zenoh-connect", "tcp/127.0.0.1:9", "--out",
+                 str(out)])  # fmt: skip
+    assert code == 2
+    err = capfd.readouterr().err
+    assert "live runs record frequency-response and step tests only" in err
+    assert "test[3] slew_alpha (slew), test[4] hysteresis_alpha (hysteresis)," in err
+    assert "nothing moved" in err and not out.exists()
+    assert main(["acceptance", str(EXAMPLE), "--seed", "3", "--out", str(out)]) == 2
+    assert "--seed is the lockstep simulator's" in capfd.readouterr().err
+
+
+@pytest.mark.realtime
+def test_live_against_rigctl_run_sim_gives_figures_close_to_lockstep(tmp_path):
+    """The same procedure over Zenoh against `rigctl run --sim` on a free loopback port:
+    it arms, runs each test, disarms, records each run, and its figures are close to
+    the lockstep ones (loose, as `rigctl fr`'s: the real-time run's transport latency
+    and jitter lag it a little more, and its noise is another draw)."""
+    import subprocess
+    import sys
+
+    from rig.zenoh_session import free_loopback_endpoint
+    from tests.host_tolerant import tolerant_config
+
+    procedure = tmp_path / "live.toml"
+    procedure.write_text(LIVE, "utf-8")
+    config = tolerant_config(tmp_path)
+    endpoint = free_loopback_endpoint()
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "rig.cli", "run", "--sim", "--no-demo", "--zenoh-listen",
+         endpoint, "--config", str(config), "--flight-dir", str(tmp_path / "flight")],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        command = [sys.executable, "-m", "rig.cli", "acceptance", str(procedure),
+                   "--zenoh-connect", endpoint, "--config", str(config), "--timeout", "60",
+                   "--out", str(tmp_path / "live")]  # fmt: skip
+        live = subprocess.run(command, capture_output=True, text=True, timeout=240)
+    finally:
+        sim.terminate()
+        try:
+            sim.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            sim.kill()
+            sim.communicate()
+    assert live.returncode == 0, live.stdout[-2000:] + live.stderr[-2000:]
+    lockstep = subprocess.run(
+        [sys.executable, "-m", "rig.cli", "acceptance", str(procedure), "--lockstep",
+         "--config", str(config), "--out", str(tmp_path / "lockstep")],
+        capture_output=True, text=True, timeout=240,
+    )  # fmt: skip
+    assert lockstep.returncode == 0, lockstep.stdout[-2000:]
+    a, b = (json.loads((tmp_path / n / JSON_NAME).read_text("utf-8")) for n in ("lockstep", "live"))
+    assert b["header"]["mode"] == f"live, rig tvc at {endpoint}"
+    assert {p.name for p in (tmp_path / "live").glob("*.mcap")} == {
+        "test0_fr.mcap", "test1_steps.mcap",
+    }  # fmt: skip
+    fr_a, fr_b = ([r for r in d["tests"][0]["rows"] if r["type"] == "FrPoint"] for d in (a, b))
+    for x, y in zip(fr_a, fr_b, strict=True):
+        assert x["frequency_hz"] == y["frequency_hz"]
+        assert y["gain_db"] == pytest.approx(x["gain_db"], abs=0.5)
+        assert y["phase_deg"] == pytest.approx(x["phase_deg"], abs=4.0)
+    steps_a, steps_b = (d["tests"][1]["rows"] for d in (a, b))
+    for x, y in zip(steps_a, steps_b, strict=True):
+        assert y["rise_time_ms"] == pytest.approx(x["rise_time_ms"], abs=5.0)

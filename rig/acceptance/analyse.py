@@ -1,6 +1,6 @@
 """Each kind of test, from its parameters to its figures: the program it runs
-(`program`), and the analysis of the run's samples through `rig.analysis` into
-measurements, each limit judged on them (`analyse`, a `TestResult`'s checks and rows).
+(`program`), and the analysis of the run's samples into measurements, each limit
+judged on them (`analyse`, a `TestResult`'s checks and rows).
 
 What is measured against what, for every kind: on the tested axis, `q_meas` (the angle
 the transducer reported in that cycle) against `q_ref` (the reference the controller
@@ -8,13 +8,9 @@ followed in that cycle), read from the samples of the test's own trajectory segm
 (`<item> sine`, `<item> move` / `<item> dwell`, ...), never the approaches between
 them. Samples without a valid measurement (NaN) are left out.
 
-- frequency_response: a `SteppedSine` per amplitude (run as one `Sine` per frequency);
-  `sine_response` over the last `measure_cycles` whole cycles of each `sine` segment
-  (the n-th is the n-th frequency), `stepped_curve` per amplitude, its `bandwidth_hz`
-  (against the lowest frequency's gain) and `phase_crossing_hz`;
-- step: per size a `Target` there held `hold_s`, then one back at 0: `step_figures` of
-  each against the command, its steady-state error over the hold's last quarter (at
-  most 0.25 s);
+- frequency_response and step: the characterisation tests' own plans and analyses
+  (`rig.characterise`, what `rigctl fr --stepped` and `rigctl step` run: `FrPlan`,
+  `analyse_fr`; `StepPlan`, `analyse_steps`), their rows the report's;
 - slew and hysteresis: a `Triangle` of the stated amplitude about 0 at the stated
   rate; `slew_rate` over its `triangle` segment (a 20 ms window), `hysteresis` over
   its cycles after the first (the transient after the approach);
@@ -29,7 +25,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from rig.acceptance.model import (
     AcceptanceTest,
@@ -41,75 +36,28 @@ from rig.acceptance.model import (
     TestKind,
 )
 from rig.acceptance.verdict import FIGURES, Check, Measured, judge
-from rig.analysis import (
-    bandwidth_hz,
-    drift_at_hold,
-    hysteresis,
-    phase_crossing_hz,
-    sine_response,
-    slew_rate,
-    step_figures,
-    stepped_curve,
+from rig.analysis import drift_at_hold, hysteresis, slew_rate
+from rig.characterise import (
+    AnalysisError,
+    Excitation,
+    FrPlan,
+    FrPoint,
+    FrSummary,
+    Samples,
+    StepPlan,
+    StepRow,
+    analyse_fr,
+    analyse_steps,
+    segment_runs,
 )
-from rig.program import Hold, ProgramItem, SteppedSine, Target, Triangle
+from rig.characterise.samples import item_of
+from rig.program import Hold, ProgramItem, Triangle
 
 MRAD = 1e-3
 SLEW_WINDOW_S = 0.02
 """The slope's window for the slew rate: 21 samples at 1 kHz (`rig.analysis.slew`)."""
-STEADY_WINDOW_S = 0.25
 
-
-class AnalysisError(ValueError):
-    """The samples do not hold the test its parameters describe (the message says how)."""
-
-
-@dataclass(frozen=True, eq=False)
-class Samples:
-    """n state samples of one run: t (s), segment names, and (n, 2) pairs q_ref, q_meas
-    (NaN where no valid sample arrived), [alpha, beta]."""
-
-    t: NDArray
-    segment: tuple[str, ...]
-    q_ref: NDArray
-    q_meas: NDArray
-
-    @classmethod
-    def from_records(cls, records: list[Any]) -> Samples:
-        """From `controller.service.CycleRecord`s (duck-typed)."""
-        return cls(
-            t=np.array([r.t_s for r in records], float),
-            segment=tuple(r.segment for r in records),
-            q_ref=np.array([r.q_ref for r in records], float).reshape(len(records), 2),
-            q_meas=np.array(
-                [[np.nan if x is None else x for x in r.q_meas] for r in records], float
-            ).reshape(len(records), 2),
-        )
-
-
-def runs_of(samples: Samples, phase: str) -> list[tuple[int, int]]:
-    """[start, stop) of each contiguous run of samples of one segment `<i> phase`."""
-    runs: list[tuple[int, int]] = []
-    start: int | None = None
-    names = samples.segment
-    for i, name in enumerate(names):
-        inside = name.rsplit(" ", 1)[-1] == phase and " " in name
-        if start is not None and (not inside or name != names[start]):
-            runs.append((start, i))
-            start = None
-        if inside and start is None:
-            start = i
-    if start is not None:
-        runs.append((start, len(names)))
-    return runs
-
-
-def item_run(samples: Samples, item: int) -> tuple[int, int]:
-    """[start, stop) of the samples of program item `item` (all its segments)."""
-    prefix = f"{item} "
-    inside = [i for i, name in enumerate(samples.segment) if name.startswith(prefix)]
-    if not inside:
-        raise AnalysisError(f"no samples of program item {item} in the run")
-    return inside[0], inside[-1] + 1
+__all__ = ["AnalysisError", "Samples"]  # (the characterisation tests', re-exported)
 
 
 def _axis_signals(samples: Samples, start: int, stop: int, axis: int):
@@ -127,25 +75,49 @@ def _pair(axis: int, value: float) -> tuple[float, float]:
 # --- the programs ----------------------------------------------------------------------
 
 
-def program(test: AcceptanceTest) -> tuple[ProgramItem, ...]:
-    """The program items a test runs (the module's docstring says which)."""
+def plan(test: AcceptanceTest) -> FrPlan | StepPlan | None:
+    """The characterisation plan of a frequency-response or step test (None: the
+    other kinds, whose programs are their own)."""
     p = test.parameters
-    axis = test.axis.index if test.axis is not None else 0
+    assert test.axis is not None or isinstance(p, DriftTest)
     if isinstance(p, FrequencyResponseTest):
-        return tuple(
-            SteppedSine(*_pair(axis, a * MRAD), p.frequencies_hz, p.settle_cycles,
-                        p.measure_cycles)
-            for a in p.amplitudes_mrad
+        return FrPlan(
+            test.axis, tuple(a * MRAD for a in p.amplitudes_mrad), Excitation.STEPPED,
+            frequencies_hz=p.frequencies_hz, settle_cycles=p.settle_cycles,
+            measure_cycles=p.measure_cycles,
         )  # fmt: skip
     if isinstance(p, StepTest):
-        items: list[ProgramItem] = []
-        for size in p.sizes_mrad:
-            items += [Target(*_pair(axis, size * MRAD), p.hold_s), Target(0.0, 0.0, p.hold_s)]
-        return tuple(items)
+        return StepPlan(
+            test.axis, tuple(s * MRAD for s in p.sizes_mrad), p.band_pct / 100.0, p.hold_s
+        )
+    return None
+
+
+def program(test: AcceptanceTest) -> tuple[ProgramItem, ...]:
+    """The program items a test runs (the module's docstring says which)."""
+    made = plan(test)
+    if made is not None:
+        return made.program()
+    p = test.parameters
     if isinstance(p, SlewTest | HysteresisTest):
+        axis = test.axis.index if test.axis is not None else 0
         return (Triangle(*_pair(axis, p.amplitude_mrad * MRAD), p.rate_rad_s, p.cycles),)
     assert isinstance(p, DriftTest)
     return (Hold(p.alpha_mrad * MRAD, p.beta_mrad * MRAD, p.duration_s),)
+
+
+def nominal_s(test: AcceptanceTest) -> float:
+    """Time on the test's measured segments, s (the approaches and stops come on top)."""
+    p = test.parameters
+    made = plan(test)
+    if isinstance(made, FrPlan):
+        return made.nominal_s()
+    if isinstance(p, StepTest):
+        return 2.0 * p.hold_s * len(p.sizes_mrad)
+    if isinstance(p, SlewTest | HysteresisTest):  # a period: four strokes, turns aside
+        return p.cycles * 4.0 * p.amplitude_mrad * MRAD / p.rate_rad_s
+    assert isinstance(p, DriftTest)
+    return p.duration_s
 
 
 # --- the results -----------------------------------------------------------------------
@@ -159,35 +131,6 @@ class Status(enum.Enum):
     FAIL = "FAIL"
     REFUSED = "REFUSED"
     ERROR = "ERROR"
-
-
-@dataclass(frozen=True, slots=True)
-class FrRow:
-    amplitude_mrad: float
-    frequency_hz: float
-    gain_db: float
-    phase_deg: float
-    coherence: float  # the fit's power fraction (a conservative coherence)
-    gain_error_db: float  # 3-sigma bounds
-    phase_error_deg: float
-
-
-@dataclass(frozen=True, slots=True)
-class FrSummaryRow:
-    amplitude_mrad: float
-    bandwidth_hz: float | None  # None: not reached below `highest_hz`
-    phase_crossing_hz: float | None
-    highest_hz: float
-
-
-@dataclass(frozen=True, slots=True)
-class StepRow:
-    step: str  # "0 -> 5 mrad"
-    size_mrad: float
-    rise_s: float | None
-    overshoot_pct: float
-    settling_s: float | None
-    steady_state_error_mrad: float
 
 
 @dataclass(frozen=True, slots=True)
@@ -215,7 +158,8 @@ class DriftRow:
     rms_about_trend_mrad: float
 
 
-Row = FrRow | FrSummaryRow | StepRow | SlewRow | HysteresisRow | DriftRow
+Row = FrPoint | FrSummary | StepRow | SlewRow | HysteresisRow | DriftRow
+"""A row of a result: the frequency response's and the steps' are `rig.characterise`'s."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -283,87 +227,61 @@ def analyse(test: AcceptanceTest, samples: Samples) -> TestResult:
 
 def _frequency_response(test: AcceptanceTest, samples: Samples, axis: int):
     p = test.parameters
-    assert isinstance(p, FrequencyResponseTest)
-    runs = runs_of(samples, "sine")
-    planned = [(a, f) for a in p.amplitudes_mrad for f in p.frequencies_hz]
-    if len(runs) != len(planned):
-        raise AnalysisError(f"{len(runs)} sine segments in the run, {len(planned)} planned")
-    rows, summaries, measured, curves = [], [], [], []
-    for amplitude in p.amplitudes_mrad:
-        responses = []
-        for (a, f), (start, stop) in zip(planned, runs, strict=True):
-            if a != amplitude:
-                continue
-            t, ref, meas = _axis_signals(samples, start, stop, axis)
-            step_s = float(np.median(np.diff(t)))
-            period = 1.0 / f
-            # the last measure_cycles whole cycles: the record starts a fraction of a
-            # period after the sine (the approach ends between two cycles)
-            first = t[-1] + step_s - p.measure_cycles * period
-            keep = t >= first - 0.5 * step_s
-            r = sine_response(
-                t[keep], ref[keep], meas[keep], frequency_hz=f, settle_cycles=0,
-                measure_cycles=p.measure_cycles,
-            )  # fmt: skip
-            responses.append(r)
-            rows.append(
-                FrRow(amplitude, f, r.gain_db, r.phase_deg, r.power_fraction, r.gain_error_db,
-                      r.phase_error_deg)
-            )  # fmt: skip
-        curve = stepped_curve(responses)
-        curves.append((amplitude, curve))
-        highest = float(curve.frequencies_hz[-1])
-        at = f"{amplitude:g} mrad"
-        if curve.frequencies_hz.size >= 2:
-            bw = bandwidth_hz(curve.frequencies_hz, curve.gain_db)
-            crossing = phase_crossing_hz(curve.frequencies_hz, curve.phase_deg)
-        else:
-            bw = crossing = None
-        summaries.append(FrSummaryRow(amplitude, bw, crossing, highest))
-        for figure, value in (("bandwidth_hz", bw), ("phase_crossing_hz", crossing)):
-            how = Measured.VALUE if value is not None else Measured.LOWER_BOUND
-            measured.append((figure, at, value if value is not None else highest, how))
-        for f, g, ph in zip(curve.frequencies_hz, curve.gain_db, curve.phase_deg, strict=True):
-            if float(f) in p.check_at_hz:
-                where = f"{amplitude:g} mrad, {float(f):g} Hz"
-                measured.append(("gain_error_db", where, abs(float(g)), Measured.VALUE))
-                measured.append(("phase_lag_deg", where, -float(ph), Measured.VALUE))
-    return [*rows, *summaries], measured, ("bode", curves)
+    made = plan(test)
+    assert isinstance(p, FrequencyResponseTest) and isinstance(made, FrPlan)
+    result = analyse_fr(made, samples)
+    measured = []
+    for summary in result.summaries:
+        at = f"{summary.amplitude_mrad:g} mrad"
+        for figure, value in (("bandwidth_hz", summary.bandwidth_hz),
+                              ("phase_crossing_hz", summary.minus90_hz)):  # fmt: skip
+            if value is not None:
+                measured.append((figure, at, value, Measured.VALUE))
+            else:  # not reached below the highest frequency measured: above it
+                measured.append((figure, at, summary.highest_hz, Measured.LOWER_BOUND))
+    for point in result.points:
+        if point.frequency_hz in p.check_at_hz:
+            at = f"{point.amplitude_mrad:g} mrad, {point.frequency_hz:g} Hz"
+            measured.append(("gain_error_db", at, abs(point.gain_db), Measured.VALUE))
+            measured.append(("phase_lag_deg", at, -point.phase_deg, Measured.VALUE))
+    # the checks in the order of the limits, then of the amplitudes
+    curves = [(s.amplitude_mrad, c) for s, c in zip(result.summaries, result.curves, strict=True)]
+    return [*result.points, *result.summaries], measured, ("bode", curves)
 
 
 def _step(test: AcceptanceTest, samples: Samples, axis: int):
-    p = test.parameters
-    assert isinstance(p, StepTest)
-    rows, measured, traces = [], [], []
-    previous = 0.0
-    steady = min(STEADY_WINDOW_S, 0.25 * p.hold_s)
-    for i, size in enumerate(p.sizes_mrad):
-        for item, target in ((2 * i, size), (2 * i + 1, 0.0)):
-            start, stop = item_run(samples, item)
-            t, ref, meas = _axis_signals(samples, start, stop, axis)
-            label = f"{previous:g} -> {target:g} mrad"
-            s = step_figures(
-                t, ref, meas, step_size=(target - previous) * MRAD,
-                settling_band_fraction=p.band_pct / 100.0, steady_window_s=steady,
-            )  # fmt: skip
-            error = abs(s.steady_state_error) / MRAD
-            rows.append(
-                StepRow(label, target - previous, s.rise_time_s, s.overshoot_percent,
-                        s.settling_time_s, error)
-            )  # fmt: skip
-            measured += [
-                ("rise_s", label, s.rise_time_s, Measured.VALUE),
-                ("overshoot_pct", label, s.overshoot_percent, Measured.VALUE),
-                ("settling_s", label, s.settling_time_s, Measured.VALUE),
-                ("steady_state_error_mrad", label, error, Measured.VALUE),
-            ]
-            traces.append((label, t - s.step_time_s, ref / MRAD, meas / MRAD, target, previous))
-            previous = target
-    return rows, measured, ("step", (traces, p.band_pct))
+    made = plan(test)
+    assert isinstance(made, StepPlan)
+    result = analyse_steps(made, samples)
+    measured, traces = [], []
+    previous = 0.0  # the steps as commanded name them (a row's from_mrad is the reference's)
+    for row, (start, stop) in zip(result.rows, result.windows, strict=True):
+        label = f"{previous:g} -> {row.to_mrad:g} mrad"
+        previous = row.to_mrad
+
+        def s(ms: float | None) -> float | None:
+            return None if ms is None else ms / 1e3
+
+        measured += [
+            ("rise_s", label, s(row.rise_time_ms), Measured.VALUE),
+            ("overshoot_pct", label, row.overshoot_percent, Measured.VALUE),
+            ("settling_s", label, s(row.settling_time_ms), Measured.VALUE),
+            ("steady_state_error_mrad", label, abs(row.steady_state_error_mrad), Measured.VALUE),
+        ]
+        t, ref, meas = _axis_signals(samples, start, stop, axis)
+        moved = np.flatnonzero(np.abs(ref - ref[0]) > 1e-9 * abs(row.step_mrad) * MRAD)
+        t0 = t[moved[0]] if moved.size else t[0]
+        traces.append((label, t - t0, ref / MRAD, meas / MRAD, row.to_mrad, row.from_mrad))
+    return list(result.rows), measured, ("step", (traces, made.band_fraction * 100.0))
 
 
 def _segment(samples: Samples, phase: str) -> tuple[int, int]:
-    runs = runs_of(samples, phase)
+    """The one run of the program's `<item> phase` segment (not the rest after it)."""
+    runs = [
+        r
+        for r in segment_runs(samples.segment, phase)
+        if item_of(samples.segment[r[0]]) is not None
+    ]
     if len(runs) != 1:
         raise AnalysisError(f"{len(runs)} {phase} segments in the run, 1 planned")
     return runs[0]

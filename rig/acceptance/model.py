@@ -14,17 +14,7 @@ import enum
 from dataclasses import dataclass
 from pathlib import Path
 
-
-class Axis(enum.Enum):
-    """The axis a test moves (the other stays at 0)."""
-
-    ALPHA = "alpha"
-    BETA = "beta"
-
-    @property
-    def index(self) -> int:
-        """Its element in an [alpha, beta] pair."""
-        return 0 if self is Axis.ALPHA else 1
+from rig.characterise.plan import Axis  # the axis a test moves, as `rigctl fr`'s
 
 
 class TestKind(enum.Enum):

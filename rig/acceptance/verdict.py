@@ -91,8 +91,9 @@ class Check:
         return self.verdict is Verdict.PASS
 
     def describe(self) -> str:
-        """One line: `overshoot_pct (+5 mrad step) 7.2 % > max 5 %: FAIL by 2.2 % (44 %)`."""
-        unit = f" {self.unit}" if self.unit != "%" else " %"
+        """One line: `overshoot_pct (0 -> 5 mrad) 6 %, limit <= 5 %: FAIL by 1 % (20 % of
+        the limit)`."""
+        unit = f" {self.unit}"
         sign = "<=" if self.bound is Bound.MAX else ">="
         if self.value is None:
             shown = "no value"

@@ -1,12 +1,14 @@
-"""`rigctl acceptance FILE --lockstep --out DIR`: an acceptance procedure's tests in
-order, each program checked before anything moves (a refusal fails that test, naming
-the limit), run, analysed and judged against its limits; a status line while they run,
-the failing tests first at the end, and the report (`rig.acceptance.report`) in DIR.
+"""`rigctl acceptance FILE (--lockstep | Zenoh options) --out DIR`: an acceptance
+procedure's tests in order, each program checked before anything moves (a refusal fails
+that test, naming the limit), run, analysed and judged against its limits; a status line
+while they run, the failing tests first at the end, and the report
+(`rig.acceptance.report`) in DIR.
 
 The procedure's model, parse, analysis and report are `rig.acceptance`; the run of one
 test's program up to its samples is `run_samples`, the one place that knows where a
-test runs. Imports what it runs inside the handler: `rigctl --help` must not import
-the controller or the simulator.
+test runs (`rigctl fr`'s and `rigctl step`'s runners, `rig.cli.characterise_run`).
+Imports what it runs inside the handler: `rigctl --help` must not import the controller
+or the simulator.
 """
 
 from __future__ import annotations
@@ -15,14 +17,17 @@ import argparse
 import dataclasses
 import datetime
 import hashlib
+import json
 import subprocess
 import sys
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from rig.cli.common import CONFIG_HELP, add_config, load_or_report
+from rig.acceptance.model import TestKind
+from rig.cli.client.common import COMMAND_TIMEOUT_S, EXIT_NO_CONTROLLER, _add_common, _Fail
 from rig.cli.usage import (
     EXIT_FAILURE,
     EXIT_INTERRUPTED,
@@ -54,16 +59,28 @@ ACCEPTANCE_EXITS = ExitStatus(
             EXIT_USAGE,
             "nothing moved: a malformed procedure file (every error with its key, value and"
             " what was expected), a procedure for another rig (rig_id), an invalid"
-            " --config, or a bad option",
+            " --config, a bad option, a test live runs cannot record (slew, hysteresis,"
+            " drift), or live a state stream too sparse to measure from",
         ),
-        (EXIT_INTERRUPTED, "Ctrl-C: the tests done by then are reported"),
+        (
+            EXIT_NO_CONTROLLER,
+            "live: no controller answered within --timeout (the tests before reported)",
+        ),
+        (EXIT_INTERRUPTED, "Ctrl-C: the tests done by then are reported (live: disarmed)"),
     )
 )
 
+WHERE_NOTES = """\
+where it runs (one of):
+  --lockstep        controller and plant simulator in this process, simulated time,
+                    seeded noise (--config's plant, --seed): exactly reproducible
+  (Zenoh options)   a running controller (rigctl run, simulator or hardware) at
+                    --zenoh-connect: armed, sent each test's program, its state stream
+                    recorded in DIR/test<i>_<name>.mcap (state_decimation must be 1),
+                    disarmed after each and on Ctrl-C; frequency-response and step
+                    tests only (their recordings carry the test's plan)"""
+
 SEED = Number("a seed", at_least=0, whole=True)
-APPROACH_S = 2.0
-"""Per program item, on top of its own time: the approach and the stop, the bound a
-run is given before it is taken for stuck."""
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -77,18 +94,19 @@ def register(sub: argparse._SubParsersAction) -> None:
             " steps, slew rate, hysteresis and drift at hold, each with its pass limits."
             " Every program is checked as the controller checks it before anything moves"
             " (a refused one fails its test, naming the limit). --lockstep runs them in"
-            " this process on simulated time with seeded noise (deterministic). A status"
-            " line while they run; at the end the failing tests first, each failing limit"
-            " with its value and margin; in --out DIR the report (report.md, report.html,"
-            " report.json) and its figures (PNG), naming the rig id, the configuration's"
-            " checksum, the software version, the date and the mode."
+            " this process on simulated time with seeded noise (deterministic); the Zenoh"
+            " options run them on a running controller. A status line while they run; at"
+            " the end the failing tests first, each failing limit with its value and"
+            " margin; in --out DIR the report (report.md, report.html, report.json) and"
+            " its figures (PNG), naming the rig id, the configuration's checksum, the"
+            " software version, the date and the mode."
         ),
         exits=ACCEPTANCE_EXITS,
+        notes=WHERE_NOTES,
     )
     parser.add_argument("file", type=Path, metavar="FILE", help="the procedure file (TOML)")
-    add_config(parser, f"{CONFIG_HELP}: the controller, and in lockstep the plant")
     parser.add_argument(
-        "--lockstep", action="store_true", required=True,
+        "--lockstep", action="store_true",
         help="run in lockstep in this process (simulated time, seeded noise) on --config's plant",
     )  # fmt: skip
     parser.add_argument(
@@ -99,6 +117,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--out", type=Path, required=True, metavar="DIR",
         help="the report's folder (made if missing)",
     )  # fmt: skip
+    _add_common(
+        parser,
+        COMMAND_TIMEOUT_S,
+        timeout_help="live: wait at most S s to connect, for the state stream and for each reply",
+        json_help="print report.json instead of the lines at the end",
+    )
     parser.set_defaults(handler=cmd_acceptance)
 
 
@@ -111,65 +135,58 @@ class RunFailed(Exception):
     """The run did not complete its program (a fault, a stop): the message says why."""
 
 
+@dataclass(frozen=True)
+class _Nominal:
+    """What the characterisation runner asks of a test's plan to bound its run, for the
+    kinds without a plan of `rig.characterise` (slew, hysteresis, drift)."""
+
+    seconds: float
+
+    def nominal_s(self) -> float:
+        return self.seconds
+
+
+LIVE_KINDS = frozenset({TestKind.FREQUENCY_RESPONSE, TestKind.STEP})
+"""The kinds a live run can record: its recording carries the test's plan
+(`rig.cli.characterise_run`), which `rig.characterise` has for these two only."""
+
+
 def run_samples(
-    config: RigConfig, program: Sequence[ProgramItem], on_segment: OnSegment | None = None
+    args: argparse.Namespace,
+    config: RigConfig,
+    test: AcceptanceTest,
+    program: Sequence[ProgramItem],
+    on_segment: OnSegment | None = None,
 ) -> Samples:
-    """The program in lockstep (simulated time, seeded noise), armed automatically,
-    until the reference rests after it: its state samples. RunFailed naming the fault
-    if one latches, or if the program does not end in time."""
-    from rig.acceptance.analyse import Samples
-    from rig.cli.lockstep import Lockstep
+    """One test's program run where the options say, up to its state samples:
+    `rigctl fr`'s and `rigctl step`'s runners (`rig.cli.characterise_run`): in lockstep
+    (simulated time, seeded noise), or live on the controller at --zenoh-connect, armed,
+    sent the program, its state stream recorded to DIR/test<i>_<name>.mcap, disarmed.
+    RunFailed naming the fault if one latches, or if the program does not end in time;
+    live, `_Fail` (no controller, a refused arm) ends the procedure."""
+    from rig.acceptance.analyse import nominal_s, plan
+    from rig.cli import characterise_run as run
 
-    period = 1.0 / config.controller.rate_hz
-    limit = round(bound_s(program) / period)
-    records = []
-    last, started = "", False
-    with Lockstep(config, autostart=list(program)) as lockstep:
-        for _ in range(limit):
-            record = lockstep.step()
-            if record is None:
-                continue
-            records.append(record)
-            if record.faults:
-                raise RunFailed(f"fault at t {record.t_s:.3f} s: {'; '.join(record.faults)}")
-            if record.segment != last:
-                last = record.segment
-                if " " in last and last.split(" ", 1)[0].isdigit():
-                    started = True
-                elif started and last == "hold":
-                    break
-                if on_segment is not None:
-                    on_segment(last, record.t_s)
-        else:
-            raise RunFailed(f"the program did not end within {limit * period:.1f} s (at {last!r})")
-    return Samples.from_records(records)
-
-
-def bound_s(program: Sequence[ProgramItem]) -> float:
-    """How long a run of the program may take before it is taken for stuck: each
-    item's own time (a stepped sine's sines each), APPROACH_S for each approach and
-    stop on top, and 2 s more."""
-    from rig.program import SteppedSine, Triangle
-
-    total = 2.0
-    for item in program:
-        parts = item.sines() if isinstance(item, SteppedSine) else (item,)
-        for part in parts:
-            if isinstance(part, Triangle):  # a period: four quarter strokes, turns aside
-                amplitude = max(part.alpha_amplitude_rad, part.beta_amplitude_rad)
-                own = part.cycles * 4.0 * amplitude / part.rate_rad_s
-            else:
-                own = float(getattr(part, "duration_s", 0.0) or getattr(part, "dwell_s", 0.0))
-            total += own + APPROACH_S
-    return total
+    made = plan(test)
+    bound = made if made is not None else _Nominal(nominal_s(test))
+    try:
+        if args.lockstep:
+            return run.run_lockstep_test(config, bound, program, None, on_segment)
+        assert made is not None  # (the command refuses the other kinds live)
+        args.out.mkdir(parents=True, exist_ok=True)
+        recording = args.out / f"test{test.index}_{test.name}.mcap"
+        top = max(getattr(made, "frequencies_hz", ()) or (0.0,)) or None
+        return run.run_live_test(args, config, made, program, recording, on_segment, top)
+    except run.TestFailed as exc:
+        raise RunFailed(str(exc)) from None
 
 
 def program_refusal(config: RigConfig, program: Sequence[ProgramItem]) -> str | None:
     """Why the trajectory generator refuses the program, naming the limit (None: it
     accepts it), as a run checks it."""
-    from rig.cli.campaign_run import program_refusal
+    from rig.cli.characterise_run import refusal
 
-    return program_refusal(config, program)
+    return refusal(config, program)
 
 
 # --- the header --------------------------------------------------------------------------
@@ -199,6 +216,10 @@ CONFIG_HASHED = (
     "rig.config.config_hash of the configuration as run: SHA-256 of the canonical JSON of"
     " every section, secrets redacted, --seed applied"
 )
+CONFIG_HASHED_LIVE = (
+    "rig.config.config_hash of --config as read here (SHA-256 of the canonical JSON of"
+    " every section, secrets redacted): the controller's own is what it was started with"
+)
 
 
 def effective_config(config: RigConfig, seed: int | None) -> RigConfig:
@@ -213,31 +234,60 @@ def effective_config(config: RigConfig, seed: int | None) -> RigConfig:
 
 def cmd_acceptance(args: argparse.Namespace) -> int:
     from rig.acceptance.parse import load_procedure
+    from rig.cli.client import apply_client_defaults
+    from rig.config import load_config
 
     try:
         procedure = load_procedure(args.file)
     except ConfigError as exc:
         print(f"rigctl: invalid acceptance procedure {exc}", file=sys.stderr)
         return EXIT_USAGE
-    loaded = load_or_report(args.config)
-    if loaded is None:
+    if not args.lockstep and args.seed is not None:
+        print("rigctl: acceptance: --seed is the lockstep simulator's (add --lockstep)",
+              file=sys.stderr)  # fmt: skip
         return EXIT_USAGE
-    config = effective_config(loaded, args.seed)
-    rig_id = config.zenoh.rig_id
+    problem = apply_client_defaults(args)
+    try:
+        if problem is not None:
+            raise ConfigError(str(args.config), [])
+        loaded = load_config(args.config)
+    except ConfigError as exc:
+        print(f"rigctl: {problem or f'invalid configuration {exc}'}", file=sys.stderr)
+        return EXIT_USAGE
+    config = effective_config(loaded, args.seed if args.lockstep else None)
+    rig_id = config.zenoh.rig_id if args.lockstep else args.rig_id
+    source = "--config's [zenoh] rig_id" if args.lockstep else "--rig-id"
     if procedure.rig_id is not None and procedure.rig_id != rig_id:
         print(
             f"rigctl: {args.file}: rig_id = {procedure.rig_id!r}: this procedure is for that"
-            f" rig, but --config's is {rig_id!r} ([zenoh] rig_id); nothing moved",
+            f" rig, but {source} is {rig_id!r}; nothing moved",
             file=sys.stderr,
         )
         return EXIT_USAGE
-    return _run(args, procedure, config)
+    if not args.lockstep:
+        other = [t for t in procedure.tests if t.kind not in LIVE_KINDS]
+        if other:
+            names = ", ".join(f"{t.key} {t.name} ({t.kind.value})" for t in other)
+            print(
+                f"rigctl: acceptance: live runs record frequency-response and step tests"
+                f" only (a recording carries its test's plan, rig.cli.characterise_run);"
+                f" {names}: run the procedure --lockstep; nothing moved",
+                file=sys.stderr,
+            )
+            return EXIT_USAGE
+    return _run(args, procedure, config, rig_id)
 
 
-def _run(args: argparse.Namespace, procedure: Procedure, config: RigConfig) -> int:
+def _run(args: argparse.Namespace, procedure: Procedure, config: RigConfig, rig_id: str) -> int:
     from rig.acceptance.analyse import AnalysisError, Status, analyse, not_judged, program
     from rig.acceptance.figures import draw
-    from rig.acceptance.report import ReportHeader, failing_first, terminal_lines, write_report
+    from rig.acceptance.report import (
+        ReportHeader,
+        document,
+        failing_first,
+        terminal_lines,
+        write_report,
+    )
     from rig.config import config_hash
     from rig.console import console_session
 
@@ -246,8 +296,12 @@ def _run(args: argparse.Namespace, procedure: Procedure, config: RigConfig) -> i
     tests = procedure.tests
     results: list[TestResult] = []
     interrupted = False
+    code = None  # live: the exit status of what ended the procedure early
     with console_session() as writer:
-        mode = f"lockstep, seed {config.plant.seed}"
+        mode = (
+            f"lockstep, seed {config.plant.seed}" if args.lockstep
+            else f"live, rig {rig_id} at {args.zenoh_connect}"
+        )  # fmt: skip
         writer.line(f"acceptance {procedure.name!r}: {len(tests)} tests in {mode}")
         # every program checked before anything moves
         programs = {t.index: program(t) for t in tests}
@@ -261,8 +315,16 @@ def _run(args: argparse.Namespace, procedure: Procedure, config: RigConfig) -> i
                 else:
                     writer.status(progress.line("checked, running"))
                     try:
-                        samples = run_samples(config, programs[test.index], progress.on_segment)
+                        samples = run_samples(
+                            args, config, test, programs[test.index], progress.on_segment
+                        )
                         result = analyse(test, samples)
+                    except _Fail as exc:  # live: no controller, a refused arm, a sparse stream
+                        result = not_judged(test, Status.ERROR, exc.message)
+                        results.append(result)
+                        progress.done(result)
+                        code = exc.code
+                        break
                     except RunFailed as exc:
                         result = not_judged(test, Status.ERROR, f"the run failed: {exc}")
                     except AnalysisError as exc:
@@ -283,25 +345,31 @@ def _run(args: argparse.Namespace, procedure: Procedure, config: RigConfig) -> i
             header = ReportHeader(
                 procedure.name, procedure.description, str(args.file),
                 hashlib.sha256(Path(args.file).read_bytes()).hexdigest(),
-                config.zenoh.rig_id, str(args.config), config_hash(config), CONFIG_HASHED,
+                rig_id, str(args.config), config_hash(config),
+                CONFIG_HASHED if args.lockstep else CONFIG_HASHED_LIVE,
                 version, commit, date, mode, time.monotonic() - started,
             )  # fmt: skip
             ordered = failing_first(results)
-            for line in terminal_lines(ordered):
+            for line in terminal_lines(ordered) if not args.json else ():
                 writer.line(line)
             passed = sum(r.passed for r in results)
             writer.line(
                 f"{'PASS' if passed == len(tests) else 'FAIL'}: {passed} of {len(tests)} tests"
-                " pass" + (f", {len(tests) - len(results)} not run (interrupted)" if interrupted
+                " pass" + (f", {len(tests) - len(results)} not run" if len(results) < len(tests)
                            else "")
             )  # fmt: skip
             paths = write_report(out, header, results)
         except OSError as exc:
             writer.log(f"rigctl: the report could not be written in {out}: {exc}")
             return EXIT_INTERRUPTED if interrupted else EXIT_FAILURE
-        writer.line("report: " + ", ".join(str(p) for p in paths))
+        if args.json:
+            writer.line(json.dumps(document(header, results), indent=1, allow_nan=False))
+        else:
+            writer.line("report: " + ", ".join(str(p) for p in paths))
     if interrupted:
         return EXIT_INTERRUPTED
+    if code is not None:
+        return code
     return EXIT_OK if passed == len(tests) else EXIT_FAILURE
 
 
