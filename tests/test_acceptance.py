@@ -528,14 +528,23 @@ limits = { max_gain_error_db = 1.0 }
 
 
 @pytest.mark.lockstep
-def test_a_lockstep_run_is_exactly_reproducible_and_its_seed_is_reported(tmp_path, fixed_version):
+def test_a_lockstep_run_is_exactly_reproducible_and_its_seed_is_reported(
+    tmp_path, capfd, fixed_version
+):
+    """Two runs give the same figures, bit for bit (the second with --json: its stdout
+    is report.json's document alone); another seed other ones."""
     procedure = tmp_path / "steps.toml"
     procedure.write_text(STEP, "utf-8")
     runs = []
-    for name, extra in (("a", ()), ("b", ()), ("c", ("--seed", "7"))):
+    for name, extra in (("a", ()), ("b", ("--json",)), ("c", ("--seed", "7"))):
+        capfd.readouterr()
         assert _run(procedure, tmp_path / name, *extra) == 0
         document = json.loads((tmp_path / name / JSON_NAME).read_text("utf-8"))
         runs.append(document)
+        if extra == ("--json",):
+            printed = capfd.readouterr()
+            assert json.loads(printed.out) == document
+            assert "PASS: 1 of 1 tests pass" in printed.err
     a, b, c = (d["tests"] for d in runs)
     assert a == b  # every figure, bit for bit
     assert c != a  # another seed, other noise

@@ -297,7 +297,9 @@ def _run(args: argparse.Namespace, procedure: Procedure, config: RigConfig, rig_
     results: list[TestResult] = []
     interrupted = False
     code = None  # live: the exit status of what ended the procedure early
-    with console_session() as writer:
+    with console_session() as out_writer:
+        # --json: stdout is the document alone, everything else on stderr
+        writer = _Stderr(out_writer) if args.json else out_writer
         mode = (
             f"lockstep, seed {config.plant.seed}" if args.lockstep
             else f"live, rig {rig_id} at {args.zenoh_connect}"
@@ -363,7 +365,7 @@ def _run(args: argparse.Namespace, procedure: Procedure, config: RigConfig, rig_
             writer.log(f"rigctl: the report could not be written in {out}: {exc}")
             return EXIT_INTERRUPTED if interrupted else EXIT_FAILURE
         if args.json:
-            writer.line(json.dumps(document(header, results), indent=1, allow_nan=False))
+            out_writer.line(json.dumps(document(header, results), indent=1, allow_nan=False))
         else:
             writer.line("report: " + ", ".join(str(p) for p in paths))
     if interrupted:
@@ -373,10 +375,22 @@ def _run(args: argparse.Namespace, procedure: Procedure, config: RigConfig, rig_
     return EXIT_OK if passed == len(tests) else EXIT_FAILURE
 
 
+class _Stderr:
+    """A LineWriter's lines and status lines, all to stderr (`--json`'s stdout is the
+    report's document alone)."""
+
+    def __init__(self, writer: LineWriter) -> None:
+        self.log = writer.log
+        self.line = writer.log
+        self.status = writer.log
+
+
 class _Progress:
     """The status line of one test: its place, name and the segment it is in."""
 
-    def __init__(self, writer: LineWriter, n: int, total: int, test: AcceptanceTest) -> None:
+    def __init__(
+        self, writer: LineWriter | _Stderr, n: int, total: int, test: AcceptanceTest
+    ) -> None:
         self.writer = writer
         self.head = f"acceptance: test {n + 1}/{total} {test.name} ({test.kind.value})"
 
