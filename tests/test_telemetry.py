@@ -256,7 +256,10 @@ def test_parse_program_valid() -> None:
         (
             b'[{"targte": {}}]',
             "program[0]",
-            ["program[0]", "expected one of 'target', 'cone', 'sine', 'stepped_sine', 'swept_sine', 'triangle', 'hold'"],
+            [
+                "program[0]",
+                "expected one of 'target', 'cone', 'sine', 'stepped_sine', 'swept_sine', 'triangle', 'hold'",
+            ],
         ),
         (
             b'[{"target": {"alpha": 0.1, "beta": 0}, "dwell": 1}]',
