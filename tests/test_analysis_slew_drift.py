@@ -105,6 +105,56 @@ def test_a_ramp_read_within_a_window_of_the_record():
     assert found.reference.falling_rad_s == 0.0  # it never falls
 
 
+def test_the_stroke_median_is_the_rate_held_where_the_peak_reads_high():
+    """The triangle of the first test (±0.1 rad, 0.5 rad/s up, 0.4 rad/s down, 50 µrad
+    noise and quantization): the median over the constant-rate strokes lies within one
+    slope standard error of each rate, while the peak, the largest of the noisy slopes,
+    lies above it by more than one; the reference's medians are its rates exactly, and
+    the strokes' samples are the record's less a window about each corner."""
+    t = np.arange(round(5.4 * RATE_HZ)) / RATE_HZ
+    reference = triangle(t, 0.5, -0.4, 0.1)
+    rng = np.random.default_rng(19)
+    measured = quantized(reference + rng.normal(0.0, NOISE_RAD, t.size))
+    found = slew_rate(t, reference, measured, window_s=0.05)
+    se = effective_noise_rad(NOISE_RAD) * found.noise_gain_per_s
+    stroke = found.measured_stroke
+    assert abs(stroke.rising_rad_s - 0.5) < se and abs(stroke.falling_rad_s + 0.4) < se
+    assert found.measured.rising_rad_s - 0.5 > se
+    assert -0.4 - found.measured.falling_rad_s > se
+    assert found.reference_stroke.rising_rad_s == pytest.approx(0.5, abs=1e-12)
+    assert found.reference_stroke.falling_rad_s == pytest.approx(-0.4, abs=1e-12)
+    # 12 corners inside (6 up-strokes of 400 samples, 6 down of 500): each stroke's
+    # samples but the 25 either side of its ends (the window's reach) are on it
+    corners = 11
+    assert stroke.rising_samples + stroke.falling_samples == pytest.approx(
+        t.size - corners * 50, abs=60
+    )
+    assert stroke.rising_samples == found.reference_stroke.rising_samples
+    print(
+        f"slew: peaks {found.measured.rising_rad_s:.5f} / {found.measured.falling_rad_s:.5f},"
+        f" stroke medians {stroke.rising_rad_s:.5f} / {stroke.falling_rad_s:.5f} rad/s"
+        f" (slope standard error {se:.5f})"
+    )
+
+
+def test_the_stroke_median_of_a_lagging_slower_follower_is_its_rate():
+    """Noise-free: the measured angle 0.9 of the reference, 10 ms late. On the strokes
+    its slope is 0.9 of the reference's but for the 10 ms after each reversal, where it
+    is still turning: the median is 0.45 and -0.36 rad/s exactly. A ramp that never
+    falls has no falling stroke: NaN, of 0 samples."""
+    t = np.arange(round(5.4 * RATE_HZ)) / RATE_HZ
+    reference = triangle(t, 0.5, -0.4, 0.1)
+    measured = np.interp(t - 0.01, t, 0.9 * reference)
+    found = slew_rate(t, reference, measured, window_s=0.02)
+    assert found.measured_stroke.rising_rad_s == pytest.approx(0.45, abs=1e-9)
+    assert found.measured_stroke.falling_rad_s == pytest.approx(-0.36, abs=1e-9)
+    ramp = 0.2 * np.clip(t - 1.0, 0.0, 1.0)
+    up = slew_rate(t, ramp, ramp, window_s=0.02)
+    assert up.measured_stroke.rising_rad_s == pytest.approx(0.2, abs=1e-9)
+    assert math.isnan(up.measured_stroke.falling_rad_s)
+    assert up.measured_stroke.falling_samples == 0
+
+
 # --- drift at hold -------------------------------------------------------------------
 
 

@@ -23,7 +23,7 @@ from rig.analysis.response import (
     stepped_curve,
     unwrap_phase_deg,
 )
-from rig.analysis.slew import Rate, SlewRate, slew_rate
+from rig.analysis.slew import Rate, SlewRate, StrokeRate, slew_rate
 from rig.analysis.step import Peak, StepFigures, peak_abs, step_figures
 from rig.analysis.stepped_sine import SineResponse, sine_response
 from rig.analysis.swept_sine import swept_response
@@ -37,6 +37,7 @@ __all__ = [
     "SineResponse",
     "SlewRate",
     "StepFigures",
+    "StrokeRate",
     "bandwidth_hz",
     "drift_at_hold",
     "hysteresis",

@@ -1,4 +1,5 @@
-"""Slew rate: the peak rate of the measured angle over a record, beside the reference's.
+"""Slew rate: the peak rate of the measured angle over a record, beside the reference's,
+and its median over the strokes' constant-rate parts.
 
 Method: a Savitzky-Golay first derivative (scipy.signal.savgol_filter, deriv=1,
 polyorder=1) over a centred window of `window_s`: at every sample, the least-squares
@@ -18,6 +19,16 @@ window behaves as that white noise; a creep slower than that is a drift, not a s
 
 Peaks are read per direction (an actuator's extending and retracting rates differ:
 the piston's two areas), and of either sign as `peak`.
+
+The peak of a noisy slope is biased up: it is the largest of many windows, each off by
+its standard error (at 1 kHz, a 20 ms window and ~30 µrad of angle noise, ~1 mrad/s
+each; the largest of a stroke's few hundred, ~3 of them). What a minimum-rate limit
+asks, the rate the platform holds on a stroke, is the median (`stroke`): of the
+measured slope over the samples where the reference's own slope is at its stroke rate
+(within `STROKE_TOLERANCE` of its peak in that direction: the window wholly on a
+constant-rate stroke, turnarounds and their window's reach left out). The median is
+unbiased by white noise and holds against the lag after each reversal (the measured
+angle turns later than the reference: a few samples of each stroke, not half of it).
 """
 
 from __future__ import annotations
@@ -63,15 +74,35 @@ class Rate:
         return math.degrees(self.falling_rad_s)
 
 
+STROKE_TOLERANCE = 1e-3
+"""A sample is on a constant-rate stroke where the reference's slope is within this
+fraction of its peak in that direction."""
+
+
+@dataclass(frozen=True, slots=True)
+class StrokeRate:
+    """The median rate (rad/s) of a signal over the strokes' constant-rate parts, each
+    direction (`rising_rad_s` >= 0 >= `falling_rad_s`; NaN when no sample is on a stroke
+    that way), and the samples each median is of."""
+
+    rising_rad_s: float
+    falling_rad_s: float
+    rising_samples: int
+    falling_samples: int
+
+
 @dataclass(frozen=True, slots=True)
 class SlewRate:
-    """The measured angle's rates and the reference's, through the same derivative."""
+    """The measured angle's rates and the reference's, through the same derivative; and
+    the medians over the constant-rate strokes (`measured_stroke`, `reference_stroke`)."""
 
     measured: Rate
     reference: Rate
     window_s: float  # the derivative's window as used (an odd number of samples)
     window_samples: int
     noise_gain_per_s: float  # the rate's standard error (rad/s) per rad of white angle noise
+    measured_stroke: StrokeRate
+    reference_stroke: StrokeRate
 
 
 def rate_rad_s(t_s: NDArray, angle_rad: NDArray, window_samples: int) -> NDArray:
@@ -91,6 +122,16 @@ def _rate(t: NDArray, rate: NDArray) -> Rate:
         falling_rad_s=min(float(rate[low]), 0.0),
         falling_time_s=float(t[low]),
     )
+
+
+def _stroke(rate: NDArray, on_rising: NDArray, on_falling: NDArray) -> StrokeRate:
+    def median(on: NDArray) -> float:
+        return float(np.median(rate[on])) if np.any(on) else math.nan
+
+    return StrokeRate(
+        median(on_rising), median(on_falling),
+        int(np.count_nonzero(on_rising)), int(np.count_nonzero(on_falling)),
+    )  # fmt: skip
 
 
 def slew_rate(
@@ -135,10 +176,21 @@ def slew_rate(
             f"({t[0]:.6g} s to {t[-1]:.6g} s)"
         )
     step_s = 1.0 / rate_hz
+    measured_rate = rate_rad_s(t, y, samples)[read]
+    reference_rate = rate_rad_s(t, x, samples)[read]
+    reference = _rate(t[read], reference_rate)
+    # on a stroke: the reference's slope at its peak that way; a direction it never
+    # moves (its peak there 0, or a rounding's 1e-15 beside the other's) has none
+    up, down = reference.rising_rad_s, reference.falling_rad_s
+    floor = 1e-9 * max(up, -down)
+    rising = (up > floor) & (np.abs(reference_rate - up) <= STROKE_TOLERANCE * up)
+    falling = (-down > floor) & (np.abs(reference_rate - down) <= STROKE_TOLERANCE * -down)
     return SlewRate(
-        measured=_rate(t[read], rate_rad_s(t, y, samples)[read]),
-        reference=_rate(t[read], rate_rad_s(t, x, samples)[read]),
+        measured=_rate(t[read], measured_rate),
+        reference=reference,
         window_s=(samples - 1) * step_s,
         window_samples=samples,
         noise_gain_per_s=math.sqrt(12.0 / (samples * (samples**2 - 1))) / step_s,
+        measured_stroke=_stroke(measured_rate, rising, falling),
+        reference_stroke=_stroke(reference_rate, rising, falling),
     )
