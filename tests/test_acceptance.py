@@ -587,17 +587,13 @@ limits = { max_gain_error_db = 1.0, max_phase_lag_deg = 15.0 }
 )
 
 
-def test_live_refuses_the_kinds_it_cannot_record_before_anything_moves(tmp_path, capfd):
+def test_seed_is_the_lockstep_simulators_and_refused_live_before_anything_moves(tmp_path, capfd):
+    """(Every kind runs live: tests/test_characterise_triangle_hold.py runs a slew, a
+    hysteresis and a drift test against `rigctl run --sim`.)"""
     out = tmp_path / "out"
-    code = main(["acceptance", str(EXAMPLE), "--zenoh-connect", "tcp/127.0.0.1:9", "--out",
-                 str(out)])  # fmt: skip
-    assert code == 2
-    err = capfd.readouterr().err
-    assert "live runs record frequency-response and step tests only" in err
-    assert "test[3] slew_alpha (slew), test[4] hysteresis_alpha (hysteresis)," in err
-    assert "nothing moved" in err and not out.exists()
     assert main(["acceptance", str(EXAMPLE), "--seed", "3", "--out", str(out)]) == 2
     assert "--seed is the lockstep simulator's" in capfd.readouterr().err
+    assert not out.exists()
 
 
 @pytest.mark.realtime

@@ -11,11 +11,17 @@ them. Samples without a valid measurement (NaN) are left out.
 - frequency_response and step: the characterisation tests' own plans and analyses
   (`rig.characterise`, what `rigctl fr --stepped` and `rigctl step` run: `FrPlan`,
   `analyse_fr`; `StepPlan`, `analyse_steps`), their rows the report's;
-- slew and hysteresis: a `Triangle` of the stated amplitude about 0 at the stated
-  rate; `slew_rate` over its `triangle` segment (a 20 ms window), `hysteresis` over
-  its cycles after the first (the transient after the approach);
-- drift: a `Hold` at the point for `duration_s`; `drift_at_hold` on each axis over its
-  `hold` segment after the first `settle_s`.
+- slew and hysteresis: the triangle test's plan and analyses (`TrianglePlan`: a
+  `Triangle` of the stated amplitude about 0 at the stated rate; `analyse_slew`, the
+  slope over a 20 ms window, its peak and its median over the strokes, each way;
+  `analyse_hysteresis` over its cycles after the first, the transient after the
+  approach);
+- drift: the hold test's (`HoldPlan`: a `Hold` at the point for `duration_s`;
+  `analyse_hold`, `drift_at_hold` on each axis over its `hold` segment after the first
+  `settle_s`).
+
+Every kind has its plan, so a live run records it and `rigctl fr`, `step`, `triangle`
+or `hold` `--from` analyses its recording again.
 """
 
 from __future__ import annotations
@@ -36,22 +42,30 @@ from rig.acceptance.model import (
     TestKind,
 )
 from rig.acceptance.verdict import FIGURES, Check, Measured, judge
-from rig.analysis import drift_at_hold, hysteresis, slew_rate
 from rig.characterise import (
     AnalysisError,
     Excitation,
     FrPlan,
     FrPoint,
     FrSummary,
+    HoldPlan,
+    Plan,
     Samples,
     StepPlan,
     StepRow,
+    TrianglePlan,
     analyse_fr,
     analyse_steps,
-    segment_runs,
 )
-from rig.characterise.samples import item_of
-from rig.program import Hold, ProgramItem, Triangle
+from rig.characterise.hold import DriftRow, analyse_hold
+from rig.characterise.triangle import (
+    HysteresisRow,
+    SlewRow,
+    analyse_hysteresis,
+    analyse_slew,
+    axis_signals,
+)
+from rig.program import ProgramItem
 
 MRAD = 1e-3
 SLEW_WINDOW_S = 0.02
@@ -60,24 +74,12 @@ SLEW_WINDOW_S = 0.02
 __all__ = ["AnalysisError", "Samples"]  # (the characterisation tests', re-exported)
 
 
-def _axis_signals(samples: Samples, start: int, stop: int, axis: int):
-    t = samples.t[start:stop]
-    ref = samples.q_ref[start:stop, axis]
-    meas = samples.q_meas[start:stop, axis]
-    valid = np.isfinite(meas)
-    return t[valid], ref[valid], meas[valid]
-
-
-def _pair(axis: int, value: float) -> tuple[float, float]:
-    return (value, 0.0) if axis == 0 else (0.0, value)
-
-
 # --- the programs ----------------------------------------------------------------------
 
 
-def plan(test: AcceptanceTest) -> FrPlan | StepPlan | None:
-    """The characterisation plan of a frequency-response or step test (None: the
-    other kinds, whose programs are their own)."""
+def plan(test: AcceptanceTest) -> Plan:
+    """The test's characterisation plan (`rig.characterise`): what it runs, what a live
+    run's recording carries."""
     p = test.parameters
     assert test.axis is not None or isinstance(p, DriftTest)
     if isinstance(p, FrequencyResponseTest):
@@ -90,34 +92,21 @@ def plan(test: AcceptanceTest) -> FrPlan | StepPlan | None:
         return StepPlan(
             test.axis, tuple(s * MRAD for s in p.sizes_mrad), p.band_pct / 100.0, p.hold_s
         )
-    return None
+    if isinstance(p, SlewTest):
+        return TrianglePlan(
+            test.axis, p.amplitude_mrad * MRAD, p.rate_rad_s, p.cycles, window_s=SLEW_WINDOW_S
+        )
+    if isinstance(p, HysteresisTest):
+        return TrianglePlan(
+            test.axis, p.amplitude_mrad * MRAD, p.rate_rad_s, p.cycles, p.levels, SLEW_WINDOW_S
+        )
+    assert isinstance(p, DriftTest)
+    return HoldPlan(p.alpha_mrad * MRAD, p.beta_mrad * MRAD, p.duration_s, p.settle_s)
 
 
 def program(test: AcceptanceTest) -> tuple[ProgramItem, ...]:
-    """The program items a test runs (the module's docstring says which)."""
-    made = plan(test)
-    if made is not None:
-        return made.program()
-    p = test.parameters
-    if isinstance(p, SlewTest | HysteresisTest):
-        axis = test.axis.index if test.axis is not None else 0
-        return (Triangle(*_pair(axis, p.amplitude_mrad * MRAD), p.rate_rad_s, p.cycles),)
-    assert isinstance(p, DriftTest)
-    return (Hold(p.alpha_mrad * MRAD, p.beta_mrad * MRAD, p.duration_s),)
-
-
-def nominal_s(test: AcceptanceTest) -> float:
-    """Time on the test's measured segments, s (the approaches and stops come on top)."""
-    p = test.parameters
-    made = plan(test)
-    if isinstance(made, FrPlan):
-        return made.nominal_s()
-    if isinstance(p, StepTest):
-        return 2.0 * p.hold_s * len(p.sizes_mrad)
-    if isinstance(p, SlewTest | HysteresisTest):  # a period: four strokes, turns aside
-        return p.cycles * 4.0 * p.amplitude_mrad * MRAD / p.rate_rad_s
-    assert isinstance(p, DriftTest)
-    return p.duration_s
+    """The program items a test runs: its plan's (the module's docstring says which)."""
+    return plan(test).program()
 
 
 # --- the results -----------------------------------------------------------------------
@@ -133,33 +122,8 @@ class Status(enum.Enum):
     ERROR = "ERROR"
 
 
-@dataclass(frozen=True, slots=True)
-class SlewRow:
-    direction: str  # rising or falling
-    measured_rad_s: float
-    reference_rad_s: float
-
-
-@dataclass(frozen=True, slots=True)
-class HysteresisRow:
-    width_mrad: float
-    width_at_mrad: float
-    dead_band_mrad: float
-    gain: float
-
-
-@dataclass(frozen=True, slots=True)
-class DriftRow:
-    axis: str
-    mean_mrad: float
-    drift_rate_mrad_s: float
-    drift_std_error_mrad_s: float
-    peak_to_peak_mrad: float
-    rms_about_trend_mrad: float
-
-
 Row = FrPoint | FrSummary | StepRow | SlewRow | HysteresisRow | DriftRow
-"""A row of a result: the frequency response's and the steps' are `rig.characterise`'s."""
+"""A row of a result: `rig.characterise`'s, the characterisation tests' own."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -268,77 +232,54 @@ def _step(test: AcceptanceTest, samples: Samples, axis: int):
             ("settling_s", label, s(row.settling_time_ms), Measured.VALUE),
             ("steady_state_error_mrad", label, abs(row.steady_state_error_mrad), Measured.VALUE),
         ]
-        t, ref, meas = _axis_signals(samples, start, stop, axis)
+        t, ref, meas = axis_signals(samples, start, stop, axis)
         moved = np.flatnonzero(np.abs(ref - ref[0]) > 1e-9 * abs(row.step_mrad) * MRAD)
         t0 = t[moved[0]] if moved.size else t[0]
         traces.append((label, t - t0, ref / MRAD, meas / MRAD, row.to_mrad, row.from_mrad))
     return list(result.rows), measured, ("step", (traces, made.band_fraction * 100.0))
 
 
-def _segment(samples: Samples, phase: str) -> tuple[int, int]:
-    """The one run of the program's `<item> phase` segment (not the rest after it)."""
-    runs = [
-        r
-        for r in segment_runs(samples.segment, phase)
-        if item_of(samples.segment[r[0]]) is not None
-    ]
-    if len(runs) != 1:
-        raise AnalysisError(f"{len(runs)} {phase} segments in the run, 1 planned")
-    return runs[0]
-
-
 def _slew(test: AcceptanceTest, samples: Samples, axis: int):
-    p = test.parameters
-    assert isinstance(p, SlewTest)
-    start, stop = _segment(samples, "triangle")
-    t, ref, meas = _axis_signals(samples, start, stop, axis)
-    s = slew_rate(t, ref, meas, window_s=SLEW_WINDOW_S)
-    rows = [
-        SlewRow("rising", s.measured.rising_rad_s, s.reference.rising_rad_s),
-        SlewRow("falling", -s.measured.falling_rad_s, -s.reference.falling_rad_s),
+    made = plan(test)
+    assert isinstance(test.parameters, SlewTest) and isinstance(made, TrianglePlan)
+    result = analyse_slew(made, samples)
+    # the limit is held to the median over the strokes (`stroke_rate_rad_s`) or to the
+    # peak (`rate_rad_s`), as the file names it
+    measured = [("rate_rad_s", r.direction, r.measured_rad_s, Measured.VALUE) for r in result.rows]
+    measured += [
+        ("stroke_rate_rad_s", r.direction, r.stroke_rad_s, Measured.VALUE) for r in result.rows
     ]
-    measured = [("rate_rad_s", r.direction, r.measured_rad_s, Measured.VALUE) for r in rows]
-    return rows, measured, ("slew", (t, ref, meas))
+    t, ref, meas = axis_signals(samples, *result.window, axis)
+    return list(result.rows), measured, ("slew", (t, ref, meas))
 
 
 def _hysteresis(test: AcceptanceTest, samples: Samples, axis: int):
     p = test.parameters
-    assert isinstance(p, HysteresisTest)
-    start, stop = _segment(samples, "triangle")
-    t, ref, meas = _axis_signals(samples, start, stop, axis)
-    period = (t[-1] - t[0]) / p.cycles  # whole periods of the formula
-    if p.cycles >= 2:  # the first cycle left out: the transient after the approach
-        keep = t >= t[0] + period
-        t, ref, meas = t[keep], ref[keep], meas[keep]
-    h = hysteresis(t, ref, meas, levels=p.levels)
-    row = HysteresisRow(h.width_rad / MRAD, h.width_at_rad / MRAD, h.dead_band_rad / MRAD, h.gain)
+    made = plan(test)
+    assert isinstance(p, HysteresisTest) and isinstance(made, TrianglePlan)
+    result = analyse_hysteresis(made, samples)
+    row = result.row
     measured = [
         ("width_mrad", f"{p.amplitude_mrad:g} mrad", row.width_mrad, Measured.VALUE),
         ("dead_band_mrad", f"{p.amplitude_mrad:g} mrad", row.dead_band_mrad, Measured.VALUE),
     ]
-    return [row], measured, ("hysteresis", (ref / MRAD, meas / MRAD, h))
+    _, ref, meas = result.signals
+    return [row], measured, ("hysteresis", (ref / MRAD, meas / MRAD, result.loop))
 
 
 def _drift(test: AcceptanceTest, samples: Samples, axis: int):
-    p = test.parameters
-    assert isinstance(p, DriftTest)
-    start, stop = _segment(samples, "hold")
-    rows, measured, traces = [], [], []
-    for index, name in ((0, "alpha"), (1, "beta")):
-        t, _, meas = _axis_signals(samples, start, stop, index)
-        begin = float(t[0]) + p.settle_s
-        d = drift_at_hold(t, meas, start_s=begin, hold_s=float(t[-1]) - begin)
-        row = DriftRow(
-            name, d.mean_rad / MRAD, d.drift_rate_rad_s / MRAD, d.drift_std_error_rad_s / MRAD,
-            d.peak_to_peak_rad / MRAD, d.rms_about_trend_rad / MRAD,
-        )  # fmt: skip
-        rows.append(row)
+    made = plan(test)
+    assert isinstance(test.parameters, DriftTest) and isinstance(made, HoldPlan)
+    result = analyse_hold(made, samples)
+    measured, traces = [], []
+    for row, d in zip(result.rows, result.figures, strict=True):
         measured += [
-            ("drift_rate_mrad_s", name, abs(row.drift_rate_mrad_s), Measured.VALUE),
-            ("peak_to_peak_mrad", name, row.peak_to_peak_mrad, Measured.VALUE),
+            ("drift_rate_mrad_s", row.axis, abs(row.drift_rate_mrad_s), Measured.VALUE),
+            ("peak_to_peak_mrad", row.axis, row.peak_to_peak_mrad, Measured.VALUE),
         ]
-        traces.append((name, t, meas / MRAD, begin))
-    return rows, measured, ("drift", traces)
+        t, _, meas = axis_signals(samples, *result.window, 0 if row.axis == "alpha" else 1)
+        traces.append((row.axis, t, meas / MRAD, d.start_s))
+    return list(result.rows), measured, ("drift", traces)
 
 
 _ANALYSE = {

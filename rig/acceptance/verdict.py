@@ -41,6 +41,9 @@ FIGURES: dict[TestKind, dict[str, Figure]] = {
     },
     TestKind.SLEW: {
         "rate_rad_s": Figure("rad/s", "the measured peak rate, each direction"),
+        "stroke_rate_rad_s": Figure(
+            "rad/s", "the measured rate's median over the constant-rate strokes, each direction"
+        ),
     },
     TestKind.HYSTERESIS: {
         "width_mrad": Figure("mrad", "the loop's largest width"),

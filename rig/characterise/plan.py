@@ -1,9 +1,11 @@
 """What a characterisation test asks of the rig: `FrPlan` (a frequency response, stepped
-or swept, at one or more amplitudes) and `StepPlan` (steps of stated sizes), each
-checked field by field and made into program items (`rig.program`).
+or swept, at one or more amplitudes), `StepPlan` (steps of stated sizes),
+`TrianglePlan` (a triangle: slew rate and hysteresis) and `HoldPlan` (a hold: drift),
+each checked field by field and made into program items (`rig.program`).
 
-A plan is also what a run's recording carries (`to_json` / `plan_from_json`), so that
-`rigctl fr --from run.mcap` analyses the run as the run itself did.
+A plan is also what a run's recording carries (`to_json` / `plan_from_json`, derived
+from the dataclass's fields and `KINDS`), so that `rigctl fr --from run.mcap` analyses
+the run as the run itself did.
 """
 
 from __future__ import annotations
@@ -11,10 +13,19 @@ from __future__ import annotations
 import enum
 import json
 import math
-from dataclasses import asdict, dataclass
+import typing
+from dataclasses import asdict, dataclass, fields
 from typing import Any
 
-from rig.program import ProgramItem, SteppedSine, SweepSpacing, SweptSine, Target
+from rig.program import (
+    Hold,
+    ProgramItem,
+    SteppedSine,
+    SweepSpacing,
+    SweptSine,
+    Target,
+    Triangle,
+)
 
 
 class Axis(enum.Enum):
@@ -192,30 +203,115 @@ class StepPlan:
         return out
 
 
-Plan = FrPlan | StepPlan
+@dataclass(frozen=True)
+class TrianglePlan:
+    """A triangle on one axis: strokes between -`amplitude_rad` and +`amplitude_rad` at
+    `rate_rad_s` for `cycles` whole periods (a `Triangle` about 0; its turnarounds
+    jerk-limited). Analysed for the slew rate (the slope over `window_s`, the peak and
+    the median over the strokes) and the hysteresis loop on `levels` bins (its cycles
+    after the first, when it has more than one: the transient after the approach)."""
+
+    axis: Axis
+    amplitude_rad: float
+    rate_rad_s: float
+    cycles: int = 2
+    levels: int = 20
+    window_s: float = 0.02
+
+    def __post_init__(self) -> None:
+        _positive("amplitude", self.amplitude_rad, "rad")
+        _positive("rate", self.rate_rad_s, "rad/s")
+        _count("cycles", self.cycles, 1)
+        _count("levels", self.levels, 4)
+        _positive("window", self.window_s, "s")
+
+    def program(self) -> tuple[ProgramItem, ...]:
+        return (Triangle(*_pair(self.axis, self.amplitude_rad), self.rate_rad_s, self.cycles),)
+
+    def nominal_s(self) -> float:
+        """Time on the triangle, s: a period is four strokes of the amplitude (the
+        turnarounds aside)."""
+        return self.cycles * 4.0 * self.amplitude_rad / self.rate_rad_s
+
+
+@dataclass(frozen=True)
+class HoldPlan:
+    """A hold at (`alpha_rad`, `beta_rad`) for `duration_s`, its first `settle_s` left
+    out: both axes' drift over the rest (`rig.analysis.drift_at_hold`)."""
+
+    alpha_rad: float
+    beta_rad: float
+    duration_s: float
+    settle_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name, value in (("alpha", self.alpha_rad), ("beta", self.beta_rad)):
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, int | float)
+                or not math.isfinite(value)
+            ):
+                raise ValueError(f"{name}: expected a finite number (rad), got {value!r}")
+        _positive("duration", self.duration_s, "s")
+        if (
+            isinstance(self.settle_s, bool)
+            or not isinstance(self.settle_s, int | float)
+            or not 0.0 <= self.settle_s < self.duration_s
+        ):
+            raise ValueError(
+                f"settle: expected a time >= 0 s under the duration ({self.duration_s:g} s),"
+                f" got {self.settle_s!r}"
+            )
+
+    def program(self) -> tuple[ProgramItem, ...]:
+        return (Hold(self.alpha_rad, self.beta_rad, self.duration_s),)
+
+    def nominal_s(self) -> float:
+        return self.duration_s
+
+
+Plan = FrPlan | StepPlan | TrianglePlan | HoldPlan
+
+KINDS: dict[str, type] = {
+    "fr": FrPlan,
+    "step": StepPlan,
+    "triangle": TrianglePlan,
+    "hold": HoldPlan,
+}
+"""Each plan's `kind` in its JSON."""
+
+
+def kind_of(plan: Plan) -> str:
+    """The plan's `kind`, as its JSON names it."""
+    return next(k for k, cls in KINDS.items() if isinstance(plan, cls))
 
 
 def to_json(plan: Plan) -> str:
-    """The plan as JSON (what a run's recording carries in its metadata)."""
+    """The plan as JSON (what a run's recording carries in its metadata): its kind and
+    its fields, an Enum as its value."""
     body: dict[str, Any] = asdict(plan)
     body = {k: (v.value if isinstance(v, enum.Enum) else v) for k, v in body.items()}
-    return json.dumps({"kind": "fr" if isinstance(plan, FrPlan) else "step", **body})
+    return json.dumps({"kind": kind_of(plan), **body})
 
 
 def plan_from_json(text: str) -> Plan:
-    """`to_json`'s plan back; ValueError naming what was wrong."""
+    """`to_json`'s plan back, each field as its type says (an Enum from its value, a
+    tuple from a list); ValueError naming what was wrong."""
     try:
         body = json.loads(text)
         kind = body.pop("kind")
-        body["axis"] = Axis(body["axis"])
-        for name in ("amplitudes_rad", "frequencies_hz", "sizes_rad"):
-            if name in body:
-                body[name] = tuple(body[name])
-        if kind == "fr":
-            body["excitation"] = Excitation(body["excitation"])
-            return FrPlan(**body)
-        if kind == "step":
-            return StepPlan(**body)
+        cls = KINDS.get(kind)
+        if cls is None:
+            raise ValueError(f"kind {kind!r}: expected one of {', '.join(KINDS)}")
+        hints = typing.get_type_hints(cls)
+        for f in fields(cls):
+            if f.name not in body:
+                continue
+            hint = hints[f.name]
+            if isinstance(hint, type) and issubclass(hint, enum.Enum):
+                body[f.name] = hint(body[f.name])
+            elif typing.get_origin(hint) is tuple:
+                body[f.name] = tuple(body[f.name])
+        return cls(**body)
     except (ValueError, KeyError, TypeError, AttributeError) as exc:
         raise ValueError(f"not a test plan: {exc}") from None
-    raise ValueError(f"not a test plan: kind {kind!r}")

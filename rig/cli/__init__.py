@@ -46,7 +46,7 @@ COMMAND_GROUPS = (
     ("run the rig", ("run", "sim")),
     ("command a running controller", ("arm", "disarm", "estop", "reset", "target", "program")),
     ("watch it", ("status", "monitor", "record")),
-    ("characterise the gimbal", ("fr", "step", "acceptance")),
+    ("characterise the gimbal", ("fr", "step", "triangle", "hold", "acceptance")),
     ("offline", ("plot", "replay", "check-config", "can-info", "paper", "bench", "campaign")),
 )
 
@@ -94,6 +94,7 @@ def build_parser(clients_only: bool = False) -> argparse.ArgumentParser:
         can_info,
         client,
         fr,
+        hold,
         monitor,
         offline,
         plot,
@@ -102,6 +103,7 @@ def build_parser(clients_only: bool = False) -> argparse.ArgumentParser:
         run_command,
         sim_command,
         step,
+        triangle,
     )
 
     offline.register(sub)
@@ -117,6 +119,8 @@ def build_parser(clients_only: bool = False) -> argparse.ArgumentParser:
     replay.register(sub)
     fr.register(sub)
     step.register(sub)
+    triangle.register(sub)
+    hold.register(sub)
     acceptance.register(sub)
     return parser
 

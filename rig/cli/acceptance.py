@@ -22,11 +22,9 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from rig.acceptance.model import TestKind
 from rig.cli.client.common import COMMAND_TIMEOUT_S, EXIT_NO_CONTROLLER, _add_common, _Fail
 from rig.cli.usage import (
     EXIT_FAILURE,
@@ -59,8 +57,7 @@ ACCEPTANCE_EXITS = ExitStatus(
             EXIT_USAGE,
             "nothing moved: a malformed procedure file (every error with its key, value and"
             " what was expected), a procedure for another rig (rig_id), an invalid"
-            " --config, a bad option, a test live runs cannot record (slew, hysteresis,"
-            " drift), or live a state stream too sparse to measure from",
+            " --config, a bad option, or live a state stream too sparse to measure from",
         ),
         (
             EXIT_NO_CONTROLLER,
@@ -77,8 +74,9 @@ where it runs (one of):
   (Zenoh options)   a running controller (rigctl run, simulator or hardware) at
                     --zenoh-connect: armed, sent each test's program, its state stream
                     recorded in DIR/test<i>_<name>.mcap (state_decimation must be 1),
-                    disarmed after each and on Ctrl-C; frequency-response and step
-                    tests only (their recordings carry the test's plan)"""
+                    disarmed after each and on Ctrl-C; each recording carries its
+                    test's plan: rigctl fr, step, triangle or hold --from DIR/test<i>_
+                    <name>.mcap analyses it again"""
 
 SEED = Number("a seed", at_least=0, whole=True)
 
@@ -135,22 +133,6 @@ class RunFailed(Exception):
     """The run did not complete its program (a fault, a stop): the message says why."""
 
 
-@dataclass(frozen=True)
-class _Nominal:
-    """What the characterisation runner asks of a test's plan to bound its run, for the
-    kinds without a plan of `rig.characterise` (slew, hysteresis, drift)."""
-
-    seconds: float
-
-    def nominal_s(self) -> float:
-        return self.seconds
-
-
-LIVE_KINDS = frozenset({TestKind.FREQUENCY_RESPONSE, TestKind.STEP})
-"""The kinds a live run can record: its recording carries the test's plan
-(`rig.cli.characterise_run`), which `rig.characterise` has for these two only."""
-
-
 def run_samples(
     args: argparse.Namespace,
     config: RigConfig,
@@ -164,15 +146,13 @@ def run_samples(
     sent the program, its state stream recorded to DIR/test<i>_<name>.mcap, disarmed.
     RunFailed naming the fault if one latches, or if the program does not end in time;
     live, `_Fail` (no controller, a refused arm) ends the procedure."""
-    from rig.acceptance.analyse import nominal_s, plan
+    from rig.acceptance.analyse import plan
     from rig.cli import characterise_run as run
 
     made = plan(test)
-    bound = made if made is not None else _Nominal(nominal_s(test))
     try:
         if args.lockstep:
-            return run.run_lockstep_test(config, bound, program, None, on_segment)
-        assert made is not None  # (the command refuses the other kinds live)
+            return run.run_lockstep_test(config, made, program, None, on_segment)
         args.out.mkdir(parents=True, exist_ok=True)
         recording = args.out / f"test{test.index}_{test.name}.mcap"
         top = max(getattr(made, "frequencies_hz", ()) or (0.0,)) or None
@@ -264,17 +244,6 @@ def cmd_acceptance(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return EXIT_USAGE
-    if not args.lockstep:
-        other = [t for t in procedure.tests if t.kind not in LIVE_KINDS]
-        if other:
-            names = ", ".join(f"{t.key} {t.name} ({t.kind.value})" for t in other)
-            print(
-                f"rigctl: acceptance: live runs record frequency-response and step tests"
-                f" only (a recording carries its test's plan, rig.cli.characterise_run);"
-                f" {names}: run the procedure --lockstep; nothing moved",
-                file=sys.stderr,
-            )
-            return EXIT_USAGE
     return _run(args, procedure, config, rig_id)
 
 

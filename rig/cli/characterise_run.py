@@ -112,7 +112,9 @@ def run_lockstep_test(
     limit = round(bound_s(plan, program) / period)
     writer = None
     if recording is not None:
-        writer = _recording(recording, config.zenoh.rig_id, plan, "rigctl fr/step --lockstep")
+        writer = _recording(
+            recording, config.zenoh.rig_id, plan, "rigctl fr/step/triangle/hold --lockstep"
+        )
     state_key = keys(config.zenoh.rig_id).state
     records = []
     watch = _Watch(on_segment)
@@ -162,6 +164,34 @@ def samples_from_recording(path: Path) -> tuple[Samples, Plan | None]:
         except ValueError as exc:
             raise _Fail(EXIT_USAGE, f"--from: {path}: its {PLAN_KEY} metadata: {exc}") from None
     return Samples.from_state(recording.state.part(start, stop)), plan
+
+
+def recorded_plan(
+    args: argparse.Namespace,
+    kind: type,
+    options: Sequence[str],
+    plan_of: Callable[[argparse.Namespace], Plan],
+) -> tuple[Plan, Samples]:
+    """--from: the recording's samples and the plan to analyse them by: the one it
+    carries (a plan of `kind`; then none of the test's `options` may be given), or, for
+    a recording that carries none (`rigctl record`'s), the options' (`plan_of`)."""
+    from rig.characterise.plan import kind_of
+
+    samples, recorded = samples_from_recording(args.from_file)
+    if recorded is not None and not isinstance(recorded, kind):
+        other = kind_of(recorded)
+        raise _Fail(
+            EXIT_USAGE,
+            f"{args.command}: --from: {args.from_file} is the recording of a {other} test"
+            f" (rigctl {other} --from reads it)",
+        )
+    if recorded is not None and any(getattr(args, o) is not None for o in options):
+        given = ", ".join(f"--{o}" for o in options)
+        raise _Fail(
+            EXIT_USAGE,
+            f"{args.command}: --from: {args.from_file} carries its test; give no {given} with it",
+        )
+    return (recorded if recorded is not None else plan_of(args)), samples
 
 
 # --- live, over Zenoh ------------------------------------------------------------------
@@ -228,7 +258,7 @@ def run_live_test(
     def on_sample(sample: Any) -> None:  # zenoh's thread: the bytes and the time only
         arrived.put((sample.payload.to_bytes(), now_ns(), sample.timestamp))
 
-    writer = _recording(recording, args.rig_id, plan, "rigctl fr/step (live)")
+    writer = _recording(recording, args.rig_id, plan, f"rigctl {args.command} (live)")
     watch = _Watch(on_segment)
     seqs: list[int] = []
     faults: list[str] = []

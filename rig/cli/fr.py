@@ -138,7 +138,7 @@ def cmd_fr(args: argparse.Namespace) -> int:
 
         samples, recorded = samples_from_recording(args.from_file)
         if recorded is not None and not isinstance(recorded, FrPlan):
-            raise _Fail(EXIT_USAGE, f"fr: --from: {args.from_file} is the recording of a step test")
+            raise _Fail(EXIT_USAGE, f"fr: --from: {args.from_file} is {_of(recorded)}")
         if recorded is not None and _test_given(args):
             raise _Fail(
                 EXIT_USAGE,
@@ -227,3 +227,10 @@ def summary_lines(result) -> list[str]:
             + (f" ({'; '.join(notes)})" if notes else "")
         )
     return lines
+
+
+def _of(plan) -> str:
+    from rig.characterise.plan import kind_of
+
+    kind = kind_of(plan)
+    return f"the recording of a {kind} test (rigctl {kind} --from reads it)"

@@ -84,9 +84,7 @@ def cmd_step(args: argparse.Namespace) -> int:
 
         samples, recorded = samples_from_recording(args.from_file)
         if recorded is not None and not isinstance(recorded, StepPlan):
-            raise _Fail(
-                EXIT_USAGE, f"step: --from: {args.from_file} is the recording of an fr test"
-            )
+            raise _Fail(EXIT_USAGE, f"step: --from: {args.from_file} is {_of(recorded)}")
         given = any(v is not None for v in (args.axis, args.size, args.band, args.hold))
         if recorded is not None and given:
             raise _Fail(
@@ -148,3 +146,10 @@ def summary_lines(result) -> list[str]:
             f" {r.spool_2_peak:+7.3f}"
         )
     return lines
+
+
+def _of(plan) -> str:
+    from rig.characterise.plan import kind_of
+
+    kind = kind_of(plan)
+    return f"the recording of a {kind} test (rigctl {kind} --from reads it)"
