@@ -459,6 +459,12 @@ def test_the_example_passes_in_lockstep_and_writes_its_report(tmp_path, capfd, f
     assert header["config_sha256"] == config_hash(load_config(shipped.CONFIG))
     assert header["file_sha256"] == __import__("hashlib").sha256(EXAMPLE.read_bytes()).hexdigest()
     assert [t["status"] for t in document["tests"]] == ["PASS"] * 6
+    slew = document["tests"][3]  # held to the strokes' median rate, each way
+    assert [(c["figure"], c["at"]) for c in slew["checks"]] == [
+        ("stroke_rate_rad_s", "rising"), ("stroke_rate_rad_s", "falling")
+    ]  # fmt: skip
+    for check, row in zip(slew["checks"], slew["rows"], strict=True):
+        assert check["value"] == row["stroke_rad_s"] < row["measured_rad_s"]
     for test in document["tests"]:
         (figure,) = test["figures"]
         assert (out / figure).stat().st_size > 10_000

@@ -64,6 +64,7 @@ from rig.characterise.triangle import (
     analyse_hysteresis,
     analyse_slew,
     axis_signals,
+    uniform_signals,
 )
 from rig.program import ProgramItem
 
@@ -249,7 +250,7 @@ def _slew(test: AcceptanceTest, samples: Samples, axis: int):
     measured += [
         ("stroke_rate_rad_s", r.direction, r.stroke_rad_s, Measured.VALUE) for r in result.rows
     ]
-    t, ref, meas = axis_signals(samples, *result.window, axis)
+    t, ref, meas, _ = uniform_signals(samples, *result.window, axis)  # (as the analysis's)
     return list(result.rows), measured, ("slew", (t, ref, meas))
 
 

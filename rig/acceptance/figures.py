@@ -109,10 +109,12 @@ def _slew(test: AcceptanceTest, data: Any):
     samples = 2 * round(0.5 * 0.02 / float(np.median(np.diff(t)))) + 1
     ax.plot(t, rate_rad_s(t, meas, samples), label="measured rate")
     ax.plot(t, rate_rad_s(t, ref, samples), linestyle=":", color="0.3", label="reference rate")
-    for bound, value in _limit(test, "rate_rad_s"):
-        for sign in (1.0, -1.0):
-            ax.axhline(sign * value, color="tab:red", linestyle="--", linewidth=1,
-                       label=f"{bound.value} {value:g} rad/s" if sign > 0 else None)  # fmt: skip
+    for figure, what in (("rate_rad_s", "peak"), ("stroke_rate_rad_s", "stroke median")):
+        for bound, value in _limit(test, figure):
+            label = f"{what} {bound.value} {value:g} rad/s"
+            for sign in (1.0, -1.0):
+                ax.axhline(sign * value, color="tab:red", linestyle="--", linewidth=1,
+                           label=label if sign > 0 else None)  # fmt: skip
     ax.set_xlabel("run time, s")
     ax.set_ylabel("rate, rad/s (20 ms slope)")
     ax.grid(True, alpha=0.3)
