@@ -4,11 +4,12 @@ This module holds only the parser's top (its description, its exit statuses, the
 commands by task, `--version`) and `main`; each command lives in a module of its own,
 with its parser, its handler and its exit statuses: `offline` (check-config, paper),
 `bench_commands`, `campaign`, `run_command`, `sim_command`, `client` (arm ... status), `monitor`,
-`record`, `plot`, `replay`, `can_info`, `fr` and `step` (the characterisation tests),
-`acceptance` (a procedure of them). Each imports what it needs inside its handler,
-so that `rigctl check-config` does not pay for matplotlib, a client command for none of
-the others (`build_parser(clients_only=True)`), and so that `rig` never imports the
-controller or the simulator at module level (docs/design.md, layout and boundaries).
+`record`, `plot`, `replay`, `can_info`, `fr`, `step`, `triangle` and `hold` (the
+characterisation tests), `acceptance` (a procedure of them). Each imports what it
+needs inside its handler, so that `rigctl check-config` does not pay for matplotlib, a
+client command for none of the others (`build_parser(clients_only=True)`), and so that
+`rig` never imports the controller or the simulator at module level (docs/design.md,
+layout and boundaries).
 """
 
 from __future__ import annotations
