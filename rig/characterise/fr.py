@@ -23,7 +23,7 @@ a swept record fills them by linear interpolation, counted in `filled`.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -52,7 +52,9 @@ class FrPoint:
 
     coherence: stepped, the fit's power fraction; swept, the magnitude-squared
     coherence. gain_error_db / phase_error_deg: stepped, the 3-sigma bounds; swept,
-    NaN (read the coherence)."""
+    NaN (read the coherence). spool_peak: stepped, the largest |spool command| of the
+    two valves over the cycles measured (a fraction of full opening: 1 is a valve at
+    its limit, saturated); swept, NaN (a sweep's bins share its samples)."""
 
     amplitude_mrad: float
     excitation: str
@@ -65,6 +67,7 @@ class FrPoint:
     cycles: int
     samples: int
     measured_amplitude_mrad: float
+    spool_peak: float
 
 
 @dataclass(frozen=True, slots=True)
@@ -173,11 +176,15 @@ def analyse_fr(plan: FrPlan, samples: Samples, *, segment_s: float | None = None
                     settle_cycles=0, measure_cycles=plan.measure_cycles,
                 )  # fmt: skip
                 responses.append(r)
+                # over the cycles measured, as the fit: where the amplitude dependence
+                # of a saturating valve is read (both valves: either may be the axis's)
+                measured = samples.spool[start:stop][max(t.size - count, 0) :]
+                spool_peak = float(np.nanmax(np.abs(measured))) if measured.size else math.nan
                 points.append(
                     FrPoint(
                         amplitude * 1e3, plan.excitation.value, f, r.gain_db, r.phase_deg,
                         r.power_fraction, r.gain_error_db, r.phase_error_deg, r.cycles,
-                        r.samples, r.measured_amplitude * 1e3,
+                        r.samples, r.measured_amplitude * 1e3, spool_peak,
                     )
                 )  # fmt: skip
             curve = stepped_curve(responses)
@@ -185,12 +192,9 @@ def analyse_fr(plan: FrPlan, samples: Samples, *, segment_s: float | None = None
             order = np.argsort(plan.frequencies_hz)
             base = len(points) - len(responses)
             for k, i in enumerate(order):
-                p = points[base + int(i)]
-                points[base + int(i)] = FrPoint(
-                    p.amplitude_mrad, p.excitation, p.frequency_hz, p.gain_db,
-                    float(curve.phase_deg[k]), p.coherence, p.gain_error_db,
-                    p.phase_error_deg, p.cycles, p.samples, p.measured_amplitude_mrad,
-                )  # fmt: skip
+                points[base + int(i)] = replace(
+                    points[base + int(i)], phase_deg=float(curve.phase_deg[k])
+                )
             curves.append(curve)
             summaries.append(_summary(plan, amplitude, curve))
     else:
@@ -215,7 +219,7 @@ def analyse_fr(plan: FrPlan, samples: Samples, *, segment_s: float | None = None
                         amplitude * 1e3, plan.excitation.value, float(curve.frequencies_hz[k]),
                         float(curve.gain_db[k]), float(curve.phase_deg[k]),
                         float(curve.coherence[k]), math.nan, math.nan, 0, int(t.size),
-                        math.nan,
+                        math.nan, math.nan,
                     )
                 )  # fmt: skip
             # the figures where the coherence says the curve is read (the band's edges,

@@ -208,12 +208,13 @@ def summary_lines(result) -> list[str]:
     if plan.frequencies_hz:
         lines.append(
             f"  {'mrad':>6} {'Hz':>7} {'gain dB':>8} {'phase deg':>9} {'coherence':>9}"
-            f" {'±dB':>6} {'±deg':>6}"
+            f" {'±dB':>6} {'±deg':>6} {'spool':>5}"
         )
         for p in result.points:
             lines.append(
                 f"  {p.amplitude_mrad:6g} {p.frequency_hz:7g} {p.gain_db:8.3f} {p.phase_deg:9.2f}"
                 f" {p.coherence:9.4f} {p.gain_error_db:6.3f} {p.phase_error_deg:6.2f}"
+                f" {p.spool_peak:5.3f}"
             )
     for s in result.summaries:
         above = f"above {s.highest_hz:.4g} Hz (not reached)"
