@@ -1,9 +1,10 @@
 """The files the rig ships: the default configuration, the CAN database, the scenarios,
-the test campaigns.
+the test campaigns, the characterisation configurations.
 
 Their one copy is the repository's config/ folder (config/rig.toml, config/rig.dbc,
-config/scenarios/*.toml, config/campaigns/: the paths the README and docs/design.md
-name), which pyproject.toml installs as the package `rig._data`. Read through importlib.resources,
+config/scenarios/*.toml, config/campaigns/, config/characterise_saturation.toml: the
+paths the README and docs/design.md name), which pyproject.toml installs as the package
+`rig._data`. Read through importlib.resources,
 they are the clone's files under an editable install and the installed copies under a
 wheel's, so every path into config/ is built here and nowhere else.
 """
@@ -37,6 +38,10 @@ SCENARIOS: Path = FOLDER / "scenarios"
 CAMPAIGNS: Path = FOLDER / "campaigns"
 """The folder of the shipped test campaigns (*.toml, `rigctl campaign`; their programs in
 programs/)."""
+CHARACTERISE_SATURATION: Path = FOLDER / "characterise_saturation.toml"
+"""The default configuration with the trajectory limits and the checks that stand in the
+way raised, so that `rigctl fr --config` it drives a valve into saturation (README
+"Characterising the gimbal")."""
 
 
 def shown(path: Path) -> str:
@@ -48,4 +53,4 @@ def shown(path: Path) -> str:
     return str(path)
 
 
-__all__ = ["CAMPAIGNS", "CONFIG", "DBC", "FOLDER", "SCENARIOS", "shown"]
+__all__ = ["CAMPAIGNS", "CHARACTERISE_SATURATION", "CONFIG", "DBC", "FOLDER", "SCENARIOS", "shown"]

@@ -124,7 +124,10 @@ def test_the_wheel_holds_every_module_and_the_shipped_files(installed):
     data = {
         "rig/_data/" + n.removeprefix(f"{folder}/") for n in files if n.startswith(f"{folder}/")
     }
-    assert {"rig/_data/rig.toml", "rig/_data/rig.dbc", "rig/_data/scenarios/mismatch.toml"} <= data
+    assert {
+        "rig/_data/rig.toml", "rig/_data/rig.dbc", "rig/_data/scenarios/mismatch.toml",
+        "rig/_data/characterise_saturation.toml",
+    } <= data  # fmt: skip
     missing = (modules | data) - names
     assert not missing, f"not in {installed.wheel.name}: {sorted(missing)}"
 
