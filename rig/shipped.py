@@ -1,11 +1,12 @@
 """The files the rig ships: the default configuration, the CAN database, the scenarios,
-the test campaigns, the acceptance procedures.
+the test campaigns, the acceptance procedures, the characterisation configurations.
 
 Their one copy is the repository's config/ folder (config/rig.toml, config/rig.dbc,
-config/scenarios/*.toml, config/campaigns/, config/acceptance/: the paths the README and
-docs/design.md name), which pyproject.toml installs as the package `rig._data`. Read
-through importlib.resources, they are the clone's files under an editable install and
-the installed copies under a wheel's, so every path into config/ is built here and
+config/scenarios/*.toml, config/campaigns/, config/acceptance/,
+config/characterise_saturation.toml: the paths the README and docs/design.md name),
+which pyproject.toml installs as the package `rig._data`. Read through
+importlib.resources, they are the clone's files under an editable install and the
+installed copies under a wheel's, so every path into config/ is built here and
 nowhere else.
 """
 
@@ -40,6 +41,10 @@ CAMPAIGNS: Path = FOLDER / "campaigns"
 programs/)."""
 ACCEPTANCE: Path = FOLDER / "acceptance"
 """The folder of the shipped acceptance procedures (*.toml, `rigctl acceptance`)."""
+CHARACTERISE_SATURATION: Path = FOLDER / "characterise_saturation.toml"
+"""The default configuration with the trajectory limits and the checks that stand in the
+way raised, so that `rigctl fr --config` it drives a valve into saturation (README
+"Characterising the gimbal")."""
 
 
 def shown(path: Path) -> str:
@@ -51,4 +56,7 @@ def shown(path: Path) -> str:
     return str(path)
 
 
-__all__ = ["ACCEPTANCE", "CAMPAIGNS", "CONFIG", "DBC", "FOLDER", "SCENARIOS", "shown"]
+__all__ = [
+    "ACCEPTANCE", "CAMPAIGNS", "CHARACTERISE_SATURATION", "CONFIG", "DBC", "FOLDER",
+    "SCENARIOS", "shown",
+]  # fmt: skip
