@@ -4,11 +4,12 @@ This module holds only the parser's top (its description, its exit statuses, the
 commands by task, `--version`) and `main`; each command lives in a module of its own,
 with its parser, its handler and its exit statuses: `offline` (check-config, paper),
 `bench_commands`, `campaign`, `run_command`, `sim_command`, `client` (arm ... status), `monitor`,
-`record`, `plot`, `replay`, `can_info`, `fr` and `step` (the characterisation tests),
-`acceptance` (a procedure of them). Each imports what it needs inside its handler,
-so that `rigctl check-config` does not pay for matplotlib, a client command for none of
-the others (`build_parser(clients_only=True)`), and so that `rig` never imports the
-controller or the simulator at module level (docs/design.md, layout and boundaries).
+`record`, `plot`, `replay`, `can_info`, `fr`, `step`, `triangle` and `hold` (the
+characterisation tests), `acceptance` (a procedure of them). Each imports what it
+needs inside its handler, so that `rigctl check-config` does not pay for matplotlib, a
+client command for none of the others (`build_parser(clients_only=True)`), and so that
+`rig` never imports the controller or the simulator at module level (docs/design.md,
+layout and boundaries).
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ COMMAND_GROUPS = (
     ("run the rig", ("run", "sim")),
     ("command a running controller", ("arm", "disarm", "estop", "reset", "target", "program")),
     ("watch it", ("status", "monitor", "record")),
-    ("characterise the gimbal", ("fr", "step", "acceptance")),
+    ("characterise the gimbal", ("fr", "step", "triangle", "hold", "acceptance")),
     ("offline", ("plot", "replay", "check-config", "can-info", "paper", "bench", "campaign")),
 )
 
@@ -94,6 +95,7 @@ def build_parser(clients_only: bool = False) -> argparse.ArgumentParser:
         can_info,
         client,
         fr,
+        hold,
         monitor,
         offline,
         plot,
@@ -102,6 +104,7 @@ def build_parser(clients_only: bool = False) -> argparse.ArgumentParser:
         run_command,
         sim_command,
         step,
+        triangle,
     )
 
     offline.register(sub)
@@ -117,6 +120,8 @@ def build_parser(clients_only: bool = False) -> argparse.ArgumentParser:
     replay.register(sub)
     fr.register(sub)
     step.register(sub)
+    triangle.register(sub)
+    hold.register(sub)
     acceptance.register(sub)
     return parser
 
