@@ -607,26 +607,57 @@ def test_live_against_rigctl_run_sim_gives_figures_close_to_lockstep(tmp_path):
     """The same procedure over Zenoh against `rigctl run --sim` on a free loopback port:
     it arms, runs each test, disarms, records each run, and its figures are close to
     the lockstep ones (loose, as `rigctl fr`'s: the real-time run's transport latency
-    and jitter lag it a little more, and its noise is another draw)."""
+    and jitter lag it a little more, and its noise is another draw).
+
+    A live run whose figures are not that close is run once more, against a controller
+    of its own: on this shared host a stall of the hypervisor within a measuring window
+    moved one 0.5 mrad point by 0.6 dB once (a full suite under three helpers' load);
+    a difference of the code's fails both runs."""
     import subprocess
     import sys
 
-    from rig.zenoh_session import free_loopback_endpoint
     from tests.host_tolerant import tolerant_config
 
     procedure = tmp_path / "live.toml"
     procedure.write_text(LIVE, "utf-8")
     config = tolerant_config(tmp_path)
+    lockstep = subprocess.run(
+        [sys.executable, "-m", "rig.cli", "acceptance", str(procedure), "--lockstep",
+         "--config", str(config), "--out", str(tmp_path / "lockstep")],
+        capture_output=True, text=True, timeout=240,
+    )  # fmt: skip
+    assert lockstep.returncode == 0, lockstep.stdout[-2000:]
+    a = json.loads((tmp_path / "lockstep" / JSON_NAME).read_text("utf-8"))
+    differences = []
+    for attempt in range(2):
+        out = tmp_path / f"live{attempt}"
+        b, endpoint = _live_acceptance(procedure, config, out, tmp_path / f"flight{attempt}")
+        assert b["header"]["mode"] == f"live, rig tvc at {endpoint}"
+        assert {p.name for p in out.glob("*.mcap")} == {"test0_fr.mcap", "test1_steps.mcap"}
+        differences = _live_differences(a, b)
+        if not differences:
+            return
+    pytest.fail("live against lockstep, twice:\n" + "\n".join(differences))
+
+
+def _live_acceptance(procedure: Path, config: Path, out: Path, flight: Path) -> tuple[dict, str]:
+    """`rigctl acceptance` over Zenoh against a `rigctl run --sim` started for it: the
+    report's JSON and the endpoint."""
+    import subprocess
+    import sys
+
+    from rig.zenoh_session import free_loopback_endpoint
+
     endpoint = free_loopback_endpoint()
     sim = subprocess.Popen(
         [sys.executable, "-m", "rig.cli", "run", "--sim", "--no-demo", "--zenoh-listen",
-         endpoint, "--config", str(config), "--flight-dir", str(tmp_path / "flight")],
+         endpoint, "--config", str(config), "--flight-dir", str(flight)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
         command = [sys.executable, "-m", "rig.cli", "acceptance", str(procedure),
                    "--zenoh-connect", endpoint, "--config", str(config), "--timeout", "60",
-                   "--out", str(tmp_path / "live")]  # fmt: skip
+                   "--out", str(out)]  # fmt: skip
         live = subprocess.run(command, capture_output=True, text=True, timeout=240)
     finally:
         sim.terminate()
@@ -636,22 +667,20 @@ def test_live_against_rigctl_run_sim_gives_figures_close_to_lockstep(tmp_path):
             sim.kill()
             sim.communicate()
     assert live.returncode == 0, live.stdout[-2000:] + live.stderr[-2000:]
-    lockstep = subprocess.run(
-        [sys.executable, "-m", "rig.cli", "acceptance", str(procedure), "--lockstep",
-         "--config", str(config), "--out", str(tmp_path / "lockstep")],
-        capture_output=True, text=True, timeout=240,
-    )  # fmt: skip
-    assert lockstep.returncode == 0, lockstep.stdout[-2000:]
-    a, b = (json.loads((tmp_path / n / JSON_NAME).read_text("utf-8")) for n in ("lockstep", "live"))
-    assert b["header"]["mode"] == f"live, rig tvc at {endpoint}"
-    assert {p.name for p in (tmp_path / "live").glob("*.mcap")} == {
-        "test0_fr.mcap", "test1_steps.mcap",
-    }  # fmt: skip
+    return json.loads((out / JSON_NAME).read_text("utf-8")), endpoint
+
+
+def _live_differences(a: dict, b: dict) -> list[str]:
+    """Where the live report `b` is not close to the lockstep one `a`: within 0.5 dB and
+    4 deg per frequency-response point, 5 ms of rise time per step (the rows pair up)."""
+    found = []
     fr_a, fr_b = ([r for r in d["tests"][0]["rows"] if r["type"] == "FrPoint"] for d in (a, b))
     for x, y in zip(fr_a, fr_b, strict=True):
         assert x["frequency_hz"] == y["frequency_hz"]
-        assert y["gain_db"] == pytest.approx(x["gain_db"], abs=0.5)
-        assert y["phase_deg"] == pytest.approx(x["phase_deg"], abs=4.0)
+        if abs(y["gain_db"] - x["gain_db"]) > 0.5 or abs(y["phase_deg"] - x["phase_deg"]) > 4.0:
+            found.append(f"fr at {x['frequency_hz']} Hz: lockstep {x}, live {y}")
     steps_a, steps_b = (d["tests"][1]["rows"] for d in (a, b))
     for x, y in zip(steps_a, steps_b, strict=True):
-        assert y["rise_time_ms"] == pytest.approx(x["rise_time_ms"], abs=5.0)
+        if abs(y["rise_time_ms"] - x["rise_time_ms"]) > 5.0:
+            found.append(f"step: lockstep {x}, live {y}")
+    return found
