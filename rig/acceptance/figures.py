@@ -13,6 +13,7 @@ import numpy as np
 
 from rig.acceptance.analyse import TestResult
 from rig.acceptance.model import AcceptanceTest, Bound
+from rig.characterise.output import plain_frequency_ticks
 
 
 def _figure(rows: int = 1, cols: int = 1, size: tuple[float, float] = (7.5, 4.5), **kw: Any):
@@ -74,6 +75,7 @@ def _bode(test: AcceptanceTest, curves: Any):
     for ax in (gain, phase):
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7)
+    plain_frequency_ticks(phase)
     return fig
 
 

@@ -55,6 +55,22 @@ def write_json(
     return path
 
 
+def plain_frequency_ticks(ax: Any) -> None:
+    """A log frequency axis labelled in plain numbers (1, 2, 5, 10, 20), not in
+    matplotlib's default 2x10^0 for the minor ticks, which are labelled at 2 and 5 of
+    each decade only so that a wide band stays readable."""
+    from matplotlib.ticker import FuncFormatter
+
+    def minor(x: float, _: Any) -> str:
+        if x <= 0.0:
+            return ""
+        leading = round(x / 10.0 ** math.floor(math.log10(x)))
+        return f"{x:g}" if leading in (2, 5) else ""
+
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x:g}"))
+    ax.xaxis.set_minor_formatter(FuncFormatter(minor))
+
+
 def bode_figure(path: Path, result: Any, title: str) -> Path:
     """Gain (dB) and phase (deg) against frequency (log), one curve per amplitude
     (stepped: markers on each point; swept: the line where the coherence is >= 0.9)."""
@@ -84,6 +100,7 @@ def bode_figure(path: Path, result: Any, title: str) -> Path:
     gain.legend(fontsize=8)
     for ax in (gain, phase):
         ax.grid(True, which="both", alpha=0.3)
+    plain_frequency_ticks(phase)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
