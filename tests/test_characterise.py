@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import subprocess
 import sys
 import time
@@ -70,7 +71,7 @@ def test_a_stepped_plan_is_a_stepped_sine_per_amplitude_on_its_axis():
     ("fields", "named"),
     [
         ({"amplitudes_rad": ()}, "amplitude: at least one"),
-        ({"amplitudes_rad": (-1e-3,)}, "amplitude: -0.001 rad"),
+        ({"amplitudes_rad": (-1e-3,)}, "amplitude: -1 mrad (-0.001 rad)"),
         ({"frequencies_hz": ()}, "stepped: at least one frequency"),
         ({"frequencies_hz": (5.0, 5.0)}, "stepped: a frequency given twice"),
         ({"measure_cycles": 0}, "cycles: expected a whole number >= 1"),
@@ -83,7 +84,7 @@ def test_a_bad_plan_names_its_field(fields, named):
         "axis": Axis.ALPHA, "amplitudes_rad": (1e-3,), "excitation": Excitation.STEPPED,
         "frequencies_hz": (5.0,),
     }  # fmt: skip
-    with pytest.raises(ValueError, match=named):
+    with pytest.raises(ValueError, match=re.escape(named)):
         FrPlan(**{**base, **fields})
 
 
@@ -192,7 +193,7 @@ def test_a_program_beyond_the_jerk_limit_is_refused_naming_it_before_anything_mo
         (("--axis", "alpha", "--amplitude", "1", "--amplitude", "1", "--stepped", "5",
           "--lockstep"), "amplitude: an amplitude given twice"),
         (("--axis", "alpha", "--amplitude", "-1", "--stepped", "5", "--lockstep"),
-         "--amplitude: -0.001 rad: expected a positive value"),
+         "--amplitude: -1 mrad (-0.001 rad): expected a positive value"),
     ],
 )  # fmt: skip
 def test_bad_fr_options_are_named(tmp_path, capsys, options, named):
@@ -227,7 +228,7 @@ def test_bad_step_options_are_named(tmp_path, capsys):
     assert main(["step", "--axis", "alpha", "--lockstep", "--out", out]) == 2
     assert "--size MRAD is required" in capsys.readouterr().err
     assert main(["step", "--axis", "alpha", "--size", "0", "--lockstep", "--out", out]) == 2
-    assert "--size: a step of 0" in capsys.readouterr().err
+    assert "--size: a step of 0 mrad: expected a size other than 0" in capsys.readouterr().err
     assert main(["step", "--axis", "alpha", "--size", "1", "--band", "150", "--lockstep",
                  "--out", out]) == 2  # fmt: skip
     assert "--band: 150 %: expected a percentage in (0, 100)" in capsys.readouterr().err

@@ -52,7 +52,7 @@ def test_every_plan_kind_round_trips_through_its_json():
         ('{"kind": "triangle", "axis": "gamma", "amplitude_rad": 0.01, "rate_rad_s": 0.1}',
          "'gamma' is not a valid Axis"),
         ('{"kind": "triangle", "axis": "alpha", "amplitude_rad": -1, "rate_rad_s": 0.1}',
-         "amplitude: -1 rad: expected a positive value"),
+         "amplitude: -1000 mrad (-1 rad): expected a positive value"),
         ('{"kind": "hold", "alpha_rad": 0, "beta_rad": 0, "duration_s": 1, "settle_s": 1}',
          "settle: expected a time >= 0 s under the duration (1 s), got 1"),
     ],

@@ -51,7 +51,9 @@ def _positive(name: str, value: float, unit: str) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
         raise ValueError(f"{name}: expected a finite number ({unit}), got {value!r}")
     if value <= 0.0:
-        raise ValueError(f"{name}: {value:g} {unit}: expected a positive value")
+        # an angle is given in mrad on the command line and in the procedure files
+        shown = f"{value * 1e3:g} mrad ({value:g} rad)" if unit == "rad" else f"{value:g} {unit}"
+        raise ValueError(f"{name}: {shown}: expected a positive value")
     return float(value)
 
 
@@ -181,7 +183,7 @@ class StepPlan:
             if isinstance(s, bool) or not isinstance(s, int | float) or not math.isfinite(s):
                 raise ValueError(f"size: expected a finite number (rad), got {s!r}")
             if s == 0.0:
-                raise ValueError("size: a step of 0")
+                raise ValueError("size: a step of 0 mrad: expected a size other than 0")
         if not (math.isfinite(self.band_fraction) and 0.0 < self.band_fraction < 1.0):
             raise ValueError(
                 f"band: {self.band_fraction * 100:g} %: expected a percentage in (0, 100)"
