@@ -49,7 +49,6 @@ from rig.acceptance.model import (
     TestKind,
 )
 from rig.acceptance.verdict import FIGURES
-from rig.campaign.parse import _unknown
 from rig.config import ConfigError, ConfigIssue, IssueKind, parse_toml, read_toml_file
 
 _NAME = re.compile(r"^[A-Za-z0-9_.+-]+$")
@@ -158,7 +157,7 @@ def procedure_from_mapping(data: dict[str, Any], source: Path) -> Procedure:
     issues: list[ConfigIssue] = []
     for key in data:
         if key not in _TOP_LEVEL:
-            issues.append(_unknown(key, data[key], _TOP_LEVEL))
+            issues.append(ConfigIssue.unknown(key, data[key], _TOP_LEVEL))
     name = _text(data, "name", source.stem, issues)
     description = _text(data, "description", "", issues)
     rig_id = data.get("rig_id")
@@ -218,7 +217,7 @@ def _test(raw: Any, i: int, issues: list[ConfigIssue]) -> AcceptanceTest | None:
     allowed = (*_COMMON, *keys) if kind is not TestKind.DRIFT else ("name", "kind", "limits", *keys)
     for key in raw:
         if key not in allowed:
-            issues.append(_unknown(f"{where}.{key}", raw[key], allowed))
+            issues.append(ConfigIssue.unknown(f"{where}.{key}", raw[key], allowed))
     axis = None
     if kind is not TestKind.DRIFT:
         axis_text = raw.get("axis")
@@ -292,7 +291,7 @@ def _limits(kind: TestKind, raw: Any, where: str, issues: list[ConfigIssue]) -> 
         bound_text, _, figure = str(key).partition("_")
         bound = next((b for b in Bound if b.value == bound_text), None)
         if bound is None or figure not in figures:
-            issues.append(_unknown(f"{where}.{key}", value, names))
+            issues.append(ConfigIssue.unknown(f"{where}.{key}", value, names))
             continue
         if not _is_number(value):
             unit = figures[figure].unit

@@ -60,7 +60,7 @@ import dataclasses
 import itertools
 import math
 import re
-from collections.abc import Callable, Collection, Iterable, Sequence
+from collections.abc import Callable, Collection, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -141,7 +141,7 @@ def campaign_from_mapping(
     reader = _Reader(source.parent, config, scenarios, frozenset(phases), issues)
     for key in data:
         if key not in _TOP_LEVEL:
-            issues.append(_unknown(key, data[key], _TOP_LEVEL))
+            issues.append(ConfigIssue.unknown(key, data[key], _TOP_LEVEL))
     name = reader.text(data, "name", "", source.stem)
     description = reader.text(data, "description", "", "")
     defaults = {key: data[key] for key in _AXES if key in data}
@@ -173,14 +173,6 @@ def campaign_from_mapping(
             unique.setdefault((issue.key, repr(issue.value), issue.expected, issue.kind), issue)
         raise ConfigError(str(source), list(unique.values()))
     return Campaign(name, description, source, tuple(matrices))
-
-
-def _unknown(key: str, value: Any, allowed: Sequence[str]) -> ConfigIssue:
-    import difflib
-
-    close = difflib.get_close_matches(str(key).rsplit(".", 1)[-1], allowed, n=1)
-    hint = f" (did you mean '{close[0]}'?)" if close else ""
-    return ConfigIssue(key, value, f"one of {', '.join(allowed)}{hint}", IssueKind.UNKNOWN)
 
 
 def _is_number(value: Any) -> bool:
@@ -247,7 +239,7 @@ class _Reader:
         before = len(self.issues)
         for key in raw:
             if key not in _MATRIX_KEYS:
-                self.issues.append(_unknown(f"{prefix}{key}", raw[key], _MATRIX_KEYS))
+                self.issues.append(ConfigIssue.unknown(f"{prefix}{key}", raw[key], _MATRIX_KEYS))
         name = self.label(raw.get("name", f"matrix{i}"), f"{prefix}name")
         # an axis the matrix leaves out is the campaign's (its key named where it is)
         axes = {}
@@ -390,7 +382,7 @@ class _Reader:
         for name in factors:
             if name not in plain:
                 self.issues.append(
-                    _unknown(f"{key}.{name}", factors[name], [*plain, *_PLANT_EXTRA])
+                    ConfigIssue.unknown(f"{key}.{name}", factors[name], [*plain, *_PLANT_EXTRA])
                 )
         known = {k: v for k, v in factors.items() if k in plain}
         mismatch = build_table(MismatchConfig, {**plain, **known}, f"{key}.", self.issues)
@@ -443,7 +435,7 @@ class _Reader:
                         self.check_ends_after_tail(hold, where)
                     out[key] = hold
             else:
-                self.issues.append(_unknown(where, value, _PASS_KEYS))
+                self.issues.append(ConfigIssue.unknown(where, value, _PASS_KEYS))
         return out
 
     def hold_ends(self, raw: Any, where: str) -> tuple[float, ...] | None:
@@ -485,7 +477,7 @@ class _Reader:
         for phase, entry in raw.items():
             key = f"{where}.{phase}"
             if phase not in self.phases:
-                self.issues.append(_unknown(key, entry, sorted(self.phases)))
+                self.issues.append(ConfigIssue.unknown(key, entry, sorted(self.phases)))
                 continue
             if not isinstance(entry, dict):
                 self.problem(key, entry, "a table of rms_mrad and/or max_mrad (and after_s)")
@@ -493,7 +485,7 @@ class _Reader:
             values: dict[str, float | None] = {}
             for name, value in entry.items():
                 if name not in _BOUND_KEYS:
-                    self.issues.append(_unknown(f"{key}.{name}", value, _BOUND_KEYS))
+                    self.issues.append(ConfigIssue.unknown(f"{key}.{name}", value, _BOUND_KEYS))
                 elif name == "after_s":
                     values[name] = self.number(
                         value, f"{key}.{name}", lambda v: v >= 0, "a time >= 0 (s)"

@@ -3,8 +3,9 @@ field states its unit and its check (the `_spec` metadata the loader reads)."""
 
 from __future__ import annotations
 
+import difflib
 import enum
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -23,6 +24,17 @@ class ConfigIssue:
     value: Any
     expected: str
     kind: IssueKind = IssueKind.INVALID
+
+    @classmethod
+    def unknown(cls, key: str, value: Any, allowed: Iterable[str]) -> ConfigIssue:
+        """`key` (dotted: its last part is the key as written) is not one of `allowed`:
+        the issue lists them, and names the nearest when it looks like a typo. The one
+        wording of an unknown key in every file the rig reads (its configuration,
+        scenarios, campaigns, acceptance procedures)."""
+        allowed = list(allowed)
+        close = difflib.get_close_matches(str(key).rsplit(".", 1)[-1], allowed, n=1)
+        hint = f" (did you mean '{close[0]}'?)" if close else ""
+        return cls(key, value, f"one of {', '.join(allowed)}{hint}", IssueKind.UNKNOWN)
 
     def __str__(self) -> str:
         if self.kind is IssueKind.MISSING:

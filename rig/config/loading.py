@@ -4,7 +4,6 @@ every problem collected and reported at once), and back to a mapping and its has
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import enum
 import hashlib
 import json
@@ -143,16 +142,7 @@ def _build(cls: type, data: Any, prefix: str, issues: list[ConfigIssue]) -> Any:
         return None
     for key in data:
         if key not in fields:
-            close = difflib.get_close_matches(str(key), fields, n=1)
-            hint = f" (did you mean '{close[0]}'?)" if close else ""
-            issues.append(
-                ConfigIssue(
-                    f"{prefix}{key}",
-                    data[key],
-                    f"one of {', '.join(fields)}{hint}",
-                    IssueKind.UNKNOWN,
-                )
-            )
+            issues.append(ConfigIssue.unknown(f"{prefix}{key}", data[key], fields))
     values: dict[str, Any] = {}
     before = len(issues)
     for name, spec in fields.items():
