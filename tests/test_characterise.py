@@ -395,7 +395,7 @@ def test_the_swept_segment_tiles_the_record_so_its_top_frequencies_are_analysed(
     """scipy.signal.welch drops a last segment the record does not fill: of a chirp,
     its top frequencies. The segment used is the nearest whose half-overlapping
     segments end within a few samples of the record's end."""
-    from rig.characterise.fr import tiled_segment_s
+    from rig.analysis import tiled_segment_s
 
     t = np.arange(19_999) / 1000.0
     used = tiled_segment_s(5.0, t)

@@ -26,7 +26,7 @@ from rig.analysis.response import (
 from rig.analysis.slew import Rate, SlewRate, StrokeRate, slew_rate
 from rig.analysis.step import Peak, StepFigures, peak_abs, step_figures
 from rig.analysis.stepped_sine import SineResponse, sine_response
-from rig.analysis.swept_sine import swept_response
+from rig.analysis.swept_sine import swept_response, tiled_segment_s
 
 __all__ = [
     "DriftFigures",
@@ -48,5 +48,6 @@ __all__ = [
     "step_figures",
     "stepped_curve",
     "swept_response",
+    "tiled_segment_s",
     "unwrap_phase_deg",
 ]

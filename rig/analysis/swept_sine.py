@@ -42,6 +42,20 @@ MIN_SEGMENTS = 2
 whatever the noise, so it would state a confidence it does not have."""
 
 
+def tiled_segment_s(segment_s: float, t_s: ArrayLike) -> float:
+    """The Welch segment nearest `segment_s` whose half-overlapping segments tile the
+    record: scipy.signal drops a last segment the record does not fill, and of a chirp
+    that is its top frequencies. An even number of samples (the overlap exactly half),
+    at least two segments."""
+    t = np.asarray(t_s, dtype=float)
+    rate = 1.0 / float(np.median(np.diff(t)))
+    n = t.size
+    wanted = max(segment_s * rate, 8.0)
+    segments = max(round(2.0 * n / wanted) - 1, 2)
+    samples = 2 * (n // (segments + 1))
+    return samples / rate
+
+
 def swept_response(
     t_s: ArrayLike,
     reference: ArrayLike,
@@ -54,7 +68,9 @@ def swept_response(
     """H1 gain (dB), phase (degrees, measured minus reference, unwrapped over the band)
     and coherence of `measured` against `reference`, uniformly sampled at `t_s` (s).
 
-    `segment_s` is the Welch segment's length (s); `band_hz` (low, high) the points
+    `segment_s` is the Welch segment's length (s): segments that do not tile the
+    record leave its end out, a chirp's top frequencies (`tiled_segment_s` gives the
+    nearest length that tiles it); `band_hz` (low, high) the points
     kept (None: every bin above DC), the phase unwrapped within it; bins where the
     reference's spectrum is more than -`excitation_floor_db` dB below its peak are left
     out (the module's docstring says why). ValueError, naming

@@ -34,6 +34,7 @@ from rig.analysis import (
     sine_response,
     stepped_curve,
     swept_response,
+    tiled_segment_s,
 )
 from rig.characterise.plan import Excitation, FrPlan
 from rig.characterise.samples import Samples, segment_runs
@@ -234,19 +235,6 @@ def analyse_fr(plan: FrPlan, samples: Samples, *, segment_s: float | None = None
 SWEPT_MIN_COHERENCE = 0.9
 """A swept curve's bandwidth and -90° frequency are read from its points of at least
 this coherence (the Bode figure draws those)."""
-
-
-def tiled_segment_s(segment_s: float, t: np.ndarray) -> float:
-    """The Welch segment nearest `segment_s` whose half-overlapping segments tile the
-    record: scipy.signal drops a last segment the record does not fill, and of a chirp
-    that is its top frequencies. An even number of samples (the overlap exactly half),
-    at least two segments."""
-    rate = 1.0 / float(np.median(np.diff(t)))
-    n = t.size
-    wanted = max(segment_s * rate, 8.0)
-    segments = max(round(2.0 * n / wanted) - 1, 2)
-    samples = 2 * (n // (segments + 1))
-    return samples / rate
 
 
 def default_segment_s(plan: FrPlan) -> float:
