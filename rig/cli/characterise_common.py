@@ -1,14 +1,16 @@
-"""What `rigctl fr` and `rigctl step` share: where the test runs (`add_where`: --lockstep,
---from FILE, or the client's Zenoh options to a running controller), the progress while
-it runs (`TestProgress`, rich on a terminal, a line per measurement otherwise), and the
-run itself up to its samples (`run_samples`), refusing a program before anything moves.
+"""What `rigctl fr`, `step`, `triangle` and `hold` share: where the test runs
+(`add_where`: --lockstep, --from FILE, or the client's Zenoh options to a running
+controller), the progress while it runs (`TestProgress`, rich on a terminal, a line per
+measurement otherwise), the run itself up to its samples (`run_samples`), refusing a
+program before anything moves, and the end: the results analysed, written and printed
+(`report_results`).
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -215,6 +217,35 @@ def write_outputs(out: Path, write: Any) -> list[Path]:
         raise _Fail(
             EXIT_FAILURE, f"the results could not be written{where}: {exc.strerror or exc}"
         ) from None
+
+
+def report_results(
+    args: argparse.Namespace,
+    analyse: Callable[[], Any],
+    write: Callable[[Any], list[Path]],
+    json_name: str,
+    summary: Callable[[Any], list[str]],
+) -> int:
+    """The end every test command shares: its samples analysed (`analyse()`: an
+    AnalysisError or ValueError is exit 1, named), the results written to --out
+    (`write(result)`: the paths), then printed: the JSON file `json_name` with --json,
+    else the summary's lines and the paths written."""
+    from rig.characterise import AnalysisError
+
+    try:
+        result = analyse()
+    except (AnalysisError, ValueError) as exc:
+        raise _Fail(
+            EXIT_FAILURE, f"{args.command}: the samples could not be analysed: {exc}"
+        ) from None
+    paths = write_outputs(args.out, lambda: write(result))
+    if args.json:
+        print((args.out / json_name).read_text(), end="")
+    else:
+        for line in summary(result):
+            print(line)
+        print("wrote: " + ", ".join(str(p) for p in paths))
+    return EXIT_OK
 
 
 def mrad(text: str) -> float:

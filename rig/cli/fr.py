@@ -18,11 +18,11 @@ from rig.cli.characterise_common import (
     add_where,
     guarded,
     mrad,
+    report_results,
     run_samples,
-    write_outputs,
 )
 from rig.cli.client.common import _Fail
-from rig.cli.usage import COUNT, EXIT_FAILURE, EXIT_OK, EXIT_USAGE, SECONDS, Number, add_command
+from rig.cli.usage import COUNT, EXIT_USAGE, SECONDS, Number, add_command
 
 HZ = Number("a frequency in Hz", above=0.0)
 SETTLE = Number("a whole number", at_least=0, whole=True)
@@ -40,6 +40,10 @@ def _frequencies(text: str) -> tuple[float, ...]:
                 f" {part.strip()!r} in {text!r}"
             ) from None
     return tuple(values)
+
+
+OPTIONS = ("axis", "amplitude", "stepped", "swept", "duration")
+"""The options that state the test: none of them with a --from recording that carries it."""
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -124,28 +128,13 @@ def plan_of(args: argparse.Namespace):
         raise _Fail(EXIT_USAGE, f"fr: --{exc}") from None
 
 
-def _test_given(args: argparse.Namespace) -> bool:
-    return any(
-        v is not None for v in (args.axis, args.amplitude, args.stepped, args.swept, args.duration)
-    )
-
-
 def cmd_fr(args: argparse.Namespace) -> int:
-    from rig.characterise import AnalysisError, FrPlan, analyse_fr
+    from rig.characterise import FrPlan, analyse_fr
 
     if args.from_file is not None:
-        from rig.cli.characterise_run import samples_from_recording
+        from rig.cli.characterise_run import recorded_plan
 
-        samples, recorded = samples_from_recording(args.from_file)
-        if recorded is not None and not isinstance(recorded, FrPlan):
-            raise _Fail(EXIT_USAGE, f"fr: --from: {args.from_file} is {_of(recorded)}")
-        if recorded is not None and _test_given(args):
-            raise _Fail(
-                EXIT_USAGE,
-                f"fr: --from: {args.from_file} carries its test; give no --axis, --amplitude,"
-                " --stepped or --swept with it",
-            )
-        plan = recorded if recorded is not None else plan_of(args)
+        plan, samples = recorded_plan(args, FrPlan, OPTIONS, plan_of)
     else:
         plan = plan_of(args)
         if plan.frequencies_hz:
@@ -156,18 +145,13 @@ def cmd_fr(args: argparse.Namespace) -> int:
         samples = run_samples(
             args, plan, plan.program(), TestProgress(labels, plan.segment_phase), top
         )
-    try:
-        result = analyse_fr(plan, samples, segment_s=args.segment)
-    except (AnalysisError, ValueError) as exc:
-        raise _Fail(EXIT_FAILURE, f"fr: the samples could not be analysed: {exc}") from None
-    paths = write_outputs(args.out, lambda: write_fr(args.out, result))
-    if args.json:
-        print((args.out / "fr.json").read_text(), end="")
-    else:
-        for line in summary_lines(result):
-            print(line)
-        print("wrote: " + ", ".join(str(p) for p in paths))
-    return EXIT_OK
+    return report_results(
+        args,
+        lambda: analyse_fr(plan, samples, segment_s=args.segment),
+        lambda result: write_fr(args.out, result),
+        "fr.json",
+        summary_lines,
+    )
 
 
 def write_fr(out, result) -> list:
@@ -228,10 +212,3 @@ def summary_lines(result) -> list[str]:
             + (f" ({'; '.join(notes)})" if notes else "")
         )
     return lines
-
-
-def _of(plan) -> str:
-    from rig.characterise.plan import kind_of
-
-    kind = kind_of(plan)
-    return f"the recording of a {kind} test (rigctl {kind} --from reads it)"

@@ -15,11 +15,11 @@ from rig.cli.characterise_common import (
     add_where,
     guarded,
     mrad,
+    report_results,
     run_samples,
-    write_outputs,
 )
 from rig.cli.client.common import _Fail
-from rig.cli.usage import EXIT_FAILURE, EXIT_OK, EXIT_USAGE, SECONDS, Number, add_command
+from rig.cli.usage import EXIT_USAGE, SECONDS, Number, add_command
 
 SETTLE = Number("a number of seconds", at_least=0.0)
 OPTIONS = ("alpha", "beta", "duration", "settle")
@@ -67,7 +67,7 @@ def plan_of(args: argparse.Namespace):
 
 
 def cmd_hold(args: argparse.Namespace) -> int:
-    from rig.characterise import AnalysisError, HoldPlan, analyse_hold
+    from rig.characterise import HoldPlan, analyse_hold
 
     if args.from_file is not None:
         from rig.cli.characterise_run import recorded_plan
@@ -76,18 +76,13 @@ def cmd_hold(args: argparse.Namespace) -> int:
     else:
         plan = plan_of(args)
         samples = run_samples(args, plan, plan.program(), TestProgress(["hold"], "hold"))
-    try:
-        result = analyse_hold(plan, samples)
-    except (AnalysisError, ValueError) as exc:
-        raise _Fail(EXIT_FAILURE, f"hold: the samples could not be analysed: {exc}") from None
-    paths = write_outputs(args.out, lambda: write_hold(args.out, result))
-    if args.json:
-        print((args.out / "hold.json").read_text(), end="")
-    else:
-        for line in summary_lines(result):
-            print(line)
-        print("wrote: " + ", ".join(str(p) for p in paths))
-    return EXIT_OK
+    return report_results(
+        args,
+        lambda: analyse_hold(plan, samples),
+        lambda result: write_hold(args.out, result),
+        "hold.json",
+        summary_lines,
+    )
 
 
 def write_hold(out, result) -> list:

@@ -16,13 +16,16 @@ from rig.cli.characterise_common import (
     add_where,
     guarded,
     mrad,
+    report_results,
     run_samples,
-    write_outputs,
 )
 from rig.cli.client.common import _Fail
-from rig.cli.usage import EXIT_FAILURE, EXIT_OK, EXIT_USAGE, SECONDS, Number, add_command
+from rig.cli.usage import EXIT_USAGE, SECONDS, Number, add_command
 
 PERCENT = Number("a percentage", above=0.0)
+
+OPTIONS = ("axis", "size", "band", "hold")
+"""The options that state the test: none of them with a --from recording that carries it."""
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -77,38 +80,23 @@ def plan_of(args: argparse.Namespace):
 
 
 def cmd_step(args: argparse.Namespace) -> int:
-    from rig.characterise import AnalysisError, StepPlan, analyse_steps
+    from rig.characterise import StepPlan, analyse_steps
 
     if args.from_file is not None:
-        from rig.cli.characterise_run import samples_from_recording
+        from rig.cli.characterise_run import recorded_plan
 
-        samples, recorded = samples_from_recording(args.from_file)
-        if recorded is not None and not isinstance(recorded, StepPlan):
-            raise _Fail(EXIT_USAGE, f"step: --from: {args.from_file} is {_of(recorded)}")
-        given = any(v is not None for v in (args.axis, args.size, args.band, args.hold))
-        if recorded is not None and given:
-            raise _Fail(
-                EXIT_USAGE,
-                f"step: --from: {args.from_file} carries its test; give no --axis, --size,"
-                " --band or --hold with it",
-            )
-        plan = recorded if recorded is not None else plan_of(args)
+        plan, samples = recorded_plan(args, StepPlan, OPTIONS, plan_of)
     else:
         plan = plan_of(args)
         labels = [f"step to {target * 1e3:+g} mrad" for _, target in plan.steps()]
         samples = run_samples(args, plan, plan.program(), TestProgress(labels, ("move", "dwell")))
-    try:
-        result = analyse_steps(plan, samples)
-    except (AnalysisError, ValueError) as exc:
-        raise _Fail(EXIT_FAILURE, f"step: the samples could not be analysed: {exc}") from None
-    paths = write_outputs(args.out, lambda: write_step(args.out, result, samples))
-    if args.json:
-        print((args.out / "step.json").read_text(), end="")
-    else:
-        for line in summary_lines(result):
-            print(line)
-        print("wrote: " + ", ".join(str(p) for p in paths))
-    return EXIT_OK
+    return report_results(
+        args,
+        lambda: analyse_steps(plan, samples),
+        lambda result: write_step(args.out, result, samples),
+        "step.json",
+        summary_lines,
+    )
 
 
 def write_step(out, result, samples) -> list:
@@ -146,10 +134,3 @@ def summary_lines(result) -> list[str]:
             f" {r.spool_2_peak:+7.3f}"
         )
     return lines
-
-
-def _of(plan) -> str:
-    from rig.characterise.plan import kind_of
-
-    kind = kind_of(plan)
-    return f"the recording of a {kind} test (rigctl {kind} --from reads it)"

@@ -16,11 +16,11 @@ from rig.cli.characterise_common import (
     add_where,
     guarded,
     mrad,
+    report_results,
     run_samples,
-    write_outputs,
 )
 from rig.cli.client.common import _Fail
-from rig.cli.usage import COUNT, EXIT_FAILURE, EXIT_OK, EXIT_USAGE, SECONDS, Number, add_command
+from rig.cli.usage import COUNT, EXIT_USAGE, SECONDS, Number, add_command
 
 RATE = Number("a rate in rad/s", above=0.0)
 LEVELS = Number("a whole number of levels", at_least=4, whole=True)
@@ -78,7 +78,7 @@ def plan_of(args: argparse.Namespace):
 
 
 def cmd_triangle(args: argparse.Namespace) -> int:
-    from rig.characterise import AnalysisError, TrianglePlan, analyse_triangle
+    from rig.characterise import TrianglePlan, analyse_triangle
 
     if args.from_file is not None:
         from rig.cli.characterise_run import recorded_plan
@@ -88,18 +88,13 @@ def cmd_triangle(args: argparse.Namespace) -> int:
         plan = plan_of(args)
         progress = TestProgress([f"triangle of {plan.cycles} cycles"], "triangle")
         samples = run_samples(args, plan, plan.program(), progress)
-    try:
-        result = analyse_triangle(plan, samples)
-    except (AnalysisError, ValueError) as exc:
-        raise _Fail(EXIT_FAILURE, f"triangle: the samples could not be analysed: {exc}") from None
-    paths = write_outputs(args.out, lambda: write_triangle(args.out, result))
-    if args.json:
-        print((args.out / "triangle.json").read_text(), end="")
-    else:
-        for line in summary_lines(result):
-            print(line)
-        print("wrote: " + ", ".join(str(p) for p in paths))
-    return EXIT_OK
+    return report_results(
+        args,
+        lambda: analyse_triangle(plan, samples),
+        lambda result: write_triangle(args.out, result),
+        "triangle.json",
+        summary_lines,
+    )
 
 
 def write_triangle(out, result) -> list:
