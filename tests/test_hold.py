@@ -4,8 +4,6 @@ under its own segment names (`hold_approach`, `hold`), for a drift test."""
 from __future__ import annotations
 
 import json
-import time
-import types
 
 import numpy as np
 import pytest
@@ -22,6 +20,7 @@ from controller.trajectory import (
 from rig.config import ControllerConfig, RigConfig
 from rig.model import RigModel
 from rig.telemetry import CommandError, parse_program, program_items
+from tests.checker_process import checked_in_the_checkers_process
 from tests.test_trajectory import DT, assert_within_limits, make, run_until_done
 
 HOLD = Hold(0.05, -0.03, 0.4)
@@ -198,7 +197,6 @@ def test_the_checker_s_process_checks_from_a_snapshot_in_a_hold(config: RigConfi
     process, which steps a copy ahead and checks a new hold (parsed there from the
     payload) from that state, the state this process gets; one outside the workspace
     comes back refused naming the item."""
-    from controller.program_checker import CheckJob, ProgramChecker
     from controller.trajectory import TrajectoryGenerator
     from rig.hydraulics import hydraulic_params
 
@@ -212,20 +210,9 @@ def test_the_checker_s_process_checks_from_a_snapshot_in_a_hold(config: RigConfi
     for _ in range(lead):
         gen.step()
     expected = gen.current_state()
-    command = types.SimpleNamespace(command="program")
-    ok = json.dumps(program_items([Hold(0.0, 0.02, 3.0)])).encode()
-    bad = json.dumps(program_items([Hold(0.6, 0.0, 3.0)])).encode()
-    checker = ProgramChecker(config, period)
-    try:
-        assert checker.wait_ready(60.0)
-        for order, payload in enumerate((ok, bad)):
-            checker.submit(CheckJob(command, (), snapshot, lead, order, 0, payload=payload))
-        deadline = time.monotonic() + 30.0
-        while len(checker.results) < 2 and time.monotonic() < deadline:
-            time.sleep(0.01)
-        first, second = checker.results
-    finally:
-        checker.close()
+    first, second = checked_in_the_checkers_process(
+        config, snapshot, lead, [[Hold(0.0, 0.02, 3.0)], [Hold(0.6, 0.0, 3.0)]]
+    )
     assert first.refusal is None, first.refusal
     assert first.start == expected and first.start_step == snapshot.steps + lead
     assert tuple(first.items.items) == (Hold(0.0, 0.02, 3.0),)

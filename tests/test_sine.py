@@ -6,8 +6,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
-import types
 
 import numpy as np
 import pytest
@@ -17,7 +15,6 @@ from controller.trajectory import (
     Segment,
     Sine,
     Target,
-    TrajectoryFault,
     TrajectoryGenerator,
     item_from_row,
     item_kind,
@@ -27,7 +24,8 @@ from rig.config import ControllerConfig, RigConfig
 from rig.model import RigModel
 from rig.protocol import Axis
 from rig.telemetry import CommandError, parse_program, program_items
-from tests.test_trajectory import DT, assert_within_limits, make, run_until_done
+from tests.checker_process import checked_in_the_checkers_process
+from tests.test_trajectory import DT, assert_within_limits, make, run_until_done, run_with_times
 
 SINE = Sine(0.02, 0.01, 2.0, 3, 0.05, -0.02, 0.3, 1.2)
 
@@ -44,18 +42,6 @@ def hydraulics(config: RigConfig):
     return hydraulic_params(config)
 
 
-def _run_with_times(gen: TrajectoryGenerator, max_steps: int = 100_000):
-    """(reference, the sine's time the generator stepped to) per step, to the end."""
-    out = []
-    for _ in range(max_steps):
-        ref = gen.step()
-        assert ref.fault is TrajectoryFault.NONE, gen.fault_message
-        out.append((ref, gen.snapshot().sweep_time))
-        if ref.done:
-            return out
-    raise AssertionError("the program did not finish")
-
-
 def test_the_sine_is_approached_run_by_its_formula_and_stopped_at_its_end(
     model: RigModel, cfg: ControllerConfig
 ) -> None:
@@ -66,7 +52,7 @@ def test_the_sine_is_approached_run_by_its_formula_and_stopped_at_its_end(
     gen = make(model, cfg, 0.1, -0.1)
     start = gen.reference
     assert gen.run_program([SINE]) is None
-    steps = _run_with_times(gen)
+    steps = run_with_times(gen)
     refs = [r for r, _ in steps]
     order = [s for k, s in enumerate(r.segment for r in refs) if k == 0 or s != refs[k - 1].segment]
     assert order == [Segment.SINE_APPROACH, Segment.SINE, Segment.SINE_STOP]
@@ -379,7 +365,6 @@ def test_the_checker_s_process_checks_a_sine_from_a_snapshot_in_a_sine(config: R
     (parsed there from the payload) from that state: the state this process gets by
     stepping the same way, bit for bit on the sine; a 40 Hz one comes back refused
     naming the jerk limit."""
-    from controller.program_checker import CheckJob, ProgramChecker
     from rig.hydraulics import hydraulic_params
 
     period = 1.0 / config.controller.rate_hz
@@ -393,20 +378,9 @@ def test_the_checker_s_process_checks_a_sine_from_a_snapshot_in_a_sine(config: R
     for _ in range(lead):
         gen.step()
     expected = gen.current_state()
-    command = types.SimpleNamespace(command="program")
-    ok = json.dumps(program_items([Sine(0.0, 0.01, 3.0, 2)])).encode()
-    bad = json.dumps(program_items([Sine(0.002, 0.0, 40.0, 2)])).encode()
-    checker = ProgramChecker(config, period)
-    try:
-        assert checker.wait_ready(60.0)
-        for order, payload in enumerate((ok, bad)):
-            checker.submit(CheckJob(command, (), snapshot, lead, order, 0, payload=payload))
-        deadline = time.monotonic() + 30.0
-        while len(checker.results) < 2 and time.monotonic() < deadline:
-            time.sleep(0.01)
-        first, second = checker.results
-    finally:
-        checker.close()
+    first, second = checked_in_the_checkers_process(
+        config, snapshot, lead, [[Sine(0.0, 0.01, 3.0, 2)], [Sine(0.002, 0.0, 40.0, 2)]]
+    )
     assert first.refusal is None, first.refusal
     assert first.start == expected and first.start_step == snapshot.steps + lead
     assert tuple(first.items.items) == (Sine(0.0, 0.01, 3.0, 2),)

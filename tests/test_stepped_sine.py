@@ -6,8 +6,6 @@ and a lockstep run tracking it."""
 from __future__ import annotations
 
 import json
-import time
-import types
 
 import numpy as np
 import pytest
@@ -18,7 +16,6 @@ from controller.trajectory import (
     Sine,
     SteppedSine,
     Target,
-    TrajectoryFault,
     TrajectoryGenerator,
     item_from_row,
     item_kind,
@@ -27,7 +24,8 @@ from controller.trajectory import (
 from rig.config import ControllerConfig, RigConfig
 from rig.model import RigModel
 from rig.telemetry import CommandError, parse_program, program_items
-from tests.test_trajectory import limits_of, make, run_until_done
+from tests.checker_process import checked_in_the_checkers_process
+from tests.test_trajectory import limits_of, make, run_until_done, run_with_times
 
 STEPPED = SteppedSine(0.01, 0.004, (1.0, 3.0, 2.0), 1, 2, 0.02, -0.01, 0.3, 1.1)
 
@@ -69,18 +67,6 @@ def test_its_sines_are_one_a_frequency_with_its_cycles_amplitude_offset_and_phas
     assert STEPPED.end_point == STEPPED.sines()[0].end_point
 
 
-def _run_with_times(gen: TrajectoryGenerator, max_steps: int = 100_000):
-    """(reference, the sine's time the generator stepped to) per step, to the end."""
-    out = []
-    for _ in range(max_steps):
-        ref = gen.step()
-        assert ref.fault is TrajectoryFault.NONE, gen.fault_message
-        out.append((ref, gen.snapshot().sweep_time))
-        if ref.done:
-            return out
-    raise AssertionError("the program did not finish")
-
-
 def test_a_stepped_sine_runs_bit_for_bit_as_the_program_of_its_sines(
     model: RigModel, cfg: ControllerConfig
 ) -> None:
@@ -92,7 +78,7 @@ def test_a_stepped_sine_runs_bit_for_bit_as_the_program_of_its_sines(
     program = [Target(0.03, 0.0, 0.05), STEPPED, Target(0.0, 0.0)]
     gen = make(model, cfg, 0.1, -0.1)
     assert gen.run_program(program) is None
-    steps = _run_with_times(gen)
+    steps = run_with_times(gen)
     refs = [r for r, _ in steps]
     twin = make(model, cfg, 0.1, -0.1)
     assert twin.run_program([program[0], *STEPPED.sines(), program[2]]) is None
@@ -258,7 +244,6 @@ def test_the_checker_s_process_checks_from_a_snapshot_in_a_stepped_sine(config: 
     process, which steps a copy ahead and checks from that state, the state this
     process gets, bit for bit; a stepped sine with a 40 Hz step comes back refused
     naming it and the jerk limit."""
-    from controller.program_checker import CheckJob, ProgramChecker
     from rig.hydraulics import hydraulic_params
 
     period = 1.0 / config.controller.rate_hz
@@ -273,21 +258,10 @@ def test_the_checker_s_process_checks_from_a_snapshot_in_a_stepped_sine(config: 
     for _ in range(lead):
         gen.step()
     expected = gen.current_state()
-    command = types.SimpleNamespace(command="program")
     new = SteppedSine(0.0, 0.01, (3.0, 4.0), 1, 1)
-    ok = json.dumps(program_items([new])).encode()
-    bad = json.dumps(program_items([SteppedSine(0.002, 0.0, (2.0, 40.0), 0, 2)])).encode()
-    checker = ProgramChecker(config, period)
-    try:
-        assert checker.wait_ready(60.0)
-        for order, payload in enumerate((ok, bad)):
-            checker.submit(CheckJob(command, (), snapshot, lead, order, 0, payload=payload))
-        deadline = time.monotonic() + 30.0
-        while len(checker.results) < 2 and time.monotonic() < deadline:
-            time.sleep(0.01)
-        first, second = checker.results
-    finally:
-        checker.close()
+    first, second = checked_in_the_checkers_process(
+        config, snapshot, lead, [[new], [SteppedSine(0.002, 0.0, (2.0, 40.0), 0, 2)]]
+    )
     assert first.refusal is None, first.refusal
     assert first.start == expected and first.start_step == snapshot.steps + lead
     assert tuple(first.items.items) == (new,)

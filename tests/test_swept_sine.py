@@ -7,8 +7,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
-import types
 
 import numpy as np
 import pytest
@@ -27,8 +25,9 @@ from controller.trajectory import (
 from rig.config import ControllerConfig, RigConfig
 from rig.model import RigModel
 from rig.telemetry import CommandError, parse_program, program_items
-from tests.test_stepped_sine import _run_with_times, within_limits
-from tests.test_trajectory import DT, make
+from tests.checker_process import checked_in_the_checkers_process
+from tests.test_stepped_sine import within_limits
+from tests.test_trajectory import DT, make, run_with_times
 
 LOG = SweptSine(0.01, 0.004, 0.5, 4.0, 3.0, SweepSpacing.LOGARITHMIC, 0.02, -0.01, 0.3, 1.1)
 LIN = SweptSine(0.008, 0.0, 1.0, 5.0, 2.0, SweepSpacing.LINEAR, 0.0, 0.01)
@@ -87,7 +86,7 @@ def test_the_sweep_is_approached_run_by_its_formula_and_stopped_at_its_end(
     for sweep in (LOG, LIN):
         gen = make(model, cfg, 0.1, -0.1)
         assert gen.run_program([sweep]) is None
-        steps = _run_with_times(gen)
+        steps = run_with_times(gen)
         refs = [r for r, _ in steps]
         order = [
             r.segment for k, r in enumerate(refs) if k == 0 or r.segment != refs[k - 1].segment
@@ -259,7 +258,6 @@ def test_the_checker_s_process_checks_from_a_snapshot_in_a_sweep(config: RigConf
     the checker's process, which steps a copy ahead and checks from that state, the
     state this process gets, bit for bit; a sweep to 40 Hz comes back refused naming
     the jerk limit."""
-    from controller.program_checker import CheckJob, ProgramChecker
     from rig.hydraulics import hydraulic_params
 
     period = 1.0 / config.controller.rate_hz
@@ -273,21 +271,10 @@ def test_the_checker_s_process_checks_from_a_snapshot_in_a_sweep(config: RigConf
     for _ in range(lead):
         gen.step()
     expected = gen.current_state()
-    command = types.SimpleNamespace(command="program")
     new = SweptSine(0.0, 0.01, 1.0, 3.0, 2.0, SweepSpacing.LOGARITHMIC)
-    ok = json.dumps(program_items([new])).encode()
-    bad = json.dumps(program_items([SweptSine(0.002, 0.0, 1.0, 40.0, 4.0)])).encode()
-    checker = ProgramChecker(config, period)
-    try:
-        assert checker.wait_ready(60.0)
-        for order, payload in enumerate((ok, bad)):
-            checker.submit(CheckJob(command, (), snapshot, lead, order, 0, payload=payload))
-        deadline = time.monotonic() + 30.0
-        while len(checker.results) < 2 and time.monotonic() < deadline:
-            time.sleep(0.01)
-        first, second = checker.results
-    finally:
-        checker.close()
+    first, second = checked_in_the_checkers_process(
+        config, snapshot, lead, [[new], [SweptSine(0.002, 0.0, 1.0, 40.0, 4.0)]]
+    )
     assert first.refusal is None, first.refusal
     assert first.start == expected and first.start_step == snapshot.steps + lead
     assert tuple(first.items.items) == (new,)

@@ -58,6 +58,19 @@ def run_until_done(gen: TrajectoryGenerator, max_steps: int = 100_000) -> list[R
     raise AssertionError("the program did not finish")
 
 
+def run_with_times(gen: TrajectoryGenerator, max_steps: int = 100_000) -> list[tuple]:
+    """(reference, the formula's time the generator stepped to: its snapshot's
+    sweep_time) per step, to the end (a sine's, a sweep's, a triangle's run)."""
+    out = []
+    for _ in range(max_steps):
+        ref = gen.step()
+        assert ref.fault is TrajectoryFault.NONE, gen.fault_message
+        out.append((ref, gen.snapshot().sweep_time))
+        if ref.done:
+            return out
+    raise AssertionError("the program did not finish")
+
+
 def assert_within_limits(refs: list[Reference], cfg: ControllerConfig, start: Reference) -> None:
     """Reported values and their finite differences inside the limits, and consistent."""
     vmax, amax, jmax = limits_of(cfg)

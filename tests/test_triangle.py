@@ -7,8 +7,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
-import types
 
 import numpy as np
 import pytest
@@ -29,8 +27,9 @@ from controller.trajectory import (
 from rig.config import ControllerConfig, RigConfig
 from rig.model import RigModel
 from rig.telemetry import CommandError, parse_program, program_items
-from tests.test_stepped_sine import _run_with_times, within_limits
-from tests.test_trajectory import DT, make, run_until_done
+from tests.checker_process import checked_in_the_checkers_process
+from tests.test_stepped_sine import within_limits
+from tests.test_trajectory import DT, make, run_until_done, run_with_times
 
 TRI = Triangle(0.02, 0.01, 0.2, 2, 0.01, -0.005)
 
@@ -91,7 +90,7 @@ def test_the_triangle_is_approached_run_by_its_formula_and_stopped_at_its_offset
     gen = make(model, cfg, 0.1, -0.1)
     profile = triangle_profile(TRI, AxisLimits.of(cfg.limits))
     assert gen.run_program([TRI]) is None
-    steps = _run_with_times(gen)
+    steps = run_with_times(gen)
     refs = [r for r, _ in steps]
     order = [r.segment for k, r in enumerate(refs) if k == 0 or r.segment != refs[k - 1].segment]
     assert order == [Segment.TRIANGLE_APPROACH, Segment.TRIANGLE, Segment.TRIANGLE_STOP]
@@ -200,7 +199,6 @@ def test_the_checker_s_process_checks_from_a_snapshot_in_a_triangle(config: RigC
     steps a copy ahead (its profile rebuilt from the same limits) and checks from that
     state, the state this process gets, bit for bit; a triangle too fast comes back
     refused naming the velocity limit."""
-    from controller.program_checker import CheckJob, ProgramChecker
     from rig.hydraulics import hydraulic_params
 
     period = 1.0 / config.controller.rate_hz
@@ -214,21 +212,10 @@ def test_the_checker_s_process_checks_from_a_snapshot_in_a_triangle(config: RigC
     for _ in range(lead):
         gen.step()
     expected = gen.current_state()
-    command = types.SimpleNamespace(command="program")
     new = Triangle(0.0, 0.01, 0.05, 1)
-    ok = json.dumps(program_items([new])).encode()
-    bad = json.dumps(program_items([Triangle(0.1, 0.0, 3.5, 1)])).encode()
-    checker = ProgramChecker(config, period)
-    try:
-        assert checker.wait_ready(60.0)
-        for order, payload in enumerate((ok, bad)):
-            checker.submit(CheckJob(command, (), snapshot, lead, order, 0, payload=payload))
-        deadline = time.monotonic() + 30.0
-        while len(checker.results) < 2 and time.monotonic() < deadline:
-            time.sleep(0.01)
-        first, second = checker.results
-    finally:
-        checker.close()
+    first, second = checked_in_the_checkers_process(
+        config, snapshot, lead, [[new], [Triangle(0.1, 0.0, 3.5, 1)]]
+    )
     assert first.refusal is None, first.refusal
     assert first.start == expected and first.start_step == snapshot.steps + lead
     assert tuple(first.items.items) == (new,)
