@@ -23,11 +23,15 @@ of everything the compiled code depends on: the generated source, the source fil
 of every function it reaches, and the numba, numpy and Python versions. Any change
 to any of them is a new directory, compiled afresh; nothing stale is ever loaded.
 `RIG_CACHE_DIR=off` compiles in memory in every process, as without a cache.
+
+numba is imported through `import_numba`, which keeps it from importing scipy.linalg
+(`import_numba` says why and what that changes).
 """
 
 from __future__ import annotations
 
 import hashlib
+import importlib.abc
 import importlib.util
 import os
 import platform
@@ -39,6 +43,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+_BLAS_PROBE = "scipy.linalg"
+"""What numba.np.arraymath imports on its import only to learn whether BLAS is there."""
 
 _OUR_PACKAGES = ("rig", "plant_sim", "controller")
 """Whose functions a compiled function's callees are compiled with it (by module)."""
@@ -58,6 +65,48 @@ def compile_entry(func: Callable[..., Any], cache: bool) -> Any:
     return _compile(func, {}, cache=cache)
 
 
+def import_numba() -> types.ModuleType:
+    """numba, imported without scipy.linalg where that is not imported yet.
+
+    numba.np.arraymath, imported at a process's first compile or cache load, imports
+    scipy.linalg.cython_blas just to set a flag (`_HAVE_BLAS`) that only np.correlate's
+    and np.convolve's inner product read: scipy.linalg's import is 0.3-0.4 s of CPU, paid
+    by every process that runs compiled code (the controller, the simulator, every
+    lockstep worker). No compiled function of this project calls np.correlate or
+    np.convolve, so that one import is made with scipy.linalg hidden: the flag reads
+    false, which would give those two a plain loop instead of BLAS. Anything else that
+    needs BLAS (np.dot, np.linalg) imports scipy.linalg when it is compiled, as before
+    (tests/test_compiled_cache.py compiles an np.dot after this). Should a numba release
+    need scipy.linalg for that import, it is imported again, plainly."""
+    import numba
+
+    if "numba.np.arraymath" in sys.modules or _BLAS_PROBE in sys.modules:
+        return numba
+    hide = _Hidden(_BLAS_PROBE)
+    sys.meta_path.insert(0, hide)
+    try:
+        import numba.np.arraymath
+    except ImportError:
+        sys.meta_path.remove(hide)
+        import numba.np.arraymath
+    finally:
+        if hide in sys.meta_path:
+            sys.meta_path.remove(hide)
+    return numba
+
+
+class _Hidden(importlib.abc.MetaPathFinder):
+    """An import finder under which a package and its modules cannot be imported."""
+
+    def __init__(self, package: str) -> None:
+        self.package = package
+
+    def find_spec(self, name: str, path: Any = None, target: Any = None) -> None:
+        if name == self.package or name.startswith(self.package + "."):
+            raise ImportError(f"{name} hidden while numba.np.arraymath is imported")
+        return None
+
+
 def _our_callees(func: types.FunctionType) -> dict[str, types.FunctionType]:
     """The functions of this project that `func` calls, by the global names it uses."""
     callees = {}
@@ -74,7 +123,7 @@ def _our_callees(func: types.FunctionType) -> dict[str, types.FunctionType]:
 def _compile(func: types.FunctionType, memo: dict[Any, Any], cache: bool = False) -> Any:
     """`func` and its callees (`_our_callees`, recursively) njit-ed; `cache` for `func`
     only (the callees are compiled into its code, so its cache holds them)."""
-    import numba
+    numba = import_numba()
 
     if func in memo:
         return memo[func]
@@ -120,7 +169,7 @@ def cache_directory() -> Path | None:
 def dependency_key(source: str, filenames: set[str]) -> str:
     """A hash of everything the compiled code depends on (the module docstring): the
     generated source, the source files it draws on and the compilers' versions."""
-    import numba
+    numba = import_numba()
 
     digest = hashlib.sha256(source.encode())
     # the files' contents, not their paths: the same code installed elsewhere (a wheel

@@ -8,6 +8,7 @@ the ground floor's rig/compiled.py).
 - the directory's name follows everything the code depends on: a change to one of its
   source files is a new directory (nothing stale is ever loaded);
 - `RIG_CACHE_DIR=off` compiles in memory, caching nothing;
+- numba is imported without scipy.linalg, which BLAS code still gets when it compiles;
 - `rigctl run --sim`'s simulator hands what it says while it starts (the compiling
   lines) to the run before its `listening on` line.
 """
@@ -173,3 +174,61 @@ def test_the_plants_key_covers_the_files_its_physics_reaches():
         for f in _generated().dependency_files()
     }
     assert {"plant_sim/plant.py", "rig/hydraulics.py", "rig/kinematics.py"} <= files, files
+
+
+# a fresh process: the plant's and the controller's compiled code loaded (or compiled),
+# then an np.dot compiled; what of scipy.linalg was imported at each point
+WITHOUT_SCIPY_LINALG = """
+import json, sys
+import numpy as np
+from plant_sim import compiled
+from rig.cli.run import import_controller
+from rig.config import load_config
+
+compiled.prepare()
+import_controller(load_config(), lambda line: None)
+after_prepare = "scipy.linalg" in sys.modules
+
+import numba
+
+@numba.njit
+def dot(a, b):
+    return np.dot(a, b)
+
+print(json.dumps({
+    "after_prepare": after_prepare,
+    "dot": float(dot(np.array([1.0, 2.0, 3.0]), np.array([4.0, -5.0, 6.0]))),
+    "after_dot": "scipy.linalg" in sys.modules,
+}))
+"""
+
+
+@pytest.mark.realtime
+@pytest.mark.loop_free
+def test_compiled_code_loads_without_scipy_linalg_and_blas_still_compiles():
+    """numba is imported without scipy.linalg (rig.compiled.import_numba: 0.3-0.4 s of
+    CPU a process): a process that loads the plant's and the controller's compiled code
+    has not imported it, and an np.dot compiled afterwards still gets BLAS (numba imports
+    scipy.linalg then) and the right answer. In a child process (a fresh interpreter):
+    realtime, no loop runs."""
+    done = subprocess.run(
+        [sys.executable, "-c", WITHOUT_SCIPY_LINALG], capture_output=True, text=True, timeout=600
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    assert result == {"after_prepare": False, "dot": 1.0 * 4.0 - 2.0 * 5.0 + 3.0 * 6.0,
+                      "after_dot": True}  # fmt: skip
+
+
+def test_numba_is_imported_plainly_where_scipy_linalg_already_is():
+    """In a process that has scipy.linalg (this one: the analysis tests import it), or
+    once numba.np.arraymath is imported, import_numba hides nothing: numba's own BLAS
+    check has read, or will read, the real scipy.linalg."""
+    import scipy.linalg  # noqa: F401
+
+    finders = list(sys.meta_path)
+    compiled.import_numba()
+    assert sys.meta_path == finders
+    import numba.np.arraymath
+
+    assert numba.np.arraymath._HAVE_BLAS
