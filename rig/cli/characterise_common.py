@@ -182,6 +182,26 @@ def run_samples(
             raise _Fail(EXIT_FAILURE, f"{args.command}: the test did not complete: {exc}") from None
 
 
+def plan_and_samples(
+    args: argparse.Namespace,
+    kind: type,
+    options: Sequence[str],
+    plan_of: Callable[[argparse.Namespace], Plan],
+    progress_of: Callable[[Any], TestProgress],
+    max_frequency_hz: Callable[[Any], float | None] = lambda plan: None,
+) -> tuple[Any, Samples]:
+    """The test and its samples, the way every test command gets them: with --from, the
+    recording's (`characterise_run.recorded_plan`: its plan, a `kind`, or the
+    `options`'); else the plan the options give (`plan_of`), run where they say
+    (`run_samples`, showing `progress_of(plan)`)."""
+    if args.from_file is not None:
+        from rig.cli.characterise_run import recorded_plan
+
+        return recorded_plan(args, kind, options, plan_of)
+    plan = plan_of(args)
+    return plan, run_samples(args, plan, plan.program(), progress_of(plan), max_frequency_hz(plan))
+
+
 def guarded(handler: Any) -> Any:
     """The handler with `_Fail` and Zenoh's errors as one line and an exit status
     (`rig.cli.client._guarded`), its client defaults left to the handler (--lockstep
@@ -228,8 +248,9 @@ def report_results(
 ) -> int:
     """The end every test command shares: its samples analysed (`analyse()`: an
     AnalysisError or ValueError is exit 1, named), the results written to --out
-    (`write(result)`: the paths), then printed: the JSON file `json_name` with --json,
-    else the summary's lines and the paths written."""
+    (`write(result)`: the paths; the run's recording, when it made one, is listed after
+    them), then printed: the JSON file `json_name` with --json, else the summary's
+    lines and the paths written."""
     from rig.characterise import AnalysisError
 
     try:
@@ -239,6 +260,8 @@ def report_results(
             EXIT_FAILURE, f"{args.command}: the samples could not be analysed: {exc}"
         ) from None
     paths = write_outputs(args.out, lambda: write(result))
+    if (args.out / RECORDING).exists():
+        paths.append(args.out / RECORDING)
     if args.json:
         print((args.out / json_name).read_text(), end="")
     else:

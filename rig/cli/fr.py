@@ -11,15 +11,14 @@ import argparse
 import math
 
 from rig.cli.characterise_common import (
-    RECORDING,
     TEST_EXITS,
     WHERE_NOTES,
     TestProgress,
     add_where,
     guarded,
     mrad,
+    plan_and_samples,
     report_results,
-    run_samples,
 )
 from rig.cli.client.common import _Fail
 from rig.cli.usage import COUNT, EXIT_USAGE, SECONDS, Number, add_command
@@ -128,23 +127,21 @@ def plan_of(args: argparse.Namespace):
         raise _Fail(EXIT_USAGE, f"fr: --{exc}") from None
 
 
+def _progress(plan) -> TestProgress:
+    if plan.frequencies_hz:
+        labels = [f"{a * 1e3:g} mrad {f:g} Hz" for a, f in plan.measurements()]
+    else:
+        labels = [f"{a * 1e3:g} mrad sweep" for a in plan.amplitudes_rad]
+    return TestProgress(labels, plan.segment_phase)
+
+
 def cmd_fr(args: argparse.Namespace) -> int:
     from rig.characterise import FrPlan, analyse_fr
 
-    if args.from_file is not None:
-        from rig.cli.characterise_run import recorded_plan
-
-        plan, samples = recorded_plan(args, FrPlan, OPTIONS, plan_of)
-    else:
-        plan = plan_of(args)
-        if plan.frequencies_hz:
-            labels = [f"{a * 1e3:g} mrad {f:g} Hz" for a, f in plan.measurements()]
-        else:
-            labels = [f"{a * 1e3:g} mrad sweep" for a in plan.amplitudes_rad]
-        top = max(plan.frequencies_hz) if plan.frequencies_hz else plan.end_hz
-        samples = run_samples(
-            args, plan, plan.program(), TestProgress(labels, plan.segment_phase), top
-        )
+    plan, samples = plan_and_samples(
+        args, FrPlan, OPTIONS, plan_of, _progress,
+        lambda plan: max(plan.frequencies_hz) if plan.frequencies_hz else plan.end_hz,
+    )  # fmt: skip
     return report_results(
         args,
         lambda: analyse_fr(plan, samples, segment_s=args.segment),
@@ -174,8 +171,6 @@ def write_fr(out, result) -> list:
         ),
         bode_figure(out / "bode.png", result, title),
     ]
-    if (out / RECORDING).exists():
-        paths.append(out / RECORDING)
     return paths
 
 

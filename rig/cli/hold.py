@@ -8,15 +8,14 @@ from __future__ import annotations
 import argparse
 
 from rig.cli.characterise_common import (
-    RECORDING,
     TEST_EXITS,
     WHERE_NOTES,
     TestProgress,
     add_where,
     guarded,
     mrad,
+    plan_and_samples,
     report_results,
-    run_samples,
 )
 from rig.cli.client.common import _Fail
 from rig.cli.usage import EXIT_USAGE, SECONDS, Number, add_command
@@ -69,13 +68,9 @@ def plan_of(args: argparse.Namespace):
 def cmd_hold(args: argparse.Namespace) -> int:
     from rig.characterise import HoldPlan, analyse_hold
 
-    if args.from_file is not None:
-        from rig.cli.characterise_run import recorded_plan
-
-        plan, samples = recorded_plan(args, HoldPlan, OPTIONS, plan_of)
-    else:
-        plan = plan_of(args)
-        samples = run_samples(args, plan, plan.program(), TestProgress(["hold"], "hold"))
+    plan, samples = plan_and_samples(
+        args, HoldPlan, OPTIONS, plan_of, lambda plan: TestProgress(["hold"], "hold")
+    )
     return report_results(
         args,
         lambda: analyse_hold(plan, samples),
@@ -93,8 +88,6 @@ def write_hold(out, result) -> list:
         write_csv(out / "drift.csv", DriftRow, result.rows),
         write_json(out / "hold.json", result.plan, MEASURED, {"drift": result.rows}),
     ]
-    if (out / RECORDING).exists():
-        paths.append(out / RECORDING)
     return paths
 
 

@@ -9,15 +9,14 @@ from __future__ import annotations
 import argparse
 
 from rig.cli.characterise_common import (
-    RECORDING,
     TEST_EXITS,
     WHERE_NOTES,
     TestProgress,
     add_where,
     guarded,
     mrad,
+    plan_and_samples,
     report_results,
-    run_samples,
 )
 from rig.cli.client.common import _Fail
 from rig.cli.usage import EXIT_USAGE, SECONDS, Number, add_command
@@ -79,17 +78,15 @@ def plan_of(args: argparse.Namespace):
         raise _Fail(EXIT_USAGE, f"step: --{exc}") from None
 
 
+def _progress(plan) -> TestProgress:
+    return TestProgress([f"step to {target * 1e3:+g} mrad" for _, target in plan.steps()],
+                        ("move", "dwell"))  # fmt: skip
+
+
 def cmd_step(args: argparse.Namespace) -> int:
     from rig.characterise import StepPlan, analyse_steps
 
-    if args.from_file is not None:
-        from rig.cli.characterise_run import recorded_plan
-
-        plan, samples = recorded_plan(args, StepPlan, OPTIONS, plan_of)
-    else:
-        plan = plan_of(args)
-        labels = [f"step to {target * 1e3:+g} mrad" for _, target in plan.steps()]
-        samples = run_samples(args, plan, plan.program(), TestProgress(labels, ("move", "dwell")))
+    plan, samples = plan_and_samples(args, StepPlan, OPTIONS, plan_of, _progress)
     return report_results(
         args,
         lambda: analyse_steps(plan, samples),
@@ -109,8 +106,6 @@ def write_step(out, result, samples) -> list:
         write_json(out / "step.json", result.plan, MEASURED, {"steps": result.rows}),
         step_figure(out / "step.png", result, samples, title),
     ]
-    if (out / RECORDING).exists():
-        paths.append(out / RECORDING)
     return paths
 
 

@@ -9,15 +9,14 @@ from __future__ import annotations
 import argparse
 
 from rig.cli.characterise_common import (
-    RECORDING,
     TEST_EXITS,
     WHERE_NOTES,
     TestProgress,
     add_where,
     guarded,
     mrad,
+    plan_and_samples,
     report_results,
-    run_samples,
 )
 from rig.cli.client.common import _Fail
 from rig.cli.usage import COUNT, EXIT_USAGE, SECONDS, Number, add_command
@@ -80,14 +79,10 @@ def plan_of(args: argparse.Namespace):
 def cmd_triangle(args: argparse.Namespace) -> int:
     from rig.characterise import TrianglePlan, analyse_triangle
 
-    if args.from_file is not None:
-        from rig.cli.characterise_run import recorded_plan
-
-        plan, samples = recorded_plan(args, TrianglePlan, OPTIONS, plan_of)
-    else:
-        plan = plan_of(args)
-        progress = TestProgress([f"triangle of {plan.cycles} cycles"], "triangle")
-        samples = run_samples(args, plan, plan.program(), progress)
+    plan, samples = plan_and_samples(
+        args, TrianglePlan, OPTIONS, plan_of,
+        lambda plan: TestProgress([f"triangle of {plan.cycles} cycles"], "triangle"),
+    )  # fmt: skip
     return report_results(
         args,
         lambda: analyse_triangle(plan, samples),
@@ -115,8 +110,6 @@ def write_triangle(out, result) -> list:
             filled=result.slew.filled,
         )
     )
-    if (out / RECORDING).exists():
-        paths.append(out / RECORDING)
     return paths
 
 
