@@ -133,14 +133,24 @@ def _subscribe_until_flowing(service: ZenohService, client: zenoh.Session, key: 
 
 
 class _Sink:
+    """A subscriber's callback that keeps what it gets; with `delay_s`, it stalls that
+    long on each sample until `release`d. Released, the samples still queued for it go
+    through at once: left stalling, Zenoh's callback thread worked through them for
+    seconds after the test, and held up the test worker's exit (xdist killed it after
+    ~10 s, at the end of every suite)."""
+
     def __init__(self, delay_s: float = 0.0) -> None:
         self.samples: list[zenoh.Sample] = []
         self.delay_s = delay_s
+        self._released = threading.Event()
 
     def __call__(self, sample: zenoh.Sample) -> None:
         self.samples.append(sample)
         if self.delay_s:
-            time.sleep(self.delay_s)
+            self._released.wait(self.delay_s)
+
+    def release(self) -> None:
+        self._released.set()
 
 
 # --- configuration -------------------------------------------------------------------
@@ -645,12 +655,13 @@ def test_stalled_subscriber_does_not_slow_publish_state(service, client) -> None
         baseline = _put_times(service, n)
     finally:
         sub.undeclare()
-    stalled = _Sink(delay_s=0.05)  # a callback that sleeps 50 ms per sample
+    stalled = _Sink(delay_s=0.05)  # a callback that stalls 50 ms per sample
     sub = _subscribe_until_flowing(service, client, service.keys.state, stalled)
     try:
         slow = _put_times(service, n)
         received = len(stalled.samples)
     finally:
+        stalled.release()
         sub.undeclare()
 
     def figures(t: list[int]) -> str:
