@@ -205,6 +205,7 @@ def buses():
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_frames_both_ways_through_python_cans_bus(server, buses):
     bus = buses(server.port)
     assert isinstance(bus, CanframeBus)
@@ -225,6 +226,7 @@ def test_frames_both_ways_through_python_cans_bus(server, buses):
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_a_drain_takes_everything_waiting_and_records_without_messages(server, buses):
     bus = buses(server.port)
     until(lambda: server.serving, server)
@@ -242,6 +244,7 @@ def test_a_drain_takes_everything_waiting_and_records_without_messages(server, b
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_one_clients_frames_reach_the_other_not_itself(server, buses):
     a, b = buses(server.port), buses(server.port)
     until(lambda: server.stats().clients_connected == 2, server)
@@ -262,6 +265,7 @@ def raw_server():
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_a_record_cut_across_two_reads_comes_whole_with_the_second(raw_server, buses):
     bus = buses(raw_server.getsockname()[1])
     peer, _ = raw_server.accept()
@@ -281,6 +285,7 @@ def test_a_record_cut_across_two_reads_comes_whole_with_the_second(raw_server, b
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_a_lost_link_raises_python_cans_error_which_the_bus_io_names(raw_server, buses):
     bus = buses(raw_server.getsockname()[1])
     peer, _ = raw_server.accept()
@@ -307,6 +312,7 @@ def test_a_lost_link_raises_python_cans_error_which_the_bus_io_names(raw_server,
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_a_server_that_stops_reading_loses_the_link_not_the_loop(raw_server, buses):
     bus = buses(raw_server.getsockname()[1])
     peer, _ = raw_server.accept()
@@ -320,6 +326,7 @@ def test_a_server_that_stops_reading_loses_the_link_not_the_loop(raw_server, bus
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_nothing_listening_is_one_line():
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
@@ -330,6 +337,7 @@ def test_nothing_listening_is_one_line():
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_hw_channel_strings_open_it(server):
     for channel in (f"canframe://127.0.0.1:{server.port}", f"rig_canframe:127.0.0.1:{server.port}"):
         bus = open_hardware_bus(channel)
@@ -341,6 +349,7 @@ def test_hw_channel_strings_open_it(server):
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 @pytest.mark.parametrize("where", ["@", "file"])
 def test_over_a_unix_socket_abstract_or_a_file(where, tmp_path):
     path = "@" if where == "@" else str(tmp_path / "bus.sock")
@@ -367,6 +376,7 @@ def test_over_a_unix_socket_abstract_or_a_file(where, tmp_path):
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_one_bus_served_to_socketcand_and_canframe_clients(server, buses):
     with SocketcandServer(threaded=False, join_delay=0.0) as text_server:
         served = ServedBus((text_server, server))
@@ -425,6 +435,7 @@ def test_rigctl_run_sim_runs_over_it(tmp_path: Path):
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_records_sent_are_the_frames_send_many_writes(raw_server, buses):
     """`send_records` writes, byte for byte, what `send_many` writes of the same frames
     (the rig's, a 29-bit id, an error frame), in one write; a record no classic frame
@@ -469,6 +480,7 @@ def test_records_sent_are_the_frames_send_many_writes(raw_server, buses):
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_records_drained_with_a_bad_one_among_them(raw_server, buses):
     """A record with a len over 8 among good ones, read as records: a form error in its
     place, the others whole and in order."""

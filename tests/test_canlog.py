@@ -229,6 +229,7 @@ def test_a_broken_journal_names_its_line_and_a_cut_last_line_is_dropped(config, 
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_cli_refuses_bad_log_paths_before_anything_runs(tmp_path) -> None:
     out = subprocess.run(
         [*RIGCTL, "run", "--sim", "--lockstep", "--can-log", str(tmp_path / "x" / "run.blf")],
@@ -535,6 +536,7 @@ def _non_decreasing(stamps: list[float]) -> bool:
 
 @pytest.mark.parametrize("suffix", [".blf", ".asc", ".log"])
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_frames_handed_over_out_of_time_order_are_written_in_it(tmp_path, suffix) -> None:
     """As a real-time run hands them over: each cycle the loop reads what arrived since
     its last read (stamped on arrival: some before its last sends) and then sends
@@ -584,6 +586,7 @@ def test_frames_handed_over_out_of_time_order_are_written_in_it(tmp_path, suffix
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_a_frame_too_late_or_ahead_of_the_clock_is_retimed_and_its_time_journaled(tmp_path):
     """One frame handed over after frames 0.1 s newer were written (beyond the 50 ms
     window), one stamped far ahead of the log's clock: each is written at the time of

@@ -78,6 +78,7 @@ def _sync(n: int) -> can.Message:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_a_failing_file_is_reported_at_once_and_the_lost_frames_journaled(tmp_path) -> None:
     path = tmp_path / "full.log"
     writer = canlog.CanLogWriter(path, {"run": "test"})
@@ -122,6 +123,7 @@ def test_a_failing_file_is_reported_at_once_and_the_lost_frames_journaled(tmp_pa
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_a_failing_journal_is_reported_and_counted(tmp_path) -> None:
     writer = canlog.CanLogWriter(tmp_path / "j.asc", {"run": "test"})
     journal = FailingFile(writer._journal)
@@ -162,6 +164,7 @@ def test_frames_stamped_nan_or_inf_are_written_with_the_clocks_time(tmp_path, su
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_a_blf_batch_is_in_the_file_before_the_log_is_closed(tmp_path) -> None:
     """Each batch ends its BLF container: what was counted written can be read while
     the run goes on (a run that dies keeps it)."""
@@ -376,6 +379,7 @@ def _run_with_a_hole(config, path: Path) -> dict[str, Any]:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_a_replay_over_lost_frames_is_not_reproduced(config, tmp_path, capsys) -> None:
     path = tmp_path / "hole.log"
     hole = _run_with_a_hole(config, path)

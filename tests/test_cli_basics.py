@@ -13,7 +13,9 @@ import pytest
 
 from rig.shipped import SCENARIOS
 
-pytestmark = pytest.mark.realtime  # every test here runs on the wall clock (tests/conftest.py)
+# every test here runs on the wall clock (a process), and none runs a control loop on it
+# (lockstep runs and refusals): it may run beside one (tests/conftest.py)
+pytestmark = [pytest.mark.realtime, pytest.mark.loop_free]
 
 RIGCTL = [sys.executable, "-m", "rig.cli"]
 

@@ -140,6 +140,7 @@ def _opts(endpoint: str, timeout: str = TIMEOUT) -> tuple[str, ...]:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_arm_ok(controller, endpoint, capsys) -> None:
     assert rigctl("arm", *_opts(endpoint)) == client.EXIT_OK
     out, err = capsys.readouterr()
@@ -148,6 +149,7 @@ def test_arm_ok(controller, endpoint, capsys) -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_json_prints_the_raw_reply(controller, endpoint, capsys) -> None:
     assert rigctl("estop", *_opts(endpoint), "--json") == client.EXIT_OK
     assert json.loads(capsys.readouterr().out) == {"v": 1, "ok": True, "mode": "running"}
@@ -157,6 +159,7 @@ def test_json_prints_the_raw_reply(controller, endpoint, capsys) -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_reset_refused(controller, endpoint, capsys) -> None:
     assert rigctl("reset", *_opts(endpoint)) == client.EXIT_REFUSED
     out, err = capsys.readouterr()
@@ -165,6 +168,7 @@ def test_reset_refused(controller, endpoint, capsys) -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_reply_not_json(controller, endpoint, capsys) -> None:
     assert rigctl("disarm", *_opts(endpoint)) == client.EXIT_REFUSED
     err = capsys.readouterr().err
@@ -172,6 +176,7 @@ def test_reply_not_json(controller, endpoint, capsys) -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_target_in_degrees_arrives_in_radians(controller, endpoint, capsys) -> None:
     code = rigctl("target", "--alpha-deg", "5", "--beta-deg", "-3.5", *_opts(endpoint))
     assert code == client.EXIT_OK
@@ -184,6 +189,7 @@ def test_target_in_degrees_arrives_in_radians(controller, endpoint, capsys) -> N
     [("nan", ["alpha = NaN", "not a finite number"]), ("200", ["alpha = 3.49", "outside"])],
 )
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_bad_target_not_sent(controller, endpoint, capsys, alpha, words) -> None:
     assert rigctl("target", "--alpha-deg", alpha, "--beta-deg", "0", *_opts(endpoint)) == 2
     err = capsys.readouterr().err
@@ -223,6 +229,7 @@ beta = -0.05
 
 @pytest.mark.parametrize(("name", "text"), [("p.json", PROGRAM_JSON), ("p.toml", PROGRAM_TOML)])
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_program_from_a_file(controller, endpoint, capsys, tmp_path: Path, name, text) -> None:
     path = tmp_path / name
     path.write_text(text)
@@ -252,6 +259,7 @@ def test_program_from_a_file(controller, endpoint, capsys, tmp_path: Path, name,
     ],
 )  # fmt: skip
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_bad_program_file_not_sent(
     controller, endpoint, capsys, tmp_path: Path, name, text, words
 ) -> None:
@@ -269,6 +277,7 @@ def test_bad_program_file_not_sent(
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_no_controller_at_the_endpoint(endpoint, capsys) -> None:
     t0 = time.monotonic()
     assert rigctl("arm", *_opts(endpoint, str(SHORT_TIMEOUT_S))) == client.EXIT_NO_CONTROLLER
@@ -283,6 +292,7 @@ def test_no_controller_at_the_endpoint(endpoint, capsys) -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_controller_that_never_replies(endpoint, capsys) -> None:
     for _ in _serve(endpoint, answer=False):
         t0 = time.monotonic()
@@ -298,6 +308,7 @@ def test_controller_that_never_replies(endpoint, capsys) -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_other_rig_id_gets_no_reply(controller, endpoint, capsys) -> None:
     assert rigctl("arm", "--rig-id", "other", *_opts(endpoint, "0.5")) == 3
     assert "no reply from rig/other/cmd/arm" in capsys.readouterr().err
@@ -305,6 +316,7 @@ def test_other_rig_id_gets_no_reply(controller, endpoint, capsys) -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_usage_errors(endpoint, capsys) -> None:
     assert rigctl("arm", "--user", "operator", *_opts(endpoint)) == client.EXIT_USAGE
     assert "a user needs a password" in capsys.readouterr().err
@@ -319,6 +331,7 @@ def test_usage_errors(endpoint, capsys) -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_credentials_and_access_control(endpoint, capsys, tmp_path, monkeypatch) -> None:
     creds = tmp_path / "credentials.txt"
     creds.write_text("operator:s3cret\nviewer:look\n")
@@ -344,6 +357,7 @@ def test_credentials_and_access_control(endpoint, capsys, tmp_path, monkeypatch)
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_status_summary(controller, endpoint, capsys) -> None:
     assert rigctl("status", *_opts(endpoint)) == client.EXIT_OK
     out, err = capsys.readouterr()
@@ -357,6 +371,7 @@ def test_status_summary(controller, endpoint, capsys) -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_status_json(controller, endpoint, capsys) -> None:
     assert rigctl("status", *_opts(endpoint), "--json") == client.EXIT_OK
     body = json.loads(capsys.readouterr().out)
@@ -365,6 +380,7 @@ def test_status_json(controller, endpoint, capsys) -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_status_watch_until_ctrl_c(controller, endpoint, capsys, monkeypatch) -> None:
     shown = []
     show = client._show_status
@@ -381,6 +397,7 @@ def test_status_watch_until_ctrl_c(controller, endpoint, capsys, monkeypatch) ->
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_status_without_a_controller(endpoint, capsys) -> None:
     assert rigctl("status", *_opts(endpoint, "0.5")) == client.EXIT_NO_CONTROLLER
     assert "could not connect within 0.5 s" in capsys.readouterr().err
@@ -437,6 +454,7 @@ def test_watch_reports_the_controller_leaving_and_returning(capsys) -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_every_command_counts_for_its_own_session(controller, endpoint, capsys) -> None:
     """rigctl sends its session's id as the query's source info: 25 commands in a row,
     more than one session's burst (20), each from a new session, none refused busy."""
@@ -450,6 +468,7 @@ def test_every_command_counts_for_its_own_session(controller, endpoint, capsys) 
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_status_is_asked_for_not_waited_for(endpoint, capsys) -> None:
     """The status was published once, before rigctl connected, and never since: only
     the queryable can have answered."""
@@ -492,6 +511,7 @@ class OlderController:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_status_of_an_older_controller_comes_on_the_subscription(endpoint, capsys) -> None:
     older = OlderController(endpoint)
     try:
@@ -529,6 +549,7 @@ def tls(tmp_path_factory: pytest.TempPathFactory) -> tls_certs.TlsFiles:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_commands_over_tls(tls, tmp_path, capsys, monkeypatch) -> None:
     creds = tmp_path / "credentials.txt"
     creds.write_text("operator:s3cret\nviewer:look\n")
@@ -572,6 +593,7 @@ def test_commands_over_tls(tls, tmp_path, capsys, monkeypatch) -> None:
 
 @pytest.mark.parametrize("command", ["monitor", "record"])
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_the_watching_tools_read_tls_root_ca_too(command, endpoint, tmp_path, capsys) -> None:
     """`rigctl monitor` and `rigctl record` pass --tls-root-ca to their session: one
     that cannot be read is a usage error naming it (nothing is opened)."""
@@ -589,6 +611,7 @@ def test_the_watching_tools_read_tls_root_ca_too(command, endpoint, tmp_path, ca
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_monitor_and_record_over_tls(tls, tmp_path, capsys) -> None:
     """A viewer watches a TLS controller with the CA's certificate: `monitor --once`
     shows its state and status, `record` records them; without the CA, nothing."""
@@ -657,6 +680,7 @@ class _SpySession:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_every_query_is_sent_with_congestion_control_drop(
     controller, endpoint, capsys, monkeypatch
 ) -> None:

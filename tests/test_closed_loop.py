@@ -205,6 +205,7 @@ def test_real_time_run_against_the_simulator_reaches_the_first_target(tmp_path):
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_a_missing_can_interface_is_one_line_and_exit_2():
     result = subprocess.run(
         [sys.executable, "-m", "rig.cli", "run", "--hw", "rigtest0"],

@@ -166,6 +166,7 @@ def _until(condition, timeout_s: float = TIMEOUT_S) -> bool:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_one_session_over_its_burst_is_refused_busy_the_others_are_not(endpoint, sessions) -> None:
     with _serving(endpoint, rate_per_session_hz=1.0, burst_per_session=5) as service:
         loop = Loop(service)
@@ -207,6 +208,7 @@ def test_one_session_over_its_burst_is_refused_busy_the_others_are_not(endpoint,
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_an_oversized_payload_is_refused_unread_but_an_estop_is_taken(
     endpoint, sessions, monkeypatch
 ) -> None:
@@ -251,6 +253,7 @@ def test_an_oversized_payload_is_refused_unread_but_an_estop_is_taken(
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_a_program_over_max_program_items_is_refused_naming_the_limit(
     endpoint, sessions, monkeypatch
 ) -> None:
@@ -278,6 +281,7 @@ def test_a_program_over_max_program_items_is_refused_naming_the_limit(
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_take_commands_every_estop_first_then_a_budget_oldest_first(endpoint, sessions) -> None:
     with _serving(endpoint) as service:
         client = _session(endpoint)
@@ -312,6 +316,7 @@ def test_take_commands_every_estop_first_then_a_budget_oldest_first(endpoint, se
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_take_commands_polled_takes_only_its_budget_from_zenoh(endpoint, sessions) -> None:
     with _serving(endpoint, command_callbacks=False) as service:
         client = _session(endpoint)
@@ -343,6 +348,7 @@ def test_take_commands_polled_takes_only_its_budget_from_zenoh(endpoint, session
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_a_parser_that_raises_costs_an_error_reply_not_the_callback(
     endpoint, sessions, monkeypatch
 ) -> None:

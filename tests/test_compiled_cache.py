@@ -138,6 +138,7 @@ SAYS_THEN_LISTENS = (
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_the_run_gets_the_simulators_start_up_lines_before_its_port():
     sim = SimulatorProcess([sys.executable, "-c", SAYS_THEN_LISTENS, "--"])
     said: list[str] = []
@@ -152,6 +153,7 @@ def test_the_run_gets_the_simulators_start_up_lines_before_its_port():
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_a_simulator_that_ends_before_listening_is_an_error_naming_its_last_words():
     sim = SimulatorProcess([sys.executable, "-c", "print('plant physics: compiling ...')", "--"])
     with pytest.raises(

@@ -122,6 +122,7 @@ print(json.dumps({
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_a_controller_entry_is_cached_on_disk_and_loaded_by_another_process(
     hp, tmp_path, monkeypatch
 ):

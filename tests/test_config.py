@@ -696,6 +696,7 @@ def _without_paper(tmp_path):
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_the_paper_section_is_optional_for_the_rig(tmp_path):
     """A config without [paper] (the seed paper's simulation inputs) is a rig's config:
     it loads, its tables round-trip, a lockstep run runs on it; `rigctl paper` refuses

@@ -192,6 +192,7 @@ def test_a_campaign_reads_the_characterisation_items_and_bounds_their_phases(
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_the_checker_s_process_checks_from_a_snapshot_in_a_hold(config: RigConfig) -> None:
     """A program sent while a hold holds: the snapshot crosses to the checker's
     process, which steps a copy ahead and checks a new hold (parsed there from the

@@ -143,6 +143,7 @@ def test_a_spinner_that_cannot_start_is_reported_and_nothing_is_left(monkeypatch
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_a_poller_that_is_not_there_raises_with_the_os_reason(monkeypatch):
     monkeypatch.setattr(sys, "executable", "/nonexistent/python")
     poller = IdlePoller(0)

@@ -293,6 +293,7 @@ def test_feed_counts_bad_payloads_and_survives_odd_fields():
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_monitor_waits_sees_a_controller_and_follows_its_restart(config):
     endpoint = free_loopback_endpoint()
     feed = MonitorFeed("tvc", endpoint)
@@ -334,6 +335,7 @@ def run_rigctl(*args: str, timeout: float = 20.0) -> subprocess.CompletedProcess
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_rigctl_monitor_once_prints_a_frame(rig):
     _, endpoint = rig
     common = ("monitor", "--once", "--zenoh-connect", endpoint, "--timeout", "10")
@@ -355,6 +357,7 @@ def test_rigctl_monitor_once_prints_a_frame(rig):
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_rigctl_monitor_once_without_a_controller_exits_3():
     result = run_rigctl(
         "monitor", "--once", "--zenoh-connect", free_loopback_endpoint(), "--timeout", "0.5"
@@ -366,6 +369,7 @@ def test_rigctl_monitor_once_without_a_controller_exits_3():
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_rigctl_monitor_once_with_another_rig_id_says_so(rig, capsys):
     _, endpoint = rig
     args = ["monitor", "--once", "--zenoh-connect", endpoint, "--rig-id", "other"]
@@ -411,6 +415,7 @@ def test_view_json_is_one_line():
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_example_subscriber_prints_state_lines(rig):
     _, endpoint = rig
     process = subprocess.Popen(
@@ -428,6 +433,7 @@ def test_example_subscriber_prints_state_lines(rig):
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_example_subscriber_bad_argument():
     result = subprocess.run(
         [sys.executable, str(ROOT / "tools" / "subscriber.py"), ENDPOINT, "zero"],

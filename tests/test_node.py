@@ -143,6 +143,7 @@ def test_arm_target_and_refusals_over_zenoh(rig):
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_estop_over_zenoh_nulls_at_once_and_reset_releases_it(rig):
     ls, client = rig
     ls.run_for(0.15)
@@ -277,6 +278,7 @@ def test_an_exception_in_the_cycle_nulls_latches_and_the_service_goes_on(config,
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_a_long_program_is_checked_off_the_loop(config, tmp_path):
     """A program's whole check costs up to ~1 ms a target: with the checker thread it
     is planned by the checker's own generator, never on the loop, and then runs."""
@@ -507,6 +509,7 @@ def _within(condition, timeout_s: float = 5.0) -> bool:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_the_estop_goes_first_and_the_others_wait_their_turn(config):
     """Six targets and then an e-stop arrive while the loop is not stepping: the next
     step applies the e-stop first (the spools null in that step), then two of the
@@ -654,6 +657,7 @@ def checked(config):
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_a_program_sent_before_a_disarm_never_starts_after_the_next_arm(checked):
     """A program sent while a move runs, then a disarm (a stop, then idle) before its
     check comes back, then arm again: the program is refused, never started, although
@@ -695,6 +699,7 @@ def test_a_program_waiting_for_its_step_is_refused_at_once_by_an_estop(checked):
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_an_older_program_never_replaces_a_newer_one(checked):
     """Programs take over in the order they were sent: the check of the first may come
     back after the second started (a long check), and is then refused, superseded."""
@@ -753,6 +758,7 @@ def test_a_program_sent_during_a_move_takes_over_from_the_state_it_was_checked_f
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_rigctl_runs_path_parses_targets_and_programs_in_the_checkers_process(config):
     """As `rigctl run` has it, but with nothing parsed on zenoh's thread
     (ServiceConfig.parse_motion_up_to_bytes 0; `rigctl run` keeps payloads up to 4 KiB

@@ -185,6 +185,7 @@ def test_bad_inputs_are_one_line_and_exit_2(tmp_path, capsys):
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_a_recording_with_nothing_to_plot_exits_2(tmp_path) -> None:
     """One state sample: no figure can be drawn; the operator is told, exit 2."""
     import subprocess

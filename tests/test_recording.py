@@ -393,6 +393,7 @@ def _recorder_thread(path: Path, endpoint: str) -> Iterator[SimpleNamespace]:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_record_in_a_thread_keeps_every_sample(controller, tmp_path):
     ls, service, endpoint = controller
     path = tmp_path / "run.mcap"
@@ -422,6 +423,7 @@ def test_record_in_a_thread_keeps_every_sample(controller, tmp_path):
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_recorded_messages_are_valid_and_published_at_the_controllers_time(controller, tmp_path):
     """A controller recorded over Zenoh on loopback: every state and status message in
     the file is valid (jsonschema) against the schema stored with it, its nulls
@@ -473,6 +475,7 @@ def _start_record(path: Path, endpoint: str, timeout_s: str):
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_rigctl_record_end_to_end_ctrl_c(controller, tmp_path):
     ls, service, endpoint = controller
     path = tmp_path / "cli.mcap"
@@ -503,6 +506,7 @@ def test_rigctl_record_end_to_end_ctrl_c(controller, tmp_path):
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_record_with_no_controller_waits_and_exits_3(tmp_path):
     path = tmp_path / "none.mcap"
     endpoint = free_loopback_endpoint()  # nobody listens there
@@ -525,6 +529,7 @@ def test_record_with_no_controller_waits_and_exits_3(tmp_path):
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_record_refuses_paths_before_subscribing(tmp_path, capsys):
     from rig.cli import main
 
@@ -571,6 +576,7 @@ class _DiskFillsUp:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_a_write_that_fails_mid_recording_is_exit_1_and_the_file_recoverable(
     controller, tmp_path, monkeypatch
 ):

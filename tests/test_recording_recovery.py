@@ -132,6 +132,7 @@ def _flushed_count_reaching(proc: subprocess.Popen, wanted: int, timeout_s: floa
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_a_recording_killed_mid_write_is_recovered_whole(tmp_path) -> None:
     broken = tmp_path / "killed.mcap"
     proc = subprocess.Popen(
@@ -279,6 +280,7 @@ class _Unwritable(io.StringIO):
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_a_report_that_cannot_be_printed_is_exit_1(tmp_path) -> None:
     path = tmp_path / "r.mcap"
     args = build_parser().parse_args(
@@ -293,6 +295,7 @@ def test_a_report_that_cannot_be_printed_is_exit_1(tmp_path) -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_a_file_that_cannot_be_written_at_all_is_exit_2(capsys) -> None:
     """/dev/full: the disk is full from the first byte; nothing recorded."""
     argv = ["record", "--out", "/dev/full", "--force", "--duration", "0.2",

@@ -204,6 +204,7 @@ def test_readme_roles_are_the_access_control():
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_the_repository_carries_its_own_design_and_points_nowhere_outside():
     import subprocess
 
@@ -245,6 +246,7 @@ def test_readme_contents_link_every_section_in_order():
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_readme_bus_budget_is_the_one_rig_busload_prints():
     import subprocess
     import sys

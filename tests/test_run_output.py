@@ -520,6 +520,7 @@ def test_sigint_at_any_moment_of_the_start_ends_it_quietly(tmp_path, moment):
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_a_start_interrupted_while_taking_real_time_still_nulls_and_closes(monkeypatch):
     """A signal between the node's construction and the real-time setup (here: during
     the setup) abandons the start: the node is closed all the same (its program
@@ -576,6 +577,7 @@ def test_the_teardown_steps_share_one_deadline_after_a_signal():
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_a_socketcand_port_nobody_listens_on_is_one_line_and_exit_2(tmp_path):
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
         probe.bind(("127.0.0.1", 0))

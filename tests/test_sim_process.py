@@ -133,6 +133,7 @@ def test_socketcand_client_exchanges_frames_with_the_simulator(sim_process):
     assert "plant simulator stopped" in out
 
 
+@pytest.mark.loop_free
 def test_bad_listen_address_is_one_line_and_exit_2():
     result = subprocess.run(
         [sys.executable, "-m", "rig.cli", "sim", "--listen", "nonsense"],
@@ -191,6 +192,7 @@ def test_the_simulator_stops_when_its_parent_s_lifeline_closes():
     assert "plant simulator stopped" in out
 
 
+@pytest.mark.loop_free
 def test_a_simulator_whose_parent_is_already_gone_does_not_start():
     proc, lifeline = _start_with_lifeline()
     try:

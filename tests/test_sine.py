@@ -359,6 +359,7 @@ def test_a_program_file_with_a_sine_reads_from_toml_and_json(tmp_path) -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_the_checker_s_process_checks_a_sine_from_a_snapshot_in_a_sine(config: RigConfig) -> None:
     """A program sent while a sine runs: the snapshot (its sine as a row) crosses to the
     checker's process, which steps a copy ahead `lead` steps and checks the new sine

@@ -87,6 +87,7 @@ def same_frame(a: can.Message, b: can.Message) -> bool:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_python_can_client_frame_reaches_plant(server: SocketcandServer, make_bus) -> None:
     bus = make_bus()
     before = time.time()
@@ -105,6 +106,7 @@ def test_python_can_client_frame_reaches_plant(server: SocketcandServer, make_bu
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_plant_frames_reach_python_can_client_exactly_in_order(
     server: SocketcandServer, make_bus
 ) -> None:
@@ -138,6 +140,7 @@ def test_plant_frames_reach_python_can_client_exactly_in_order(
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_error_frame_reaches_client_as_error_frame(server: SocketcandServer, make_bus) -> None:
     bus = make_bus()
     assert server.wait_for_clients(1, timeout=2.0)
@@ -147,6 +150,7 @@ def test_error_frame_reaches_client_as_error_frame(server: SocketcandServer, mak
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_two_clients_share_the_bus(server: SocketcandServer, make_bus) -> None:
     bus_a, bus_b = make_bus(), make_bus("vcan1")
     assert server.wait_for_clients(2, timeout=2.0)
@@ -167,6 +171,7 @@ def test_two_clients_share_the_bus(server: SocketcandServer, make_bus) -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_garbage_and_abrupt_disconnects_do_not_hurt_other_clients(
     server: SocketcandServer, make_bus
 ) -> None:
@@ -221,6 +226,7 @@ def test_garbage_and_abrupt_disconnects_do_not_hurt_other_clients(
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_stalled_client_does_not_block_send(server: SocketcandServer, make_bus) -> None:
     stalled = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     stalled.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # fill up quickly
@@ -264,6 +270,7 @@ def test_stalled_client_does_not_block_send(server: SocketcandServer, make_bus) 
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_handshake_echo_other_channel_and_bcm_mode(server: SocketcandServer) -> None:
     sock = socket.create_connection((HOST, server.port), timeout=2.0)
     assert recv_until(sock, b"< hi >") == b"< hi >"
@@ -296,6 +303,7 @@ def test_handshake_echo_other_channel_and_bcm_mode(server: SocketcandServer) -> 
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_close_disconnects_clients_and_is_idempotent() -> None:
     srv = SocketcandServer(HOST, 0, join_delay=JOIN_DELAY)
     sock = raw_client(srv)
@@ -310,6 +318,7 @@ def test_close_disconnects_clients_and_is_idempotent() -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_inbound_queue_is_bounded() -> None:
     with SocketcandServer(HOST, 0, inbound_limit=10) as srv:
         sock = raw_client(srv, rawmode=False)
@@ -323,6 +332,7 @@ def test_inbound_queue_is_bounded() -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_frames_the_protocol_cannot_carry_are_refused(server: SocketcandServer) -> None:
     with pytest.raises(ValueError, match="FD"):
         server.send(can.Message(arbitration_id=1, data=bytes(12), is_fd=True))
@@ -342,6 +352,7 @@ def test_non_loopback_bind_refused(host: str) -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_loopback_names_accepted() -> None:
     with SocketcandServer("localhost", 0) as srv:
         assert srv.host == "127.0.0.1" and srv.port > 0

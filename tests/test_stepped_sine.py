@@ -238,6 +238,7 @@ def test_a_program_file_with_a_stepped_sine_reads_from_toml_and_json(tmp_path) -
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_the_checker_s_process_checks_from_a_snapshot_in_a_stepped_sine(config: RigConfig) -> None:
     """A program sent while the second sine of a stepped sine runs: the snapshot (its
     program as rows, the frequencies among them, and its part) crosses to the checker's

@@ -253,6 +253,7 @@ def test_a_program_file_with_a_swept_sine_reads_from_toml_and_json(tmp_path) -> 
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_the_checker_s_process_checks_from_a_snapshot_in_a_sweep(config: RigConfig) -> None:
     """A program sent while a sweep runs: the snapshot (the sweep as a row) crosses to
     the checker's process, which steps a copy ahead and checks from that state, the

@@ -194,6 +194,7 @@ def test_a_program_file_with_a_triangle_reads_from_toml_and_json(tmp_path) -> No
 
 
 @pytest.mark.realtime
+@pytest.mark.loop_free
 def test_the_checker_s_process_checks_from_a_snapshot_in_a_triangle(config: RigConfig) -> None:
     """The snapshot (the triangle as a row) crosses to the checker's process, which
     steps a copy ahead (its profile rebuilt from the same limits) and checks from that
