@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from rig.figures import agg_figure
 from rig.kinematics import (
     platform_points,
     rotation_base_from_crosshead,
@@ -53,14 +54,7 @@ def write_figures(
 
 
 def _new_figure(width_in: float = 8.0, height_in: float = 6.0) -> Figure:
-    # The Agg canvas is attached per figure rather than set with matplotlib.use, so a
-    # caller's own pyplot backend (a notebook, say) is left alone.
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(width_in, height_in), layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig
+    return agg_figure(width_in, height_in, layout="constrained")
 
 
 def _path_of_c_mm(model: RigModel, alpha: np.ndarray, beta: np.ndarray) -> np.ndarray:

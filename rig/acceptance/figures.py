@@ -13,15 +13,11 @@ import numpy as np
 
 from rig.acceptance.analyse import TestResult
 from rig.acceptance.model import AcceptanceTest, Bound
-from rig.characterise.output import plain_frequency_ticks
+from rig.figures import agg_figure, bode_axes, finish_bode
 
 
 def _figure(rows: int = 1, cols: int = 1, size: tuple[float, float] = (7.5, 4.5), **kw: Any):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=size)
-    FigureCanvasAgg(fig)
+    fig = agg_figure(*size)
     axes = fig.subplots(rows, cols, squeeze=False, **kw)
     return fig, axes
 
@@ -44,8 +40,7 @@ def draw(path: Path, test: AcceptanceTest, result: TestResult) -> Path | None:
 
 
 def _bode(test: AcceptanceTest, curves: Any):
-    fig, axes = _figure(2, 1, (7.5, 6.5), sharex=True)
-    gain, phase = axes[0][0], axes[1][0]
+    fig, gain, phase = bode_axes()
     for amplitude, curve in curves:
         (line,) = gain.semilogx(
             curve.frequencies_hz, curve.gain_db, marker="o", markersize=4,
@@ -53,8 +48,7 @@ def _bode(test: AcceptanceTest, curves: Any):
         )  # fmt: skip
         phase.semilogx(curve.frequencies_hz, curve.phase_deg, marker="o", markersize=4,
                        color=line.get_color())  # fmt: skip
-    gain.axhline(-3.0, color="0.6", linestyle=":", linewidth=1, label="-3 dB")
-    phase.axhline(-90.0, color="0.6", linestyle=":", linewidth=1, label="-90°")
+    finish_bode(gain, phase, "gain, dB (measured / reference)")
     for bound, value in _limit(test, "bandwidth_hz"):
         gain.axvline(value, color="tab:red", linestyle="--", linewidth=1,
                      label=f"{bound.value} bandwidth {value:g} Hz")  # fmt: skip
@@ -69,13 +63,8 @@ def _bode(test: AcceptanceTest, curves: Any):
         if bound is Bound.MAX:
             phase.axhline(-value, color="tab:red", linestyle="--", linewidth=1,
                           label=f"lag <= {value:g}°")  # fmt: skip
-    gain.set_ylabel("gain, dB (measured / reference)")
-    phase.set_ylabel("phase, deg")
-    phase.set_xlabel("frequency, Hz")
     for ax in (gain, phase):
-        ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7)
-    plain_frequency_ticks(phase)
     return fig
 
 

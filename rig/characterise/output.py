@@ -1,6 +1,6 @@
 """A test's results on disk: a table as CSV and JSON whose columns are one dataclass's
 fields (`table_columns`, `write_table`), and the figures (`bode_figure`,
-`step_figure`, matplotlib's Agg backend, PNG).
+`step_figure`, PNG, drawn off-screen as every figure is: `rig.figures`).
 
 JSON: {"test": the plan, "measured": what against what, "<rows>": [one object per row,
 the CSV's columns as keys], "summary": [...]}; a number that is not finite, or a
@@ -55,31 +55,12 @@ def write_json(
     return path
 
 
-def plain_frequency_ticks(ax: Any) -> None:
-    """A log frequency axis labelled in plain numbers (1, 2, 5, 10, 20), not in
-    matplotlib's default 2x10^0 for the minor ticks, which are labelled at 2 and 5 of
-    each decade only so that a wide band stays readable."""
-    from matplotlib.ticker import FuncFormatter
-
-    def minor(x: float, _: Any) -> str:
-        if x <= 0.0:
-            return ""
-        leading = round(x / 10.0 ** math.floor(math.log10(x)))
-        return f"{x:g}" if leading in (2, 5) else ""
-
-    ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x:g}"))
-    ax.xaxis.set_minor_formatter(FuncFormatter(minor))
-
-
 def bode_figure(path: Path, result: Any, title: str) -> Path:
     """Gain (dB) and phase (deg) against frequency (log), one curve per amplitude
     (stepped: markers on each point; swept: the line where the coherence is >= 0.9)."""
-    import matplotlib
+    from rig.figures import bode_axes, finish_bode
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (gain, phase) = plt.subplots(2, 1, sharex=True, figsize=(7.5, 6.5))
+    fig, gain, phase = bode_axes()
     stepped = result.plan.excitation.value == "stepped"
     for summary, curve in zip(result.summaries, result.curves, strict=True):
         label = f"{summary.amplitude_mrad:g} mrad"
@@ -91,31 +72,21 @@ def bode_figure(path: Path, result: Any, title: str) -> Path:
         style = dict(marker="o", markersize=4) if stepped else {}
         (line,) = gain.semilogx(shown.frequencies_hz, shown.gain_db, label=label, **style)
         phase.semilogx(shown.frequencies_hz, shown.phase_deg, color=line.get_color(), **style)
-    gain.axhline(-3.0, color="0.6", linestyle=":", linewidth=1)
-    phase.axhline(-90.0, color="0.6", linestyle=":", linewidth=1)
-    gain.set_ylabel("gain, dB")
-    phase.set_ylabel("phase, deg")
-    phase.set_xlabel("frequency, Hz")
+    finish_bode(gain, phase)
     gain.set_title(title, fontsize=10)
     gain.legend(fontsize=8)
-    for ax in (gain, phase):
-        ax.grid(True, which="both", alpha=0.3)
-    plain_frequency_ticks(phase)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 
 def step_figure(path: Path, result: Any, samples: Any, title: str) -> Path:
     """Each step's reference and measured angle (mrad) against time from its start."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from rig.figures import agg_figure
 
     axis = result.plan.axis.index
-    fig, ax = plt.subplots(figsize=(7.5, 4.5))
+    fig = agg_figure(7.5, 4.5)
+    ax = fig.subplots()
     for row, (start, stop) in zip(result.rows, result.windows, strict=True):
         t = samples.t[start:stop] - samples.t[start]
         (line,) = ax.plot(
@@ -129,7 +100,6 @@ def step_figure(path: Path, result: Any, samples: Any, title: str) -> Path:
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 

@@ -107,13 +107,9 @@ def iter_figures(recording: Recording, config: RigConfig) -> Iterator[tuple[str,
 
 
 def _new_figure(name: str) -> Figure:
-    # the Agg canvas per figure, not matplotlib.use: a caller's pyplot backend is left alone
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    from rig.figures import agg_figure
 
-    figure = Figure(figsize=FIGURE_SIZES[name], layout="constrained")
-    FigureCanvasAgg(figure)
-    return figure
+    return agg_figure(*FIGURE_SIZES[name], layout="constrained")
 
 
 def _spans(t: np.ndarray, labels: Sequence[str]) -> list[tuple[float, float, str]]:
