@@ -472,27 +472,45 @@ def test_the_example_passes_in_lockstep_and_writes_its_report(tmp_path, capfd, f
     assert {p.name for p in out.iterdir()} >= {MARKDOWN_NAME, HTML_NAME, JSON_NAME}
 
 
+def _example_tests(*names: str) -> str:
+    """The example procedure with only the tests named, in that order (its header kept):
+    each test runs from the same start and seed wherever it stands, so its figures are
+    those of the whole procedure's run."""
+    text = EXAMPLE.read_text("utf-8")
+    header, *tests = text.split("[[test]]")
+    chosen = [next(t for t in tests if f'name = "{name}"' in t) for name in names]
+    return header + "".join("[[test]]" + t for t in chosen)
+
+
 @pytest.mark.lockstep
 def test_a_limit_too_tight_exits_1_naming_the_test_and_by_how_much(tmp_path, capfd,
                                                                    fixed_version):  # fmt: skip
-    text = EXAMPLE.read_text("utf-8")
+    """The example's step test with its overshoot limit halved, after its drift test
+    (which passes): the step test fails, named with its figure, the limit and by how
+    much (the whole example's figures: tests/test_acceptance.py's example test), and
+    comes first in the report; the drift test still runs and passes."""
+    text = _example_tests("drift_centre", "steps_alpha")
     assert "max_overshoot_pct = 10.0" in text
     tight = tmp_path / "tight.toml"
     tight.write_text(text.replace("max_overshoot_pct = 10.0", "max_overshoot_pct = 5.0"), "utf-8")
     out = tmp_path / "report"
     assert _run(tight, out) == 1
     stdout = capfd.readouterr().out
-    assert "FAIL: 5 of 6 tests pass" in stdout
+    assert "FAIL: 1 of 2 tests pass" in stdout
     failing = (
-        "test[2].limits.max_overshoot_pct: overshoot_pct (0 -> 5 mrad) 5.431 %, limit <= 5 %:"
+        "test[1].limits.max_overshoot_pct: overshoot_pct (0 -> 5 mrad) 5.431 %, limit <= 5 %:"
         " FAIL by 0.4313 % (8.63 % of the limit)"
     )
     assert f"      {failing}" in stdout
-    assert "FAIL  test[2] steps_alpha (step): 16 checks, 1 fail\n" in stdout
+    assert "FAIL  test[1] steps_alpha (step): 16 checks, 1 fail\n" in stdout
+    assert "pass  test[0] drift_centre (drift)" in stdout
     md = (out / MARKDOWN_NAME).read_text("utf-8")
-    assert md.index("## FAIL: test[2] steps_alpha (step)") < md.index("## PASS: test[0] fr_alpha")
+    assert md.index("## FAIL: test[1] steps_alpha (step)") < md.index(
+        "## PASS: test[0] drift_centre"
+    )
     document = json.loads((out / JSON_NAME).read_text("utf-8"))
-    steps = document["tests"][2]
+    assert [t["status"] for t in document["tests"]] == ["PASS", "FAIL"]
+    steps = document["tests"][1]
     (check,) = [c for c in steps["checks"] if c["verdict"] == "FAIL"]
     assert (check["at"], check["limit"]) == ("0 -> 5 mrad", 5.0)
     assert check["difference"] == pytest.approx(-0.4313, abs=5e-5)
