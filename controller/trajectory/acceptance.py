@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -260,22 +261,14 @@ class ProgramChecks:
                             None,
                         )
         m0 = cone_motion(theta, item.phi_start_rad, rate)
-        on_cone = ((m0.alpha, m0.beta), (m0.alpha_dot, m0.beta_dot), (m0.alpha_ddot, m0.beta_ddot))
-        refusal = self._check_path(start, on_cone, label, "approach to the cone", i)
-        if refusal is not None:
-            return refusal, None, None
-        approach_s = self._trajectory.duration
-        need = self._path_need(i, named, 0.0, "in the approach to the cone")
-        need = harder(need, self._sweep_need(i, named, item, approach_s))
         me = cone_motion(theta, item.phi_end_rad, rate)
-        end = (me.alpha, me.beta)
-        leaving = (end, (me.alpha_dot, me.beta_dot), (me.alpha_ddot, me.beta_ddot))
-        refusal = self._check_path(leaving, (end, (0.0, 0.0), (0.0, 0.0)), label, "stop", i)
-        if refusal is not None:
-            return refusal, end, None
-        stop_t0 = approach_s + item.sweep_duration_s
-        need = harder(need, self._path_need(i, named, stop_t0, "in the stop after the cone"))
-        return None, end, need
+        return self._approach_and_stop(
+            i, label, named, start, "cone",
+            ((m0.alpha, m0.beta), (m0.alpha_dot, m0.beta_dot), (m0.alpha_ddot, m0.beta_ddot)),
+            ((me.alpha, me.beta), (me.alpha_dot, me.beta_dot), (me.alpha_ddot, me.beta_ddot)),
+            item.sweep_duration_s,
+            lambda approach_s: self._sweep_need(i, named, item, approach_s),
+        )  # fmt: skip
 
     def _check_stepped(self, i: int, item: SteppedSine, label: str, named: str, start):
         """A stepped sine: its sines (`SteppedSine.sines`) checked as Sine items in order,
@@ -314,34 +307,22 @@ class ProgramChecks:
         for phase in (item.alpha_phase_rad, item.beta_phase_rad):
             for x in (0.5 * math.pi, 1.5 * math.pi):  # where this axis's sine is +-1
                 times.append(((x - phase) % (2.0 * math.pi)) / w)
-        for k, s in enumerate(times):
+        points = []
+        for s in times:
             alpha, beta = item.state_at(s)[:2]
-            where = (
-                f"{label}: sine point at t = {s:.4f} s of its cycle"
-                f" (alpha = {alpha:.4f} rad, beta = {beta:.4f} rad)"
-            )
-            refusal = self._check_point(
-                alpha, beta, RefusalKind.OUTSIDE_WORKSPACE, where + " ", i, k
-            )
-            if refusal is not None:
-                return refusal, None, None
-        on = item.state_at(0.0)
-        on_sine = ((on[0], on[1]), (on[2], on[3]), (on[4], on[5]))
-        refusal = self._check_path(start, on_sine, label, "approach to the sine", i)
+            where = f"{label}: sine point at t = {s:.4f} s of its cycle"
+            points.append((alpha, beta, where))
+        refusal = self._check_points(i, points)
         if refusal is not None:
             return refusal, None, None
-        approach_s = self._trajectory.duration
-        need = self._path_need(i, named, t0_s, "in the approach to the sine")
-        need = harder(need, self._sine_need(i, named, item, t0_s + approach_s))
-        end = item.end_point  # where it began: whole cycles
-        leaving = (end, on_sine[1], on_sine[2])
-        refusal = self._check_path(leaving, (end, (0.0, 0.0), (0.0, 0.0)), label, "stop", i)
-        if refusal is not None:
-            return refusal, end, None
-        stop_t0 = approach_s + item.duration_s
-        need = harder(need, self._path_need(i, named, t0_s + stop_t0, "in the stop after the sine"))
-        self._elapsed_s = stop_t0 + self._trajectory.duration
-        return None, end, need
+        on = item.state_at(0.0)
+        on_sine = ((on[0], on[1]), (on[2], on[3]), (on[4], on[5]))
+        # it ends where it began (whole cycles), as it began
+        leaving = (item.end_point, on_sine[1], on_sine[2])
+        return self._approach_and_stop(
+            i, label, named, start, "sine", on_sine, leaving, item.duration_s,
+            lambda approach_s: self._sine_need(i, named, item, t0_s + approach_s), t0_s,
+        )  # fmt: skip
 
     def _check_sweep(self, i: int, item: SweptSine, label: str, named: str, start) -> tuple:
         """A swept sine: its peaks (`_sweep_limits`), its points in the workspace (one
@@ -356,44 +337,72 @@ class ProgramChecks:
         xs = [2.0 * math.pi * k / SINE_CHECK_POINTS for k in range(SINE_CHECK_POINTS)]
         for phase in (item.alpha_phase_rad, item.beta_phase_rad):
             xs += [0.5 * math.pi - phase, 1.5 * math.pi - phase]  # each axis's extremes
-        for k, x in enumerate(xs):
-            alpha = item.alpha_offset_rad + item.alpha_amplitude_rad * math.sin(
-                item.alpha_phase_rad + x
+        points = [
+            (
+                item.alpha_offset_rad
+                + item.alpha_amplitude_rad * math.sin(item.alpha_phase_rad + x),
+                item.beta_offset_rad + item.beta_amplitude_rad * math.sin(item.beta_phase_rad + x),
+                f"{label}: sweep point at phase {x % (2.0 * math.pi):.4f} rad of a cycle",
             )
-            beta = item.beta_offset_rad + item.beta_amplitude_rad * math.sin(
-                item.beta_phase_rad + x
+            for x in xs
+        ]
+        refusal = self._check_points(i, points)
+        if refusal is not None:
+            return refusal, None, None
+        on, last = item.state_at(0.0), item.state_at(item.duration_s)
+
+        def on_the_sweep(approach_s: float) -> ForceNeed | None:
+            if self._capacity is None:
+                return None
+            count = max(8, min(math.ceil(item.duration_s * self._inv_dt), SWEEP_FORCE_MAX_POINTS))
+            s = np.arange(count + 1) * (item.duration_s / count)
+            return self._worst_need(
+                i, named, "on the sweep", approach_s + s, *_sweep_states(item, s)
             )
-            where = (
-                f"{label}: sweep point at phase {x % (2.0 * math.pi):.4f} rad of a cycle"
-                f" (alpha = {alpha:.4f} rad, beta = {beta:.4f} rad)"
-            )
-            refusal = self._check_point(
-                alpha, beta, RefusalKind.OUTSIDE_WORKSPACE, where + " ", i, k
-            )
+
+        return self._approach_and_stop(
+            i, label, named, start, "sweep",
+            ((on[0], on[1]), (on[2], on[3]), (on[4], on[5])),
+            ((last[0], last[1]), (last[2], last[3]), (last[4], last[5])),
+            item.duration_s, on_the_sweep,
+        )  # fmt: skip
+
+    def _check_points(self, i: int, points: Sequence[tuple[float, float, str]]) -> Refusal | None:
+        """Each (alpha, beta, where) inside the workspace; a refusal names the first that
+        is not (`where`, with its angles), with its index."""
+        for k, (alpha, beta, where) in enumerate(points):
+            where = f"{where} (alpha = {alpha:.4f} rad, beta = {beta:.4f} rad) "
+            refusal = self._check_point(alpha, beta, RefusalKind.OUTSIDE_WORKSPACE, where, i, k)
             if refusal is not None:
-                return refusal, None, None
-        on = item.state_at(0.0)
-        on_sweep = ((on[0], on[1]), (on[2], on[3]), (on[4], on[5]))
-        refusal = self._check_path(start, on_sweep, label, "approach to the sweep", i)
+                return refusal
+        return None
+
+    def _approach_and_stop(
+        self, i: int, label: str, named: str, start, word: str, on, leaving,
+        duration_s: float, item_need: Callable[[float], ForceNeed | None], t0_s: float = 0.0,
+    ) -> tuple:  # fmt: skip
+        """What every periodic item (a cone, a sine, a sweep) is checked for around it:
+        the approach from `start` to its first state `on` ((angles), (rates), (accels)),
+        and the stop from its last, `leaving`, to rest there, each planned and inside;
+        the force along the approach, on the item (`item_need(approach_s)`, given when
+        the approach ends) and along the stop. t0_s: when in its item it starts (s, a
+        stepped sine's); `_elapsed_s` is then its time, approach to stop. (refusal,
+        the end point, the need), as every item's check returns."""
+        refusal = self._check_path(start, on, label, f"approach to the {word}", i)
         if refusal is not None:
             return refusal, None, None
         approach_s = self._trajectory.duration
-        need = self._path_need(i, named, 0.0, "in the approach to the sweep")
-        if self._capacity is not None:
-            count = max(8, min(math.ceil(item.duration_s * self._inv_dt), SWEEP_FORCE_MAX_POINTS))
-            s = np.arange(count + 1) * (item.duration_s / count)
-            need = harder(
-                need,
-                self._worst_need(i, named, "on the sweep", approach_s + s, *_sweep_states(item, s)),
-            )
-        last = item.state_at(item.duration_s)
-        end = (last[0], last[1])
-        leaving = (end, (last[2], last[3]), (last[4], last[5]))
+        need = self._path_need(i, named, t0_s, f"in the approach to the {word}")
+        need = harder(need, item_need(approach_s))
+        end = leaving[0]
         refusal = self._check_path(leaving, (end, (0.0, 0.0), (0.0, 0.0)), label, "stop", i)
         if refusal is not None:
             return refusal, end, None
-        stop_t0 = approach_s + item.duration_s
-        need = harder(need, self._path_need(i, named, stop_t0, "in the stop after the sweep"))
+        stop_t0 = approach_s + duration_s
+        need = harder(
+            need, self._path_need(i, named, t0_s + stop_t0, f"in the stop after the {word}")
+        )
+        self._elapsed_s = stop_t0 + self._trajectory.duration
         return None, end, need
 
     def _sweep_limits(self, i: int, item: SweptSine, label: str) -> Refusal | None:
