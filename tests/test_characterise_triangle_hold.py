@@ -63,19 +63,24 @@ def test_a_bad_plan_json_is_refused_naming_what(text, named):
     assert named in str(caught.value)
 
 
-def _run_and_again(tmp_path, capsys, command: list[str], names: tuple[str, ...]) -> None:
-    """The command in lockstep, then --from its recording: the same files, and each run
-    lists what it wrote (the run's recording last; --from makes none)."""
+def _run_and_again(
+    tmp_path, capsys, command: list[str], names: tuple[str, ...], figure: str
+) -> None:
+    """The command in lockstep, then --from its recording: the same files, its figure
+    too, byte for byte, and each run lists what it wrote (the run's recording last;
+    --from makes none)."""
     run, again = tmp_path / "run", tmp_path / "from"
     assert main([*command, "--lockstep", "--out", str(run)]) == 0
     wrote = capsys.readouterr().out.splitlines()[-1]
-    assert wrote == "wrote: " + ", ".join(str(run / n) for n in (*names, "run.mcap"))
+    assert wrote == "wrote: " + ", ".join(str(run / n) for n in (*names, figure, "run.mcap"))
     assert main([command[0], "--from", str(run / "run.mcap"), "--out", str(again)]) == 0
     assert capsys.readouterr().out.splitlines()[-1] == "wrote: " + ", ".join(
-        str(again / n) for n in names
+        str(again / n) for n in (*names, figure)
     )
     for name in names:
         assert (again / name).read_text() == (run / name).read_text(), name
+    assert (run / figure).stat().st_size > 20_000  # a PNG with something drawn on it
+    assert (again / figure).read_bytes() == (run / figure).read_bytes()
 
 
 @pytest.mark.lockstep
@@ -85,7 +90,8 @@ def test_triangle_from_its_runs_recording_gives_the_runs_figures(tmp_path, capsy
     stroke medians within 2.5 % of the commanded 0.02 rad/s where the peaks read 34-36 %
     high, and `--from run.mcap` the same files, byte for byte."""
     command = ["triangle", "--axis", "alpha", "--amplitude", "5", "--rate", "0.02"]
-    _run_and_again(tmp_path, capsys, command, ("slew.csv", "hysteresis.csv", "triangle.json"))
+    _run_and_again(tmp_path, capsys, command, ("slew.csv", "hysteresis.csv", "triangle.json"),
+                   "triangle.png")  # fmt: skip
     body = json.loads((tmp_path / "run" / "triangle.json").read_text())
     assert body["test"]["kind"] == "triangle"
     (loop,) = body["hysteresis"]
@@ -107,7 +113,7 @@ def test_triangle_from_its_runs_recording_gives_the_runs_figures(tmp_path, capsy
 @pytest.mark.lockstep
 def test_hold_from_its_runs_recording_gives_the_runs_figures(tmp_path, capsys):
     _run_and_again(tmp_path, capsys, ["hold", "--beta", "1", "--duration", "1.5", "--settle", "0.3"],
-                   ("drift.csv", "hold.json"))  # fmt: skip
+                   ("drift.csv", "hold.json"), "drift.png")  # fmt: skip
     body = json.loads((tmp_path / "run" / "hold.json").read_text())
     alpha, beta = body["drift"]
     assert (alpha["axis"], beta["axis"]) == ("alpha", "beta")

@@ -58,6 +58,7 @@ from rig.characterise import (
     analyse_steps,
 )
 from rig.characterise.hold import DriftRow, analyse_hold
+from rig.characterise.output import drift_traces
 from rig.characterise.triangle import (
     HysteresisRow,
     SlewRow,
@@ -272,15 +273,13 @@ def _drift(test: AcceptanceTest, samples: Samples, axis: int):
     made = plan(test)
     assert isinstance(test.parameters, DriftTest) and isinstance(made, HoldPlan)
     result = analyse_hold(made, samples)
-    measured, traces = [], []
-    for row, d in zip(result.rows, result.figures, strict=True):
+    measured = []
+    for row in result.rows:
         measured += [
             ("drift_rate_mrad_s", row.axis, abs(row.drift_rate_mrad_s), Measured.VALUE),
             ("peak_to_peak_mrad", row.axis, row.peak_to_peak_mrad, Measured.VALUE),
         ]
-        t, _, meas = axis_signals(samples, *result.window, 0 if row.axis == "alpha" else 1)
-        traces.append((row.axis, t, meas / MRAD, d.start_s))
-    return list(result.rows), measured, ("drift", traces)
+    return list(result.rows), measured, ("drift", drift_traces(result, samples))
 
 
 _ANALYSE = {

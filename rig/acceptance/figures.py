@@ -9,10 +9,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from rig.acceptance.analyse import TestResult
 from rig.acceptance.model import AcceptanceTest, Bound
+from rig.characterise.output import draw_drift, draw_hysteresis, draw_slew
 from rig.figures import agg_figure, bode_axes, finish_bode
 
 
@@ -92,23 +91,16 @@ def _step(test: AcceptanceTest, data: Any):
 
 
 def _slew(test: AcceptanceTest, data: Any):
-    from rig.analysis.slew import rate_rad_s
-
     t, ref, meas = data
     fig, axes = _figure(1, 1)
     ax = axes[0][0]
-    samples = 2 * round(0.5 * 0.02 / float(np.median(np.diff(t)))) + 1
-    ax.plot(t, rate_rad_s(t, meas, samples), label="measured rate")
-    ax.plot(t, rate_rad_s(t, ref, samples), linestyle=":", color="0.3", label="reference rate")
+    draw_slew(ax, t, ref, meas)
     for figure, what in (("rate_rad_s", "peak"), ("stroke_rate_rad_s", "stroke median")):
         for bound, value in _limit(test, figure):
             label = f"{what} {bound.value} {value:g} rad/s"
             for sign in (1.0, -1.0):
                 ax.axhline(sign * value, color="tab:red", linestyle="--", linewidth=1,
                            label=label if sign > 0 else None)  # fmt: skip
-    ax.set_xlabel("run time, s")
-    ax.set_ylabel("rate, rad/s (20 ms slope)")
-    ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7)
     return fig
 
@@ -117,36 +109,18 @@ def _hysteresis(test: AcceptanceTest, data: Any):
     ref, meas, loop = data
     fig, axes = _figure(1, 1, (6.5, 5.5))
     ax = axes[0][0]
-    ax.plot(ref, meas - loop.gain * ref, color="0.75", linewidth=0.6, label="samples")
-    levels = loop.levels_rad / 1e-3
-    ax.plot(levels, loop.up_rad / 1e-3 - loop.gain * levels, marker=".", label="up stroke")
-    ax.plot(levels, loop.down_rad / 1e-3 - loop.gain * levels, marker=".", label="down stroke")
+    draw_hysteresis(ax, ref, meas, loop)
     limits = ", ".join(f"{b.value} {f} {v:g}" for f in ("width_mrad", "dead_band_mrad")
                        for b, v in _limit(test, f))  # fmt: skip
-    ax.set_xlabel("reference, mrad")
-    ax.set_ylabel(f"measured - {loop.gain:.4f} x reference, mrad")
     ax.text(0.02, 0.02, f"width {loop.width_rad / 1e-3:.4f} mrad; limits: {limits}",
             transform=ax.transAxes, fontsize=7)  # fmt: skip
-    ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7)
     return fig
 
 
 def _drift(test: AcceptanceTest, traces: Any):
     fig, axes = _figure(2, 1, (7.5, 5.5), sharex=True)
-    for k, (name, t, meas, begin) in enumerate(traces):
-        ax = axes[k][0]
-        ax.plot(t, meas, linewidth=0.8, label=f"{name} measured")
-        ax.axvline(begin, color="0.5", linestyle=":", linewidth=1, label="hold judged from")
-        held = t >= begin
-        if np.count_nonzero(held) >= 2:
-            slope, offset = np.polyfit(t[held], meas[held], 1)
-            ax.plot(t[held], slope * t[held] + offset, color="tab:red", linewidth=1,
-                    label=f"trend {slope:.3g} mrad/s")  # fmt: skip
-        ax.set_ylabel("mrad")
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7)
-    axes[1][0].set_xlabel("run time, s")
+    draw_drift([row[0] for row in axes], traces)
     return fig
 
 

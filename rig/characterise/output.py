@@ -1,6 +1,8 @@
 """A test's results on disk: a table as CSV and JSON whose columns are one dataclass's
 fields (`table_columns`, `write_table`), and the figures (`bode_figure`,
-`step_figure`, PNG, drawn off-screen as every figure is: `rig.figures`).
+`step_figure`, `triangle_figure`, `hold_figure`, PNG, drawn off-screen as every figure
+is: `rig.figures`; the acceptance report draws its tests with the same `draw_`
+functions).
 
 JSON: {"test": the plan, "measured": what against what, "<rows>": [one object per row,
 the CSV's columns as keys], "summary": [...]}; a number that is not finite, or a
@@ -98,6 +100,99 @@ def step_figure(path: Path, result: Any, samples: Any, title: str) -> Path:
     ax.set_title(title, fontsize=10)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def draw_slew(ax: Any, t: Any, ref: Any, meas: Any, window_s: float = 0.02) -> None:
+    """The measured and the reference rate (rad/s: the slope over `window_s`, as the
+    slew analysis takes it) against run time, on uniform samples (`uniform_signals`)."""
+    import numpy as np
+
+    from rig.analysis.slew import rate_rad_s
+
+    samples = 2 * round(0.5 * window_s / float(np.median(np.diff(t)))) + 1
+    ax.plot(t, rate_rad_s(t, meas, samples), label="measured rate")
+    ax.plot(t, rate_rad_s(t, ref, samples), linestyle=":", color="0.3", label="reference rate")
+    ax.set_xlabel("run time, s")
+    ax.set_ylabel(f"rate, rad/s ({window_s * 1e3:g} ms slope)")
+    ax.grid(True, alpha=0.3)
+
+
+def draw_hysteresis(ax: Any, ref_mrad: Any, meas_mrad: Any, loop: Any) -> None:
+    """The loop (`rig.analysis.Hysteresis`): the samples, and each stroke's level means,
+    less the loop's gain times the reference, so that its width shows."""
+    ax.plot(ref_mrad, meas_mrad - loop.gain * ref_mrad, color="0.75", linewidth=0.6,
+            label="samples")  # fmt: skip
+    levels = loop.levels_rad / 1e-3
+    ax.plot(levels, loop.up_rad / 1e-3 - loop.gain * levels, marker=".", label="up stroke")
+    ax.plot(levels, loop.down_rad / 1e-3 - loop.gain * levels, marker=".", label="down stroke")
+    ax.set_xlabel("reference, mrad")
+    ax.set_ylabel(f"measured - {loop.gain:.4f} x reference, mrad")
+    ax.grid(True, alpha=0.3)
+
+
+def drift_traces(result: Any, samples: Any) -> list[tuple[str, Any, Any, float]]:
+    """A hold's (axis, t, q_meas in mrad, when it is judged from) per axis."""
+    from rig.characterise.triangle import MRAD, axis_signals
+
+    traces = []
+    for row, figures in zip(result.rows, result.figures, strict=True):
+        t, _, meas = axis_signals(samples, *result.window, 0 if row.axis == "alpha" else 1)
+        traces.append((row.axis, t, meas / MRAD, figures.start_s))
+    return traces
+
+
+def draw_drift(axes: Sequence[Any], traces: Sequence[tuple[str, Any, Any, float]]) -> None:
+    """Each axis's hold (`drift_traces`) on its own axes: the measured angle, where the
+    hold is judged from, and the least-squares trend from there."""
+    import numpy as np
+
+    for ax, (name, t, meas, begin) in zip(axes, traces, strict=True):
+        ax.plot(t, meas, linewidth=0.8, label=f"{name} measured")
+        ax.axvline(begin, color="0.5", linestyle=":", linewidth=1, label="hold judged from")
+        held = t >= begin
+        if np.count_nonzero(held) >= 2:
+            slope, offset = np.polyfit(t[held], meas[held], 1)
+            ax.plot(t[held], slope * t[held] + offset, color="tab:red", linewidth=1,
+                    label=f"trend {slope:.3g} mrad/s")  # fmt: skip
+        ax.set_ylabel("mrad")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7)
+    axes[-1].set_xlabel("run time, s")
+
+
+def triangle_figure(path: Path, result: Any, samples: Any, title: str) -> Path:
+    """The slew rates over the triangle, and below them its hysteresis loop (when it
+    has one: a triangle of two cycles or more)."""
+    from rig.characterise.triangle import MRAD, uniform_signals
+    from rig.figures import agg_figure
+
+    loop = result.hysteresis
+    fig = agg_figure(7.5, 4.5 if loop is None else 9.0)
+    axes = fig.subplots(1 if loop is None else 2, 1, squeeze=False)[:, 0]
+    t, ref, meas, _ = uniform_signals(samples, *result.slew.window, result.plan.axis.index)
+    draw_slew(axes[0], t, ref, meas, result.plan.window_s)
+    axes[0].legend(fontsize=8)
+    if loop is not None:
+        _, loop_ref, loop_meas = loop.signals
+        draw_hysteresis(axes[1], loop_ref / MRAD, loop_meas / MRAD, loop.loop)
+        axes[1].legend(fontsize=8)
+    axes[0].set_title(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def hold_figure(path: Path, result: Any, samples: Any, title: str) -> Path:
+    """Each axis's angle over the hold, with its trend (`draw_drift`)."""
+    from rig.figures import agg_figure
+
+    fig = agg_figure(7.5, 5.5)
+    axes = fig.subplots(2, 1, sharex=True)
+    draw_drift(axes, drift_traces(result, samples))
+    axes[0].set_title(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     return path

@@ -1,6 +1,6 @@
 """`rigctl hold`: a hold at a point, in lockstep, live over Zenoh or from a recording:
 per axis the drift rate (with its standard error), the peak-to-peak and the RMS about
-the trend after the first --settle; drift.csv and hold.json in --out
+the trend after the first --settle; drift.csv, hold.json and drift.png in --out
 (`rig.characterise` analyses and writes). Imports what it runs inside the handler."""
 
 from __future__ import annotations
@@ -33,8 +33,8 @@ def register(sub: argparse._SubParsersAction) -> None:
             "Hold test: go to (--alpha, --beta), arriving at rest, and hold there"
             " --duration. Measured: q_meas on each axis over the hold after its first"
             " --settle: the drift rate (a least-squares line; its 1-sigma standard error"
-            " beside it), the peak-to-peak and the RMS about the trend. Writes drift.csv"
-            " and hold.json in --out."
+            " beside it), the peak-to-peak and the RMS about the trend. Writes drift.csv,"
+            " hold.json and drift.png (each axis over the hold, with its trend) in --out."
         ),
         exits=TEST_EXITS,
         notes=WHERE_NOTES,
@@ -74,21 +74,26 @@ def cmd_hold(args: argparse.Namespace) -> int:
     return report_results(
         args,
         lambda: analyse_hold(plan, samples),
-        lambda result: write_hold(args.out, result),
+        lambda result: write_hold(args.out, result, samples),
         "hold.json",
         summary_lines,
     )
 
 
-def write_hold(out, result) -> list:
+def write_hold(out, result, samples) -> list:
     from rig.characterise.hold import MEASURED, DriftRow
-    from rig.characterise.output import write_csv, write_json
+    from rig.characterise.output import hold_figure, write_csv, write_json
 
-    paths = [
+    plan = result.plan
+    title = (
+        f"hold at ({plan.alpha_rad * 1e3:g}, {plan.beta_rad * 1e3:g}) mrad for"
+        f" {plan.duration_s:g} s: q_meas"
+    )
+    return [
         write_csv(out / "drift.csv", DriftRow, result.rows),
         write_json(out / "hold.json", result.plan, MEASURED, {"drift": result.rows}),
+        hold_figure(out / "drift.png", result, samples, title),
     ]
-    return paths
 
 
 def summary_lines(result) -> list[str]:

@@ -1,7 +1,7 @@
 """`rigctl triangle`: a triangle on one axis, in lockstep, live over Zenoh or from a
 recording: the slew rate each way (the slope's peak and its median over the
 constant-rate strokes, beside the reference's) and the hysteresis loop (width, dead
-band, gain); slew.csv, hysteresis.csv and triangle.json in --out (`rig.characterise`
+band, gain); slew.csv, hysteresis.csv, triangle.json and triangle.png in --out (`rig.characterise`
 analyses and writes). Imports what it runs inside the handler."""
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ def register(sub: argparse._SubParsersAction) -> None:
             " peak is biased up by the slope's noise; the median is the rate held), beside"
             " the reference's; and the hysteresis loop on --levels bins over the cycles"
             " after the first: its largest width, dead band and gain. Writes slew.csv,"
-            " hysteresis.csv and triangle.json in --out."
+            " hysteresis.csv, triangle.json and triangle.png (the rates, the loop) in --out."
         ),
         exits=TEST_EXITS,
         notes=WHERE_NOTES,
@@ -86,14 +86,14 @@ def cmd_triangle(args: argparse.Namespace) -> int:
     return report_results(
         args,
         lambda: analyse_triangle(plan, samples),
-        lambda result: write_triangle(args.out, result),
+        lambda result: write_triangle(args.out, result, samples),
         "triangle.json",
         summary_lines,
     )
 
 
-def write_triangle(out, result) -> list:
-    from rig.characterise.output import write_csv, write_json
+def write_triangle(out, result, samples) -> list:
+    from rig.characterise.output import triangle_figure, write_csv, write_json
     from rig.characterise.triangle import MEASURED, HysteresisRow, SlewRow
 
     loop = () if result.hysteresis is None else (result.hysteresis.row,)
@@ -110,6 +110,12 @@ def write_triangle(out, result) -> list:
             filled=result.slew.filled,
         )
     )
+    plan = result.plan
+    title = (
+        f"{plan.axis.value}: triangle ±{plan.amplitude_rad * 1e3:g} mrad at"
+        f" {plan.rate_rad_s:g} rad/s, q_meas against q_ref"
+    )
+    paths.append(triangle_figure(out / "triangle.png", result, samples, title))
     return paths
 
 
