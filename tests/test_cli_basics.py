@@ -79,12 +79,12 @@ def test_a_closed_pipe_ends_a_client_quietly():
 
     code = (
         "import sys, argparse\n"
-        "from rig.cli.client import _guarded\n"
+        "from rig.cli.client import guard_failures\n"
         "def handler(args):\n"
         "    while True:\n"
         "        print('status line', flush=True)\n"
         "args = argparse.Namespace(command='status', client_defaults_applied=True)\n"
-        "sys.exit(_guarded(handler)(args))\n"
+        "sys.exit(guard_failures(handler)(args))\n"
     )
     shell = f'{sys.executable} -c "{code}" | head -1'
     done = subprocess.run(

@@ -25,7 +25,12 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from rig.cli.client.common import COMMAND_TIMEOUT_S, EXIT_NO_CONTROLLER, _add_common, _Fail
+from rig.cli.client.common import (
+    COMMAND_TIMEOUT_S,
+    EXIT_NO_CONTROLLER,
+    CommandFailed,
+    add_client_options,
+)
 from rig.cli.usage import (
     EXIT_FAILURE,
     EXIT_INTERRUPTED,
@@ -115,7 +120,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--out", type=Path, required=True, metavar="DIR",
         help="the report's folder (made if missing)",
     )  # fmt: skip
-    _add_common(
+    add_client_options(
         parser,
         COMMAND_TIMEOUT_S,
         timeout_help="live: wait at most S s to connect, for the state stream and for each reply",
@@ -145,7 +150,7 @@ def run_samples(
     (simulated time, seeded noise), or live on the controller at --zenoh-connect, armed,
     sent the program, its state stream recorded to DIR/test<i>_<name>.mcap, disarmed.
     RunFailed naming the fault if one latches, or if the program does not end in time;
-    live, `_Fail` (no controller, a refused arm) ends the procedure."""
+    live, `CommandFailed` (no controller, a refused arm) ends the procedure."""
     from rig.acceptance.analyse import plan
     from rig.cli import characterise_run as run
 
@@ -290,7 +295,8 @@ def _run(args: argparse.Namespace, procedure: Procedure, config: RigConfig, rig_
                             args, config, test, programs[test.index], progress.on_segment
                         )
                         result = analyse(test, samples)
-                    except _Fail as exc:  # live: no controller, a refused arm, a sparse stream
+                    # live: no controller, a refused arm, a sparse stream
+                    except CommandFailed as exc:
                         result = not_judged(test, Status.ERROR, exc.message)
                         results.append(result)
                         progress.done(result)

@@ -14,7 +14,12 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from rig.cli.client.common import COMMAND_TIMEOUT_S, EXIT_NO_CONTROLLER, _add_common, _Fail
+from rig.cli.client.common import (
+    COMMAND_TIMEOUT_S,
+    EXIT_NO_CONTROLLER,
+    CommandFailed,
+    add_client_options,
+)
 from rig.cli.usage import EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, ExitStatus
 
 if TYPE_CHECKING:
@@ -76,7 +81,7 @@ def add_where(parser: argparse.ArgumentParser) -> None:
         "--out", type=Path, required=True, metavar="DIR",
         help="the results' folder (made if missing)",
     )  # fmt: skip
-    _add_common(
+    add_client_options(
         parser,
         COMMAND_TIMEOUT_S,
         timeout_help="live: wait at most S s to connect, for the state stream and for each reply",
@@ -147,11 +152,11 @@ def load_config_for(args: argparse.Namespace) -> RigConfig:
 
     problem = apply_client_defaults(args)
     if problem is not None:
-        raise _Fail(EXIT_FAILURE, problem)
+        raise CommandFailed(EXIT_FAILURE, problem)
     try:
         return load_config(args.config)
     except ConfigError as exc:
-        raise _Fail(EXIT_FAILURE, f"invalid configuration {exc}") from None
+        raise CommandFailed(EXIT_FAILURE, f"invalid configuration {exc}") from None
 
 
 def run_samples(
@@ -168,7 +173,9 @@ def run_samples(
     config = load_config_for(args)
     refused = run.refusal(config, program)
     if refused is not None:
-        raise _Fail(EXIT_USAGE, f"{args.command}: program refused, nothing moved: {refused}")
+        raise CommandFailed(
+            EXIT_USAGE, f"{args.command}: program refused, nothing moved: {refused}"
+        )
     args.out.mkdir(parents=True, exist_ok=True)
     recording = args.out / RECORDING
     with progress:
@@ -179,7 +186,9 @@ def run_samples(
                 args, config, plan, program, recording, progress.on_segment, max_frequency_hz
             )
         except run.TestFailed as exc:
-            raise _Fail(EXIT_FAILURE, f"{args.command}: the test did not complete: {exc}") from None
+            raise CommandFailed(
+                EXIT_FAILURE, f"{args.command}: the test did not complete: {exc}"
+            ) from None
 
 
 def plan_and_samples(
@@ -203,8 +212,8 @@ def plan_and_samples(
 
 
 def guarded(handler: Any) -> Any:
-    """The handler with `_Fail` and Zenoh's errors as one line and an exit status
-    (`rig.cli.client._guarded`), its client defaults left to the handler (--lockstep
+    """The handler with `CommandFailed` and Zenoh's errors as one line and an exit status
+    (`rig.cli.client.guard_failures`), its client defaults left to the handler (--lockstep
     and --from need no controller)."""
     import functools
 
@@ -212,7 +221,7 @@ def guarded(handler: Any) -> Any:
     def run(args: argparse.Namespace) -> int:
         try:
             return handler(args)
-        except _Fail as exc:
+        except CommandFailed as exc:
             print(f"rigctl: {exc.message}", file=sys.stderr)
             return exc.code
         except KeyboardInterrupt:
@@ -234,7 +243,7 @@ def write_outputs(out: Path, write: Any) -> list[Path]:
         return write()
     except OSError as exc:
         where = f" {exc.filename}" if exc.filename else ""
-        raise _Fail(
+        raise CommandFailed(
             EXIT_FAILURE, f"the results could not be written{where}: {exc.strerror or exc}"
         ) from None
 
@@ -256,7 +265,7 @@ def report_results(
     try:
         result = analyse()
     except (AnalysisError, ValueError) as exc:
-        raise _Fail(
+        raise CommandFailed(
             EXIT_FAILURE, f"{args.command}: the samples could not be analysed: {exc}"
         ) from None
     paths = write_outputs(args.out, lambda: write(result))

@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any
 
 from rig.characterise.plan import Plan, plan_from_json, to_json
 from rig.characterise.samples import Samples, item_of, phase_of
-from rig.cli.client.common import EXIT_NO_CONTROLLER, EXIT_REFUSED, PROGRAM_TIMEOUT_S, _Fail
+from rig.cli.client.common import EXIT_NO_CONTROLLER, EXIT_REFUSED, PROGRAM_TIMEOUT_S, CommandFailed
 from rig.cli.usage import EXIT_USAGE
 from rig.config import RigConfig
 
@@ -69,7 +69,7 @@ def _recording(path: Path, rig_id: str, plan: Plan, recorder: str) -> Any:
     try:
         return RecordingWriter.create(path, rig_id, overwrite=True, metadata=metadata)
     except OSError as exc:
-        raise _Fail(EXIT_USAGE, f"cannot write {path}: {exc.strerror or exc}") from None
+        raise CommandFailed(EXIT_USAGE, f"cannot write {path}: {exc.strerror or exc}") from None
 
 
 class _Watch:
@@ -151,9 +151,9 @@ def samples_from_recording(path: Path) -> tuple[Samples, Plan | None]:
     try:
         recording = read_recording(path)
     except RecordingError as exc:
-        raise _Fail(EXIT_USAGE, f"--from: {exc}") from None
+        raise CommandFailed(EXIT_USAGE, f"--from: {exc}") from None
     if not len(recording.state):
-        raise _Fail(EXIT_USAGE, f"--from: {path}: no state samples in it")
+        raise CommandFailed(EXIT_USAGE, f"--from: {path}: no state samples in it")
     runs = recording.state.runs()
     start, stop = runs[-1]
     text = recording.metadata.get("rig", {}).get(PLAN_KEY)
@@ -162,7 +162,9 @@ def samples_from_recording(path: Path) -> tuple[Samples, Plan | None]:
         try:
             plan = plan_from_json(text)
         except ValueError as exc:
-            raise _Fail(EXIT_USAGE, f"--from: {path}: its {PLAN_KEY} metadata: {exc}") from None
+            raise CommandFailed(
+                EXIT_USAGE, f"--from: {path}: its {PLAN_KEY} metadata: {exc}"
+            ) from None
     return Samples.from_state(recording.state.part(start, stop)), plan
 
 
@@ -180,14 +182,14 @@ def recorded_plan(
     samples, recorded = samples_from_recording(args.from_file)
     if recorded is not None and not isinstance(recorded, kind):
         other = kind_of(recorded)
-        raise _Fail(
+        raise CommandFailed(
             EXIT_USAGE,
             f"{args.command}: --from: {args.from_file} is the recording of a {other} test"
             f" (rigctl {other} --from reads it)",
         )
     if recorded is not None and any(getattr(args, o) is not None for o in options):
         given = ", ".join(f"--{o}" for o in options)
-        raise _Fail(
+        raise CommandFailed(
             EXIT_USAGE,
             f"{args.command}: --from: {args.from_file} carries its test; give no {given} with it",
         )
@@ -205,15 +207,15 @@ def _ask(
 ) -> tuple[bool, str]:
     """One command query, its reply waited for --timeout (or `timeout_s`, if longer):
     (ok, the reply's error)."""
-    from rig.cli.client.common import _POLL_S
-    from rig.cli.client.session import _no_reply, _query_options, _queryable_known
+    from rig.cli.client.common import POLL_S
+    from rig.cli.client.session import no_reply_line, query_options, queryable_known
 
     deadline = time.monotonic() + max(args.timeout, timeout_s)
-    if not _queryable_known(session, key, deadline):
-        raise _Fail(EXIT_NO_CONTROLLER, _no_reply(args, key))
+    if not queryable_known(session, key, deadline):
+        raise CommandFailed(EXIT_NO_CONTROLLER, no_reply_line(args, key))
     replies = session.get(
-        key, payload=payload, timeout=max(deadline - time.monotonic(), _POLL_S),
-        **_query_options(session),
+        key, payload=payload, timeout=max(deadline - time.monotonic(), POLL_S),
+        **query_options(session),
     )  # fmt: skip
     for reply in replies:
         raw = reply.ok.payload.to_bytes() if reply.ok is not None else reply.err.payload.to_bytes()
@@ -224,7 +226,7 @@ def _ask(
         if reply.ok is not None and isinstance(body, dict) and body.get("ok") is True:
             return True, ""
         return False, str(body.get("error") if isinstance(body, dict) else body)
-    raise _Fail(EXIT_NO_CONTROLLER, _no_reply(args, key))
+    raise CommandFailed(EXIT_NO_CONTROLLER, no_reply_line(args, key))
 
 
 def stream_decimation(seqs: Sequence[int]) -> int:
@@ -298,7 +300,7 @@ def run_live_test(
                 while len(seqs) < STREAM_CHECK_SAMPLES and time.monotonic() < deadline:
                     drain(0.05)
                 if len(seqs) < STREAM_CHECK_SAMPLES:
-                    raise _Fail(
+                    raise CommandFailed(
                         EXIT_NO_CONTROLLER,
                         f"{len(seqs)} state samples on {keys.state} within {args.timeout:g} s"
                         f" (at least {STREAM_CHECK_SAMPLES} needed before anything moves)",
@@ -306,7 +308,7 @@ def run_live_test(
                 decimation = stream_decimation(seqs)
                 if decimation != 1:
                     rate = config.controller.rate_hz / decimation
-                    raise _Fail(
+                    raise CommandFailed(
                         EXIT_USAGE,
                         f"the state stream carries every {decimation}th cycle ([zenoh]"
                         f" state_decimation = {decimation}): {rate:g} samples/s, whose Nyquist"
@@ -321,13 +323,13 @@ def run_live_test(
                     )
                 ok, why = _ask(session, args, keys.arm, b"{}")
                 if not ok:
-                    raise _Fail(EXIT_REFUSED, f"arm refused: {why}")
+                    raise CommandFailed(EXIT_REFUSED, f"arm refused: {why}")
                 armed = True
                 payload = json.dumps(telemetry.program_items(program)).encode()
                 # answered once checked and started, as `rigctl program`'s
                 ok, why = _ask(session, args, keys.program, payload, PROGRAM_TIMEOUT_S)
                 if not ok:
-                    raise _Fail(EXIT_REFUSED, f"program refused: {why}")
+                    raise CommandFailed(EXIT_REFUSED, f"program refused: {why}")
                 following.append(True)
                 end = time.monotonic() + bound_s(plan, program)
                 while not watch.done:

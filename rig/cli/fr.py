@@ -20,7 +20,7 @@ from rig.cli.characterise_common import (
     plan_and_samples,
     report_results,
 )
-from rig.cli.client.common import _Fail
+from rig.cli.client.common import CommandFailed
 from rig.cli.usage import COUNT, EXIT_USAGE, SECONDS, Number, add_command
 
 HZ = Number("a frequency in Hz", above=0.0)
@@ -98,19 +98,21 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def plan_of(args: argparse.Namespace):
-    """The test the options describe; _Fail (exit 2) naming the option."""
+    """The test the options describe; CommandFailed (exit 2) naming the option."""
     from rig.characterise import Axis, Excitation, FrPlan
 
     if args.axis is None:
-        raise _Fail(EXIT_USAGE, "fr: --axis alpha|beta is required")
+        raise CommandFailed(EXIT_USAGE, "fr: --axis alpha|beta is required")
     if not args.amplitude:
-        raise _Fail(EXIT_USAGE, "fr: --amplitude MRAD is required (repeatable)")
+        raise CommandFailed(EXIT_USAGE, "fr: --amplitude MRAD is required (repeatable)")
     if args.stepped is None and args.swept is None:
-        raise _Fail(EXIT_USAGE, "fr: --stepped FREQS or --swept F0 F1 --duration S is required")
+        raise CommandFailed(
+            EXIT_USAGE, "fr: --stepped FREQS or --swept F0 F1 --duration S is required"
+        )
     if args.swept is not None and args.duration is None:
-        raise _Fail(EXIT_USAGE, "fr: --swept needs --duration S")
+        raise CommandFailed(EXIT_USAGE, "fr: --swept needs --duration S")
     if args.stepped is not None and (args.duration is not None or args.log):
-        raise _Fail(EXIT_USAGE, "fr: --duration and --log are for --swept, not --stepped")
+        raise CommandFailed(EXIT_USAGE, "fr: --duration and --log are for --swept, not --stepped")
     try:
         if args.stepped is not None:
             return FrPlan(
@@ -124,7 +126,7 @@ def plan_of(args: argparse.Namespace):
             logarithmic=args.log,
         )  # fmt: skip
     except ValueError as exc:
-        raise _Fail(EXIT_USAGE, f"fr: --{exc}") from None
+        raise CommandFailed(EXIT_USAGE, f"fr: --{exc}") from None
 
 
 def _progress(plan) -> TestProgress:

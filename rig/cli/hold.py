@@ -17,7 +17,7 @@ from rig.cli.characterise_common import (
     plan_and_samples,
     report_results,
 )
-from rig.cli.client.common import _Fail
+from rig.cli.client.common import CommandFailed
 from rig.cli.usage import EXIT_USAGE, SECONDS, Number, add_command
 
 SETTLE = Number("a number of seconds", at_least=0.0)
@@ -55,14 +55,14 @@ def plan_of(args: argparse.Namespace):
     from rig.characterise import HoldPlan
 
     if args.duration is None:
-        raise _Fail(EXIT_USAGE, "hold: --duration S is required")
+        raise CommandFailed(EXIT_USAGE, "hold: --duration S is required")
     try:
         return HoldPlan(
             (args.alpha or 0.0) * 1e-3, (args.beta or 0.0) * 1e-3, args.duration,
             0.5 if args.settle is None else args.settle,
         )  # fmt: skip
     except ValueError as exc:
-        raise _Fail(EXIT_USAGE, f"hold: --{exc}") from None
+        raise CommandFailed(EXIT_USAGE, f"hold: --{exc}") from None
 
 
 def cmd_hold(args: argparse.Namespace) -> int:

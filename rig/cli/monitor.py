@@ -39,13 +39,13 @@ from rig.cli.client import (
     EXIT_OK,
     EXIT_USAGE,
     STATUS_TIMEOUT_S,
-    _add_common,
+    CommandFailed,
     _credentials,
-    _Fail,
-    _guarded,
     _keys,
     _tls_root_ca,
     _zenoh_message,
+    add_client_options,
+    guard_failures,
 )
 from rig.cli.common import with_config
 from rig.cli.monitor_feed import MonitorFeed, MonitorView
@@ -95,7 +95,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         exits=EXIT_STATUS,
         notes=NOTES,
     )
-    _add_common(
+    add_client_options(
         parser,
         STATUS_TIMEOUT_S,
         timeout_help="with --once: wait at most S s for a state and a status",
@@ -118,7 +118,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="HZ",
         help="redraws per second in a terminal (default: %(default)g; each costs a few ms of CPU)",
     )
-    parser.set_defaults(handler=_guarded(with_config(cmd_monitor)))
+    parser.set_defaults(handler=guard_failures(with_config(cmd_monitor)))
 
 
 REFRESH_RATE = Number("a rate in Hz", at_least=0.1, at_most=50.0)
@@ -143,7 +143,7 @@ def cmd_monitor(args: argparse.Namespace, config: RigConfig) -> int:
         )
     except (ValueError, zenoh.ZError) as exc:
         message = _zenoh_message(exc) if isinstance(exc, zenoh.ZError) else str(exc)
-        raise _Fail(
+        raise CommandFailed(
             EXIT_USAGE, f"monitor: cannot open a Zenoh session to {args.zenoh_connect}: {message}"
         ) from None
     with link:
@@ -174,7 +174,7 @@ def _once(args: argparse.Namespace, link: Link, limits: Limits) -> int:
         if time.monotonic() >= deadline:
             if view.state is not None or view.status is not None:
                 break  # what came, rather than nothing (e.g. a status with samples dropped)
-            raise _Fail(EXIT_NO_CONTROLLER, _nothing_came(view, args.timeout))
+            raise CommandFailed(EXIT_NO_CONTROLLER, _nothing_came(view, args.timeout))
         time.sleep(0.02)
     now = time.monotonic()
     if args.json:

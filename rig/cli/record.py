@@ -56,12 +56,12 @@ from rig.cli.client import (
     EXIT_NO_CONTROLLER,
     EXIT_OK,
     EXIT_USAGE,
-    _add_common,
+    CommandFailed,
     _credentials,
-    _Fail,
-    _guarded,
     _keys,
     _zenoh_message,
+    add_client_options,
+    guard_failures,
 )
 from rig.cli.record_report import (
     Progress,
@@ -132,7 +132,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         exits=EXIT_STATUS,
         notes=NOTES,
     )
-    _add_common(
+    add_client_options(
         parser,
         COMMAND_TIMEOUT_S,
         timeout_help="say that no controller is there after S s without its liveliness"
@@ -158,7 +158,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="record nothing: read BROKEN (a recording whose recorder was killed) up to"
         " its cut and write what it holds as a complete MCAP file FILE",
     )
-    parser.set_defaults(handler=_guarded(cmd_record))
+    parser.set_defaults(handler=guard_failures(cmd_record))
 
 
 def cmd_record(args: argparse.Namespace) -> int:
@@ -172,15 +172,15 @@ def cmd_record(args: argparse.Namespace) -> int:
 def _check_out(path: Path, force: bool) -> None:
     """FILE can be written: not a folder, not there (unless force), its folder there."""
     if path.is_dir():
-        raise _Fail(
+        raise CommandFailed(
             EXIT_USAGE, f"record: {path} is a folder; give a file name, e.g. {path / 'run.mcap'}"
         )
     if path.exists() and not force:
-        raise _Fail(
+        raise CommandFailed(
             EXIT_USAGE, f"record: {path} exists; not overwritten (give --force to replace it)"
         )
     if not path.parent.is_dir():
-        raise _Fail(
+        raise CommandFailed(
             EXIT_USAGE, f"record: cannot write {path}: the folder {path.parent} does not exist"
         )
 
@@ -263,9 +263,11 @@ def record(
                 path, args.rig_id, overwrite=args.force, metadata=metadata
             )
         except FileExistsError:  # created meanwhile by someone else
-            raise _Fail(EXIT_USAGE, f"record: {path} exists; not overwritten") from None
+            raise CommandFailed(EXIT_USAGE, f"record: {path} exists; not overwritten") from None
         except OSError as exc:
-            raise _Fail(EXIT_USAGE, f"record: cannot write {path}: {exc.strerror or exc}") from None
+            raise CommandFailed(
+                EXIT_USAGE, f"record: cannot write {path}: {exc.strerror or exc}"
+            ) from None
         recorder = _Recorder(args, keys, writer, session, stop, err, live or Live())
         recorder.run()
     finally:
@@ -304,17 +306,19 @@ def recover(
     out = out if out is not None else sys.stdout
     err = err if err is not None else sys.stderr
     if args.duration is not None:
-        raise _Fail(EXIT_USAGE, "record: --recover reads a file and records nothing: no --duration")
+        raise CommandFailed(
+            EXIT_USAGE, "record: --recover reads a file and records nothing: no --duration"
+        )
     path: Path = args.out
     _check_out(path, args.force)
     try:
         recovery = recover_recording(args.recover, path, overwrite=args.force)
     except RecordingError as exc:
-        raise _Fail(EXIT_USAGE, f"record: --recover: {exc}") from None
+        raise CommandFailed(EXIT_USAGE, f"record: --recover: {exc}") from None
     except FileExistsError:  # created meanwhile by someone else
-        raise _Fail(EXIT_USAGE, f"record: {path} exists; not overwritten") from None
+        raise CommandFailed(EXIT_USAGE, f"record: {path} exists; not overwritten") from None
     except OSError as exc:
-        raise _Fail(
+        raise CommandFailed(
             EXIT_USAGE, f"record: --recover: cannot write {path}: {exc.strerror or exc} (removed)"
         ) from None
     report = recovery_report(recovery)
@@ -353,9 +357,9 @@ def _open_session(args: argparse.Namespace) -> Any:
             endpoint, args.rig_id, user, password, tls_root_ca=_tls_root_ca(args)
         )
     except ValueError as exc:
-        raise _Fail(EXIT_USAGE, f"record: {exc}") from None
+        raise CommandFailed(EXIT_USAGE, f"record: {exc}") from None
     except zenoh.ZError as exc:
-        raise _Fail(
+        raise CommandFailed(
             EXIT_USAGE, f"cannot open a Zenoh session to {endpoint}: {_zenoh_message(exc)}"
         ) from None
 

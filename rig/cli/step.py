@@ -18,7 +18,7 @@ from rig.cli.characterise_common import (
     plan_and_samples,
     report_results,
 )
-from rig.cli.client.common import _Fail
+from rig.cli.client.common import CommandFailed
 from rig.cli.usage import EXIT_USAGE, SECONDS, Number, add_command
 
 PERCENT = Number("a percentage", above=0.0)
@@ -65,9 +65,9 @@ def plan_of(args: argparse.Namespace):
     from rig.characterise import Axis, StepPlan
 
     if args.axis is None:
-        raise _Fail(EXIT_USAGE, "step: --axis alpha|beta is required")
+        raise CommandFailed(EXIT_USAGE, "step: --axis alpha|beta is required")
     if not args.size:
-        raise _Fail(EXIT_USAGE, "step: --size MRAD is required (repeatable)")
+        raise CommandFailed(EXIT_USAGE, "step: --size MRAD is required (repeatable)")
     try:
         return StepPlan(
             Axis(args.axis), tuple(s * 1e-3 for s in args.size),
@@ -75,7 +75,7 @@ def plan_of(args: argparse.Namespace):
             hold_s=1.0 if args.hold is None else args.hold,
         )  # fmt: skip
     except ValueError as exc:
-        raise _Fail(EXIT_USAGE, f"step: --{exc}") from None
+        raise CommandFailed(EXIT_USAGE, f"step: --{exc}") from None
 
 
 def _progress(plan) -> TestProgress:

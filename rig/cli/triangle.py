@@ -18,7 +18,7 @@ from rig.cli.characterise_common import (
     plan_and_samples,
     report_results,
 )
-from rig.cli.client.common import _Fail
+from rig.cli.client.common import CommandFailed
 from rig.cli.usage import COUNT, EXIT_USAGE, SECONDS, Number, add_command
 
 RATE = Number("a rate in rad/s", above=0.0)
@@ -64,7 +64,7 @@ def plan_of(args: argparse.Namespace):
 
     for name in ("axis", "amplitude", "rate"):
         if getattr(args, name) is None:
-            raise _Fail(EXIT_USAGE, f"triangle: --{name} is required")
+            raise CommandFailed(EXIT_USAGE, f"triangle: --{name} is required")
     try:
         return TrianglePlan(
             Axis(args.axis), args.amplitude * 1e-3, args.rate,
@@ -73,7 +73,7 @@ def plan_of(args: argparse.Namespace):
             0.02 if args.window is None else args.window,
         )  # fmt: skip
     except ValueError as exc:
-        raise _Fail(EXIT_USAGE, f"triangle: --{exc}") from None
+        raise CommandFailed(EXIT_USAGE, f"triangle: --{exc}") from None
 
 
 def cmd_triangle(args: argparse.Namespace) -> int:

@@ -37,7 +37,7 @@ import from `rig.cli.client` is re-exported here, the private helpers that `moni
 
 | module | holds |
 |---|---|
-| `common` | exit statuses, timeouts, environment variables, help texts, `_add_common`, `_Fail` |
+| `common` | exit statuses, timeouts, environment, help, `add_client_options`, `CommandFailed` |
 | `session` | the shared Zenoh request code: the session, its defaults, the query's plumbing |
 | `commands` | arm, disarm, estop, reset, target, program: one query each, the reply printed |
 | `status` | status (and `--watch`), `format_status` |
@@ -64,7 +64,6 @@ from rig.cli.client.commands import (
     read_program_file,
 )
 from rig.cli.client.common import (
-    _POLL_S,
     COMMAND_TIMEOUT_S,
     CONNECT_ENV,
     CREDENTIALS,
@@ -75,33 +74,34 @@ from rig.cli.client.common import (
     NEEDS_CONTROLLER,
     OLDER_CONTROLLER_GRACE_S,
     PASSWORD_ENV,
+    POLL_S,
     PROGRAM_HELP,
     PROGRAM_TIMEOUT_S,
     RIG_ID_ENV,
     STATUS_TIMEOUT_S,
     TLS_ROOT_CA_ENV,
     USER_ENV,
-    _add_common,
+    CommandFailed,
     _clip,
-    _Fail,
     _fields,
     _value,
     _with_field,
     _zenoh_message,
+    add_client_options,
 )
 from rig.cli.client.session import (
     WATCH_RETRY,
     _client_endpoint,
     _connected,
     _credentials,
-    _guarded,
     _keys,
-    _no_reply,
-    _query_options,
-    _queryable_known,
     _tls_root_ca,
     apply_client_defaults,
+    guard_failures,
+    no_reply_line,
     open_watching_session,
+    query_options,
+    queryable_known,
 )
 from rig.cli.client.status import (
     _ask_status,
@@ -136,8 +136,8 @@ def register(sub: argparse._SubParsersAction) -> None:
             exits=EXIT_STATUS,
             notes=notes,
         )
-        _add_common(parser, timeout_s)
-        parser.set_defaults(handler=_guarded(handler))
+        add_client_options(parser, timeout_s)
+        parser.set_defaults(handler=guard_failures(handler))
         return parser
 
     add(
@@ -229,6 +229,7 @@ __all__ = [
     "NEEDS_CONTROLLER",
     "OLDER_CONTROLLER_GRACE_S",
     "PASSWORD_ENV",
+    "POLL_S",
     "PROGRAM_HELP",
     "PROGRAM_TIMEOUT_S",
     "RIG_ID_ENV",
@@ -236,9 +237,7 @@ __all__ = [
     "TLS_ROOT_CA_ENV",
     "USER_ENV",
     "WATCH_RETRY",
-    "_POLL_S",
-    "_Fail",
-    "_add_common",
+    "CommandFailed",
     "_ask_status",
     "_client_endpoint",
     "_clip",
@@ -246,12 +245,8 @@ __all__ = [
     "_connected",
     "_credentials",
     "_fields",
-    "_guarded",
     "_keys",
     "_next_status",
-    "_no_reply",
-    "_query_options",
-    "_queryable_known",
     "_report",
     "_show_status",
     "_status",
@@ -259,6 +254,7 @@ __all__ = [
     "_value",
     "_with_field",
     "_zenoh_message",
+    "add_client_options",
     "apply_client_defaults",
     "cmd_arm",
     "cmd_disarm",
@@ -268,8 +264,12 @@ __all__ = [
     "cmd_status",
     "cmd_target",
     "format_status",
+    "guard_failures",
     "load_program_file",
+    "no_reply_line",
     "open_watching_session",
+    "query_options",
+    "queryable_known",
     "read_program_file",
     "register",
 ]

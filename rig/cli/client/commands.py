@@ -14,20 +14,20 @@ from pathlib import Path
 
 from rig import telemetry
 from rig.cli.client.common import (
-    _POLL_S,
     EXIT_NO_CONTROLLER,
     EXIT_REFUSED,
+    POLL_S,
+    CommandFailed,
     _clip,
-    _Fail,
     _fields,
     _with_field,
 )
 from rig.cli.client.session import (
     _connected,
     _keys,
-    _no_reply,
-    _query_options,
-    _queryable_known,
+    no_reply_line,
+    query_options,
+    queryable_known,
 )
 from rig.cli.usage import (
     EXIT_OK,
@@ -59,7 +59,7 @@ def cmd_target(args: argparse.Namespace) -> int:
     parsed = telemetry.parse_target(payload.encode())
     if isinstance(parsed, telemetry.CommandError):
         limit = math.degrees(telemetry.MAX_ANGLE_RAD)
-        raise _Fail(
+        raise CommandFailed(
             EXIT_USAGE,
             f"target not sent: {parsed.reason} (--alpha-deg {alpha_deg:g}, --beta-deg"
             f" {beta_deg:g}: each finite and within ±{limit:g} deg)",
@@ -108,7 +108,7 @@ def cmd_program(args: argparse.Namespace) -> int:
     try:
         payload, _ = read_program_file(args.file)
     except ValueError as exc:
-        raise _Fail(EXIT_USAGE, f"program not sent: {exc}") from None
+        raise CommandFailed(EXIT_USAGE, f"program not sent: {exc}") from None
     return _command(args, "program", payload)
 
 
@@ -117,13 +117,13 @@ def _command(args: argparse.Namespace, name: str, payload: bytes) -> int:
     key = _keys(args).commands[name]
     with _connected(args) as session:
         deadline = time.monotonic() + args.timeout
-        if not _queryable_known(session, key, deadline):
-            raise _Fail(EXIT_NO_CONTROLLER, _no_reply(args, key))
+        if not queryable_known(session, key, deadline):
+            raise CommandFailed(EXIT_NO_CONTROLLER, no_reply_line(args, key))
         replies = session.get(
             key,
             payload=payload,
-            timeout=max(deadline - time.monotonic(), _POLL_S),
-            **_query_options(session),
+            timeout=max(deadline - time.monotonic(), POLL_S),
+            **query_options(session),
         )
         for reply in replies:
             if reply.ok is not None:
@@ -132,7 +132,7 @@ def _command(args: argparse.Namespace, name: str, payload: bytes) -> int:
             if raw == b"Timeout" and str(reply.err.encoding) != "application/json":
                 break  # zenoh's own error reply on a timeout, not the controller's
             return _report(args, name, False, raw)
-    raise _Fail(EXIT_NO_CONTROLLER, _no_reply(args, key))
+    raise CommandFailed(EXIT_NO_CONTROLLER, no_reply_line(args, key))
 
 
 def _report(args: argparse.Namespace, name: str, ok_reply: bool, raw: bytes) -> int:
@@ -142,11 +142,13 @@ def _report(args: argparse.Namespace, name: str, ok_reply: bool, raw: bytes) -> 
     except (UnicodeDecodeError, ValueError):
         text = raw.decode("utf-8", "replace")
         if ok_reply:
-            raise _Fail(EXIT_REFUSED, f"{name}: the reply is not JSON: {_clip(text)}") from None
-        raise _Fail(EXIT_REFUSED, f"{name} refused: {_clip(text)}") from None
+            raise CommandFailed(
+                EXIT_REFUSED, f"{name}: the reply is not JSON: {_clip(text)}"
+            ) from None
+        raise CommandFailed(EXIT_REFUSED, f"{name} refused: {_clip(text)}") from None
     if not isinstance(body, dict) or not isinstance(body.get("ok"), bool):
         text = raw.decode("utf-8", "replace")
-        raise _Fail(EXIT_REFUSED, f"{name}: not a command reply: {_clip(text)}")
+        raise CommandFailed(EXIT_REFUSED, f"{name}: not a command reply: {_clip(text)}")
     ok = ok_reply and body["ok"]
     if args.json:
         print(raw.decode("utf-8", "replace"))

@@ -1,6 +1,6 @@
 """What every client command shares: the exit statuses, the timeouts and environment
-variables, the common options (`_add_common`), the help texts, and the guard that turns
-`_Fail` and Zenoh's errors into a one-line message and an exit status (`_guarded`)."""
+variables, the common options (`add_client_options`), the help texts, and the guard that turns
+`CommandFailed` and Zenoh's errors into a one-line message and an exit status (`guard_failures`)."""
 
 from __future__ import annotations
 
@@ -38,7 +38,7 @@ OLDER_CONTROLLER_GRACE_S = 0.2
 announced (both come in its first declarations); past it, the controller is taken
 for an older one without a status queryable."""
 
-_POLL_S = 0.01
+POLL_S = 0.01
 
 EXIT_STATUS = ExitStatus(
     (
@@ -67,7 +67,7 @@ EXIT_STATUS = ExitStatus(
         (EXIT_INTERRUPTED, "interrupted (Ctrl-C) before a reply"),
     )
 )
-"""What a client command's exit status means (`_guarded` and the commands return them)."""
+"""What a client command's exit status means (`guard_failures` and the commands return them)."""
 
 CREDENTIALS = f"""\
 credentials: --user/--password or the environment variables {USER_ENV} and
@@ -126,7 +126,7 @@ rig/<id>/cmd/program, see rig/telemetry/__init__.py):
 """
 
 
-class _Fail(Exception):
+class CommandFailed(Exception):
     """A one-line message for stderr and the exit status that goes with it."""
 
     def __init__(self, code: int, message: str) -> None:
@@ -135,7 +135,7 @@ class _Fail(Exception):
         self.message = message
 
 
-def _add_common(
+def add_client_options(
     parser: argparse.ArgumentParser,
     timeout_s: float,
     timeout_help: str = "wait at most S s to connect, and S s for the reply",

@@ -1,6 +1,6 @@
 """The shared Zenoh request code: the client's session (its defaults from the config and
 the environment, credentials, TLS, `_connected`, `open_watching_session`) and the
-query's plumbing (`_query_options`, `_queryable_known`, `_no_reply`)."""
+query's plumbing (`query_options`, `queryable_known`, `no_reply_line`)."""
 
 from __future__ import annotations
 
@@ -15,16 +15,16 @@ from typing import Any
 
 from rig import telemetry
 from rig.cli.client.common import (
-    _POLL_S,
     CONNECT_ENV,
     EXIT_CONFIG,
     EXIT_NO_CONTROLLER,
     EXIT_REFUSED,
     PASSWORD_ENV,
+    POLL_S,
     RIG_ID_ENV,
     TLS_ROOT_CA_ENV,
     USER_ENV,
-    _Fail,
+    CommandFailed,
     _zenoh_message,
 )
 from rig.cli.usage import (
@@ -87,7 +87,7 @@ def _credentials(args: argparse.Namespace) -> tuple[str | None, str | None]:
     password = args.password if args.password is not None else os.environ.get(PASSWORD_ENV)
     if (user is None) != (password is None):
         missing = "--password (or $" + PASSWORD_ENV if user else "--user (or $" + USER_ENV
-        raise _Fail(EXIT_USAGE, f"{args.command}: a user needs a password: give {missing})")
+        raise CommandFailed(EXIT_USAGE, f"{args.command}: a user needs a password: give {missing})")
     return user, password
 
 
@@ -101,7 +101,7 @@ def _keys(args: argparse.Namespace) -> telemetry.Keys:
     try:
         return telemetry.keys(args.rig_id)
     except ValueError as exc:
-        raise _Fail(EXIT_USAGE, f"{args.command}: --rig-id: {exc}") from None
+        raise CommandFailed(EXIT_USAGE, f"{args.command}: --rig-id: {exc}") from None
 
 
 WATCH_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
@@ -177,32 +177,32 @@ def _connected(args: argparse.Namespace) -> Iterator[Any]:
             tls_root_ca=_tls_root_ca(args),
         )
     except ValueError as exc:
-        raise _Fail(EXIT_USAGE, f"{args.command}: {exc}") from None
+        raise CommandFailed(EXIT_USAGE, f"{args.command}: {exc}") from None
     deadline = time.monotonic() + args.timeout
     try:
         # ValueError: the --tls-root-ca file cannot be read; ZError: a malformed endpoint
         conf = session_config(cfg)
         # A peer's open() otherwise waits for scouting and the first declarations, up
         # to scouting/delay (500 ms) and often all of it; what a command needs, it waits
-        # for itself: the connection here, the controller's queryable in _queryable_known.
+        # for itself: the connection here, the controller's queryable in queryable_known.
         for condition in ("connect_scouted", "declares"):
             with contextlib.suppress(zenoh.ZError):
                 conf.insert_json5(f"open/return_conditions/{condition}", "false")
         session = zenoh.open(conf)
     except ValueError as exc:
-        raise _Fail(EXIT_USAGE, f"{args.command}: {exc}") from None
+        raise CommandFailed(EXIT_USAGE, f"{args.command}: {exc}") from None
     except zenoh.ZError as exc:
-        raise _Fail(
+        raise CommandFailed(
             EXIT_USAGE, f"cannot open a Zenoh session to {endpoint}: {_zenoh_message(exc)}"
         ) from None
     try:
-        if not wait_connected(session, deadline - time.monotonic(), _POLL_S):
+        if not wait_connected(session, deadline - time.monotonic(), POLL_S):
             tls = (
                 ", or the --tls-root-ca that signed its certificate?"
                 if endpoint_protocol(endpoint) in TLS_PROTOCOLS
                 else "?"
             )
-            raise _Fail(
+            raise CommandFailed(
                 EXIT_NO_CONTROLLER,
                 f"no controller at {endpoint}: could not connect within {args.timeout:g} s"
                 f" (is rigctl run going? wrong --zenoh-connect, or wrong user/password{tls})",
@@ -213,7 +213,7 @@ def _connected(args: argparse.Namespace) -> Iterator[Any]:
             session.close()
 
 
-def _query_options(session: Any) -> dict[str, Any]:
+def query_options(session: Any) -> dict[str, Any]:
     """What every get() of ours passes besides the key, the payload and the timeout:
     the JSON encoding, and these two.
 
@@ -237,14 +237,14 @@ def _query_options(session: Any) -> dict[str, Any]:
     return options
 
 
-def _no_reply(args: argparse.Namespace, key: str) -> str:
+def no_reply_line(args: argparse.Namespace, key: str) -> str:
     return (
         f"no reply from {key} within {args.timeout:g} s (no controller running with rig id"
         f" {args.rig_id!r}, or this user may not command)"
     )
 
 
-def _queryable_known(
+def queryable_known(
     session: Any, key: str, deadline: float, give_up: Callable[[], bool] | None = None
 ) -> bool:
     """Wait until this session knows a queryable on key; False if none by the deadline,
@@ -268,7 +268,9 @@ def _queryable_known(
             querier.undeclare()
 
 
-def _guarded(handler: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+def guard_failures(
+    handler: Callable[[argparse.Namespace], int],
+) -> Callable[[argparse.Namespace], int]:
     """The handler with its failures as one line on stderr and an exit status."""
     import functools
 
@@ -282,7 +284,7 @@ def _guarded(handler: Callable[[argparse.Namespace], int]) -> Callable[[argparse
             return EXIT_CONFIG
         try:
             return handler(args)
-        except _Fail as exc:
+        except CommandFailed as exc:
             print(f"rigctl: {exc.message}", file=sys.stderr)
             return exc.code
         except zenoh.ZError as exc:

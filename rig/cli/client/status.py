@@ -14,20 +14,20 @@ from typing import Any
 
 from rig import telemetry
 from rig.cli.client.common import (
-    _POLL_S,
     EXIT_NO_CONTROLLER,
     EXIT_REFUSED,
     OLDER_CONTROLLER_GRACE_S,
+    POLL_S,
+    CommandFailed,
     _clip,
-    _Fail,
     _fields,
     _value,
 )
 from rig.cli.client.session import (
     _connected,
     _keys,
-    _query_options,
-    _queryable_known,
+    query_options,
+    queryable_known,
 )
 from rig.cli.usage import (
     EXIT_OK,
@@ -93,12 +93,12 @@ def _ask_status(
             seen.append(time.monotonic())
         return time.monotonic() - seen[0] >= OLDER_CONTROLLER_GRACE_S
 
-    if not _queryable_known(session, k.status, deadline, older_controller):
+    if not queryable_known(session, k.status, deadline, older_controller):
         return None
     replies = session.get(
         k.status,
-        timeout=max(deadline - time.monotonic(), _POLL_S),
-        **_query_options(session),
+        timeout=max(deadline - time.monotonic(), POLL_S),
+        **query_options(session),
     )
     for reply in replies:
         if reply.ok is not None:
@@ -127,12 +127,12 @@ def _status(
         raise
     if raw is None:
         if alive.is_set():
-            raise _Fail(
+            raise CommandFailed(
                 EXIT_NO_CONTROLLER,
                 f"status: a controller holds {k.alive}, but no status came on {k.status}"
                 f" within {args.timeout:g} s",
             )
-        raise _Fail(
+        raise CommandFailed(
             EXIT_NO_CONTROLLER,
             f"status: no controller with rig id {args.rig_id!r} at {args.zenoh_connect}:"
             f" no liveliness token {k.alive} and no status within {args.timeout:g} s"
@@ -168,7 +168,7 @@ def _next_status(events: Any, deadline: float) -> bytes | None:
     """The next status payload queued before the deadline (token events skipped)."""
     while True:
         try:
-            kind, value = events.get(timeout=max(deadline - time.monotonic(), _POLL_S))
+            kind, value = events.get(timeout=max(deadline - time.monotonic(), POLL_S))
         except queue.Empty:
             return None
         if kind == "status":
