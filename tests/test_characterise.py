@@ -355,21 +355,45 @@ def test_fr_live_against_rigctl_run_sim_is_close_to_lockstep(tmp_path, lockstep_
     """The same test over Zenoh against `rigctl run --sim` on a free loopback port: it
     arms, runs, disarms, and its figures are close to the lockstep ones (loose: the
     real-time run's transport latency and jitter lag it a little more, and its noise
-    is another draw)."""
+    is another draw).
+
+    A live run whose figures are not that close is run once more, against a controller
+    of its own, as the acceptance procedure's live test is (tests/test_acceptance.py):
+    on this shared host a stall within a measuring window moved the 0.5 mrad point at
+    10 Hz by 0.94 dB once (coherence 0.963; a full .ci/run, 2026-12-18); a difference
+    of the code's fails both runs."""
+    base = lockstep_fr[0]
+    lockstep = json.loads((base / "run" / "fr.json").read_text())["points"]
+    differences: list[str] = []  # of both runs, when both differ
+    for attempt in range(2):
+        measured = _live_fr(tmp_path / f"attempt{attempt}")
+        before = len(differences)
+        for a, b in zip(lockstep, measured, strict=True):
+            point = ("amplitude_mrad", "frequency_hz")
+            assert [a[k] for k in point] == [b[k] for k in point]
+            if abs(b["gain_db"] - a["gain_db"]) > 0.5 or abs(b["phase_deg"] - a["phase_deg"]) > 4.0:
+                differences.append(f"run {attempt + 1}: lockstep {a}, live {b}")
+        if len(differences) == before:
+            return
+    pytest.fail("live against lockstep, twice:\n" + "\n".join(differences))
+
+
+def _live_fr(folder) -> list[dict]:
+    """`rigctl fr` over Zenoh against a `rigctl run --sim` started for it: its points."""
     from rig.zenoh_session import free_loopback_endpoint
     from tests.host_tolerant import tolerant_config
 
     endpoint = free_loopback_endpoint()
-    config = tolerant_config(tmp_path)
+    config = tolerant_config(folder)
     sim = subprocess.Popen(
         [sys.executable, "-m", "rig.cli", "run", "--sim", "--no-demo", "--zenoh-listen",
-         endpoint, "--config", str(config), "--flight-dir", str(tmp_path / "flight")],
+         endpoint, "--config", str(config), "--flight-dir", str(folder / "flight")],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
         command = [sys.executable, "-m", "rig.cli", "fr", *FR_OPTIONS, "--zenoh-connect",
                    endpoint, "--config", str(config), "--timeout", "60", "--out",
-                   str(tmp_path / "live")]  # fmt: skip
+                   str(folder / "live")]  # fmt: skip
         live = subprocess.run(command, capture_output=True, text=True, timeout=240)
     finally:
         sim.terminate()
@@ -379,13 +403,7 @@ def test_fr_live_against_rigctl_run_sim_is_close_to_lockstep(tmp_path, lockstep_
             sim.kill()
             sim.communicate()
     assert live.returncode == 0, live.stderr[-2000:]
-    base = lockstep_fr[0]
-    lockstep = json.loads((base / "run" / "fr.json").read_text())["points"]
-    measured = json.loads((tmp_path / "live" / "fr.json").read_text())["points"]
-    for a, b in zip(lockstep, measured, strict=True):
-        assert (a["amplitude_mrad"], a["frequency_hz"]) == (b["amplitude_mrad"], b["frequency_hz"])
-        assert b["gain_db"] == pytest.approx(a["gain_db"], abs=0.5)
-        assert b["phase_deg"] == pytest.approx(a["phase_deg"], abs=4.0)
+    return json.loads((folder / "live" / "fr.json").read_text())["points"]
 
 
 # --- swept, against stepped --------------------------------------------------------------
