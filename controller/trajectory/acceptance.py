@@ -239,8 +239,7 @@ class ProgramChecks:
             for axis in Axis:
                 j = axis.value
                 vel, acc, jerk = vels[j], accs[j], jerks[j]
-                # ruckig also rejects a target state from which vmax must be overshot
-                reach = abs(vel) + acc * acc / (2.0 * self._limits.jerk[j])
+                reach = _reach(vel, acc, self._limits.jerk[j])
                 needs = (
                     ("velocity", reach, self._limits.velocity[j], "rad/s"),
                     ("acceleration", abs(acc), self._limits.acceleration[j], "rad/s^2"),
@@ -413,15 +412,11 @@ class ProgramChecks:
         and the velocity ruckig must reach at its start; each within
         CONE_LIMIT_FRACTION of its limit; its highest frequency below half the loop's
         rate. A refusal names the limit exceeded most, as a multiple, then the others."""
-        nyquist_hz = 0.5 * self._inv_dt
-        top_hz = max(item.start_frequency_hz, item.end_frequency_hz)
-        if top_hz >= nyquist_hz:
-            return Refusal(
-                RefusalKind.EXCEEDS_LIMITS,
-                f"{label}: frequency {top_hz:g} Hz is at or above half the loop's rate,"
-                f" {nyquist_hz:g} Hz ({top_hz / nyquist_hz:.2f} x it)",
-                item_index=i,
-            )
+        refusal = self._beyond_nyquist(
+            i, label, max(item.start_frequency_hz, item.end_frequency_hz)
+        )
+        if refusal is not None:
+            return refusal
         times = np.linspace(0.0, item.duration_s, SWEEP_LIMIT_POINTS)
         peaks = np.array([item.peaks_at(float(s)) for s in times])  # (n, 3) per unit amp.
         worst = peaks.argmax(axis=0)
@@ -432,8 +427,7 @@ class ProgramChecks:
         for axis in Axis:
             j = axis.value
             amp = (item.alpha_amplitude_rad, item.beta_amplitude_rad)[j]
-            acc0 = start[4 + j]
-            reach = abs(start[2 + j]) + acc0 * acc0 / (2.0 * limits.jerk[j])
+            reach = _reach(start[2 + j], start[4 + j], limits.jerk[j])
             needs = (
                 ("velocity", max(amp * peaks[worst[0], 0], reach), limits.velocity[j], "rad/s",
                  times[worst[0]]),
@@ -454,12 +448,7 @@ class ProgramChecks:
             f" {value:.4g} {unit} (at t = {at:.3f} s, {item.frequency_at(float(at)):.4g} Hz),"
             f" {ratio:.2f} x its limit {limit:g} {unit} (at most {frac:.0%} of it allowed)"
         )
-        if len(over) > 1:
-            text += "; also " + ", ".join(
-                f"{o[3]} {o[4]:.4g} {o[6]} on {_AXES[o[1].value]} ({o[0]:.2f} x {o[5]:g})"
-                for o in over[1:]
-            )
-        return Refusal(RefusalKind.EXCEEDS_LIMITS, text, item_index=i, axis=axis)
+        return Refusal(RefusalKind.EXCEEDS_LIMITS, text + _also(over), item_index=i, axis=axis)
 
     def _check_triangle(self, i: int, item: Triangle, label: str, named: str, start) -> tuple:
         """A triangle: its rate within the velocity limit and its turnarounds within its
@@ -549,14 +538,9 @@ class ProgramChecks:
         rate. A refusal names the limit it exceeds most (as a multiple of the limit: a
         fast sine of small amplitude breaks jerk first) with its figures, then any
         others it exceeds."""
-        nyquist_hz = 0.5 * self._inv_dt
-        if item.frequency_hz >= nyquist_hz:  # sampled once a period it is no sine
-            return Refusal(
-                RefusalKind.EXCEEDS_LIMITS,
-                f"{label}: frequency {item.frequency_hz:g} Hz is at or above half the"
-                f" loop's rate, {nyquist_hz:g} Hz ({item.frequency_hz / nyquist_hz:.2f} x it)",
-                item_index=i,
-            )
+        refusal = self._beyond_nyquist(i, label, item.frequency_hz)
+        if refusal is not None:
+            return refusal
         w = item.omega_rad_s
         frac = CONE_LIMIT_FRACTION
         start = item.state_at(0.0)
@@ -565,8 +549,7 @@ class ProgramChecks:
         for axis in Axis:
             j = axis.value
             amp = (item.alpha_amplitude_rad, item.beta_amplitude_rad)[j]
-            acc0 = start[4 + j]
-            reach = abs(start[2 + j]) + acc0 * acc0 / (2.0 * limits.jerk[j])
+            reach = _reach(start[2 + j], start[4 + j], limits.jerk[j])
             needs = (
                 ("velocity", max(amp * w, reach), limits.velocity[j], "rad/s"),
                 ("acceleration", amp * w * w, limits.acceleration[j], "rad/s^2"),
@@ -584,12 +567,20 @@ class ProgramChecks:
             f" {_AXES[axis.value]} needs peak {what} {value:.4g} {unit}, {ratio:.2f} x its"
             f" limit {limit:g} {unit} (at most {frac:.0%} of it allowed)"
         )
-        if len(over) > 1:
-            text += "; also " + ", ".join(
-                f"{o[3]} {o[4]:.4g} {o[6]} on {_AXES[o[1].value]} ({o[0]:.2f} x {o[5]:g})"
-                for o in over[1:]
-            )
-        return Refusal(RefusalKind.EXCEEDS_LIMITS, text, item_index=i, axis=axis)
+        return Refusal(RefusalKind.EXCEEDS_LIMITS, text + _also(over), item_index=i, axis=axis)
+
+    def _beyond_nyquist(self, i: int, label: str, frequency_hz: float) -> Refusal | None:
+        """A sine or sweep at or above half the loop's rate (sampled once a period it is
+        no sine) is refused, naming both frequencies."""
+        nyquist_hz = 0.5 * self._inv_dt
+        if frequency_hz < nyquist_hz:
+            return None
+        return Refusal(
+            RefusalKind.EXCEEDS_LIMITS,
+            f"{label}: frequency {frequency_hz:g} Hz is at or above half the loop's rate,"
+            f" {nyquist_hz:g} Hz ({frequency_hz / nyquist_hz:.2f} x it)",
+            item_index=i,
+        )
 
     def _sine_need(self, i: int, named: str, sine: Sine, t0_s: float) -> ForceNeed | None:
         """The worst force on the sine: it repeats every cycle, so one cycle, at one
@@ -771,6 +762,23 @@ def triangle_profile(item: Triangle, limits: AxisLimits) -> TriangleProfile:
             acc = min(acc, limits.acceleration[j] * big / amp)
             jerk = min(jerk, limits.jerk[j] * big / amp)
     return item.profile(CONE_LIMIT_FRACTION * acc, CONE_LIMIT_FRACTION * jerk)
+
+
+def _reach(velocity: float, acceleration: float, jerk_limit: float) -> float:
+    """The speed a jerk-limited path must pass through to take on a state of this
+    velocity and acceleration: ruckig rejects a target state from which the velocity
+    limit must be overshot, so this, not the velocity, is held to it."""
+    return abs(velocity) + acceleration * acceleration / (2.0 * jerk_limit)
+
+
+def _also(over: list[tuple]) -> str:
+    """The limits a sine or sweep exceeds besides its worst (`over`, worst first: ratio,
+    axis, amplitude, what, value, limit, unit, ...), for its refusal's text."""
+    if len(over) < 2:
+        return ""
+    return "; also " + ", ".join(
+        f"{o[3]} {o[4]:.4g} {o[6]} on {_AXES[o[1].value]} ({o[0]:.2f} x {o[5]:g})" for o in over[1:]
+    )
 
 
 def _invalid(i: int, item: ProgramItem, label: str) -> Refusal | None:
