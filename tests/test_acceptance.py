@@ -665,25 +665,14 @@ def _live_acceptance(procedure: Path, config: Path, out: Path, flight: Path) -> 
     import sys
 
     from rig.zenoh_session import free_loopback_endpoint
+    from tests import live_controller
 
     endpoint = free_loopback_endpoint()
-    sim = subprocess.Popen(
-        [sys.executable, "-m", "rig.cli", "run", "--sim", "--no-demo", "--zenoh-listen",
-         endpoint, "--config", str(config), "--flight-dir", str(flight)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    try:
-        command = [sys.executable, "-m", "rig.cli", "acceptance", str(procedure),
-                   "--zenoh-connect", endpoint, "--config", str(config), "--timeout", "60",
-                   "--out", str(out)]  # fmt: skip
+    command = [sys.executable, "-m", "rig.cli", "acceptance", str(procedure),
+               "--zenoh-connect", endpoint, "--config", str(config), "--timeout", "60",
+               "--out", str(out)]  # fmt: skip
+    with live_controller.running(endpoint, config, flight):
         live = subprocess.run(command, capture_output=True, text=True, timeout=240)
-    finally:
-        sim.terminate()
-        try:
-            sim.communicate(timeout=30)
-        except subprocess.TimeoutExpired:
-            sim.kill()
-            sim.communicate()
     assert live.returncode == 0, live.stdout[-2000:] + live.stderr[-2000:]
     return json.loads((out / JSON_NAME).read_text("utf-8")), endpoint
 

@@ -33,6 +33,7 @@ from rig.characterise import (
 from rig.cli import main
 from rig.cli.characterise_run import stream_decimation
 from rig.program import Sine, SteppedSine, SweepSpacing, SweptSine, Target
+from tests import live_controller
 
 
 def _fr(tmp_path, *options: str) -> list[str]:
@@ -385,23 +386,11 @@ def _live_fr(folder) -> list[dict]:
 
     endpoint = free_loopback_endpoint()
     config = tolerant_config(folder)
-    sim = subprocess.Popen(
-        [sys.executable, "-m", "rig.cli", "run", "--sim", "--no-demo", "--zenoh-listen",
-         endpoint, "--config", str(config), "--flight-dir", str(folder / "flight")],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    try:
-        command = [sys.executable, "-m", "rig.cli", "fr", *FR_OPTIONS, "--zenoh-connect",
-                   endpoint, "--config", str(config), "--timeout", "60", "--out",
-                   str(folder / "live")]  # fmt: skip
+    command = [sys.executable, "-m", "rig.cli", "fr", *FR_OPTIONS, "--zenoh-connect",
+               endpoint, "--config", str(config), "--timeout", "60", "--out",
+               str(folder / "live")]  # fmt: skip
+    with live_controller.running(endpoint, config, folder / "flight"):
         live = subprocess.run(command, capture_output=True, text=True, timeout=240)
-    finally:
-        sim.terminate()
-        try:
-            sim.communicate(timeout=30)
-        except subprocess.TimeoutExpired:
-            sim.kill()
-            sim.communicate()
     assert live.returncode == 0, live.stderr[-2000:]
     return json.loads((folder / "live" / "fr.json").read_text())["points"]
 
@@ -446,25 +435,6 @@ def test_swept_and_stepped_agree_where_the_coherence_is_high(tmp_path):
     assert summary["highest_hz"] > 11.0  # the band's top is analysed (tiled segments)
 
 
-def _sim(endpoint: str, config, tmp_path) -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, "-m", "rig.cli", "run", "--sim", "--no-demo", "--zenoh-listen",
-         endpoint, "--config", str(config), "--flight-dir", str(tmp_path / "flight")],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-
-
-def _stop(process: subprocess.Popen) -> str:
-    """Ends the controller; the tail of its output (for a failure's message)."""
-    process.terminate()
-    try:
-        out, err = process.communicate(timeout=30)
-    except subprocess.TimeoutExpired:
-        process.kill()
-        out, err = process.communicate()
-    return f"controller stdout:\n{out[-1500:]}\ncontroller stderr:\n{err[-1500:]}"
-
-
 @pytest.mark.realtime
 def test_live_fr_refuses_a_decimated_stream_and_disarms_on_ctrl_c(tmp_path):
     """Against a controller publishing every 2nd cycle, nothing moves: exit 2 naming the
@@ -482,7 +452,7 @@ def test_live_fr_refuses_a_decimated_stream_and_disarms_on_ctrl_c(tmp_path):
     assert "state_decimation = 2" in text
     sparse = tolerant_config(tmp_path / "sparse", tolerant_text(text))
     endpoint = free_loopback_endpoint()
-    sim = _sim(endpoint, sparse, tmp_path / "sparse")
+    sim = live_controller.start(endpoint, sparse, tmp_path / "sparse" / "flight")
     fr = [sys.executable, "-m", "rig.cli", "fr", "--axis", "alpha", "--amplitude", "2",
           "--stepped", "1,2", "--cycles", "20", "--timeout", "120"]  # fmt: skip
     try:
@@ -491,7 +461,7 @@ def test_live_fr_refuses_a_decimated_stream_and_disarms_on_ctrl_c(tmp_path):
             capture_output=True, text=True, timeout=180,
         )  # fmt: skip
     finally:
-        told = _stop(sim)
+        told = live_controller.stop(sim)
     assert refused.returncode == 2, refused.stderr[-2000:] + told
     assert "state_decimation = 2" in refused.stderr and "500 samples/s" in refused.stderr
     assert "Nyquist frequency is 250 Hz" in refused.stderr
@@ -523,13 +493,13 @@ def _interrupted_run(fr: list[str], folder) -> str | None:
 
     config = tolerant_config(folder)
     endpoint = free_loopback_endpoint()
-    sim = _sim(endpoint, config, folder)
+    sim = live_controller.start(endpoint, config, folder / "flight")
     states: list[tuple[str, str]] = []
     session = zenoh.open(
         session_config(ZenohConfig.from_rig(load_config(config), listen=(), connect=(endpoint,)))
     )
     try:
-        assert wait_connected(session, 120.0), _stop(sim)
+        assert wait_connected(session, 120.0), live_controller.stop(sim)
         subscriber = session.declare_subscriber(  # noqa: F841 (kept: undeclared when freed)
             "rig/tvc/state",
             lambda sample: states.append(
@@ -551,14 +521,14 @@ def _interrupted_run(fr: list[str], folder) -> str | None:
             live.send_signal(signal.SIGINT)
         _, err = live.communicate(timeout=60)
         if live.returncode != 130:
-            return f"exit {live.returncode} (signalled: {signalled}): {err[-1500:]}\n{_stop(sim)}"
+            return f"exit {live.returncode} (signalled: {signalled}): {err[-1500:]}\n{live_controller.stop(sim)}"
         deadline = time.monotonic() + 20
         while time.monotonic() < deadline and states[-1][0] != "idle":
             time.sleep(0.05)
-        assert states[-1][0] == "idle", f"{states[-5:]}\n{_stop(sim)}"  # disarmed
+        assert states[-1][0] == "idle", f"{states[-5:]}\n{live_controller.stop(sim)}"  # disarmed
         assert not (folder / "o" / "fr.csv").exists()  # no results from a cut test
         return None
     finally:
         session.close()
         if sim.poll() is None:
-            _stop(sim)
+            live_controller.stop(sim)

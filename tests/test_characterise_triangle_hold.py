@@ -162,31 +162,20 @@ def test_live_slew_hysteresis_and_drift_against_rigctl_run_sim(tmp_path):
     and its transport jitter another lag)."""
     from rig.acceptance.report import JSON_NAME
     from rig.zenoh_session import free_loopback_endpoint
+    from tests import live_controller
     from tests.host_tolerant import tolerant_config
 
     procedure = tmp_path / "live.toml"
     procedure.write_text(LIVE, "utf-8")
     config = tolerant_config(tmp_path)
     endpoint = free_loopback_endpoint()
-    sim = subprocess.Popen(
-        [sys.executable, "-m", "rig.cli", "run", "--sim", "--no-demo", "--zenoh-listen",
-         endpoint, "--config", str(config), "--flight-dir", str(tmp_path / "flight")],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    try:
+    with live_controller.running(endpoint, config, tmp_path / "flight"):
         live = subprocess.run(
             [sys.executable, "-m", "rig.cli", "acceptance", str(procedure), "--zenoh-connect",
              endpoint, "--config", str(config), "--timeout", "60", "--out",
              str(tmp_path / "live")],
             capture_output=True, text=True, timeout=180,
         )  # fmt: skip
-    finally:
-        sim.terminate()
-        try:
-            sim.communicate(timeout=30)
-        except subprocess.TimeoutExpired:
-            sim.kill()
-            sim.communicate()
     assert live.returncode == 0, live.stdout[-2000:] + live.stderr[-2000:]
     assert "PASS: 3 of 3 tests pass" in live.stdout
     lockstep = subprocess.run(
