@@ -40,6 +40,7 @@ from rig.characterise import FrPoint, FrSummary, StepRow
 from rig.cli import acceptance as command
 from rig.cli import main
 from rig.config import ConfigError, IssueKind
+from tests import live_runs
 
 EXAMPLE = shipped.ACCEPTANCE / "tvc_rig.toml"
 SOURCE = Path("procedure.toml")
@@ -628,9 +629,7 @@ def test_live_against_rigctl_run_sim_gives_figures_close_to_lockstep(tmp_path):
     and jitter lag it a little more, and its noise is another draw).
 
     A live run whose figures are not that close is run once more, against a controller
-    of its own: on this shared host a stall of the hypervisor within a measuring window
-    moved one 0.5 mrad point by 0.6 dB once (a full suite under three helpers' load);
-    a difference of the code's fails both runs."""
+    of its own (tests/live_runs.py says why)."""
     import subprocess
     import sys
 
@@ -646,16 +645,15 @@ def test_live_against_rigctl_run_sim_gives_figures_close_to_lockstep(tmp_path):
     )  # fmt: skip
     assert lockstep.returncode == 0, lockstep.stdout[-2000:]
     a = json.loads((tmp_path / "lockstep" / JSON_NAME).read_text("utf-8"))
-    differences = []
-    for attempt in range(2):
+
+    def differences_of_run(attempt: int) -> list[str]:
         out = tmp_path / f"live{attempt}"
         b, endpoint = _live_acceptance(procedure, config, out, tmp_path / f"flight{attempt}")
         assert b["header"]["mode"] == f"live, rig tvc at {endpoint}"
         assert {p.name for p in out.glob("*.mcap")} == {"test0_fr.mcap", "test1_steps.mcap"}
-        differences = _live_differences(a, b)
-        if not differences:
-            return
-    pytest.fail("live against lockstep, twice:\n" + "\n".join(differences))
+        return _live_differences(a, b)
+
+    live_runs.close_in_one_of_two(differences_of_run)
 
 
 def _live_acceptance(procedure: Path, config: Path, out: Path, flight: Path) -> tuple[dict, str]:
@@ -665,13 +663,12 @@ def _live_acceptance(procedure: Path, config: Path, out: Path, flight: Path) -> 
     import sys
 
     from rig.zenoh_session import free_loopback_endpoint
-    from tests import live_controller
 
     endpoint = free_loopback_endpoint()
     command = [sys.executable, "-m", "rig.cli", "acceptance", str(procedure),
                "--zenoh-connect", endpoint, "--config", str(config), "--timeout", "60",
                "--out", str(out)]  # fmt: skip
-    with live_controller.running(endpoint, config, flight):
+    with live_runs.running(endpoint, config, flight):
         live = subprocess.run(command, capture_output=True, text=True, timeout=240)
     assert live.returncode == 0, live.stdout[-2000:] + live.stderr[-2000:]
     return json.loads((out / JSON_NAME).read_text("utf-8")), endpoint
@@ -680,12 +677,8 @@ def _live_acceptance(procedure: Path, config: Path, out: Path, flight: Path) -> 
 def _live_differences(a: dict, b: dict) -> list[str]:
     """Where the live report `b` is not close to the lockstep one `a`: within 0.5 dB and
     4 deg per frequency-response point, 5 ms of rise time per step (the rows pair up)."""
-    found = []
     fr_a, fr_b = ([r for r in d["tests"][0]["rows"] if r["type"] == "FrPoint"] for d in (a, b))
-    for x, y in zip(fr_a, fr_b, strict=True):
-        assert x["frequency_hz"] == y["frequency_hz"]
-        if abs(y["gain_db"] - x["gain_db"]) > 0.5 or abs(y["phase_deg"] - x["phase_deg"]) > 4.0:
-            found.append(f"fr at {x['frequency_hz']} Hz: lockstep {x}, live {y}")
+    found = [f"fr: {d}" for d in live_runs.fr_differences(fr_a, fr_b)]
     steps_a, steps_b = (d["tests"][1]["rows"] for d in (a, b))
     for x, y in zip(steps_a, steps_b, strict=True):
         if abs(y["rise_time_ms"] - x["rise_time_ms"]) > 5.0:

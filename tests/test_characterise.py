@@ -33,7 +33,7 @@ from rig.characterise import (
 from rig.cli import main
 from rig.cli.characterise_run import stream_decimation
 from rig.program import Sine, SteppedSine, SweepSpacing, SweptSine, Target
-from tests import live_controller
+from tests import live_runs
 
 
 def _fr(tmp_path, *options: str) -> list[str]:
@@ -359,24 +359,11 @@ def test_fr_live_against_rigctl_run_sim_is_close_to_lockstep(tmp_path, lockstep_
     is another draw).
 
     A live run whose figures are not that close is run once more, against a controller
-    of its own, as the acceptance procedure's live test is (tests/test_acceptance.py):
-    on this shared host a stall within a measuring window moved the 0.5 mrad point at
-    10 Hz by 0.94 dB once (coherence 0.963; a full .ci/run, 2026-12-18); a difference
-    of the code's fails both runs."""
-    base = lockstep_fr[0]
-    lockstep = json.loads((base / "run" / "fr.json").read_text())["points"]
-    differences: list[str] = []  # of both runs, when both differ
-    for attempt in range(2):
-        measured = _live_fr(tmp_path / f"attempt{attempt}")
-        before = len(differences)
-        for a, b in zip(lockstep, measured, strict=True):
-            point = ("amplitude_mrad", "frequency_hz")
-            assert [a[k] for k in point] == [b[k] for k in point]
-            if abs(b["gain_db"] - a["gain_db"]) > 0.5 or abs(b["phase_deg"] - a["phase_deg"]) > 4.0:
-                differences.append(f"run {attempt + 1}: lockstep {a}, live {b}")
-        if len(differences) == before:
-            return
-    pytest.fail("live against lockstep, twice:\n" + "\n".join(differences))
+    of its own (tests/live_runs.py says why)."""
+    lockstep = json.loads((lockstep_fr[0] / "run" / "fr.json").read_text())["points"]
+    live_runs.close_in_one_of_two(
+        lambda attempt: live_runs.fr_differences(lockstep, _live_fr(tmp_path / f"attempt{attempt}"))
+    )
 
 
 def _live_fr(folder) -> list[dict]:
@@ -389,7 +376,7 @@ def _live_fr(folder) -> list[dict]:
     command = [sys.executable, "-m", "rig.cli", "fr", *FR_OPTIONS, "--zenoh-connect",
                endpoint, "--config", str(config), "--timeout", "60", "--out",
                str(folder / "live")]  # fmt: skip
-    with live_controller.running(endpoint, config, folder / "flight"):
+    with live_runs.running(endpoint, config, folder / "flight"):
         live = subprocess.run(command, capture_output=True, text=True, timeout=240)
     assert live.returncode == 0, live.stderr[-2000:]
     return json.loads((folder / "live" / "fr.json").read_text())["points"]
@@ -452,7 +439,7 @@ def test_live_fr_refuses_a_decimated_stream_and_disarms_on_ctrl_c(tmp_path):
     assert "state_decimation = 2" in text
     sparse = tolerant_config(tmp_path / "sparse", tolerant_text(text))
     endpoint = free_loopback_endpoint()
-    sim = live_controller.start(endpoint, sparse, tmp_path / "sparse" / "flight")
+    sim = live_runs.start(endpoint, sparse, tmp_path / "sparse" / "flight")
     fr = [sys.executable, "-m", "rig.cli", "fr", "--axis", "alpha", "--amplitude", "2",
           "--stepped", "1,2", "--cycles", "20", "--timeout", "120"]  # fmt: skip
     try:
@@ -461,7 +448,7 @@ def test_live_fr_refuses_a_decimated_stream_and_disarms_on_ctrl_c(tmp_path):
             capture_output=True, text=True, timeout=180,
         )  # fmt: skip
     finally:
-        told = live_controller.stop(sim)
+        told = live_runs.stop(sim)
     assert refused.returncode == 2, refused.stderr[-2000:] + told
     assert "state_decimation = 2" in refused.stderr and "500 samples/s" in refused.stderr
     assert "Nyquist frequency is 250 Hz" in refused.stderr
@@ -493,13 +480,13 @@ def _interrupted_run(fr: list[str], folder) -> str | None:
 
     config = tolerant_config(folder)
     endpoint = free_loopback_endpoint()
-    sim = live_controller.start(endpoint, config, folder / "flight")
+    sim = live_runs.start(endpoint, config, folder / "flight")
     states: list[tuple[str, str]] = []
     session = zenoh.open(
         session_config(ZenohConfig.from_rig(load_config(config), listen=(), connect=(endpoint,)))
     )
     try:
-        assert wait_connected(session, 120.0), live_controller.stop(sim)
+        assert wait_connected(session, 120.0), live_runs.stop(sim)
         subscriber = session.declare_subscriber(  # noqa: F841 (kept: undeclared when freed)
             "rig/tvc/state",
             lambda sample: states.append(
@@ -521,14 +508,14 @@ def _interrupted_run(fr: list[str], folder) -> str | None:
             live.send_signal(signal.SIGINT)
         _, err = live.communicate(timeout=60)
         if live.returncode != 130:
-            return f"exit {live.returncode} (signalled: {signalled}): {err[-1500:]}\n{live_controller.stop(sim)}"
+            return f"exit {live.returncode} (signalled: {signalled}): {err[-1500:]}\n{live_runs.stop(sim)}"
         deadline = time.monotonic() + 20
         while time.monotonic() < deadline and states[-1][0] != "idle":
             time.sleep(0.05)
-        assert states[-1][0] == "idle", f"{states[-5:]}\n{live_controller.stop(sim)}"  # disarmed
+        assert states[-1][0] == "idle", f"{states[-5:]}\n{live_runs.stop(sim)}"  # disarmed
         assert not (folder / "o" / "fr.csv").exists()  # no results from a cut test
         return None
     finally:
         session.close()
         if sim.poll() is None:
-            live_controller.stop(sim)
+            live_runs.stop(sim)

@@ -162,14 +162,14 @@ def test_live_slew_hysteresis_and_drift_against_rigctl_run_sim(tmp_path):
     and its transport jitter another lag)."""
     from rig.acceptance.report import JSON_NAME
     from rig.zenoh_session import free_loopback_endpoint
-    from tests import live_controller
+    from tests import live_runs
     from tests.host_tolerant import tolerant_config
 
     procedure = tmp_path / "live.toml"
     procedure.write_text(LIVE, "utf-8")
     config = tolerant_config(tmp_path)
     endpoint = free_loopback_endpoint()
-    with live_controller.running(endpoint, config, tmp_path / "flight"):
+    with live_runs.running(endpoint, config, tmp_path / "flight"):
         live = subprocess.run(
             [sys.executable, "-m", "rig.cli", "acceptance", str(procedure), "--zenoh-connect",
              endpoint, "--config", str(config), "--timeout", "60", "--out",
