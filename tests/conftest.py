@@ -186,6 +186,19 @@ def pytest_configure(config: pytest.Config) -> None:
     config.pluginmanager.register(_KindCheck(), "rig-test-kinds")
 
 
+@pytest.hookimpl(tryfirst=True)
+def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:
+    """`-n auto` (pyproject's addopts): one worker more than the CPUs this process may
+    run on. The serial group's worker (below) spends much of its time waiting on the
+    wall clock (a controller starting, a simulator serving, a run of fixed length); with
+    a worker per CPU, a CPU then sat idle. Measured on the 2-core host, alone, one run
+    after the other (2026-12-18): 228 s of pytest with two workers, 207 s with three.
+    PYTEST_XDIST_AUTO_NUM_WORKERS, where set, still decides (xdist's own reading of it)."""
+    if "PYTEST_XDIST_AUTO_NUM_WORKERS" in os.environ:
+        return None
+    return len(os.sched_getaffinity(0)) + 1
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Which tests share a pytest-xdist worker (`--dist loadgroup`, pyproject's addopts);
     found from the markers and fixtures, not listed, so a new test cannot be forgotten.
