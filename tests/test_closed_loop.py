@@ -163,7 +163,9 @@ def _first_target_held(out: str) -> float | None:
 
 @pytest.mark.realtime
 def test_real_time_run_against_the_simulator_reaches_the_first_target(tmp_path):
-    """`rigctl run --sim --duration 5`: the demo's first target is 5 deg on alpha.
+    """`rigctl run --sim --duration 2`: the demo's first target is 5 deg on alpha, its
+    move and dwell over at t = 0.72 s (in lockstep: 116 cycles of move from the arm at
+    0.1 s, then 500 of dwell); the rest of the demo adds nothing this test looks at.
 
     This is wall-clock real time on a shared 2-core VM, whose host at times takes half
     the CPU away (seen as 50 % steal in `top`); the loop then misses deadlines and the
@@ -181,7 +183,7 @@ def test_real_time_run_against_the_simulator_reaches_the_first_target(tmp_path):
                 "run",
                 "--sim",
                 "--duration",
-                "5",
+                "2",
                 "--zenoh-listen",
                 free_loopback_endpoint(),
                 "--flight-dir",
