@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING
 from rig.cli.client.common import (
     COMMAND_TIMEOUT_S,
     EXIT_NO_CONTROLLER,
+    LIVE_TEST_TIMEOUT_HELP,
     CommandFailed,
     add_client_options,
 )
@@ -123,7 +124,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_client_options(
         parser,
         COMMAND_TIMEOUT_S,
-        timeout_help="live: wait at most S s to connect, for the state stream and for each reply",
+        timeout_help=LIVE_TEST_TIMEOUT_HELP,
         json_help="print report.json instead of the lines at the end",
     )
     parser.set_defaults(handler=cmd_acceptance)

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 from rig.cli.client.common import (
     COMMAND_TIMEOUT_S,
     EXIT_NO_CONTROLLER,
+    LIVE_TEST_TIMEOUT_HELP,
     CommandFailed,
     add_client_options,
 )
@@ -84,7 +85,7 @@ def add_where(parser: argparse.ArgumentParser) -> None:
     add_client_options(
         parser,
         COMMAND_TIMEOUT_S,
-        timeout_help="live: wait at most S s to connect, for the state stream and for each reply",
+        timeout_help=LIVE_TEST_TIMEOUT_HELP,
         json_help="print the results' JSON instead of the table",
     )
 

@@ -126,6 +126,13 @@ rig/<id>/cmd/program, see rig/telemetry/__init__.py):
 """
 
 
+LIVE_TEST_TIMEOUT_HELP = (
+    "live: wait at most S s to connect, for the state stream and for each reply"
+)
+"""--timeout of the commands that run tests on a live controller (`rigctl fr`, `step`,
+`triangle`, `hold`, `acceptance`): not one reply but a whole test's exchange."""
+
+
 class CommandFailed(Exception):
     """A one-line message for stderr and the exit status that goes with it."""
 
