@@ -14,7 +14,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from rig.cli import COMMAND_GROUPS, build_parser
+from rig.cli import COMMAND_GROUPS, COMMAND_MODULES, build_parser
 from rig.cli.run_command import RUN_EXITS
 from rig.cli.usage import EXIT_OK, EXIT_STATUS_HEADING, EXIT_USAGE, ExitStatus, Number
 
@@ -236,3 +236,45 @@ def test_the_clients_own_parser_parses_as_the_whole_one(argv):
     assert _comparable(own.parse_args(argv)) == _comparable(whole.parse_args(argv))
     assert set(_subparsers(own)) == set(COMMANDS)
     assert _subparsers(own)[argv[0]].format_help() == _subparsers(whole)[argv[0]].format_help()
+
+
+def test_the_command_modules_list_every_command_in_the_whole_parsers_order():
+    """`rig.cli.COMMAND_MODULES` (what `main` builds one module's parser from) names
+    every command of the whole parser once, in its order (its --help's)."""
+    from rig.cli import command_module
+
+    listed = [name for _, names in COMMAND_MODULES for name in names]
+    assert listed == list(_subparsers(build_parser()))
+    assert command_module("sim") == "sim_command" and command_module("--help") is None
+
+
+COMMAND_ARGVS = [
+    *CLIENT_ARGVS,
+    ["run", "--sim", "--duration", "1"],
+    ["run", "--sim", "--lockstep", "--duration", "2", "--scenario", "x.toml"],
+    ["sim", "--listen", "127.0.0.1:0", "--listen-canframe", "@"],
+    ["check-config", "x.toml"],
+    ["bench", "timing"],
+    ["monitor"],
+    ["record", "--out", "out.csv", "--json"],
+]
+
+
+@pytest.mark.parametrize("argv", COMMAND_ARGVS, ids=lambda a: " ".join(a))
+def test_a_commands_own_parser_parses_as_the_whole_one(argv):
+    """`rigctl run` (or any command named first) builds only the parser of the module
+    that adds it (its start-up, and its simulator's): it reads the command line as the
+    whole parser does."""
+    whole, own = build_parser(), build_parser(command=argv[0])
+    assert _comparable(own.parse_args(argv)) == _comparable(whole.parse_args(argv))
+
+
+@pytest.mark.parametrize("module", [module for module, _ in COMMAND_MODULES])
+def test_a_modules_own_parser_holds_its_commands_with_the_whole_ones_help(module):
+    """Each module's own parser has exactly the commands `COMMAND_MODULES` gives it
+    (so the table is what its `register` adds), each with the whole parser's help."""
+    names = dict(COMMAND_MODULES)[module]
+    whole, own = _subparsers(build_parser()), _subparsers(build_parser(command=names[0]))
+    assert list(own) == list(names)
+    for name in names:
+        assert own[name].format_help() == whole[name].format_help(), name

@@ -7,7 +7,8 @@ with its parser, its handler and its exit statuses: `offline` (check-config, pap
 `record`, `plot`, `replay`, `can_info`, `fr`, `step`, `triangle` and `hold` (the
 characterisation tests), `acceptance` (a procedure of them). Each imports what it
 needs inside its handler, so that `rigctl check-config` does not pay for matplotlib, a
-client command for none of the others (`build_parser(clients_only=True)`), and so that
+command for none of the others (`main` builds only the parser of the module that adds
+it: `COMMAND_MODULES`), and so that
 `rig` never imports the controller or the simulator at module level (docs/design.md,
 layout and boundaries).
 """
@@ -69,11 +70,44 @@ def _description() -> str:
     )
 
 
-def build_parser(clients_only: bool = False) -> argparse.ArgumentParser:
+COMMAND_MODULES = (
+    ("offline", ("check-config", "paper")),
+    ("bench_commands", ("bench",)),
+    ("campaign", ("campaign",)),
+    ("run_command", ("run",)),
+    ("sim_command", ("sim",)),
+    ("can_info", ("can-info",)),
+    ("client", ("arm", "disarm", "estop", "reset", "target", "program", "status")),
+    ("monitor", ("monitor",)),
+    ("record", ("record",)),
+    ("plot", ("plot",)),
+    ("replay", ("replay",)),
+    ("fr", ("fr",)),
+    ("step", ("step",)),
+    ("triangle", ("triangle",)),
+    ("hold", ("hold",)),
+    ("acceptance", ("acceptance",)),
+)
+"""The modules of `rig.cli` that add commands, in the order `build_parser` adds them
+(the order `rigctl --help` lists them in), with the commands each one's `register`
+adds (a test holds each to its `register`): `main` builds only the one module's for
+the command it is given."""
+
+
+def command_module(command: str) -> str | None:
+    """The module of `COMMAND_MODULES` that adds `command` (None: no command's name)."""
+    return next((module for module, names in COMMAND_MODULES if command in names), None)
+
+
+def build_parser(clients_only: bool = False, command: str | None = None) -> argparse.ArgumentParser:
     """rigctl's parser; `clients_only`: with only the client commands
-    (`rig.cli.client.COMMANDS`), parsed the same way: `main` builds that one for them,
-    so that a client's start-up neither imports nor builds every other command (the
-    whole parser costs ~0.15 s, a third of what a client command may take)."""
+    (`rig.cli.client.COMMANDS`), `command`: with only the commands of the module that
+    adds that one (`command_module`), parsed the same way. `main` builds only that
+    module's for a command named first, so that a command's start-up neither imports
+    nor builds every other command (the whole parser costs ~0.13 s of CPU, `run`'s
+    alone ~0.07 s: in `rigctl run --sim`, its simulator and every client command)."""
+    import importlib
+
     parser = argparse.ArgumentParser(
         prog="rigctl",
         description=_description(),
@@ -82,47 +116,11 @@ def build_parser(clients_only: bool = False) -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action=_VersionAction)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    if clients_only:
-        from rig.cli import client
-
-        client.register(sub)
-        return parser
-    # imported here, not above: a client command builds none of them (clients_only)
-    from rig.cli import (
-        acceptance,
-        bench_commands,
-        campaign,
-        can_info,
-        client,
-        fr,
-        hold,
-        monitor,
-        offline,
-        plot,
-        record,
-        replay,
-        run_command,
-        sim_command,
-        step,
-        triangle,
-    )
-
-    offline.register(sub)
-    bench_commands.register(sub)
-    campaign.register(sub)
-    run_command.register(sub)
-    sim_command.register(sub)
-    can_info.register(sub)
-    client.register(sub)
-    monitor.register(sub)
-    record.register(sub)
-    plot.register(sub)
-    replay.register(sub)
-    fr.register(sub)
-    step.register(sub)
-    triangle.register(sub)
-    hold.register(sub)
-    acceptance.register(sub)
+    only = "client" if clients_only else (command_module(command) if command else None)
+    # imported here, not above: a command builds none of the others'
+    for module, _ in COMMAND_MODULES:
+        if only is None or module == only:
+            importlib.import_module(f"rig.cli.{module}").register(sub)
     return parser
 
 
@@ -150,11 +148,11 @@ def _version() -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from rig.cli.client import COMMANDS as CLIENT_COMMANDS
-
     argv = list(sys.argv[1:] if argv is None else argv)
-    clients_only = bool(argv) and argv[0] in CLIENT_COMMANDS
-    args = build_parser(clients_only).parse_args(argv)
+    # a command named first: only its module's parser (anything else, `--help` or a
+    # name that is none, gets the whole one, which lists them all)
+    command = argv[0] if argv and command_module(argv[0]) is not None else None
+    args = build_parser(command=command).parse_args(argv)
     return args.handler(args)
 
 

@@ -51,6 +51,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from rig import telemetry
+from rig.cli import COMMAND_MODULES
 from rig.cli.client.commands import (
     _command,
     _report,
@@ -113,8 +114,9 @@ from rig.cli.client.status import (
 )
 from rig.cli.usage import EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, add_command
 
-COMMANDS = ("arm", "disarm", "estop", "reset", "target", "program", "status")
-"""The commands `register` adds (rigctl's main builds only these for one of them)."""
+COMMANDS = dict(COMMAND_MODULES)["client"]
+"""The commands `register` adds (rigctl's main builds only these for one of them):
+named once, in `rig.cli.COMMAND_MODULES`."""
 
 
 def register(sub: argparse._SubParsersAction) -> None:
