@@ -220,28 +220,57 @@ def reachable_angle_bounds(
     of the grid points inside the strokes, plus one step, since the true boundary lies
     less than a step beyond the last point inside. (Table 1's rig: about 0.51 and 0.56
     rad.) No pose of the platform lies beyond: an estimate there is not the platform's.
+
+    The grid's lengths in one numpy pass (`_grid_lengths`): the same bounds, to the bit,
+    as the pose-by-pose scan with `actuator_lengths` (tests/test_kinematics.py holds it
+    to one), in ~1 ms where that scan took ~36 ms of every controller's start-up.
     """
     count = round(span_rad / step_rad)
     grid = [k * step_rad for k in range(-count, count + 1)]
     low, high = model.stroke_min_m, model.stroke_max_m
-    reach = [-1.0, -1.0]
-    for alpha in grid:
-        for beta in grid:
-            d1, d2 = actuator_lengths(model, alpha, beta)
-            if low <= d1 <= high and low <= d2 <= high:
-                reach[0] = max(reach[0], abs(alpha))
-                reach[1] = max(reach[1], abs(beta))
-    if reach[0] < 0.0:
+    d1, d2 = _grid_lengths(model, grid)
+    inside = (low <= d1) & (d1 <= high) & (low <= d2) & (d2 <= high)
+    if not inside.any():
         raise ValueError(
             f"no pose of the grid (step {step_rad} rad) lies within the strokes"
             f" [{low}, {high}] m: the geometry cannot hold the platform"
         )
+    magnitude = np.abs(np.array(grid))
+    reach = (
+        float(magnitude[inside.any(axis=1)].max()),
+        float(magnitude[inside.any(axis=0)].max()),
+    )
     if max(reach) >= grid[-1]:
         raise ValueError(
             f"the platform reaches {max(reach)} rad within the strokes, the grid's edge:"
             f" scan beyond span_rad = {span_rad} rad"
         )
     return reach[0] + step_rad, reach[1] + step_rad
+
+
+def _grid_lengths(model: RigModel, grid: list[float]) -> tuple[np.ndarray, np.ndarray]:
+    """(d1, d2) at every (grid[i], grid[j]), arrays indexed [i, j] (alpha, beta): what
+    `actuator_lengths` gives there, to the bit. The sines and cosines are math's, as
+    its (numpy's may differ in the last bit), and the rest `_one_actuator`'s operations
+    in its order, each of them correctly rounded in numpy as in Python."""
+    sa = np.array([math.sin(a) for a in grid])[:, None]
+    ca = np.array([math.cos(a) for a in grid])[:, None]
+    sb = np.array([math.sin(b) for b in grid])[None, :]
+    cb = np.array([math.cos(b) for b in grid])[None, :]
+    lengths = []
+    for platform_joint, base_joint in (
+        (model.platform_joint_1_m, model.base_joint_1_m),
+        (model.platform_joint_2_m, model.base_joint_2_m),
+    ):
+        px, py, pz = platform_joint
+        bx, by, bz = base_joint
+        ry = ca * py - sa * pz
+        rz = sa * py + ca * pz
+        ux = cb * px + sb * rz - bx
+        uy = ry - by
+        uz = -sb * px + cb * rz - bz
+        lengths.append(np.sqrt(ux * ux + uy * uy + uz * uz))
+    return lengths[0], lengths[1]
 
 
 # --- articulation angle and its azimuth -----------------------------------------

@@ -21,6 +21,7 @@ from rig.kinematics import (
     platform_axis,
     platform_points,
     point_in_base,
+    reachable_angle_bounds,
     rotation_base_from_platform,
     theta_phi_from_alpha_beta,
     workspace_violation,
@@ -168,3 +169,66 @@ def test_workspace_check_names_actuator_and_limit(model):
     reason = workspace_violation(model, -0.7, 0.0)
     assert reason is not None and "actuator 2" in reason and "above" in reason
     assert workspace_violation(model, math.nan, 0.0) is not None
+
+
+def _scanned_bounds(model, step_rad=0.02, span_rad=1.5):
+    """The pose-by-pose scan `reachable_angle_bounds` was (the reference its numpy
+    pass is held to): None where no grid pose lies within the strokes."""
+    count = round(span_rad / step_rad)
+    grid = [k * step_rad for k in range(-count, count + 1)]
+    reach = [-1.0, -1.0]
+    for alpha in grid:
+        for beta in grid:
+            d1, d2 = actuator_lengths(model, alpha, beta)
+            inside = model.stroke_min_m <= d1 <= model.stroke_max_m
+            if inside and model.stroke_min_m <= d2 <= model.stroke_max_m:
+                reach[0] = max(reach[0], abs(alpha))
+                reach[1] = max(reach[1], abs(beta))
+    return None if reach[0] < 0.0 else (reach[0] + step_rad, reach[1] + step_rad)
+
+
+def _varied_models(model):
+    """The shipped rig, its strokes shortened and lengthened, joints moved, a coarser
+    and a finer grid: bounds set by either actuator, either axis, and other steps."""
+    yield model, 0.02
+    for low, high in ((0.20, 0.30), (0.24, 0.26), (0.2475, 0.2485), (0.10, 0.40)):
+        yield model._replace(stroke_min_m=low, stroke_max_m=high), 0.02
+    px, py, pz = model.platform_joint_1_m
+    yield model._replace(platform_joint_1_m=(px * 1.3, py, pz * 0.9)), 0.02
+    bx, by, bz = model.base_joint_2_m
+    yield model._replace(base_joint_2_m=(bx, by * 1.1, bz - 0.01)), 0.05
+    yield model, 0.013
+
+
+def test_reachable_bounds_are_the_pose_by_pose_scans_to_the_bit(model):
+    """The numpy pass gives the bounds of the scan with `actuator_lengths` exactly
+    (same lengths to the bit: math's sines, the same operations in the same order)."""
+    seen = set()
+    for varied, step in _varied_models(model):
+        expected = _scanned_bounds(varied, step)
+        if expected is None or max(expected) - step >= 1.5:
+            with pytest.raises(ValueError):
+                reachable_angle_bounds.__wrapped__(varied, step)
+        else:
+            assert reachable_angle_bounds.__wrapped__(varied, step) == expected
+        seen.add(expected)
+    assert len(seen) >= 6  # the variations did move the bounds
+
+
+def test_reachable_bounds_refuse_a_geometry_that_cannot_hold_the_platform(model):
+    nowhere = model._replace(stroke_min_m=0.5, stroke_max_m=0.6)
+    with pytest.raises(ValueError, match=r"no pose of the grid .* lies within the strokes"):
+        reachable_angle_bounds.__wrapped__(nowhere)
+    everywhere = model._replace(stroke_min_m=0.0, stroke_max_m=10.0)
+    with pytest.raises(ValueError, match="the grid's edge"):
+        reachable_angle_bounds.__wrapped__(everywhere)
+
+
+def test_the_grids_lengths_are_actuator_lengths_to_the_bit(model):
+    from rig.kinematics import _grid_lengths
+
+    grid = [k * 0.02 for k in range(-75, 76)]
+    d1, d2 = _grid_lengths(model, grid)
+    for i, alpha in enumerate(grid):
+        for j, beta in enumerate(grid):
+            assert (d1[i, j], d2[i, j]) == actuator_lengths(model, alpha, beta), (alpha, beta)
