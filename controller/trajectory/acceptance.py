@@ -36,6 +36,7 @@ from controller.trajectory.forces import (
 )
 from controller.trajectory.limits import AxisLimits, Envelope
 from controller.trajectory.reference import Pair
+from rig.axis import Axis  # not rig.protocol's: the checker's process never loads the DBC
 from rig.kinematics import actuator_lengths, cone_motion, workspace_violation
 from rig.program import (
     ConeSweep,
@@ -50,7 +51,6 @@ from rig.program import (
     TriangleProfile,
     item_kind,
 )
-from rig.protocol import Axis
 
 CONE_CHECK_POINTS = 72  # points of a cone checked against the workspace and the limits
 CONE_LIMIT_FRACTION = 0.98  # a cone may use this much of a limit (the samples miss peaks)

@@ -10,6 +10,8 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import Any, TypeAlias
 
+from rig.axis import Axis  # defined outside the protocol, re-exported as its own (rig/axis.py)
+
 COUNTER_MODULUS = 16
 """Alive counters of the protected frames are 4 bits: 0..15, wrapping."""
 SYNC_COUNTER_MODULUS = 256
@@ -17,18 +19,6 @@ SYNC_COUNTER_MODULUS = 256
 
 
 # --- enums: values are the raw values on the wire, names those of the DBC's VAL_ tables
-
-
-class Axis(Enum):
-    """Joint axis; the value is the index in `[alpha, beta]` vectors."""
-
-    ALPHA = 0
-    BETA = 1
-
-    # the inbox's samples are keyed by axis, set and looked up four times a cycle: an
-    # Enum's own hash is a Python call (hash of its name, ~0.15 us), the identity hash
-    # a C slot. Members are singletons compared by identity, so the two agree with ==.
-    __hash__ = object.__hash__
 
 
 class TransducerStatus(Enum):
