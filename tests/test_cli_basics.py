@@ -138,3 +138,45 @@ def test_a_client_command_imports_nothing_heavy():
     heavy |= {"rich", "cantools", "can"}
     found = sorted(name for name in imported if name.split(".")[0] in heavy)
     assert not found, f"imported by rigctl status: {found[:20]}"
+
+
+def _imported(argv: list[str]) -> set[str]:
+    """The modules a fresh interpreter running `argv` (after python -X importtime)
+    imports, read from its import log."""
+    import subprocess
+    import sys
+
+    done = subprocess.run(
+        [sys.executable, "-X", "importtime", *argv], capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    return {
+        line.rsplit("|", 1)[1].strip()
+        for line in done.stderr.splitlines()
+        if line.startswith("import time:") and "|" in line
+    }
+
+
+def test_a_command_imports_no_other_commands_module():
+    """`rigctl sim` (the simulator every `rigctl run --sim` starts) builds only its own
+    module's parser: none of the other command modules, nor the client package, is
+    imported (they cost ~0.07 s of CPU to import and build)."""
+    from rig.cli import COMMAND_MODULES
+
+    imported = _imported(["-m", "rig.cli", "sim", "--help"])
+    assert "rig.cli.usage" in imported, "the log was not read"
+    others = {f"rig.cli.{module}" for module, _ in COMMAND_MODULES} - {"rig.cli.sim_command"}
+    found = sorted(name for name in imported if name in others or name.startswith("rig.cli.client"))
+    assert not found, f"imported by rigctl sim: {found}"
+
+
+def test_the_checkers_process_loads_no_can_protocol_and_no_numba():
+    """What the program checker's spawned process imports to check programs (its module,
+    controller.program_checker) holds no CAN protocol (rig.protocol, cantools,
+    python-can: ~0.15 s of its start-up) and no numba: it never touches a frame nor
+    compiled code."""
+    imported = _imported(["-c", "import controller.program_checker"])
+    assert "controller.trajectory" in imported, "the log was not read"
+    heavy = {"cantools", "can", "numba", "llvmlite"}
+    found = sorted(n for n in imported if n.split(".")[0] in heavy or n.startswith("rig.protocol"))
+    assert not found, f"imported by the checker's process: {found[:20]}"

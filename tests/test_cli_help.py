@@ -278,3 +278,26 @@ def test_a_modules_own_parser_holds_its_commands_with_the_whole_ones_help(module
     assert list(own) == list(names)
     for name in names:
         assert own[name].format_help() == whole[name].format_help(), name
+
+
+def test_the_collector_is_paused_for_a_start_up_and_back_as_it_was():
+    import gc
+
+    from rig.cli.common import collector_paused
+
+    assert gc.isenabled()
+    with collector_paused():
+        assert not gc.isenabled()
+    assert gc.isenabled()
+    with pytest.raises(RuntimeError), collector_paused():
+        raise RuntimeError("a start-up that failed")
+    assert gc.isenabled()
+    with collector_paused(False):  # a lockstep run: left alone
+        assert gc.isenabled()
+    gc.disable()
+    try:
+        with collector_paused():  # off before (the loop froze the heap): stays off
+            pass
+        assert not gc.isenabled()
+    finally:
+        gc.enable()

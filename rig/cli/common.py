@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import gc
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -15,6 +17,29 @@ from rig.config import DEFAULT_CONFIG_PATH, ConfigError, RigConfig, load_config
 
 if TYPE_CHECKING:
     pass
+
+
+@contextlib.contextmanager
+def collector_paused(pause: bool = True) -> Iterator[None]:
+    """Python's cyclic collector off for a real-time start-up (`rigctl run`'s and `rigctl
+    sim`'s, up to where each collects once and freezes its heap before the first
+    deadline), back as it was after (`pause` False: left alone).
+
+    Why: what a start-up imports and loads (numba and the compiled code above all) is a
+    heap of ~130 000 objects, and the collector, run by allocation counts, scans it ~280
+    times on the way, three of them whole: 0.12-0.17 s of CPU of each process's 1-1.2 s
+    (measured 2026-12-18), to find ~1400 objects of cyclic garbage, which the one
+    collection at the freeze finds all the same."""
+    if not pause:
+        yield
+        return
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
 
 
 def load_or_report(path: Path) -> RigConfig | None:

@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from rig.cli.common import CONFIG_HELP, add_config, unusable_here, with_config
+from rig.cli.common import CONFIG_HELP, add_config, collector_paused, unusable_here, with_config
 from rig.cli.run_assembly import RunSpec, run_in_lockstep, run_in_real_time
 from rig.cli.usage import (
     EXIT_FAILURE,
@@ -168,6 +168,13 @@ and parsing programs on a thread still cost hundreds."""
 
 @with_config
 def cmd_run(args: argparse.Namespace, config: RigConfig) -> int:
+    # a real-time run: no collector in its start-up, up to the heap's freeze before the
+    # loop (rig.cli.run.run_realtime; collector_paused); a lockstep run keeps it
+    with collector_paused(not args.lockstep):
+        return _run(args, config)
+
+
+def _run(args: argparse.Namespace, config: RigConfig) -> int:
     spec = run_spec(args, config)
     if isinstance(spec, int):
         return spec

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from rig.cli.common import CONFIG_HELP, add_config, with_config
+from rig.cli.common import CONFIG_HELP, add_config, collector_paused, with_config
 from rig.cli.usage import (
     EXIT_FAILURE,
     EXIT_OK,
@@ -54,18 +54,20 @@ def cmd_sim(args: argparse.Namespace, config: RigConfig) -> int:
     # run's): a stuck reader must not stall the plant the controller is sampling
     with console_session():
         try:
-            if args.parent_fd is not None:  # started by `rigctl run --sim`: end with it
-                exit_with_parent(args.parent_fd)
-            from plant_sim.scenario import NO_FAULTS, load_scenario
+            # no collector until _prepare's collection and freeze (collector_paused)
+            with collector_paused():
+                if args.parent_fd is not None:  # started by `rigctl run --sim`: end with it
+                    exit_with_parent(args.parent_fd)
+                from plant_sim.scenario import NO_FAULTS, load_scenario
 
-            scenario = NO_FAULTS
-            if args.scenario is not None:
-                try:
-                    scenario = load_scenario(args.scenario, config.plant.mismatch)
-                except ConfigError as exc:
-                    print(f"rigctl: invalid scenario {exc}", file=sys.stderr)
-                    return EXIT_FAILURE
-            simulator, rt_summary = _prepare(config, scenario)
+                scenario = NO_FAULTS
+                if args.scenario is not None:
+                    try:
+                        scenario = load_scenario(args.scenario, config.plant.mismatch)
+                    except ConfigError as exc:
+                        print(f"rigctl: invalid scenario {exc}", file=sys.stderr)
+                        return EXIT_FAILURE
+                simulator, rt_summary = _prepare(config, scenario)
             served = _serve(args, simulator, scenario.name, rt_summary, signals)
             if isinstance(served, int):
                 return served
