@@ -91,7 +91,9 @@ class RunResult:
 
 def demo_program() -> list[ProgramItem]:
     """A few steps and a cone sweep: what `rigctl run --sim` does when told nothing."""
-    from controller.trajectory import ConeSweep, Target
+    # the vocabulary's, not controller.trajectory's (the same classes): built before the
+    # simulator is spawned, it would hold the spawn back by that package's import
+    from rig.program import ConeSweep, Target
 
     return [
         Target(math.radians(5.0), 0.0, 0.5),
