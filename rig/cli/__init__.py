@@ -1,16 +1,16 @@
 """`rigctl`: the one front door that assembles the rig's parts.
 
 This module holds only the parser's top (its description, its exit statuses, the
-commands by task, `--version`) and `main`; each command lives in a module of its own,
-with its parser, its handler and its exit statuses: `offline` (check-config, paper),
+commands by task, the modules that add them, `--version`) and `main`; each command
+lives in a module of its own, with its parser, its handler and its exit statuses:
+`offline` (check-config, paper),
 `bench_commands`, `campaign`, `run_command`, `sim_command`, `client` (arm ... status), `monitor`,
 `record`, `plot`, `replay`, `can_info`, `fr`, `step`, `triangle` and `hold` (the
 characterisation tests), `acceptance` (a procedure of them). Each imports what it
 needs inside its handler, so that `rigctl check-config` does not pay for matplotlib, a
 command for none of the others (`main` builds only the parser of the module that adds
-it: `COMMAND_MODULES`), and so that
-`rig` never imports the controller or the simulator at module level (docs/design.md,
-layout and boundaries).
+it: `COMMAND_MODULES`), and so that `rig` never imports the controller or the
+simulator at module level (docs/design.md, layout and boundaries).
 """
 
 from __future__ import annotations
