@@ -40,6 +40,7 @@ sorted by a list of commands.
 from __future__ import annotations
 
 import collections
+import contextlib
 import functools
 import multiprocessing.process
 import os
@@ -197,6 +198,30 @@ def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:
     if "PYTEST_XDIST_AUTO_NUM_WORKERS" in os.environ:
         return None
     return len(os.sched_getaffinity(0)) + 1
+
+
+BESIDE_NICENESS = 5
+"""The niceness a worker runs a test at (and every process that test starts) when the
+test is not of the serial group. The serial group is the suite's longest path: its
+real-time runs' start-ups, simulators and clients run at normal priority, and the tests
+beside it take the CPU it leaves (at 5, about a quarter of a contended CPU; the loops
+themselves are at SCHED_FIFO either way). Under xdist only (with `-n 0` nothing runs
+beside). `.ci/run` on fresh clones, alone on the 2-core host, alternated (2026-12-18):
+182-184 s of pytest without, 174-175 s with."""
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> None:
+    """Each test at its niceness (`BESIDE_NICENESS`): 0 for the serial group's tests. A
+    worker that may not lower its niceness again (not root, no CAP_SYS_NICE) stays at
+    whatever it has: its tests then share the CPU evenly, as without this."""
+    if "PYTEST_XDIST_WORKER" not in os.environ:
+        return
+    serial = any(mark.args == ("realtime",) for mark in item.iter_markers("xdist_group"))
+    wanted = 0 if serial else BESIDE_NICENESS
+    if os.getpriority(os.PRIO_PROCESS, 0) != wanted:
+        with contextlib.suppress(PermissionError):
+            os.setpriority(os.PRIO_PROCESS, 0, wanted)
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
