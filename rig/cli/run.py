@@ -336,16 +336,19 @@ class StopFlag:
     attribute takes no lock. Nothing may `wait` on this: the loops poll it.
     """
 
-    __slots__ = ("_set", "at_s")
+    __slots__ = ("_set", "at_s", "by")
 
     def __init__(self) -> None:
         self._set = False
         self.at_s: float | None = None
         """When it was first set (time.monotonic): the teardown's deadline counts from it."""
+        self.by: str | None = None
+        """What first set it (a signal's name), for the line that says so."""
 
-    def set(self) -> None:
+    def set(self, by: str | None = None) -> None:
         if self.at_s is None:
             self.at_s = time.monotonic()
+            self.by = by
         self._set = True
 
     def is_set(self) -> bool:
@@ -354,7 +357,57 @@ class StopFlag:
 
 class StartupInterrupted(BaseException):
     """A SIGINT or SIGTERM before the loop ran: the start is abandoned, everything opened
-    so far is closed (not an Exception: no `except Exception` on the way may swallow it)."""
+    so far is closed (not an Exception: no `except Exception` on the way may swallow it).
+
+    The signal handler raises it where the signal finds the main thread. Where that is
+    code whose exceptions Python cannot pass on (a weakref callback, as importlib's
+    module locks' during an import, a `__del__`, a gc callback), Python reports it as
+    "Exception ignored", with a traceback, and carries on: the start goes on with its
+    stop flag set. `hush_lost_interrupts` keeps that report out of the output, and
+    `raise_if_interrupted` at the start-up's next steps abandons the start there
+    (seen: a Ctrl-C 0.3 s into `rigctl run --sim`, in CI, 2026-12-18)."""
+
+
+RAISE_DEFERRED_IN = frozenset({"numba", "llvmlite"})
+"""Packages a start-up's signal does not raise inside (`raise_now`): their Python code
+frees and hands over native resources (LLVM's modules, passes, object caches), and an
+exception landing halfway leaves them half-freed (seen in tracebacks: llvmlite's
+`__del__`/`close`, its object cache's callback, during a SIGINT's StartupInterrupted;
+and one start of 110 so interrupted ended in a segmentation fault, 2026-12-18)."""
+
+
+def raise_now(frame: Any) -> bool:
+    """Whether a signal handler may raise StartupInterrupted where `frame` (the one the
+    signal interrupted) is: not inside `RAISE_DEFERRED_IN`'s code, at any depth. Where it
+    may not, the stop flag alone is set, and the start-up's next `raise_if_interrupted`
+    abandons the start instead (after the compile or load under way)."""
+    while frame is not None:
+        if str(frame.f_globals.get("__name__", "")).partition(".")[0] in RAISE_DEFERRED_IN:
+            return False
+        frame = frame.f_back
+    return True
+
+
+def raise_if_interrupted(stop: StopFlag) -> None:
+    """A start-up's step: StartupInterrupted if a signal came before it (`stop` is set
+    only by the signal handlers of `rigctl run` and `rigctl sim`)."""
+    if stop.is_set():
+        raise StartupInterrupted(stop.by or "a signal")
+
+
+def hush_lost_interrupts() -> None:
+    """sys.unraisablehook no longer reports a StartupInterrupted that Python could not
+    raise on (see there); every other unraisable exception is reported as before."""
+    previous = sys.unraisablehook
+    if getattr(previous, "hushes_startup_interrupts", False):
+        return
+
+    def hook(unraisable: Any) -> None:
+        if not isinstance(unraisable.exc_value, StartupInterrupted):
+            previous(unraisable)
+
+    hook.hushes_startup_interrupts = True  # type: ignore[attr-defined]
+    sys.unraisablehook = hook
 
 
 # The teardown after the loop, step by step in reverse order of opening, each bounded:

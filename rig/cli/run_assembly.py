@@ -187,6 +187,7 @@ class _RealTimeRun:
         else:
             channel = spec.channel
             run.import_controller(spec.config, lambda line: print(line, flush=True))
+            run.raise_if_interrupted(self.stop)  # (StartupInterrupted: why here)
         assert channel is not None and spec.zenoh is not None  # (run_spec: with --hw, not lockstep)
         self._open_bus(stack, channel)
         service = self._open_zenoh(stack, spec.zenoh)
@@ -239,6 +240,7 @@ class _RealTimeRun:
             sim.spawn()
             # meanwhile: the two start-ups overlap
             run.import_controller(self.spec.config, lambda line: print(line, flush=True))
+            run.raise_if_interrupted(self.stop)  # (StartupInterrupted: why here)
             sim.wait_ready(on_line=print)
         except sim_process.SimulatorStartError as exc:
             raise _Refused(EXIT_FAILURE, f"rigctl: the simulator did not start: {exc}") from None
@@ -358,7 +360,10 @@ def _install_shutdown(
     | first | start-up abandoned (`StartupInterrupted`), exit 0 | `stop`: nulls, close, exit 0 |
     | second | exit at once (status 1), `children` (the simulator) killed | the same |
 
-    An abandoned start-up closes everything opened so far (the run's ExitStack).
+    An abandoned start-up closes everything opened so far (the run's ExitStack). It is
+    abandoned at once, or, where the signal found numba's or llvmlite's code
+    (`rig.cli.run.raise_now`) or Python could not raise on (`StartupInterrupted`), at the
+    start-up's next step: after the controller's imports, or before the loop.
 
     After a second signal the valve nodes go to fail-safe on their command timeout.
     Nothing here waits on output: the message is one non-blocking write (`out`, the
@@ -367,7 +372,12 @@ def _install_shutdown(
     import os
     import signal
 
-    from rig.cli.run import StartupInterrupted
+    from rig.cli.run import (
+        StartupInterrupted,
+        hush_lost_interrupts,
+        raise_if_interrupted,
+        raise_now,
+    )
     from rig.console import Stream
 
     starting = True
@@ -383,14 +393,16 @@ def _install_shutdown(
                 " their command timeout)",
             )
             os._exit(EXIT_FAILURE)
-        stop.set()
-        if starting:
+        stop.set(signal.Signals(signum).name)
+        if starting and raise_now(frame):  # (else the start-up's next step raises it)
             raise StartupInterrupted(signal.Signals(signum).name)
 
     def loop_starting() -> None:
         nonlocal starting
+        raise_if_interrupted(stop)  # a signal whose raise Python lost (StartupInterrupted)
         starting = False
 
+    hush_lost_interrupts()
     signal.signal(signal.SIGTERM, handler)
     signal.signal(signal.SIGINT, handler)
     return loop_starting

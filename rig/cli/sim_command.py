@@ -45,7 +45,7 @@ def _parse_records_listen(spec: str) -> Endpoint:
 
 @with_config
 def cmd_sim(args: argparse.Namespace, config: RigConfig) -> int:
-    from rig.cli.run import StartupInterrupted
+    from rig.cli.run import StartupInterrupted, raise_if_interrupted
     from rig.cli.sim_process import exit_with_parent
     from rig.console import console_session
 
@@ -68,6 +68,7 @@ def cmd_sim(args: argparse.Namespace, config: RigConfig) -> int:
                         print(f"rigctl: invalid scenario {exc}", file=sys.stderr)
                         return EXIT_FAILURE
                 simulator, rt_summary = _prepare(config, scenario)
+            raise_if_interrupted(signals.stop)  # a signal whose raise Python lost
             served = _serve(args, simulator, scenario.name, rt_summary, signals)
             if isinstance(served, int):
                 return served
@@ -81,25 +82,28 @@ def cmd_sim(args: argparse.Namespace, config: RigConfig) -> int:
 
 class _Signals:
     """SIGTERM and SIGINT for `rigctl sim`: they set `stop`; before it serves, they
-    abandon the start (compiling the physics takes seconds) at once."""
+    abandon the start (compiling the physics takes seconds) at once, or after `_prepare`
+    where the signal found numba's or llvmlite's code (`rig.cli.run.raise_now`) or
+    Python could not raise on (`rig.cli.run.StartupInterrupted`)."""
 
     def __init__(self) -> None:
         import signal
 
-        from rig.cli.run import StopFlag
+        from rig.cli.run import StopFlag, hush_lost_interrupts
 
         self.stop = StopFlag()  # set from the signal handler: no lock (StopFlag says why)
         self.serving = False
+        hush_lost_interrupts()  # (StartupInterrupted says why)
         signal.signal(signal.SIGTERM, self._on_signal)
         signal.signal(signal.SIGINT, self._on_signal)
 
     def _on_signal(self, signum: int, frame: Any) -> None:
         import signal
 
-        from rig.cli.run import StartupInterrupted
+        from rig.cli.run import StartupInterrupted, raise_now
 
-        self.stop.set()
-        if not self.serving:
+        self.stop.set(signal.Signals(signum).name)
+        if not self.serving and raise_now(frame):  # (else after _prepare)
             raise StartupInterrupted(signal.Signals(signum).name)
 
 
