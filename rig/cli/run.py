@@ -373,7 +373,7 @@ RAISE_DEFERRED_IN = frozenset({"numba", "llvmlite"})
 frees and hands over native resources (LLVM's modules, passes, object caches), and an
 exception landing halfway leaves them half-freed (seen in tracebacks: llvmlite's
 `__del__`/`close`, its object cache's callback, during a SIGINT's StartupInterrupted;
-and one start of 110 so interrupted ended in a segmentation fault, 2026-12-18)."""
+and one start of 140 so interrupted ended in a segmentation fault, 2026-12-18)."""
 
 
 def raise_now(frame: Any) -> bool:
