@@ -252,25 +252,37 @@ def _grid_lengths(model: RigModel, grid: list[float]) -> tuple[np.ndarray, np.nd
     """(d1, d2) at every (grid[i], grid[j]), arrays indexed [i, j] (alpha, beta): what
     `actuator_lengths` gives there, to the bit. The sines and cosines are math's, as
     its (numpy's may differ in the last bit), and the rest `_one_actuator`'s operations
-    in its order, each of them correctly rounded in numpy as in Python."""
+    in its order (`actuator_vectors`), each of them correctly rounded in numpy as in
+    Python."""
     sa = np.array([math.sin(a) for a in grid])[:, None]
     ca = np.array([math.cos(a) for a in grid])[:, None]
     sb = np.array([math.sin(b) for b in grid])[None, :]
     cb = np.array([math.cos(b) for b in grid])[None, :]
-    lengths = []
-    for platform_joint, base_joint in (
-        (model.platform_joint_1_m, model.base_joint_1_m),
-        (model.platform_joint_2_m, model.base_joint_2_m),
-    ):
-        px, py, pz = platform_joint
-        bx, by, bz = base_joint
-        ry = ca * py - sa * pz
-        rz = sa * py + ca * pz
-        ux = cb * px + sb * rz - bx
-        uy = ry - by
-        uz = -sb * px + cb * rz - bz
-        lengths.append(np.sqrt(ux * ux + uy * uy + uz * uz))
-    return lengths[0], lengths[1]
+    d1 = actuator_vectors(model.platform_joint_1_m, model.base_joint_1_m, sa, ca, sb, cb)[5]
+    d2 = actuator_vectors(model.platform_joint_2_m, model.base_joint_2_m, sa, ca, sb, cb)[5]
+    return d1, d2
+
+
+def actuator_vectors(
+    platform_joint: Vec3,
+    base_joint: Vec3,
+    sa: np.ndarray,
+    ca: np.ndarray,
+    sb: np.ndarray,
+    cb: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """`_one_actuator`'s terms on numpy arrays of the angles' sines and cosines (any
+    shapes that broadcast): (ry, rz) the joint's R coordinates, (ux, uy, uz) the vector
+    from C2i to C3i, d its length (m), in `_one_actuator`'s operations and order. Its
+    callers take the sines and cosines they need (numpy's, or math's to the bit)."""
+    px, py, pz = platform_joint
+    bx, by, bz = base_joint
+    ry = ca * py - sa * pz
+    rz = sa * py + ca * pz
+    ux = cb * px + sb * rz - bx
+    uy = ry - by
+    uz = -sb * px + cb * rz - bz
+    return ry, rz, ux, uy, uz, np.sqrt(ux * ux + uy * uy + uz * uz)
 
 
 # --- articulation angle and its azimuth -----------------------------------------

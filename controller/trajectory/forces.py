@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rig.hydraulics import HydraulicParams
+from rig.kinematics import actuator_vectors
 from rig.model import RigModel
 from rig.program import ProgramItem
 
@@ -143,14 +144,8 @@ def actuator_forces(
     sa, ca, sb, cb = np.sin(alpha), np.cos(alpha), np.sin(beta), np.cos(beta)
 
     def one(platform_joint, base_joint):
-        px, py, pz = platform_joint
-        bx, by, bz = base_joint
-        ry = ca * py - sa * pz
-        rz = sa * py + ca * pz
-        ux = cb * px + sb * rz - bx
-        uy = ry - by
-        uz = -sb * px + cb * rz - bz
-        d = np.sqrt(ux * ux + uy * uy + uz * uz)
+        ry, rz, ux, uy, uz, d = actuator_vectors(platform_joint, base_joint, sa, ca, sb, cb)
+        px = platform_joint[0]
         dd_dalpha = (ux * sb * ry - uy * rz + uz * cb * ry) / d
         dd_dbeta = (ux * (cb * rz - sb * px) - uz * (cb * px + sb * rz)) / d
         return d, dd_dalpha, dd_dbeta
