@@ -232,7 +232,7 @@ def test_the_clients_own_parser_parses_as_the_whole_one(argv):
     from rig.cli import build_parser
     from rig.cli.client import COMMANDS
 
-    whole, own = build_parser(), build_parser(clients_only=True)
+    whole, own = build_parser(), build_parser(command=argv[0])
     assert _comparable(own.parse_args(argv)) == _comparable(whole.parse_args(argv))
     assert set(_subparsers(own)) == set(COMMANDS)
     assert _subparsers(own)[argv[0]].format_help() == _subparsers(whole)[argv[0]].format_help()

@@ -99,13 +99,13 @@ def command_module(command: str) -> str | None:
     return next((module for module, names in COMMAND_MODULES if command in names), None)
 
 
-def build_parser(clients_only: bool = False, command: str | None = None) -> argparse.ArgumentParser:
-    """rigctl's parser; `clients_only`: with only the client commands
-    (`rig.cli.client.COMMANDS`), `command`: with only the commands of the module that
-    adds that one (`command_module`), parsed the same way. `main` builds only that
-    module's for a command named first, so that a command's start-up neither imports
-    nor builds every other command (the whole parser costs ~0.13 s of CPU, `run`'s
-    alone ~0.07 s: in `rigctl run --sim`, its simulator and every client command)."""
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """rigctl's parser; `command`: with only the commands of the module that adds that
+    one (`command_module`; for a client command, all of `rig.cli.client.COMMANDS`),
+    parsed the same way. `main` builds only that module's for a command named first,
+    so that a command's start-up neither imports nor builds every other command (the
+    whole parser costs ~0.13 s of CPU, `run`'s alone ~0.07 s: in `rigctl run --sim`, its
+    simulator and every client command)."""
     import importlib
 
     parser = argparse.ArgumentParser(
@@ -116,7 +116,7 @@ def build_parser(clients_only: bool = False, command: str | None = None) -> argp
     )
     parser.add_argument("--version", action=_VersionAction)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    only = "client" if clients_only else (command_module(command) if command else None)
+    only = command_module(command) if command else None
     # imported here, not above: a command builds none of the others'
     for module, _ in COMMAND_MODULES:
         if only is None or module == only:
