@@ -388,6 +388,18 @@ def raise_now(frame: Any) -> bool:
     return True
 
 
+def on_startup_signal(stop: StopFlag, signum: int, frame: Any, starting: bool) -> None:
+    """The first signal's rule of `rigctl run`'s and `rigctl sim`'s handlers: `stop` set,
+    naming the signal; while `starting`, the start abandoned at once (StartupInterrupted)
+    where `raise_now` allows, else at the start-up's next `raise_if_interrupted`."""
+    import signal
+
+    name = signal.Signals(signum).name
+    stop.set(name)
+    if starting and raise_now(frame):
+        raise StartupInterrupted(name)
+
+
 def raise_if_interrupted(stop: StopFlag) -> None:
     """A start-up's step: StartupInterrupted if a signal came before it (`stop` is set
     only by the signal handlers of `rigctl run` and `rigctl sim`)."""

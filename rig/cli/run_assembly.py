@@ -372,12 +372,7 @@ def _install_shutdown(
     import os
     import signal
 
-    from rig.cli.run import (
-        StartupInterrupted,
-        hush_lost_interrupts,
-        raise_if_interrupted,
-        raise_now,
-    )
+    from rig.cli.run import hush_lost_interrupts, on_startup_signal, raise_if_interrupted
     from rig.console import Stream
 
     starting = True
@@ -393,9 +388,7 @@ def _install_shutdown(
                 " their command timeout)",
             )
             os._exit(EXIT_FAILURE)
-        stop.set(signal.Signals(signum).name)
-        if starting and raise_now(frame):  # (else the start-up's next step raises it)
-            raise StartupInterrupted(signal.Signals(signum).name)
+        on_startup_signal(stop, signum, frame, starting)
 
     def loop_starting() -> None:
         nonlocal starting

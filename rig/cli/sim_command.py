@@ -98,13 +98,9 @@ class _Signals:
         signal.signal(signal.SIGINT, self._on_signal)
 
     def _on_signal(self, signum: int, frame: Any) -> None:
-        import signal
+        from rig.cli.run import on_startup_signal
 
-        from rig.cli.run import StartupInterrupted, raise_now
-
-        self.stop.set(signal.Signals(signum).name)
-        if not self.serving and raise_now(frame):  # (else after _prepare)
-            raise StartupInterrupted(signal.Signals(signum).name)
+        on_startup_signal(self.stop, signum, frame, starting=not self.serving)
 
 
 def _prepare(config: RigConfig, scenario: Scenario) -> tuple[Simulator, str]:
