@@ -519,48 +519,56 @@ def test_sigint_at_any_moment_of_the_start_ends_it_quietly(tmp_path, moment):
 # --- the start-up's and the stop's own rules (in this process) --------------------------
 
 
-def test_a_signal_whose_raise_python_loses_still_abandons_the_start(capfd):
+@pytest.fixture
+def own_signal_handlers(monkeypatch):
+    """SIGINT's and SIGTERM's handlers and sys.unraisablehook put back after the test
+    (the run's and the simulator's handlers are installed in this process)."""
+    monkeypatch.setattr(sys, "unraisablehook", sys.unraisablehook)
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    yield
+    for number, handler in saved.items():
+        signal.signal(number, handler)
+
+
+def _in_a_weakref_callback(call) -> None:
+    """`call()` run as a weakref callback, where Python cannot raise an exception on (it
+    reports it to sys.unraisablehook and carries on), as importlib's module locks' are."""
+    import weakref
+
+    class Held:
+        pass
+
+    held = Held()
+    ref = weakref.ref(held, lambda _: call())  # noqa: F841
+    del held  # the callback runs here
+
+
+def test_a_signal_whose_raise_python_loses_still_abandons_the_start(capfd, own_signal_handlers):
     """A SIGINT whose StartupInterrupted is raised inside a weakref callback (as
     importlib's module locks' are, during an import: seen in CI, a Ctrl-C 0.3 s into
     the start): Python cannot raise it on and carries on. Nothing of it is printed, and
     the start-up's next step abandons the start, naming the signal: `loop_starting`,
     just before the loop, for `rigctl run`; the same check after the simulator's
     preparation for `rigctl sim`."""
-    import weakref
-
     from rig.cli.run import StartupInterrupted, StopFlag, raise_if_interrupted
     from rig.cli.run_assembly import _install_shutdown
     from rig.cli.sim_command import _Signals
 
-    class Held:
-        pass
-
-    def lost_in_a_callback(handler) -> None:
-        held = Held()
-        ref = weakref.ref(held, lambda _: handler(signal.SIGINT, None))  # noqa: F841
-        del held  # the callback runs here, and its exception cannot go on
-
-    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-    saved_hook = sys.unraisablehook
-    try:
-        stop = StopFlag()
-        loop_starting = _install_shutdown(stop, None, [])  # (its output: a second signal's)
-        lost_in_a_callback(signal.getsignal(signal.SIGINT))
-        assert stop.is_set() and stop.by == "SIGINT"
-        with pytest.raises(StartupInterrupted, match=r"^SIGINT$"):
-            loop_starting()
-        signals = _Signals()
-        lost_in_a_callback(signals._on_signal)
-        with pytest.raises(StartupInterrupted, match=r"^SIGINT$"):
-            raise_if_interrupted(signals.stop)
-    finally:
-        for number, handler in saved.items():
-            signal.signal(number, handler)
-        sys.unraisablehook = saved_hook
+    stop = StopFlag()
+    loop_starting = _install_shutdown(stop, None, [])  # (its output: a second signal's)
+    handler = signal.getsignal(signal.SIGINT)
+    _in_a_weakref_callback(lambda: handler(signal.SIGINT, None))
+    assert stop.is_set() and stop.by == "SIGINT"
+    with pytest.raises(StartupInterrupted, match=r"^SIGINT$"):
+        loop_starting()
+    signals = _Signals()
+    _in_a_weakref_callback(lambda: signals._on_signal(signal.SIGINT, None))
+    with pytest.raises(StartupInterrupted, match=r"^SIGINT$"):
+        raise_if_interrupted(signals.stop)
     assert capfd.readouterr().err == ""
 
 
-def test_a_signal_inside_numba_or_llvmlite_is_raised_at_the_next_step():
+def test_a_signal_inside_numba_or_llvmlite_is_raised_at_the_next_step(own_signal_handlers):
     """A start-up's SIGINT that finds the main thread inside numba's or llvmlite's code
     (their Python code frees native resources: a raise halfway leaves them half-freed)
     only sets the stop flag, at any depth below them; `loop_starting` then abandons the
@@ -568,64 +576,41 @@ def test_a_signal_inside_numba_or_llvmlite_is_raised_at_the_next_step():
     from rig.cli.run import StartupInterrupted, StopFlag
     from rig.cli.run_assembly import _install_shutdown
 
-    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-    saved_hook = sys.unraisablehook
-    try:
-        for package in ("numba", "llvmlite"):
-            stop = StopFlag()
-            loop_starting = _install_shutdown(stop, None, [])
-            handler = signal.getsignal(signal.SIGINT)
-            # a frame of the package's, and the handler called from a frame below it
-            below = {"__name__": "rig.somewhere", "handler": handler, "signal": signal}
-            exec("def below():\n    handler(signal.SIGINT, sys._getframe())", below)
-            below["sys"] = sys
-            inside = {"__name__": f"{package}.core.somewhere", "below": below["below"]}
-            exec("def inside():\n    below()", inside)
-            inside["inside"]()  # no raise here
-            assert stop.is_set() and stop.by == "SIGINT"
-            with pytest.raises(StartupInterrupted, match=r"^SIGINT$"):
-                loop_starting()
+    for package in ("numba", "llvmlite"):
         stop = StopFlag()
-        _install_shutdown(stop, None, [])
+        loop_starting = _install_shutdown(stop, None, [])
+        handler = signal.getsignal(signal.SIGINT)
+        # a frame of the package's, and the handler called from a frame below it
+        below = {"__name__": "rig.somewhere", "handler": handler, "signal": signal, "sys": sys}
+        exec("def below():\n    handler(signal.SIGINT, sys._getframe())", below)
+        inside = {"__name__": f"{package}.core.somewhere", "below": below["below"]}
+        exec("def inside():\n    below()", inside)
+        inside["inside"]()  # no raise here
+        assert stop.is_set() and stop.by == "SIGINT"
         with pytest.raises(StartupInterrupted, match=r"^SIGINT$"):
-            signal.getsignal(signal.SIGINT)(signal.SIGINT, sys._getframe())
-    finally:
-        for number, handler in saved.items():
-            signal.signal(number, handler)
-        sys.unraisablehook = saved_hook
+            loop_starting()
+    stop = StopFlag()
+    _install_shutdown(stop, None, [])
+    with pytest.raises(StartupInterrupted, match=r"^SIGINT$"):
+        signal.getsignal(signal.SIGINT)(signal.SIGINT, sys._getframe())
 
 
-def test_only_a_lost_startup_interrupt_is_hushed():
+def test_only_a_lost_startup_interrupt_is_hushed(monkeypatch):
     """hush_lost_interrupts drops the report of a StartupInterrupted Python could not
     raise on, and passes on every other unraisable exception, once however often it is
     installed."""
-    import weakref
-
     from rig.cli.run import StartupInterrupted, hush_lost_interrupts
 
     reported: list[BaseException] = []
+    monkeypatch.setattr(sys, "unraisablehook", lambda u: reported.append(u.exc_value))
+    hush_lost_interrupts()
+    hush_lost_interrupts()
+    for exception in (StartupInterrupted("SIGTERM"), other := ValueError("not a signal's")):
 
-    class Held:
-        pass
-
-    def raised_in_a_callback(exception: BaseException) -> None:
-        def callback(_):
+        def raised(exception=exception):
             raise exception
 
-        held = Held()
-        ref = weakref.ref(held, callback)  # noqa: F841
-        del held
-
-    saved_hook = sys.unraisablehook
-    try:
-        sys.unraisablehook = lambda unraisable: reported.append(unraisable.exc_value)
-        hush_lost_interrupts()
-        hush_lost_interrupts()
-        raised_in_a_callback(StartupInterrupted("SIGTERM"))
-        other = ValueError("not a signal's")
-        raised_in_a_callback(other)
-    finally:
-        sys.unraisablehook = saved_hook
+        _in_a_weakref_callback(raised)
     assert reported == [other]
 
 
