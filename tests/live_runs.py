@@ -64,14 +64,14 @@ def fr_differences(lockstep: list[dict], live: list[dict]) -> list[str]:
     return found
 
 
-def close_in_one_of_two(differences_of_run: Callable[[int], list[str]]) -> None:
+def close_in_one_of_two(differences_of_run: Callable[[int], list[str]]) -> int:
     """Passes when the first run (`differences_of_run(0)`) or, failing it, a second
-    (`differences_of_run(1)`) is close to lockstep; else fails naming both runs'
-    differences (the module docstring: why two)."""
+    (`differences_of_run(1)`) is close to lockstep, and says which (0 or 1); else fails
+    naming both runs' differences (the module docstring: why two)."""
     found = []
     for attempt in range(2):
         differences = differences_of_run(attempt)
         if not differences:
-            return
+            return attempt
         found += [f"run {attempt + 1}: {d}" for d in differences]
     pytest.fail("live against lockstep, twice:\n" + "\n".join(found))

@@ -202,14 +202,9 @@ def test_live_slew_hysteresis_and_drift_against_rigctl_run_sim(tmp_path):
         x, y = a["tests"][1]["rows"][0], b["tests"][1]["rows"][0]
         if y["width_mrad"] != pytest.approx(x["width_mrad"], abs=0.1):
             found.append(f"hysteresis: lockstep {x}, live {y}")
-        if not found:
-            accepted.append(attempt)
         return found
 
-    accepted: list[int] = []
-    live_runs.close_in_one_of_two(differences_of_run)
-    (attempt,) = accepted
-    folder = tmp_path / f"live{attempt}"
+    folder = tmp_path / f"live{live_runs.close_in_one_of_two(differences_of_run)}"
     b = json.loads((folder / JSON_NAME).read_text("utf-8"))
     slew, loop, drift = (t["rows"] for t in b["tests"])
     assert [r["axis"] for r in drift] == ["alpha", "beta"]
